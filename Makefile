@@ -1,0 +1,61 @@
+# uav_harvest: `make mission` flies one mission, `make test` runs the tests. Both run `make setup`
+# first, which builds everything into .venv (idempotent: a second run with nothing changed takes seconds).
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip --disable-pip-version-check -q
+# DDS discovery stays on loopback for everything make starts (the network is an explicit opt-in:
+# UAV_HARVEST_NETWORK=1, see README).
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+PYTEST_ARGS ?=
+
+STAMP_VENV := $(VENV)/.stamp-venv
+STAMP_DEPS := $(VENV)/.stamp-deps
+STAMP_MSGS := $(VENV)/.stamp-msgs
+STAMP_PKG := $(VENV)/.stamp-pkg
+MSG_SOURCES := $(wildcard uav_harvest_msgs/msg/*.msg uav_harvest_msgs/srv/*.srv) \
+	uav_harvest_msgs/CMakeLists.txt uav_harvest_msgs/package.xml scripts/build_msgs.sh
+
+.PHONY: setup test mission lint clean help
+.DEFAULT_GOAL := help
+
+help:
+	@echo "make mission   fly one mission (manhattan32, 3 UAVs, 10 devices) through the ROS 2 node graph"
+	@echo "make test      run the test suite"
+	@echo "make setup     create $(VENV) with ROS 2 Jazzy (PyPI wheels), torch, the messages and uav_harvest"
+	@echo "make clean     remove $(VENV) and build/"
+
+setup: $(STAMP_PKG)
+
+$(STAMP_VENV):
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --upgrade pip==26.3
+	@touch $@
+
+$(STAMP_DEPS): $(STAMP_VENV) requirements/ros-jazzy.txt requirements/python.txt requirements/test.txt
+	@echo "installing pinned dependencies (log: $(VENV)/pip-deps.log)"
+	$(PIP) install -r requirements/ros-jazzy.txt -r requirements/python.txt -r requirements/test.txt \
+		> $(VENV)/pip-deps.log 2>&1 || { tail -30 $(VENV)/pip-deps.log; exit 1; }
+	@touch $@
+
+$(STAMP_MSGS): $(STAMP_DEPS) $(MSG_SOURCES)
+	scripts/build_msgs.sh $(VENV)
+	@touch $@
+
+$(STAMP_PKG): $(STAMP_MSGS) setup.py setup.cfg package.xml scripts/install_layout.py
+	$(PIP) install --no-deps --no-build-isolation -e . > $(VENV)/pip-package.log 2>&1 \
+		|| { tail -30 $(VENV)/pip-package.log; exit 1; }
+	$(PY) scripts/install_layout.py $(VENV)
+	$(PY) -c "import rclpy, uav_harvest_msgs.msg, uav_harvest" 
+	@touch $@
+	@echo "setup done: $(VENV)/bin/uav-harvest"
+
+test: setup
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+mission: setup
+	$(VENV)/bin/uav-harvest mission
+
+clean:
+	rm -rf $(VENV) build log install

@@ -1,0 +1,23 @@
+# Hyper-parameters of the DDQN learner (uav-harvest train). Defaults are the paper's and its
+# reference implementation's values (see FACTS.md, "Training"). Unknown keys are refused.
+double_dqn: true              # Double DQN target (false: plain DQN with max over the target net)
+loss: mse                     # mse (paper) or huber
+learning_rate: 3.0e-5         # Adam
+amsgrad: true
+batch_size: 128               # minibatch size m
+target_update_tau: 0.005      # soft target update after every gradient update
+discount: 0.95                # gamma
+softmax_temperature: 0.1      # beta of the softmax exploration policy (evaluation is greedy)
+replay_capacity: 50000        # |D|
+replay_prefill: 25000         # transitions from uniformly random actions before learning
+combined_experience_replay: true  # the newest transition is always in the minibatch
+updates_per_step: 1           # gradient updates per mission step
+training_steps: null          # null: the paper's (3,000,000 manhattan32, 4,000,000 urban50)
+
+observation:
+  local_size: null            # l: side of the local (uncompressed) crop; null: the map's (17)
+  global_pool: null           # g: average-pooling cell of the global map; null: the map's (3 / 5)
+  # The paper feeds raw values; we divide them so the inputs are O(1). 1.0 gives the raw inputs.
+  flight_time_divisor: 100.0  # flight-time channel and scalar flight time (steps)
+  data_divisor: 20.0          # device-data channel (data units)
+  flight_time_map: all        # UAVs drawn in the flight-time channel: all (paper) or active

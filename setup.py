@@ -1,0 +1,35 @@
+"""ament_python package `uav_harvest` (colcon builds it; `make setup` pip-installs it into .venv)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "uav_harvest"
+
+#: Node executables: `ros2 run uav_harvest <name>` runs <prefix>/lib/uav_harvest/<name>.
+NODES = ("world_sim", "policy", "safety_controller", "learner", "recorder")
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/maps", glob("maps/*.txt") + glob("maps/*.yaml")),
+    ],
+    package_data={PACKAGE: ["policies/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="uav_harvest developers",
+    maintainer_email="uav-harvest@users.noreply.github.com",
+    description="Multi-UAV IoT data harvesting with learned decentralized policies (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "uav-harvest = uav_harvest.cli:main",
+            *(f"{node} = {PACKAGE}.nodes.{node}:main" for node in NODES),
+        ],
+    },
+)

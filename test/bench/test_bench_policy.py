@@ -1,0 +1,21 @@
+"""``uav-harvest bench policy`` runs and reports its keys (no timing assertions)."""
+from __future__ import annotations
+
+import json
+
+from uav_harvest.cli import main
+
+
+def test_policy_bench_json_keys(capsys):
+    code = main(["bench", "policy", "--json", "--iterations", "20", "--warmup", "2"])
+    out = capsys.readouterr().out
+    assert code == 0
+    report = json.loads(out)
+    for key in ("p50_ms", "p99_ms", "observation_p50_ms", "total_p99_ms", "eager_p50_ms"):
+        assert report[key] > 0
+    assert report["p99_ms"] >= report["p50_ms"] and report["torch_threads"] == 1
+
+
+def test_policy_bench_refuses_zero_iterations(capsys):
+    assert main(["bench", "policy", "--iterations", "0"]) == 2
+    assert "--iterations" in capsys.readouterr().err

@@ -1,0 +1,30 @@
+"""Test-session settings shared by every test: loopback-only DDS, a private ROS domain, a private cache."""
+from __future__ import annotations
+
+import os
+import random
+import sys
+from pathlib import Path
+
+import pytest
+
+# Shared test helpers (e.g. ros_support) import by plain module name from test/.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import uav_harvest  # noqa: F401  (pins ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST for this process and its children)
+
+# A domain of our own per test session, so parallel runs (two clones, CI beside a developer) never
+# cross-talk. Fast DDS accepts 0..232 on Linux; stay in 1..101 so participant ports fit.
+os.environ["ROS_DOMAIN_ID"] = os.environ.get("UAV_HARVEST_TEST_DOMAIN_ID") or str(random.SystemRandom().randint(1, 101))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("UAV_HARVEST_NETWORK", None)
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def isolated_cache(tmp_path_factory):
+    """Point UAV_HARVEST_CACHE (shadowing tables, ...) at a per-session folder, never at ~/.cache."""
+    with pytest.MonkeyPatch.context() as patch:
+        path = tmp_path_factory.mktemp("uav_harvest_cache")
+        patch.setenv("UAV_HARVEST_CACHE", str(path))
+        yield path

@@ -1,0 +1,48 @@
+"""Random maps and mission states for the learner tests (observation, replay, DDQN, checkpoint)."""
+from __future__ import annotations
+
+import numpy as np
+
+from uav_harvest.core.maps import GridMap
+from uav_harvest.core.state import MissionBatch
+from uav_harvest.core.types import UavStatus
+
+
+def random_grid_map(rng: np.random.Generator, width: int = 16, height: int = 16, name: str = "random",
+                    global_pool: int = 3, local_size: int = 17) -> GridMap:
+    kind = rng.choice(5, size=(width, height), p=[0.6, 0.1, 0.1, 0.1, 0.1])
+    return GridMap(name=name, cell_size=10.0, cell_edge_snr_db=-25.0, nfz=kind == 1, tall=kind == 2,
+                   small=kind == 3, landing=kind == 4, global_pool=global_pool, local_size=local_size)
+
+
+def random_batch(rng: np.random.Generator, grid_map: GridMap, num_missions: int = 4, max_uavs: int = 3,
+                 max_devices: int = 10, distinct_uav_cells: bool = True) -> MissionBatch:
+    """Random states: every status, padded slots, UAVs on distinct cells (unless told otherwise)."""
+    width, height = grid_map.width, grid_map.height
+    cells = np.stack(np.meshgrid(np.arange(width), np.arange(height), indexing="ij"), axis=-1).reshape(-1, 2)
+    uav_cell = np.zeros((num_missions, max_uavs, 2), dtype=np.int32)
+    device_cell = np.zeros((num_missions, max_devices, 2), dtype=np.int32)
+    for n in range(num_missions):
+        if distinct_uav_cells:
+            uav_cell[n] = cells[rng.choice(len(cells), size=max_uavs, replace=False)]
+        else:
+            uav_cell[n] = cells[rng.integers(0, len(cells), size=max_uavs)]
+        device_cell[n] = cells[rng.choice(len(cells), size=max_devices, replace=False)]
+    uav_mask = rng.random((num_missions, max_uavs)) < 0.8
+    uav_mask[:, 0] = True
+    status = rng.choice([UavStatus.FLYING, UavStatus.FLYING, UavStatus.LANDED, UavStatus.CRASHED],
+                        size=(num_missions, max_uavs)).astype(np.int8)
+    flight_time = rng.integers(0, 201, size=(num_missions, max_uavs)).astype(np.int32)
+    flight_time[status == UavStatus.CRASHED] = 0
+    device_mask = rng.random((num_missions, max_devices)) < 0.7
+    data_initial = rng.uniform(5.0, 20.0, size=(num_missions, max_devices))
+    data_left = data_initial * rng.choice([0.0, 0.3, 1.0], size=(num_missions, max_devices))
+    return MissionBatch(
+        uav_cell=uav_cell, flight_time_left=flight_time, uav_status=status, uav_mask=uav_mask,
+        device_cell=device_cell, device_data_initial=data_initial, device_data_left=data_left,
+        device_mask=device_mask, step=rng.integers(0, 100, size=num_missions).astype(np.int32))
+
+
+def all_agents(batch: MissionBatch) -> np.ndarray:
+    """Every existing UAV (flying or not) as (mission, uav) pairs."""
+    return np.argwhere(batch.uav_mask)

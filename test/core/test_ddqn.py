@@ -1,0 +1,109 @@
+"""DDQN learner: target (eq:target), loss (eq:loss), soft update (eq:soft_update), policies."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from learning_helpers import all_agents, random_batch, random_grid_map
+
+from uav_harvest.core.ddqn import DDQNAgent, TrainingBatch, sample_categorical, softmax_policy
+from uav_harvest.core.learning_config import LearningConfig
+from uav_harvest.core.model import QNetwork
+from uav_harvest.core.observation import ObservationBuilder
+from uav_harvest.core.replay import ReplayMemory
+
+
+def small_setup(seed=0, config=None, transitions_rounds=4):
+    """A 14 x 14 map (global 9 x 9, local 9 x 9) keeps the network small and the tests fast."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    grid_map = random_grid_map(rng, 14, 14, global_pool=3, local_size=9)
+    builder = ObservationBuilder(grid_map)
+    memory = ReplayMemory(500, 3, 10)
+    for _ in range(transitions_rounds):
+        state, next_state = random_batch(rng, grid_map, 8), random_batch(rng, grid_map, 8)
+        agents = all_agents(state)
+        memory.add(state, agents, rng.integers(0, 6, len(agents)), rng.normal(size=len(agents)), next_state,
+                   rng.random(len(agents)) < 0.3)
+    agent = DDQNAgent(QNetwork(builder.global_shape, builder.local_size), config or LearningConfig())
+    return agent, builder, memory, rng
+
+
+def test_updates_decrease_the_loss_on_a_fixed_batch():
+    agent, builder, memory, rng = small_setup(config=LearningConfig(learning_rate=1e-3))
+    batch = TrainingBatch.from_sample(memory.sample(64, rng), builder)
+    first = agent.loss(batch)[0].item()
+    for _ in range(30):
+        agent.update(batch)
+    assert agent.loss(batch)[0].item() < 0.5 * first
+    assert agent.updates == 30
+
+
+def test_update_reports_the_loss_and_mean_q_before_the_step():
+    agent, builder, memory, rng = small_setup()
+    batch = TrainingBatch.from_sample(memory.sample(32, rng), builder)
+    loss, q_taken = agent.loss(batch)
+    report = agent.update(batch)
+    assert report["loss"] == pytest.approx(loss.item(), rel=1e-5)
+    assert report["q_mean"] == pytest.approx(q_taken.mean().item(), rel=1e-5, abs=1e-7)
+
+
+@pytest.mark.parametrize("double_dqn", [True, False])
+def test_target_and_loss_follow_the_equations(double_dqn):
+    agent, builder, memory, rng = small_setup(config=LearningConfig(double_dqn=double_dqn, discount=0.9))
+    # Make online and target differ so the two targets differ.
+    with torch.no_grad():
+        for p in agent.target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    batch = TrainingBatch.from_sample(memory.sample(32, rng), builder)
+    with torch.no_grad():
+        q_online_next = agent.online(*batch.next_observation).numpy()
+        q_target_next = agent.target(*batch.next_observation).numpy()
+        q_online = agent.online(*batch.observation).numpy()
+    reward, terminal, action = batch.reward.numpy(), batch.terminal.numpy(), batch.action.numpy()
+    rows = np.arange(len(reward))
+    chosen = q_online_next.argmax(1) if double_dqn else q_target_next.argmax(1)
+    expected_target = reward + 0.9 * (1 - terminal) * q_target_next[rows, chosen]
+    np.testing.assert_allclose(agent.td_target(batch).numpy(), expected_target, rtol=1e-5, atol=1e-6)
+    expected_loss = np.mean((q_online[rows, action] - expected_target) ** 2)
+    assert agent.loss(batch)[0].item() == pytest.approx(expected_loss, rel=1e-5)
+
+
+def test_soft_update_mixes_with_tau():
+    agent, *_ = small_setup(config=LearningConfig(target_update_tau=0.25))
+    online = [p.detach().clone() for p in agent.online.parameters()]
+    with torch.no_grad():
+        for p in agent.target.parameters():
+            p.copy_(torch.randn_like(p))
+    before = [p.detach().clone() for p in agent.target.parameters()]
+    agent.soft_update_target()
+    for new, old, theta in zip(agent.target.parameters(), before, online):
+        torch.testing.assert_close(new, 0.75 * old + 0.25 * theta)
+
+
+def test_target_starts_as_a_copy_and_has_no_gradients():
+    agent, *_ = small_setup()
+    for target, online in zip(agent.target.parameters(), agent.online.parameters()):
+        assert torch.equal(target, online) and not target.requires_grad
+
+
+def test_softmax_policy_at_temperature():
+    q = torch.tensor([[1.0, 1.1, 0.9, 0.0, 1.0, 0.5]], dtype=torch.float64)
+    probabilities = softmax_policy(q, 0.1).numpy()[0]
+    expected = np.exp(q.numpy()[0] / 0.1) / np.exp(q.numpy()[0] / 0.1).sum()
+    np.testing.assert_allclose(probabilities, expected, rtol=1e-12)
+    draws = sample_categorical(np.repeat(probabilities[None], 40_000, axis=0), np.random.default_rng(0))
+    frequencies = np.bincount(draws, minlength=6) / len(draws)
+    np.testing.assert_allclose(frequencies, probabilities, atol=0.01)
+
+
+def test_act_greedy_is_argmax_and_softmax_is_reproducible():
+    agent, builder, memory, rng = small_setup()
+    sample = memory.sample(16, rng)
+    observation, _ = sample.observations(builder)
+    greedy = agent.act(observation, greedy=True, rng=np.random.default_rng(0))
+    np.testing.assert_array_equal(greedy, agent.q_values(observation).argmax(1).numpy())
+    first = agent.act(observation, greedy=False, rng=np.random.default_rng(1))
+    second = agent.act(observation, greedy=False, rng=np.random.default_rng(1))
+    np.testing.assert_array_equal(first, second)
+    assert first.shape == (16,) and ((0 <= first) & (first < 6)).all()

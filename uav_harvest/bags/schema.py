@@ -1,0 +1,82 @@
+"""Full ros2msg schema texts (the message plus every nested definition), as rosbag2 writes them.
+
+An MCAP channel with ``ros2msg`` encoding carries the message's own ``.msg`` text followed by one
+``MSG: pkg/Type`` section per nested type, separated by lines of ``=``. The texts come from the
+installed interface packages (``<prefix>/share/<pkg>/msg/<Type>.msg``), so a bag always describes
+exactly the messages the code publishes.
+"""
+from __future__ import annotations
+
+import os
+import re
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+PRIMITIVES = {
+    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
+    "int32", "uint32", "int64", "uint64", "string", "wstring",
+}
+_SEPARATOR = "=" * 80
+_FIELD = re.compile(r"^\s*([A-Za-z0-9_/]+)(?:<=\d+)?(?:\[[^\]]*\])?\s+[A-Za-z0-9_]+(?:\s|$)")
+
+
+def _share_roots() -> list[Path]:
+    roots = [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    roots.append(Path(sys.prefix) / "share")
+    return roots
+
+
+@lru_cache(maxsize=None)
+def msg_text(type_name: str) -> str:
+    """The ``.msg`` text of ``pkg/Type`` or ``pkg/msg/Type``."""
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    for root in _share_roots():
+        path = root / package / "msg" / f"{name}.msg"
+        if path.is_file():
+            return path.read_text()
+    raise FileNotFoundError(f"no definition of {type_name} under {[str(r) for r in _share_roots()]}")
+
+
+def _nested_types(package: str, text: str) -> list[str]:
+    nested = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0]
+        match = _FIELD.match(line)
+        if not match or "=" in line.split()[1]:  # constants are not fields
+            continue
+        field_type = match.group(1)
+        if field_type in PRIMITIVES:
+            continue
+        if field_type == "Header":
+            field_type = "std_msgs/Header"
+        elif "/" not in field_type:
+            field_type = f"{package}/{field_type}"
+        nested.append(field_type)
+    return nested
+
+
+@lru_cache(maxsize=None)
+def full_definition(type_name: str) -> str:
+    """The message definition with all nested types appended (depth-first, each once)."""
+    type_name = type_name.replace("/msg/", "/")
+    root_text = msg_text(type_name)
+    sections: list[str] = []
+    seen: set[str] = set()
+
+    def visit(name: str) -> None:
+        for nested in _nested_types(name.partition("/")[0], msg_text(name)):
+            if nested in seen:
+                continue
+            seen.add(nested)
+            sections.append(f"{_SEPARATOR}\nMSG: {nested}\n{msg_text(nested)}")
+            visit(nested)
+
+    visit(type_name)
+    return "\n".join([root_text.rstrip("\n"), *sections]) + "\n"
+
+
+def ros_type_name(message_class: type) -> str:
+    """``uav_harvest_msgs/msg/WorldState`` for a generated message class."""
+    module = message_class.__module__.split(".")
+    return f"{module[0]}/msg/{message_class.__name__}"

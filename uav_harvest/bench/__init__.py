@@ -1,0 +1,1 @@
+"""Benchmarks behind ``uav-harvest bench``; one module per benchmark, each with ``register(subparsers)``."""

@@ -1,0 +1,70 @@
+"""``uav-harvest``: the command-line entry point.
+
+Each sub-command lives in its own module under ``uav_harvest.commands`` and exposes
+``register(subparsers)``, which adds its parser and sets ``func`` (a callable taking the parsed
+arguments and returning an exit code). Modules keep heavy imports (torch, rclpy, matplotlib) inside
+their functions so that ``--help`` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from uav_harvest import __version__
+from uav_harvest.errors import UserInputError
+
+#: Sub-command modules in the order ``--help`` lists them. A module that is not there yet is skipped.
+COMMAND_MODULES = (
+    "mission",
+    "map",
+    "model",
+    "train",
+    "evaluate",
+    "replay",
+    "bag",
+    "bench",
+    "doctor",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="uav-harvest",
+        description=(
+            "Multi-UAV IoT data harvesting with learned decentralized policies (ROS 2 Jazzy). "
+            "DDS stays on loopback unless UAV_HARVEST_NETWORK=1 is set."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"uav-harvest {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"uav_harvest.commands.{name}")
+        except ModuleNotFoundError as error:
+            if error.name == f"uav_harvest.commands.{name}":
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        return int(args.func(args) or 0)
+    except UserInputError as error:
+        print(f"uav-harvest: error: {error}", file=sys.stderr)
+        return error.exit_code
+    except KeyboardInterrupt:
+        print("uav-harvest: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

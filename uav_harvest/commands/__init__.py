@@ -1,0 +1,1 @@
+"""Sub-commands of ``uav-harvest``: one module each, each with ``register(subparsers)``."""

@@ -1,0 +1,85 @@
+"""``uav-harvest model``: facts about the Q-network (parameters, inference FLOPs of the paper's Table 2)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
+VARIANT_LABELS = {
+    "none": "no map processing (M x M map)",
+    "centered": "centering only ((2M-1) x (2M-1) map)",
+    "global_local": "centering + global-local maps (ours)",
+}
+FLOP_NOTE = (
+    "FLOPs counted by torch.utils.flop_counter.FlopCounterMode: 2 per multiply-add of convolutions and "
+    "matrix products, nothing for bias, ReLU or pooling. The paper's Table 2 (TensorFlow graph profiler) "
+    "follows the same 2-per-multiply-add convention, so the numbers compare directly."
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "model",
+        help="Q-network facts (parameters, inference MFLOPs)",
+        description="Facts about the DDQN Q-network of a map.",
+    )
+    model_subparsers = parser.add_subparsers(dest="model_command", metavar="ACTION", required=True)
+    info = model_subparsers.add_parser(
+        "info",
+        help="trainable parameters and inference MFLOPs of the three map-processing variants",
+        description=(
+            "Print the Q-network's trainable parameters for MAP and the MFLOPs of one inference for the "
+            "paper's three map-processing variants (Table 2): no processing, centering only, and centering "
+            "with global-local maps (the network used). The paper's numbers are shown beside ours. "
+            + FLOP_NOTE
+        ),
+    )
+    info.add_argument("--map", default="manhattan32", help=MAP_HELP + " (default: %(default)s)")
+    info.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    info.set_defaults(func=run_info)
+
+
+def model_info(map_name_or_path: str) -> dict:
+    """Parameters and MFLOPs of the Table 2 variants for a map (see :data:`FLOP_NOTE`)."""
+    import torch
+
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.model import PAPER_MFLOPS, count_parameters, inference_flops, table2_variants
+
+    grid_map = load_map(map_name_or_path)
+    torch.set_num_threads(1)
+    variants = table2_variants((grid_map.width, grid_map.height), grid_map.global_pool, grid_map.local_size)
+    return {
+        "map": grid_map.name,
+        "global_pool": grid_map.global_pool,
+        "local_size": grid_map.local_size,
+        "global_shape": list(variants["global_local"].global_shape),
+        "parameters": count_parameters(variants["global_local"]),
+        "parameters_by_variant": {name: count_parameters(module) for name, module in variants.items()},
+        "mflops": {name: inference_flops(module, module.example_inputs()) / 1e6 for name, module in variants.items()},
+        "paper_mflops": PAPER_MFLOPS.get(grid_map.name),
+        "flop_convention": FLOP_NOTE,
+    }
+
+
+def format_info(info: dict) -> str:
+    lines = [
+        f"map            {info['map']} (global pool {info['global_pool']} -> {info['global_shape'][0]} x "
+        f"{info['global_shape'][1]}, local {info['local_size']} x {info['local_size']})",
+        f"parameters     {info['parameters']:,} (trainable, centering + global-local)",
+        "",
+        f"{'inference MFLOPs':<40}{'ours':>10}{'paper':>10}{'parameters':>14}",
+    ]
+    paper = info["paper_mflops"] or {}
+    for name, label in VARIANT_LABELS.items():
+        paper_value = f"{paper[name]:g}" if name in paper else "-"
+        lines.append(f"{label:<40}{info['mflops'][name]:>10.2f}{paper_value:>10}"
+                     f"{info['parameters_by_variant'][name]:>14,}")
+    lines += ["", info["flop_convention"]]
+    return "\n".join(lines)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    info = model_info(args.map)
+    print(json.dumps(info, sort_keys=True) if args.json else format_info(info))
+    return 0

@@ -1,0 +1,225 @@
+"""Training checkpoints (exact resume) and weights-only policy files.
+
+A checkpoint (``torch.save``) holds the online and target networks, the optimizer, the step counter,
+the RNG states (numpy Generator, python ``random``, torch), the learning config, the map's name and
+content hash, optionally the replay memory, and a format marker and version. Everything in it is a
+tensor or a plain dict / list / tuple / int / float / str, so it loads with
+``torch.load(weights_only=True)``: opening a checkpoint never runs code from the file.
+
+A policy file (safetensors) holds only the network weights and, in its metadata, what is needed to
+rebuild the network and its observations (map hash, local size, global pool, observation config).
+
+Both are written atomically (temporary file in the same folder, then ``os.replace``), so an
+interrupted save leaves the previous file intact. A file that is not ours, is damaged, or belongs
+to another map is refused with a :class:`~uav_harvest.errors.UserInputError`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import tempfile
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uav_harvest.core.learning_config import LearningConfig, ObservationConfig, learning_config_from_dict
+from uav_harvest.core.maps import GridMap
+from uav_harvest.errors import UserInputError
+
+CHECKPOINT_FORMAT = "uav_harvest.checkpoint"
+POLICY_FORMAT = "uav_harvest.policy"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Checkpoint:
+    agent: dict  # DDQNAgent.state_dict()
+    step: int
+    config: LearningConfig
+    map_name: str
+    map_hash: str
+    rng_states: dict
+    replay: dict | None = None  # ReplayMemory.state_dict()
+    extra: dict = field(default_factory=dict)
+
+
+def capture_rng_states(numpy_rng: np.random.Generator | None = None) -> dict:
+    """RNG states as plain values: numpy Generator state dict, python ``random`` tuple, torch tensor."""
+    return {
+        "numpy": numpy_rng.bit_generator.state if numpy_rng is not None else None,
+        "python": random.getstate(),
+        "torch": torch.get_rng_state(),
+    }
+
+
+def restore_rng_states(states: dict, numpy_rng: np.random.Generator | None = None) -> None:
+    """Put back what :func:`capture_rng_states` took (``numpy_rng`` is set in place)."""
+    if numpy_rng is not None and states.get("numpy") is not None:
+        numpy_rng.bit_generator.state = states["numpy"]
+    python_state = states["python"]
+    random.setstate((python_state[0], tuple(python_state[1]), python_state[2]))
+    torch.set_rng_state(states["torch"])
+
+
+def save_checkpoint(path: str | Path, *, agent, config: LearningConfig, grid_map: GridMap, step: int,
+                    numpy_rng: np.random.Generator | None = None, replay=None, extra: dict | None = None) -> None:
+    """Write a training checkpoint atomically (``agent``: DDQNAgent, ``replay``: ReplayMemory or None)."""
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "agent": agent.state_dict(),
+        "step": int(step),
+        "config": config.to_dict(),
+        "map_name": grid_map.name,
+        "map_hash": grid_map.content_hash,
+        "rng_states": capture_rng_states(numpy_rng),
+        "replay": replay.state_dict() if replay is not None else None,
+        "extra": dict(extra or {}),
+    }
+    _atomic_write(Path(path), lambda temporary: torch.save(payload, temporary))
+
+
+def load_checkpoint(path: str | Path, grid_map: GridMap | None = None) -> Checkpoint:
+    """Read a checkpoint; with ``grid_map`` also check it was trained on that map."""
+    path = Path(path)
+    payload = _torch_load(path, "checkpoint")
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise UserInputError(f"{path}: not a uav_harvest checkpoint (no '{CHECKPOINT_FORMAT}' marker)")
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise UserInputError(f"{path}: checkpoint format version {payload.get('format_version')!r} is not "
+                             f"supported (this version reads {FORMAT_VERSION})")
+    try:
+        checkpoint = Checkpoint(
+            agent=payload["agent"],
+            step=int(payload["step"]),
+            config=learning_config_from_dict(payload["config"], source=f"{path} (stored config)"),
+            map_name=str(payload["map_name"]),
+            map_hash=str(payload["map_hash"]),
+            rng_states=payload["rng_states"],
+            replay=payload["replay"],
+            extra=payload["extra"],
+        )
+    except (KeyError, TypeError, ValueError) as error:
+        raise UserInputError(f"{path}: checkpoint is incomplete ({error!r})") from None
+    if grid_map is not None:
+        check_map(path, checkpoint.map_name, checkpoint.map_hash, grid_map)
+    return checkpoint
+
+
+def check_map(path: Path, map_name: str, map_hash: str, grid_map: GridMap) -> None:
+    if map_hash != grid_map.content_hash:
+        raise UserInputError(
+            f"{path}: trained on map '{map_name}' (content hash {map_hash[:12]}), not on map "
+            f"'{grid_map.name}' (content hash {grid_map.content_hash[:12]})")
+
+
+# --- weights-only policy files (safetensors) ----------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PolicyInfo:
+    map_name: str
+    map_hash: str
+    global_shape: tuple[int, int]
+    local_size: int
+    observation: ObservationConfig
+
+
+def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, observation: ObservationConfig) -> None:
+    """Write the weights of a :class:`~uav_harvest.core.model.QNetwork` as safetensors, atomically."""
+    from dataclasses import asdict
+
+    from safetensors.torch import save_file
+
+    from uav_harvest.core.observation import map_global_pool
+
+    observation_dict = asdict(observation)
+    # Resolved against the map, so the file stands on its own.
+    observation_dict["global_pool"] = map_global_pool(grid_map, observation)
+    observation_dict["local_size"] = int(network.local_size)
+    metadata = {
+        "format": POLICY_FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "map_name": grid_map.name,
+        "map_hash": grid_map.content_hash,
+        "global_shape": json.dumps(list(network.global_shape)),
+        "local_size": str(network.local_size),
+        "observation": json.dumps(observation_dict),
+    }
+    tensors = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
+    _atomic_write(Path(path), lambda temporary: save_file(tensors, temporary, metadata=metadata))
+
+
+def load_policy(path: str | Path, grid_map: GridMap | None = None):
+    """Rebuild the QNetwork of a policy file: ``(network, PolicyInfo)``; checks the map when given."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    from uav_harvest.core.model import QNetwork
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"{path}: no such policy file")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as handle:
+            metadata = handle.metadata() or {}
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise UserInputError(f"{path}: not a readable safetensors policy file ({error})") from None
+    if metadata.get("format") != POLICY_FORMAT:
+        raise UserInputError(f"{path}: not a uav_harvest policy file (no '{POLICY_FORMAT}' marker)")
+    if metadata.get("format_version") != str(FORMAT_VERSION):
+        raise UserInputError(f"{path}: policy format version {metadata.get('format_version')!r} is not supported")
+    try:
+        info = PolicyInfo(
+            map_name=metadata["map_name"],
+            map_hash=metadata["map_hash"],
+            global_shape=tuple(json.loads(metadata["global_shape"])),
+            local_size=int(metadata["local_size"]),
+            observation=ObservationConfig(**json.loads(metadata["observation"])),
+        )
+        network = QNetwork(info.global_shape, info.local_size)
+        network.load_state_dict(tensors)
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        raise UserInputError(f"{path}: policy file is incomplete or does not fit the network ({error})") from None
+    if grid_map is not None:
+        check_map(path, info.map_name, info.map_hash, grid_map)
+    network.eval()
+    return network, info
+
+
+# --- helpers -------------------------------------------------------------------------------------
+
+
+def _torch_load(path: Path, what: str) -> Any:
+    if not path.is_file():
+        raise UserInputError(f"{path}: no such {what} file")
+    try:
+        with warnings.catch_warnings():  # torch warns about pickle protocols of foreign files: we refuse those anyway
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # zip, pickle, EOF errors and weights_only refusals all mean "not ours"
+        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise UserInputError(f"{path}: not a readable {what} ({type(error).__name__}: {first_line[:200]})") from None
+
+
+def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    try:
+        write(temporary)
+        with open(temporary, "rb") as written:
+            os.fsync(written.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise

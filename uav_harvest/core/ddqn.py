@@ -1,0 +1,136 @@
+"""Double DQN learner (paper Sec. V): one Q-network shared by all UAVs, a soft-updated target network.
+
+Equation labels refer to ``paper.tex``: (eq:target) the DDQN target, (eq:loss) the loss,
+(eq:soft_update) the target update, (eq:softmax) the exploration policy, (eq:greedy) evaluation.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from uav_harvest.core.learning_config import LearningConfig
+from uav_harvest.core.observation import Observation, ObservationBuilder
+from uav_harvest.core.replay import ReplaySample
+
+Inputs = tuple[torch.Tensor, ...]
+
+
+@dataclass
+class TrainingBatch:
+    """A minibatch as network inputs: o, a, r, o', terminal (1.0 where o' is terminal)."""
+
+    observation: Inputs
+    action: torch.Tensor  # int64 [B]
+    reward: torch.Tensor  # float32 [B]
+    next_observation: Inputs
+    terminal: torch.Tensor  # float32 [B]
+
+    @classmethod
+    def from_sample(cls, sample: ReplaySample, builder: ObservationBuilder,
+                    device: str | torch.device | None = None) -> "TrainingBatch":
+        observation, next_observation = sample.observations(builder)
+        return cls(
+            observation=observation.to_torch(device),
+            action=torch.as_tensor(sample.action, dtype=torch.int64, device=device),
+            reward=torch.as_tensor(sample.reward, dtype=torch.float32, device=device),
+            next_observation=next_observation.to_torch(device),
+            terminal=torch.as_tensor(sample.terminal, dtype=torch.float32, device=device),
+        )
+
+
+class DDQNAgent:
+    """Online network Q_theta, target network Q_theta_bar and their Adam optimizer."""
+
+    def __init__(self, network: nn.Module, config: LearningConfig, device: str | torch.device = "cpu") -> None:
+        self.config = config
+        self.device = torch.device(device)
+        self.online = network.to(self.device)
+        self.target = copy.deepcopy(self.online).requires_grad_(False)  # theta_bar starts as theta
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, amsgrad=config.amsgrad)
+        self.updates = 0
+
+    # --- acting -------------------------------------------------------------------------------
+
+    def q_values(self, observation: Observation | Inputs) -> torch.Tensor:
+        inputs = observation.to_torch(self.device) if isinstance(observation, Observation) else observation
+        with torch.inference_mode():
+            return self.online(*inputs)
+
+    def act(self, observation: Observation | Inputs, greedy: bool, rng: np.random.Generator) -> np.ndarray:
+        """One action per agent: argmax Q (eq:greedy) or a draw from softmax(Q / beta) (eq:softmax)."""
+        q = self.q_values(observation)
+        if greedy:
+            return q.argmax(dim=1).cpu().numpy()
+        probabilities = softmax_policy(q, self.config.softmax_temperature).cpu().numpy()
+        return sample_categorical(probabilities, rng)
+
+    # --- learning -----------------------------------------------------------------------------
+
+    def td_target(self, batch: TrainingBatch) -> torch.Tensor:
+        """Y = r + gamma * Q_theta_bar(s', argmax_a' Q_theta(s', a')), no bootstrap at terminal s' (eq:target)."""
+        with torch.no_grad():
+            next_q_target = self.target(*batch.next_observation)
+            if self.config.double_dqn:
+                next_action = self.online(*batch.next_observation).argmax(dim=1)  # theta picks a'
+            else:
+                next_action = next_q_target.argmax(dim=1)  # DQN: max over theta_bar
+            next_value = next_q_target.gather(1, next_action[:, None]).squeeze(1)  # theta_bar rates it
+            return batch.reward + self.config.discount * (1.0 - batch.terminal) * next_value
+
+    def loss(self, batch: TrainingBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """L(theta) = mean (Q_theta(s, a) - Y)^2 over the minibatch (eq:loss); also returns Q_theta(s, a)."""
+        target = self.td_target(batch)
+        q_taken = self.online(*batch.observation).gather(1, batch.action[:, None]).squeeze(1)
+        if self.config.loss == "huber":
+            return F.smooth_l1_loss(q_taken, target), q_taken
+        return F.mse_loss(q_taken, target), q_taken
+
+    def update(self, batch: TrainingBatch) -> dict[str, float]:
+        """One gradient step on ``batch``, then the soft target update; loss and mean Q before the step."""
+        loss, q_taken = self.loss(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.soft_update_target()
+        self.updates += 1
+        return {"loss": float(loss.detach()), "q_mean": float(q_taken.detach().mean())}
+
+    def soft_update_target(self) -> None:
+        """theta_bar <- (1 - tau) theta_bar + tau theta (eq:soft_update)."""
+        with torch.no_grad():
+            target = [p for p in self.target.parameters()]
+            online = [p for p in self.online.parameters()]
+            torch._foreach_lerp_(target, online, self.config.target_update_tau)
+
+    # --- checkpoints --------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+
+
+def softmax_policy(q: torch.Tensor, temperature: float) -> torch.Tensor:
+    """pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (eq:softmax), in float64."""
+    return torch.softmax(q.double() / temperature, dim=1)
+
+
+def sample_categorical(probabilities: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One index per row of ``probabilities`` [A, n] by inverse CDF with ``rng`` (reproducible)."""
+    cumulative = np.cumsum(probabilities, axis=1)
+    draws = rng.random(len(probabilities))[:, None] * cumulative[:, -1:]
+    return np.minimum((cumulative <= draws).sum(axis=1), probabilities.shape[1] - 1)

@@ -1,0 +1,193 @@
+"""Replay memory D with combined experience replay (paper Sec. V-B; Zhang & Sutton 2017).
+
+A transition (s, a, r, s') of one agent is kept as the compact *state* of its mission before and
+after (UAV cells, flight times, status, device cells and data: a few hundred bytes) plus the
+agent's UAV index, not as observation tensors (2 x 4,381 floats). Sampling rebuilds the
+observations with the vectorized :class:`~uav_harvest.core.observation.ObservationBuilder`, which
+gives bit-identical inputs for 2 x 128 agents in about a millisecond.
+
+``sample`` draws m - 1 transitions uniformly (with replacement) and, with combined experience
+replay, puts the newest transition first, so every new experience is learned from at once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uav_harvest.core.observation import Observation, ObservationBuilder
+from uav_harvest.core.state import MissionBatch
+from uav_harvest.errors import UserInputError
+
+FORMAT_VERSION = 1
+
+#: Stored per-state fields and their dtypes (exact for the simulator's values: cells < 32768,
+#: flight time as int32, data kept in float64).
+_STATE_FIELDS = {
+    "uav_cell": np.int16,
+    "flight_time_left": np.int32,
+    "uav_status": np.int8,
+    "uav_mask": np.bool_,
+    "device_cell": np.int16,
+    "device_data_left": np.float64,
+    "device_mask": np.bool_,
+}
+
+
+@dataclass
+class ReplaySample:
+    """A minibatch of transitions; ``state`` / ``next_state`` hold one mission row per transition."""
+
+    index: np.ndarray  # int64 [B], slots in the memory (index[0] is the newest with CER)
+    state: MissionBatch
+    uav_index: np.ndarray  # int64 [B], the acting UAV within its row
+    action: np.ndarray  # int64 [B]
+    reward: np.ndarray  # float64 [B]
+    next_state: MissionBatch
+    terminal: np.ndarray  # bool [B], no bootstrapping from next_state
+
+    def __len__(self) -> int:
+        return int(self.index.shape[0])
+
+    def observations(self, builder: ObservationBuilder) -> tuple[Observation, Observation]:
+        """(o, o') of the acting agents."""
+        agents = np.stack([np.arange(len(self)), self.uav_index], axis=1)
+        return builder.build(self.state, agents), builder.build(self.next_state, agents)
+
+
+class ReplayMemory:
+    """Ring buffer of ``capacity`` transitions of missions with up to ``max_uavs`` UAVs and ``max_devices`` devices."""
+
+    def __init__(self, capacity: int, max_uavs: int, max_devices: int) -> None:
+        if capacity < 1:
+            raise ValueError("replay capacity must be >= 1")
+        self.capacity, self.max_uavs, self.max_devices = int(capacity), int(max_uavs), int(max_devices)
+        self._arrays: dict[str, np.ndarray] = {}
+        for prefix in ("state_", "next_state_"):
+            for name, dtype in _STATE_FIELDS.items():
+                self._arrays[prefix + name] = np.zeros((self.capacity, *self._slot_shape(name)), dtype=dtype)
+        self._arrays["uav_index"] = np.zeros(self.capacity, dtype=np.int8)
+        self._arrays["action"] = np.zeros(self.capacity, dtype=np.int8)
+        self._arrays["reward"] = np.zeros(self.capacity, dtype=np.float64)
+        self._arrays["terminal"] = np.zeros(self.capacity, dtype=np.bool_)
+        self.size = 0  # filled slots
+        self.position = 0  # next slot to write
+        self.added = 0  # transitions ever added
+
+    def _slot_shape(self, name: str) -> tuple[int, ...]:
+        slots = self.max_uavs if name.startswith(("uav", "flight")) else self.max_devices
+        return (slots, 2) if name.endswith("_cell") else (slots,)
+
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def newest(self) -> int:
+        """Slot of the most recently added transition."""
+        if self.size == 0:
+            raise IndexError("the replay memory is empty")
+        return (self.position - 1) % self.capacity
+
+    def add(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+            next_state: MissionBatch, terminal: np.ndarray) -> None:
+        """Add one transition per row of ``agents`` (int [A, 2] of (mission, uav) in both batches).
+
+        The rows are written in order, so the last one becomes the newest transition.
+        """
+        agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
+        count = offered = len(agents)
+        if count == 0:
+            return
+        if count > self.capacity:  # keep the newest ones only
+            keep = slice(count - self.capacity, count)
+            agents, actions, rewards, terminal = agents[keep], np.asarray(actions)[keep], \
+                np.asarray(rewards)[keep], np.asarray(terminal)[keep]
+            count = self.capacity
+        slots = (self.position + np.arange(count)) % self.capacity
+        missions = agents[:, 0]
+        for prefix, batch in (("state_", state), ("next_state_", next_state)):
+            for name in _STATE_FIELDS:
+                source = getattr(batch, name)[missions]
+                target = self._arrays[prefix + name]
+                width = source.shape[1]
+                if width > target.shape[1]:
+                    raise ValueError(f"replay memory holds {target.shape[1]} slots for {name}, batch has {width}")
+                target[slots] = 0
+                target[slots, :width] = source
+        self._arrays["uav_index"][slots] = agents[:, 1]
+        self._arrays["action"][slots] = np.asarray(actions).reshape(-1)
+        self._arrays["reward"][slots] = np.asarray(rewards, dtype=np.float64).reshape(-1)
+        self._arrays["terminal"][slots] = np.asarray(terminal, dtype=bool).reshape(-1)
+        self.position = int((self.position + count) % self.capacity)
+        self.size = int(min(self.size + count, self.capacity))
+        self.added += offered
+
+    def sample(self, batch_size: int, rng: np.random.Generator, combined: bool = True) -> ReplaySample:
+        """``batch_size`` transitions: uniform with replacement; with ``combined`` the newest is index 0."""
+        if self.size == 0:
+            raise IndexError("cannot sample from an empty replay memory")
+        drawn = rng.integers(0, self.size, size=batch_size - 1 if combined else batch_size)
+        # Slots [0, size) are all filled: before wrap-around size == position, after it size == capacity.
+        index = np.concatenate([[self.newest], drawn]).astype(np.int64) if combined else drawn.astype(np.int64)
+        return self.gather(index)
+
+    def gather(self, index: np.ndarray) -> ReplaySample:
+        index = np.asarray(index, dtype=np.int64)
+        return ReplaySample(
+            index=index,
+            state=self._state(index, "state_"),
+            uav_index=self._arrays["uav_index"][index].astype(np.int64),
+            action=self._arrays["action"][index].astype(np.int64),
+            reward=self._arrays["reward"][index].copy(),
+            next_state=self._state(index, "next_state_"),
+            terminal=self._arrays["terminal"][index].copy(),
+        )
+
+    def _state(self, index: np.ndarray, prefix: str) -> MissionBatch:
+        a = {name: self._arrays[prefix + name][index] for name in _STATE_FIELDS}
+        return MissionBatch(
+            uav_cell=a["uav_cell"].astype(np.int32),
+            flight_time_left=a["flight_time_left"],
+            uav_status=a["uav_status"],
+            uav_mask=a["uav_mask"],
+            device_cell=a["device_cell"].astype(np.int32),
+            device_data_initial=a["device_data_left"].copy(),  # not stored: observations do not use it
+            device_data_left=a["device_data_left"],
+            device_mask=a["device_mask"],
+            step=np.zeros(len(index), dtype=np.int32),  # not stored either
+        )
+
+    # --- exact resume ---------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue bit-identically; tensors and ints only (``weights_only`` safe)."""
+        import torch
+
+        filled = slice(0, self.size)
+        return {
+            "format_version": FORMAT_VERSION,
+            "capacity": self.capacity, "max_uavs": self.max_uavs, "max_devices": self.max_devices,
+            "size": self.size, "position": self.position, "added": self.added,
+            "arrays": {name: torch.from_numpy(array[filled].copy()) for name, array in self._arrays.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        try:
+            if state["format_version"] != FORMAT_VERSION:
+                raise UserInputError(f"replay memory format {state['format_version']} is not {FORMAT_VERSION}")
+            dims = (state["capacity"], state["max_uavs"], state["max_devices"])
+            if dims != (self.capacity, self.max_uavs, self.max_devices):
+                raise UserInputError(
+                    f"replay memory was saved with capacity, max UAVs, max devices = {dims}, this run uses "
+                    f"{(self.capacity, self.max_uavs, self.max_devices)}")
+            size = int(state["size"])
+            for name, array in self._arrays.items():
+                loaded = state["arrays"][name].numpy()
+                if loaded.shape != (size, *array.shape[1:]) or loaded.dtype != array.dtype:
+                    raise UserInputError(f"replay memory array '{name}' has shape {loaded.shape}, expected "
+                                         f"{(size, *array.shape[1:])}")
+                array[:] = 0
+                array[:size] = loaded
+            self.size, self.position, self.added = size, int(state["position"]), int(state["added"])
+        except (KeyError, TypeError, AttributeError) as error:
+            raise UserInputError(f"replay memory state is incomplete or malformed ({error!r})") from None

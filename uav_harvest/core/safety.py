@@ -1,0 +1,129 @@
+"""The safety controller's rules (paper Eq. 8): replace unsafe requested actions by hovering.
+
+A pure, batched function shared by the simulator and the safety_controller node, so both arbitrate
+identically. Rules, checked in this order for each active UAV: the target cell must be on the grid,
+outside Z (tall buildings, no-fly zones) and not held by another active UAV; landing only inside L.
+
+UAVs are arbitrated in id order 0..I-1, matching the reference's sequential step: UAV i sees the
+already-decided new cells of lower ids and the current cells of higher ids, so two UAVs can neither
+move onto the same cell nor swap cells. A lower-id UAV that becomes terminal in this step (it lands, or
+its flight time runs out) no longer holds a cell, as landed and crashed UAVs never block.
+"""
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+from uav_harvest.core.maps import GridMap
+from uav_harvest.core.types import ACTION_DELTAS, NUM_ACTIONS, Action
+
+
+class SafetyReason(IntEnum):
+    """Why an action was executed as it was; values and names are stable (logged, sent over ROS)."""
+
+    ACCEPTED = 0
+    OFF_GRID = 1
+    NO_FLY_ZONE = 2
+    BUILDING = 3  # a tall building (also in Z, reported apart from regulatory NFZs)
+    COLLISION = 4
+    LANDING_OUTSIDE_ZONE = 5
+    TIMEOUT = 6  # set by the safety_controller node: no action arrived in time
+    UNHEALTHY = 7  # set by the safety_controller node: the UAV's policy is not healthy
+    INACTIVE = 8  # the UAV is landed, crashed or absent: it takes no action
+
+    @property
+    def label(self) -> str:
+        """The stable lowercase name, e.g. ``"no_fly_zone"``."""
+        return self.name.lower()
+
+    @classmethod
+    def from_label(cls, label: str) -> "SafetyReason":
+        try:
+            return cls[label.upper()]
+        except KeyError:
+            raise ValueError(f"unknown safety reason {label!r}; known: {[r.label for r in cls]}") from None
+
+
+#: Reasons that mean the safety rules replaced the requested action (the safety penalty applies).
+RULE_REJECTIONS = (
+    SafetyReason.OFF_GRID,
+    SafetyReason.NO_FLY_ZONE,
+    SafetyReason.BUILDING,
+    SafetyReason.COLLISION,
+    SafetyReason.LANDING_OUTSIDE_ZONE,
+)
+_REJECTION_CODES = np.array([int(r) for r in RULE_REJECTIONS], dtype=np.int8)
+
+
+def rejected_by_rules(reasons: np.ndarray) -> np.ndarray:
+    """True where a safety rule replaced the action (not for timeout/unhealthy/inactive), bool."""
+    return np.isin(reasons, _REJECTION_CODES)
+
+
+def arbitrate(
+    grid_map: GridMap,
+    uav_cell: np.ndarray,
+    uav_active: np.ndarray,
+    requested_actions: np.ndarray,
+    flight_time_left: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Executed actions and reasons, both int8 [N, I], for requested actions [N, I] (``Action`` values).
+
+    ``uav_cell`` int [N, I, 2] and ``uav_active`` bool [N, I] are the state at the start of the step.
+    With ``flight_time_left`` [N, I], a lower-id UAV whose flight time runs out in this step does not
+    block its new cell (it is out of the mission); without it, only landing frees a cell. Rejected
+    actions become HOVER; inactive UAVs get HOVER with reason INACTIVE. Hovering is always accepted.
+    """
+    uav_cell = np.asarray(uav_cell)
+    uav_active = np.asarray(uav_active, dtype=bool)
+    requested = np.asarray(requested_actions)
+    if requested.shape != uav_active.shape or uav_cell.shape != (*uav_active.shape, 2):
+        raise ValueError(
+            f"shape mismatch: actions {requested.shape}, active {uav_active.shape}, cells {uav_cell.shape}"
+        )
+    bad = uav_active & ((requested < 0) | (requested >= NUM_ACTIONS))
+    if bad.any():
+        mission, uav = np.argwhere(bad)[0]
+        raise ValueError(f"mission {mission}, UAV {uav}: action {requested[mission, uav]} is not one of 0..{NUM_ACTIONS - 1}")
+
+    num_missions, num_uavs = uav_active.shape
+    width, height = grid_map.width, grid_map.height
+    safe_requested = np.where(uav_active, requested, Action.HOVER).astype(np.int64)
+    target = uav_cell.astype(np.int64) + ACTION_DELTAS[safe_requested]  # [N, I, 2]
+    tx, ty = target[..., 0], target[..., 1]
+    on_grid = (tx >= 0) & (tx < width) & (ty >= 0) & (ty < height)
+    cx, cy = np.clip(tx, 0, width - 1), np.clip(ty, 0, height - 1)
+    into_tall = on_grid & grid_map.tall[cx, cy]
+    into_nfz = on_grid & grid_map.nfz[cx, cy] & ~into_tall
+    is_land = safe_requested == Action.LAND
+    land_outside = is_land & ~grid_map.landing[uav_cell[..., 0].clip(0, width - 1), uav_cell[..., 1].clip(0, height - 1)]
+
+    reasons = np.full((num_missions, num_uavs), SafetyReason.ACCEPTED, dtype=np.int8)
+    reasons[land_outside] = SafetyReason.LANDING_OUTSIDE_ZONE
+    reasons[into_nfz] = SafetyReason.NO_FLY_ZONE
+    reasons[into_tall] = SafetyReason.BUILDING
+    reasons[~on_grid] = SafetyReason.OFF_GRID
+    # Hovering keeps the cell: accepted even from a state that is itself invalid (set by hand).
+    reasons[safe_requested == Action.HOVER] = SafetyReason.ACCEPTED
+    reasons[~uav_active] = SafetyReason.INACTIVE
+    executed = np.where(reasons == SafetyReason.ACCEPTED, safe_requested, Action.HOVER).astype(np.int8)
+
+    # Collisions, in id order. holds_cell[n, j]: UAV j occupies decided_cell[n, j] for the UAVs after it.
+    decided_cell = uav_cell.astype(np.int64).copy()
+    holds_cell = uav_active.copy()
+    runs_out = (
+        np.zeros_like(uav_active) if flight_time_left is None else np.asarray(flight_time_left) <= 1
+    )
+    moving = (executed != Action.HOVER) & (executed != Action.LAND)
+    for i in range(num_uavs):
+        candidate = decided_cell[:, i] + ACTION_DELTAS[executed[:, i].astype(np.int64)]  # [N, 2]
+        others = np.ones(num_uavs, dtype=bool)
+        others[i] = False
+        same_cell = (decided_cell[:, others] == candidate[:, None, :]).all(axis=2) & holds_cell[:, others]
+        collides = moving[:, i] & same_cell.any(axis=1)
+        executed[collides, i] = Action.HOVER
+        reasons[collides, i] = SafetyReason.COLLISION
+        decided_cell[:, i] = np.where(collides[:, None], decided_cell[:, i], candidate)
+        holds_cell[:, i] &= (executed[:, i] != Action.LAND) & ~runs_out[:, i]
+    return executed, reasons

@@ -1,0 +1,64 @@
+"""Process entry for every node: ``--help``, rclpy start-up, clean shutdown on SIGINT/SIGTERM.
+
+Importing ``uav_harvest`` already pinned DDS discovery to localhost (see ``uav_harvest.network``),
+before rclpy is imported here.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
+
+import uav_harvest  # noqa: F401  (network defaults before rclpy)
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
+
+
+def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> list[str]:
+    """Handle ``--help`` without starting ROS; return the arguments rclpy should see."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
+    own_args = argv[: len(argv) - len(ros_args)]
+    parser = argparse.ArgumentParser(
+        prog=f"ros2 run uav_harvest {executable}",
+        description=description,
+        epilog=(
+            "ROS arguments follow --ros-args, e.g. --ros-args -r __ns:=/uav0 -p uav_id:=0 "
+            "--params-file config/manhattan32.yaml. DDS discovery stays on localhost unless "
+            "UAV_HARVEST_NETWORK=1 is set."
+        ),
+    )
+    parser.parse_args(own_args)
+    return [executable, *ros_args]
+
+
+def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
+             argv: Sequence[str] | None = None) -> int:
+    """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
+    rclpy_args = parse_cli(executable, description, argv)
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    # rclpy's own handlers (C level, they wake a blocked spin) turn SIGINT into KeyboardInterrupt and
+    # SIGTERM (what `uav-harvest mission` and launch send) into a context shutdown.
+    rclpy.init(args=rclpy_args)
+    node = None
+    try:
+        executor = SingleThreadedExecutor()
+        node = make_node()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        # A SIGTERM during start-up invalidates the context under our feet: that is a clean stop.
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,14 @@
+# One mission step for the learner: state before and after, the actions and per-UAV rewards.
+std_msgs/Header header
+string mission_id
+uint32 step
+WorldState state
+WorldState next_state
+# Indexed by UAV id.
+uint8[] requested_actions
+uint8[] executed_actions
+float32[] rewards
+float32[] data_collected
+# Per UAV: the UAV became terminal in this step (landed or crashed).
+bool[] terminal
+bool done
