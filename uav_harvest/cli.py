@@ -25,7 +25,6 @@ COMMAND_MODULES = (
     "replay",
     "bag",
     "bench",
-    "doctor",
 )
 
 

@@ -1,0 +1,55 @@
+"""Start the mission graph on a ROS 2 Jazzy system: `ros2 launch uav_harvest mission.launch.py uavs:=3`.
+
+The same graph `uav-harvest mission` starts as separate processes: world_sim, safety_controller, one
+policy node per UAV in namespace /uav<i>, and (record:=true) the MCAP recorder. Parameters come from
+config/<map>.yaml of the installed share directory; map:= takes a bundled name or a path.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+ARGUMENTS = {
+    "map": ("manhattan32", "bundled map name or path to a map YAML/text/PNG"),
+    "uavs": ("3", "number of UAVs (one policy node each)"),
+    "devices": ("10", "number of IoT devices (0 = sample from the map's range)"),
+    "seed": ("0", "scenario seed"),
+    "policy": ("greedy", "dqn checkpoint path, 'dqn' (shipped policy), 'greedy' or 'random'"),
+    "record": ("true", "record the mission to an MCAP bag under bags/"),
+    "config": ("", "params file (default: config/<map>.yaml when the map is bundled)"),
+}
+
+
+def _nodes(context):
+    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    share = get_package_share_directory("uav_harvest")
+    params_file = value["config"] or os.path.join(share, "config", f"{value['map']}.yaml")
+    params = [params_file] if os.path.isfile(params_file) else []
+    scenario = {"map": value["map"], "seed": int(value["seed"]), "uavs": int(value["uavs"]),
+                "devices": int(value["devices"])}
+    nodes = [
+        Node(package="uav_harvest", executable="world_sim", name="world_sim", parameters=[*params, scenario]),
+        Node(package="uav_harvest", executable="safety_controller", name="safety_controller", parameters=params),
+    ]
+    kind, checkpoint = (value["policy"], "") if value["policy"] in ("dqn", "greedy", "random") else ("dqn", value["policy"])
+    for uav_id in range(int(value["uavs"])):
+        nodes.append(Node(package="uav_harvest", executable="policy", name="policy", namespace=f"uav{uav_id}",
+                          parameters=[*params, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint}]))
+    if value["record"].lower() in ("1", "true", "yes"):
+        nodes.append(Node(package="uav_harvest", executable="recorder", name="recorder", parameters=params))
+    return nodes
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        # Loopback-only DDS by default, as everywhere in uav_harvest (UAV_HARVEST_NETWORK=1 opts in).
+        SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE",
+                               os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+                               if os.environ.get("UAV_HARVEST_NETWORK") == "1" else "LOCALHOST"),
+        *(DeclareLaunchArgument(name, default_value=default, description=text)
+          for name, (default, text) in ARGUMENTS.items()),
+        OpaqueFunction(function=_nodes),
+    ])

@@ -1,0 +1,90 @@
+"""Baselines: BFS distances, the greedy harvester's guarantees, uniform random actions."""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+from learning_helpers import random_batch, random_grid_map
+
+from uav_harvest.core.baselines import UNREACHABLE, GreedyBaseline, RandomBaseline, flyable_distances
+from uav_harvest.core.maps import load_map
+from uav_harvest.core.safety import SafetyReason
+from uav_harvest.core.scenario import ScenarioSpec, sample_scenarios
+from uav_harvest.core.shadowing import los_table
+from uav_harvest.core.types import Action, UavStatus
+from uav_harvest.core.world import World
+
+
+def bfs(flyable, source):
+    width, height = flyable.shape
+    distance = np.full((width, height), UNREACHABLE, dtype=np.int64)
+    if not flyable[source]:
+        return distance
+    distance[source] = 0
+    queue = deque([source])
+    while queue:
+        x, y = queue.popleft()
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nx, ny = x + dx, y + dy
+            if 0 <= nx < width and 0 <= ny < height and flyable[nx, ny] and distance[nx, ny] == UNREACHABLE:
+                distance[nx, ny] = distance[x, y] + 1
+                queue.append((nx, ny))
+    return distance
+
+
+def test_distances_equal_a_plain_bfs():
+    grid_map = random_grid_map(np.random.default_rng(0), 11, 9)
+    distance = flyable_distances(grid_map.flyable)
+    for source in [(0, 0), (5, 4), (10, 8), (3, 7)]:
+        expected = bfs(grid_map.flyable, source)
+        np.testing.assert_array_equal(distance[source[0] * 9 + source[1]].reshape(11, 9), expected)
+
+
+@pytest.fixture(scope="module")
+def manhattan():
+    grid_map = load_map("manhattan32")
+    return grid_map, los_table(grid_map)
+
+
+def run(world, policy, scenarios):
+    world.reset(scenarios)
+    rejected = 0
+    while not world.state.done.all():
+        result = world.step(policy.act(world.state))
+        rejected += int((result.acted & (result.reasons != SafetyReason.ACCEPTED)).sum())
+    return world.metrics(), world.state, rejected
+
+
+def test_greedy_lands_every_uav_without_safety_rejections(manhattan):
+    grid_map, table = manhattan
+    world = World(grid_map, los_table=table)
+    scenarios = sample_scenarios(grid_map, ScenarioSpec(num_uavs=3), range(12))
+    metrics, state, rejected = run(world, GreedyBaseline(grid_map, table), scenarios)
+    assert metrics.successful_landing.all()
+    assert not (state.uav_status == UavStatus.CRASHED).any()
+    assert rejected == 0
+    random_metrics, *_ = run(world, RandomBaseline(0), scenarios)
+    assert metrics.collection_ratio.mean() > random_metrics.collection_ratio.mean()
+
+
+def test_hover_cells_are_flyable_with_line_of_sight(manhattan):
+    grid_map, table = manhattan
+    greedy = GreedyBaseline(grid_map, table)
+    for device in np.argwhere(grid_map.device_cells)[::37]:
+        hover = greedy.hover_cell(device)
+        x, y = divmod(hover, grid_map.height)
+        assert grid_map.flyable[x, y]
+        if (table[device[0], device[1]] & grid_map.flyable).any():
+            assert table[device[0], device[1], x, y]
+
+
+def test_random_actions_are_reproducible_and_hover_when_inactive():
+    rng = np.random.default_rng(3)
+    grid_map = random_grid_map(rng)
+    state = random_batch(rng, grid_map, num_missions=20)
+    first, second = RandomBaseline(5).act(state), RandomBaseline(5).act(state)
+    np.testing.assert_array_equal(first, second)
+    assert ((first >= 0) & (first < 6)).all()
+    assert (first[~state.uav_active] == Action.HOVER).all()
+    assert len(np.unique(first[state.uav_active])) > 1
