@@ -13,7 +13,8 @@ VARIANT_LABELS = {
 FLOP_NOTE = (
     "FLOPs counted by torch.utils.flop_counter.FlopCounterMode: 2 per multiply-add of convolutions and "
     "matrix products, nothing for bias, ReLU or pooling. The paper's Table 2 (TensorFlow graph profiler) "
-    "follows the same 2-per-multiply-add convention, so the numbers compare directly."
+    "evidently counts the same way: the centering variants agree to 1 % (80.5 vs 80, 217.4 vs 217); what its "
+    "profiler added or left out elsewhere is not known, so expect differences of a few percent."
 )
 
 

@@ -14,10 +14,10 @@ Greedy (full knowledge of the map, the devices and the LoS table; no learning):
   it flies there along a shortest path and hovers until the device is empty or time is up;
 * with nothing left to serve (or no time), it flies to the nearest landing cell and lands.
 
-Collision handling mirrors the safety controller: a UAV avoids the cells that the lower ids have
-just decided and the current cells of the higher ids. When its shortest-path step is blocked, the
-lower id waits and a higher id side-steps to any free neighbour, which breaks head-on deadlocks in
-one-cell-wide streets.
+Collisions: UAVs decide in order of urgency (least spare flight time first) and avoid every cell
+the safety controller (which arbitrates in id order) could refuse them, plus the cells already
+chosen by others. A blocked UAV waits, unless a more urgent UAV is next to it: then it steps aside,
+preferring cells off that UAV's way, so a UAV on its way home is never pushed back down a street.
 """
 from __future__ import annotations
 
@@ -102,23 +102,52 @@ class GreedyBaseline:
         return actions
 
     def _act_mission(self, state: MissionBatch, mission: int, active: np.ndarray, actions: np.ndarray) -> None:
-        num_uavs = len(active)
-        decided = state.uav_cell[mission].astype(np.int64).copy()
-        holds = active.copy()
+        cells = state.uav_cell[mission].astype(np.int64)
+        time_left = state.flight_time_left[mission].astype(np.int64)
+        here = cells[:, 0] * self.height + cells[:, 1]
+        # Slack: steps to spare before the UAV must head home. The most urgent UAV decides first.
+        slack = time_left - self.landing_distance[here].astype(np.int64) - 1
+        order = sorted(np.flatnonzero(active).tolist(), key=lambda u: (slack[u], u))
+        new_cell: dict[int, tuple[int, int]] = {}
+        frees_cell: dict[int, bool] = {}
+        goal_field: dict[int, np.ndarray] = {}
         claimed: set[int] = set()
         data_left = np.where(state.device_mask[mission], state.device_data_left[mission], 0.0)
-        for uav in range(num_uavs):
-            if not active[uav]:
-                continue
-            blocked = {(int(decided[j, 0]), int(decided[j, 1])) for j in range(num_uavs) if j != uav and holds[j]}
-            action = self._decide(state, mission, uav, data_left, claimed, blocked)
+        must_leave: dict[int, int] = {}  # lower-id UAV -> the urgent UAV that moves into its cell
+        for uav in order:
+            # Cells the safety rules (id order) or an earlier decision forbid to this UAV. The cell of
+            # an undecided lower id is only "soft": the rules allow following it if it moves away.
+            blocked: set[tuple[int, int]] = set()
+            soft: dict[tuple[int, int], int] = {}
+            for other in np.flatnonzero(active).tolist():
+                if other == uav:
+                    continue
+                current = (int(cells[other, 0]), int(cells[other, 1]))
+                if other not in new_cell:
+                    if other < uav:
+                        soft[current] = other
+                    else:
+                        blocked.add(current)
+                elif other < uav:
+                    if not frees_cell[other]:
+                        blocked.add(new_cell[other])
+                else:
+                    blocked.update((current, new_cell[other]))
+            yield_to = [(cells[other], goal_field[other]) for other in new_cell
+                        if slack[other] < slack[uav] and np.abs(cells[other] - cells[uav]).sum() <= 2]
+            action, goal_field[uav] = self._decide(state, mission, uav, data_left, claimed, blocked, soft,
+                                                   yield_to, uav in must_leave)
             actions[uav] = action
-            decided[uav] += ACTION_DELTAS[int(action)]
+            moved = cells[uav] + ACTION_DELTAS[int(action)]
+            new_cell[uav] = (int(moved[0]), int(moved[1]))
+            if new_cell[uav] in soft:
+                must_leave[soft[new_cell[uav]]] = uav
             # A UAV that lands or runs out of flight time in this step frees its cell.
-            holds[uav] = action != Action.LAND and state.flight_time_left[mission, uav] > 1
+            frees_cell[uav] = action == Action.LAND or time_left[uav] <= 1
 
     def _decide(self, state: MissionBatch, mission: int, uav: int, data_left: np.ndarray, claimed: set[int],
-                blocked: set[tuple[int, int]]) -> int:
+                blocked: set[tuple[int, int]], soft: dict, yield_to: list, must_leave: bool) -> tuple[int, np.ndarray]:
+        """(action, distance field of the goal) for one UAV; ``must_leave``: a more urgent UAV follows into its cell."""
         cell = state.uav_cell[mission, uav]
         here = self._flat(cell)
         time_left = int(state.flight_time_left[mission, uav])
@@ -135,29 +164,43 @@ class GreedyBaseline:
                 best_device, best_score, target = int(device), score, hover
         if best_device >= 0:
             claimed.add(best_device)
-            if target == here:
-                return Action.HOVER  # collect
-            return self._step_towards(cell, self.distance[:, target], uav, blocked)
-        if self.grid_map.landing[int(cell[0]), int(cell[1])]:
-            return Action.LAND
-        return self._step_towards(cell, self.landing_distance, uav, blocked)
+            field = self.distance[:, target]
+            if target == here and not must_leave:
+                return Action.HOVER, field  # collect
+        else:
+            field = self.landing_distance
+            if self.grid_map.landing[int(cell[0]), int(cell[1])]:
+                return Action.LAND, field  # landing frees the cell too
+        return self._step_towards(cell, field, blocked, soft, yield_to, must_leave), field
 
-    def _step_towards(self, cell, distance_to_goal: np.ndarray, uav: int, blocked: set[tuple[int, int]]) -> int:
-        """A move along a shortest path to the goal (``distance_to_goal``: per flat cell)."""
+    def _step_towards(self, cell, distance_to_goal: np.ndarray, blocked: set[tuple[int, int]], soft: dict,
+                      yield_to: list, must_leave: bool) -> int:
+        """A move along a shortest path to the goal (``distance_to_goal``: per flat cell).
+
+        Blocked with no shorter free step: wait, unless a more urgent UAV is close (``yield_to``:
+        its cell and goal field) or follows into this cell (``must_leave``); then step aside,
+        preferring cells off that UAV's way. Soft cells (held by a lower id that has not decided)
+        are taken only when nothing else gets closer.
+        """
         current = int(distance_to_goal[self._flat(cell)])
-        best, best_distance, free_moves = Action.HOVER, current, []
+        best, best_key, free_moves = Action.HOVER, (current, False), []
         for action in MOVES:
             nx, ny = int(cell[0]) + ACTION_DELTAS[action][0], int(cell[1]) + ACTION_DELTAS[action][1]
             if not (0 <= nx < self.width and 0 <= ny < self.height) or not self.flyable[nx, ny]:
                 continue
             if (nx, ny) in blocked:
                 continue
-            step_distance = int(distance_to_goal[nx * self.height + ny])
-            free_moves.append((step_distance, int(action)))
-            if step_distance < best_distance:
-                best, best_distance = action, step_distance
-        if best == Action.HOVER and uav > 0 and free_moves and current > 0:
-            return min(free_moves)[1]  # blocked: a higher id side-steps (lower ids wait)
+            flat = nx * self.height + ny
+            step_distance = int(distance_to_goal[flat])
+            is_soft = (nx, ny) in soft  # prefer a free cell of equal length: the holder may stay
+            if is_soft and must_leave:
+                continue
+            in_the_way = any(field[flat] < field[self._flat(other)] for other, field in yield_to)
+            free_moves.append((in_the_way, is_soft, step_distance, int(action)))
+            if step_distance < current and (step_distance, is_soft) < best_key:
+                best, best_key = action, (step_distance, is_soft)
+        if best == Action.HOVER and (yield_to or must_leave) and free_moves:
+            return min(free_moves)[3]
         return int(best)
 
 

@@ -40,7 +40,7 @@ LAYER_LABELS: dict[str, str] = {
 SHADOW_COLOR = (0.0, 0.0, 0.0)
 SHADOW_LABEL = "Summation of building shadows"
 #: Opacity of the darkest shadow cell (shadowed from every device considered).
-SHADOW_MAX_ALPHA = 0.6
+SHADOW_MAX_ALPHA = 0.45
 
 
 def map_image(grid_map: GridMap) -> np.ndarray:

@@ -44,6 +44,7 @@ class StepResult:
     reasons: np.ndarray  # int8 [N, I], SafetyReason
     rewards: np.ndarray  # float64 [N, I], 0 for UAVs that did not act
     collected: np.ndarray  # float64 [N, I], data collected by each UAV in the step
+    collected_from: np.ndarray  # float64 [N, I, K], ... and from which device (plots, telemetry estimates)
     acted: np.ndarray  # bool [N, I], active at the start of the step (these UAVs have a transition)
     landed: np.ndarray  # bool [N, I], landed in this step
     crashed: np.ndarray  # bool [N, I], flight time ran out airborne in this step
@@ -233,7 +234,7 @@ class World:
         uav_status[crashed] = UavStatus.CRASHED
 
         data_left = state.device_data_left.copy()
-        collected = np.zeros((num_missions, num_uavs), dtype=np.float64)
+        collected_from = np.zeros((num_missions, num_uavs, num_devices), dtype=np.float64)
         if communicates.any():
             normals = None
             if channel_config.fading:
@@ -253,8 +254,9 @@ class World:
                     best_rate = candidate_rates[rows, best_device]
                     take = np.where(serving & (best_rate >= 0.0), np.minimum(best_rate, data_left[rows, best_device]), 0.0)
                     data_left[rows, best_device] -= take
-                    collected[:, uav] += take
+                    collected_from[rows, uav, best_device] += take
 
+        collected = collected_from.sum(axis=2)
         rejected = active & rejected_by_rules(reasons)
         rewards = step_rewards(self.config.rewards, collected.sum(axis=1), active, rejected, crashed)
         new_state = MissionBatch(
@@ -276,6 +278,7 @@ class World:
             reasons=np.asarray(reasons).astype(np.int8),
             rewards=rewards,
             collected=collected,
+            collected_from=collected_from,
             acted=active,
             landed=landed,
             crashed=crashed,

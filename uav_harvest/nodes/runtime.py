@@ -50,7 +50,10 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         executor = SingleThreadedExecutor()
         node = make_node()
         executor.add_node(node)
-        executor.spin()
+        # Bounded waits instead of executor.spin(): a SIGTERM that lands while the executor is being
+        # set up shuts the context down without waking an unbounded wait (seen as a rare hang).
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.25)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:

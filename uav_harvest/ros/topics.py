@@ -1,0 +1,151 @@
+"""Every topic and service of the node graph, with its message type and QoS: the one place to look.
+
+Durability choices (why):
+
+* ``LATCHED`` (reliable, transient-local, depth 1): state that a late joiner needs at once, e.g. the
+  mission description, the final metrics and the static map for viewers.
+* ``STREAM`` (reliable, transient-local, depth 100): the lockstep pipeline (world state -> action
+  requests -> safety decisions -> transitions). Transient-local makes the first message of a mission
+  reach a node whose reader matched a moment after it was published (start-up races between
+  processes); the depth lets a recorder that lags a few steps behind lose nothing. Consumers ignore
+  messages whose mission id / step are not current, so replayed history is harmless. Readers choose
+  their own depth (:meth:`TopicSpec.qos`): the pipeline nodes only need the newest messages.
+* ``VIEWER`` (reliable, volatile, depth 5): per-step markers for RViz / Foxglove.
+
+Global topics are absolute (``/world_state``) because policy nodes live in the namespaces
+``/uav<i>``; per-UAV topics are built by :func:`action_request_topic`.
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+_INFINITE_DURATION = "\n    sec: 9223372036\n    nsec: 854775807"
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile described without rclpy (the CLI prints it; nodes build the rclpy profile)."""
+
+    name: str
+    depth: int
+    transient_local: bool
+    reliable: bool = True
+
+    def profile(self, depth: int | None = None):
+        """The rclpy ``QoSProfile``; ``depth`` overrides the history depth (readers pick their own)."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self.depth if depth is None else depth,
+            reliability=ReliabilityPolicy.RELIABLE if self.reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if self.transient_local else DurabilityPolicy.VOLATILE,
+        )
+
+    def describe(self) -> str:
+        """e.g. ``reliable, transient-local, depth 1``."""
+        return (f"{'reliable' if self.reliable else 'best-effort'}, "
+                f"{'transient-local' if self.transient_local else 'volatile'}, depth {self.depth}")
+
+    def rosbag2_yaml(self) -> str:
+        """The ``offered_qos_profiles`` text rosbag2 (Jazzy style) stores per MCAP channel."""
+        return (
+            f"- history: keep_last\n  depth: {self.depth}\n"
+            f"  reliability: {'reliable' if self.reliable else 'best_effort'}\n"
+            f"  durability: {'transient_local' if self.transient_local else 'volatile'}\n"
+            f"  deadline:{_INFINITE_DURATION}\n  lifespan:{_INFINITE_DURATION}\n"
+            f"  liveliness: automatic\n  liveliness_lease_duration:{_INFINITE_DURATION}\n"
+            "  avoid_ros_namespace_conventions: false\n"
+        )
+
+
+LATCHED = QosSpec("latched", depth=1, transient_local=True)
+STREAM = QosSpec("stream", depth=100, transient_local=True)
+VIEWER = QosSpec("viewer", depth=5, transient_local=False)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A topic: absolute name (a ``{uav}`` placeholder for per-UAV ones), ROS type, QoS, what it holds."""
+
+    name: str
+    type_name: str  # pkg/msg/Type
+    qos_spec: QosSpec
+    description: str
+    per_uav: bool = False
+
+    @property
+    def msg_type(self) -> type:
+        package, _, name = self.type_name.split("/")
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+
+    def qos(self, depth: int | None = None):
+        return self.qos_spec.profile(depth)
+
+    def topic(self, uav_id: int | None = None) -> str:
+        if self.per_uav:
+            if uav_id is None:
+                raise ValueError(f"{self.name} is a per-UAV topic: give the UAV id")
+            return self.name.format(uav=int(uav_id))
+        return self.name
+
+
+MISSION = TopicSpec("/mission", "uav_harvest_msgs/msg/MissionDescription", LATCHED,
+                    "the current mission: map cells, scenario, versions (world_sim)")
+WORLD_STATE = TopicSpec("/world_state", "uav_harvest_msgs/msg/WorldState", STREAM,
+                        "state at the start of every step, and the final state with done=true (world_sim)")
+ACTION_REQUEST = TopicSpec("/uav{uav}/action_request", "uav_harvest_msgs/msg/ActionRequest", STREAM,
+                           "the action a UAV's policy asks for at one step (policy in /uav<i>)", per_uav=True)
+SAFETY_DECISIONS = TopicSpec("/safety_decisions", "uav_harvest_msgs/msg/SafetyDecisions", STREAM,
+                             "arbitrated actions of all UAVs for one step: all world_sim executes (safety_controller)")
+TRANSITION = TopicSpec("/transition", "uav_harvest_msgs/msg/Transition", STREAM,
+                       "state, actions, rewards and next state of every step (world_sim)")
+MISSION_METRICS = TopicSpec("/mission_metrics", "uav_harvest_msgs/msg/MissionMetrics", LATCHED,
+                            "final metrics of the last finished mission (world_sim)")
+MAP_GRID = TopicSpec("/map_grid", "nav_msgs/msg/OccupancyGrid", LATCHED,
+                     "the map as one occupancy grid: free 0, landing 10, small 50, NFZ 70, tall 100 (world_sim)")
+MAP_MARKERS = TopicSpec("/map_markers", "visualization_msgs/msg/MarkerArray", LATCHED,
+                        "static 3-D map: buildings, no-fly zones, landing zone (world_sim)")
+MARKERS = TopicSpec("/markers", "visualization_msgs/msg/MarkerArray", VIEWER,
+                    "UAVs, devices (size/colour by data left) and trajectories, every step (world_sim)")
+
+#: Every topic, in the order of the mission pipeline then the viewer topics.
+TOPICS: tuple[TopicSpec, ...] = (MISSION, WORLD_STATE, ACTION_REQUEST, SAFETY_DECISIONS, TRANSITION,
+                                 MISSION_METRICS, MAP_GRID, MAP_MARKERS, MARKERS)
+#: What the recorder writes (all of them).
+RECORDED: tuple[TopicSpec, ...] = TOPICS
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    name: str
+    type_name: str  # pkg/srv/Type
+    description: str
+
+    @property
+    def srv_type(self) -> type:
+        package, _, name = self.type_name.split("/")
+        return getattr(importlib.import_module(f"{package}.srv"), name)
+
+
+START_MISSION = ServiceSpec("/start_mission", "uav_harvest_msgs/srv/StartMission",
+                            "start a new mission, fixed or sampled (world_sim)")
+SERVICES: tuple[ServiceSpec, ...] = (START_MISSION,)
+
+#: Frame of every pose and marker (REP-103 ENU, metres).
+FRAME_ID = "map"
+
+
+def action_request_topic(uav_id: int) -> str:
+    return ACTION_REQUEST.topic(uav_id)
+
+
+def topic_table() -> list[dict[str, Any]]:
+    """Rows (name, type, qos, namespace, description) for docs and ``--help`` texts."""
+    rows = [{"name": t.name.replace("{uav}", "<i>"), "type": t.type_name, "qos": t.qos_spec.describe(),
+             "namespace": "/uav<i>" if t.per_uav else "/", "description": t.description} for t in TOPICS]
+    rows += [{"name": s.name, "type": s.type_name, "qos": "service", "namespace": "/",
+              "description": s.description} for s in SERVICES]
+    return rows
