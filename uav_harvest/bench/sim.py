@@ -4,12 +4,13 @@ Random actions on a batch of missions (3 UAVs, 10 devices by default, the rest s
 map's ranges); finished missions are restarted with fresh scenarios, as in training. A UAV-step is one
 active UAV advancing one mission step (arbitration, motion, communication, rewards). When
 ``uav_harvest.core.observation`` is available the run is repeated with the agents' observations built
-every step (``uav_steps_per_s_with_obs``).
+every step (``uav_steps_per_s_with_obs``). Finally the learner's view: the cost of one step of a single
+mission with its observations, beside one batch-128 gradient update of the map's Q-network measured
+in the same run (``learner_step_ms``, ``update_ms``, ``learner_step_to_update``).
 """
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from typing import Any
@@ -64,6 +65,30 @@ def _measure(world: Any, grid_map: Any, spec: Any, args: argparse.Namespace, obs
     return {"uav_steps": uav_steps, "seconds": seconds, "uav_steps_per_s": uav_steps / seconds if seconds > 0 else 0.0}
 
 
+def _update_ms(grid_map: Any, builder: Any, repeats: int = 5) -> float:
+    """Median wall time of one DDQN update (batch 128) of the map's network, on random inputs."""
+    import numpy as np
+    import torch
+
+    from uav_harvest.core.model import q_network_for_map
+
+    network = q_network_for_map((grid_map.width, grid_map.height), builder.global_pool, builder.local_size)
+    optimizer = torch.optim.Adam(network.parameters(), lr=3e-5, amsgrad=True)
+    inputs = [torch.rand_like(tensor) for tensor in network.example_inputs(128)]
+    times = []
+    for _ in range(repeats + 1):
+        started = time.perf_counter()
+        q = network(*inputs)
+        with torch.no_grad():
+            target = network(*inputs).max(dim=1).values
+        loss = torch.nn.functional.mse_loss(q[:, 0], target)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        times.append(time.perf_counter() - started)
+    return 1000.0 * float(np.median(times[1:]))
+
+
 def run(args: argparse.Namespace) -> int:
     for name in ("missions", "steps", "uavs", "devices"):
         if getattr(args, name) < 1:
@@ -92,13 +117,19 @@ def run(args: argparse.Namespace) -> int:
     }
     plain = _measure(world, grid_map, spec, args, None, "sim")
     report.update(plain)
-    if importlib.util.find_spec("uav_harvest.core.observation") is not None:
-        from uav_harvest.core.observation import ObservationBuilder
+    from uav_harvest.core.observation import ObservationBuilder
 
-        builder = ObservationBuilder(grid_map)
-        with_obs = _measure(world, grid_map, spec, args, builder.build_active, "sim+obs")
-        report["uav_steps_per_s_with_obs"] = with_obs["uav_steps_per_s"]
-        report["seconds_with_obs"] = with_obs["seconds"]
+    builder = ObservationBuilder(grid_map)
+    with_obs = _measure(world, grid_map, spec, args, builder.build_active, "sim+obs")
+    report["uav_steps_per_s_with_obs"] = with_obs["uav_steps_per_s"]
+    report["seconds_with_obs"] = with_obs["seconds"]
+
+    single_args = argparse.Namespace(**{**vars(args), "missions": 1})
+    single_world = World(grid_map, world.config, los_table=table)
+    single = _measure(single_world, grid_map, spec, single_args, builder.build_active, "1 mission+obs")
+    report["learner_step_ms"] = 1000.0 * single["seconds"] / args.steps
+    report["update_ms"] = _update_ms(grid_map, builder)
+    report["learner_step_to_update"] = report["learner_step_ms"] / report["update_ms"]
 
     if args.json:
         print(json.dumps(report))
@@ -107,4 +138,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  simulator:            {report['uav_steps_per_s']:>12,.0f} UAV-steps/s ({report['uav_steps']} in {report['seconds']:.2f} s)")
         if "uav_steps_per_s_with_obs" in report:
             print(f"  with observations:    {report['uav_steps_per_s_with_obs']:>12,.0f} UAV-steps/s")
+        print(f"  one mission step + observations (the learner's view): {report['learner_step_ms']:.3f} ms")
+        print(f"  one batch-128 gradient update (same run):              {report['update_ms']:.1f} ms")
+        print(f"  ratio step / update:                                   {report['learner_step_to_update']:.3f}")
     return 0

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import uav_harvest  # noqa: F401  (network defaults before rclpy)
+from uav_harvest.errors import UserInputError
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -44,8 +45,13 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
 
     # rclpy's own handlers (C level, they wake a blocked spin) turn SIGINT into KeyboardInterrupt and
     # SIGTERM (what `uav-harvest mission` and launch send) into a context shutdown.
-    rclpy.init(args=rclpy_args)
+    try:
+        rclpy.init(args=rclpy_args)
+    except Exception as error:  # rcl refuses its arguments (e.g. an unreadable --params-file)
+        print(f"{executable}: error: bad ROS arguments: {str(error).splitlines()[0]}", file=sys.stderr)
+        return UserInputError.exit_code
     node = None
+    code = 0
     try:
         executor = SingleThreadedExecutor()
         node = make_node()
@@ -56,6 +62,10 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
             executor.spin_once(timeout_sec=0.25)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except UserInputError as error:
+        # Bad parameters, map, checkpoint, ...: one line, no traceback (like the CLI).
+        print(f"{executable}: error: {error}", file=sys.stderr)
+        code = UserInputError.exit_code
     except Exception:
         # A SIGTERM during start-up invalidates the context under our feet: that is a clean stop.
         if rclpy.ok():
@@ -64,4 +74,4 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code

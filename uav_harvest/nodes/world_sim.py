@@ -1,7 +1,19 @@
-"""`ros2 run uav_harvest world_sim`: Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions."""
+"""`ros2 run uav_harvest world_sim`: Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions.
+
+A thin adapter over :class:`uav_harvest.core.world.World` (one mission, N = 1). Per step it publishes
+the WorldState, waits for the safety controller's SafetyDecisions of exactly that mission and step,
+executes them with ``World.apply`` (which re-checks them against the safety rules) and publishes the
+Transition; it never executes an action that did not come through the safety controller. Stepping:
+``lockstep`` advances as soon as the decisions arrive, ``realtime`` at most once per 1/rate_hz (a
+missing decision makes the step wait; the safety controller's timeout produces one).
+"""
 from __future__ import annotations
 
+import time
+import uuid
 from collections.abc import Sequence
+
+import numpy as np
 
 from uav_harvest.nodes.runtime import run_node
 
@@ -11,10 +23,199 @@ DESCRIPTION = "Simulates the mission: grid city, LoS/NLoS channel, battery, land
 def make_node():
     from rclpy.node import Node
 
-    node = Node("world_sim")
-    # The mission logic arrives with the node-graph issue; until then the node only joins the graph.
-    node.get_logger().info("world_sim is up (minimal node: joins the ROS graph and spins; no mission logic yet)")
-    return node
+    import uav_harvest
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.safety import rejected_by_rules
+    from uav_harvest.core.scenario import sample_scenario
+    from uav_harvest.core.world import UnsafeActionError, World
+    from uav_harvest.errors import UserInputError
+    from uav_harvest.ros import convert, topics, viewer
+    from uav_harvest.ros.params import declare_node_parameters
+
+    class WorldSim(Node):
+        def __init__(self) -> None:
+            super().__init__("world_sim")
+            self.params = declare_node_parameters(self, "world_sim")
+            self.grid_map = load_map(str(self.params["map"]))
+            self.world = World(self.grid_map)
+            self.altitude = self.world.config.channel.uav_altitude_m
+            self.realtime = self.params["mode"] == "realtime"
+            self.period_s = 1.0 / float(self.params["rate_hz"])
+            self.viewer_enabled = bool(self.params["publish_viewer"])
+
+            self.mission_pub = self.create_publisher(topics.MISSION.msg_type, topics.MISSION.name, topics.MISSION.qos())
+            self.state_pub = self.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name,
+                                                   topics.WORLD_STATE.qos())
+            self.transition_pub = self.create_publisher(topics.TRANSITION.msg_type, topics.TRANSITION.name,
+                                                        topics.TRANSITION.qos())
+            self.metrics_pub = self.create_publisher(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.name,
+                                                     topics.MISSION_METRICS.qos())
+            if self.viewer_enabled:
+                self.grid_pub = self.create_publisher(topics.MAP_GRID.msg_type, topics.MAP_GRID.name,
+                                                      topics.MAP_GRID.qos())
+                self.map_markers_pub = self.create_publisher(topics.MAP_MARKERS.msg_type, topics.MAP_MARKERS.name,
+                                                             topics.MAP_MARKERS.qos())
+                self.markers_pub = self.create_publisher(topics.MARKERS.msg_type, topics.MARKERS.name,
+                                                         topics.MARKERS.qos())
+            self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name,
+                                     self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
+            self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.name, self._on_start_mission)
+
+            self.mission_id = ""
+            self.running = False
+            self.state_msg = None  # WorldState of the current step
+            self.pending = None  # (requested, executed, reasons) [1, I] for the current step
+            self.step_started = 0.0  # monotonic time the current step's state was published
+            self.mission_started = 0.0
+            self.trajectories: list[list[tuple[float, float, float]]] = []
+            self.data_per_uav = np.zeros(0)
+            self.replacements = np.zeros(0, dtype=np.int64)
+            if self.realtime:
+                self.create_timer(self.period_s, self._advance_if_due)
+            if self.params["mission_timeout_s"] > 0:
+                self.create_timer(min(0.25, float(self.params["mission_timeout_s"])), self._check_mission_timeout)
+
+            self.get_logger().info(
+                f"world_sim is up: map {self.grid_map.name} ({self.grid_map.width}x{self.grid_map.height}), "
+                f"{self.params['mode']} stepping" + (f" at {self.params['rate_hz']:g} Hz" if self.realtime else ""))
+            if self.params["autostart"]:
+                request = convert.MissionRequest(
+                    seed=int(self.params["seed"]), num_uavs=int(self.params["uavs"]),
+                    num_devices=int(self.params["devices"]), data_min=float(self.params["data"]),
+                    data_max=float(self.params["data"]), flight_time_min=int(self.params["flight_time"]),
+                    flight_time_max=int(self.params["flight_time"]))
+                # Bad start-up parameters are a user error of this node: UserInputError, exit code 2.
+                self.start_mission(request)
+
+        # --- missions ------------------------------------------------------------------------
+        def start_mission(self, request: "convert.MissionRequest"):
+            """Sample (or fix) the scenario and publish the mission; UserInputError if impossible."""
+            spec = convert.scenario_spec_from_request(request, self.grid_map)
+            seed = request.seed or convert.fresh_seed()
+            scenario = sample_scenario(self.grid_map, spec, seed)
+            if self.running:
+                self.get_logger().warning(f"mission {self.mission_id} aborted at step {self.state_msg.step}: "
+                                          "a new mission was requested")
+                self._finish(aborted=True)
+            self.mission_id = f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}"
+            self.world.reset([scenario])
+            now = self.get_clock().now().to_msg()
+            self.mission_pub.publish(convert.mission_description_to_msg(
+                self.grid_map, self.mission_id, scenario, altitude=self.altitude, policy=str(self.params["policy"]),
+                package_version=uav_harvest.__version__, stamp=now))
+            if self.viewer_enabled:
+                self.grid_pub.publish(viewer.occupancy_grid(self.grid_map, now))
+                self.map_markers_pub.publish(viewer.map_markers(self.grid_map, now))
+                self.markers_pub.publish(viewer.delete_all())
+            self.running = True
+            self.pending = None
+            self.trajectories = [[] for _ in range(scenario.num_uavs)]
+            self.data_per_uav = np.zeros(scenario.num_uavs)
+            self.replacements = np.zeros(scenario.num_uavs, dtype=np.int64)
+            self.mission_started = time.monotonic()
+            self.get_logger().info(
+                f"mission {self.mission_id} started: {scenario.num_uavs} UAVs, {scenario.num_devices} devices, "
+                f"flight time {scenario.flight_time.tolist()}, data {float(scenario.device_data.sum()):.2f}")
+            self._publish_state()
+            return self.mission_id, scenario
+
+        def _on_start_mission(self, request, response):
+            try:
+                mission_id, scenario = self.start_mission(convert.MissionRequest.from_msg(request))
+            except (UserInputError, ValueError) as error:
+                response.accepted = False
+                response.message = str(error)
+                self.get_logger().warning(f"start_mission rejected: {error}")
+                return response
+            except Exception as error:  # never let a request take the simulator down
+                response.accepted = False
+                response.message = f"internal error: {type(error).__name__}: {error}"
+                self.get_logger().error(f"start_mission failed: {type(error).__name__}: {error}")
+                return response
+            response.accepted = True
+            response.mission_id = mission_id
+            response.scenario = convert.scenario_to_msg(scenario)
+            return response
+
+        def _publish_state(self, done: bool | None = None) -> None:
+            stamp = self.get_clock().now().to_msg()
+            self.state_msg = convert.world_state_to_msg(self.world.state, 0, self.mission_id,
+                                                        self.grid_map.cell_size, altitude=self.altitude,
+                                                        done=done, stamp=stamp)
+            for uav in self.state_msg.uavs:
+                point = (uav.position.x, uav.position.y, uav.position.z)
+                if not self.trajectories[uav.id] or self.trajectories[uav.id][-1] != point:
+                    self.trajectories[uav.id].append(point)
+            self.state_pub.publish(self.state_msg)
+            self.step_started = time.monotonic()
+            if self.viewer_enabled:
+                self.markers_pub.publish(viewer.mission_markers(self.state_msg, self.trajectories,
+                                                                self.grid_map.cell_size, stamp))
+
+        # --- stepping ------------------------------------------------------------------------
+        def _on_decisions(self, message) -> None:
+            if not self.running or message.mission_id != self.mission_id or message.step != self.state_msg.step:
+                return  # another mission's, an old step's, or history replayed to a late joiner
+            if self.pending is not None:
+                return  # already have this step's decisions
+            state = self.world.state
+            try:
+                requested, executed, reasons, decided = convert.safety_decisions_from_msg(message, len(state.uav_mask[0]))
+            except ValueError as error:
+                self.get_logger().error(f"step {message.step}: malformed safety decisions ignored: {error}")
+                return
+            missing = np.flatnonzero(state.uav_active[0] & ~decided[0])
+            if missing.size:
+                self.get_logger().error(f"step {message.step}: safety decisions lack UAV(s) {missing.tolist()}; ignored")
+                return
+            self.pending = (requested, executed, reasons)
+            self._advance_if_due()
+
+        def _advance_if_due(self) -> None:
+            if self.pending is None or not self.running:
+                return
+            if self.realtime and time.monotonic() - self.step_started < self.period_s - 1e-3:
+                return  # the timer brings us back when the step is due
+            requested, executed, reasons = self.pending
+            self.pending = None
+            before = self.state_msg
+            try:
+                result = self.world.apply(executed, reasons, requested)
+            except UnsafeActionError as error:
+                # Only the safety controller's output is executed, and it must pass the rules too.
+                self.get_logger().error(f"step {before.step}: refused unsafe decisions: {error}")
+                return
+            self.data_per_uav += result.collected[0]
+            self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
+            done = bool(result.done[0])
+            self._publish_state(done=done)
+            self.transition_pub.publish(convert.transition_to_msg(result, 0, self.mission_id, before.step, before,
+                                                                  self.state_msg, self.state_msg.header.stamp))
+            if done:
+                self._finish()
+
+        def _check_mission_timeout(self) -> None:
+            if self.running and time.monotonic() - self.mission_started > self.params["mission_timeout_s"]:
+                self.get_logger().warning(f"mission {self.mission_id} timed out after "
+                                          f"{self.params['mission_timeout_s']:g} s at step {self.state_msg.step}")
+                self._publish_state(done=True)
+                self._finish(aborted=True)
+
+        def _finish(self, aborted: bool = False) -> None:
+            self.running = False
+            self.pending = None
+            state = self.world.state
+            metrics = convert.metrics_to_msg(state, 0, self.mission_id, self.data_per_uav, self.replacements,
+                                             self.get_clock().now().to_msg())
+            self.metrics_pub.publish(metrics)
+            elapsed = time.monotonic() - self.mission_started
+            steps = max(int(metrics.steps), 1)
+            self.get_logger().info(
+                f"mission {self.mission_id} {'aborted' if aborted else 'done'}: {metrics.steps} steps in "
+                f"{elapsed:.3f} s ({1000.0 * elapsed / steps:.2f} ms/step), collection ratio "
+                f"{metrics.collection_ratio:.3f}, all landed {metrics.all_landed}, cral {metrics.cral:.3f}")
+
+    return WorldSim()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

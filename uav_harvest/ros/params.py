@@ -1,0 +1,227 @@
+"""Node parameters: one table per node, declaration helpers and params-file validation.
+
+The tables are plain Python (no rclpy), so the CLI can validate a params file before it starts any
+process. A node calls :func:`declare_node_parameters`, which declares every parameter of its table,
+refuses parameter names the node does not know (a typo in the YAML or in ``-p``) with a message that
+lists the valid ones, checks types, choices and bounds, and returns the values.
+
+Params files use the ROS 2 format; sections are node names with an optional namespace wildcard::
+
+    /**/world_sim:
+      ros__parameters:
+        map: manhattan32
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from uav_harvest.errors import UserInputError
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
+
+ParamValue = bool | int | float | str
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its type is the type of ``default``."""
+
+    name: str
+    default: ParamValue
+    description: str
+    choices: tuple[str, ...] = ()
+    minimum: float | None = None
+    #: True: the minimum itself is not allowed.
+    exclusive_minimum: bool = False
+
+    @property
+    def kind(self) -> str:
+        return {bool: "bool", int: "integer", float: "double", str: "string"}[type(self.default)]
+
+    def coerce(self, value: Any, node: str) -> ParamValue:
+        """``value`` as this parameter's type, or UserInputError naming the node and the parameter."""
+        where = f"parameter '{self.name}' of {node}"
+        expected = type(self.default)
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)  # `-p rate_hz:=5` arrives as an integer
+        if type(value) is not expected:
+            raise UserInputError(f"{where}: expected a {self.kind}, got {value!r} ({type(value).__name__})")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UserInputError(f"{where}: expected a finite number, got {value!r}")
+        if self.choices and value not in self.choices:
+            raise UserInputError(f"{where}: {value!r} is not one of {', '.join(self.choices)}")
+        if self.minimum is not None and (value < self.minimum or (self.exclusive_minimum and value == self.minimum)):
+            relation = ">" if self.exclusive_minimum else ">="
+            raise UserInputError(f"{where}: must be {relation} {self.minimum:g}, got {value!r}")
+        return value
+
+
+WORLD_SIM = (
+    ParamSpec("map", "manhattan32", "bundled map name or path of a .yaml/.txt/.png map file"),
+    ParamSpec("seed", 1, "scenario seed of the autostart mission (keys the fading too); 0 = a fresh random seed",
+              minimum=0),
+    ParamSpec("uavs", 0, "number of UAVs; 0 = sampled from the map's range", minimum=0),
+    ParamSpec("devices", 0, "number of IoT devices; 0 = sampled from the map's range", minimum=0),
+    ParamSpec("data", 0.0, "initial data per device; 0 = sampled per device from the map's range", minimum=0.0),
+    ParamSpec("flight_time", 0, "flight time per UAV in steps; 0 = sampled per UAV from the map's range",
+              minimum=0),
+    ParamSpec("mode", "lockstep", "lockstep: step as soon as the safety decisions arrive; "
+                                  "realtime: one step per 1/rate_hz", choices=("lockstep", "realtime")),
+    ParamSpec("rate_hz", 2.0, "steps per second in realtime mode", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("autostart", True, "start a mission (from the parameters above) when the node starts"),
+    ParamSpec("mission_timeout_s", 0.0, "end a mission that runs longer than this (wall clock); 0 = never",
+              minimum=0.0),
+    ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
+    ParamSpec("publish_viewer", True, "publish the RViz/Foxglove topics (map_grid, map_markers, markers)"),
+)
+
+SAFETY_CONTROLLER = (
+    ParamSpec("timeout_s", 1.0, "how long to wait for a UAV's action request before it hovers (reason timeout)",
+              minimum=0.0, exclusive_minimum=True),
+)
+
+POLICY = (
+    ParamSpec("uav_id", -1, "the UAV this policy flies; -1 = from the namespace /uav<i>", minimum=-1),
+    ParamSpec("kind", "random", "policy: dqn (learned Q-network), greedy (shortest-path baseline) or random",
+              choices=("dqn", "greedy", "random")),
+    ParamSpec("checkpoint", "", "checkpoint file of the Q-network (kind dqn)"),
+    ParamSpec("seed", 0, "seed of the random policy (mixed with the mission seed and the UAV id)", minimum=0),
+)
+
+RECORDER = (
+    ParamSpec("path", "bags", "directory of the MCAP bags (one <mission_id>.mcap per mission)"),
+)
+
+NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
+    "world_sim": WORLD_SIM,
+    "safety_controller": SAFETY_CONTROLLER,
+    "policy": POLICY,
+    "recorder": RECORDER,
+    "learner": (),
+}
+
+#: Declared by rclpy itself on every node, or handled by rcl (QoS overrides): never "unknown".
+_BUILTIN = ("use_sim_time", "start_type_description_service")
+_BUILTIN_PREFIXES = ("qos_overrides.",)
+
+
+def _is_builtin(name: str) -> bool:
+    return name in _BUILTIN or name.startswith(_BUILTIN_PREFIXES)
+
+
+def unknown_parameter_error(node: str, unknown: list[str], where: str = "") -> UserInputError:
+    specs = NODE_PARAMETERS[node]
+    valid = ", ".join(spec.name for spec in specs) or "(none)"
+    names = ", ".join(repr(name) for name in sorted(unknown))
+    prefix = f"{where}: " if where else ""
+    plural = "s" if len(unknown) > 1 else ""
+    return UserInputError(f"{prefix}unknown parameter{plural} {names} for node {node}; valid: {valid}")
+
+
+def declare_node_parameters(node: "Node", node_type: str) -> dict[str, ParamValue]:
+    """Declare the parameters of ``node_type`` on ``node`` and return their checked values."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    specs = NODE_PARAMETERS[node_type]
+    # rclpy keeps the params-file and -p values of this node here until they are declared; there is
+    # no public accessor, and undeclared ones would otherwise be ignored silently.
+    overrides = getattr(node, "_parameter_overrides", {})
+    unknown = [name for name in overrides if not _is_builtin(name) and name not in {s.name for s in specs}]
+    if unknown:
+        raise unknown_parameter_error(node_type, unknown)
+    values: dict[str, ParamValue] = {}
+    for spec in specs:
+        # dynamic typing: the type check is ours (clear message, integers accepted for doubles).
+        descriptor = ParameterDescriptor(description=spec.description, dynamic_typing=True)
+        value = node.declare_parameter(spec.name, spec.default, descriptor).value
+        values[spec.name] = spec.coerce(value, node_type)
+    return values
+
+
+# --- params files --------------------------------------------------------------------------------
+
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def section_node(key: str) -> str | None:
+    """The node a params-file section addresses: ``/**/world_sim``, ``/uav0/policy`` or ``policy`` ->
+    the node name; ``/**`` -> None (every node); anything malformed -> ``""``."""
+    parts = key.removeprefix("/").split("/")
+    if parts == ["**"]:
+        return None
+    namespace, node = parts[:-1], parts[-1]
+    if not _NAME.match(node) or not all(part == "**" or _NAME.match(part) for part in namespace):
+        return ""
+    return node
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read and validate a params file: ``{section key: {parameter: value}}``.
+
+    Every section must address a known node (or ``/**``, then only parameters every node has), and
+    every parameter must be one of that node's, with a valid value.
+    """
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"params file not found: {path}")
+    try:
+        document = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserInputError(f"{path}: cannot read: {error}") from None
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"row {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        raise UserInputError(f"{path}: {where}invalid YAML: {getattr(error, 'problem', None) or error}") from None
+    if not isinstance(document, dict):
+        raise UserInputError(f"{path}: expected node sections like '/**/world_sim: {{ros__parameters: ...}}'")
+    sections: dict[str, dict[str, Any]] = {}
+    for key, body in document.items():
+        key = str(key)
+        node = section_node(key)
+        if node == "" or (node is not None and node not in NODE_PARAMETERS):
+            raise UserInputError(f"{path}: section '{key}' names no node of uav_harvest; nodes: "
+                                 f"{', '.join(NODE_PARAMETERS)}")
+        if not (isinstance(body, dict) and set(body) == {"ros__parameters"} and isinstance(body["ros__parameters"], dict)):
+            raise UserInputError(f"{path}: section '{key}' must hold exactly one mapping 'ros__parameters'")
+        parameters = body["ros__parameters"]
+        targets = [node] if node is not None else [n for n in NODE_PARAMETERS]
+        for target in targets:
+            specs = {spec.name: spec for spec in NODE_PARAMETERS[target]}
+            unknown = [name for name in parameters if not _is_builtin(str(name)) and name not in specs]
+            if unknown:
+                raise unknown_parameter_error(target, [str(n) for n in unknown], f"{path}: section '{key}'")
+            for name, value in parameters.items():
+                if name in specs:
+                    try:
+                        specs[name].coerce(value, target)
+                    except UserInputError as error:
+                        raise UserInputError(f"{path}: section '{key}': {error}") from None
+        sections[key] = dict(parameters)
+    return sections
+
+
+def node_parameters_from_file(path: str | Path, node: str) -> dict[str, Any]:
+    """The values a params file gives ``node`` (sections in file order, later ones win, like rcl)."""
+    values: dict[str, Any] = {}
+    for key, parameters in load_params_file(path).items():
+        if section_node(key) in (None, node):
+            values.update(parameters)
+    return values
+
+
+def config_path(map_name: str) -> Path:
+    """The bundled params file ``config/<map_name>.yaml``."""
+    from uav_harvest.resources import share_path
+
+    path = share_path("config", f"{map_name}.yaml")
+    if not path.is_file():
+        available = sorted(p.stem for p in share_path("config").glob("*.yaml") if p.stem != "learning")
+        raise UserInputError(f"no params file for map '{map_name}'; bundled: {', '.join(available) or '(none)'}")
+    return path
