@@ -70,8 +70,9 @@ def make_node():
             self.trajectories: list[list[tuple[float, float, float]]] = []
             self.data_per_uav = np.zeros(0)
             self.replacements = np.zeros(0, dtype=np.int64)
-            if self.realtime:
-                self.create_timer(self.period_s, self._advance_if_due)
+            # Realtime: re-armed whenever a step's state goes out, so a step lasts at least one period.
+            self.step_due = not self.realtime
+            self.step_timer = self.create_timer(self.period_s, self._on_step_due) if self.realtime else None
             if self.params["mission_timeout_s"] > 0:
                 self.create_timer(min(0.25, float(self.params["mission_timeout_s"])), self._check_mission_timeout)
 
@@ -148,6 +149,9 @@ def make_node():
                     self.trajectories[uav.id].append(point)
             self.state_pub.publish(self.state_msg)
             self.step_started = time.monotonic()
+            if self.step_timer is not None:
+                self.step_due = False
+                self.step_timer.reset()
             if self.viewer_enabled:
                 self.markers_pub.publish(viewer.mission_markers(self.state_msg, self.trajectories,
                                                                 self.grid_map.cell_size, stamp))
@@ -171,11 +175,13 @@ def make_node():
             self.pending = (requested, executed, reasons)
             self._advance_if_due()
 
+        def _on_step_due(self) -> None:
+            self.step_due = True
+            self._advance_if_due()
+
         def _advance_if_due(self) -> None:
-            if self.pending is None or not self.running:
-                return
-            if self.realtime and time.monotonic() - self.step_started < self.period_s - 1e-3:
-                return  # the timer brings us back when the step is due
+            if self.pending is None or not self.running or not self.step_due:
+                return  # realtime: the step timer brings us back when the step is due
             requested, executed, reasons = self.pending
             self.pending = None
             before = self.state_msg
