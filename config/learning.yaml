@@ -14,6 +14,13 @@ combined_experience_replay: true  # the newest transition is always in the minib
 updates_per_step: 1           # gradient updates per mission step
 training_steps: null          # null: the paper's (3,000,000 manhattan32, 4,000,000 urban50)
 
+# Training loop (not in the paper). M missions step together; each batched step is M mission steps
+# and gets M x updates_per_step gradient updates, so updates per mission step do not depend on M.
+parallel_missions: 1          # M
+checkpoint_every: 25000       # mission steps between checkpoints (one is also written at the end)
+eval_every: 25000             # mission steps between greedy evaluations on the held seeds (0: end only)
+eval_episodes: 100            # held scenarios per evaluation
+
 observation:
   local_size: null            # l: side of the local (uncompressed) crop; null: the map's (17)
   global_pool: null           # g: average-pooling cell of the global map; null: the map's (3 / 5)

@@ -1,4 +1,4 @@
-"""Baselines: BFS distances, the greedy harvester's guarantees, uniform random actions."""
+"""Baselines: BFS distances, the greedy planners' guarantees, uniform random actions."""
 from __future__ import annotations
 
 from collections import deque
@@ -7,8 +7,14 @@ import numpy as np
 import pytest
 from learning_helpers import random_batch, random_grid_map
 
-from uav_harvest.core.baselines import UNREACHABLE, GreedyBaseline, RandomBaseline, flyable_distances
-from uav_harvest.core.maps import load_map
+from uav_harvest.core.baselines import (
+    UNREACHABLE,
+    GreedyBaseline,
+    LosGreedyBaseline,
+    RandomBaseline,
+    flyable_distances,
+)
+from uav_harvest.core.maps import GridMap, load_map
 from uav_harvest.core.safety import SafetyReason
 from uav_harvest.core.scenario import ScenarioSpec, sample_scenarios
 from uav_harvest.core.shadowing import los_table
@@ -56,11 +62,13 @@ def run(world, policy, scenarios):
     return world.metrics(), world.state, rejected
 
 
-def test_greedy_lands_every_uav_without_safety_rejections(manhattan):
+@pytest.mark.parametrize("oracle", [False, True])
+def test_greedy_lands_every_uav_without_safety_rejections(manhattan, oracle):
     grid_map, table = manhattan
     world = World(grid_map, los_table=table)
     scenarios = sample_scenarios(grid_map, ScenarioSpec(num_uavs=3), range(12))
-    metrics, state, rejected = run(world, GreedyBaseline(grid_map, table), scenarios)
+    policy = LosGreedyBaseline(grid_map, table) if oracle else GreedyBaseline(grid_map)
+    metrics, state, rejected = run(world, policy, scenarios)
     assert metrics.successful_landing.all()
     assert not (state.uav_status == UavStatus.CRASHED).any()
     assert rejected == 0
@@ -68,9 +76,29 @@ def test_greedy_lands_every_uav_without_safety_rejections(manhattan):
     assert metrics.collection_ratio.mean() > random_metrics.collection_ratio.mean()
 
 
-def test_hover_cells_are_flyable_with_line_of_sight(manhattan):
+def test_greedy_serves_from_the_device_cell_or_the_nearest_flyable_cell(manhattan):
+    """The spec'd greedy has no channel knowledge: it flies onto the device (or next to it in an NFZ)."""
+    grid_map, _ = manhattan
+    greedy = GreedyBaseline(grid_map)
+    assert not hasattr(greedy, "los")
+    servable = grid_map.flyable & (greedy.landing_distance.reshape(grid_map.width, grid_map.height) < UNREACHABLE)
+    in_nfz = 0
+    for device in np.argwhere(grid_map.device_cells)[::7]:
+        x, y = divmod(greedy.hover_cell(device), grid_map.height)
+        if servable[device[0], device[1]]:
+            assert (x, y) == (device[0], device[1])
+        else:
+            in_nfz += 1
+            assert servable[x, y]
+            squared = ((np.argwhere(servable) - device) ** 2).sum(axis=1)
+            assert (x - device[0]) ** 2 + (y - device[1]) ** 2 == squared.min()
+    assert in_nfz > 0  # the sample covers devices inside no-fly zones
+
+
+def test_oracle_hover_cells_are_flyable_with_line_of_sight(manhattan):
     grid_map, table = manhattan
-    greedy = GreedyBaseline(grid_map, table)
+    greedy = LosGreedyBaseline(grid_map, table)
+    assert greedy.name == "greedy-los" and greedy.description == "oracle greedy (knows LoS map)"
     for device in np.argwhere(grid_map.device_cells)[::37]:
         hover = greedy.hover_cell(device)
         x, y = divmod(hover, grid_map.height)
@@ -88,3 +116,22 @@ def test_random_actions_are_reproducible_and_hover_when_inactive():
     assert ((first >= 0) & (first < 6)).all()
     assert (first[~state.uav_active] == Action.HOVER).all()
     assert len(np.unique(first[state.uav_active])) > 1
+
+
+def test_oracle_differs_where_the_nearest_cell_of_an_nfz_device_is_shadowed():
+    # A device in a no-fly zone (3, 3); its only flyable 4-neighbour (3, 4) is a small building: flyable
+    # but always NLoS. The spec'd greedy takes it anyway; the oracle takes a diagonal LoS cell.
+    nfz = np.zeros((7, 7), dtype=bool)
+    nfz[3, 3] = nfz[3, 2] = nfz[2, 3] = nfz[4, 3] = True
+    small = np.zeros_like(nfz)
+    small[3, 4] = True
+    landing = np.zeros_like(nfz)
+    landing[0, 0] = True
+    grid_map = GridMap("shadowed", 10.0, -10.0, nfz, np.zeros_like(nfz), small, landing)
+    table = los_table(grid_map)
+    device = np.array([3, 3])
+    plain = divmod(GreedyBaseline(grid_map).hover_cell(device), 7)
+    oracle = divmod(LosGreedyBaseline(grid_map, table).hover_cell(device), 7)
+    assert plain == (3, 4) and not table[3, 3, 3, 4]
+    assert oracle != plain and table[3, 3, oracle[0], oracle[1]]
+    assert (oracle[0] - 3) ** 2 + (oracle[1] - 3) ** 2 == 2  # the nearest LoS cells are the diagonals

@@ -50,6 +50,10 @@ class McapBagWriter:
             self.add_topic(topic, ros_type_name(type(message)))
         self.write_serialized(topic, serialize_message(message), log_time_ns)
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """An MCAP metadata record ``name`` with string values (e.g. map, scenario, seeds, versions)."""
+        self._writer.add_metadata(name=name, data={str(k): str(v) for k, v in data.items()})
+
     def close(self) -> None:
         if not self._stream.closed:
             self._writer.finish()

@@ -1,18 +1,30 @@
-"""Non-learned baseline policies: a greedy shortest-path harvester and uniform random actions.
+"""Non-learned baseline policies: greedy shortest-path harvesters and uniform random actions.
 
-Both map a :class:`~uav_harvest.core.state.MissionBatch` to requested actions int8 [N, I] for
+All map a :class:`~uav_harvest.core.state.MissionBatch` to requested actions int8 [N, I] for
 ``World.step`` (inactive UAVs get HOVER, which the world ignores).
 
-Greedy (full knowledge of the map, the devices and the LoS table; no learning):
+Greedy (:class:`GreedyBaseline`, policy spec ``greedy``): the battery-aware greedy planner of the
+issue. It knows the map, the device positions and their remaining data, but nothing about the radio
+channel (like the learner, it never sees the LoS table):
 
 * distances are shortest paths on the flyable grid (4-connected BFS, all pairs precomputed);
-* each device is served from its *hover cell*: the flyable cell with line of sight to it that is
-  nearest in Euclidean distance (the nearest flyable cell if none has LoS; devices may sit in NFZs);
-* each step, in UAV id order, a UAV picks the unclaimed device with data left that maximizes
+* each device is served from its *hover cell*: the device's own cell, or, when the device sits in a
+  no-fly zone, the nearest flyable cell (Euclidean distance, ties to the lowest ``x * H + y``) from
+  which a landing cell can be reached;
+* each step, in order of urgency, a UAV picks the unclaimed device with data left that maximizes
   ``data_left / (1 + path length to its hover cell)`` among those it can still serve and then reach
   a landing cell in time (``path + landing distance + 1 land step + margin <= flight time left``);
   it flies there along a shortest path and hovers until the device is empty or time is up;
 * with nothing left to serve (or no time), it flies to the nearest landing cell and lands.
+
+Oracle greedy (:class:`LosGreedyBaseline`, policy spec ``greedy-los``, "oracle greedy (knows LoS
+map)"): the same planner, but it also reads the LoS table, a hidden part of the channel model, and
+serves each device from the nearest flyable cell with line of sight to it (the nearest flyable cell
+if none has). A learner never sees that table, so this is a reference, not a fair baseline. In
+practice the knowledge rarely matters: a device's own cell has LoS to itself, so the two planners
+differ only for devices in no-fly zones whose nearest flyable cell is shadowed (e.g. a small
+building next to the NFZ). On manhattan32 and urban50 that never happens: both pick the same hover
+cell for every device-eligible cell, and their Monte Carlo results are identical.
 
 Collisions: UAVs decide in order of urgency (least spare flight time first) and avoid every cell
 the safety controller (which arbitrates in id order) could refuse them, plus the cells already
@@ -60,16 +72,13 @@ def flyable_distances(flyable: np.ndarray) -> np.ndarray:
 
 
 class GreedyBaseline:
-    """The greedy harvester described in the module docstring."""
+    """The battery-aware greedy planner without channel knowledge (module docstring)."""
 
-    def __init__(self, grid_map: GridMap, los_table: np.ndarray | None = None, margin: int = 2,
-                 min_data: float = 1e-3) -> None:
-        if los_table is None:
-            from uav_harvest.core.shadowing import los_table as compute_los_table
+    name = "greedy"
+    description = "greedy planner (shortest paths, no channel knowledge)"
 
-            los_table = compute_los_table(grid_map)
+    def __init__(self, grid_map: GridMap, margin: int = 2, min_data: float = 1e-3) -> None:
         self.grid_map = grid_map
-        self.los = np.asarray(los_table, dtype=bool)
         self.margin = int(margin)
         self.min_data = float(min_data)
         self.width, self.height = grid_map.width, grid_map.height
@@ -77,6 +86,8 @@ class GreedyBaseline:
         self.distance = flyable_distances(self.flyable)
         landing_cells = np.flatnonzero(grid_map.landing.reshape(-1))
         self.landing_distance = self.distance[landing_cells].min(axis=0)  # [W*H], BFS is symmetric
+        # Cells a UAV can serve from and still get home from.
+        self._servable = self.flyable & (self.landing_distance.reshape(self.width, self.height) < UNREACHABLE)
         self._hover_cells: dict[int, int] = {}
 
     def _flat(self, cell) -> int:
@@ -86,13 +97,22 @@ class GreedyBaseline:
         """Flat index of the flyable cell the device is served from (cached per device cell)."""
         key = self._flat(device_cell)
         if key not in self._hover_cells:
-            x, y = np.meshgrid(np.arange(self.width), np.arange(self.height), indexing="ij")
-            squared = (x - int(device_cell[0])) ** 2 + (y - int(device_cell[1])) ** 2
-            reachable = self.flyable & (self.landing_distance.reshape(self.width, self.height) < UNREACHABLE)
-            with_los = reachable & self.los[int(device_cell[0]), int(device_cell[1])]
-            candidates = with_los if with_los.any() else reachable
-            self._hover_cells[key] = int(np.argmin(np.where(candidates, squared, np.iinfo(np.int64).max)))
+            self._hover_cells[key] = self._nearest(device_cell, self._hover_candidates(device_cell))
         return self._hover_cells[key]
+
+    def _hover_candidates(self, device_cell) -> np.ndarray:
+        """Cells the device may be served from, bool [W, H]; the nearest one is chosen."""
+        x, y = int(device_cell[0]), int(device_cell[1])
+        if self._servable[x, y]:
+            own = np.zeros_like(self._servable)
+            own[x, y] = True
+            return own
+        return self._servable
+
+    def _nearest(self, device_cell, candidates: np.ndarray) -> int:
+        x, y = np.meshgrid(np.arange(self.width), np.arange(self.height), indexing="ij")
+        squared = (x - int(device_cell[0])) ** 2 + (y - int(device_cell[1])) ** 2
+        return int(np.argmin(np.where(candidates, squared, np.iinfo(np.int64).max)))
 
     def act(self, state: MissionBatch) -> np.ndarray:
         actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
@@ -204,8 +224,31 @@ class GreedyBaseline:
         return int(best)
 
 
+class LosGreedyBaseline(GreedyBaseline):
+    """Oracle greedy: :class:`GreedyBaseline` serving each device from the nearest flyable LoS cell."""
+
+    name = "greedy-los"
+    description = "oracle greedy (knows LoS map)"
+
+    def __init__(self, grid_map: GridMap, los_table: np.ndarray | None = None, margin: int = 2,
+                 min_data: float = 1e-3) -> None:
+        if los_table is None:
+            from uav_harvest.core.shadowing import los_table as compute_los_table
+
+            los_table = compute_los_table(grid_map)
+        super().__init__(grid_map, margin, min_data)
+        self.los = np.asarray(los_table, dtype=bool)
+
+    def _hover_candidates(self, device_cell) -> np.ndarray:
+        with_los = self._servable & self.los[int(device_cell[0]), int(device_cell[1])]
+        return with_los if with_los.any() else self._servable
+
+
 class RandomBaseline:
     """Uniformly random actions (the safety controller turns unsafe ones into hovering)."""
+
+    name = "random"
+    description = "uniformly random actions"
 
     def __init__(self, rng: np.random.Generator | int | None = None) -> None:
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)

@@ -64,6 +64,13 @@ class LearningConfig:
     combined_experience_replay: bool = True  # newest transition always in the minibatch
     updates_per_step: int = 1  # gradient updates per mission step
     training_steps: int | None = None  # null: PAPER_TRAINING_STEPS of the map
+    # Training loop (uav_harvest.core.training). M missions are stepped together in the batched
+    # World; each batched step is M mission steps and gets M * updates_per_step updates, so updates
+    # per mission step stay as above whatever M is.
+    parallel_missions: int = 1
+    checkpoint_every: int = 25_000  # mission steps between checkpoints (one is also written at the end)
+    eval_every: int = 25_000  # mission steps between greedy evaluations on the held seeds (0: only at the end)
+    eval_episodes: int = 100  # held evaluation scenarios per evaluation
     observation: ObservationConfig = field(default_factory=ObservationConfig)
 
     def __post_init__(self) -> None:
@@ -78,6 +85,10 @@ class LearningConfig:
         _require(self.updates_per_step >= 0, "updates_per_step", "an integer >= 0", self.updates_per_step)
         _require(self.training_steps is None or self.training_steps >= 1, "training_steps",
                  "an integer >= 1 or null", self.training_steps)
+        _require(self.parallel_missions >= 1, "parallel_missions", "an integer >= 1", self.parallel_missions)
+        _require(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)
+        _require(self.eval_every >= 0, "eval_every", "an integer >= 0", self.eval_every)
+        _require(self.eval_episodes >= 1, "eval_episodes", "an integer >= 1", self.eval_episodes)
 
     def training_steps_for(self, map_name: str) -> int:
         """``training_steps`` or, when null, the paper's length for ``map_name``."""

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -22,14 +23,17 @@ def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> 
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     own_args = argv[: len(argv) - len(ros_args)]
+    from uav_harvest.ros.params import help_text
+
     parser = argparse.ArgumentParser(
         prog=f"ros2 run uav_harvest {executable}",
-        description=description,
-        epilog=(
+        description=help_text(executable, description),
+        # The description carries the parameter table: keep its layout.
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=textwrap.fill(
             "ROS arguments follow --ros-args, e.g. --ros-args -r __ns:=/uav0 -p uav_id:=0 "
             "--params-file config/manhattan32.yaml. DDS discovery stays on localhost unless "
-            "UAV_HARVEST_NETWORK=1 is set."
-        ),
+            "UAV_HARVEST_NETWORK=1 is set.", width=100),
     )
     parser.parse_args(own_args)
     return [executable, *ros_args]

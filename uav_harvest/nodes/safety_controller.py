@@ -1,20 +1,195 @@
-"""`ros2 run uav_harvest safety_controller`: Arbitrates the UAVs' requested actions (no-fly zones, buildings, grid edge, collisions, landing outside L)."""
+"""`ros2 run uav_harvest safety_controller`: Arbitrates the UAVs' requested actions (no-fly zones, buildings, grid edge, collisions, landing outside L).
+
+The only path from the policies to the world. For the WorldState of step t it collects the
+ActionRequest of every active UAV from ``/uav<i>/action_request``, waits at most ``timeout_s`` (a UAV
+without a request hovers, reason ``timeout``; an unhealthy UAV is held, reason ``unhealthy``), runs
+the core's :func:`uav_harvest.core.safety.arbitrate` on the map rebuilt from the MissionDescription
+(so it always matches world_sim's) and publishes the SafetyDecisions of step t.
+"""
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from uav_harvest.nodes.runtime import run_node
 
+#: Requests kept while their state has not arrived (bounded: a stale publisher cannot grow it).
+MAX_EARLY_REQUESTS = 1000
+
 DESCRIPTION = "Arbitrates the UAVs' requested actions (no-fly zones, buildings, grid edge, collisions, landing outside L)."
+
+
+@dataclass
+class Round:
+    """The decisions being gathered for one step."""
+
+    mission_id: str
+    step: int
+    uav_cell: np.ndarray  # int32 [1, I, 2]
+    active: np.ndarray  # bool [1, I]
+    healthy: np.ndarray  # bool [1, I]
+    flight_time_left: np.ndarray  # int32 [1, I]
+    started: float  # monotonic
+    requests: dict[int, int] = field(default_factory=dict)  # uav id -> requested action
+
+    @property
+    def waiting_for(self) -> list[int]:
+        needed = np.flatnonzero(self.active[0] & self.healthy[0]).tolist()
+        return [uav for uav in needed if uav not in self.requests]
 
 
 def make_node():
     from rclpy.node import Node
 
-    node = Node("safety_controller")
-    # The mission logic arrives with the node-graph issue; until then the node only joins the graph.
-    node.get_logger().info("safety_controller is up (minimal node: joins the ROS graph and spins; no mission logic yet)")
-    return node
+    from uav_harvest.core.safety import SafetyReason, arbitrate
+    from uav_harvest.core.types import NUM_ACTIONS, Action
+    from uav_harvest.ros import convert, topics
+    from uav_harvest.ros.params import declare_node_parameters
+
+    class SafetyController(Node):
+        def __init__(self) -> None:
+            super().__init__("safety_controller")
+            self.params = declare_node_parameters(self, "safety_controller")
+            self.timeout_s = float(self.params["timeout_s"])
+            self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name,
+                                                       topics.SAFETY_DECISIONS.qos())
+            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.name, self._on_mission, topics.MISSION.qos())
+            # Only the newest state matters; history replayed to a late joiner is skipped.
+            self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name, self._on_state,
+                                     topics.WORLD_STATE.qos(depth=1))
+            self.request_subscriptions: dict[int, object] = {}
+            self.mission_id = ""
+            self.grid_map = None
+            self.maps: dict[str, object] = {}  # map hash -> GridMap
+            self.round: Round | None = None
+            self.last_decided: tuple[str, int] | None = None
+            self.early: dict[tuple[str, int, int], int] = {}  # requests that came before their state
+            self.waiting_state = None  # a state that came before its mission description
+            self.timeout_timer = self.create_timer(self.timeout_s, self._on_timeout)
+            self.timeout_timer.cancel()
+            self._subscribe_requests(topics.PRESUBSCRIBED_UAVS)
+            self.get_logger().info(f"safety_controller is up: timeout {self.timeout_s:g} s")
+
+        # --- inputs --------------------------------------------------------------------------
+        def _subscribe_requests(self, num_uavs: int) -> None:
+            for uav in range(num_uavs):
+                if uav not in self.request_subscriptions:
+                    self.request_subscriptions[uav] = self.create_subscription(
+                        topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav),
+                        lambda request, uav=uav: self._on_request(uav, request), topics.ACTION_REQUEST.qos(depth=10))
+
+        def _on_mission(self, message) -> None:
+            if message.mission_id == self.mission_id:
+                return
+            try:
+                grid_map = self.maps.get(message.map_hash) or convert.grid_map_from_description(message)
+            except ValueError as error:
+                self.get_logger().error(f"mission {message.mission_id}: cannot rebuild the map: {error}")
+                return
+            self.maps[grid_map.content_hash] = grid_map
+            self.grid_map = grid_map
+            self.mission_id = message.mission_id
+            self.round = None
+            self.timeout_timer.cancel()
+            self.early = {key: value for key, value in self.early.items() if key[0] == message.mission_id}
+            self._subscribe_requests(message.scenario.num_uavs)
+            self.get_logger().info(f"mission {message.mission_id}: map {grid_map.name}, "
+                                   f"{message.scenario.num_uavs} UAVs")
+            if self.waiting_state is not None and self.waiting_state.mission_id == message.mission_id:
+                state, self.waiting_state = self.waiting_state, None
+                self._on_state(state)
+
+        def _on_state(self, message) -> None:
+            if message.mission_id != self.mission_id:
+                self.waiting_state = message  # its description has not arrived yet
+                return
+            key = (message.mission_id, int(message.step))
+            if message.done:
+                self.round = None
+                self.timeout_timer.cancel()
+                return
+            if self.last_decided is not None and self.last_decided[0] == key[0] and self.last_decided[1] >= key[1]:
+                return  # decided already (replayed history)
+            if self.round is not None and (self.round.mission_id, self.round.step) == key:
+                return
+            batch = convert.world_state_from_msg(message)
+            self.round = Round(mission_id=key[0], step=key[1], uav_cell=batch.uav_cell, active=batch.uav_active,
+                               healthy=convert.healthy_from_msg(message), flight_time_left=batch.flight_time_left,
+                               started=time.monotonic())
+            for (mission_id, step, uav), action in list(self.early.items()):
+                if mission_id == key[0] and step == key[1]:
+                    self.round.requests[uav] = action
+                if mission_id != key[0] or step <= key[1]:
+                    del self.early[(mission_id, step, uav)]
+            self.timeout_timer.reset()
+            self._decide_if_complete()
+
+        def _on_request(self, uav: int, request) -> None:
+            if request.uav_id != uav:
+                self.get_logger().warning(f"request on {topics.action_request_topic(uav)} claims UAV "
+                                          f"{request.uav_id}; ignored")
+                return
+            if request.action >= NUM_ACTIONS:
+                self.get_logger().warning(f"UAV {uav} step {request.step}: action {request.action} is not one of "
+                                          f"0..{NUM_ACTIONS - 1}; ignored")
+                return
+            current = self.round
+            if current is not None and request.mission_id == current.mission_id and request.step == current.step:
+                current.requests.setdefault(uav, int(request.action))
+                self._decide_if_complete()
+                return
+            decided = self.last_decided
+            if decided is not None and decided[0] == request.mission_id and request.step <= decided[1]:
+                return  # late (that step was decided, e.g. by the timeout) or replayed history
+            if current is not None and current.mission_id == request.mission_id and request.step < current.step:
+                return
+            # Its state (or even its mission description) is still on the way: messages of different
+            # publishers may overtake each other.
+            if len(self.early) >= MAX_EARLY_REQUESTS:
+                self.early.pop(next(iter(self.early)))
+            self.early.setdefault((request.mission_id, int(request.step), uav), int(request.action))
+
+        # --- decisions -----------------------------------------------------------------------
+        def _decide_if_complete(self) -> None:
+            if self.round is not None and not self.round.waiting_for:
+                self._decide(timed_out=[])
+
+        def _on_timeout(self) -> None:
+            self.timeout_timer.cancel()
+            if self.round is None:
+                return
+            missing = self.round.waiting_for
+            if missing:
+                self.get_logger().warning(f"mission {self.round.mission_id} step {self.round.step}: no request "
+                                          f"from UAV(s) {missing} within {self.timeout_s:g} s: hovering")
+            self._decide(timed_out=missing)
+
+        def _decide(self, timed_out: list[int]) -> None:
+            current = self.round
+            self.round = None
+            self.timeout_timer.cancel()
+            num_uavs = current.active.shape[1]
+            requested = np.full((1, num_uavs), Action.HOVER, dtype=np.int8)
+            for uav, action in current.requests.items():
+                if uav < num_uavs:
+                    requested[0, uav] = action
+            held = current.active & ~current.healthy
+            # Held and timed-out UAVs hover; hovering is always safe, and they still hold their cells.
+            to_arbitrate = np.where(held, Action.HOVER, requested)
+            executed, reasons = arbitrate(self.grid_map, current.uav_cell, current.active, to_arbitrate,
+                                          current.flight_time_left)
+            reasons[held] = SafetyReason.UNHEALTHY
+            for uav in timed_out:
+                reasons[0, uav] = SafetyReason.TIMEOUT
+            message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
+                                                      reasons[0], self.get_clock().now().to_msg())
+            self.decisions_pub.publish(message)
+            self.last_decided = (current.mission_id, current.step)
+
+    return SafetyController()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -97,6 +97,7 @@ def make_node():
             if self.running:
                 self.get_logger().warning(f"mission {self.mission_id} aborted at step {self.state_msg.step}: "
                                           "a new mission was requested")
+                self._publish_state(done=True)
                 self._finish(aborted=True)
             self.mission_id = f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}"
             self.world.reset([scenario])
@@ -114,6 +115,7 @@ def make_node():
             self.data_per_uav = np.zeros(scenario.num_uavs)
             self.replacements = np.zeros(scenario.num_uavs, dtype=np.int64)
             self.mission_started = time.monotonic()
+            self.first_step_s = 0.0
             self.get_logger().info(
                 f"mission {self.mission_id} started: {scenario.num_uavs} UAVs, {scenario.num_devices} devices, "
                 f"flight time {scenario.flight_time.tolist()}, data {float(scenario.device_data.sum()):.2f}")
@@ -191,6 +193,8 @@ def make_node():
                 # Only the safety controller's output is executed, and it must pass the rules too.
                 self.get_logger().error(f"step {before.step}: refused unsafe decisions: {error}")
                 return
+            if before.step == 0:
+                self.first_step_s = time.monotonic() - self.mission_started
             self.data_per_uav += result.collected[0]
             self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
             done = bool(result.done[0])
@@ -215,10 +219,12 @@ def make_node():
                                              self.get_clock().now().to_msg())
             self.metrics_pub.publish(metrics)
             elapsed = time.monotonic() - self.mission_started
-            steps = max(int(metrics.steps), 1)
+            # The first step also waits for DDS discovery of late-started nodes: reported apart.
+            later = (elapsed - self.first_step_s) / max(int(metrics.steps) - 1, 1)
             self.get_logger().info(
                 f"mission {self.mission_id} {'aborted' if aborted else 'done'}: {metrics.steps} steps in "
-                f"{elapsed:.3f} s ({1000.0 * elapsed / steps:.2f} ms/step), collection ratio "
+                f"{elapsed:.3f} s (first step {1000.0 * self.first_step_s:.1f} ms, then {1000.0 * later:.2f} ms/step), "
+                "collection ratio "
                 f"{metrics.collection_ratio:.3f}, all landed {metrics.all_landed}, cral {metrics.cral:.3f}")
 
     return WorldSim()

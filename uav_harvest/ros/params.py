@@ -143,6 +143,24 @@ def declare_node_parameters(node: "Node", node_type: str) -> dict[str, ParamValu
     return values
 
 
+def help_text(node: str, description: str) -> str:
+    """``--help`` description of a node: what it does, then its parameters with defaults."""
+    import textwrap
+
+    text = textwrap.fill(description, width=100)
+    specs = NODE_PARAMETERS.get(node, ())
+    if not specs:
+        return text
+    width = max(len(spec.name) for spec in specs)
+    lines = [text, "", "parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):"]
+    for spec in specs:
+        default = "''" if spec.default == "" else str(spec.default).lower() if isinstance(spec.default, bool) else str(spec.default)
+        head = f"  {spec.name:<{width}}  {spec.kind}, default {default}: "
+        lines.append(textwrap.fill(spec.description, width=100, initial_indent=head,
+                                   subsequent_indent=" " * (width + 4)))
+    return "\n".join(lines)
+
+
 # --- params files --------------------------------------------------------------------------------
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")

@@ -65,7 +65,9 @@ def _param_text(value: bool | int | float | str) -> str:
         return "true" if value else "false"
     if isinstance(value, float):
         text = repr(value)
-        return text if any(c in text for c in ".eEn") else f"{text}.0"
+        if "e" in text and "." not in text:
+            text = text.replace("e", ".0e")  # YAML 1.1 floats need the dot: 1.0e-07
+        return text if any(c in text for c in ".n") else f"{text}.0"
     if isinstance(value, int):
         return str(value)
     text = str(value)

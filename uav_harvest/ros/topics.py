@@ -10,7 +10,9 @@ Durability choices (why):
   processes); the depth lets a recorder that lags a few steps behind lose nothing. Consumers ignore
   messages whose mission id / step are not current, so replayed history is harmless. Readers choose
   their own depth (:meth:`TopicSpec.qos`): the pipeline nodes only need the newest messages.
-* ``VIEWER`` (reliable, volatile, depth 5): per-step markers for RViz / Foxglove.
+* ``VIEWER`` (reliable, transient-local, depth 10): per-step markers for RViz / Foxglove; a viewer
+  that joins late draws the current mission at once (volatile viewers match it too), and the recorder
+  gets the first steps' markers although it discovers world_sim a moment after they went out.
 
 Global topics are absolute (``/world_state``) because policy nodes live in the namespaces
 ``/uav<i>``; per-UAV topics are built by :func:`action_request_topic`.
@@ -63,7 +65,7 @@ class QosSpec:
 
 LATCHED = QosSpec("latched", depth=1, transient_local=True)
 STREAM = QosSpec("stream", depth=100, transient_local=True)
-VIEWER = QosSpec("viewer", depth=5, transient_local=False)
+VIEWER = QosSpec("viewer", depth=10, transient_local=True)
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,11 @@ SERVICES: tuple[ServiceSpec, ...] = (START_MISSION,)
 
 #: Frame of every pose and marker (REP-103 ENU, metres).
 FRAME_ID = "map"
+
+
+#: Per-UAV topics the safety controller and the recorder subscribe to at start-up, so DDS discovery is
+#: done before the first mission (later UAV ids are subscribed to when a mission needs them).
+PRESUBSCRIBED_UAVS = 8
 
 
 def action_request_topic(uav_id: int) -> str:

@@ -1,0 +1,102 @@
+"""``uav-harvest evaluate``: JSON keys, --set validation, default policy, policy files, sweeps with plots."""
+from __future__ import annotations
+
+import json
+
+import torch
+
+from uav_harvest.cli import main
+from uav_harvest.commands.evaluate import PARAMETER_HELP, SWEEP_HELP
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_json_has_the_three_metrics_and_their_intervals(capsys):
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--episodes", "30",
+                           "--seed", "7", "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["episodes"] == 30 and report["policy"] == "greedy" and report["seed"] == 7
+    for key in ("successful_landing", "collection_ratio", "cral"):
+        assert 0.0 <= report[key] <= 1.0
+        low, high = report["ci95"][key]
+        assert low <= report[key] <= high
+    assert report["successful_landing"] >= 0.95
+
+
+def test_bad_set_name_lists_the_valid_ones(capsys):
+    code, out, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--set", "drones=2")
+    assert code == 2 and out == ""
+    assert "drones" in err and "uavs, devices, data, flight_time" in err and "Traceback" not in err
+
+
+def test_set_fixes_parameters_and_text_output(capsys):
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "random", "--episodes", "8",
+                           "--set", "uavs=2", "--set", "flight_time=60", "--quiet")
+    assert code == 0
+    assert "uavs=2, flight_time=60" in out and "collection ratio and landed" in out and "95 % interval" in out
+
+
+def test_without_policy_uses_the_shipped_one_or_greedy_and_says_so(capsys):
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.policies import shipped_policy_path
+
+    shipped = shipped_policy_path(load_map("manhattan32"))
+    code, out, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--episodes", "4", "--json")
+    assert code == 0
+    if shipped is None:
+        assert json.loads(out)["policy"] == "greedy" and "evaluating the greedy baseline" in err
+    else:
+        assert json.loads(out)["policy"] == "dqn" and str(shipped) in err
+
+
+def test_policy_file_from_a_path(capsys, tmp_path):
+    from uav_harvest.core.checkpoint import save_policy
+    from uav_harvest.core.learning_config import ObservationConfig
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.model import q_network_for_map
+
+    grid_map = load_map("manhattan32")
+    torch.manual_seed(0)
+    path = tmp_path / "policy.safetensors"
+    save_policy(path, q_network_for_map((32, 32), 3, 17), grid_map, ObservationConfig())
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", str(path), "--episodes", "3",
+                           "--set", "flight_time=20", "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["policy"] == "dqn" and str(path) in report["policy_description"] and report["episodes"] == 3
+
+
+def test_sweep_plot_and_json(capsys, tmp_path):
+    plot = tmp_path / "fig8.png"
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--episodes", "3",
+                           "--sweep", "uavs", "--values", "1", "4", "--plot", str(plot), "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["parameter"] == "uavs" and [p["value"] for p in report["points"]] == [1, 4]
+    assert [p["in_training_range"] for p in report["points"]] == [True, False]
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_sweep_option_errors(capsys):
+    code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--plot", "x.png")
+    assert code == 2 and "need --sweep" in err
+    code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--sweep", "speed")
+    assert code == 2 and "uavs, devices, data, flight_time" in err
+    code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--sweep", "uavs", "--values", "1.5")
+    assert code == 2 and "whole number" in err
+    code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "nowhere.safetensors")
+    assert code == 2 and "nowhere.safetensors" in err
+
+
+def test_help_texts_match_the_core():
+    from uav_harvest.core.evaluation import DEFAULT_SWEEP_VALUES, SCENARIO_PARAMETERS
+
+    for name, (_, _, _) in SCENARIO_PARAMETERS.items():
+        assert name in PARAMETER_HELP and name in SWEEP_HELP
+    for name, values in DEFAULT_SWEEP_VALUES.items():
+        assert f"{name} {min(values):g}" in SWEEP_HELP and f"{max(values):g}" in SWEEP_HELP

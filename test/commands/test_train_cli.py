@@ -1,0 +1,107 @@
+"""``uav-harvest train``: a tiny run from a map file and a config file, resume, and refusals."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from uav_harvest.cli import main
+
+LAYOUT = """\
+........
+........
+...T....
+...T....
+........
+........
+LL......
+LL......
+"""
+MAP_YAML = """\
+name: tiny8
+cell_size: 10.0
+cell_edge_snr_db: -10.0   # a small map needs a stronger link budget (see test_training.small_map)
+layout: tiny8.txt
+scenario:
+  uavs: [1, 2]
+  devices: [1, 3]
+  data: [5.0, 15.0]
+  flight_time: [8, 12]
+observation:
+  global_pool: 1
+  local_size: 9
+"""
+CONFIG_YAML = """\
+learning_rate: 1.0e-3
+batch_size: 16
+replay_capacity: 300
+replay_prefill: 100
+eval_episodes: 4
+observation:
+  local_size: 9
+  global_pool: 1
+"""
+
+
+@pytest.fixture()
+def files(tmp_path):
+    (tmp_path / "tiny8.txt").write_text(LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
+    (tmp_path / "learning.yaml").write_text(CONFIG_YAML)
+    return tmp_path
+
+
+@pytest.fixture(autouse=True)
+def restore_torch_threads():
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def train(capsys, files, *extra: str) -> tuple[int, str, str]:
+    code = main(["train", "--map", str(files / "tiny8.yaml"), "--out", str(files / "run"), "--quiet", "--threads", "1",
+                 *extra])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_tiny_run_then_resume(capsys, files):
+    code, out, _ = train(capsys, files, "--steps", "12", "--config", str(files / "learning.yaml"), "--json",
+                         "--seed", "5", "--eval-every", "6")
+    assert code == 0
+    report = json.loads(out)
+    assert report["steps"] == 12 and report["updates"] == 12 and not report["interrupted"]
+    assert report["last_evaluation"]["step"] == 12 and report["last_evaluation"]["episodes"] == 4
+    assert report["best_step"] in (6, 12)
+    run = files / "run"
+    assert {"checkpoint_last.pt", "checkpoint_best.pt", "policy_best.safetensors", "policy_last.safetensors",
+            "evaluations.jsonl", "tensorboard"} <= {path.name for path in run.iterdir()}
+
+    # Starting again into the same folder is refused; --resume continues to the new total.
+    code, out, err = train(capsys, files, "--steps", "20")
+    assert code == 2 and "--resume" in err and "Traceback" not in err
+    code, out, err = train(capsys, files, "--steps", "20", "--resume")
+    assert code == 0 and "resuming at step 12" in err and "20 steps" in out
+    code, _, err = train(capsys, files, "--steps", "30", "--resume", "--seed", "6")
+    assert code == 2 and "seed 5" in err
+    (files / "other.yaml").write_text(CONFIG_YAML.replace("batch_size: 16", "batch_size: 8"))
+    code, _, err = train(capsys, files, "--steps", "30", "--resume", "--config", str(files / "other.yaml"))
+    assert code == 2 and "batch_size" in err
+
+
+def test_resume_without_a_run_is_refused(capsys, files):
+    code, out, err = train(capsys, files, "--steps", "5", "--resume")
+    assert code == 2 and out == "" and "no checkpoint_last.pt" in err
+
+
+def test_bad_config_names_file_and_key(capsys, files):
+    (files / "bad.yaml").write_text("learnin_rate: 0.1\n")
+    code, _, err = train(capsys, files, "--steps", "5", "--config", str(files / "bad.yaml"))
+    assert code == 2 and "bad.yaml" in err and "learnin_rate" in err
+
+
+def test_bad_numbers_are_argparse_errors(capsys, files):
+    with pytest.raises(SystemExit) as info:
+        main(["train", "--map", "manhattan32", "--out", str(files / "x"), "--steps", "0"])
+    assert info.value.code == 2 and "expected a whole number >= 1" in capsys.readouterr().err

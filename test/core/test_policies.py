@@ -1,0 +1,114 @@
+"""One policy interface: baselines by name, learned policies from policy files, checkpoints and run folders."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from learning_helpers import random_batch, random_grid_map
+
+from uav_harvest.core.checkpoint import save_checkpoint, save_policy
+from uav_harvest.core.ddqn import DDQNAgent
+from uav_harvest.core.learning_config import LearningConfig, ObservationConfig
+from uav_harvest.core.model import QNetwork
+from uav_harvest.core.observation import ObservationBuilder
+from uav_harvest.core.policies import (
+    BASELINE_POLICIES,
+    DqnPolicy,
+    Policy,
+    load_policy_spec,
+    shipped_policy_path,
+)
+from uav_harvest.core.types import Action
+from uav_harvest.errors import UserInputError
+
+OBSERVATION = ObservationConfig(local_size=9, global_pool=3)
+
+
+@pytest.fixture()
+def grid_map():
+    return random_grid_map(np.random.default_rng(1), 14, 14, name="tiny", global_pool=3, local_size=9)
+
+
+def make_network(seed: int = 0) -> QNetwork:
+    torch.manual_seed(seed)
+    return QNetwork((9, 9), 9)
+
+
+def reference_actions(network, grid_map, state):
+    builder = ObservationBuilder(grid_map, OBSERVATION)
+    agents = np.argwhere(state.uav_active)
+    with torch.no_grad():
+        q = network(*builder.build(state, agents).to_torch()).numpy()
+    expected = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+    expected[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
+    return expected, q, agents
+
+
+@pytest.mark.parametrize("name", sorted(BASELINE_POLICIES))
+def test_baselines_by_name_act_on_every_mission(grid_map, name):
+    policy = load_policy_spec(name, grid_map, seed=3)
+    assert isinstance(policy, Policy) and policy.name == name and policy.description == BASELINE_POLICIES[name]
+    state = random_batch(np.random.default_rng(2), grid_map, num_missions=6)
+    actions = policy.act(state)
+    assert actions.dtype == np.int8 and actions.shape == state.uav_mask.shape
+    assert ((actions >= 0) & (actions < len(Action))).all()
+    assert (actions[~state.uav_active] == Action.HOVER).all()
+
+
+def test_oracle_greedy_is_named_as_such(grid_map):
+    assert load_policy_spec("greedy-los", grid_map).description == "oracle greedy (knows LoS map)"
+
+
+def test_random_policy_is_reproducible_by_seed(grid_map):
+    state = random_batch(np.random.default_rng(2), grid_map, num_missions=20)
+    first = load_policy_spec("random", grid_map, seed=5).act(state)
+    np.testing.assert_array_equal(first, load_policy_spec("random", grid_map, seed=5).act(state))
+    assert not np.array_equal(first, load_policy_spec("random", grid_map, seed=6).act(state))
+
+
+def test_policy_file_acts_greedily_with_q_values(grid_map, tmp_path):
+    network = make_network()
+    path = tmp_path / "policy.safetensors"
+    save_policy(path, network, grid_map, OBSERVATION)
+    policy = load_policy_spec(str(path), grid_map)
+    assert isinstance(policy, DqnPolicy) and policy.name == "dqn" and str(path) in policy.description
+    state = random_batch(np.random.default_rng(4), grid_map, num_missions=8)
+    actions, q_values = policy.act_with_q_values(state)
+    expected, q, agents = reference_actions(network, grid_map, state)
+    np.testing.assert_array_equal(actions, expected)
+    np.testing.assert_allclose(q_values[agents[:, 0], agents[:, 1]], q, rtol=1e-6, atol=1e-6)
+    assert np.isnan(q_values[~state.uav_active]).all()
+    np.testing.assert_array_equal(policy.act(state), expected)
+
+
+def test_checkpoint_and_run_folder_load_the_online_network(grid_map, tmp_path):
+    network = make_network(seed=1)
+    config = LearningConfig(observation=OBSERVATION)
+    agent = DDQNAgent(network, config)
+    save_checkpoint(tmp_path / "checkpoint_last.pt", agent=agent, config=config, grid_map=grid_map, step=7)
+    state = random_batch(np.random.default_rng(5), grid_map, num_missions=5)
+    expected, *_ = reference_actions(network, grid_map, state)
+    from_checkpoint = load_policy_spec(str(tmp_path / "checkpoint_last.pt"), grid_map)
+    assert "step 7" in from_checkpoint.description
+    np.testing.assert_array_equal(from_checkpoint.act(state), expected)
+    # A run folder: its best policy file wins over its checkpoint.
+    best = make_network(seed=2)
+    save_policy(tmp_path / "policy_best.safetensors", best, grid_map, OBSERVATION)
+    from_folder = load_policy_spec(str(tmp_path), grid_map)
+    np.testing.assert_array_equal(from_folder.act(state), reference_actions(best, grid_map, state)[0])
+
+
+def test_bad_specs_are_refused_with_the_valid_names(grid_map, tmp_path):
+    with pytest.raises(UserInputError, match="not one of greedy, greedy-los, random"):
+        load_policy_spec("gredy", grid_map)
+    with pytest.raises(UserInputError, match="folder holds no policy"):
+        load_policy_spec(str(tmp_path), grid_map)
+    path = tmp_path / "policy.safetensors"
+    save_policy(path, make_network(), grid_map, OBSERVATION)
+    other = random_grid_map(np.random.default_rng(9), 14, 14, name="other", global_pool=3, local_size=9)
+    with pytest.raises(UserInputError, match="trained on map 'tiny'"):
+        load_policy_spec(str(path), other)
+
+
+def test_no_shipped_policy_for_an_unknown_map(grid_map):
+    assert shipped_policy_path(grid_map) is None

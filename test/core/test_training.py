@@ -1,0 +1,182 @@
+"""The training loop: it learns, resumes bit-identically, attributes pre-fill actions, stops cleanly on Ctrl-C."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from uav_harvest.core.evaluation import evaluate_policy
+from uav_harvest.core.learning_config import LearningConfig, ObservationConfig
+from uav_harvest.core.maps import GridMap, ScenarioRanges
+from uav_harvest.core.policies import load_policy_spec
+from uav_harvest.core.training import (
+    CHECKPOINT_BEST,
+    CHECKPOINT_LAST,
+    EVALUATION_LOG,
+    HELD_EVAL_SEED,
+    POLICY_BEST,
+    POLICY_LAST,
+    TENSORBOARD_DIR,
+    Trainer,
+)
+from uav_harvest.core.types import ACTION_DELTAS, Action, UavStatus
+from uav_harvest.errors import UserInputError
+
+#: The smallest observation the network takes: two valid 5 x 5 convolutions need 9 cells.
+SMALL_OBSERVATION = ObservationConfig(local_size=9, global_pool=1)
+
+
+def small_map(side: int, uavs=(1, 1), devices=(1, 1), flight_time=(8, 12), tall_cells=()) -> GridMap:
+    """An open side x side map, landing zone in the south-west 2 x 2 corner.
+
+    The cell-edge SNR is raised from the benchmark maps' -25 dB to -10 dB: K is fixed at the
+    distance sqrt(2) * M / 2 cells, so on a map this small -25 dB would leave about 0.35 data units per
+    slot right above a device instead of the benchmark maps' 2.25, and the task would be data-starved.
+    """
+    empty = np.zeros((side, side), dtype=bool)
+    landing = empty.copy()
+    landing[:2, :2] = True
+    tall = empty.copy()
+    for cell in tall_cells:
+        tall[cell] = True
+    return GridMap(f"open{side}", 10.0, -10.0, empty, tall, empty, landing,
+                   scenario_ranges=ScenarioRanges(uavs=uavs, devices=devices, data=(5.0, 15.0), flight_time=flight_time))
+
+
+@pytest.fixture(autouse=True)
+def single_threaded_torch():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.slow  # about 13 s on 2 cores
+def test_short_training_beats_random_on_the_held_seeds():
+    grid_map = small_map(6)
+    # Test-sized run: small replay, high learning rate; the defaults (FACTS.md) stay untouched.
+    config = LearningConfig(learning_rate=1e-3, batch_size=32, replay_capacity=5000, replay_prefill=500,
+                            target_update_tau=0.01, eval_every=0, eval_episodes=100, observation=SMALL_OBSERVATION)
+    trainer = Trainer(grid_map, config, seed=0, progress=False)
+    outcome = trainer.train(1500)
+    assert outcome.steps == 1500 and outcome.updates == 1500  # one update per mission step
+    assert outcome.episodes > 100  # scenarios are drawn anew for each episode
+    assert len({report.seed for report in trainer.recent_episodes}) == len(trainer.recent_episodes)
+
+    learned = trainer.evaluate(100).summary()
+    random = evaluate_policy(grid_map, load_policy_spec("random", grid_map, seed=0), 100, seed=HELD_EVAL_SEED,
+                             los_table=trainer.los_table).summary()
+    # Random flyers crash (-250) unless they happen to land; the learned policy collects and lands.
+    assert learned["mean_return"] > random["mean_return"] + 50
+    assert learned["successful_landing"] > random["successful_landing"] + 0.2
+    assert outcome.last_evaluation["cral"] == pytest.approx(learned["cral"])
+
+
+RESUME_CONFIG = LearningConfig(learning_rate=1e-3, batch_size=16, replay_capacity=300, replay_prefill=100,
+                               eval_every=0, eval_episodes=4, checkpoint_every=1000, parallel_missions=2,
+                               observation=SMALL_OBSERVATION)
+
+
+def resume_map() -> GridMap:
+    return small_map(8, uavs=(1, 2), devices=(1, 3), tall_cells=[(4, 4), (5, 4)])
+
+
+def recorder(losses: list):
+    return lambda trainer, reports: losses.extend(report["loss"] for report in reports)
+
+
+def test_resume_continues_bit_identically(tmp_path):
+    grid_map, steps = resume_map(), 20
+    uninterrupted: list[float] = []
+    whole = Trainer(grid_map, RESUME_CONFIG, seed=3, out_dir=tmp_path / "whole", progress=False)
+    whole.train(2 * steps, on_step=recorder(uninterrupted))
+    whole.close()
+
+    first_half: list[float] = []
+    part = Trainer(grid_map, RESUME_CONFIG, seed=3, out_dir=tmp_path / "split", progress=False)
+    part.train(steps, on_step=recorder(first_half))  # ends with an evaluation and the checkpoint
+    part.close()
+    assert not part.world.state.done.all() and part.episode_length.max() > 0  # stopped mid-episode
+    resumed = Trainer.resume(tmp_path / "split", grid_map, progress=False)
+    assert resumed.step == steps and resumed.episodes == part.episodes
+    second_half: list[float] = []
+    resumed.train(2 * steps, on_step=recorder(second_half))
+    resumed.close()
+
+    assert len(uninterrupted) == 2 * steps
+    assert first_half + second_half == uninterrupted  # bitwise
+    assert resumed.episodes == whole.episodes and resumed.agent.updates == whole.agent.updates
+    np.testing.assert_array_equal(resumed.world.state.uav_cell, whole.world.state.uav_cell)
+    for mine, theirs in zip(resumed.agent.online.parameters(), whole.agent.online.parameters()):
+        assert torch.equal(mine, theirs)
+
+
+def test_run_folder_holds_checkpoints_policies_logs(tmp_path):
+    grid_map = resume_map()
+    config = RESUME_CONFIG.replace(eval_every=10, checkpoint_every=10)
+    Trainer(grid_map, config, seed=1, out_dir=tmp_path, progress=False).train(30)
+    names = {path.name for path in tmp_path.iterdir()}
+    assert {CHECKPOINT_LAST, CHECKPOINT_BEST, POLICY_BEST, POLICY_LAST, EVALUATION_LOG, TENSORBOARD_DIR} <= names
+    assert not any(name.endswith(".tmp") for name in names)
+    evaluations = [json.loads(line) for line in (tmp_path / EVALUATION_LOG).read_text().splitlines()]
+    assert [e["step"] for e in evaluations] == [10, 20, 30]
+    assert evaluations[0]["best"] and all(e["episodes"] == 4 for e in evaluations)
+    assert any(path.name.startswith("events.out.tfevents") for path in (tmp_path / TENSORBOARD_DIR).iterdir())
+    policy = load_policy_spec(str(tmp_path / POLICY_BEST), grid_map)
+    assert policy.name == "dqn"
+    with pytest.raises(UserInputError, match="only training_steps, checkpoint_every"):
+        Trainer.resume(tmp_path, grid_map, run_overrides={"learning_rate": 1.0}, progress=False)
+    with pytest.raises(UserInputError, match="no checkpoint_last.pt"):
+        Trainer.resume(tmp_path / "missing", grid_map, progress=False)
+
+
+def test_updates_equal_mission_steps_with_parallel_missions():
+    grid_map = resume_map()
+    trainer = Trainer(grid_map, RESUME_CONFIG.replace(parallel_missions=3), seed=0, progress=False)
+    outcome = trainer.train(30)
+    assert outcome.steps == 30 and outcome.updates == 30
+    assert trainer.world.state.num_missions == 3
+
+
+def test_prefill_stores_each_uav_with_its_own_action():
+    """FACTS.md: the reference pre-fill applies most actions to the wrong UAV; here every transition
+    carries the action that its own UAV executed (or had replaced by the safety controller)."""
+    grid_map = small_map(8, uavs=(3, 3), devices=(2, 2))
+    trainer = Trainer(grid_map, RESUME_CONFIG.replace(replay_prefill=300), seed=4, progress=False)
+    trainer.prefill()
+    replay = trainer.replay
+    assert len(replay) == 300
+    sample = replay.gather(np.arange(len(replay)))
+    rows = np.arange(len(replay))
+    before = sample.state.uav_cell[rows, sample.uav_index]
+    after = sample.next_state.uav_cell[rows, sample.uav_index]
+    moved = (after != before).any(axis=1)
+    np.testing.assert_array_equal(after[moved] - before[moved], ACTION_DELTAS[sample.action[moved]])
+    landed = sample.next_state.uav_status[rows, sample.uav_index] == UavStatus.LANDED
+    assert landed.any() and (sample.action[landed] == Action.LAND).all()
+    assert moved.mean() > 0.3  # random actions mostly move; a few are refused
+    assert (np.bincount(sample.uav_index, minlength=3) > 0).all()
+
+
+@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
+                    reason="SIGINT handlers can only be installed from the main thread")
+def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path):
+    grid_map = resume_map()
+
+    def interrupt_at_step_12(trainer, reports):
+        if trainer.step == 12:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    trainer = Trainer(grid_map, RESUME_CONFIG, seed=2, out_dir=tmp_path, progress=False)
+    outcome = trainer.train(40, on_step=interrupt_at_step_12)
+    trainer.close()
+    assert outcome.interrupted and outcome.steps == 12
+    resumed = Trainer.resume(tmp_path, grid_map, progress=False)
+    assert resumed.step == 12
+    assert not resumed.train(16).interrupted
+    assert resumed.step == 16

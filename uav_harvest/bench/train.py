@@ -1,0 +1,142 @@
+"""``uav-harvest bench train``: the DDQN update rate and the full training loop's rate.
+
+* pure update rate: ``DDQNAgent.update`` on minibatches already turned into network inputs
+  (forward of online and target on o', forward and backward on o, Adam, soft target update);
+* loop rate: :meth:`~uav_harvest.core.training.Trainer.train_step` as ``uav-harvest train`` runs
+  it: observations and softmax actions of the flying UAVs, a simulator step, the replay insert, and
+  per mission step one minibatch drawn from the replay memory, its observations rebuilt, and one
+  update.
+
+The loop is bounded by the update, so ``loop_ratio = loop_steps_per_s / updates_per_s`` says what
+the rest costs (target >= 0.85). The two are timed alternately, one update then one loop step
+(one batched step of M missions, i.e. M mission steps), and the rates come from the medians, so
+that bursts of load from other processes on the machine hit both alike and do not skew the ratio
+(the means are reported too). The replay memory is pre-filled with random actions first
+(``--prefill``, not timed). ``loop_ms_per_step`` breaks the loop's mean time down.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from uav_harvest.errors import UserInputError
+
+TARGET_LOOP_RATIO = 0.85
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "train",
+        help="DDQN update rate vs. full training-loop rate (updates/s, mission steps/s, ratio)",
+        description=(
+            "Measure the pure DDQN update rate (one update of a batch on pre-built network inputs) and "
+            "the full training loop's rate (mission steps/s with simulator, observations, replay and one "
+            f"update per step) on the map's network, and their ratio (target >= {TARGET_LOOP_RATIO}). "
+            "Both are timed alternately (medians); the replay memory is pre-filled with random actions first."
+        ),
+    )
+    parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (default: %(default)s)")
+    parser.add_argument("--iterations", type=int, default=100,
+                        help="timed pure updates and timed loop steps, alternating (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed updates and loop steps first (default: %(default)s)")
+    parser.add_argument("--prefill", type=int, default=2000,
+                        help="replay transitions pre-filled with random actions (default: %(default)s)")
+    parser.add_argument("--batch-size", type=int, default=128, help="minibatch size (default: %(default)s)")
+    parser.add_argument("--parallel-missions", type=int, default=1,
+                        help="missions stepped together in the loop (default: %(default)s)")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (default: %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    for name in ("iterations", "prefill", "batch_size", "parallel_missions", "threads"):
+        if getattr(args, name) < 1:
+            raise UserInputError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+    if args.warmup < 0:
+        raise UserInputError(f"--warmup must be >= 0, got {args.warmup}")
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from uav_harvest.core.ddqn import TrainingBatch
+    from uav_harvest.core.learning_config import LearningConfig
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.training import Trainer
+
+    torch.set_num_threads(args.threads)
+    grid_map = load_map(args.map)
+    config = LearningConfig(batch_size=args.batch_size, replay_capacity=max(args.prefill, 50_000),
+                            replay_prefill=args.prefill, parallel_missions=args.parallel_missions, eval_every=0)
+    trainer = Trainer(grid_map, config, seed=args.seed, progress=False)
+    prefill_started = time.perf_counter()
+    trainer.prefill()
+    prefill_seconds = time.perf_counter() - prefill_started
+    prefilled = len(trainer.replay)
+    rng = np.random.default_rng(args.seed + 1)
+    batches = [TrainingBatch.from_sample(trainer.replay.sample(args.batch_size, rng), trainer.builder)
+               for _ in range(4)]
+
+    clock = time.perf_counter
+    missions = args.parallel_missions
+
+    def pure_update(index: int) -> float:
+        started = clock()
+        trainer.agent.update(batches[index % len(batches)])
+        return clock() - started
+
+    def loop_step() -> float:
+        started = clock()
+        trainer.train_step()  # M mission steps, M updates
+        return clock() - started
+
+    for index in range(args.warmup):
+        pure_update(index)
+        loop_step()
+    for name in trainer.timings:
+        trainer.timings[name] = 0.0
+    update_seconds, loop_seconds = [], []
+    for index in tqdm(range(args.iterations), desc="bench train", unit="pair", disable=args.json, leave=False):
+        update_seconds.append(pure_update(index))
+        loop_seconds.append(loop_step())
+
+    update_median, loop_median = float(np.median(update_seconds)), float(np.median(loop_seconds))
+    updates_per_s = 1.0 / update_median
+    loop_steps_per_s = missions / loop_median
+    mission_steps = missions * len(loop_seconds)
+    breakdown = {name: 1e3 * value / mission_steps for name, value in trainer.timings.items()}
+    breakdown["other"] = 1e3 * sum(loop_seconds) / mission_steps - sum(breakdown.values())
+    report = {
+        "map": grid_map.name,
+        "threads": args.threads,
+        "batch_size": args.batch_size,
+        "parallel_missions": missions,
+        "iterations": args.iterations,
+        "prefill_transitions": prefilled,
+        "prefill_s": prefill_seconds,
+        "updates_per_s": updates_per_s,
+        "update_ms": 1e3 * update_median,
+        "loop_steps_per_s": loop_steps_per_s,
+        "loop_ms_per_mission_step": 1e3 * loop_median / missions,
+        "loop_ratio": loop_steps_per_s / updates_per_s,
+        "updates_per_s_mean": len(update_seconds) / sum(update_seconds),
+        "loop_steps_per_s_mean": mission_steps / sum(loop_seconds),
+        "target_loop_ratio": TARGET_LOOP_RATIO,
+        "loop_ms_per_step": breakdown,
+    }
+    report["loop_ratio_mean"] = report["loop_steps_per_s_mean"] / report["updates_per_s_mean"]
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"map {report['map']}: batch {args.batch_size}, {args.threads} torch threads, "
+              f"{missions} parallel mission(s), {args.iterations} alternating iterations (medians)")
+        print(f"  pure update:    {updates_per_s:8.1f} updates/s ({report['update_ms']:.1f} ms)")
+        print(f"  training loop:  {loop_steps_per_s:8.1f} mission steps/s, 1 update each "
+              f"({report['loop_ms_per_mission_step']:.1f} ms)")
+        print(f"  ratio:          {report['loop_ratio']:8.3f} (target >= {TARGET_LOOP_RATIO}; "
+              f"{report['loop_ratio_mean']:.3f} from the means)")
+        print("  loop time per mission step (means): "
+              + ", ".join(f"{name} {value:.2f} ms" for name, value in breakdown.items()))
+    return 0

@@ -1,0 +1,167 @@
+"""``uav-harvest evaluate``: Monte Carlo evaluation of a policy (paper Table 3 and Fig. 8)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from uav_harvest.errors import UserInputError
+
+MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
+DEFAULT_EPISODES = 1000  # the paper's Table 3
+DEFAULT_SWEEP_EPISODES = 500  # the paper's Fig. 8, per point
+
+
+#: Kept here (not imported from the core) so that ``--help`` does not load numpy and the simulator;
+#: test_evaluate_cli checks that they match ``uav_harvest.core.evaluation``.
+PARAMETER_HELP = ("uavs (number of UAVs I), devices (number of IoT devices K), data (initial data per device "
+                  "D_k,init), flight_time (maximum flying time b0, steps)")
+SWEEP_HELP = ("uavs 1, 2, 3, 4; devices 3, 4, 6, 8, 10, 12, 14; data 5, 7.5, ..., 25; "
+              "flight_time 50, 75, ..., 200")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parameters, sweeps = PARAMETER_HELP, SWEEP_HELP
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="Monte Carlo evaluation: successful landing, collection ratio, cral with 95 %% intervals",
+        description=(
+            "Fly EPISODES random scenarios of the map (episode e uses scenario seed SEED + e, so policies "
+            "evaluated with the same seed meet the same scenarios) with a policy acting greedily, many "
+            "episodes at once, and report the paper's three metrics: successful landing (all UAVs landed), "
+            "collection ratio, and collection ratio and landed (cral), with 95 % intervals (Wilson score "
+            "interval for the landing proportion, normal approximation for the two means). "
+            f"Scenario parameters for --set and --sweep: {parameters}. "
+            "--sweep draws the paper's Fig. 8 curve (cral over one parameter; solid inside the map's "
+            f"training range, dashed outside); default points: {sweeps}."
+        ),
+    )
+    parser.add_argument("--map", required=True, help=MAP_HELP)
+    parser.add_argument("--policy",
+                        help="greedy (shortest-path planner, no channel knowledge), greedy-los (oracle greedy, knows the "
+                             "LoS map), random, or a path: a .safetensors policy file, a training checkpoint .pt, or a "
+                             "training output folder (default: the policy shipped for the map, else greedy)")
+    parser.add_argument("--episodes", type=int,
+                        help=f"Monte Carlo episodes (per sweep point) (default: {DEFAULT_EPISODES}, "
+                             f"{DEFAULT_SWEEP_EPISODES} per point with --sweep)")
+    parser.add_argument("--seed", type=int, default=0, help="first scenario seed (default: %(default)s)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="fix a scenario parameter for every episode (repeatable), e.g. --set uavs=2 "
+                             "--set flight_time=75; NAME is one of uavs, devices, data, flight_time")
+    parser.add_argument("--sweep", metavar="PARAM", help="vary one scenario parameter (paper Fig. 8)")
+    parser.add_argument("--values", nargs="+", metavar="V", help="the sweep's points (default: the paper's range)")
+    parser.add_argument("--plot", type=Path, metavar="OUT.png", help="draw the sweep to this image (.png, .pdf, .svg)")
+    parser.add_argument("--missions-per-batch", type=int, default=250,
+                        help="episodes flown at once in the batched simulator (default: %(default)s)")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
+    """The policy to evaluate and, when the default was used, a note saying which one."""
+    from uav_harvest.core.policies import load_policy_spec, shipped_policy_path
+
+    if spec is not None:
+        return load_policy_spec(spec, grid_map, los_table=los_table, seed=seed), None
+    shipped = shipped_policy_path(grid_map)
+    if shipped is not None:
+        return load_policy_spec(str(shipped), grid_map), f"no --policy: using the policy shipped for {grid_map.name} ({shipped})"
+    return (load_policy_spec("greedy", grid_map),
+            f"no --policy and no policy shipped for {grid_map.name} (uav_harvest/policies/{grid_map.name}.safetensors): "
+            "evaluating the greedy baseline")
+
+
+def run(args: argparse.Namespace) -> int:
+    from uav_harvest.core.evaluation import SCENARIO_PARAMETERS, parse_settings, scenario_spec
+
+    # Cheap checks first, before the map and the policy are loaded.
+    settings = parse_settings(args.set)
+    if args.sweep is not None and args.sweep not in SCENARIO_PARAMETERS:
+        raise UserInputError(f"--sweep: unknown scenario parameter '{args.sweep}' (valid: {', '.join(SCENARIO_PARAMETERS)})")
+    if args.sweep is None and (args.values or args.plot):
+        raise UserInputError("--values and --plot need --sweep PARAM")
+    if args.episodes is not None and args.episodes < 1:
+        raise UserInputError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.missions_per_batch < 1:
+        raise UserInputError(f"--missions-per-batch must be at least 1, got {args.missions_per_batch}")
+    if args.seed < 0:
+        raise UserInputError(f"--seed must be >= 0, got {args.seed}")
+
+    import torch
+
+    from uav_harvest.core.evaluation import evaluate_policy, plot_sweep, sweep
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.shadowing import los_table
+    from uav_harvest.core.world import World
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise UserInputError(f"--threads must be at least 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    grid_map = load_map(args.map)
+    spec = scenario_spec(grid_map, settings)
+    table = los_table(grid_map)
+    policy, note = resolve_policy(args.policy, grid_map, table, args.seed)
+    if note:
+        print(f"uav-harvest evaluate: {note}", file=sys.stderr)
+    world = World(grid_map, None, table)
+    progress = not (args.quiet or args.json)
+
+    if args.sweep is None:
+        episodes = args.episodes or DEFAULT_EPISODES
+        result = evaluate_policy(grid_map, policy, episodes, seed=args.seed, spec=spec, world=world,
+                                 missions_per_batch=args.missions_per_batch, progress=progress,
+                                 description=f"evaluate {policy.name}")
+        summary = {**result.summary(), "policy": policy.name, "policy_description": policy.description,
+                   "settings": settings}
+        print(json.dumps(summary) if args.json else format_summary(summary))
+        return 0
+
+    episodes = args.episodes or DEFAULT_SWEEP_EPISODES
+    points = sweep(grid_map, policy, args.sweep, args.values, episodes, seed=args.seed, settings=settings,
+                   world=world, missions_per_batch=args.missions_per_batch, progress=progress)
+    if args.plot is not None:
+        plot_sweep(grid_map, args.sweep, points, args.plot, policy.description)
+    report = {"map": grid_map.name, "policy": policy.name, "policy_description": policy.description,
+              "parameter": args.sweep, "episodes": episodes, "seed": args.seed, "settings": settings,
+              "points": [point.summary() for point in points], "plot": str(args.plot) if args.plot else None}
+    print(json.dumps(report) if args.json else format_sweep(report))
+    return 0
+
+
+def _percent(value: float) -> str:
+    return f"{100 * value:6.1f} %"
+
+
+def format_summary(summary: dict) -> str:
+    settings = ", ".join(f"{k}={v:g}" for k, v in summary["settings"].items()) or "sampled from the map's ranges"
+    lines = [
+        f"{summary['map']}: {summary['policy_description']} ({summary['policy']}), {summary['episodes']} episodes "
+        f"from seed {summary['seed']}; scenarios: {settings}",
+        f"{'metric':<34}{'mean':>9}   95 % interval",
+    ]
+    for key, label in (("successful_landing", "successful landing"), ("collection_ratio", "collection ratio"),
+                       ("cral", "collection ratio and landed")):
+        low, high = summary["ci95"][key]
+        lines.append(f"{label:<34}{_percent(summary[key]):>9}   [{100 * low:.1f}, {100 * high:.1f}] %")
+    lines.append(f"{'mean return per UAV':<34}{summary['mean_return']:>9.2f}")
+    lines.append(f"{'mean mission length (steps)':<34}{summary['mean_steps']:>9.1f}")
+    return "\n".join(lines)
+
+
+def format_sweep(report: dict) -> str:
+    lines = [f"{report['map']}: {report['policy_description']}, sweep of {report['parameter']}, "
+             f"{report['episodes']} episodes per point",
+             f"{report['parameter']:>12}  {'landing':>9}  {'coll. ratio':>11}  {'cral':>9}   cral 95 % interval"]
+    for point in report["points"]:
+        low, high = point["ci95"]["cral"]
+        marker = "" if point["in_training_range"] else "   (outside the training range)"
+        lines.append(f"{point['value']:>12g}  {_percent(point['successful_landing']):>9}  "
+                     f"{_percent(point['collection_ratio']):>11}  {_percent(point['cral']):>9}   "
+                     f"[{100 * low:.1f}, {100 * high:.1f}] %{marker}")
+    if report["plot"]:
+        lines.append(f"plot: {report['plot']}")
+    return "\n".join(lines)

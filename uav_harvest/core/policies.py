@@ -1,0 +1,178 @@
+"""One interface for every policy that can fly a mission: learned Q-networks and the baselines.
+
+A :class:`Policy` maps a :class:`~uav_harvest.core.state.MissionBatch` to requested actions int8
+[N, I] (HOVER for UAVs that are not flying), ready for ``World.step``. :func:`load_policy_spec`
+turns what a user types into one:
+
+* ``greedy``: :class:`~uav_harvest.core.baselines.GreedyBaseline`, the battery-aware greedy
+  planner (shortest paths, no channel knowledge);
+* ``greedy-los``: :class:`~uav_harvest.core.baselines.LosGreedyBaseline`, "oracle greedy (knows
+  LoS map)": the same planner reading the hidden LoS table;
+* ``random``: uniformly random actions;
+* a path: a safetensors policy file (``save_policy``), a training checkpoint (``save_checkpoint``,
+  its online network), or a training output folder (its ``policy_best.safetensors``, else its last
+  checkpoint).
+
+Learned policies act greedily on their Q-values (paper eq:greedy); :meth:`DqnPolicy.act_with_q_values`
+also returns the Q-values of every flying UAV.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from uav_harvest.core.maps import GridMap
+from uav_harvest.core.state import MissionBatch
+from uav_harvest.core.types import NUM_ACTIONS, Action
+from uav_harvest.errors import UserInputError
+
+#: Names :func:`load_policy_spec` accepts besides paths, with what they are.
+BASELINE_POLICIES = {
+    "greedy": "greedy planner (shortest paths, no channel knowledge)",
+    "greedy-los": "oracle greedy (knows LoS map)",
+    "random": "uniformly random actions",
+}
+#: Files a training run writes into its output folder (``uav_harvest.core.training``), in the order
+#: a folder given as a policy is searched.
+RUN_FOLDER_POLICIES = ("policy_best.safetensors", "checkpoint_best.pt", "policy_last.safetensors",
+                       "checkpoint_last.pt")
+#: Agents per forward pass when acting for many missions at once (bounds the memory).
+MAX_AGENTS_PER_FORWARD = 1024
+
+
+@runtime_checkable
+class Policy(Protocol):
+    name: str  # short name: greedy, greedy-los, random, dqn
+    description: str  # one line for humans (what it is, where it came from)
+
+    def act(self, state: MissionBatch) -> np.ndarray:
+        """Requested actions int8 [N, I] for every mission of ``state``; HOVER where a UAV is not flying."""
+        ...
+
+
+class BaselinePolicy:
+    """A non-learned baseline (greedy, oracle greedy, random) behind the :class:`Policy` interface."""
+
+    def __init__(self, name: str, description: str, baseline) -> None:
+        self.name, self.description, self.baseline = name, description, baseline
+
+    def act(self, state: MissionBatch) -> np.ndarray:
+        return self.baseline.act(state)
+
+
+class DqnPolicy:
+    """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs)."""
+
+    name = "dqn"
+
+    def __init__(self, network, builder, description: str = "DDQN policy", device: str = "cpu") -> None:
+        self.network = network
+        self.builder = builder
+        self.description = description
+        self.device = device
+
+    def q_values_of(self, state: MissionBatch, agents: np.ndarray) -> np.ndarray:
+        """Q-values float32 [A, 6] of ``agents`` (int [A, 2] of (mission, uav)), in chunks."""
+        import torch
+
+        parts = []
+        with torch.inference_mode():
+            for start in range(0, len(agents), MAX_AGENTS_PER_FORWARD):
+                observation = self.builder.build(state, agents[start:start + MAX_AGENTS_PER_FORWARD])
+                parts.append(self.network(*observation.to_torch(self.device)).float().cpu().numpy())
+        return np.concatenate(parts) if parts else np.zeros((0, NUM_ACTIONS), dtype=np.float32)
+
+    def act_with_q_values(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(actions int8 [N, I], Q-values float32 [N, I, 6] with NaN where a UAV is not flying)."""
+        agents = np.argwhere(state.uav_active)
+        actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+        q_values = np.full((*state.uav_mask.shape, NUM_ACTIONS), np.nan, dtype=np.float32)
+        if len(agents):
+            q = self.q_values_of(state, agents)
+            q_values[agents[:, 0], agents[:, 1]] = q
+            actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
+        return actions, q_values
+
+    def act(self, state: MissionBatch) -> np.ndarray:
+        return self.act_with_q_values(state)[0]
+
+
+def baseline_policy(name: str, grid_map: GridMap, los_table: np.ndarray | None = None, seed: int = 0) -> BaselinePolicy:
+    """``greedy``, ``greedy-los`` or ``random`` (seeded) as a :class:`Policy`."""
+    from uav_harvest.core.baselines import GreedyBaseline, LosGreedyBaseline, RandomBaseline
+
+    if name == "greedy":
+        baseline = GreedyBaseline(grid_map)
+    elif name == "greedy-los":
+        baseline = LosGreedyBaseline(grid_map, los_table)
+    elif name == "random":
+        baseline = RandomBaseline(seed)
+    else:
+        raise UserInputError(f"unknown baseline policy '{name}' (known: {', '.join(BASELINE_POLICIES)})")
+    return BaselinePolicy(name, BASELINE_POLICIES[name], baseline)
+
+
+def dqn_policy_from_network(network, grid_map: GridMap, observation_config, description: str = "DDQN policy",
+                            device: str = "cpu") -> DqnPolicy:
+    """Wrap a Q-network (e.g. the learner's online network, shared, not copied) as a policy."""
+    from uav_harvest.core.observation import ObservationBuilder
+
+    builder = ObservationBuilder(grid_map, observation_config)
+    return DqnPolicy(network, builder, description, device)
+
+
+def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu") -> DqnPolicy:
+    """A safetensors policy file or a training checkpoint as a :class:`DqnPolicy` (map checked)."""
+    from uav_harvest.core.observation import ObservationBuilder
+
+    path = Path(path)
+    if path.suffix == ".safetensors":
+        from uav_harvest.core.checkpoint import load_policy
+
+        network, info = load_policy(path, grid_map)
+        builder = ObservationBuilder(grid_map, info.observation)
+        if tuple(builder.global_shape) != tuple(info.global_shape) or builder.local_size != info.local_size:
+            raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
+                                 f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
+        return DqnPolicy(network.to(device), builder, f"DDQN policy file {path}", device)
+
+    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.core.model import QNetwork
+
+    checkpoint = load_checkpoint(path, grid_map)
+    builder = ObservationBuilder(grid_map, checkpoint.config.observation)
+    network = QNetwork(builder.global_shape, builder.local_size)
+    try:
+        network.load_state_dict(checkpoint.agent["online"])
+    except (KeyError, TypeError, RuntimeError) as error:
+        raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' ({error})") from None
+    network.eval()
+    return DqnPolicy(network.to(device), builder, f"DDQN checkpoint {path} (step {checkpoint.step})", device)
+
+
+def shipped_policy_path(grid_map: GridMap) -> Path | None:
+    """The policy shipped for a bundled map (``uav_harvest/policies/<map>.safetensors``), if there is one."""
+    folder = Path(__file__).resolve().parent.parent / "policies"
+    path = folder / f"{grid_map.name}.safetensors"
+    return path if path.is_file() else None
+
+
+def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | None = None, seed: int = 0,
+                     device: str = "cpu") -> Policy:
+    """``greedy`` | ``greedy-los`` | ``random`` | PATH (policy file, checkpoint, training folder) -> Policy.
+
+    ``los_table`` only serves ``greedy-los`` (computed when omitted); ``seed`` seeds ``random``.
+    """
+    if spec in BASELINE_POLICIES:
+        return baseline_policy(spec, grid_map, los_table, seed)
+    path = Path(spec)
+    if path.is_dir():
+        for name in RUN_FOLDER_POLICIES:
+            if (path / name).is_file():
+                return load_policy_file(path / name, grid_map, device)
+        raise UserInputError(f"{path}: folder holds no policy ({', '.join(RUN_FOLDER_POLICIES)})")
+    if path.is_file():
+        return load_policy_file(path, grid_map, device)
+    raise UserInputError(f"policy '{spec}': not one of {', '.join(BASELINE_POLICIES)} and no such file or folder")

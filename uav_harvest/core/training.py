@@ -1,0 +1,579 @@
+"""The DDQN training loop (paper Sec. V), ROS-free: used by ``uav-harvest train`` and the learner node.
+
+What one run does (FACTS.md, "Training"):
+
+1. **Pre-fill** the replay memory to ``replay_prefill`` transitions with uniformly random actions.
+   Every flying UAV of every pre-fill mission gets its own random action, and its transition is
+   stored with *that* action (the reference code applies most pre-fill actions to the wrong UAV;
+   FACTS.md names it a bug). Pre-fill steps do not count as training steps.
+2. **Train**: ``parallel_missions`` (M) missions are stepped together in the batched
+   :class:`~uav_harvest.core.world.World`. Each flying UAV acts on its own observation with the one
+   shared Q-network, by softmax exploration at temperature ``softmax_temperature`` (eq:softmax);
+   every UAV's transition goes into the one shared replay memory; a finished mission restarts at
+   once with a scenario sampled anew from the map's ranges. A batched step is M *mission steps*
+   and is followed by M x ``updates_per_step`` gradient updates on minibatches with combined
+   experience replay, so there is one update per mission step (as in the reference) whatever M is.
+   The step counter counts mission steps.
+3. Every ``eval_every`` steps (and at the end) the greedy policy flies the held evaluation scenarios
+   (fixed seeds ``HELD_EVAL_SEED ..``, the same for every run); the best one by collection ratio
+   and landed is kept as ``checkpoint_best.pt`` and exported as ``policy_best.safetensors``.
+4. Every ``checkpoint_every`` steps, at the end and on Ctrl-C, ``checkpoint_last.pt`` is written
+   atomically with everything needed to continue bit-identically (:meth:`Trainer.resume`): the
+   networks, the optimizer, the replay memory, the step and episode counters, the RNG states and
+   the missions in progress (continued mid-episode, not restarted).
+
+Training scenarios are keyed by (run seed, episode index) through ``numpy.random.SeedSequence``, so
+they do not depend on M or on the order in which missions finish. Exploration and minibatch
+sampling draw from one numpy Generator seeded with the run seed; evaluation draws from nothing, so
+it cannot disturb the training stream.
+
+Output folder: ``checkpoint_last.pt``, ``checkpoint_best.pt``, ``policy_best.safetensors``,
+``policy_last.safetensors``, ``evaluations.jsonl`` (one line per evaluation) and ``tensorboard/``.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uav_harvest.core.learning_config import LearningConfig
+from uav_harvest.core.maps import GridMap
+from uav_harvest.core.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.core.state import MissionBatch
+from uav_harvest.core.types import NUM_ACTIONS, Action
+from uav_harvest.core.world import World, WorldConfig, mission_metrics
+from uav_harvest.errors import UserInputError
+
+CHECKPOINT_LAST = "checkpoint_last.pt"
+CHECKPOINT_BEST = "checkpoint_best.pt"
+POLICY_BEST = "policy_best.safetensors"
+POLICY_LAST = "policy_last.safetensors"
+EVALUATION_LOG = "evaluations.jsonl"
+TENSORBOARD_DIR = "tensorboard"
+#: First scenario seed of the held evaluation set (far from the small seeds ``evaluate`` uses by default).
+HELD_EVAL_SEED = 1 << 40
+#: Missions stepped together while pre-filling the replay memory with random actions.
+PREFILL_MISSIONS = 64
+#: Up to this many acting agents, the forward pass runs without oneDNN (faster for tiny batches).
+SMALL_BATCH = 16
+#: Mission steps between TensorBoard scalars of the loss, Q and update rate.
+LOG_EVERY = 100
+#: Streams of SeedSequence-derived scenario seeds.
+_TRAIN_STREAM, _PREFILL_STREAM = 1, 2
+TRAINER_STATE_VERSION = 1
+#: LearningConfig keys that only steer the loop around learning and may change on resume.
+RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes")
+
+
+def episode_scenario_seed(run_seed: int, stream: int, index: int) -> int:
+    """Scenario seed of episode ``index`` of a run (independent of how many missions run in parallel)."""
+    state = np.random.SeedSequence([int(run_seed), int(stream), int(index)]).generate_state(2, np.uint64)
+    return int(state[0]) & MAX_SEED
+
+
+@dataclass
+class EpisodeReport:
+    """One finished training episode."""
+
+    step: int  # training step (mission steps) at which it ended
+    episode: int  # index among the run's finished training episodes
+    seed: int  # scenario seed
+    num_uavs: int
+    length: int  # mission steps
+    episode_return: float  # undiscounted, averaged over the mission's UAVs
+    successful_landing: bool
+    collection_ratio: float
+    cral: float
+
+
+@dataclass
+class TrainingOutcome:
+    steps: int
+    episodes: int
+    updates: int
+    interrupted: bool
+    best_score: float | None  # best held-evaluation cral
+    best_step: int | None
+    last_evaluation: dict | None
+    out_dir: str | None
+
+
+class _InterruptFlag:
+    """Turns the first Ctrl-C into a request to stop at the next step boundary (then checkpoint);
+    a second Ctrl-C raises KeyboardInterrupt at once. Only installable from the main thread."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.requested = False
+        self._previous: Any = None
+
+    def __enter__(self) -> "_InterruptFlag":
+        if self.enabled:
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+@contextmanager
+def _small_batch_convolutions(enabled: bool):
+    """Switch oneDNN off around a forward pass of a few agents: PyTorch's plain convolution is about
+    twice as fast for these tiny 5 x 5 convolutions at batch 1..3 (see ``CpuPolicy``), oneDNN is
+    faster for the training batches. The flag is process-wide; the loop is single-threaded."""
+    if not enabled:
+        yield
+        return
+    import torch
+
+    previous = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = previous
+
+
+def _crossed(before: int, after: int, every: int) -> bool:
+    return every > 0 and after // every > before // every
+
+
+class Trainer:
+    """One DDQN training run on one map (see the module docstring).
+
+    ``out_dir`` None keeps everything in memory (no checkpoints, no TensorBoard). ``los_table``
+    defaults to the map's (cached on disk). ``device`` is where the networks live.
+    """
+
+    def __init__(self, grid_map: GridMap, config: LearningConfig | None = None, *, seed: int = 0,
+                 out_dir: str | Path | None = None, los_table: np.ndarray | None = None,
+                 world_config: WorldConfig | None = None, device: str = "cpu", progress: bool = True,
+                 tensorboard: bool = True) -> None:
+        import torch
+
+        from uav_harvest.core.ddqn import DDQNAgent
+        from uav_harvest.core.model import QNetwork
+        from uav_harvest.core.observation import ObservationBuilder
+        from uav_harvest.core.replay import ReplayMemory
+
+        if not 0 <= int(seed) <= MAX_SEED:
+            raise UserInputError(f"seed must be in 0..{MAX_SEED}, got {seed}")
+        self.grid_map = grid_map
+        self.config = config if config is not None else LearningConfig()
+        self.seed = int(seed)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.device = device
+        self.progress = progress
+        self.tensorboard = tensorboard and self.out_dir is not None
+        if los_table is None:
+            from uav_harvest.core.shadowing import los_table as compute_los_table
+
+            los_table = compute_los_table(grid_map)
+        self.los_table = los_table
+        self.world_config = world_config or WorldConfig()
+        self.builder = ObservationBuilder(grid_map, self.config.observation)
+        ranges = grid_map.scenario_ranges
+        self.max_uavs, self.max_devices = int(ranges.uavs[1]), int(ranges.devices[1])
+        self.spec = ScenarioSpec()
+
+        # The initial weights come from the run seed without touching the caller's torch RNG.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            network = QNetwork(self.builder.global_shape, self.builder.local_size)
+        self.agent = DDQNAgent(network, self.config, device)
+        self.replay = ReplayMemory(self.config.replay_capacity, self.max_uavs, self.max_devices)
+        self.rng = np.random.default_rng(self.seed)  # exploration, minibatches, pre-fill actions
+
+        self.step = 0  # training mission steps
+        self.episodes = 0  # finished training episodes
+        self.episodes_started = 0
+        self.prefilled = False
+        self.best_score: float | None = None
+        self.best_step: int | None = None
+        self.last_eval_step: int | None = None
+        self.last_evaluation: dict | None = None
+        self.recent_episodes: deque[EpisodeReport] = deque(maxlen=100)
+        self.timings = {name: 0.0 for name in ("act", "env", "replay", "sample", "update")}
+        self._writer = None
+        self._eval_world: World | None = None
+
+        self.world = World(grid_map, self.world_config, los_table)
+        missions = self.config.parallel_missions
+        self._mission_seed = np.zeros(missions, dtype=np.int64)
+        self._start_missions(np.arange(missions), first=True)
+        self.episode_return = np.zeros((missions, self.max_uavs))
+        self.episode_length = np.zeros(missions, dtype=np.int64)
+
+    # --- missions -------------------------------------------------------------------------------
+
+    def _next_scenarios(self, count: int):
+        seeds = [episode_scenario_seed(self.seed, _TRAIN_STREAM, self.episodes_started + j) for j in range(count)]
+        self.episodes_started += count
+        return [sample_scenario(self.grid_map, self.spec, seed) for seed in seeds], np.array(seeds, dtype=np.int64)
+
+    def _start_missions(self, indices: np.ndarray, first: bool = False) -> None:
+        scenarios, seeds = self._next_scenarios(len(indices))
+        if first:
+            # Fixed widths (the map's largest scenario) keep every later batch the same shape.
+            self.world.set_state(batch_from_scenarios(scenarios, self.max_uavs, self.max_devices), seeds.astype(np.uint64))
+        else:
+            self.world.reset_missions(indices, scenarios)
+        self._mission_seed[indices] = seeds
+
+    # --- acting and learning ----------------------------------------------------------------------
+
+    def act(self, state: MissionBatch, greedy: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Actions int8 [N, I] (HOVER where not flying) and the flying agents int [A, 2]; softmax unless ``greedy``."""
+        agents = np.argwhere(state.uav_active)
+        requested = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+        if len(agents):
+            observation = self.builder.build(state, agents)
+            with _small_batch_convolutions(len(agents) <= SMALL_BATCH and self.agent.device.type == "cpu"):
+                requested[agents[:, 0], agents[:, 1]] = self.agent.act(observation, greedy=greedy, rng=self.rng)
+        return requested, agents
+
+    def learn(self, updates: int = 1) -> list[dict[str, float]]:
+        """``updates`` gradient updates on minibatches from the replay memory (also for the learner node)."""
+        from uav_harvest.core.ddqn import TrainingBatch
+
+        reports = []
+        clock = time.perf_counter
+        for _ in range(updates):
+            started = clock()
+            sample = self.replay.sample(self.config.batch_size, self.rng, combined=self.config.combined_experience_replay)
+            batch = TrainingBatch.from_sample(sample, self.builder, self.device)
+            sampled = clock()
+            reports.append(self.agent.update(batch))
+            self.timings["sample"] += sampled - started
+            self.timings["update"] += clock() - sampled
+        return reports
+
+    def add_transitions(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                        next_state: MissionBatch, terminal: np.ndarray) -> None:
+        """Store one transition per agent row (the learner node feeds transitions from DDS here)."""
+        self.replay.add(state, agents, actions, rewards, next_state, terminal)
+
+    def prefill(self) -> None:
+        """Fill the replay memory to ``replay_prefill`` transitions with uniformly random actions (once)."""
+        if self.prefilled:
+            return
+        target = self.config.replay_prefill
+        if len(self.replay) < target:
+            world = World(self.grid_map, self.world_config, self.los_table)
+            missions = PREFILL_MISSIONS
+            index = 0
+
+            def scenarios(count: int):
+                nonlocal index
+                seeds = [episode_scenario_seed(self.seed, _PREFILL_STREAM, index + j) for j in range(count)]
+                index += count
+                return [sample_scenario(self.grid_map, self.spec, s) for s in seeds], seeds
+
+            chosen, seeds = scenarios(missions)
+            world.set_state(batch_from_scenarios(chosen, self.max_uavs, self.max_devices), seeds)
+            bar = self._bar(total=target, initial=len(self.replay), desc="pre-fill", unit="transition")
+            while len(self.replay) < target:
+                state = world.state
+                agents = np.argwhere(state.uav_active)[: target - len(self.replay)]
+                # One random action per UAV, stored with that same UAV's transition.
+                requested = self.rng.integers(0, NUM_ACTIONS, size=state.uav_mask.shape).astype(np.int8)
+                result = world.step(requested)
+                rows, uavs = agents[:, 0], agents[:, 1]
+                before = len(self.replay)
+                self.replay.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+                                result.terminal[rows, uavs])
+                bar.update(len(self.replay) - before)
+                finished = np.flatnonzero(result.done)
+                if len(finished):
+                    chosen, _ = scenarios(len(finished))
+                    world.reset_missions(finished, chosen)
+            bar.close()
+        self.prefilled = True
+
+    def train_step(self) -> list[dict[str, float]]:
+        """One batched step of the M missions (M mission steps), then M x ``updates_per_step`` updates."""
+        self.prefill()
+        clock = time.perf_counter
+        started = clock()
+        state = self.world.state
+        requested, agents = self.act(state)
+        acted = clock()
+        result = self.world.step(requested)
+        stepped = clock()
+        rows, uavs = agents[:, 0], agents[:, 1]
+        self.replay.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+                        result.terminal[rows, uavs])
+        missions = self.config.parallel_missions
+        self.episode_return += result.rewards
+        self.episode_length += 1
+        finished = np.flatnonzero(result.done)
+        if len(finished):
+            self._finish_episodes(finished, result.state, self.step + missions)
+        self.timings["act"] += acted - started
+        self.timings["env"] += stepped - acted
+        self.timings["replay"] += clock() - stepped
+        reports = self.learn(missions * self.config.updates_per_step)
+        self.step += missions
+        return reports
+
+    def _finish_episodes(self, finished: np.ndarray, final_state: MissionBatch, step: int) -> None:
+        metrics = mission_metrics(final_state)
+        num_uavs = final_state.uav_mask.sum(axis=1)
+        for mission in finished.tolist():
+            report = EpisodeReport(
+                step=step, episode=self.episodes, seed=int(self._mission_seed[mission]),
+                num_uavs=int(num_uavs[mission]), length=int(self.episode_length[mission]),
+                episode_return=float(self.episode_return[mission].sum() / max(1, num_uavs[mission])),
+                successful_landing=bool(metrics.successful_landing[mission]),
+                collection_ratio=float(metrics.collection_ratio[mission]),
+                cral=float(metrics.collection_ratio_and_landed[mission]),
+            )
+            self.episodes += 1
+            self.recent_episodes.append(report)
+            if self._writer is not None:
+                for name in ("episode_return", "successful_landing", "collection_ratio", "cral", "length"):
+                    self._writer.add_scalar(f"train/{name}", float(getattr(report, name)), step)
+        self.episode_return[finished] = 0.0
+        self.episode_length[finished] = 0
+        self._start_missions(finished)
+
+    # --- evaluation -------------------------------------------------------------------------------
+
+    def greedy_policy(self):
+        """The online network as a greedy :class:`~uav_harvest.core.policies.DqnPolicy` (shared weights)."""
+        from uav_harvest.core.policies import dqn_policy_from_network
+
+        return dqn_policy_from_network(self.agent.online, self.grid_map, self.config.observation,
+                                       f"DDQN at step {self.step}", self.device)
+
+    def evaluate(self, episodes: int | None = None, progress: bool = False):
+        """Greedy Monte Carlo evaluation on the held seeds (:class:`~uav_harvest.core.evaluation.EvaluationResult`)."""
+        from uav_harvest.core.evaluation import evaluate_policy
+
+        if self._eval_world is None:
+            self._eval_world = World(self.grid_map, self.world_config, self.los_table)
+        episodes = episodes if episodes is not None else self.config.eval_episodes
+        result = evaluate_policy(self.grid_map, self.greedy_policy(), episodes, seed=HELD_EVAL_SEED,
+                                 world=self._eval_world, progress=progress, description="held evaluation")
+        result.info["step"] = self.step
+        return result
+
+    def _evaluate_and_keep_best(self) -> dict:
+        result = self.evaluate(progress=self.progress)
+        summary = result.summary()
+        self.last_eval_step, self.last_evaluation = self.step, summary
+        score = summary["cral"]
+        improved = self.best_score is None or score > self.best_score
+        if improved:
+            self.best_score, self.best_step = float(score), self.step
+        summary["best"] = improved
+        if self._writer is not None:
+            for name in ("successful_landing", "collection_ratio", "cral", "mean_return"):
+                self._writer.add_scalar(f"eval/{name}", summary[name], self.step)
+        if self.out_dir is not None:
+            if improved:
+                self.save_checkpoint(self.out_dir / CHECKPOINT_BEST, with_replay=False)
+                self.export_policy(self.out_dir / POLICY_BEST)
+            with open(self.out_dir / EVALUATION_LOG, "a") as log:
+                log.write(json.dumps(summary) + "\n")
+        return summary
+
+    # --- files ------------------------------------------------------------------------------------
+
+    def export_policy(self, path: str | Path) -> None:
+        from uav_harvest.core.checkpoint import save_policy
+
+        save_policy(path, self.agent.online, self.grid_map, self.config.observation)
+
+    def _trainer_state(self) -> dict:
+        import torch
+
+        state = self.world.state
+        return {
+            "version": TRAINER_STATE_VERSION,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "episodes_started": self.episodes_started,
+            "prefilled": self.prefilled,
+            "best_score": self.best_score,
+            "best_step": self.best_step,
+            "last_eval_step": self.last_eval_step,
+            "last_evaluation": json.dumps(self.last_evaluation),
+            "world_state": {f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name))) for f in fields(state)},
+            "world_seeds": torch.from_numpy(self.world.seeds.astype(np.int64)),
+            "mission_seeds": torch.from_numpy(self._mission_seed.copy()),
+            "episode_return": torch.from_numpy(self.episode_return.copy()),
+            "episode_length": torch.from_numpy(self.episode_length.copy()),
+            "recent_episodes": [asdict(report) for report in self.recent_episodes],
+        }
+
+    def save_checkpoint(self, path: str | Path | None = None, with_replay: bool = True) -> Path:
+        """Write a checkpoint atomically (default ``<out_dir>/checkpoint_last.pt``)."""
+        from uav_harvest.core.checkpoint import save_checkpoint
+
+        if path is None:
+            if self.out_dir is None:
+                raise ValueError("no out_dir: give the checkpoint path")
+            path = self.out_dir / CHECKPOINT_LAST
+        path = Path(path)
+        save_checkpoint(path, agent=self.agent, config=self.config, grid_map=self.grid_map, step=self.step,
+                        numpy_rng=self.rng, replay=self.replay if with_replay else None,
+                        extra={"trainer": self._trainer_state()})
+        return path
+
+    @classmethod
+    def resume(cls, out_dir: str | Path, grid_map: GridMap, *, run_overrides: dict[str, Any] | None = None,
+               **kwargs: Any) -> "Trainer":
+        """Continue the run in ``out_dir`` exactly where its ``checkpoint_last.pt`` left it.
+
+        The stored config is used; ``run_overrides`` may change only :data:`RUN_ONLY_KEYS`.
+        """
+        from uav_harvest.core.checkpoint import load_checkpoint, restore_rng_states
+
+        out_dir = Path(out_dir)
+        path = out_dir / CHECKPOINT_LAST
+        if not path.is_file():
+            raise UserInputError(f"{out_dir}: no {CHECKPOINT_LAST} to resume from")
+        checkpoint = load_checkpoint(path, grid_map)
+        if checkpoint.replay is None or "trainer" not in checkpoint.extra:
+            raise UserInputError(f"{path}: not a resumable training checkpoint (no replay memory or trainer state)")
+        saved = checkpoint.extra["trainer"]
+        if saved.get("version") != TRAINER_STATE_VERSION:
+            raise UserInputError(f"{path}: trainer state version {saved.get('version')!r} is not {TRAINER_STATE_VERSION}")
+        overrides = dict(run_overrides or {})
+        refused = sorted(set(overrides) - set(RUN_ONLY_KEYS))
+        if refused:
+            raise UserInputError(f"resume: {', '.join(refused)} cannot change when resuming (only "
+                                 f"{', '.join(RUN_ONLY_KEYS)} can)")
+        config = checkpoint.config.replace(**overrides)
+        trainer = cls(grid_map, config, seed=int(saved["seed"]), out_dir=out_dir, **kwargs)
+        try:
+            trainer.agent.load_state_dict(checkpoint.agent)
+            trainer.replay.load_state_dict(checkpoint.replay)
+            restore_rng_states(checkpoint.rng_states, trainer.rng)
+            state = MissionBatch(**{name: tensor.numpy().copy() for name, tensor in saved["world_state"].items()})
+            trainer.world.set_state(state, saved["world_seeds"].numpy().astype(np.uint64))
+            trainer._mission_seed = saved["mission_seeds"].numpy().copy()
+            trainer.episode_return = saved["episode_return"].numpy().copy()
+            trainer.episode_length = saved["episode_length"].numpy().copy()
+            trainer.episodes, trainer.episodes_started = int(saved["episodes"]), int(saved["episodes_started"])
+            trainer.prefilled = bool(saved["prefilled"])
+            trainer.best_score, trainer.best_step = saved["best_score"], saved["best_step"]
+            trainer.last_eval_step = saved["last_eval_step"]
+            trainer.last_evaluation = json.loads(saved["last_evaluation"])
+            trainer.recent_episodes.extend(EpisodeReport(**report) for report in saved["recent_episodes"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as error:
+            raise UserInputError(f"{path}: checkpoint does not fit this run ({error})") from None
+        if state.num_missions != config.parallel_missions:
+            raise UserInputError(f"{path}: holds {state.num_missions} missions, config says parallel_missions "
+                                 f"{config.parallel_missions}")
+        trainer.step = checkpoint.step
+        return trainer
+
+    # --- the loop ---------------------------------------------------------------------------------
+
+    def _bar(self, **kwargs):
+        from tqdm import tqdm
+
+        return tqdm(disable=not self.progress, dynamic_ncols=True, leave=False, **kwargs)
+
+    def _open_writer(self) -> None:
+        if self.tensorboard and self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            # purge_step drops events an interrupted run logged after its last checkpoint.
+            self._writer = SummaryWriter(log_dir=str(self.out_dir / TENSORBOARD_DIR), purge_step=self.step or None)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def _postfix(self, loss: float, q_mean: float, updates_per_s: float) -> dict[str, str]:
+        recent = list(self.recent_episodes)[-20:]
+        postfix = {"loss": f"{loss:.3g}", "Q": f"{q_mean:.3g}", "upd/s": f"{updates_per_s:.1f}"}
+        if recent:
+            postfix.update({
+                "return": f"{np.mean([r.episode_return for r in recent]):.1f}",
+                "cr": f"{np.mean([r.collection_ratio for r in recent]):.2f}",
+                "landed": f"{np.mean([r.successful_landing for r in recent]):.2f}",
+            })
+        if self.best_score is not None:
+            postfix["best_cral"] = f"{self.best_score:.3f}"
+        return postfix
+
+    def train(self, total_steps: int, *, on_step: Callable[["Trainer", list[dict[str, float]]], None] | None = None,
+              handle_interrupt: bool = True) -> TrainingOutcome:
+        """Train until ``total_steps`` mission steps (counted from the run's start, so resuming continues).
+
+        ``on_step(trainer, update_reports)`` is called after every batched step. With
+        ``handle_interrupt`` (main thread only) Ctrl-C stops at the next step boundary and writes
+        the checkpoint; a second Ctrl-C aborts at once.
+        """
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._open_writer()
+        interrupted = False
+        try:
+            with _InterruptFlag(handle_interrupt) as interrupt:
+                self.prefill()
+                bar = self._bar(total=total_steps, initial=min(self.step, total_steps), desc="train", unit="step")
+                window_loss, window_q, window_updates = 0.0, 0.0, 0
+                window_started = time.perf_counter()
+                updates_per_s = 0.0
+                while self.step < total_steps and not interrupt.requested:
+                    before = self.step
+                    reports = self.train_step()
+                    if on_step is not None:
+                        on_step(self, reports)
+                    for report in reports:
+                        window_loss += report["loss"]
+                        window_q += report["q_mean"]
+                    window_updates += len(reports)
+                    bar.update(self.step - before)
+                    if _crossed(before, self.step, LOG_EVERY) or self.step >= total_steps:
+                        elapsed = time.perf_counter() - window_started
+                        updates_per_s = window_updates / elapsed if elapsed > 0 else 0.0
+                        loss = window_loss / max(1, window_updates)
+                        q_mean = window_q / max(1, window_updates)
+                        if self._writer is not None and window_updates:
+                            self._writer.add_scalar("train/loss", loss, self.step)
+                            self._writer.add_scalar("train/q_mean", q_mean, self.step)
+                            self._writer.add_scalar("train/updates_per_s", updates_per_s, self.step)
+                        bar.set_postfix(self._postfix(loss, q_mean, updates_per_s), refresh=False)
+                        window_loss, window_q, window_updates = 0.0, 0.0, 0
+                        window_started = time.perf_counter()
+                    if _crossed(before, self.step, self.config.eval_every):
+                        self._evaluate_and_keep_best()
+                    if self.out_dir is not None and _crossed(before, self.step, self.config.checkpoint_every):
+                        self.save_checkpoint()
+                interrupted = interrupt.requested
+                bar.close()
+                if not interrupted and self.last_eval_step != self.step:
+                    self._evaluate_and_keep_best()
+                if self.out_dir is not None:
+                    self.save_checkpoint()
+                    self.export_policy(self.out_dir / POLICY_LAST)
+        finally:
+            if self._writer is not None:
+                self._writer.flush()
+        return TrainingOutcome(
+            steps=self.step, episodes=self.episodes, updates=self.agent.updates, interrupted=interrupted,
+            best_score=self.best_score, best_step=self.best_step, last_evaluation=self.last_evaluation,
+            out_dir=str(self.out_dir) if self.out_dir is not None else None,
+        )
