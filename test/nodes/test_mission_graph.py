@@ -84,20 +84,22 @@ def long_random_mission(scenario: Scenario, min_steps: int) -> int:
 
 
 def fly(tmp_path: Path, kind: str, world_params: dict, policy_seed: int = 0, policies: range | None = None,
-        safety_params: dict | None = None) -> tuple[Path, str]:
+        safety_params: dict | None = None, sim_namespace: str = "") -> tuple[Path, str]:
     """Fly one mission through the whole graph with a recorder; returns (bag, world_sim output)."""
     params_file = config_path(MAP_NAME)
     bags = tmp_path / "bags"
+    graph = {"namespace": sim_namespace} if sim_namespace else {}
     with ProcessGroup() as group:
-        recorder = group.start("recorder", params_file=params_file, parameters={"path": str(bags)})
-        safety = group.start("safety_controller", params_file=params_file, parameters=safety_params or {"timeout_s": 20.0})
+        recorder = group.start("recorder", params_file=params_file, parameters={"path": str(bags)}, **graph)
+        safety = group.start("safety_controller", params_file=params_file,
+                             parameters=safety_params or {"timeout_s": 20.0}, **graph)
         nodes = [recorder, safety]
         for uav in policies if policies is not None else range(world_params["uavs"]):
-            nodes.append(group.start("policy", params_file=params_file, namespace=f"/uav{uav}",
+            nodes.append(group.start("policy", params_file=params_file, namespace=f"{sim_namespace}/uav{uav}",
                                      parameters={"kind": kind, "seed": policy_seed}))
         for node in nodes:
             node.wait_for(r"is up", START_TIMEOUT_S)
-        world = group.start("world_sim", params_file=params_file, parameters=world_params)
+        world = group.start("world_sim", params_file=params_file, parameters=world_params, **graph)
         world.wait_for(r"mission \S+ done", MISSION_TIMEOUT_S)
         recorder.wait_for(r"bag .* closed", START_TIMEOUT_S)
         codes = group.terminate_all()
@@ -184,6 +186,19 @@ def test_lockstep_greedy_mission_equals_the_core_world(tmp_path):
     bag = read_bag(bag_path)
     assert_mission_equals_replay(bag, results, scenario)
     assert "/markers" not in bag["__types__"]
+
+
+def test_a_graph_under_a_simulator_namespace_flies_the_same_mission(tmp_path):
+    """Several simulators share one DDS domain under /sim<k> (the learner pools them)."""
+    world_params = {"seed": 8, "uavs": 2, "devices": 4, "flight_time": 40, "publish_viewer": False}
+    scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=40), 8)
+    results = replay(scenario, GreedyBaseline(MAP).act)
+    bag_path, _ = fly(tmp_path, "greedy", world_params, sim_namespace="/sim3")
+    bag = read_bag(bag_path)
+    assert {"/sim3/world_state", "/sim3/transition", "/sim3/uav1/action_request"} <= set(bag["__types__"])
+    assert "/world_state" not in bag["__types__"]
+    renamed = {topic.removeprefix("/sim3"): messages for topic, messages in bag.items() if topic != "__types__"}
+    assert_mission_equals_replay(renamed, results, scenario)
 
 
 def test_missing_policy_hovers_with_reason_timeout_in_realtime_mode(tmp_path):

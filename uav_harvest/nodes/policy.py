@@ -117,6 +117,7 @@ def make_node():
     class Policy(Node):
         def __init__(self) -> None:
             super().__init__("policy")
+            self.sim_ns = topics.sim_namespace_of(self.get_namespace(), policy=True)
             self.params = declare_node_parameters(self, "policy")
             from_namespace = uav_id_from_namespace(self.get_namespace())
             uav_id = int(self.params["uav_id"])
@@ -131,15 +132,15 @@ def make_node():
             self.backend: PolicyBackend = BACKENDS[str(self.params["kind"])](
                 seed=int(self.params["seed"]), checkpoint=str(self.params["checkpoint"]), logger=self.get_logger())
             self.request_pub = self.create_publisher(topics.ACTION_REQUEST.msg_type,
-                                                     topics.action_request_topic(uav_id), topics.ACTION_REQUEST.qos())
-            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.name, self._on_mission, topics.MISSION.qos())
-            self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name, self._on_state,
+                                                     topics.action_request_topic(uav_id, self.sim_ns), topics.ACTION_REQUEST.qos())
+            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
+            self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), self._on_state,
                                      topics.WORLD_STATE.qos(depth=1))
             self.mission_id = ""
             self.waiting_state = None
             self.answered: tuple[str, int] | None = None
             self.get_logger().info(f"policy is up: UAV {uav_id}, kind {self.backend.kind}, publishing on "
-                                   f"{topics.action_request_topic(uav_id)}")
+                                   f"{topics.action_request_topic(uav_id, self.sim_ns)}")
 
         def _on_mission(self, message) -> None:
             if message.mission_id == self.mission_id:

@@ -62,6 +62,7 @@ def make_node():
     class Recorder(Node):
         def __init__(self) -> None:
             super().__init__("recorder")
+            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
             self.params = declare_node_parameters(self, "recorder")
             self.directory = Path(str(self.params["path"]))
             try:
@@ -79,10 +80,10 @@ def make_node():
             self.recorded: dict[str, object] = {}
             for spec in topics.RECORDED:
                 for uav in range(topics.PRESUBSCRIBED_UAVS) if spec.per_uav else [None]:
-                    self._record(spec, spec.topic(uav))
-            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.name, self._on_mission,
+                    self._record(spec, spec.topic(uav, self.sim_ns))
+            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission,
                                      topics.MISSION.qos())
-            self.create_subscription(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.name, self._on_metrics,
+            self.create_subscription(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns), self._on_metrics,
                                      topics.MISSION_METRICS.qos())
             self.get_logger().info(f"recorder is up: bags go to {self.directory}/<mission_id>.mcap")
 
@@ -124,7 +125,7 @@ def make_node():
             for spec in topics.RECORDED:
                 if spec.per_uav:
                     for uav in range(description.scenario.num_uavs):
-                        self._record(spec, spec.topic(uav))
+                        self._record(spec, spec.topic(uav, self.sim_ns))
             buffered, self.buffer = self.buffer, []
             for topic, spec, data, info in buffered:
                 self._write(topic, spec, data, info)

@@ -52,13 +52,14 @@ def make_node():
     class SafetyController(Node):
         def __init__(self) -> None:
             super().__init__("safety_controller")
+            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
             self.params = declare_node_parameters(self, "safety_controller")
             self.timeout_s = float(self.params["timeout_s"])
-            self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name,
+            self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                                        topics.SAFETY_DECISIONS.qos())
-            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.name, self._on_mission, topics.MISSION.qos())
+            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
             # Only the newest state matters; history replayed to a late joiner is skipped.
-            self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name, self._on_state,
+            self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), self._on_state,
                                      topics.WORLD_STATE.qos(depth=1))
             self.request_subscriptions: dict[int, object] = {}
             self.mission_id = ""
@@ -78,7 +79,7 @@ def make_node():
             for uav in range(num_uavs):
                 if uav not in self.request_subscriptions:
                     self.request_subscriptions[uav] = self.create_subscription(
-                        topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav),
+                        topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav, self.sim_ns),
                         lambda request, uav=uav: self._on_request(uav, request), topics.ACTION_REQUEST.qos(depth=10))
 
         def _on_mission(self, message) -> None:
@@ -129,7 +130,7 @@ def make_node():
 
         def _on_request(self, uav: int, request) -> None:
             if request.uav_id != uav:
-                self.get_logger().warning(f"request on {topics.action_request_topic(uav)} claims UAV "
+                self.get_logger().warning(f"request on {topics.action_request_topic(uav, self.sim_ns)} claims UAV "
                                           f"{request.uav_id}; ignored")
                 return
             if request.action >= NUM_ACTIONS:

@@ -35,6 +35,7 @@ def make_node():
     class WorldSim(Node):
         def __init__(self) -> None:
             super().__init__("world_sim")
+            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
             self.params = declare_node_parameters(self, "world_sim")
             self.grid_map = load_map(str(self.params["map"]))
             self.world = World(self.grid_map)
@@ -43,23 +44,23 @@ def make_node():
             self.period_s = 1.0 / float(self.params["rate_hz"])
             self.viewer_enabled = bool(self.params["publish_viewer"])
 
-            self.mission_pub = self.create_publisher(topics.MISSION.msg_type, topics.MISSION.name, topics.MISSION.qos())
-            self.state_pub = self.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name,
+            self.mission_pub = self.create_publisher(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), topics.MISSION.qos())
+            self.state_pub = self.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
                                                    topics.WORLD_STATE.qos())
-            self.transition_pub = self.create_publisher(topics.TRANSITION.msg_type, topics.TRANSITION.name,
+            self.transition_pub = self.create_publisher(topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=self.sim_ns),
                                                         topics.TRANSITION.qos())
-            self.metrics_pub = self.create_publisher(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.name,
+            self.metrics_pub = self.create_publisher(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns),
                                                      topics.MISSION_METRICS.qos())
             if self.viewer_enabled:
-                self.grid_pub = self.create_publisher(topics.MAP_GRID.msg_type, topics.MAP_GRID.name,
+                self.grid_pub = self.create_publisher(topics.MAP_GRID.msg_type, topics.MAP_GRID.topic(sim_namespace=self.sim_ns),
                                                       topics.MAP_GRID.qos())
-                self.map_markers_pub = self.create_publisher(topics.MAP_MARKERS.msg_type, topics.MAP_MARKERS.name,
+                self.map_markers_pub = self.create_publisher(topics.MAP_MARKERS.msg_type, topics.MAP_MARKERS.topic(sim_namespace=self.sim_ns),
                                                              topics.MAP_MARKERS.qos())
-                self.markers_pub = self.create_publisher(topics.MARKERS.msg_type, topics.MARKERS.name,
+                self.markers_pub = self.create_publisher(topics.MARKERS.msg_type, topics.MARKERS.topic(sim_namespace=self.sim_ns),
                                                          topics.MARKERS.qos())
-            self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name,
+            self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                      self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
-            self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.name, self._on_start_mission)
+            self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns), self._on_start_mission)
 
             self.mission_id = ""
             self.running = False

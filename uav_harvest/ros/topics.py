@@ -14,12 +14,15 @@ Durability choices (why):
   that joins late draws the current mission at once (volatile viewers match it too), and the recorder
   gets the first steps' markers although it discovers world_sim a moment after they went out.
 
-Global topics are absolute (``/world_state``) because policy nodes live in the namespaces
-``/uav<i>``; per-UAV topics are built by :func:`action_request_topic`.
+Simulator namespaces: one mission graph may run under a namespace (``/sim0``, ``/sim1``, ...) so a
+learner can pool several simulators. Names below are given for the root graph (``/world_state``);
+:meth:`TopicSpec.topic` prefixes the graph's namespace. world_sim, safety_controller and recorder use
+their own node namespace; a policy node in ``<sim>/uav<i>`` uses its parent (:func:`sim_namespace_of`).
 """
 from __future__ import annotations
 
 import importlib
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -86,12 +89,13 @@ class TopicSpec:
     def qos(self, depth: int | None = None):
         return self.qos_spec.profile(depth)
 
-    def topic(self, uav_id: int | None = None) -> str:
+    def topic(self, uav_id: int | None = None, sim_namespace: str = "") -> str:
+        """The absolute topic name in the graph under ``sim_namespace`` (``""`` or ``"/"`` = root)."""
         if self.per_uav:
             if uav_id is None:
                 raise ValueError(f"{self.name} is a per-UAV topic: give the UAV id")
-            return self.name.format(uav=int(uav_id))
-        return self.name
+            return join_namespace(sim_namespace, self.name.format(uav=int(uav_id)))
+        return join_namespace(sim_namespace, self.name)
 
 
 MISSION = TopicSpec("/mission", "uav_harvest_msgs/msg/MissionDescription", LATCHED,
@@ -126,6 +130,9 @@ class ServiceSpec:
     type_name: str  # pkg/srv/Type
     description: str
 
+    def topic(self, sim_namespace: str = "") -> str:
+        return join_namespace(sim_namespace, self.name)
+
     @property
     def srv_type(self) -> type:
         package, _, name = self.type_name.split("/")
@@ -145,8 +152,24 @@ FRAME_ID = "map"
 PRESUBSCRIBED_UAVS = 8
 
 
-def action_request_topic(uav_id: int) -> str:
-    return ACTION_REQUEST.topic(uav_id)
+def join_namespace(namespace: str, name: str) -> str:
+    """``join_namespace('/sim0', '/world_state') == '/sim0/world_state'``; root namespace = unchanged."""
+    namespace = namespace.rstrip("/")
+    return f"{namespace}{name}" if namespace else name
+
+
+def sim_namespace_of(node_namespace: str, policy: bool = False) -> str:
+    """The mission graph's namespace seen from a node: its own, or for a policy in ``.../uav<i>`` the parent."""
+    namespace = node_namespace.rstrip("/")
+    if policy:
+        match = re.fullmatch(r"(.*)/uav\d+", namespace)
+        if match:
+            namespace = match.group(1)
+    return namespace
+
+
+def action_request_topic(uav_id: int, sim_namespace: str = "") -> str:
+    return ACTION_REQUEST.topic(uav_id, sim_namespace)
 
 
 def topic_table() -> list[dict[str, Any]]:
