@@ -14,7 +14,7 @@ python=$venv/bin/python
 # (/opt/python/cp3XX-cp3XX/...): repoint them at this Python's include dir and numpy's.
 pyinc=$("$python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
 npinc=$("$python" -c 'import numpy; print(numpy.get_include())')
-grep -rl /opt/python/ "$venv/share" --include='*.cmake' 2>/dev/null | xargs -r sed -i \
+{ grep -rl /opt/python/ "$venv/share" --include='*.cmake' 2>/dev/null || true; } | xargs -r sed -i \
   -e "s#/opt/python/cp3[0-9]*-cp3[0-9]*/include/python3\.[0-9]*#$pyinc#g" \
   -e "s#/opt/python/cp3[0-9]*-cp3[0-9]*/lib/python3\.[0-9]*/site-packages/numpy/_core/include#$npinc#g"
 

@@ -93,3 +93,69 @@ def mission_ids(bag: MissionBag) -> list[str]:
 
 def as_array(values: Any, dtype: Any = np.float64) -> np.ndarray:
     return np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=dtype)
+
+
+WORLD_STATE = "uav_harvest_msgs/msg/WorldState"
+TRANSITION = "uav_harvest_msgs/msg/Transition"
+DESCRIPTION = "uav_harvest_msgs/msg/MissionDescription"
+METRICS = "uav_harvest_msgs/msg/MissionMetrics"
+
+
+def _of_mission(bag: MissionBag, type_name: str, mission_id: str) -> list[Any]:
+    return [message for _, message in bag.of_type(type_name) if message.mission_id == mission_id]
+
+
+def select_mission(bag: MissionBag, mission_id: str | None = None) -> str:
+    ids = mission_ids(bag)
+    if not ids:
+        raise UserInputError(f"{bag.path}: the bag holds no world state (topic world_state missing)")
+    if mission_id is None:
+        return ids[-1]
+    if mission_id not in ids:
+        raise UserInputError(f"{bag.path}: no mission '{mission_id}' in the bag; it holds {', '.join(ids)}")
+    return mission_id
+
+
+def mission_description(bag: MissionBag, mission_id: str) -> Any:
+    found = _of_mission(bag, DESCRIPTION, mission_id)
+    if not found:
+        raise UserInputError(f"{bag.path}: no mission description for mission '{mission_id}' (topic mission missing)")
+    return found[-1]
+
+
+def mission_metrics_message(bag: MissionBag, mission_id: str) -> Any | None:
+    found = _of_mission(bag, METRICS, mission_id)
+    return found[-1] if found else None
+
+
+def trace_from_bag(bag: MissionBag, mission_id: str | None = None):
+    """The :class:`~uav_harvest.core.trajectory_plot.MissionTrace` of one recorded mission (the last by default)."""
+    from uav_harvest.core.trajectory_plot import MissionTrace
+
+    mission_id = select_mission(bag, mission_id)
+    states = _of_mission(bag, WORLD_STATE, mission_id)
+    by_step: dict[int, Any] = {}
+    for state in states:  # keep the last message per step (a done state may repeat the final step)
+        by_step[int(state.step)] = state
+    ordered = [by_step[step] for step in sorted(by_step)]
+    transitions = {int(t.step): t for t in _of_mission(bag, TRANSITION, mission_id)}
+    first, last = ordered[0], ordered[-1]
+    served = []
+    collected = np.zeros(len(first.uavs))
+    for state in ordered[:-1]:
+        transition = transitions.get(int(state.step))
+        if transition is None:
+            served.append(np.full(len(first.uavs), -1))
+            continue
+        recorded = as_array(getattr(transition, "served_device", []), np.int64)  # absent in older bags
+        served.append(recorded if len(recorded) == len(first.uavs) else np.full(len(first.uavs), -1))
+        collected += as_array(transition.data_collected)
+    return MissionTrace(
+        uav_cells=np.array([[[u.cell_x, u.cell_y] for u in s.uavs] for s in ordered], dtype=np.int64),
+        uav_status=np.array([[u.status for u in s.uavs] for s in ordered], dtype=np.int64),
+        served_device=np.array(served, dtype=np.int64).reshape(len(ordered) - 1, len(first.uavs)),
+        device_cells=np.array([[d.cell_x, d.cell_y] for d in first.devices], dtype=np.int64).reshape(-1, 2),
+        device_data_initial=np.array([d.data_initial for d in first.devices], dtype=np.float64),
+        device_data_left=np.array([d.data_remaining for d in last.devices], dtype=np.float64),
+        collected_per_uav=collected,
+    )

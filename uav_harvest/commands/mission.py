@@ -1,18 +1,181 @@
-"""``uav-harvest mission``: fly one mission through the ROS 2 node graph."""
+"""``uav-harvest mission``: fly one mission through the ROS 2 node graph, every node its own process.
+
+The CLI checks the request first (map, scenario, params file, policy) so that bad input gets one
+line and exit code 2 before any process starts. Then it starts recorder, safety_controller, one
+policy per UAV and world_sim from the installed executables, waits for the end of the mission, stops
+every process (also on Ctrl-C), and summarises the mission from its bag, read back with rosbags.
+"""
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from uav_harvest.errors import UserInputError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "mission", help="fly one mission through the ROS 2 node graph",
-        description="Start every node as its own OS process, fly one mission, print a summary.")
+        description=(
+            "Start world_sim, safety_controller, one policy node per UAV and the recorder as separate OS "
+            "processes (installed executables, DDS on loopback), fly one lockstep mission, stop everything and "
+            "print a summary (collection ratio, landing, steps, safety replacements and data per UAV, bag and "
+            "plot paths). Scenario values left out are sampled from the map's ranges with --seed."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (.yaml/.txt/.png)")
+    parser.add_argument("--uavs", type=int, default=3, help="number of UAVs")
+    parser.add_argument("--devices", type=int, default=10, help="number of IoT devices")
+    parser.add_argument("--flight-time", type=int, default=0, help="flight time per UAV in steps (0 = sampled)")
+    parser.add_argument("--data", type=float, default=0.0, help="initial data per device (0 = sampled per device)")
+    parser.add_argument("--seed", type=int, default=1, help="scenario seed (also keys the shadow fading)")
+    parser.add_argument("--policy", default=None,
+                        help="greedy, random, or a DQN policy file / checkpoint / training folder "
+                             "(default: the shipped policy of the map, else greedy)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="ROS 2 params file for the nodes (default: config/<map>.yaml for bundled maps)")
+    parser.add_argument("--bag", type=Path, default=Path("bags"), help="directory of the mission bag")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="trajectory figure (default: next to the bag, <mission_id>.png)")
+    parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    parser.add_argument("--verbose", action="store_true", help="echo every node's log")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     parser.set_defaults(func=run)
 
 
+def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str]:
+    """(policy for the graph, a note for the user)."""
+    from uav_harvest.core.policies import load_policy_spec, shipped_policy_path
+
+    if requested is None:
+        shipped = shipped_policy_path(grid_map)
+        if shipped is None:
+            return "greedy", f"no trained policy is shipped for {grid_map.name} yet: flying the greedy baseline"
+        return str(shipped), f"shipped policy {shipped.name}"
+    if requested in ("greedy", "random"):
+        return requested, f"{requested} baseline"
+    if requested in ("greedy-los",):
+        raise UserInputError("--policy greedy-los is an evaluation-only oracle; the policy node flies greedy, "
+                             "random or a DQN policy file")
+    load_policy_spec(requested, grid_map)  # refuses files of another map, corrupt or foreign files
+    return str(Path(requested).resolve()), f"DQN policy {requested}"
+
+
+def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
+    from uav_harvest.core.maps import check_capacity, load_map
+    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.ros.params import config_path, load_params_file
+
+    for name in ("uavs", "devices"):
+        if getattr(args, name) < 1:
+            raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
+    for name in ("flight_time", "data", "seed"):
+        if getattr(args, name) < 0:
+            raise UserInputError(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
+    grid_map = load_map(args.map)
+    check_capacity(grid_map, args.uavs, args.devices)
+    spec = ScenarioSpec(num_uavs=args.uavs, num_devices=args.devices,
+                        flight_time=args.flight_time or None, device_data=args.data or None)
+    sample_scenario(grid_map, spec, args.seed)  # the same check world_sim makes, before anything starts
+    params_file = args.config
+    if params_file is None:
+        try:
+            params_file = config_path(grid_map.name)
+        except UserInputError:
+            params_file = None  # a user's own map: the nodes' defaults
+    if params_file is not None:
+        load_params_file(params_file)
+    policy, note = _resolve_policy(args.policy, grid_map)
+    return grid_map, params_file, policy, note
+
+
+def _check_bag_directory(directory: Path) -> None:
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        probe = directory / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise UserInputError(f"--bag {directory}: cannot write there ({error.strerror})") from None
+
+
 def run(args: argparse.Namespace) -> int:
-    # Said plainly until the node-graph issue lands: nothing here pretends to fly.
-    print("uav-harvest mission: the mission node graph (world_sim, policy, safety_controller, recorder) "
-          "is not implemented yet; the installed executables only join the ROS graph.")
-    return 0
+    from uav_harvest.ros.graph import GraphConfig, MissionGraph
+
+    grid_map, params_file, policy, note = validate(args)
+    _check_bag_directory(args.bag)
+    config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
+                         flight_time=args.flight_time, data=args.data, seed=args.seed, policy=policy,
+                         bag_dir=args.bag)
+    say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
+    say(f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}")
+    started = time.monotonic()
+    graph = MissionGraph(config, echo=args.verbose)
+    try:
+        graph.start()
+        nodes = graph.nodes
+        say(f"started {len(nodes)} node processes: " + ", ".join(f"{n['name']} ({n['pid']})" for n in nodes))
+        outcome = graph.wait_done(args.timeout)
+    except KeyboardInterrupt:
+        graph.stop()
+        say("interrupted: every node process stopped")
+        return 130
+    except TimeoutError:
+        graph.stop()
+        raise UserInputError(f"the mission did not finish within --timeout {args.timeout:g} s") from None
+    codes = graph.stop()
+    failed = {name: code for name, code in codes.items() if code != 0}
+    report = summarise(grid_map, outcome, args.plot, policy, nodes, time.monotonic() - started)
+    report["exit_codes_nonzero"] = failed
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print_summary(report)
+    return 0 if not failed else 1
+
+
+def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes: list, wall_s: float) -> dict:
+    from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, trace_from_bag
+    from uav_harvest.core.trajectory_plot import plot_mission
+
+    bag = read_mission_bag(outcome.bag)
+    trace = trace_from_bag(bag, outcome.mission_id)
+    metrics = mission_metrics_message(bag, outcome.mission_id)
+    plot_path = plot or outcome.bag.with_suffix(".png")
+    plot_mission(grid_map, trace, plot_path, title=f"{grid_map.name} — {outcome.mission_id} — {Path(policy).name}")
+    return {
+        "mission_id": outcome.mission_id,
+        "map": grid_map.name,
+        "policy": policy,
+        "collection_ratio": float(metrics.collection_ratio) if metrics else trace.collection_ratio,
+        "all_landed": bool(metrics.all_landed) if metrics else trace.all_landed,
+        "steps": int(metrics.steps) if metrics else trace.steps,
+        "safety_replacements": [int(v) for v in metrics.safety_replacements] if metrics else [],
+        "data_per_uav": [float(v) for v in trace.collected_per_uav],
+        "final_status": [["flying", "landed", "crashed"][int(s)] for s in trace.uav_status[-1]],
+        "data_initial": float(trace.device_data_initial.sum()),
+        "bag": str(outcome.bag),
+        "plot": str(plot_path),
+        "nodes": nodes,
+        "step_ms": outcome.step_ms,
+        "mission_wall_s": outcome.wall_s,
+        "total_wall_s": wall_s,
+    }
+
+
+def print_summary(report: dict) -> None:
+    print(f"mission {report['mission_id']} on {report['map']}: {report['steps']} steps")
+    print(f"  collection ratio   {report['collection_ratio']:.1%} of {report['data_initial']:.1f} data units")
+    print(f"  all landed         {'yes' if report['all_landed'] else 'no'} ({', '.join(report['final_status'])})")
+    for uav, data in enumerate(report["data_per_uav"]):
+        replaced = report["safety_replacements"][uav] if report["safety_replacements"] else "?"
+        print(f"  UAV {uav}              {data:6.1f} data collected, {replaced} safety replacements")
+    print(f"  graph              {report['step_ms']:.2f} ms per step, mission {report['mission_wall_s']:.2f} s, "
+          f"total {report['total_wall_s']:.1f} s with start-up")
+    print(f"  bag                {report['bag']}")
+    print(f"  plot               {report['plot']}")
+    if report["exit_codes_nonzero"]:
+        print(f"  WARNING: processes ended with errors: {report['exit_codes_nonzero']}")

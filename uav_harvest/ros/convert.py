@@ -17,6 +17,7 @@ from uav_harvest.core.safety import SafetyReason
 from uav_harvest.core.scenario import MAX_SEED, Scenario, ScenarioSpec
 from uav_harvest.core.state import MissionBatch
 from uav_harvest.core.types import NUM_ACTIONS, UavStatus
+from uav_harvest.core.trajectory_plot import served_device
 from uav_harvest.core.world import StepResult, mission_metrics
 from uav_harvest.errors import UserInputError
 from uav_harvest.ros.topics import FRAME_ID
@@ -335,6 +336,7 @@ def transition_to_msg(result: StepResult, mission: int, mission_id: str, step: i
         executed_actions=result.executed_actions[mission, uavs].astype(np.uint8),
         rewards=result.rewards[mission, uavs].astype(np.float32),
         data_collected=result.collected[mission, uavs].astype(np.float32),
+        served_device=served_device(result.collected_from[mission, uavs]).astype(np.int16),
         terminal=[bool(v) for v in result.terminal[mission, uavs]],
         done=bool(result.done[mission]),
     )

@@ -9,6 +9,8 @@ uint8[] requested_actions
 uint8[] executed_actions
 float32[] rewards
 float32[] data_collected
+# Per UAV: the device it collected most from in this step, -1 if none (trajectory plots).
+int16[] served_device
 # Per UAV: the UAV became terminal in this step (landed or crashed).
 bool[] terminal
 bool done

@@ -1,0 +1,145 @@
+"""One mission graph as OS processes: recorder, safety_controller, one policy per UAV, world_sim.
+
+Used by ``uav-harvest mission``, ``uav-harvest bench mission`` and the tests. The nodes start from the
+installed executables (``<prefix>/lib/uav_harvest/<exe>``) in the graph's namespace (``/sim<k>`` or
+the root), the recorder and the safety controller first so that nothing of the mission is missed, then
+the policies, then world_sim, which starts the mission at once (autostart) and steps in lockstep.
+"""
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uav_harvest.errors import UserInputError
+from uav_harvest.ros.processes import NodeProcess, ProcessGroup
+
+BASELINE_POLICIES = ("greedy", "random")
+
+
+@dataclass
+class GraphConfig:
+    """What one mission graph flies; scenario values of 0 are sampled from the map's ranges."""
+
+    map: str = "manhattan32"
+    params_file: Path | None = None  # ROS 2 params file for every node (None: the nodes' defaults)
+    uavs: int = 3
+    devices: int = 10
+    flight_time: int = 0
+    data: float = 0.0
+    seed: int = 1
+    policy: str = "greedy"  # greedy | random | path of a DQN policy/checkpoint | "dqn" (shipped)
+    namespace: str = ""  # "" = root graph, else e.g. /sim0
+    bag_dir: Path | None = Path("bags")  # None: no recorder
+    mode: str = "lockstep"
+    safety_timeout_s: float | None = None  # None: the params file's / node default
+    publish_viewer: bool = True
+    mission_timeout_s: float = 0.0
+    world_parameters: dict[str, Any] = field(default_factory=dict)  # extra world_sim parameters
+
+    def policy_parameters(self) -> dict[str, Any]:
+        if self.policy in BASELINE_POLICIES:
+            return {"kind": self.policy}
+        if self.policy == "dqn":
+            return {"kind": "dqn"}
+        return {"kind": "dqn", "checkpoint": str(Path(self.policy).resolve())}
+
+    def world_sim_parameters(self) -> dict[str, Any]:
+        parameters: dict[str, Any] = {
+            "map": self.map, "seed": self.seed, "uavs": self.uavs, "devices": self.devices,
+            "flight_time": self.flight_time, "data": float(self.data), "mode": self.mode,
+            "policy": self.policy, "publish_viewer": self.publish_viewer, "autostart": True,
+            "mission_timeout_s": float(self.mission_timeout_s),
+        }
+        parameters.update(self.world_parameters)
+        return parameters
+
+
+@dataclass
+class MissionOutcome:
+    mission_id: str
+    bag: Path | None
+    summary_line: str
+    wall_s: float  # from world_sim's start of the mission to its end (world_sim's own clock)
+    first_step_ms: float
+    step_ms: float  # mean per step after the first
+
+
+_DONE = re.compile(r"mission (?P<id>\S+) (?P<how>done|aborted): (?P<steps>\d+) steps in (?P<wall>[0-9.]+) s "
+                   r"\(first step (?P<first>[0-9.]+) ms, then (?P<per>[0-9.]+) ms/step\)")
+_BAG_CLOSED = re.compile(r"bag (?P<path>\S+) closed")
+
+
+class MissionGraph:
+    """Start, watch and stop one mission graph. Use as a context manager: every process ends with it."""
+
+    def __init__(self, config: GraphConfig, group: ProcessGroup | None = None, echo: bool = False) -> None:
+        self.config = config
+        self.group = group or ProcessGroup()
+        self.echo = echo
+        self.world: NodeProcess | None = None
+        self.recorder: NodeProcess | None = None
+
+    @property
+    def nodes(self) -> list[dict[str, Any]]:
+        return [{"name": p.name, "pid": p.pid} for p in self.group.processes]
+
+    def _start(self, executable: str, parameters: dict[str, Any], namespace: str) -> NodeProcess:
+        return self.group.start(executable, params_file=self.config.params_file, parameters=parameters,
+                                namespace=namespace or None, echo=self.echo)
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Start every node and wait until each has joined; world_sim last (it starts the mission)."""
+        config = self.config
+        ready = []
+        if config.bag_dir is not None:
+            self.recorder = self._start("recorder", {"path": str(Path(config.bag_dir).resolve())}, config.namespace)
+            ready.append(self.recorder)
+        safety = {} if config.safety_timeout_s is None else {"timeout_s": float(config.safety_timeout_s)}
+        ready.append(self._start("safety_controller", safety, config.namespace))
+        for uav in range(config.uavs):
+            ready.append(self._start("policy", {**config.policy_parameters(), "uav_id": uav},
+                                     f"{config.namespace}/uav{uav}"))
+        deadline = time.monotonic() + timeout_s
+        for process in ready:
+            self._wait_up(process, deadline)
+        self.world = self._start("world_sim", config.world_sim_parameters(), config.namespace)
+        self._wait_up(self.world, deadline)
+
+    def _wait_up(self, process: NodeProcess, deadline: float) -> None:
+        try:
+            process.wait_for(r"is up", max(deadline - time.monotonic(), 0.1))
+        except Exception as error:
+            try:
+                process.wait(timeout=5.0)
+            except Exception:
+                pass
+            output = process.output().strip().splitlines()
+            last = output[-1] if output else "(no output)"
+            if process.returncode == 2:  # the node refused its input: that line says why
+                raise UserInputError(f"{process.name}: {last}") from None
+            raise RuntimeError(f"{process.name} did not start ({type(error).__name__}); last output: {last}") from None
+
+    def wait_done(self, timeout_s: float = 600.0) -> MissionOutcome:
+        """Wait for world_sim to finish the mission (and the recorder to close its bag)."""
+        assert self.world is not None, "start() first"
+        line = self.world.wait_for(_DONE, timeout_s)
+        match = _DONE.search(line)
+        bag = None
+        if self.recorder is not None:
+            closed = self.recorder.wait_for(_BAG_CLOSED, 30.0)
+            bag = Path(_BAG_CLOSED.search(closed).group("path"))
+        return MissionOutcome(mission_id=match.group("id"), bag=bag, summary_line=line.strip(),
+                              wall_s=float(match.group("wall")), first_step_ms=float(match.group("first")),
+                              step_ms=float(match.group("per")))
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
+        return self.group.terminate_all(timeout_s)
+
+    def __enter__(self) -> "MissionGraph":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
