@@ -5,16 +5,20 @@ the WorldState, waits for the safety controller's SafetyDecisions of exactly tha
 executes them with ``World.apply`` (which re-checks them against the safety rules) and publishes the
 Transition; it never executes an action that did not come through the safety controller. Stepping:
 ``lockstep`` advances as soon as the decisions arrive, ``realtime`` at most once per 1/rate_hz (a
-missing decision makes the step wait; the safety controller's timeout produces one).
+missing decision makes the step wait; the safety controller's timeout produces one). With ``repeat``
+(training) a finished or timed-out mission is followed at once by the next one: the request that
+started the first, with the scenario seed derived from its seed and the count of repeats.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 import uuid
 from collections.abc import Sequence
 
 import numpy as np
 
+from uav_harvest.core.scenario import MAX_SEED
 from uav_harvest.nodes.runtime import run_node
 
 DESCRIPTION = "Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions."
@@ -64,6 +68,9 @@ def make_node():
 
             self.mission_id = ""
             self.running = False
+            self.repeat = bool(self.params["repeat"])
+            self.repeated_request = None  # the request repeat re-issues (autostart's or the service's)
+            self.repeats = 0
             self.state_msg = None  # WorldState of the current step
             self.pending = None  # (requested, executed, reasons) [1, I] for the current step
             self.step_started = 0.0  # monotonic time the current step's state was published
@@ -88,6 +95,7 @@ def make_node():
                     flight_time_max=int(self.params["flight_time"]))
                 # Bad start-up parameters are a user error of this node: UserInputError, exit code 2.
                 self.start_mission(request)
+                self.repeated_request, self.repeats = request, 0
 
         # --- missions ------------------------------------------------------------------------
         def start_mission(self, request: "convert.MissionRequest"):
@@ -125,7 +133,9 @@ def make_node():
 
         def _on_start_mission(self, request, response):
             try:
-                mission_id, scenario = self.start_mission(convert.MissionRequest.from_msg(request))
+                mission_request = convert.MissionRequest.from_msg(request)
+                mission_id, scenario = self.start_mission(mission_request)
+                self.repeated_request, self.repeats = mission_request, 0
             except (UserInputError, ValueError) as error:
                 response.accepted = False
                 response.message = str(error)
@@ -204,6 +214,7 @@ def make_node():
                                                                   self.state_msg, self.state_msg.header.stamp))
             if done:
                 self._finish()
+                self._repeat_if_asked()
 
         def _check_mission_timeout(self) -> None:
             if self.running and time.monotonic() - self.mission_started > self.params["mission_timeout_s"]:
@@ -211,6 +222,16 @@ def make_node():
                                           f"{self.params['mission_timeout_s']:g} s at step {self.state_msg.step}")
                 self._publish_state(done=True)
                 self._finish(aborted=True)
+                self._repeat_if_asked()
+
+        def _repeat_if_asked(self) -> None:
+            if not self.repeat or self.repeated_request is None:
+                return
+            self.repeats += 1
+            base = self.repeated_request
+            seed = 0 if base.seed == 0 else int(
+                np.random.SeedSequence([base.seed, self.repeats]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
+            self.start_mission(dataclasses.replace(base, seed=seed))
 
         def _finish(self, aborted: bool = False) -> None:
             self.running = False

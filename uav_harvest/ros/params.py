@@ -78,6 +78,8 @@ WORLD_SIM = (
               minimum=0.0),
     ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
     ParamSpec("publish_viewer", True, "publish the RViz/Foxglove topics (map_grid, map_markers, markers)"),
+    ParamSpec("repeat", False, "start the next mission as soon as one ends (training): the same parameters, "
+                               "the scenario seed derived from seed and the mission count (fresh if seed is 0)"),
 )
 
 SAFETY_CONTROLLER = (
@@ -89,12 +91,46 @@ POLICY = (
     ParamSpec("uav_id", -1, "the UAV this policy flies; -1 = from the namespace /uav<i>", minimum=-1),
     ParamSpec("kind", "random", "policy: dqn (learned Q-network), greedy (shortest-path baseline) or random",
               choices=("dqn", "greedy", "random")),
-    ParamSpec("checkpoint", "", "checkpoint file of the Q-network (kind dqn)"),
-    ParamSpec("seed", 0, "seed of the random policy (mixed with the mission seed and the UAV id)", minimum=0),
+    ParamSpec("checkpoint", "", "kind dqn: a .safetensors policy file, a .pt training checkpoint or a training "
+                                "run folder; '' = the policy shipped for the map (unless wait_for_weights)"),
+    ParamSpec("seed", 0, "seed of the random policy and of the dqn softmax exploration (mixed with the mission "
+                         "seed, the UAV id and the step)", minimum=0),
+    ParamSpec("map", "manhattan32", "kind dqn: the map the policy flies (bundled name or map file); a checkpoint "
+                                    "or weights for another map are refused"),
+    ParamSpec("wait_for_weights", False, "kind dqn: take the weights from the learner "
+                                         "(/learner/policy_weights); without a checkpoint, answer nothing "
+                                         "until the first version arrives"),
+    ParamSpec("softmax_temperature", 0.0, "kind dqn: 0 = greedy (evaluation); > 0 = softmax exploration at this "
+                                          "temperature (training, the paper's 0.1)", minimum=0.0),
 )
 
 RECORDER = (
     ParamSpec("path", "bags", "directory of the MCAP bags (one <mission_id>.mcap per mission)"),
+)
+
+LEARNER = (
+    ParamSpec("map", "manhattan32", "bundled map name or map file the shared Q-network is trained on"),
+    ParamSpec("sims", "", "simulator namespaces whose /transition it pools, comma-separated (e.g. /sim0,/sim1); "
+                          "'' = the root graph, or none when sim_pattern is set"),
+    ParamSpec("sim_pattern", "", "also pool every namespace (regex, e.g. /sim[0-9]+) that has a /transition "
+                                 "topic, discovered while running; '' = off"),
+    ParamSpec("config", "", "learning config YAML; '' = the bundled config/learning.yaml"),
+    ParamSpec("out", "", "run folder: checkpoint_last.pt, policy_last.safetensors, learner.json; '' = none"),
+    ParamSpec("resume", False, "continue the run in out from its checkpoint_last.pt"),
+    ParamSpec("seed", 0, "run seed: initial weights, minibatch sampling, pre-fill scenarios", minimum=0),
+    ParamSpec("prefill", -1, "random-action transitions pre-filled in-process before learning; "
+                             "-1 = the config's replay_prefill", minimum=-1),
+    ParamSpec("updates_per_transition", 1, "gradient updates per received mission step (1 = the paper)",
+              minimum=0),
+    ParamSpec("publish_every", 100, "updates between two weight versions on /learner/policy_weights", minimum=1),
+    ParamSpec("checkpoint_every", 0, "updates between checkpoints (also on shutdown); 0 = the config's "
+                                     "checkpoint_every", minimum=0),
+    ParamSpec("max_updates", 0, "stop learning after this many updates in total (checkpoint, final version); "
+                                "0 = never", minimum=0),
+    ParamSpec("device", "cpu", "torch device of the networks (cpu, cuda, cuda:1, ...)"),
+    ParamSpec("threads", 0, "torch CPU threads; 0 = torch's choice", minimum=0),
+    ParamSpec("log_every_s", 5.0, "seconds between status lines (updates, transitions per sim, rates)",
+              minimum=0.0, exclusive_minimum=True),
 )
 
 NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
@@ -102,7 +138,7 @@ NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
     "safety_controller": SAFETY_CONTROLLER,
     "policy": POLICY,
     "recorder": RECORDER,
-    "learner": (),
+    "learner": LEARNER,
 }
 
 #: Declared by rclpy itself on every node, or handled by rcl (QoS overrides): never "unknown".

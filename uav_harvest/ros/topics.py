@@ -18,6 +18,8 @@ Simulator namespaces: one mission graph may run under a namespace (``/sim0``, ``
 learner can pool several simulators. Names below are given for the root graph (``/world_state``);
 :meth:`TopicSpec.topic` prefixes the graph's namespace. world_sim, safety_controller and recorder use
 their own node namespace; a policy node in ``<sim>/uav<i>`` uses its parent (:func:`sim_namespace_of`).
+The learner's weights (:data:`POLICY_WEIGHTS`, ``/learner/policy_weights``) are one root-level topic that
+the policies of every simulator read (``root_level``: :meth:`TopicSpec.topic` ignores the namespace).
 """
 from __future__ import annotations
 
@@ -80,6 +82,8 @@ class TopicSpec:
     qos_spec: QosSpec
     description: str
     per_uav: bool = False
+    #: True: one topic for every simulator graph (the learner's), never prefixed by a sim namespace.
+    root_level: bool = False
 
     @property
     def msg_type(self) -> type:
@@ -95,6 +99,8 @@ class TopicSpec:
             if uav_id is None:
                 raise ValueError(f"{self.name} is a per-UAV topic: give the UAV id")
             return join_namespace(sim_namespace, self.name.format(uav=int(uav_id)))
+        if self.root_level:
+            return self.name
         return join_namespace(sim_namespace, self.name)
 
 
@@ -122,6 +128,15 @@ TOPICS: tuple[TopicSpec, ...] = (MISSION, WORLD_STATE, ACTION_REQUEST, SAFETY_DE
                                  MISSION_METRICS, MAP_GRID, MAP_MARKERS, MARKERS)
 #: What the recorder writes (all of them).
 RECORDED: tuple[TopicSpec, ...] = TOPICS
+
+# The learner serves every simulator graph at once, so its weights live at the root, whatever the
+# sim namespace of a reader. Latched: a policy node that starts late gets the current version at
+# once. Not recorded (a few MB per version; the run folder keeps the checkpoints).
+POLICY_WEIGHTS = TopicSpec("/learner/policy_weights", "uav_harvest_msgs/msg/PolicyWeights", LATCHED,
+                           "the shared Q-network as safetensors bytes, a new version every publish_every "
+                           "updates (learner; read by every dqn policy of every sim)", root_level=True)
+#: Topics of the learner, beside the mission graphs.
+LEARNER_TOPICS: tuple[TopicSpec, ...] = (POLICY_WEIGHTS,)
 
 
 @dataclass(frozen=True)
@@ -176,6 +191,8 @@ def topic_table() -> list[dict[str, Any]]:
     """Rows (name, type, qos, namespace, description) for docs and ``--help`` texts."""
     rows = [{"name": t.name.replace("{uav}", "<i>"), "type": t.type_name, "qos": t.qos_spec.describe(),
              "namespace": "/uav<i>" if t.per_uav else "/", "description": t.description} for t in TOPICS]
+    rows += [{"name": t.name, "type": t.type_name, "qos": t.qos_spec.describe(), "namespace": "(root only)",
+              "description": t.description} for t in LEARNER_TOPICS]
     rows += [{"name": s.name, "type": s.type_name, "qos": "service", "namespace": "/",
               "description": s.description} for s in SERVICES]
     return rows
