@@ -77,3 +77,33 @@ def test_colcon_sees_both_packages():
     assert result.returncode == 0, result.stderr
     packages = {line.split()[0]: line.split()[-1] for line in result.stdout.splitlines() if line.strip()}
     assert packages == {"uav_harvest": "(ros.ament_python)", "uav_harvest_msgs": "(ros.ament_cmake)"}
+
+
+@pytest.mark.slow
+def test_colcon_build_installs_the_ros2_run_layout(tmp_path):
+    """The Jazzy route: `colcon build --base-paths . uav_harvest_msgs`, then the executables run from install/."""
+    colcon = Path(sys.prefix) / "bin" / "colcon"
+    if not colcon.exists():
+        pytest.skip("colcon not installed")
+    workspace = tmp_path / "ws"
+    shutil.copytree(REPO, workspace, ignore=shutil.ignore_patterns(".venv", "build", "install", "log", ".git",
+                                                                   "__pycache__", "*.mcap", "runs"))
+    env = {**os.environ, "CMAKE_PREFIX_PATH": sys.prefix, "AMENT_PREFIX_PATH": sys.prefix,
+           "PATH": f"{Path(sys.prefix) / 'bin'}{os.pathsep}{os.environ['PATH']}"}
+    result = subprocess.run([str(colcon), "build", "--base-paths", ".", "uav_harvest_msgs", "--cmake-args",
+                             "-DBUILD_TESTING=OFF", f"-DPython3_EXECUTABLE={sys.executable}"],
+                            cwd=workspace, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    install = workspace / "install"
+    for node in (*NODES, "uav-harvest"):
+        assert (install / "uav_harvest" / "lib" / "uav_harvest" / node).is_file(), node
+    share = install / "uav_harvest" / "share"
+    assert (share / "ament_index" / "resource_index" / "packages" / "uav_harvest").exists()
+    for name in ("package.xml", "launch/mission.launch.py", "config/manhattan32.yaml", "maps/manhattan32.txt"):
+        assert (share / "uav_harvest" / name).is_file(), name
+    assert (install / "uav_harvest_msgs" / "share" / "uav_harvest_msgs" / "msg" / "WorldState.msg").is_file()
+    # `ros2 run uav_harvest world_sim` = <prefix>/lib/uav_harvest/world_sim with the workspace sourced.
+    sourced = (f"set +u; source {install / 'setup.bash'}; "
+               f"{install / 'uav_harvest' / 'lib' / 'uav_harvest' / 'world_sim'} --help")
+    result = subprocess.run(["bash", "-c", sourced], env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "ros2 run uav_harvest world_sim" in result.stdout, result.stderr

@@ -10,7 +10,11 @@ The decision itself is a pluggable :class:`PolicyBackend` chosen by ``kind`` (se
   mission is reproducible whatever the message timing and can be replayed in-process;
 * ``greedy``: :class:`uav_harvest.core.baselines.GreedyBaseline` (every node plans the whole team the
   same way and sends its own UAV's action);
-* ``dqn``: the learned Q-network (arrives with the learner; refused clearly until then).
+* ``dqn``: :class:`DqnBackend`, the shared Q-network on the UAV's centered global/local observation
+  (the core's ObservationBuilder): greedy on its Q-values, or softmax exploration for training. Its
+  weights come from ``checkpoint`` (policy file, training checkpoint or run folder; '' = the policy
+  shipped for ``map``) and, with ``wait_for_weights``, from the learner's latched
+  ``/learner/policy_weights``, swapped in between two decisions.
 """
 from __future__ import annotations
 
@@ -85,18 +89,156 @@ class GreedyPolicy:
         return int(self.planner.act(state)[0, uav_id]), NO_Q_VALUES
 
 
-def _dqn_backend(**_: Any) -> PolicyBackend:
-    from uav_harvest.errors import UserInputError
+class _LoadedNetwork:
+    """The network in use and its version: replaced as a whole, in one assignment, between decisions."""
 
-    raise UserInputError("policy kind 'dqn' is not available in the policy node yet (it comes with the learner); "
-                         "use kind random or greedy")
+    __slots__ = ("policy", "version", "updates")
+
+    def __init__(self, policy, version: int, updates: int) -> None:
+        self.policy, self.version, self.updates = policy, int(version), int(updates)
+
+
+class DqnBackend:
+    """Kind ``dqn``: the learned Q-network (see the module docstring).
+
+    Without a checkpoint and with ``wait_for_weights`` it has no network until the learner's first
+    version arrives: it answers nothing until then (the safety controller's timeout makes the UAV
+    hover), and the node retries the state it left unanswered as soon as the weights are in. The
+    learner publishes its initial network as version 0 at start-up (latched), so in practice this
+    wait is the time DDS takes to deliver it; and every decision is made by a network the learner
+    knows, so ``policy_version`` always names real weights (an untrained network of our own would
+    not be the learner's version 0).
+    """
+
+    kind = "dqn"
+
+    def __init__(self, *, checkpoint: str = "", map: str = "manhattan32", wait_for_weights: bool = False,
+                 softmax_temperature: float = 0.0, seed: int = 0, logger=None, **_: Any) -> None:
+        import torch
+
+        from uav_harvest.core.maps import load_map
+        from uav_harvest.core.policies import DqnPolicy, load_policy_spec, shipped_policy_path
+        from uav_harvest.errors import UserInputError
+
+        # One UAV, one agent per forward pass: a single thread and PyTorch's plain convolutions are
+        # the fastest for these tiny batches (core.training does the same around small batches), and
+        # several policy processes share the cores.
+        torch.set_num_threads(1)
+        torch.backends.mkldnn.enabled = False
+        self.grid_map = load_map(str(map))
+        self.wait_for_weights = bool(wait_for_weights)
+        self.temperature = float(softmax_temperature)
+        self.seed = int(seed)
+        self.mission_seed = 0
+        self.logger = logger
+        self._builders: dict[str, Any] = {}  # observation config -> ObservationBuilder (per-map tables)
+        self.current: _LoadedNetwork | None = None
+        self._on_ready: Callable[[], None] | None = None
+        self._refused: set[tuple[int, int]] = set()
+        source = str(checkpoint)
+        if not source and not self.wait_for_weights:
+            shipped = shipped_policy_path(self.grid_map)
+            if shipped is None:
+                raise UserInputError(
+                    f"policy kind dqn: no checkpoint given and no policy is shipped for map '{self.grid_map.name}'; "
+                    "set parameter checkpoint (a .safetensors policy file, a .pt checkpoint or a training run "
+                    "folder) or wait_for_weights:=true to fly the learner's weights")
+            source = str(shipped)
+        if source:
+            policy = load_policy_spec(source, self.grid_map)  # refuses another map's file (UserInputError)
+            if not isinstance(policy, DqnPolicy):
+                raise UserInputError(f"policy kind dqn: checkpoint '{source}' is a baseline, not a Q-network; "
+                                     f"use kind {source.split('-')[0]} instead")
+            # updates -1: not any learner version, so the learner's version 0 still replaces it.
+            self.current = _LoadedNetwork(policy, 0, -1)
+            self._log("info", f"policy version 0: {policy.description}")
+
+    @property
+    def ready(self) -> bool:
+        return self.current is not None
+
+    @property
+    def version(self) -> int:
+        current = self.current
+        return current.version if current is not None else 0
+
+    def _log(self, level: str, text: str) -> None:
+        if self.logger is not None:
+            getattr(self.logger, level)(text)
+
+    def attach(self, node, on_ready: Callable[[], None]) -> None:
+        """Subscribe ``node`` to the learner's weights (with ``wait_for_weights``); ``on_ready`` after the first."""
+        if not self.wait_for_weights:
+            return
+        from uav_harvest.ros import topics
+
+        self._on_ready = on_ready
+        node.create_subscription(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(), self.on_weights,
+                                 topics.POLICY_WEIGHTS.qos())
+        if self.current is None:
+            self._log("info", f"waiting for the learner's weights on {topics.POLICY_WEIGHTS.topic()}")
+
+    def on_weights(self, message) -> None:
+        """A PolicyWeights message: build the new network completely, then swap it in."""
+        from uav_harvest.core.policies import DqnPolicy
+        from uav_harvest.errors import UserInputError
+        from uav_harvest.ros.weights import weights_from_msg
+
+        key = (int(message.version), int(message.updates))
+        current = self.current
+        if current is not None and (current.version, current.updates) == key or key in self._refused:
+            return
+        try:
+            received = weights_from_msg(message, self.grid_map)
+        except UserInputError as error:
+            self._refused.add(key)
+            self._log("error", f"weights refused: {error}")
+            return
+        builder = self._builder(received.info.observation)
+        policy = DqnPolicy(received.network, builder, f"learner weights version {received.version}")
+        first = self.current is None
+        self.current = _LoadedNetwork(policy, received.version, received.updates)  # the one swap
+        self._log("info", f"policy version {received.version} ({received.updates} updates)")
+        if first and self._on_ready is not None:
+            self._on_ready()
+
+    def _builder(self, observation):
+        from uav_harvest.core.observation import ObservationBuilder
+
+        key = repr(observation)
+        if key not in self._builders:
+            self._builders[key] = ObservationBuilder(self.grid_map, observation)
+        return self._builders[key]
+
+    def start_mission(self, description: Any) -> None:
+        from uav_harvest.errors import UserInputError
+
+        if description.map_hash != self.grid_map.content_hash:
+            raise UserInputError(f"the mission is on map '{description.map_name}' (hash {description.map_hash[:12]}), "
+                                 f"this dqn policy flies map '{self.grid_map.name}' "
+                                 f"(hash {self.grid_map.content_hash[:12]}); set parameter map")
+        self.mission_seed = int(description.scenario.seed)
+
+    def decide(self, state, uav_id: int) -> tuple[int, np.ndarray]:
+        current = self.current  # read once: a swap can only happen between two decisions
+        q_values = current.policy.q_values_of(state, np.array([[0, uav_id]]))[0].astype(np.float32)
+        if self.temperature <= 0.0:
+            return int(q_values.argmax()), q_values
+        import torch
+
+        from uav_harvest.core.ddqn import sample_categorical, softmax_policy
+
+        # Keyed like the random policy: the same mission and weights explore the same way.
+        rng = np.random.default_rng([self.seed, self.mission_seed, int(uav_id), int(state.step[0])])
+        probabilities = softmax_policy(torch.from_numpy(q_values[None]), self.temperature).numpy()
+        return int(sample_categorical(probabilities, rng)[0]), q_values
 
 
 #: kind -> factory(seed=..., checkpoint=..., logger=...) -> PolicyBackend. Add a kind here.
 BACKENDS: dict[str, Callable[..., PolicyBackend]] = {
     "random": RandomPolicy,
     "greedy": GreedyPolicy,
-    "dqn": _dqn_backend,
+    "dqn": DqnBackend,
 }
 
 
@@ -130,7 +272,9 @@ def make_node():
                 raise UserInputError(f"policy: uav_id {uav_id} contradicts the namespace {self.get_namespace()}")
             self.uav_id = uav_id
             self.backend: PolicyBackend = BACKENDS[str(self.params["kind"])](
-                seed=int(self.params["seed"]), checkpoint=str(self.params["checkpoint"]), logger=self.get_logger())
+                seed=int(self.params["seed"]), checkpoint=str(self.params["checkpoint"]), logger=self.get_logger(),
+                map=str(self.params["map"]), wait_for_weights=bool(self.params["wait_for_weights"]),
+                softmax_temperature=float(self.params["softmax_temperature"]))
             self.request_pub = self.create_publisher(topics.ACTION_REQUEST.msg_type,
                                                      topics.action_request_topic(uav_id, self.sim_ns), topics.ACTION_REQUEST.qos())
             self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
@@ -138,7 +282,11 @@ def make_node():
                                      topics.WORLD_STATE.qos(depth=1))
             self.mission_id = ""
             self.waiting_state = None
+            self.unanswered = None  # a state that came while the backend had no network yet
             self.answered: tuple[str, int] | None = None
+            attach = getattr(self.backend, "attach", None)  # backends with their own inputs (dqn weights)
+            if attach is not None:
+                attach(self, self._on_backend_ready)
             self.get_logger().info(f"policy is up: UAV {uav_id}, kind {self.backend.kind}, publishing on "
                                    f"{topics.action_request_topic(uav_id, self.sim_ns)}")
 
@@ -164,6 +312,9 @@ def make_node():
             mine = [u for u in message.uavs if u.id == self.uav_id]
             if not mine or mine[0].status != UavStatus.FLYING:
                 return
+            if not getattr(self.backend, "ready", True):
+                self.unanswered = message
+                return
             action, q_values = self.backend.decide(convert.world_state_from_msg(message), self.uav_id)
             request = ActionRequest(mission_id=message.mission_id, step=message.step, uav_id=self.uav_id,
                                     action=int(action), q_values=np.asarray(q_values, dtype=np.float32),
@@ -172,6 +323,11 @@ def make_node():
             request.header.frame_id = topics.FRAME_ID
             self.request_pub.publish(request)
             self.answered = (message.mission_id, int(message.step))
+
+        def _on_backend_ready(self) -> None:
+            state, self.unanswered = self.unanswered, None
+            if state is not None and state.mission_id == self.mission_id:
+                self._on_state(state)
 
     return Policy()
 
