@@ -162,7 +162,8 @@ def make_node():
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node("recorder", DESCRIPTION, make_node, argv)
+    # Raw (serialized) subscriptions are not supported by rclpy's experimental events executor.
+    return run_node("recorder", DESCRIPTION, make_node, argv, events_executor=False)
 
 
 if __name__ == "__main__":

@@ -39,13 +39,29 @@ def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> 
     return [executable, *ros_args]
 
 
+def make_executor(events: bool = True):
+    """rclpy's events executor (C++ event queue: lower latency per callback) unless ``events`` is False
+    or ``UAV_HARVEST_EXECUTOR=single`` asks for the classic SingleThreadedExecutor."""
+    import os
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    if events and os.environ.get("UAV_HARVEST_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            return SingleThreadedExecutor()
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
-             argv: Sequence[str] | None = None) -> int:
+             argv: Sequence[str] | None = None, events_executor: bool = True) -> int:
     """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
     rclpy_args = parse_cli(executable, description, argv)
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     # rclpy's own handlers (C level, they wake a blocked spin) turn SIGINT into KeyboardInterrupt and
     # SIGTERM (what `uav-harvest mission` and launch send) into a context shutdown.
@@ -57,7 +73,7 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
     node = None
     code = 0
     try:
-        executor = SingleThreadedExecutor()
+        executor = make_executor(events_executor)
         node = make_node()
         executor.add_node(node)
         # Bounded waits instead of executor.spin(): a SIGTERM that lands while the executor is being
