@@ -43,8 +43,8 @@ class GraphConfig:
         if self.policy in BASELINE_POLICIES:
             return {"kind": self.policy}
         if self.policy == "dqn":
-            return {"kind": "dqn"}
-        return {"kind": "dqn", "checkpoint": str(Path(self.policy).resolve())}
+            return {"kind": "dqn", "map": self.map}
+        return {"kind": "dqn", "map": self.map, "checkpoint": str(Path(self.policy).resolve())}
 
     def world_sim_parameters(self) -> dict[str, Any]:
         parameters: dict[str, Any] = {
