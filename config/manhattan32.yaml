@@ -15,6 +15,8 @@
     mission_timeout_s: 0.0  # 0 = no wall-clock limit
     policy: ""              # label stored in the mission description and the bag
     publish_viewer: true    # map_grid, map_markers, markers for RViz / Foxglove
+    learner_backlog_limit: 0  # training: hold a step while the learner owes more updates (0 = off)
+    repeat: false           # true: start the next mission as soon as one ends (training)
 
 /**/safety_controller:
   ros__parameters:
@@ -23,10 +25,17 @@
 /**/policy:
   ros__parameters:
     kind: greedy            # dqn, greedy or random
-    checkpoint: ""          # Q-network checkpoint (kind dqn)
+    checkpoint: ""          # kind dqn: .safetensors, .pt or run folder ('' = the shipped policy)
     seed: 0                 # random policy seed
     uav_id: -1              # -1 = from the namespace /uav<i>
+    map: manhattan32        # kind dqn: the map it flies (another map's weights are refused)
+    wait_for_weights: false # kind dqn: fly the learner's weights (/learner/policy_weights)
+    softmax_temperature: 0.0  # kind dqn: 0 = greedy; > 0 = softmax exploration (training)
 
 /**/recorder:
   ros__parameters:
-    path: bags              # one <mission_id>.mcap per mission
+    path: bags              # one rosbag2 bag <mission_id>/ (metadata.yaml + MCAP) per mission
+    chunk_size: 65536       # bytes of messages per MCAP chunk
+    flush_period_s: 1.0     # write the open chunk this often: a killed recorder loses at most this much
+    min_free_mb: 64.0       # refuse to start (or to open a bag) with less free space
+    fsync: false            # true: also fsync after each flush (power loss)

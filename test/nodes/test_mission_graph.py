@@ -51,6 +51,8 @@ def read_bag(path: Path) -> dict[str, list]:
 def read_metadata(path: Path) -> dict[str, str]:
     from mcap.reader import make_reader
 
+    if path.is_dir():  # a rosbag2 bag directory: its one MCAP file
+        [path] = sorted(path.glob("*.mcap"))
     with open(path, "rb") as stream:
         records = {record.name: dict(record.metadata) for record in make_reader(stream).iter_metadata()}
     return records[METADATA_NAME]
@@ -104,7 +106,7 @@ def fly(tmp_path: Path, kind: str, world_params: dict, policy_seed: int = 0, pol
         recorder.wait_for(r"bag .* closed", START_TIMEOUT_S)
         codes = group.terminate_all()
     assert set(codes.values()) == {0}, {p.name: p.output()[-2000:] for p in group.processes}
-    [bag] = sorted(bags.glob("*.mcap"))
+    [bag] = sorted(p for p in bags.iterdir() if (p / "metadata.yaml").is_file())  # rosbag2 bag directories
     return bag, world.output()
 
 

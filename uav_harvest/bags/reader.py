@@ -25,22 +25,25 @@ class MissionBag:
     messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)  # topic -> [(log time ns, msg)]
     types: dict[str, str] = field(default_factory=dict)  # topic -> pkg/msg/Type
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    schemas: dict[str, str] = field(default_factory=dict)  # pkg/msg/Type -> recorded ros2msg schema text
+    custom_data: dict[str, str] = field(default_factory=dict)  # metadata.yaml custom_data (rosbag2 layout)
+    layout: str = "mcap"  # "rosbag2" (directory) or "mcap" (bare file)
 
     def of_type(self, type_name: str) -> list[tuple[int, Any]]:
         """All messages of ``type_name`` (e.g. ``uav_harvest_msgs/msg/WorldState``) over every topic."""
         found = [item for topic, items in self.messages.items() if self.types[topic] == type_name for item in items]
         return sorted(found, key=lambda item: item[0])
 
+    @property
+    def mission_metadata(self) -> dict[str, str]:
+        """The recorder's ``uav_harvest`` metadata (MCAP record, else metadata.yaml custom_data)."""
+        return self.metadata.get("uav_harvest") or dict(self.custom_data)
+
 
 def _mcap_files(path: Path) -> list[Path]:
-    if path.is_dir():
-        files = sorted(path.glob("*.mcap"))
-        if not files:
-            raise UserInputError(f"{path}: no .mcap file in this bag directory")
-        return files
-    if not path.is_file():
-        raise UserInputError(f"{path}: no such bag (give a .mcap file or a rosbag2 directory)")
-    return [path]
+    from uav_harvest.bags.layout import locate_bag
+
+    return locate_bag(path).files
 
 
 def read_metadata(files: list[Path]) -> dict[str, dict[str, str]]:
@@ -57,29 +60,47 @@ def read_metadata(files: list[Path]) -> dict[str, dict[str, str]]:
     return records
 
 
-def read_mission_bag(path: str | Path, topics: set[str] | None = None) -> MissionBag:
-    """Every message of the bag (or of ``topics``); one clear error for a bag that cannot be read."""
+def read_mission_bag(path: str | Path, topics: set[str] | None = None, types: set[str] | None = None,
+                     require_current_schemas: bool = False) -> MissionBag:
+    """Every message of the bag (or of ``topics`` / of ``types``); one clear error for a bag that cannot be read.
+
+    ``path`` is a rosbag2 bag directory (read through its metadata.yaml) or a bare .mcap file. With
+    ``require_current_schemas`` a bag whose uav_harvest_msgs definitions differ from the installed
+    ones is refused (:func:`check_current_schemas`) before any message is decoded.
+    """
     from rosbags.highlevel import AnyReader
 
+    from uav_harvest.bags.layout import locate_bag
+
     path = Path(path)
-    files = _mcap_files(path)
-    bag = MissionBag(path=path)
+    layout = locate_bag(path)
+    bag = MissionBag(path=path, layout=layout.kind)
     by_topic: dict[str, list[tuple[int, Any]]] = defaultdict(list)
     try:
-        with AnyReader(files) as reader:
-            connections = [c for c in reader.connections if topics is None or c.topic in topics]
-            for connection in connections:
+        with AnyReader([layout.directory] if layout.directory is not None else layout.files) as reader:
+            for connection in reader.connections:
                 bag.types[connection.topic] = connection.msgtype
-            for connection, timestamp, raw in reader.messages(connections=connections):
-                by_topic[connection.topic].append((timestamp, reader.deserialize(raw, connection.msgtype)))
+                if connection.msgdef.data:
+                    bag.schemas.setdefault(connection.msgtype, connection.msgdef.data)
+            if not any(t.startswith(APPLICATION_SCHEMA_PREFIX) for t in bag.types.values()):
+                raise UserInputError(f"{path}: not a uav_harvest mission bag (no uav_harvest_msgs topics; it holds "
+                                     f"{', '.join(sorted(set(bag.types.values()))) or 'no topics'})")
+            if require_current_schemas:
+                bag.metadata = read_metadata(layout.files)
+                check_current_schemas(bag)
+            connections = [c for c in reader.connections if (topics is None or c.topic in topics)
+                           and (types is None or c.msgtype in types)]
+            if connections:
+                for connection, timestamp, raw in reader.messages(connections=connections):
+                    by_topic[connection.topic].append((timestamp, reader.deserialize(raw, connection.msgtype)))
     except UserInputError:
         raise
     except Exception as error:  # rosbags raises many types for damaged or foreign files
         raise UserInputError(f"{path}: cannot read this bag ({type(error).__name__}: {error})") from None
-    if not any(t.startswith(APPLICATION_SCHEMA_PREFIX) for t in bag.types.values()):
-        raise UserInputError(f"{path}: not a uav_harvest mission bag (no uav_harvest_msgs topics)")
     bag.messages = dict(by_topic)
-    bag.metadata = read_metadata(files)
+    bag.metadata = read_metadata(layout.files)
+    if layout.information is not None:
+        bag.custom_data = {str(k): str(v) for k, v in (layout.information.get("custom_data") or {}).items()}
     return bag
 
 
@@ -159,3 +180,27 @@ def trace_from_bag(bag: MissionBag, mission_id: str | None = None):
         device_data_left=np.array([d.data_remaining for d in last.devices], dtype=np.float64),
         collected_per_uav=collected,
     )
+
+
+def check_current_schemas(bag: MissionBag) -> None:
+    """UserInputError if a uav_harvest_msgs type was recorded with another definition than the installed one.
+
+    The raw bytes of such a bag do not decode with today's messages (replay on DDS) and its fields
+    are not what today's code expects (re-simulation), so it is refused with what differs.
+    """
+    from uav_harvest.bags.schema import schema_difference
+
+    recorder_version = bag.mission_metadata.get("recorder_package_version", "unknown")
+    for type_name, text in sorted(bag.schemas.items()):
+        if not type_name.startswith(APPLICATION_SCHEMA_PREFIX):
+            continue
+        try:
+            difference = schema_difference(type_name, text)
+        except FileNotFoundError:
+            raise UserInputError(f"{bag.path}: the bag holds {type_name}, which this installation does not define "
+                                 f"(recorded by uav_harvest {recorder_version})") from None
+        if difference:
+            raise UserInputError(
+                f"{bag.path}: recorded with an older (or other) version of {type_name} than the installed one "
+                f"({difference}; recorded by uav_harvest {recorder_version}); replay it with that version, "
+                "or record the mission again")

@@ -80,3 +80,82 @@ def ros_type_name(message_class: type) -> str:
     """``uav_harvest_msgs/msg/WorldState`` for a generated message class."""
     module = message_class.__module__.split(".")
     return f"{module[0]}/msg/{message_class.__name__}"
+
+
+@lru_cache(maxsize=None)
+def type_hash(type_name: str) -> str:
+    """The ``RIHS01_...`` type description hash of ``pkg/msg/Type`` from the installed ``.json``, or ``""``.
+
+    rosbag2 (Jazzy) stores it per topic (``type_description_hash``); an empty string is what it
+    writes when the hash is unknown, so a missing file is not an error.
+    """
+    import json
+
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    full_name = f"{package}/msg/{name}"
+    for root in _share_roots():
+        path = root / package / "msg" / f"{name}.json"
+        if path.is_file():
+            try:
+                hashes = json.loads(path.read_text()).get("type_hashes", [])
+            except (OSError, ValueError):
+                return ""
+            for entry in hashes:
+                if entry.get("type_name") == full_name:
+                    return str(entry.get("hash_string", ""))
+            return ""
+    return ""
+
+
+def is_installed(type_name: str) -> bool:
+    """Whether the ``.msg`` definition of ``type_name`` is installed (so it can be published)."""
+    try:
+        msg_text(type_name)
+    except FileNotFoundError:
+        return False
+    return True
+
+
+def definition_sections(text: str) -> dict[str, list[str]]:
+    """A full ros2msg definition split into ``{type: [normalized field/constant lines]}`` (root type: ``""``)."""
+    sections: dict[str, list[str]] = {"": []}
+    current = ""
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line or set(line) == {"="}:
+            continue
+        if line.startswith("MSG:"):
+            current = line[4:].strip().replace("/msg/", "/")
+            sections.setdefault(current, [])
+            continue
+        sections[current].append(" ".join(line.split()))
+    return sections
+
+
+def _field_names(lines: list[str]) -> list[str]:
+    return [line.split()[1].split("=")[0] for line in lines if len(line.split()) >= 2]
+
+
+def schema_difference(type_name: str, recorded: str) -> str | None:
+    """None if the recorded schema text of ``type_name`` defines the installed message, else what differs."""
+    installed = definition_sections(full_definition(type_name))
+    bag = definition_sections(recorded)
+    for section in [""] + sorted(set(installed) | set(bag) - {""}):
+        if section not in bag or section not in installed:
+            continue
+        mine, theirs = installed[section], bag[section]
+        if mine == theirs:
+            continue
+        name = section or type_name.replace("/msg/", "/")
+        added = [f for f in _field_names(mine) if f not in _field_names(theirs)]
+        removed = [f for f in _field_names(theirs) if f not in _field_names(mine)]
+        parts = []
+        if added:
+            parts.append(f"the bag lacks {', '.join(added)}")
+        if removed:
+            parts.append(f"the bag has {', '.join(removed)} that the installed one has not")
+        return f"{name}: " + ("; ".join(parts) if parts else "field types or order differ")
+    missing = sorted(set(installed) - set(bag))
+    if missing:
+        return f"{type_name}: the bag's definition lacks the nested type(s) {', '.join(missing)}"
+    return None

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
+import time
 from pathlib import Path
 
 from uav_harvest.errors import UserInputError
@@ -70,6 +72,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
+    ros = parser.add_argument_group(
+        "distributed training over ROS 2 (--ros)",
+        "Start the learner node and SIMS simulator graphs (world_sim repeating missions, safety_controller, one "
+        "dqn policy node per UAV flying the learner's weights with softmax exploration) as separate processes "
+        "in namespaces /sim0, /sim1, ...; the learner pools their transitions, trains, and publishes a new weight "
+        "version every --publish-every updates. Runs until the learner has done --steps updates (default: the "
+        "config's training steps), then stops every process (also on Ctrl-C; the learner checkpoints). OUT "
+        "receives checkpoint_last.pt, policy_last.safetensors, learner.json (counts, rates) and logs/<node>.log.")
+    ros.add_argument("--ros", action="store_true", help="train through the ROS 2 node graph (see above)")
+    ros.add_argument("--sims", type=_positive, default=1, help="simulator graphs pooled by the learner (default: 1)")
+    ros.add_argument("--uavs", type=_non_negative, default=0,
+                     help="UAVs per mission, 0 = sampled per mission from the map's range (default: 0)")
+    ros.add_argument("--publish-every", type=_positive, default=100,
+                     help="learner updates between weight versions (default: %(default)s)")
+    ros.add_argument("--prefill", type=_non_negative,
+                     help="random-action transitions pre-filled in the learner before learning (default: config)")
+    ros.add_argument("--updates-per-transition", type=_non_negative, default=1,
+                     help="gradient updates per pooled mission step (default: %(default)s, as the paper)")
+    ros.add_argument("--sim-rate", type=float, default=0.0, metavar="HZ",
+                     help="mission steps per second of each simulator (world_sim realtime mode); 0 = lockstep, "
+                          "as fast as the graph and the learner allow (default)")
+    ros.add_argument("--backlog-limit", type=_non_negative, default=8,
+                     help="each simulator holds its next step while the learner owes more than this many updates "
+                          "(backpressure: keeps the paper's one update per mission step); 0 = never wait "
+                          "(default: %(default)s)")
+    ros.add_argument("--record", action="store_true", help="also record every mission of every sim to OUT/bags/sim<k>/")
     parser.set_defaults(func=run)
 
 
@@ -83,6 +111,8 @@ def _run_overrides(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "ros", False):
+        return run_ros(args)
     import torch
 
     from uav_harvest.core.learning_config import load_learning_config
@@ -168,3 +198,204 @@ def format_outcome(report: dict) -> str:
         lines.append(f"best held cral {100 * report['best_cral']:.1f} % at step {report['best_step']:,} "
                      f"-> {Path(report['out']) / 'policy_best.safetensors'}")
     return "\n".join(lines)
+
+
+# --- --ros: the same training through the node graph ---------------------------------------------
+
+#: Seconds a node may take to come up (torch imports on a loaded machine).
+NODE_START_TIMEOUT_S = 120.0
+#: Seconds the learner gets to write its final checkpoint after SIGTERM.
+LEARNER_STOP_TIMEOUT_S = 60.0
+_STATUS = re.compile(r"status: (\d+) updates")
+_FINISHED = re.compile(r"reached max_updates")
+
+
+def sim_scenario_seed(run_seed: int, sim: int) -> int:
+    """world_sim's seed of simulator ``sim`` (1..MAX_SEED; its repeats derive their seeds from it)."""
+    import numpy as np
+
+    from uav_harvest.core.scenario import MAX_SEED
+
+    return int(np.random.SeedSequence([int(run_seed), int(sim)]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
+
+
+def _wait_up(process, pattern: str, timeout: float) -> None:
+    """Wait for a node's start-up line; a node that refused its input (exit 2) is a UserInputError."""
+    try:
+        process.wait_for(pattern, timeout)
+    except RuntimeError:
+        if process.returncode == UserInputError.exit_code:
+            errors = [line for line in process.lines() if "error:" in line] or process.lines()[-1:]
+            raise UserInputError(errors[-1].split("error: ", 1)[-1] if errors else f"{process.name} refused to start") from None
+        raise
+
+
+def run_ros(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from uav_harvest.core.learning_config import load_learning_config
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.training import CHECKPOINT_LAST
+    from uav_harvest.nodes.learner import STATS_FILE
+    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.processes import ProcessGroup, start_node
+
+    not_here = [option for option, value in (("--parallel-missions", args.parallel_missions),
+                                             ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes))
+                if value is not None]
+    if not_here:
+        raise UserInputError(f"{', '.join(not_here)}: not used with --ros (the learner does no held evaluations "
+                             "and each simulator flies one mission at a time)")
+    if not (args.sim_rate >= 0.0 and args.sim_rate < float("inf")):
+        raise UserInputError(f"--sim-rate {args.sim_rate}: expected a number of steps per second >= 0")
+    grid_map = load_map(args.map)
+    config = load_learning_config(args.config)
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise UserInputError(f"{out}: exists and is not a folder")
+    if not args.resume and (out / CHECKPOINT_LAST).exists():
+        raise UserInputError(f"{out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to continue it "
+                             "or choose another --out")
+    if args.resume and not (out / CHECKPOINT_LAST).exists():
+        raise UserInputError(f"{out}: no {CHECKPOINT_LAST} to resume from")
+    total = args.steps if args.steps is not None else config.training_steps_for(grid_map.name)
+    max_uavs = int(grid_map.scenario_ranges.uavs[1])
+    if args.uavs > max_uavs:
+        raise UserInputError(f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
+                             "(the replay memory holds that many)")
+    try:
+        params_file = config_path(args.map)
+    except UserInputError:
+        params_file = None  # a map file of the user's: every parameter comes from here
+    seed = args.seed or 0
+    sims = [f"/sim{k}" for k in range(args.sims)]
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    learner_parameters = {
+        "map": str(args.map), "sims": ",".join(sims), "config": str(args.config or ""), "out": str(out),
+        "resume": bool(args.resume), "seed": seed, "prefill": -1 if args.prefill is None else args.prefill,
+        "updates_per_transition": args.updates_per_transition, "publish_every": args.publish_every,
+        "checkpoint_every": args.checkpoint_every or 0, "max_updates": total, "device": args.device,
+        "threads": args.threads or 0, "log_every_s": 1.0,
+    }
+    if not args.json:
+        print(f"train --ros {grid_map.name}: learner + {args.sims} simulator graph(s), until {total:,} updates; "
+              f"output in {out}", file=sys.stderr)
+    sim_group = ProcessGroup()
+    learner = None
+    interrupted = False
+    failure: str | None = None
+    # SIGTERM (a supervisor, `kill`) takes the same clean path as Ctrl-C: every node stops, the learner
+    # checkpoints. Only the main thread may install it (the CLI runs there).
+    previous_sigterm = _sigterm_as_interrupt()
+    try:
+        learner = start_node("learner", parameters=learner_parameters)
+        _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
+        uavs = args.uavs or max_uavs
+        nodes = []
+        for k, sim in enumerate(sims):
+            graph = dict(params_file=params_file, namespace=sim)
+            nodes.append(sim_group.start("safety_controller", **graph))
+            for uav in range(uavs):
+                nodes.append(sim_group.start("policy", params_file=params_file, namespace=f"{sim}/uav{uav}", parameters={
+                    "kind": "dqn", "uav_id": uav, "map": str(args.map), "checkpoint": "", "wait_for_weights": True,
+                    "softmax_temperature": float(config.softmax_temperature), "seed": seed}))
+            if args.record:
+                nodes.append(sim_group.start("recorder", parameters={"path": str(out / "bags" / sim.strip("/"))},
+                                             **graph))
+        for node in nodes:
+            _wait_up(node, r"is up", NODE_START_TIMEOUT_S)
+        for k, sim in enumerate(sims):
+            sim_group.start("world_sim", params_file=params_file, namespace=sim, parameters={
+                "map": str(args.map), "seed": sim_scenario_seed(seed, k), "uavs": args.uavs, "devices": 0,
+                "data": 0.0, "flight_time": 0, "mode": "realtime" if args.sim_rate > 0 else "lockstep",
+                "rate_hz": float(args.sim_rate) if args.sim_rate > 0 else 2.0, "autostart": True, "repeat": True,
+                "learner_backlog_limit": int(args.backlog_limit),
+                "publish_viewer": False, "policy": f"dqn (learner, softmax {config.softmax_temperature:g})"})
+        bar = tqdm(total=total, desc="train --ros", unit="update", disable=args.quiet or args.json,
+                   dynamic_ncols=True, leave=False)
+        seen = 0
+        while True:
+            lines = learner.lines()
+            for line in lines[seen:]:
+                status = _STATUS.search(line)
+                if status:
+                    bar.update(max(0, min(int(status.group(1)), total) - bar.n))
+            finished = any(_FINISHED.search(line) for line in lines[seen:])
+            seen = len(lines)
+            if finished:
+                bar.update(total - bar.n)
+                break
+            stopped = [p for p in [learner, *sim_group.processes] if not p.running()]
+            if stopped:
+                failure = (f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
+                           f"{logs / (stopped[0].name.replace('/', '_') + '.log')}")
+                break
+            time.sleep(0.25)
+        bar.close()
+    except KeyboardInterrupt:
+        interrupted = True
+    except (TimeoutError, RuntimeError) as error:  # a node that never came up (its output is in the logs)
+        failure = str(error).splitlines()[0]
+    finally:
+        _restore_sigterm(previous_sigterm)
+        codes = sim_group.terminate_all()
+        if learner is not None:
+            codes["learner"] = learner.terminate(timeout=LEARNER_STOP_TIMEOUT_S)
+        for process in [*sim_group.processes, *([learner] if learner is not None else [])]:
+            (logs / f"{process.name.replace('/', '_')}.log").write_text(process.output() + "\n")
+    stats_path = out / STATS_FILE
+    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+    report = {
+        "map": grid_map.name, "sims": {sim: stats.get("sims", {}).get(sim, {}).get("transitions", 0) for sim in sims},
+        "transitions": stats.get("transitions", 0), "updates": stats.get("updates", 0),
+        "versions": stats.get("version", -1) + 1, "transitions_per_s": stats.get("transitions_per_s"),
+        "updates_per_s": stats.get("updates_per_s"), "update_ms": stats.get("update_ms"),
+        "backlog_updates": stats.get("backlog_updates", 0),
+        "interrupted": interrupted, "failure": failure, "exit_codes": codes, "out": str(out),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(format_ros_outcome(report))
+    if failure is not None:
+        print(f"uav-harvest train --ros: {failure}; every other node was stopped", file=sys.stderr)
+        return 1
+    if interrupted:
+        print(f"uav-harvest train --ros: interrupted at {report['updates']:,} updates; checkpoint written, continue "
+              "with --resume", file=sys.stderr)
+        return INTERRUPTED_EXIT_CODE
+    return 0
+
+
+def _sigterm_as_interrupt():
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
+
+
+def _restore_sigterm(previous) -> None:
+    import signal
+
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def format_ros_outcome(report: dict) -> str:
+    rate = lambda value, unit: f"{value:.1f} {unit}/s" if value is not None else f"- {unit}/s"  # noqa: E731
+    per_sim = ", ".join(f"{sim} {count:,}" for sim, count in report["sims"].items())
+    return (f"{report['map']}: {report['updates']:,} updates, {report['versions']:,} weight versions published; "
+            f"transitions pooled: {per_sim} ({report['transitions']:,} in all, "
+            f"{rate(report['transitions_per_s'], 'transitions')}); learner {rate(report['updates_per_s'], 'updates')}"
+            + (f" ({report['update_ms']:.1f} ms per update)" if report["update_ms"] is not None else "")
+            + (f"; {report['backlog_updates']:,} updates owed to the last pooled steps were left when the run "
+               "stopped (at most about --backlog-limit per simulator)" if report["backlog_updates"] > 0 else "")
+            + f"; output in {report['out']}")

@@ -1,20 +1,443 @@
-"""`ros2 run uav_harvest learner`: Pools the transitions of all UAVs and simulators and trains the one shared Q-network."""
+"""`ros2 run uav_harvest learner`: Pools the transitions of all UAVs and simulators and trains the one shared Q-network.
+
+The learning itself is the core's :class:`~uav_harvest.core.training.Trainer` (its replay memory,
+DDQN agent, pre-fill and checkpoints); this node only feeds it from DDS and publishes its network:
+
+* it subscribes to ``<sim>/transition`` of every simulator graph in ``sims`` (and, with
+  ``sim_pattern``, of every namespace matching it that shows up while it runs), drops duplicates
+  (key: mission id, step: a late reader gets the writer's history), rebuilds the states with
+  :func:`uav_harvest.ros.convert.world_state_from_msg` and stores one replay transition per UAV that
+  was flying at the start of the step, with the action its policy *requested* (as the Trainer does:
+  the safety penalty belongs to the action that caused it), its reward and terminal flag;
+* a worker thread owns the Trainer: it pre-fills the replay with random actions in-process
+  (``prefill``, as the paper), then runs ``updates_per_transition`` gradient updates per received
+  mission step, so subscriptions are served while it learns (the executor thread only converts
+  messages and queues them);
+* it publishes the online network on the root-level, latched ``/learner/policy_weights`` at start
+  (version 0 = the initial or resumed network) and every ``publish_every`` updates (version + 1);
+* it checkpoints (``checkpoint_last.pt``, atomic, exact resume with ``resume``), exports
+  ``policy_last.safetensors`` and writes ``learner.json`` (counts and rates) every
+  ``checkpoint_every`` updates, after ``max_updates`` and on shutdown (SIGTERM / Ctrl-C).
+
+Updates are counted by the agent (``DDQNAgent.updates``, continued on resume); the checkpoint's step
+is the number of mission steps pooled.
+"""
 from __future__ import annotations
 
+import json
+import os
+import re
+import threading
+import time
+import traceback
+from collections import deque
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
 
 from uav_harvest.nodes.runtime import run_node
 
 DESCRIPTION = "Pools the transitions of all UAVs and simulators and trains the one shared Q-network."
 
+#: The learner's own record in the run folder (counts per sim, versions, rates).
+STATS_FILE = "learner.json"
+#: (mission id, step) keys remembered to drop duplicates (a few missions of history per sim).
+SEEN_KEYS = 100_000
+#: Reader depth of the transition topics: a learner busy with an update loses nothing.
+READER_DEPTH = 1000
+#: Seconds the shutdown waits for the worker (a pre-fill in progress cannot be interrupted).
+WORKER_JOIN_S = 5.0
+_NAMESPACE = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+@dataclass
+class ReplayRows:
+    """One mission step as replay rows: one per UAV flying at its start (the core's ReplayMemory.add)."""
+
+    mission_id: str
+    step: int
+    state: object  # MissionBatch, N = 1
+    agents: np.ndarray  # int64 [A, 2] of (0, uav)
+    actions: np.ndarray  # int8 [A], requested
+    rewards: np.ndarray  # float64 [A]
+    next_state: object  # MissionBatch, N = 1
+    terminal: np.ndarray  # bool [A]
+
+
+def replay_rows(message) -> ReplayRows:
+    """The replay rows of a Transition message; ValueError if its arrays do not fit its UAVs."""
+    from uav_harvest.ros import convert
+
+    state = convert.world_state_from_msg(message.state)
+    next_state = convert.world_state_from_msg(message.next_state)
+    num_uavs = state.uav_mask.shape[1]
+    lengths = {name: len(getattr(message, name)) for name in ("requested_actions", "rewards", "terminal")}
+    if set(lengths.values()) != {num_uavs} or next_state.uav_mask.shape[1] != num_uavs:
+        raise ValueError(f"transition {message.mission_id} step {message.step}: {num_uavs} UAVs in the state, "
+                         f"{next_state.uav_mask.shape[1]} in the next state, array lengths {lengths}")
+    uavs = np.flatnonzero(state.uav_active[0])
+    return ReplayRows(
+        mission_id=message.mission_id, step=int(message.step), state=state,
+        agents=np.stack([np.zeros_like(uavs), uavs], axis=1).astype(np.int64),
+        actions=np.asarray(message.requested_actions, dtype=np.int8)[uavs],
+        rewards=np.asarray(message.rewards, dtype=np.float64)[uavs],
+        next_state=next_state,
+        terminal=np.asarray(message.terminal, dtype=bool)[uavs],
+    )
+
+
+def parse_sims(text: str, pattern: str) -> list[str]:
+    """``sims`` as namespaces (``''`` = root); UserInputError naming a malformed one."""
+    from uav_harvest.errors import UserInputError
+
+    names = [part.strip() for part in re.split(r"[,\s]+", text) if part.strip()]
+    if not names:
+        return [] if pattern else [""]
+    sims = []
+    for name in names:
+        namespace = "" if name == "/" else name.rstrip("/")
+        if not _NAMESPACE.fullmatch(namespace):
+            raise UserInputError(f"learner: parameter 'sims': {name!r} is not a namespace like /sim0")
+        if namespace not in sims:
+            sims.append(namespace)
+    return sims
+
 
 def make_node():
     from rclpy.node import Node
 
-    node = Node("learner")
-    # The mission logic arrives with the node-graph issue; until then the node only joins the graph.
-    node.get_logger().info("learner is up (minimal node: joins the ROS graph and spins; no mission logic yet)")
-    return node
+    from uav_harvest.core.learning_config import load_learning_config
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.training import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
+    from uav_harvest.errors import UserInputError
+    from uav_harvest.ros import topics
+    from uav_harvest.ros.params import declare_node_parameters
+    from uav_harvest.ros.weights import weights_to_msg
+
+    class Learner(Node):
+        def __init__(self) -> None:
+            super().__init__("learner")
+            self.params = p = declare_node_parameters(self, "learner")
+            import torch
+
+            if p["threads"] > 0:
+                torch.set_num_threads(int(p["threads"]))
+            try:
+                device = torch.device(str(p["device"]))
+            except RuntimeError as error:
+                raise UserInputError(f"learner: parameter 'device' {p['device']!r}: {error}") from None
+            if device.type == "cuda" and not torch.cuda.is_available():
+                raise UserInputError(f"learner: device {p['device']}: CUDA is not available on this machine")
+            pattern = str(p["sim_pattern"])
+            try:
+                self.sim_regex = re.compile(pattern) if pattern else None
+            except re.error as error:
+                raise UserInputError(f"learner: parameter 'sim_pattern' {pattern!r} is not a regex: {error}") from None
+            sims = parse_sims(str(p["sims"]), pattern)
+            self.grid_map = load_map(str(p["map"]))
+            self.out = Path(str(p["out"])) if p["out"] else None
+            options = dict(device=str(device), progress=False, tensorboard=False)
+            config = load_learning_config(str(p["config"]) or None)
+            self.previous_stats: dict = {}
+            if p["resume"]:
+                if self.out is None:
+                    raise UserInputError("learner: resume needs parameter 'out' (the run folder)")
+                self.trainer = Trainer.resume(self.out, self.grid_map, **options)
+                if p["config"]:
+                    stored = self.trainer.config.to_dict()
+                    differing = [key for key, value in config.to_dict().items()
+                                 if key not in RUN_ONLY_KEYS and stored.get(key) != value]
+                    if differing:
+                        raise UserInputError(f"learner: resume: {p['config']} differs from the run's stored config "
+                                             f"in {', '.join(differing)}; a resumed run keeps its config")
+                stats_path = self.out / STATS_FILE
+                if stats_path.is_file():
+                    self.previous_stats = json.loads(stats_path.read_text())
+            else:
+                if self.out is not None and (self.out / CHECKPOINT_LAST).exists():
+                    raise UserInputError(f"learner: {self.out} already holds a run ({CHECKPOINT_LAST}); set "
+                                         "resume:=true to continue it or choose another out")
+                if p["prefill"] >= 0:
+                    config = config.replace(replay_prefill=int(p["prefill"]))
+                self.trainer = Trainer(self.grid_map, config, seed=int(p["seed"]), out_dir=self.out, **options)
+            self.checkpoint_every = int(p["checkpoint_every"]) or int(self.trainer.config.checkpoint_every)
+            self.publish_every = int(p["publish_every"])
+            self.max_updates = int(p["max_updates"])
+            self.updates_per_transition = int(p["updates_per_transition"])
+
+            # Shared between the executor thread (callbacks) and the worker: guarded by `lock`.
+            self.lock = threading.Condition()
+            self.inbox: deque[tuple[str, ReplayRows]] = deque()
+            self.seen: set[tuple[str, int]] = set()
+            self.seen_order: deque[tuple[str, int]] = deque()
+            previous = self.previous_stats.get("sims", {})
+            self.sim_counts = {sim: self._new_counts(previous.get(self._label(sim), {})) for sim in sims}
+            self.version = int(self.previous_stats.get("version", -1)) + 1 if self.previous_stats else 0
+            self.published_updates = -1
+            self.checkpointed_updates = self.trainer.agent.updates if p["resume"] else -1
+            self.debt = 0  # updates owed to the transitions received
+            self.finished = False
+            self.stopping = threading.Event()
+            self.worker_error: str | None = None
+            self.started = time.monotonic()
+            self.first_transition = self.last_transition = None
+            self.first_update = self.last_update = None
+            self.session_updates = 0
+            self.session_transitions = 0
+            self.start_updates = self.trainer.agent.updates
+            self.skipped_missions: set[str] = set()
+
+            self.weights_pub = self.create_publisher(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(),
+                                                     topics.POLICY_WEIGHTS.qos())
+            self.backlog_pub = self.create_publisher(topics.LEARNER_BACKLOG.msg_type, topics.LEARNER_BACKLOG.topic(),
+                                                     topics.LEARNER_BACKLOG.qos())
+            self.published_backlog: int | None = None
+            self.subscriptions_by_sim: dict[str, object] = {}
+            for sim in sims:
+                self._subscribe(sim)
+            if self.sim_regex is not None:
+                self.create_timer(1.0, self._discover)
+                self._discover()
+            self.create_timer(float(p["log_every_s"]), self._log_status)
+            self.create_timer(0.5, self._check_worker)
+            self._publish_weights()  # version 0 (or the resumed network): policies can start at once
+            self.worker = threading.Thread(target=self._work, name="learner-worker", daemon=True)
+            self.worker.start()
+            where = ", ".join(self._label(sim) for sim in sims) or "(none yet)"
+            self.get_logger().info(
+                f"learner is up: map {self.grid_map.name}, pooling {where}"
+                + (f" and namespaces matching /{pattern}/" if pattern else "")
+                + f", {'resumed at' if p['resume'] else 'starting at'} {self.trainer.agent.updates} updates, "
+                f"{self.updates_per_transition} update(s) per transition, batch {self.trainer.config.batch_size}, "
+                f"weights every {self.publish_every} updates on {topics.POLICY_WEIGHTS.topic()}"
+                + (f", out {self.out}" if self.out else ""))
+
+        @staticmethod
+        def _label(sim: str) -> str:
+            return sim or "/"
+
+        @staticmethod
+        def _new_counts(previous: dict) -> dict:
+            """Per sim: transitions stored in the replay (continued on resume), received, duplicates dropped."""
+            return {"transitions": int(previous.get("transitions", 0)), "received": 0, "duplicates": 0}
+
+        # --- inputs (executor thread) ----------------------------------------------------------
+        def _subscribe(self, sim: str) -> None:
+            if sim in self.subscriptions_by_sim:
+                return
+            with self.lock:
+                self.sim_counts.setdefault(sim, self._new_counts({}))
+            self.subscriptions_by_sim[sim] = self.create_subscription(
+                topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=sim),
+                lambda message, sim=sim: self._on_transition(sim, message), topics.TRANSITION.qos(depth=READER_DEPTH))
+
+        def _discover(self) -> None:
+            for name, types in self.get_topic_names_and_types():
+                if not name.endswith(topics.TRANSITION.name) or topics.TRANSITION.type_name not in types:
+                    continue
+                sim = name[: -len(topics.TRANSITION.name)]
+                if sim not in self.subscriptions_by_sim and self.sim_regex.fullmatch(sim):
+                    self._subscribe(sim)
+                    self.get_logger().info(f"pooling {self._label(sim)} (discovered)")
+
+        def _on_transition(self, sim: str, message) -> None:
+            key = (message.mission_id, int(message.step))
+            with self.lock:
+                if self.finished:
+                    return
+                if key in self.seen:
+                    self.sim_counts[sim]["duplicates"] += 1
+                    return
+            try:
+                rows = replay_rows(message)
+            except ValueError as error:
+                self.get_logger().error(f"{self._label(sim)}: malformed transition ignored: {error}")
+                return
+            now = time.monotonic()
+            with self.lock:
+                self.seen.add(key)
+                self.seen_order.append(key)
+                if len(self.seen_order) > SEEN_KEYS:
+                    self.seen.discard(self.seen_order.popleft())
+                counts = self.sim_counts[sim]
+                if counts["received"] == 0:
+                    self.get_logger().info(f"{self._label(sim)}: first transition (mission {message.mission_id})")
+                counts["received"] += 1
+                self.session_transitions += 1
+                self.first_transition = self.first_transition or now
+                self.last_transition = now
+                self.inbox.append((sim, rows))
+                self.lock.notify_all()
+            self._publish_backlog()  # at once: a simulator must not run ahead on a stale backlog
+
+        # --- learning (worker thread: the only one touching the Trainer) ----------------------
+        def _work(self) -> None:
+            try:
+                trainer = self.trainer
+                if not trainer.prefilled:
+                    target = trainer.config.replay_prefill
+                    if target:
+                        self.get_logger().info(f"pre-filling the replay memory with {target} random-action "
+                                               "transitions (in-process)")
+                    started = time.monotonic()
+                    trainer.prefill()
+                    if target:
+                        self.get_logger().info(f"pre-fill done in {time.monotonic() - started:.1f} s")
+                self._finish_if_done()  # a resumed run may be there already
+                while not self.stopping.is_set():
+                    with self.lock:
+                        if not self.inbox and (self.finished or self.debt <= 0 or not len(trainer.replay)):
+                            self.lock.wait(timeout=0.2)
+                        arrived, self.inbox = list(self.inbox), deque()
+                    for sim, rows in arrived:
+                        self._store(sim, rows)
+                    self._publish_backlog()
+                    if self.finished or self.debt <= 0 or not len(trainer.replay):
+                        continue
+                    trainer.learn(1)
+                    self.debt -= 1
+                    self._publish_backlog()
+                    now = time.monotonic()
+                    self.first_update = self.first_update or now
+                    self.last_update = now
+                    self.session_updates += 1
+                    self._after_update()
+            except Exception:
+                self.worker_error = traceback.format_exc()
+
+        def _publish_backlog(self) -> None:
+            """Updates owed: to stored transitions (debt) and to those still queued in the inbox."""
+            with self.lock:
+                owed = self.debt + len(self.inbox) * self.updates_per_transition
+                backlog = 0 if self.finished else max(int(owed), 0)
+                if backlog != self.published_backlog:
+                    self.backlog_pub.publish(topics.LEARNER_BACKLOG.msg_type(data=backlog))
+                    self.published_backlog = backlog
+
+        def _store(self, sim: str, rows: ReplayRows) -> None:
+            if self.finished:
+                return
+            try:
+                self.trainer.add_transitions(rows.state, rows.agents, rows.actions, rows.rewards, rows.next_state,
+                                             rows.terminal)
+            except ValueError as error:  # e.g. more UAVs than the map's range, which the replay holds
+                if rows.mission_id not in self.skipped_missions:
+                    self.skipped_missions.add(rows.mission_id)
+                    self.get_logger().warning(f"{self._label(sim)}: mission {rows.mission_id} not stored: {error}")
+                return
+            self.trainer.step += 1  # the checkpoint's step: mission steps pooled
+            self.debt += self.updates_per_transition
+            with self.lock:
+                self.sim_counts[sim]["transitions"] += 1
+
+        def _after_update(self) -> None:
+            updates = self.trainer.agent.updates
+            if updates % self.publish_every == 0:
+                self._publish_weights()
+            if self.out is not None and updates % self.checkpoint_every == 0:
+                self._checkpoint()
+            self._finish_if_done()
+
+        def _finish_if_done(self) -> None:
+            updates = self.trainer.agent.updates
+            if self.max_updates and updates >= self.max_updates and not self.finished:
+                with self.lock:
+                    self.finished = True
+                    self.inbox.clear()
+                if self.published_updates != updates:
+                    self._publish_weights()
+                if self.out is not None:
+                    self._checkpoint()
+                self.get_logger().info(f"reached max_updates {self.max_updates}: learning stopped at {updates} "
+                                       f"updates, version {self.version - 1}; {self._counts_text()}")
+
+        # --- outputs ---------------------------------------------------------------------------
+        def _publish_weights(self) -> None:
+            trainer = self.trainer
+            updates = trainer.agent.updates
+            message = weights_to_msg(trainer.agent.online, self.grid_map, trainer.config.observation,
+                                     version=self.version, updates=updates, stamp=self.get_clock().now().to_msg())
+            self.weights_pub.publish(message)
+            self.get_logger().info(f"published policy version {self.version} ({updates} updates)")
+            self.version += 1
+            self.published_updates = updates
+
+        def _checkpoint(self) -> None:
+            trainer = self.trainer
+            if self.checkpointed_updates == trainer.agent.updates:
+                return
+            started = time.monotonic()
+            path = trainer.save_checkpoint()
+            trainer.export_policy(self.out / POLICY_LAST)
+            self.checkpointed_updates = trainer.agent.updates
+            self._write_stats()
+            self.get_logger().info(f"checkpoint {path} written at {trainer.agent.updates} updates "
+                                   f"({time.monotonic() - started:.2f} s)")
+
+        def stats(self) -> dict:
+            trainer = self.trainer
+            with self.lock:
+                sims = {self._label(sim): dict(c) for sim, c in self.sim_counts.items()}
+            spans = {"transitions": (self.first_transition, self.last_transition, self.session_transitions),
+                     "updates": (self.first_update, self.last_update, self.session_updates)}
+            rates = {}
+            for name, (first, last, count) in spans.items():
+                rates[f"{name}_per_s"] = (count - 1) / (last - first) if first and last and last > first else None
+            busy = trainer.timings["sample"] + trainer.timings["update"]
+            return {
+                "map": self.grid_map.name, "map_hash": self.grid_map.content_hash,
+                "updates": trainer.agent.updates, "updates_this_run": self.session_updates,
+                "version": self.version - 1, "transitions": sum(s["transitions"] for s in sims.values()),
+                "received_this_run": self.session_transitions, "sims": sims, "replay": len(trainer.replay),
+                "replay_added": trainer.replay.added, "backlog_updates": self.debt, **rates,
+                "update_ms": 1000.0 * busy / self.session_updates if self.session_updates else None,
+                "wall_s": time.monotonic() - self.started, "finished": self.finished,
+            }
+
+        def _write_stats(self) -> None:
+            if self.out is None:
+                return
+            self.out.mkdir(parents=True, exist_ok=True)
+            temporary = self.out / f".{STATS_FILE}.{os.getpid()}.tmp"
+            temporary.write_text(json.dumps(self.stats(), indent=2) + "\n")
+            os.replace(temporary, self.out / STATS_FILE)
+
+        def _counts_text(self) -> str:
+            with self.lock:
+                per_sim = ", ".join(f"{self._label(sim)} {c['transitions']}" for sim, c in self.sim_counts.items())
+            return f"transitions pooled: {per_sim or 'none'}"
+
+        def _log_status(self) -> None:
+            stats = self.stats()
+            rate = lambda value: f"{value:.1f}" if value is not None else "-"  # noqa: E731
+            self.get_logger().info(
+                f"status: {stats['updates']} updates, {stats['transitions']} transitions "
+                f"({self._counts_text().split(': ', 1)[1]}), version {stats['version']}, replay {stats['replay']}, "
+                f"backlog {stats['backlog_updates']}, {rate(stats['transitions_per_s'])} transitions/s, "
+                f"{rate(stats['updates_per_s'])} updates/s")
+
+        def _check_worker(self) -> None:
+            if self.worker_error is not None:
+                raise RuntimeError(f"learner worker failed:\n{self.worker_error}")
+
+        def destroy_node(self) -> None:
+            self.stopping.set()
+            with self.lock:
+                self.lock.notify_all()
+            self.worker.join(timeout=WORKER_JOIN_S)
+            if self.worker.is_alive():
+                self.get_logger().warning("shutdown while the worker is busy (pre-fill): no checkpoint written")
+            elif self.out is not None and self.worker_error is None:
+                if self.trainer.prefilled:
+                    self._checkpoint()
+                self._write_stats()
+                self.get_logger().info(f"learner stopped: {self.trainer.agent.updates} updates, version "
+                                       f"{self.version - 1}; {self._counts_text()}")
+            super().destroy_node()
+
+    return Learner()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -89,6 +89,15 @@ class GreedyPolicy:
         return int(self.planner.act(state)[0, uav_id]), NO_Q_VALUES
 
 
+class _SilentLogger:
+    """Stands in for the node's logger when a backend is used without one (tests, tools)."""
+
+    def info(self, text: str) -> None:
+        pass
+
+    warning = error = info
+
+
 class _LoadedNetwork:
     """The network in use and its version: replaced as a whole, in one assignment, between decisions."""
 
@@ -130,7 +139,7 @@ class DqnBackend:
         self.temperature = float(softmax_temperature)
         self.seed = int(seed)
         self.mission_seed = 0
-        self.logger = logger
+        self.logger = logger if logger is not None else _SilentLogger()
         self._builders: dict[str, Any] = {}  # observation config -> ObservationBuilder (per-map tables)
         self.current: _LoadedNetwork | None = None
         self._on_ready: Callable[[], None] | None = None
@@ -151,7 +160,7 @@ class DqnBackend:
                                      f"use kind {source.split('-')[0]} instead")
             # updates -1: not any learner version, so the learner's version 0 still replaces it.
             self.current = _LoadedNetwork(policy, 0, -1)
-            self._log("info", f"policy version 0: {policy.description}")
+            self.logger.info(f"policy version 0: {policy.description}")
 
     @property
     def ready(self) -> bool:
@@ -161,10 +170,6 @@ class DqnBackend:
     def version(self) -> int:
         current = self.current
         return current.version if current is not None else 0
-
-    def _log(self, level: str, text: str) -> None:
-        if self.logger is not None:
-            getattr(self.logger, level)(text)
 
     def attach(self, node, on_ready: Callable[[], None]) -> None:
         """Subscribe ``node`` to the learner's weights (with ``wait_for_weights``); ``on_ready`` after the first."""
@@ -176,7 +181,7 @@ class DqnBackend:
         node.create_subscription(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(), self.on_weights,
                                  topics.POLICY_WEIGHTS.qos())
         if self.current is None:
-            self._log("info", f"waiting for the learner's weights on {topics.POLICY_WEIGHTS.topic()}")
+            self.logger.info(f"waiting for the learner's weights on {topics.POLICY_WEIGHTS.topic()}")
 
     def on_weights(self, message) -> None:
         """A PolicyWeights message: build the new network completely, then swap it in."""
@@ -192,13 +197,13 @@ class DqnBackend:
             received = weights_from_msg(message, self.grid_map)
         except UserInputError as error:
             self._refused.add(key)
-            self._log("error", f"weights refused: {error}")
+            self.logger.error(f"weights refused: {error}")
             return
         builder = self._builder(received.info.observation)
         policy = DqnPolicy(received.network, builder, f"learner weights version {received.version}")
         first = self.current is None
         self.current = _LoadedNetwork(policy, received.version, received.updates)  # the one swap
-        self._log("info", f"policy version {received.version} ({received.updates} updates)")
+        self.logger.info(f"policy version {received.version} ({received.updates} updates)")
         if first and self._on_ready is not None:
             self._on_ready()
 

@@ -1,25 +1,37 @@
-"""`ros2 run uav_harvest recorder`: Records every mission topic to MCAP.
+"""`ros2 run uav_harvest recorder`: Records every mission topic to a crash-safe rosbag2 (MCAP) bag.
 
-One bag per mission, ``<path>/<mission_id>.mcap``, opened when the MissionDescription arrives and
-closed shortly after the MissionMetrics (or when the next mission starts, or on shutdown). Messages
-are recorded as the serialized CDR bytes DDS delivered (generic ``raw=True`` subscriptions: nothing
-is deserialized), with ros2msg schemas, chunked and zstd-compressed by
-:class:`uav_harvest.bags.mcap_writer.McapBagWriter`, so rosbag2, rosbags and Foxglove read them. A
-metadata record ``uav_harvest`` holds what the mission was: map name and hash, the scenario and its
-seed, the policy label and the package version.
+One bag per mission: the rosbag2 (Jazzy) directory ``<path>/<mission_id>/`` with ``metadata.yaml``
+(format version 9) and ``<mission_id>_0.mcap``, opened when the MissionDescription arrives and closed
+shortly after the MissionMetrics (or when the next mission starts, or on shutdown); then the node logs
+``bag <directory> closed: N messages``. Messages are recorded as the serialized CDR bytes DDS delivered
+(generic ``raw=True`` subscriptions: nothing is deserialized), with ros2msg schemas and the offered QoS
+of each topic, in zstd chunks of at most ``chunk_size`` bytes, by
+:class:`uav_harvest.bags.mcap_writer.Rosbag2BagWriter`; ``ros2 bag``, rosbags and Foxglove read them.
+
+Crash safety: every ``flush_period_s`` (and whenever a chunk is full) the open chunk is written and
+the file flushed, and metadata.yaml is rewritten to match; a recorder killed with SIGKILL loses at
+most the messages of the last ``flush_period_s``, and ``uav-harvest bag repair`` restores the summary.
+A destination that cannot be written, or with less than ``min_free_mb`` free, stops the node at start
+(exit code 2, one line); one that fills up later ends that bag (the error is logged, the bag is left
+for repair) without stopping the node.
+
+The mission's metadata (map name and content hash, scenario and its seed, the fading seed, policy and
+policy version, package versions, message type hashes) is in the MCAP metadata record ``uav_harvest``
+and in metadata.yaml's ``custom_data``.
 """
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Sequence
 from pathlib import Path
 
 from uav_harvest.nodes.runtime import run_node
 
-DESCRIPTION = "Records every mission topic to MCAP."
+DESCRIPTION = "Records every mission topic to a crash-safe rosbag2 (MCAP) bag, one per mission."
 
 METADATA_NAME = "uav_harvest"
+#: Version of what a uav_harvest bag holds (layout + metadata keys), stored in its metadata.
+BAG_FORMAT = "2"
 #: Reader depth of every recorded topic: a recorder that lags behind loses nothing.
 READER_DEPTH = 1000
 #: Messages kept while no bag is open (e.g. latched topics that arrive before the description).
@@ -28,34 +40,47 @@ MAX_BUFFERED = 10_000
 CLOSE_DELAY_S = 1.0
 
 
-def mission_metadata(description) -> dict[str, str]:
-    """The ``uav_harvest`` metadata record of a MissionDescription (all values strings)."""
+def mission_metadata(description, sim_namespace: str = "") -> dict[str, str]:
+    """The ``uav_harvest`` metadata of a MissionDescription (all values strings)."""
     import uav_harvest
+    from uav_harvest.bags.schema import type_hash
+    from uav_harvest.ros import topics
     from uav_harvest.ros.convert import scenario_from_msg
 
     scenario = scenario_from_msg(description.scenario)
     started = description.started.sec * 1_000_000_000 + description.started.nanosec
+    message_types = sorted({spec.type_name for spec in topics.RECORDED if spec.type_name.startswith("uav_harvest_msgs/")})
     return {
+        "bag_format": BAG_FORMAT,
         "mission_id": description.mission_id,
         "map_name": description.map_name,
         "map_hash": description.map_hash,
         "map_size": f"{description.width}x{description.height}",
         "cell_size": repr(float(description.cell_size)),
+        "altitude": repr(float(description.altitude)),
+        "cell_edge_snr_db": repr(float(description.cell_edge_snr_db)),
         "scenario": json.dumps(scenario.to_dict()),
         "scenario_seed": str(scenario.seed),
+        # World.reset keys the shadow fading with the scenario seed (counter-based, so re-simulation
+        # from the scenario and the executed actions is exact).
+        "fading_seed": str(scenario.seed),
+        "num_uavs": str(scenario.num_uavs),
+        "num_devices": str(scenario.num_devices),
         "policy": description.policy,
         "policy_version": str(description.policy_version),
         "package_version": description.package_version,
         "recorder_package_version": uav_harvest.__version__,
         "started_ns": str(started),
+        "sim_namespace": sim_namespace or "/",
+        "message_type_hashes": json.dumps({name: type_hash(name) for name in message_types}),
     }
 
 
 def make_node():
     from rclpy.node import Node
 
-    from uav_harvest.bags.mcap_writer import McapBagWriter
-    from uav_harvest.errors import UserInputError
+    from uav_harvest.bags.destination import check_destination, free_megabytes, fresh_bag_path, safe_bag_name
+    from uav_harvest.bags.mcap_writer import Rosbag2BagWriter
     from uav_harvest.ros import topics
     from uav_harvest.ros.params import declare_node_parameters
 
@@ -64,62 +89,91 @@ def make_node():
             super().__init__("recorder")
             self.sim_ns = topics.sim_namespace_of(self.get_namespace())
             self.params = declare_node_parameters(self, "recorder")
-            self.directory = Path(str(self.params["path"]))
-            try:
-                self.directory.mkdir(parents=True, exist_ok=True)
-            except OSError as error:
-                raise UserInputError(f"recorder: cannot create bag directory {self.directory}: "
-                                     f"{error.strerror or error}") from None
-            self.writer: McapBagWriter | None = None
+            self.min_free_mb = float(self.params["min_free_mb"])
+            # Refused at start, not after the mission: one line, exit code 2 (UserInputError).
+            self.directory = check_destination(Path(str(self.params["path"])), self.min_free_mb, "bag directory")
+            self.chunk_size = int(self.params["chunk_size"])
+            self.fsync = bool(self.params["fsync"])
+            self.writer: Rosbag2BagWriter | None = None
             self.bag_path: Path | None = None
             self.mission_id = ""
-            self.buffer: list[tuple[str, object, bytes, dict]] = []
-            self.messages_written = 0
+            self.buffer: list[tuple[str, object, bytes, int]] = []
             self.close_timer = None
             self.finished: dict[str, None] = {}  # missions whose metrics arrived (ordered, bounded)
             self.recorded: dict[str, object] = {}
             for spec in topics.RECORDED:
                 for uav in range(topics.PRESUBSCRIBED_UAVS) if spec.per_uav else [None]:
                     self._record(spec, spec.topic(uav, self.sim_ns))
-            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission,
-                                     topics.MISSION.qos())
-            self.create_subscription(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns), self._on_metrics,
+            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
+                                     self._on_mission, topics.MISSION.qos())
+            self.create_subscription(topics.MISSION_METRICS.msg_type,
+                                     topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns), self._on_metrics,
                                      topics.MISSION_METRICS.qos())
-            self.get_logger().info(f"recorder is up: bags go to {self.directory}/<mission_id>.mcap")
+            self.create_timer(float(self.params["flush_period_s"]), self._flush)
+            self.get_logger().info(
+                f"recorder is up: bags go to {self.directory}/<mission_id>/ (rosbag2, MCAP chunks of "
+                f"{self.chunk_size} B, flushed every {self.params['flush_period_s']:g} s)")
 
         def _record(self, spec, topic: str) -> None:
             if topic in self.recorded:
                 return
+            # One-argument callback: the events executor passes no MessageInfo; the receive time is ours.
             self.recorded[topic] = self.create_subscription(
-                spec.msg_type, topic, lambda data, info, spec=spec, topic=topic: self._on_raw(spec, topic, data, info),
+                spec.msg_type, topic, lambda data, spec=spec, topic=topic: self._on_raw(spec, topic, data),
                 spec.qos(depth=READER_DEPTH), raw=True)
 
-        def _on_raw(self, spec, topic: str, data: bytes, info: dict) -> None:
+        def _on_raw(self, spec, topic: str, data: bytes) -> None:
+            received = self.get_clock().now().nanoseconds
             if self.writer is None:
                 if len(self.buffer) < MAX_BUFFERED:
-                    self.buffer.append((topic, spec, data, info))
+                    self.buffer.append((topic, spec, data, received))
                 return
-            self._write(topic, spec, data, info)
+            self._write(topic, spec, data, received)
 
-        def _write(self, topic: str, spec, data: bytes, info: dict) -> None:
-            self.writer.add_topic(topic, spec.type_name, spec.qos_spec.rosbag2_yaml())
-            received = int(info.get("received_timestamp") or self.get_clock().now().nanoseconds)
-            self.writer.write_serialized(topic, data, log_time_ns=received,
-                                         publish_time_ns=int(info.get("source_timestamp") or received))
-            self.messages_written += 1
+        def _write(self, topic: str, spec, data: bytes, received: int) -> None:
+            try:
+                self.writer.add_topic(topic, spec.type_name, spec.qos_spec.rosbag2_yaml())
+                self.writer.write_serialized(topic, data, log_time_ns=received)
+            except OSError as error:
+                self._give_up(error)
+
+        def _give_up(self, error: OSError) -> None:
+            """A write failed (disk full, device gone): end this bag as it is; repair recovers it."""
+            self.get_logger().error(f"cannot write bag {self.bag_path}: {error.strerror or error}; this mission's "
+                                    f"recording stops here (`uav-harvest bag repair {self.bag_path}` recovers it)")
+            if self.writer is not None:
+                self.writer.abandon()
+            self.writer = None
+
+        def _flush(self) -> None:
+            if self.writer is None:
+                return
+            try:
+                self.writer.flush()
+            except OSError as error:
+                self._give_up(error)
 
         def _on_mission(self, description) -> None:
             if description.mission_id == self.mission_id:
                 return
             self._close()
             self.mission_id = description.mission_id
-            # Map names are free text: keep the file name portable.
-            self.bag_path = self.directory / f"{re.sub(r'[^A-Za-z0-9_.-]', '_', description.mission_id)}.mcap"
+            self.bag_path = fresh_bag_path(self.directory, safe_bag_name(description.mission_id))
+            free = free_megabytes(self.directory)
+            if free < self.min_free_mb:
+                self.get_logger().error(f"cannot record mission {description.mission_id}: only {free:.0f} MB free "
+                                        f"in {self.directory} (min_free_mb {self.min_free_mb:g})")
+                self.buffer = []
+                return
             try:
-                self.writer = McapBagWriter(self.bag_path)
-                self.writer.add_metadata(METADATA_NAME, mission_metadata(description))
+                metadata = mission_metadata(description, self.sim_ns)
+                self.writer = Rosbag2BagWriter(self.bag_path, custom_data=metadata, chunk_size=self.chunk_size,
+                                               fsync=self.fsync)
+                self.writer.add_metadata(METADATA_NAME, metadata)
             except (OSError, ValueError) as error:
                 self.get_logger().error(f"cannot record mission {description.mission_id} to {self.bag_path}: {error}")
+                if self.writer is not None:
+                    self.writer.abandon()
                 self.writer = None
                 return
             for spec in topics.RECORDED:
@@ -127,8 +181,9 @@ def make_node():
                     for uav in range(description.scenario.num_uavs):
                         self._record(spec, spec.topic(uav, self.sim_ns))
             buffered, self.buffer = self.buffer, []
-            for topic, spec, data, info in buffered:
-                self._write(topic, spec, data, info)
+            for topic, spec, data, received in buffered:
+                if self.writer is not None:
+                    self._write(topic, spec, data, received)
             self.get_logger().info(f"recording mission {description.mission_id} to {self.bag_path}")
             self._close_soon_if_finished()
 
@@ -149,10 +204,14 @@ def make_node():
                 self.destroy_timer(self.close_timer)
                 self.close_timer = None
             if self.writer is not None:
-                self.writer.close()
-                self.get_logger().info(f"bag {self.bag_path} closed: {self.messages_written} messages")
+                written = self.writer.stats.written
+                try:
+                    self.writer.close()
+                except OSError as error:
+                    self._give_up(error)
+                    return
+                self.get_logger().info(f"bag {self.bag_path} closed: {written} messages")
             self.writer = None
-            self.messages_written = 0
 
         def destroy_node(self) -> None:
             self._close()
@@ -162,8 +221,7 @@ def make_node():
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    # Raw (serialized) subscriptions are not supported by rclpy's experimental events executor.
-    return run_node("recorder", DESCRIPTION, make_node, argv, events_executor=False)
+    return run_node("recorder", DESCRIPTION, make_node, argv)
 
 
 if __name__ == "__main__":

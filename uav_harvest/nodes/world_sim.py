@@ -62,6 +62,11 @@ def make_node():
                                                              topics.MAP_MARKERS.qos())
                 self.markers_pub = self.create_publisher(topics.MARKERS.msg_type, topics.MARKERS.topic(sim_namespace=self.sim_ns),
                                                          topics.MARKERS.qos())
+            self.backlog_limit = int(self.params["learner_backlog_limit"])
+            self.learner_backlog: int | None = None
+            if self.backlog_limit:
+                self.create_subscription(topics.LEARNER_BACKLOG.msg_type, topics.LEARNER_BACKLOG.topic(),
+                                         self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
             self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                      self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
             self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns), self._on_start_mission)
@@ -188,6 +193,14 @@ def make_node():
             self.pending = (requested, executed, reasons)
             self._advance_if_due()
 
+        def _on_learner_backlog(self, message) -> None:
+            self.learner_backlog = int(message.data)
+            self._advance_if_due()
+
+        def _learner_keeps_up(self) -> bool:
+            return not self.backlog_limit or (self.learner_backlog is not None
+                                              and self.learner_backlog <= self.backlog_limit)
+
         def _on_step_due(self) -> None:
             self.step_due = True
             self._advance_if_due()
@@ -195,6 +208,8 @@ def make_node():
         def _advance_if_due(self) -> None:
             if self.pending is None or not self.running or not self.step_due:
                 return  # realtime: the step timer brings us back when the step is due
+            if not self._learner_keeps_up():
+                return  # the learner's next backlog message brings us back
             requested, executed, reasons = self.pending
             self.pending = None
             before = self.state_msg

@@ -78,6 +78,8 @@ WORLD_SIM = (
               minimum=0.0),
     ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
     ParamSpec("publish_viewer", True, "publish the RViz/Foxglove topics (map_grid, map_markers, markers)"),
+    ParamSpec("learner_backlog_limit", 0, "training: hold each step while the learner owes more than this many "
+                                          "updates (/learner/backlog); 0 = never wait", minimum=0),
     ParamSpec("repeat", False, "start the next mission as soon as one ends (training): the same parameters, "
                                "the scenario seed derived from seed and the mission count (fresh if seed is 0)"),
 )
@@ -105,7 +107,15 @@ POLICY = (
 )
 
 RECORDER = (
-    ParamSpec("path", "bags", "directory of the MCAP bags (one <mission_id>.mcap per mission)"),
+    ParamSpec("path", "bags", "directory of the bags (one rosbag2 directory <mission_id>/ with metadata.yaml "
+                              "and an MCAP file per mission)"),
+    ParamSpec("chunk_size", 65536, "bytes of messages per MCAP chunk; a full chunk is written at once",
+              minimum=1024),
+    ParamSpec("flush_period_s", 1.0, "write the open chunk and flush the bag this often (bounds what a crash loses)",
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec("min_free_mb", 64.0, "refuse to start (and to open a bag) with less free space than this (MB)",
+              minimum=0.0),
+    ParamSpec("fsync", False, "also fsync after each flush (survives power loss, not only a crashed process)"),
 )
 
 LEARNER = (

@@ -1,0 +1,73 @@
+"""Helpers of the bag tests: a small test map, in-process mission bags, the shipped sample bag."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+SAMPLE_DIR = REPO / "bags" / "sample"
+
+#: A 10 x 10 test city: landing zone in the north-west corner, two tall buildings, an NFZ, small buildings.
+SMALL_MAP_TEXT = """\
+LL........
+LL........
+..........
+...TT.....
+...TT..b..
+..........
+.....N....
+..........
+.b........
+..........
+"""
+#: 1 UAV, 1-2 devices; observation sizes that fit a 10 x 10 map (19 x 19 centered: pool 2 -> 9 x 9).
+SMALL_MAP_YAML = """\
+name: small10
+layout: small10.txt
+scenario:
+  uavs: [1, 1]
+  devices: [1, 2]
+  data: [5.0, 10.0]
+  flight_time: [25, 35]
+observation:
+  global_pool: 2
+  local_size: 9
+"""
+
+
+def write_small_map(directory: Path):
+    """Write the 10 x 10 test map (YAML + layout) into ``directory`` and load it."""
+    from uav_harvest.core.maps import load_map
+
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "small10.txt").write_text(SMALL_MAP_TEXT)
+    (directory / "small10.yaml").write_text(SMALL_MAP_YAML)
+    return load_map(directory / "small10.yaml")
+
+
+def greedy_decider(grid_map):
+    from uav_harvest.core.baselines import GreedyBaseline
+
+    return GreedyBaseline(grid_map).act
+
+
+def random_decider(seed: int = 0):
+    rng = np.random.default_rng(seed)
+
+    def decide(state):
+        return rng.integers(0, 6, size=state.uav_mask.shape).astype(np.int8)
+    return decide
+
+
+def simulated_bag(path: Path, grid_map, scenario, decide, **kwargs) -> Path:
+    from uav_harvest.bags.simulated import write_simulated_mission
+
+    return write_simulated_mission(path, grid_map, scenario, decide, **kwargs)
+
+
+def sample_bag() -> Path:
+    """The shipped sample mission bag (a rosbag2 directory under bags/sample/)."""
+    bags = sorted(p for p in SAMPLE_DIR.iterdir() if (p / "metadata.yaml").is_file())
+    assert len(bags) == 1, f"expected one sample bag under {SAMPLE_DIR}, found {bags}"
+    return bags[0]

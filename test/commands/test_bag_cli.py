@@ -1,0 +1,86 @@
+"""`uav-harvest bag info|repair` on the sample, on a truncated copy of it, and on things that are not bags."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+from bag_support import sample_bag
+from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+
+CLI = [sys.executable, "-m", "uav_harvest.cli"]
+
+
+def bag(*args):
+    return subprocess.run([*CLI, "bag", *map(str, args)], capture_output=True, text=True, timeout=60)
+
+
+@pytest.fixture()
+def truncated(tmp_path):
+    """The sample bag cut off at 60 % of its MCAP file (what a killed recorder leaves)."""
+    copy = tmp_path / "killed"
+    shutil.copytree(sample_bag(), copy)
+    [file] = copy.glob("*.mcap")
+    data = file.read_bytes()
+    file.write_bytes(data[: int(len(data) * 0.6)])
+    return copy
+
+
+def test_info_json_describes_topics_counts_missions_and_metadata():
+    result = bag("info", sample_bag(), "--json")
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    information = yaml.safe_load((sample_bag() / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["complete"] and info["layout"] == "rosbag2" and info["messages"] == information["message_count"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in information["topics_with_message_count"]}
+    assert {topic: entry["count"] for topic, entry in info["topics"].items()} == counts
+    assert info["topics"]["/transition"]["type"] == "uav_harvest_msgs/msg/Transition"
+    [mission] = info["missions"]
+    assert mission["map_name"] == "manhattan32" and mission["policy"] == "greedy" and mission["all_landed"]
+    assert info["metadata"]["mission_id"] == mission["mission_id"] and info["metadata"]["map_hash"] == mission["map_hash"]
+    for key in ("scenario", "scenario_seed", "fading_seed", "policy_version", "package_version"):
+        assert key in info["metadata"]
+    assert info["duration_s"] > 0
+
+
+def test_info_on_a_truncated_bag_says_so_and_repair_recovers_it(truncated, tmp_path):
+    result = bag("info", truncated, "--json")
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    assert not info["complete"] and 0 < info["messages"]
+    human = bag("info", truncated)
+    assert "TRUNCATED" in human.stdout and "bag repair" in human.stdout
+
+    out = tmp_path / "recovered"
+    repaired = bag("repair", truncated, "-o", out, "--json")
+    assert repaired.returncode == 0, repaired.stderr
+    report = json.loads(repaired.stdout)
+    assert report["messages"] == info["messages"] and not report["was_complete"] and report["layout"] == "rosbag2"
+    after = json.loads(bag("info", out, "--json").stdout)
+    assert after["complete"] and after["messages"] == info["messages"]
+
+    in_place = bag("repair", truncated)
+    assert in_place.returncode == 0 and "repaired" in in_place.stdout
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([truncated]) as reader:
+        assert sum(1 for _ in reader.messages()) == info["messages"]
+
+
+@pytest.mark.parametrize("make, args, expected", [
+    (lambda tmp: tmp / "nowhere", ["info"], "no such bag"),
+    (lambda tmp: tmp, ["info"], "not a bag"),
+    (lambda tmp: (tmp / "x.mcap").write_text("not mcap") and tmp / "x.mcap", ["info"], "not an MCAP file"),
+    (lambda tmp: (tmp / "x.mcap").write_text("not mcap") and tmp / "x.mcap", ["repair"], "not an MCAP file"),
+    (lambda tmp: sample_bag(), ["repair", "-o", "{sample}"], "already exists"),
+])
+def test_bad_input_is_one_line_and_exit_code_2(tmp_path, make, args, expected):
+    target = make(tmp_path)
+    args = [a.replace("{sample}", str(sample_bag())) for a in args]
+    result = bag(args[0], target, *args[1:])
+    assert result.returncode == 2, (result.stdout, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr and expected in lines[0], result.stderr

@@ -1,0 +1,265 @@
+"""`uav-harvest replay`: a recorded mission on DDS again (timing, QoS, pause), re-simulated, plotted, measured;
+bad bags get one line and exit code 2."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bag_support import sample_bag
+from ros_support import msgs
+
+from uav_harvest.bags.mcap_writer import McapBagWriter
+from uav_harvest.bags.repair import scan_mcap, write_scan
+from uav_harvest.ros import topics
+
+pytestmark = pytest.mark.ros
+
+CLI = [sys.executable, "-m", "uav_harvest.cli"]
+
+
+def replay(*args, timeout=120):
+    return subprocess.run([*CLI, "replay", *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+def bag_transitions(path: Path) -> list:
+    from uav_harvest.bags.reader import read_mission_bag
+
+    return [m for _, m in read_mission_bag(path, types={topics.TRANSITION.type_name}).of_type(topics.TRANSITION.type_name)]
+
+
+# --- analysis ------------------------------------------------------------------------------------
+
+def test_resim_json_reports_identical():
+    result = replay(sample_bag(), "--resim", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["identical"] is True and "first_divergence" not in report
+    assert report["steps_checked"] == len(bag_transitions(sample_bag()))
+
+
+def test_json_alone_recomputes_the_metrics_and_matches_the_recorded_ones():
+    result = replay(sample_bag(), "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["matches"] is True and report["mismatched"] == []
+    for key in ("collection_ratio", "all_landed", "cral", "steps", "data_per_uav", "safety_replacements"):
+        assert key in report["recomputed"] and key in report["recorded"]
+    assert report["recomputed"]["steps"] == report["recorded"]["steps"]
+
+
+def test_plot_draws_the_trajectory_figure_from_the_bag(tmp_path):
+    out = tmp_path / "fig5.png"
+    result = replay(sample_bag(), "--plot", out)
+    assert result.returncode == 0, result.stderr
+    assert out.stat().st_size > 10_000 and "collection ratio" in result.stdout
+
+
+def test_a_diverging_bag_exits_1_and_names_the_step_and_field(tmp_path):
+    """A bag whose recorded reward of step 6 was altered (rewritten through the tolerant scanner)."""
+    from uav_harvest.bags.reader import read_mission_bag
+    from uav_harvest.bags.resim import RESIM_TYPES, resimulate
+
+    [file] = sample_bag().glob("*.mcap")
+    scan = scan_mcap(file)
+    topic_of = {c.id: c.topic for c in scan.channels.values()}
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    for index, message in enumerate(scan.messages):
+        if topic_of[message.channel_id] == "/transition":
+            transition = deserialize_message(message.data, msgs.Transition)
+            if transition.step == 6:
+                transition.rewards[0] += 1.0
+                scan.messages[index] = type(message)(channel_id=message.channel_id, sequence=message.sequence,
+                                                     log_time=message.log_time, publish_time=message.publish_time,
+                                                     data=serialize_message(transition))
+    altered = tmp_path / "altered.mcap"
+    write_scan(scan, altered)
+    result = replay(altered, "--resim", "--json")
+    assert result.returncode == 1, result.stderr
+    report = json.loads(result.stdout)
+    assert report["identical"] is False
+    divergence = report["first_divergence"]
+    assert (divergence["step"], divergence["field"], divergence["index"]) == (6, "reward", 0)
+    assert divergence["recorded"] == pytest.approx(divergence["recomputed"] + 1.0)
+    assert "DIVERGES" in result.stderr and "step 6" in result.stderr
+    assert not resimulate(read_mission_bag(altered, types=RESIM_TYPES)).identical
+
+
+# --- bad input -----------------------------------------------------------------------------------
+
+def truncated_bag(tmp_path: Path) -> Path:
+    copy = tmp_path / "truncated"
+    shutil.copytree(sample_bag(), copy)
+    [file] = copy.glob("*.mcap")
+    data = file.read_bytes()
+    file.write_bytes(data[: len(data) // 2])
+    return copy
+
+
+def corrupt_bag(tmp_path: Path) -> Path:
+    copy = tmp_path / "corrupt"
+    shutil.copytree(sample_bag(), copy)
+    [file] = copy.glob("*.mcap")
+    data = bytearray(file.read_bytes())
+    middle = len(data) // 3
+    data[middle: middle + 64] = bytes(64)
+    file.write_bytes(bytes(data))
+    return copy
+
+
+def foreign_bag(tmp_path: Path) -> Path:
+    from std_msgs.msg import String
+
+    path = tmp_path / "chatter.mcap"
+    with McapBagWriter(path) as writer:
+        for k in range(5):
+            writer.write("/chatter", String(data=f"hello {k}"), 1_000 + k)
+    return path
+
+
+def bag_without_transitions(tmp_path: Path) -> Path:
+    [file] = sample_bag().glob("*.mcap")
+    scan = scan_mcap(file)
+    keep = {c.id for c in scan.channels.values() if c.topic != "/transition"}
+    scan.messages = [m for m in scan.messages if m.channel_id in keep]
+    path = tmp_path / "no_transitions.mcap"
+    write_scan(scan, path)
+    return path
+
+
+def bag_of_an_older_message_version(tmp_path: Path) -> Path:
+    """The sample with Transition's schema as it was before `served_device` was added."""
+    [file] = sample_bag().glob("*.mcap")
+    scan = scan_mcap(file)
+    for schema_id, schema in scan.schemas.items():
+        if schema.name == "uav_harvest_msgs/msg/Transition":
+            text = schema.data.decode()
+            old = "\n".join(line for line in text.splitlines() if "served_device" not in line
+                            and "device it collected most from" not in line) + "\n"
+            scan.schemas[schema_id] = type(schema)(id=schema.id, name=schema.name, encoding=schema.encoding,
+                                                   data=old.encode())
+    path = tmp_path / "old.mcap"
+    write_scan(scan, path)
+    return path
+
+
+@pytest.mark.parametrize("make, args, expected", [
+    (lambda tmp: tmp / "nowhere", ["--resim"], "no such bag"),
+    (truncated_bag, ["--resim"], "truncated"),
+    (truncated_bag, [], "bag repair"),
+    (corrupt_bag, ["--json"], "cannot read this bag"),
+    (foreign_bag, ["--resim"], "not a uav_harvest mission bag"),
+    (foreign_bag, [], "not a uav_harvest mission bag"),
+    (bag_without_transitions, ["--resim"], "transition"),
+    (bag_of_an_older_message_version, ["--resim"], "served_device"),
+    (bag_of_an_older_message_version, [], "uav_harvest_msgs/msg/Transition"),
+    (lambda tmp: sample_bag(), ["--topics", "/nope"], "no topic /nope"),
+    (lambda tmp: sample_bag(), ["--rate", "0"], "--rate"),
+    (lambda tmp: sample_bag(), ["--plot", "fig.txt"], ".png"),
+])
+def test_bad_bags_get_one_line_and_exit_code_2(tmp_path, make, args, expected):
+    result = replay(make(tmp_path), *args, timeout=60)
+    assert result.returncode == 2, (result.stdout, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr and expected in lines[0], result.stderr
+
+
+# --- DDS -----------------------------------------------------------------------------------------
+
+class Peer:
+    """An rclpy node in the test process, on its own context."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("replay_test_peer", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return condition()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture()
+def peer():
+    node = Peer()
+    yield node
+    node.close()
+
+
+def subscribe(peer: Peer) -> tuple[list, list]:
+    transitions, missions = [], []
+    peer.node.create_subscription(topics.TRANSITION.msg_type, topics.TRANSITION.name, transitions.append,
+                                  topics.TRANSITION.qos())
+    peer.node.create_subscription(topics.MISSION.msg_type, topics.MISSION.name, missions.append, topics.MISSION.qos())
+    return transitions, missions
+
+
+def assert_same_transitions(received: list, recorded: list) -> None:
+    assert [t.step for t in received] == [t.step for t in recorded]
+    for live, stored in zip(received, recorded):
+        assert live.mission_id == stored.mission_id
+        assert live.executed_actions.tolist() == np.asarray(stored.executed_actions).tolist()
+        assert live.rewards.tolist() == np.asarray(stored.rewards).tolist()
+        assert [d.data_remaining for d in live.next_state.devices] == [d.data_remaining for d in stored.next_state.devices]
+
+
+def test_replay_republishes_the_mission_as_it_was_recorded(peer):
+    recorded = bag_transitions(sample_bag())
+    transitions, missions = subscribe(peer)
+    process = subprocess.Popen([*CLI, "replay", str(sample_bag()), "--rate", "4"], stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    try:
+        assert peer.spin_until(lambda: len(transitions) >= len(recorded) and missions, 60)
+        output, _ = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 0, output
+    assert_same_transitions(transitions, recorded)
+    assert missions[0].mission_id == recorded[0].mission_id and missions[0].map_name == "manhattan32"
+    assert "replayed" in output and "lateness" in output
+
+
+def test_start_paused_waits_for_the_resume_service(peer):
+    from std_srvs.srv import Trigger
+
+    from uav_harvest.bags.replayer import RESUME_SERVICE
+    from uav_harvest.ros.processes import NodeProcess
+
+    recorded = bag_transitions(sample_bag())
+    transitions, _ = subscribe(peer)
+    client = peer.node.create_client(Trigger, RESUME_SERVICE)
+    with NodeProcess(sys.executable, ["-m", "uav_harvest.cli", "replay", str(sample_bag()), "--start-paused",
+                                      "--rate", "4"], name="replay") as process:
+        process.wait_for("replay paused", 60)
+        assert peer.spin_until(client.service_is_ready, 30)
+        peer.spin_until(lambda: False, 1.0)  # a second of DDS time: nothing may come while paused
+        assert transitions == []
+        future = client.call_async(Trigger.Request())
+        assert peer.spin_until(future.done, 20) and future.result().success
+        assert peer.spin_until(lambda: len(transitions) >= len(recorded), 60)
+        assert process.wait(timeout=60) == 0
+    assert_same_transitions(transitions, recorded)

@@ -1,0 +1,185 @@
+"""The dqn policy node as a real process: the same decisions as the core policy, learner weights swapped
+in between decisions, another map's policy refused at start."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+
+from uav_harvest.core.checkpoint import save_policy  # noqa: E402
+from uav_harvest.core.learning_config import ObservationConfig  # noqa: E402
+from uav_harvest.core.maps import load_map  # noqa: E402
+from uav_harvest.core.model import QNetwork  # noqa: E402
+from uav_harvest.core.observation import ObservationBuilder  # noqa: E402
+from uav_harvest.core.policies import dqn_policy_from_network, load_policy_spec  # noqa: E402
+from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
+from uav_harvest.ros import convert, topics  # noqa: E402
+from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
+from uav_harvest.ros.weights import weights_to_msg  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+MAP = load_map("manhattan32")
+START_TIMEOUT_S = 60.0
+ANSWER_TIMEOUT_S = 30.0
+
+
+def network_for(grid_map, seed: int, observation: ObservationConfig | None = None) -> QNetwork:
+    builder = ObservationBuilder(grid_map, observation or ObservationConfig())
+    torch.manual_seed(seed)
+    return QNetwork(builder.global_shape, builder.local_size)
+
+
+class Peer:
+    """An rclpy node in the test process, on its own context."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("dqn_test_peer", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return condition()
+
+    def spin_for(self, seconds: float) -> None:
+        self.spin_until(lambda: False, seconds)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture()
+def peer():
+    node = Peer()
+    yield node
+    node.close()
+
+
+def mission(seed: int, steps: int = 1):
+    """(description, [WorldState of steps 0.. with the UAVs moved], MissionBatch of each) of a 3-UAV mission."""
+    scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=3, num_devices=6), seed)
+    mission_id = f"dqn-test-{seed}"
+    description = convert.mission_description_to_msg(MAP, mission_id, scenario)
+    batches, states = [], []
+    for step in range(steps):
+        batch = batch_from_scenarios([scenario])
+        batch.step[:] = step
+        batch.flight_time_left[:] -= step
+        batches.append(batch)
+        states.append(convert.world_state_to_msg(batch, 0, mission_id, MAP.cell_size))
+    return description, states, batches
+
+
+class Graph:
+    """Publishers of what world_sim sends a policy, and the requests of one UAV."""
+
+    def __init__(self, peer: Peer, uav: int) -> None:
+        node = peer.node
+        self.mission_pub = node.create_publisher(topics.MISSION.msg_type, topics.MISSION.topic(), topics.MISSION.qos())
+        self.state_pub = node.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(),
+                                               topics.WORLD_STATE.qos())
+        self.weights_pub = node.create_publisher(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(),
+                                                 topics.POLICY_WEIGHTS.qos())
+        self.requests: list = []
+        node.create_subscription(topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav),
+                                 self.requests.append, topics.ACTION_REQUEST.qos())
+
+
+def test_dqn_node_answers_like_the_core_policy_from_a_policy_file(tmp_path, peer):
+    path = tmp_path / "policy.safetensors"
+    save_policy(path, network_for(MAP, seed=4), MAP, ObservationConfig())
+    description, [state], [batch] = mission(seed=21)
+    expected_actions, expected_q = load_policy_spec(str(path), MAP).act_with_q_values(batch)
+    graph = Graph(peer, uav=1)
+    with ProcessGroup() as group:
+        policy = group.start("policy", namespace="/uav1", parameters={
+            "kind": "dqn", "checkpoint": str(path), "map": MAP.name})
+        policy.wait_for("is up", START_TIMEOUT_S)
+        graph.mission_pub.publish(description)
+        graph.state_pub.publish(state)
+        assert peer.spin_until(lambda: graph.requests, ANSWER_TIMEOUT_S), policy.output()
+        codes = group.terminate_all()
+    assert set(codes.values()) == {0}, policy.output()
+    [request] = graph.requests
+    assert (request.mission_id, request.step, request.uav_id) == (description.mission_id, 0, 1)
+    assert (request.policy_kind, request.policy_version) == ("dqn", 0)
+    assert request.action == expected_actions[0, 1]
+    # The node runs one agent per forward pass without oneDNN: the same network, float rounding apart.
+    np.testing.assert_allclose(request.q_values, expected_q[0, 1], rtol=1e-5, atol=1e-6)
+    assert "policy version 0" in policy.output()
+
+
+def test_dqn_node_waits_for_the_learner_and_swaps_versions_between_decisions(peer):
+    description, states, batches = mission(seed=22, steps=2)
+    networks = {3: network_for(MAP, seed=5), 4: network_for(MAP, seed=6)}
+    expected = {version: dqn_policy_from_network(network, MAP, ObservationConfig()).act_with_q_values(batch)
+                for (version, network), batch in zip(networks.items(), batches)}
+    graph = Graph(peer, uav=0)
+    with ProcessGroup() as group:
+        policy = group.start("policy", namespace="/uav0", parameters={
+            "kind": "dqn", "wait_for_weights": True, "map": MAP.name})
+        policy.wait_for("waiting for the learner's weights", START_TIMEOUT_S)
+        policy.wait_for("is up", START_TIMEOUT_S)
+        graph.mission_pub.publish(description)
+        graph.state_pub.publish(states[0])
+        peer.spin_for(1.5)
+        assert graph.requests == []  # no network yet: no answer (the safety controller's timeout applies)
+
+        # The first version arrives: the waiting state is answered with it.
+        graph.weights_pub.publish(weights_to_msg(networks[3], MAP, ObservationConfig(), version=3, updates=30))
+        assert peer.spin_until(lambda: graph.requests, ANSWER_TIMEOUT_S), policy.output()
+        policy.wait_for(r"policy version 3 \(30 updates\)", ANSWER_TIMEOUT_S)
+
+        # A new version, then the next step: decided by the new network only.
+        graph.weights_pub.publish(weights_to_msg(networks[4], MAP, ObservationConfig(), version=4, updates=40))
+        policy.wait_for(r"policy version 4 \(40 updates\)", ANSWER_TIMEOUT_S)
+        graph.state_pub.publish(states[1])
+        assert peer.spin_until(lambda: len(graph.requests) == 2, ANSWER_TIMEOUT_S), policy.output()
+        # Weights for another map are refused with one line and change nothing.
+        urban = load_map("urban50")
+        graph.weights_pub.publish(weights_to_msg(network_for(urban, seed=0), urban, ObservationConfig(),
+                                                 version=5, updates=50))
+        policy.wait_for("weights refused: PolicyWeights version 5: weights for map hash", ANSWER_TIMEOUT_S)
+        codes = group.terminate_all()
+    assert set(codes.values()) == {0}, policy.output()
+    for request, (version, (actions, q_values)) in zip(graph.requests, expected.items()):
+        assert (request.policy_kind, request.policy_version) == ("dqn", version)
+        assert request.action == actions[0, 0]
+        np.testing.assert_allclose(request.q_values, q_values[0, 0], rtol=1e-5, atol=1e-6)
+        assert not any(math.isnan(v) for v in request.q_values)
+    assert policy.output().count("policy version 3") == 1  # logged once per version
+
+
+def test_a_policy_file_for_another_map_is_refused_at_start(tmp_path):
+    urban = load_map("urban50")
+    path = tmp_path / "urban50.safetensors"
+    save_policy(path, network_for(urban, seed=0), urban, ObservationConfig())
+    with ProcessGroup() as group:
+        wrong_map = group.start("policy", namespace="/uav0", parameters={
+            "kind": "dqn", "checkpoint": str(path), "map": MAP.name})
+        no_policy = group.start("policy", namespace="/uav1", parameters={"kind": "dqn", "map": MAP.name})
+        codes = [process.wait(timeout=START_TIMEOUT_S) for process in (wrong_map, no_policy)]
+    assert codes == [2, 2]
+    output = wrong_map.output()
+    assert "trained on map 'urban50'" in output and "not on map 'manhattan32'" in output
+    assert "no policy is shipped for map 'manhattan32'" in no_policy.output()
+    assert "Traceback" not in output + no_policy.output()

@@ -1,0 +1,113 @@
+"""Find a bag's files: a rosbag2 directory (metadata.yaml + MCAP) or a bare ``.mcap``; refuse broken ones.
+
+Every command that takes a bag goes through :func:`locate_bag`, so a missing path, a directory
+without a bag, a file that is not MCAP, or a truncated file (a recorder that died) each get one
+clear message. Truncated files are refused unless the caller can handle them (``bag info``,
+``bag repair``), with the command that recovers them.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uav_harvest.errors import UserInputError
+
+MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, crc
+
+
+@dataclass
+class BagLayout:
+    path: Path  # as given
+    directory: Path | None  # the rosbag2 bag directory (None for a bare .mcap)
+    files: list[Path]
+    information: dict[str, Any] | None = None  # metadata.yaml's rosbag2_bagfile_information
+    incomplete: list[Path] = field(default_factory=list)  # files without a valid footer
+
+    @property
+    def kind(self) -> str:
+        return "rosbag2" if self.directory is not None else "mcap"
+
+
+def file_state(path: Path) -> str:
+    """``complete``, ``truncated`` (MCAP start, no valid end), ``empty`` or ``not_mcap``."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as stream:
+            head = stream.read(len(MAGIC))
+            if size == 0:
+                return "empty"
+            if head != MAGIC:
+                return "not_mcap"
+            if size < len(MAGIC) * 2 + _FOOTER_BYTES:
+                return "truncated"
+            stream.seek(size - len(MAGIC) - _FOOTER_BYTES)
+            tail = stream.read()
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+    opcode, length = tail[0], struct.unpack_from("<Q", tail, 1)[0]
+    if tail[-len(MAGIC):] != MAGIC or opcode != 0x02 or length != 20:
+        return "truncated"
+    return "complete"
+
+
+def _read_information(directory: Path) -> dict[str, Any]:
+    import yaml
+
+    path = directory / "metadata.yaml"
+    try:
+        document = yaml.safe_load(path.read_text())
+        information = document["rosbag2_bagfile_information"]
+        if not isinstance(information, dict):
+            raise TypeError("rosbag2_bagfile_information is not a mapping")
+        return information
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserInputError(f"{path}: cannot read ({error})") from None
+    except (yaml.YAMLError, KeyError, TypeError) as error:
+        raise UserInputError(f"{path}: not a rosbag2 metadata file ({type(error).__name__}: {error})") from None
+
+
+def locate_bag(path: str | Path, allow_incomplete: bool = False) -> BagLayout:
+    """The bag at ``path``: a rosbag2 directory, its metadata.yaml, or a bare .mcap file."""
+    path = Path(path)
+    if path.is_file() and path.name == "metadata.yaml":
+        path = path.parent
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            information = _read_information(path)
+            if information.get("storage_identifier") != "mcap":
+                raise UserInputError(f"{path}: storage '{information.get('storage_identifier')}' is not mcap; "
+                                     "uav_harvest bags are MCAP")
+            names = information.get("relative_file_paths") or []
+            files = [path / Path(str(name)).name for name in names]
+            missing = [str(f) for f in files if not f.is_file()]
+            if missing or not files:
+                raise UserInputError(f"{path}: metadata.yaml names storage files that are missing: "
+                                     f"{', '.join(missing) or '(none listed)'}")
+            layout = BagLayout(path, path, files, information)
+        else:
+            files = sorted(path.glob("*.mcap"))
+            if not files:
+                raise UserInputError(f"{path}: not a bag (no metadata.yaml and no .mcap file in this directory)")
+            if len(files) > 1:
+                raise UserInputError(f"{path}: holds {len(files)} .mcap files and no metadata.yaml; give one of them")
+            layout = BagLayout(path, None, files)
+    elif path.is_file():
+        layout = BagLayout(path, None, [path])
+    else:
+        raise UserInputError(f"{path}: no such bag (give a rosbag2 bag directory or a .mcap file)")
+    for file in layout.files:
+        state = file_state(file)
+        if state == "empty":
+            raise UserInputError(f"{file}: empty file, not a bag")
+        if state == "not_mcap":
+            raise UserInputError(f"{file}: not an MCAP file (no MCAP magic at the start)")
+        if state == "truncated":
+            layout.incomplete.append(file)
+    if layout.incomplete and not allow_incomplete:
+        raise UserInputError(
+            f"{path}: the bag is truncated (its recorder stopped without closing it, e.g. killed); "
+            f"`uav-harvest bag repair {path}` recovers every complete chunk")
+    return layout

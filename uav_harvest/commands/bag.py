@@ -1,0 +1,93 @@
+"""``uav-harvest bag info|repair``: inspect a mission bag, or recover one whose recorder died."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "bag", help="inspect (info) or recover (repair) a mission bag",
+        description="Mission bags are rosbag2 directories (metadata.yaml + one MCAP file) or bare .mcap files.")
+    actions = parser.add_subparsers(dest="bag_command", metavar="ACTION")
+
+    info = actions.add_parser(
+        "info", help="topics, counts, duration, missions and metadata of a bag",
+        description=("Describe a bag: layout, files, topics with types and message counts, time span, the missions "
+                     "it holds (scenario, policy, final metrics) and the recorder's mission metadata. Works on a "
+                     "truncated bag too (complete: false) without changing it."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    info.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=run_info)
+
+    repair = actions.add_parser(
+        "repair", help="rewrite a truncated bag (every complete chunk) with summary and index",
+        description=("Rewrite a bag whose recorder was killed (no summary/footer): every message of every complete, "
+                     "intact chunk is kept, with the recorded schemas, QoS and metadata, and a proper summary, "
+                     "indexes and (for a bag directory) metadata.yaml are written, so rosbags, ros2 bag and replay "
+                     "read it. Without -o the bag is repaired in place (atomically). A complete bag is rewritten "
+                     "unchanged in content."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    repair.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
+    repair.add_argument("-o", "--output", type=Path, default=None,
+                        help="write the repaired bag here (a new directory for a bag directory, else a new .mcap)")
+    repair.add_argument("--json", action="store_true", help="print one JSON object")
+    repair.set_defaults(func=run_repair)
+
+    parser.set_defaults(func=lambda args: parser.print_help() or 2)
+
+
+def _time_text(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    import datetime
+
+    return datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from uav_harvest.bags.info import bag_info
+
+    info = bag_info(args.bag)
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    size = sum(f["bytes"] for f in info["files"])
+    state = "complete" if info["complete"] else "TRUNCATED (run `uav-harvest bag repair`)"
+    print(f"bag        {info['path']} ({info['layout']}, {size / 1e3:.1f} kB, {state})")
+    print(f"messages   {info['messages']} over {info['duration_s']:.3f} s, from {_time_text(info['start_ns'])}")
+    for file in info["files"]:
+        if not file["complete"]:
+            print(f"  {Path(file['path']).name}: {file['problem']}; {file['unreadable_tail_bytes']} bytes at the end "
+                  f"are lost, {file['chunks']} complete chunks")
+    print("topics")
+    width = max((len(t) for t in info["topics"]), default=0)
+    for topic, entry in info["topics"].items():
+        print(f"  {topic:<{width}}  {entry['count']:6d}  {entry['type']}")
+    print("missions")
+    for mission in info["missions"]:
+        result = (f", {mission['steps']} steps, collection ratio {mission['collection_ratio']:.3f}, all landed "
+                  f"{mission['all_landed']}" if "steps" in mission else ", no final metrics")
+        print(f"  {mission['mission_id']}: {mission['map_name']}, {mission['uavs']} UAVs, {mission['devices']} devices, "
+              f"seed {mission['seed']}, policy {mission['policy'] or '?'}{result}")
+    if info["metadata"]:
+        print("metadata")
+        for key, value in info["metadata"].items():
+            text = value if len(value) <= 90 else value[:87] + "..."
+            print(f"  {key}: {text}")
+    return 0
+
+
+def run_repair(args: argparse.Namespace) -> int:
+    from uav_harvest.bags.repair import repair_bag
+
+    report = repair_bag(args.bag, args.output)
+    if args.json:
+        print(json.dumps(report.as_dict()))
+        return 0
+    how = "was complete; rewritten" if report.was_complete else f"was truncated ({report.problem}); repaired"
+    print(f"{report.source} {how}: {report.messages} messages from {report.chunks_read} chunks, "
+          f"{report.dropped_bytes} bytes dropped -> {report.output}")
+    return 0

@@ -1,0 +1,146 @@
+"""``uav-harvest replay BAG``: a recorded mission on DDS again, or re-simulated, plotted and measured.
+
+Without ``--resim`` / ``--plot`` / ``--json`` the bag is republished on DDS (recorded timing and QoS,
+see :mod:`uav_harvest.bags.replayer`). With them nothing is published: ``--resim`` re-runs the physics
+from the bag's scenario, seed and executed actions and reports ``identical`` or the first divergence
+(exit code 1 then), ``--plot`` draws the trajectory figure from the bag alone, and ``--json`` alone
+prints the mission metrics recomputed from the bag beside the recorded ones.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from uav_harvest.errors import UserInputError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "replay", help="republish a mission bag on DDS, or re-simulate / plot / measure it",
+        description=(
+            "Republish a recorded mission bag (a rosbag2 directory or a .mcap file) on DDS with the recorded "
+            "timing and per-topic QoS, so a viewer, the safety controller or the learner consumes a past mission as "
+            "if live. With --start-paused the replay waits for Enter or a call of the /replay/resume service "
+            "(std_srvs/srv/Trigger: `ros2 service call /replay/resume std_srvs/srv/Trigger`); /replay/pause pauses. "
+            "--resim, --plot and --json analyse the bag instead of publishing it. Exit codes: 0 ok, 1 the "
+            "re-simulation diverged (or recomputed metrics differ), 2 bad input (missing, truncated, corrupt or "
+            "foreign bag, older message definitions)."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
+    parser.add_argument("--loop", action="store_true", help="start over after the last message (Ctrl-C stops)")
+    parser.add_argument("--topics", nargs="+", metavar="T", default=None, help="replay only these topics")
+    parser.add_argument("--start-paused", action="store_true",
+                        help="wait for Enter or the /replay/resume service before the first message")
+    parser.add_argument("--linger", type=float, default=1.0,
+                        help="seconds to keep publishing endpoints up after the last message (late joiners)")
+    parser.add_argument("--mission", default=None, help="mission id (for bags of several missions; default the last)")
+    parser.add_argument("--resim", action="store_true",
+                        help="re-simulate from the scenario and executed actions; report identical or the first "
+                             "diverging step and field")
+    parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png",
+                        help="draw the trajectory figure (paper Fig. 5 style) from the bag")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object: with --resim its result, alone the recomputed vs recorded metrics")
+    parser.set_defaults(func=run)
+
+
+def _validate(args: argparse.Namespace) -> None:
+    if not args.rate > 0:
+        raise UserInputError(f"--rate must be > 0, got {args.rate}")
+    if args.linger < 0:
+        raise UserInputError(f"--linger must not be negative, got {args.linger}")
+
+
+def run(args: argparse.Namespace) -> int:
+    _validate(args)
+    if args.resim or args.plot is not None or args.json:
+        return analyse(args)
+    return publish(args)
+
+
+def _load(args: argparse.Namespace, types: set[str] | None = None):
+    from uav_harvest.bags.reader import read_mission_bag
+
+    return read_mission_bag(args.bag, types=types, require_current_schemas=True)
+
+
+def analyse(args: argparse.Namespace) -> int:
+    from uav_harvest.bags.metrics import metrics_report
+    from uav_harvest.bags.resim import RESIM_TYPES, resimulate
+
+    if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise UserInputError(f"--plot {args.plot}: give a .png, .pdf or .svg file")
+    bag = _load(args, RESIM_TYPES)  # the viewer topics are not needed (and the bulk of a bag)
+    output: dict = {}
+    code = 0
+    say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
+    if args.resim:
+        result = resimulate(bag, args.mission)
+        output.update(result.as_dict())
+        if result.identical:
+            say(f"mission {result.mission_id}: re-simulation identical over {result.steps_checked} steps")
+        else:
+            say(f"mission {result.mission_id}: re-simulation DIVERGES: {result.first_divergence.describe()}")
+            code = 1
+    if args.plot is not None:
+        output["plot"] = str(plot(bag, args.plot, args.mission))
+        say(f"plot {output['plot']}")
+    if not args.resim:
+        report = metrics_report(bag, args.mission)
+        if args.plot is None:
+            output.update(report)
+        else:
+            output["metrics"] = report
+        if report["matches"] is False:
+            say(f"recomputed metrics differ from the recorded ones in: {', '.join(report['mismatched'])}")
+            code = 1
+        if not args.json:
+            recomputed = report["recomputed"]
+            say(f"mission {report['mission_id']}: collection ratio {recomputed['collection_ratio']:.3f}, all landed "
+                f"{recomputed['all_landed']}, cral {recomputed['cral']:.3f}, {recomputed['steps']} steps "
+                f"(recorded metrics {'match' if report['matches'] else 'absent' if report['matches'] is None else 'differ'})")
+    if args.json:
+        print(json.dumps(output))
+    return code
+
+
+def plot(bag, out: Path, mission_id: str | None) -> Path:
+    from uav_harvest.bags.reader import mission_description, select_mission, trace_from_bag
+    from uav_harvest.core.trajectory_plot import plot_mission
+    from uav_harvest.ros.convert import grid_map_from_description
+
+    mission_id = select_mission(bag, mission_id)
+    description = mission_description(bag, mission_id)
+    try:
+        grid_map = grid_map_from_description(description)
+    except ValueError as error:
+        raise UserInputError(f"{bag.path}: {error}") from None
+    trace = trace_from_bag(bag, mission_id)
+    policy = bag.mission_metadata.get("policy") or "policy ?"
+    return plot_mission(grid_map, trace, out, title=f"{grid_map.name} — {mission_id} — {Path(policy).name} (from bag)")
+
+
+def publish(args: argparse.Namespace) -> int:
+    from uav_harvest.bags.replayer import BagReplayer, ReplayOptions
+
+    # Refuse foreign bags and older message definitions before anything goes on the wire.
+    _load(args, {"uav_harvest_msgs/msg/MissionDescription"})
+    options = ReplayOptions(rate=args.rate, loop=args.loop, topics=args.topics, start_paused=args.start_paused,
+                            linger_s=args.linger)
+    replayer = BagReplayer(args.bag, options, log=lambda text: print(text, flush=True))
+    topics = len(replayer.recorded)
+    print(f"replaying {len(replayer.messages)} messages on {topics} topics from {args.bag} at rate {args.rate:g}"
+          + (" (loop)" if args.loop else ""), flush=True)
+    try:
+        report = replayer.run()
+    except KeyboardInterrupt:
+        print("replay interrupted", file=sys.stderr)
+        return 130
+    print(f"replayed {report.messages} messages in {report.wall_s:.2f} s ({report.loops} pass"
+          f"{'es' if report.loops != 1 else ''}; recorded {report.recorded_s:.2f} s); lateness p50 "
+          f"{report.lateness_ms_p50:.2f} ms, p99 {report.lateness_ms_p99:.2f} ms, max {report.lateness_ms_max:.2f} ms",
+          flush=True)
+    return 0
