@@ -105,3 +105,33 @@ def test_bad_numbers_are_argparse_errors(capsys, files):
     with pytest.raises(SystemExit) as info:
         main(["train", "--map", "manhattan32", "--out", str(files / "x"), "--steps", "0"])
     assert info.value.code == 2 and "expected a whole number >= 1" in capsys.readouterr().err
+
+
+def test_train_from_bags_pools_the_sample_bag_and_trains_offline(tmp_path, capsys):
+    """`--from-bags DIR --steps 0`: the bag's transitions fill the replay, then offline updates only."""
+    import shutil
+
+    from uav_harvest.cli import main
+    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.resources import share_path
+
+    bags = tmp_path / "bags"
+    shutil.copytree(share_path("bags", "sample"), bags)
+    out = tmp_path / "offline"
+    code = main(["train", "--map", "manhattan32", "--from-bags", str(bags), "--offline-updates", "20", "--steps", "0",
+                 "--out", str(out), "--eval-episodes", "2", "--quiet", "--no-tensorboard", "--threads", "1"])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "pooled into the replay memory" in err and "offline: 20 updates" in err
+    checkpoint = load_checkpoint(out / "checkpoint_last.pt", load_map("manhattan32"))
+    assert checkpoint.agent["updates"] == 20 and checkpoint.step == 0
+
+
+def test_train_from_bags_refuses_a_folder_without_bags(tmp_path, capsys):
+    from uav_harvest.cli import main
+
+    (tmp_path / "empty").mkdir()
+    assert main(["train", "--map", "manhattan32", "--from-bags", str(tmp_path / "empty"), "--steps", "0",
+                 "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert "no bags" in capsys.readouterr().err

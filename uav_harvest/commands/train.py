@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--map", required=True, help=MAP_HELP)
     parser.add_argument("--out", required=True, type=Path, help="output folder of the run")
-    parser.add_argument("--steps", type=_positive,
+    parser.add_argument("--steps", type=_non_negative,
                         help="train until this many mission steps in total (default: the config's training_steps, "
                              "null there = the paper's 3,000,000 for manhattan32 / 4,000,000 for urban50)")
     parser.add_argument("--resume", action="store_true",
@@ -70,6 +70,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=_positive, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help="torch device of the networks (default: %(default)s)")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    parser.add_argument("--from-bags", type=Path, metavar="DIR",
+                        help="pool the recorded transitions of every mission bag in DIR into the replay memory "
+                             "first (missions flown by any policy, simulated or with real telemetry); they replace "
+                             "the random-action pre-fill. With --steps 0 the run is purely offline")
+    parser.add_argument("--offline-updates", type=_non_negative, default=0, metavar="N",
+                        help="with --from-bags: N gradient updates on the bag experience alone before any "
+                             "online step (default: %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
     ros = parser.add_argument_group(
@@ -108,6 +115,33 @@ def _run_overrides(args: argparse.Namespace) -> dict:
         if getattr(args, option) is not None:
             overrides[key] = getattr(args, option)
     return overrides
+
+
+def learn_from_bags(trainer, args: argparse.Namespace) -> None:
+    """Pool the bags' transitions into the replay, then ``--offline-updates`` updates on them alone."""
+    from tqdm import tqdm
+
+    from uav_harvest.bags.experience import add_bag_experience
+
+    if args.offline_updates < 0:
+        raise UserInputError(f"--offline-updates must not be negative, got {args.offline_updates}")
+    counts = add_bag_experience(trainer, args.from_bags)
+    print(f"from bags: {counts.transitions:,} agent transitions of {counts.steps:,} steps in {counts.missions} "
+          f"missions ({counts.bags} bags) pooled into the replay memory"
+          + (f"; {len(counts.skipped)} bags skipped" if counts.skipped else ""), file=sys.stderr)
+    for path, why in list(counts.skipped.items())[:5]:
+        print(f"  skipped {path}: {why}", file=sys.stderr)
+    done = 0
+    with tqdm(total=args.offline_updates, desc="offline", unit="update", disable=args.quiet or args.json,
+              leave=False) as bar:
+        while done < args.offline_updates:
+            chunk = min(100, args.offline_updates - done)
+            reports = trainer.learn(chunk)
+            done += chunk
+            bar.update(chunk)
+            bar.set_postfix(loss=f"{reports[-1]['loss']:.4f}", q=f"{reports[-1]['q_mean']:.2f}")
+    if args.offline_updates:
+        print(f"offline: {args.offline_updates:,} updates on the bag experience", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -154,8 +188,14 @@ def run(args: argparse.Namespace) -> int:
         config = load_learning_config(args.config)
         if args.parallel_missions is not None:
             overrides["parallel_missions"] = args.parallel_missions
+        if args.from_bags is not None:
+            overrides["replay_prefill"] = 0  # the bags are the pre-fill
         config = config.replace(**overrides)
         trainer = Trainer(grid_map, config, seed=args.seed or 0, out_dir=args.out, **options)
+        if args.from_bags is not None:
+            learn_from_bags(trainer, args)
+    if args.from_bags is not None and args.resume:
+        raise UserInputError("--from-bags fills a new run's replay memory; a resumed run has its own (drop --resume)")
     total = args.steps if args.steps is not None else trainer.config.training_steps_for(grid_map.name)
     if not args.json:
         state = "resuming at step " + f"{trainer.step:,}" if args.resume else "starting"
@@ -259,6 +299,11 @@ def run_ros(args: argparse.Namespace) -> int:
     if args.resume and not (out / CHECKPOINT_LAST).exists():
         raise UserInputError(f"{out}: no {CHECKPOINT_LAST} to resume from")
     total = args.steps if args.steps is not None else config.training_steps_for(grid_map.name)
+    if total < 1:
+        raise UserInputError("--steps must be at least 1 with --ros (the learner's updates)")
+    if args.from_bags is not None:
+        raise UserInputError("--from-bags pools bags in the in-process trainer; with --ros, replay the bags to "
+                             "the learner instead (uav-harvest replay BAG --topics /transition)")
     max_uavs = int(grid_map.scenario_ranges.uavs[1])
     if args.uavs > max_uavs:
         raise UserInputError(f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
