@@ -103,8 +103,11 @@ def test_bad_config_names_file_and_key(capsys, files):
 
 def test_bad_numbers_are_argparse_errors(capsys, files):
     with pytest.raises(SystemExit) as info:
-        main(["train", "--map", "manhattan32", "--out", str(files / "x"), "--steps", "0"])
-    assert info.value.code == 2 and "expected a whole number >= 1" in capsys.readouterr().err
+        main(["train", "--map", "manhattan32", "--out", str(files / "x"), "--steps", "-1"])
+    assert info.value.code == 2 and "expected a whole number >= 0" in capsys.readouterr().err
+    # 0 steps only makes sense offline, from bags.
+    assert main(["train", "--map", "manhattan32", "--out", str(files / "x"), "--steps", "0"]) == 2
+    assert "--steps 0" in capsys.readouterr().err
 
 
 def test_train_from_bags_pools_the_sample_bag_and_trains_offline(tmp_path, capsys):

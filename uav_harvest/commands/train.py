@@ -161,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--device {args.device!r}: {error}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise UserInputError(f"--device {args.device}: CUDA is not available on this machine")
+    if args.steps == 0 and args.from_bags is None:
+        raise UserInputError("--steps 0 trains nothing: it is for offline training with --from-bags DIR")
     grid_map = load_map(args.map)
     progress = not args.quiet
     options = dict(device=args.device, progress=progress, tensorboard=not args.no_tensorboard)
