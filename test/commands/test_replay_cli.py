@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from bag_support import sample_bag
-from ros_support import msgs
+from ros_support import Peer, msgs
 
 from uav_harvest.bags.mcap_writer import McapBagWriter
 from uav_harvest.bags.repair import scan_mcap, write_scan
@@ -172,38 +172,11 @@ def test_bad_bags_get_one_line_and_exit_code_2(tmp_path, make, args, expected):
 
 # --- DDS -----------------------------------------------------------------------------------------
 
-class Peer:
-    """An rclpy node in the test process, on its own context."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("replay_test_peer", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return condition()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
 
 
 @pytest.fixture()
 def peer():
-    node = Peer()
+    node = Peer("replay_test_peer")
     yield node
     node.close()
 

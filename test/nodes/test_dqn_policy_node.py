@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.core.checkpoint import save_policy  # noqa: E402
 from uav_harvest.core.learning_config import ObservationConfig  # noqa: E402
@@ -35,41 +35,11 @@ def network_for(grid_map, seed: int, observation: ObservationConfig | None = Non
     return QNetwork(builder.global_shape, builder.local_size)
 
 
-class Peer:
-    """An rclpy node in the test process, on its own context."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("dqn_test_peer", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return condition()
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
 
 
 @pytest.fixture()
 def peer():
-    node = Peer()
+    node = Peer("dqn_test_peer")
     yield node
     node.close()
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.core.checkpoint import load_checkpoint  # noqa: E402
 from uav_harvest.core.maps import load_map  # noqa: E402
@@ -84,31 +84,6 @@ def test_a_malformed_transition_is_refused():
         replay_rows(message)
 
 
-class Peer:
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("learner_test_peer", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return condition()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
 
 
 def test_learner_discovers_sims_drops_duplicates_and_checkpoints_on_sigterm(tmp_path):
@@ -116,7 +91,7 @@ def test_learner_discovers_sims_drops_duplicates_and_checkpoints_on_sigterm(tmp_
     config.write_text(TINY_CONFIG)
     out = tmp_path / "run"
     messages, _ = flown_transitions(seed=9, steps=12, mission_id="pattern-test")
-    peer = Peer()
+    peer = Peer("learner_test_peer")
     try:
         weights = []
         peer.node.create_subscription(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(), weights.append,

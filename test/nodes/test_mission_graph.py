@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.core.baselines import GreedyBaseline  # noqa: E402
 from uav_harvest.core.maps import load_map  # noqa: E402
@@ -220,33 +220,6 @@ def test_missing_policy_hovers_with_reason_timeout_in_realtime_mode(tmp_path):
 
 # --- tests that talk to the graph from this process --------------------------------------------------
 
-class Peer:
-    """An rclpy node in the test process, on its own context (shut down after the test)."""
-
-    def __init__(self, name: str) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return condition()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
 
 
 @pytest.fixture()
