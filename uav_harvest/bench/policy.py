@@ -21,10 +21,10 @@ TARGET_P99_MS = 0.5
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "policy",
-        help="single-decision latency of the Q-network policy (p50/p99, CPU, 1 thread)",
+        help="single-decision latency of the Q-network policy (p50/p99, CPU, 1 thread by default)",
         description=(
             "Time single decisions (observation -> Q-values -> action) of the map's Q-network on the CPU "
-            f"with one torch thread and report p50/p99 in ms (target p99 <= {TARGET_P99_MS} ms), plus the "
+            f"with --threads torch threads (1) and report p50/p99 in ms (target p99 <= {TARGET_P99_MS} ms), plus the "
             "time to build the observation from a mission state."
         ),
     )
@@ -32,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--iterations", type=int, default=3000, help="timed decisions (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed decisions first (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mission state and weights (default: %(default)s)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads of the decision (a policy node on its own companion computer may use "
+                             "2; default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(func=run)
 
@@ -45,6 +48,8 @@ def _percentiles(nanoseconds: list[int]) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.threads < 1:
+        raise UserInputError(f"--threads must be >= 1, got {args.threads}")
     if args.iterations < 1 or args.warmup < 0:
         raise UserInputError(f"--iterations must be >= 1 and --warmup >= 0, got {args.iterations} and {args.warmup}")
     import numpy as np
@@ -56,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from uav_harvest.core.observation import ObservationBuilder, active_agents
     from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     grid_map = load_map(args.map)
     builder = ObservationBuilder(grid_map)
@@ -103,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"policy decision on {grid_map.name} (CPU, {report['torch_threads']} thread, {args.iterations} runs)")
+        print(f"policy decision on {grid_map.name} (CPU, {report['torch_threads']} torch thread(s), {args.iterations} runs)")
         for label, prefix in (("decision (obs -> Q -> action)", ""), ("observation build", "observation_"),
                               ("both", "total_"), ("decision, eager module", "eager_")):
             print(f"  {label:<31} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
