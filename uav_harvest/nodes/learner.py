@@ -191,9 +191,11 @@ def make_node():
 
             self.weights_pub = self.create_publisher(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(),
                                                      topics.POLICY_WEIGHTS.qos())
-            self.backlog_pub = self.create_publisher(topics.LEARNER_BACKLOG.msg_type, topics.LEARNER_BACKLOG.topic(),
-                                                     topics.LEARNER_BACKLOG.qos())
-            self.published_backlog: int | None = None
+            # Per simulator: updates owed to its transitions, paid oldest first (fair backpressure).
+            self.owed: deque[str] = deque()
+            self.owed_by_sim: dict[str, int] = {}
+            self.backlog_pubs: dict[str, object] = {}
+            self.published_backlog: dict[str, int] = {}
             self.subscriptions_by_sim: dict[str, object] = {}
             for sim in sims:
                 self._subscribe(sim)
@@ -229,6 +231,10 @@ def make_node():
                 return
             with self.lock:
                 self.sim_counts.setdefault(sim, self._new_counts({}))
+            self.backlog_pubs[sim] = self.create_publisher(
+                topics.LEARNER_BACKLOG.msg_type, topics.LEARNER_BACKLOG.topic(sim_namespace=sim),
+                topics.LEARNER_BACKLOG.qos())
+            self.owed_by_sim.setdefault(sim, 0)
             self.subscriptions_by_sim[sim] = self.create_subscription(
                 topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=sim),
                 lambda message, sim=sim: self._on_transition(sim, message), topics.TRANSITION.qos(depth=READER_DEPTH))
@@ -269,6 +275,8 @@ def make_node():
                 self.first_transition = self.first_transition or now
                 self.last_transition = now
                 self.inbox.append((sim, rows))
+                self.owed.extend([sim] * self.updates_per_transition)
+                self.owed_by_sim[sim] = self.owed_by_sim.get(sim, 0) + self.updates_per_transition
                 self.lock.notify_all()
             self._publish_backlog()  # at once: a simulator must not run ahead on a stale backlog
 
@@ -298,6 +306,10 @@ def make_node():
                         continue
                     trainer.learn(1)
                     self.debt -= 1
+                    with self.lock:
+                        if self.owed:
+                            paid = self.owed.popleft()
+                            self.owed_by_sim[paid] -= 1
                     self._publish_backlog()
                     now = time.monotonic()
                     self.first_update = self.first_update or now
@@ -308,13 +320,13 @@ def make_node():
                 self.worker_error = traceback.format_exc()
 
         def _publish_backlog(self) -> None:
-            """Updates owed: to stored transitions (debt) and to those still queued in the inbox."""
+            """Each simulator's backlog (updates owed to its transitions, queued or stored), when it changed."""
             with self.lock:
-                owed = self.debt + len(self.inbox) * self.updates_per_transition
-                backlog = 0 if self.finished else max(int(owed), 0)
-                if backlog != self.published_backlog:
-                    self.backlog_pub.publish(topics.LEARNER_BACKLOG.msg_type(data=backlog))
-                    self.published_backlog = backlog
+                for sim, publisher in self.backlog_pubs.items():
+                    backlog = 0 if self.finished else max(int(self.owed_by_sim.get(sim, 0)), 0)
+                    if backlog != self.published_backlog.get(sim):
+                        publisher.publish(topics.LEARNER_BACKLOG.msg_type(data=backlog))
+                        self.published_backlog[sim] = backlog
 
         def _store(self, sim: str, rows: ReplayRows) -> None:
             if self.finished:

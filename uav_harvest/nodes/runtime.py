@@ -40,13 +40,13 @@ def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> 
 
 
 def make_executor(events: bool = True):
-    """rclpy's events executor (C++ event queue: lower latency per callback) unless ``events`` is False
-    or ``UAV_HARVEST_EXECUTOR=single`` asks for the classic SingleThreadedExecutor."""
+    """The classic SingleThreadedExecutor; ``UAV_HARVEST_EXECUTOR=events`` selects rclpy's experimental
+    events executor (lower latency per callback, but it aborted once at shutdown in CI: opt-in only)."""
     import os
 
     from rclpy.executors import SingleThreadedExecutor
 
-    if events and os.environ.get("UAV_HARVEST_EXECUTOR", "events") == "events":
+    if events and os.environ.get("UAV_HARVEST_EXECUTOR", "single") == "events":
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:

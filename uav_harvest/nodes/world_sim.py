@@ -65,7 +65,8 @@ def make_node():
             self.backlog_limit = int(self.params["learner_backlog_limit"])
             self.learner_backlog: int | None = None
             if self.backlog_limit:
-                self.create_subscription(topics.LEARNER_BACKLOG.msg_type, topics.LEARNER_BACKLOG.topic(),
+                self.create_subscription(topics.LEARNER_BACKLOG.msg_type,
+                                         topics.LEARNER_BACKLOG.topic(sim_namespace=self.sim_ns),
                                          self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
             self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                      self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))

@@ -79,7 +79,7 @@ WORLD_SIM = (
     ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
     ParamSpec("publish_viewer", True, "publish the RViz/Foxglove topics (map_grid, map_markers, markers)"),
     ParamSpec("learner_backlog_limit", 0, "training: hold each step while the learner owes more than this many "
-                                          "updates (/learner/backlog); 0 = never wait", minimum=0),
+                                          "updates to this simulator's transitions (<sim>/learner_backlog); 0 = never wait", minimum=0),
     ParamSpec("repeat", False, "start the next mission as soon as one ends (training): the same parameters, "
                                "the scenario seed derived from seed and the mission count (fresh if seed is 0)"),
 )

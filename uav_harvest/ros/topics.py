@@ -136,12 +136,13 @@ POLICY_WEIGHTS = TopicSpec("/learner/policy_weights", "uav_harvest_msgs/msg/Poli
                            "the shared Q-network as safetensors bytes, a new version every publish_every "
                            "updates (learner; read by every dqn policy of every sim)", root_level=True)
 #: Topics of the learner, beside the mission graphs.
-#: Updates the learner still owes to the transitions it received; a world_sim with
-#: ``learner_backlog_limit`` > 0 holds its next step while this is above the limit (backpressure, so that
-#: training keeps the paper's one update per mission step however fast the simulators are).
-LEARNER_BACKLOG = TopicSpec("/learner/backlog", "std_msgs/msg/UInt32", QosSpec("backlog", depth=1, transient_local=True),
-                            "updates the learner owes to received transitions, on every change (learner; "
-                            "world_sim with learner_backlog_limit waits on it)", root_level=True)
+#: Updates the learner still owes to the transitions of one simulator (published per simulator
+#: namespace, on every change); a world_sim with ``learner_backlog_limit`` > 0 holds its next step while
+#: its own backlog is above the limit. Backpressure per simulator keeps the paper's one update per
+#: mission step however fast the simulators are, and shares the learner fairly between them.
+LEARNER_BACKLOG = TopicSpec("/learner_backlog", "std_msgs/msg/UInt32", QosSpec("backlog", depth=1, transient_local=True),
+                            "updates the learner owes to this simulator's transitions (learner; world_sim with "
+                            "learner_backlog_limit waits on it)")
 LEARNER_TOPICS: tuple[TopicSpec, ...] = (POLICY_WEIGHTS, LEARNER_BACKLOG)
 
 
