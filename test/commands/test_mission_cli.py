@@ -80,6 +80,7 @@ def test_ctrl_c_stops_every_node(tmp_path):
     (["--flight-time", "-3"], "--flight-time"),
     (["--policy", "greedy-los"], "greedy-los"),
     (["--policy", "/nonexistent/policy.safetensors"], "policy"),
+    (["--bag", "/proc/uav_harvest_no_bags_here"], "--bag"),
 ])
 def test_bad_input_is_one_line_and_exit_code_2(args, expected, tmp_path):
     result = subprocess.run([*CLI, "mission", "--bag", str(tmp_path), *args], capture_output=True, text=True,

@@ -92,21 +92,13 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     return grid_map, params_file, policy, note
 
 
-def _check_bag_directory(directory: Path) -> None:
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        probe = directory / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as error:
-        raise UserInputError(f"--bag {directory}: cannot write there ({error.strerror})") from None
-
-
 def run(args: argparse.Namespace) -> int:
     from uav_harvest.ros.graph import GraphConfig, MissionGraph
 
     grid_map, params_file, policy, note = validate(args)
-    _check_bag_directory(args.bag)
+    from uav_harvest.bags.destination import check_destination
+
+    check_destination(args.bag, min_free_mb=64.0, what="--bag")  # the recorder's own check, before start
     config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
                          flight_time=args.flight_time, data=args.data, seed=args.seed, policy=policy,
                          bag_dir=args.bag)
