@@ -197,6 +197,9 @@ def make_node():
             self.backlog_pubs: dict[str, object] = {}
             self.published_backlog: dict[str, int] = {}
             self.subscriptions_by_sim: dict[str, object] = {}
+            self.listed_sims = list(sims)
+            self.wait_for_sims = bool(p["wait_for_sims"]) and bool(sims) and not p["resume"]
+            self.said_waiting = False
             for sim in sims:
                 self._subscribe(sim)
             if self.sim_regex is not None:
@@ -296,13 +299,14 @@ def make_node():
                 self._finish_if_done()  # a resumed run may be there already
                 while not self.stopping.is_set():
                     with self.lock:
-                        if not self.inbox and (self.finished or self.debt <= 0 or not len(trainer.replay)):
+                        if not self.inbox and (self.finished or self.debt <= 0 or not len(trainer.replay)
+                                               or self._waiting_for_sims()):
                             self.lock.wait(timeout=0.2)
                         arrived, self.inbox = list(self.inbox), deque()
                     for sim, rows in arrived:
                         self._store(sim, rows)
                     self._publish_backlog()
-                    if self.finished or self.debt <= 0 or not len(trainer.replay):
+                    if self.finished or self.debt <= 0 or not len(trainer.replay) or self._waiting_for_sims():
                         continue
                     trainer.learn(1)
                     self.debt -= 1
@@ -318,6 +322,19 @@ def make_node():
                     self._after_update()
             except Exception:
                 self.worker_error = traceback.format_exc()
+
+        def _waiting_for_sims(self) -> bool:
+            """True while a listed simulator has sent nothing yet (parameter wait_for_sims)."""
+            if not self.wait_for_sims:
+                return False
+            with self.lock:
+                silent = [sim for sim in self.listed_sims if self.sim_counts[sim]["received"] == 0]
+            if silent and not self.said_waiting:
+                self.get_logger().info(f"waiting for the first transition of {', '.join(map(self._label, silent))}")
+                self.said_waiting = True
+            if not silent:
+                self.wait_for_sims = False  # once all have spoken, never wait again
+            return bool(silent)
 
         def _publish_backlog(self) -> None:
             """Each simulator's backlog (updates owed to its transitions, queued or stored), when it changed."""

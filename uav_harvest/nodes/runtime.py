@@ -39,14 +39,14 @@ def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> 
     return [executable, *ros_args]
 
 
-def make_executor(events: bool = True):
+def make_executor():
     """The classic SingleThreadedExecutor; ``UAV_HARVEST_EXECUTOR=events`` selects rclpy's experimental
     events executor (lower latency per callback, but it aborted once at shutdown in CI: opt-in only)."""
     import os
 
     from rclpy.executors import SingleThreadedExecutor
 
-    if events and os.environ.get("UAV_HARVEST_EXECUTOR", "single") == "events":
+    if os.environ.get("UAV_HARVEST_EXECUTOR", "single") == "events":
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:
@@ -56,7 +56,7 @@ def make_executor(events: bool = True):
 
 
 def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
-             argv: Sequence[str] | None = None, events_executor: bool = True) -> int:
+             argv: Sequence[str] | None = None) -> int:
     """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
     rclpy_args = parse_cli(executable, description, argv)
 
@@ -73,7 +73,7 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
     node = None
     code = 0
     try:
-        executor = make_executor(events_executor)
+        executor = make_executor()
         node = make_node()
         executor.add_node(node)
         # Bounded waits instead of executor.spin(): a SIGTERM that lands while the executor is being

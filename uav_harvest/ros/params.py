@@ -122,6 +122,9 @@ LEARNER = (
     ParamSpec("map", "manhattan32", "bundled map name or map file the shared Q-network is trained on"),
     ParamSpec("sims", "", "simulator namespaces whose /transition it pools, comma-separated (e.g. /sim0,/sim1); "
                           "'' = the root graph, or none when sim_pattern is set"),
+    ParamSpec("wait_for_sims", True, "start learning only once every simulator listed in 'sims' has sent a "
+                                     "transition (with backpressure the others wait; DDS discovery of a "
+                                     "late simulator can take seconds)"),
     ParamSpec("sim_pattern", "", "also pool every namespace (regex, e.g. /sim[0-9]+) that has a /transition "
                                  "topic, discovered while running; '' = off"),
     ParamSpec("config", "", "learning config YAML; '' = the bundled config/learning.yaml"),
