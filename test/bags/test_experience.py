@@ -4,28 +4,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from bag_support import greedy_decider, simulated_bag, write_small_map
+from flight_support import fly_in_process
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.experience import add_bag_experience, bag_experience, directory_experience, find_bags
 from uav_harvest.core.maps import load_map
 from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.core.types import Action
 from uav_harvest.core.world import World
 from uav_harvest.errors import UserInputError
 
 MANHATTAN = load_map("manhattan32")
-
-
-def fly_in_process(grid_map, scenario, decide):
-    """(state, requested, result) of every step of the core World flying ``scenario``."""
-    world = World(grid_map)
-    world.reset([scenario])
-    steps = []
-    while not world.state.done[0]:
-        state = world.state
-        requested = np.where(state.uav_active, decide(state), Action.HOVER).astype(np.int8)
-        steps.append((state, requested, world.step(requested)))
-    return steps
 
 
 def test_each_recorded_step_is_the_transition_of_every_flying_uav(tmp_path):

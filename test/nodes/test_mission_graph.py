@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flight_support import fly_in_process  # noqa: E402
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.core.baselines import GreedyBaseline  # noqa: E402
@@ -20,7 +21,6 @@ from uav_harvest.core.maps import load_map  # noqa: E402
 from uav_harvest.core.safety import SafetyReason, arbitrate  # noqa: E402
 from uav_harvest.core.scenario import Scenario, ScenarioSpec, sample_scenario  # noqa: E402
 from uav_harvest.core.types import Action, UavStatus  # noqa: E402
-from uav_harvest.core.world import World  # noqa: E402
 from uav_harvest.nodes.policy import random_action  # noqa: E402
 from uav_harvest.nodes.recorder import METADATA_NAME  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
@@ -60,14 +60,7 @@ def read_metadata(path: Path) -> dict[str, str]:
 
 def replay(scenario: Scenario, decide) -> list:
     """StepResults of the core World flying ``scenario`` with ``decide(state) -> requested [1, I]``."""
-    world = World(MAP)
-    world.reset([scenario])
-    results = []
-    while not world.state.done[0]:
-        state = world.state
-        requested = np.where(state.uav_active, decide(state), Action.HOVER).astype(np.int8)
-        results.append(world.step(requested))
-    return results
+    return [result for _, _, result in fly_in_process(MAP, scenario, decide)]
 
 
 def random_decider(policy_seed: int, scenario: Scenario):

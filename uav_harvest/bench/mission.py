@@ -54,16 +54,13 @@ def run(args: argparse.Namespace) -> int:
 
     from uav_harvest.core.maps import check_capacity, load_map
     from uav_harvest.ros.graph import GraphConfig, MissionGraph
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params import bundled_config_path
 
     if args.uavs < 1 or args.missions < 1:
         raise UserInputError("--uavs and --missions must be at least 1")
     grid_map = load_map(args.map)
     check_capacity(grid_map, args.uavs, args.devices)
-    try:
-        params_file = config_path(grid_map.name)
-    except UserInputError:
-        params_file = None
+    params_file = bundled_config_path(grid_map.name)
     first_steps, later_steps, walls = [], [], []
     with tempfile.TemporaryDirectory(prefix="uav_harvest_bench_") as folder:
         for mission in range(args.missions):

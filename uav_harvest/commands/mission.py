@@ -67,7 +67,7 @@ def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str]:
 def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     from uav_harvest.core.maps import check_capacity, load_map
     from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.ros.params import config_path, load_params_file
+    from uav_harvest.ros.params import bundled_config_path, load_params_file
 
     for name in ("uavs", "devices"):
         if getattr(args, name) < 1:
@@ -80,12 +80,7 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     spec = ScenarioSpec(num_uavs=args.uavs, num_devices=args.devices,
                         flight_time=args.flight_time or None, device_data=args.data or None)
     sample_scenario(grid_map, spec, args.seed)  # the same check world_sim makes, before anything starts
-    params_file = args.config
-    if params_file is None:
-        try:
-            params_file = config_path(grid_map.name)
-        except UserInputError:
-            params_file = None  # a user's own map: the nodes' defaults
+    params_file = args.config if args.config is not None else bundled_config_path(grid_map.name)
     if params_file is not None:
         load_params_file(params_file)
     policy, note = _resolve_policy(args.policy, grid_map)

@@ -14,24 +14,21 @@ MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png m
 INTERRUPTED_EXIT_CODE = 130
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
-    return value
+def _whole_number(minimum: int):
+    """An argparse type: an int of at least ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {value}")
+        return value
+    return parse
 
 
-def _non_negative(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
-    return value
+_positive = _whole_number(1)
+_non_negative = _whole_number(0)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -279,7 +276,7 @@ def run_ros(args: argparse.Namespace) -> int:
     from uav_harvest.core.maps import load_map
     from uav_harvest.core.training import CHECKPOINT_LAST
     from uav_harvest.nodes.learner import STATS_FILE
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params import bundled_config_path
     from uav_harvest.ros.processes import ProcessGroup, start_node
 
     not_here = [option for option, value in (("--parallel-missions", args.parallel_missions),
@@ -310,10 +307,7 @@ def run_ros(args: argparse.Namespace) -> int:
     if args.uavs > max_uavs:
         raise UserInputError(f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
                              "(the replay memory holds that many)")
-    try:
-        params_file = config_path(args.map)
-    except UserInputError:
-        params_file = None  # a map file of the user's: every parameter comes from here
+    params_file = bundled_config_path(args.map)  # None for a map file of the user's: node defaults
     seed = args.seed or 0
     sims = [f"/sim{k}" for k in range(args.sims)]
     out.mkdir(parents=True, exist_ok=True)

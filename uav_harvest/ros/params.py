@@ -283,6 +283,14 @@ def node_parameters_from_file(path: str | Path, node: str) -> dict[str, Any]:
     return values
 
 
+def bundled_config_path(map_name: str) -> Path | None:
+    """``config/<map_name>.yaml`` if the map is a bundled one; None for a user's own map (node defaults)."""
+    try:
+        return config_path(map_name)
+    except UserInputError:
+        return None
+
+
 def config_path(map_name: str) -> Path:
     """The bundled params file ``config/<map_name>.yaml``."""
     from uav_harvest.resources import share_path
