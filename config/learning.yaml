@@ -28,3 +28,15 @@ observation:
   flight_time_divisor: 100.0  # flight-time channel and scalar flight time (steps)
   data_divisor: 20.0          # device-data channel (data units)
   flight_time_map: all        # UAVs drawn in the flight-time channel: all (paper) or active
+
+# Learning from demonstrations (DQfD, Hester et al. 2018; not in the paper). A permanent second
+# replay memory holds a planner's missions (or, with `train --from-bags DIR --demonstrations`, the
+# recorded bags); each minibatch mixes them in, and a large-margin loss makes the demonstrated action
+# the greedy one. policy none switches all of it off (the paper's learner).
+demonstrations:
+  policy: none                # none | greedy | greedy-los: the planner flying the demonstration missions
+  transitions: 50000          # size of the demonstration memory
+  batch_fraction: 0.25        # share of each minibatch drawn from the demonstrations
+  margin: 0.8                 # l(a_E, a) for a != a_E
+  margin_weight: 1.0          # lambda of the margin loss
+  pretrain_updates: 0         # updates on the demonstrations alone before the agent acts

@@ -125,3 +125,37 @@ def test_schema_text_is_the_installed_full_definition(tmp_path):
     assert schemas["uav_harvest_msgs/msg/WorldState"] == full_definition("uav_harvest_msgs/msg/WorldState")
     assert "MSG: uav_harvest_msgs/UavState" in schemas["uav_harvest_msgs/msg/WorldState"]
     assert np.all([name.startswith("uav_harvest_msgs/msg/") for name in schemas])
+
+
+def _key_paths(value, prefix=""):
+    """Every key path of a nested YAML value (list items merged), e.g. 'files[].path'."""
+    if isinstance(value, dict):
+        paths = set()
+        for key, item in value.items():
+            paths |= {f"{prefix}{key}"} | _key_paths(item, f"{prefix}{key}.")
+        return paths
+    if isinstance(value, list):
+        return set().union(*(_key_paths(item, prefix.rstrip(".") + "[].") for item in value)) if value else set()
+    return set()
+
+
+def test_metadata_yaml_has_every_key_of_an_independent_rosbag2_writer(tmp_path):
+    """rosbags' own rosbag2 writer (version 9, MCAP storage) is a second implementation of the format
+    ``ros2 bag info`` reads; our metadata.yaml must carry every key it writes (ros2 bag is not on PyPI)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    reference = tmp_path / "reference"
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(reference, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        writer.write(connection, 1_000, store.serialize_cdr(store.types["std_msgs/msg/String"](data="hi"),
+                                                             "std_msgs/msg/String"))
+    theirs = yaml.safe_load((reference / "metadata.yaml").read_text())
+    ours_path = tmp_path / "m-7"
+    write_bag(ours_path).close()
+    ours = yaml.safe_load((ours_path / "metadata.yaml").read_text())
+    # rosbags writes an empty offered_qos_profiles list; the profile keys are checked in the test above.
+    missing = _key_paths(theirs) - _key_paths(ours)
+    assert not missing, missing
+    assert theirs["rosbag2_bagfile_information"]["version"] == ours["rosbag2_bagfile_information"]["version"] == 9

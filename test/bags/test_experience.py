@@ -72,17 +72,18 @@ def _only(bag, directory):
 
 
 def test_training_only_from_bags_of_greedy_missions_beats_random(tmp_path):
-    """Offline DDQN: the replay memory holds 30 recorded greedy missions and nothing else.
+    """Offline learning from demonstrations: 30 recorded greedy missions and nothing else.
 
-    The learned policy harvests more data than random flight. It does not learn to land: greedy
-    missions never crash, so the bags carry no sign of the crash penalty, and the value of actions
-    greedy never took is extrapolated; learning landing offline needs exploratory bags as well.
+    The bags go into the demonstration memory (``train --from-bags DIR --demonstrations``), so the
+    large-margin loss of DQfD ranks the recorded action first. Plain offline DDQN on the same bags
+    never learns to land (greedy missions never crash, so the value of the actions greedy never took
+    is extrapolated); with the margin the policy lands and beats random on collection ratio and landed.
     """
     import torch
 
     from uav_harvest.core.baselines import RandomBaseline
     from uav_harvest.core.evaluation import evaluate_policy
-    from uav_harvest.core.learning_config import LearningConfig, ObservationConfig
+    from uav_harvest.core.learning_config import DemonstrationConfig, LearningConfig, ObservationConfig
     from uav_harvest.core.policies import BaselinePolicy
     from uav_harvest.core.training import Trainer
 
@@ -97,13 +98,15 @@ def test_training_only_from_bags_of_greedy_missions_beats_random(tmp_path):
 
     config = LearningConfig(batch_size=32, loss="huber", learning_rate=1e-3, target_update_tau=0.01, discount=0.9,
                             replay_capacity=5_000, replay_prefill=0,
-                            observation=ObservationConfig(flight_time_divisor=10.0))
+                            observation=ObservationConfig(flight_time_divisor=10.0),
+                            demonstrations=DemonstrationConfig(transitions=5_000))
     trainer = Trainer(small, config, seed=0, progress=False, tensorboard=False)
-    counts = add_bag_experience(trainer, bags)
-    assert counts.bags == 30 and counts.missions == 30 and counts.transitions == len(trainer.replay) > 300
-    trainer.learn(1_500)
-    assert trainer.replay.added == counts.transitions  # nothing but the bags: offline
+    counts = add_bag_experience(trainer, bags, demonstrations=True)
+    assert counts.bags == 30 and counts.missions == 30 and counts.transitions == len(trainer.demonstrations) > 300
+    trainer.learn(1_500, demonstrations_only=True)
+    assert len(trainer.replay) == 0  # nothing but the bags: offline
     learned = evaluate_policy(small, trainer.greedy_policy(), 100, seed=5_000, world=world).summary()
     random = evaluate_policy(small, BaselinePolicy("random", "random", RandomBaseline(1)), 100, seed=5_000,
                              world=world).summary()
-    assert learned["collection_ratio"] > random["collection_ratio"] + 0.05, (learned, random)
+    assert learned["successful_landing"] >= 0.8, learned
+    assert learned["cral"] > random["cral"] + 0.2, (learned, random)

@@ -42,7 +42,7 @@ def test_updates_decrease_the_loss_on_a_fixed_batch():
 def test_update_reports_the_loss_and_mean_q_before_the_step():
     agent, builder, memory, rng = small_setup()
     batch = TrainingBatch.from_sample(memory.sample(32, rng), builder)
-    loss, q_taken = agent.loss(batch)
+    loss, q_taken, _ = agent.loss(batch)
     report = agent.update(batch)
     assert report["loss"] == pytest.approx(loss.item(), rel=1e-5)
     assert report["q_mean"] == pytest.approx(q_taken.mean().item(), rel=1e-5, abs=1e-7)
@@ -107,3 +107,39 @@ def test_act_greedy_is_argmax_and_softmax_is_reproducible():
     second = agent.act(observation, greedy=False, rng=np.random.default_rng(1))
     np.testing.assert_array_equal(first, second)
     assert first.shape == (16,) and ((0 <= first) & (first < 6)).all()
+
+
+def test_the_margin_loss_on_demonstrations_is_dqfds():
+    """J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E) on the demonstrated rows only, weighted by lambda."""
+    from uav_harvest.core.learning_config import DemonstrationConfig
+
+    config = LearningConfig(demonstrations=DemonstrationConfig(margin=0.5, margin_weight=2.0))
+    agent, builder, memory, rng = small_setup(config=config)
+    plain = TrainingBatch.from_sample(memory.sample(16, rng, combined=False), builder)
+    batch = TrainingBatch.from_sample(memory.gather(np.arange(16)), builder, demonstrations=6)
+    assert batch.demonstration.tolist() == [0.0] * 10 + [1.0] * 6
+    loss, q_taken, margin_loss = agent.loss(batch)
+    with torch.no_grad():
+        q = agent.online(*batch.observation).numpy().astype(np.float64)
+    actions = batch.action.numpy()
+    bonus = np.full_like(q, 0.5)
+    bonus[np.arange(16), actions] = 0.0
+    violation = (q + bonus).max(axis=1) - q[np.arange(16), actions]
+    assert (violation >= 0).all()
+    assert margin_loss.item() == pytest.approx(violation[10:].mean(), rel=1e-5)
+    td_only = torch.nn.functional.mse_loss(q_taken, agent.td_target(batch)).item()
+    assert loss.item() == pytest.approx(td_only + 2.0 * violation[10:].mean(), rel=1e-5)
+    assert agent.loss(plain)[2] is None  # no demonstrations, no margin term
+
+
+def test_the_margin_loss_makes_the_demonstrated_action_greedy():
+    from uav_harvest.core.learning_config import DemonstrationConfig
+
+    config = LearningConfig(learning_rate=1e-3, demonstrations=DemonstrationConfig(margin_weight=10.0))
+    agent, builder, memory, rng = small_setup(config=config)
+    batch = TrainingBatch.from_sample(memory.gather(np.arange(32)), builder, demonstrations=32)
+    for _ in range(150):
+        agent.update(batch)
+    with torch.no_grad():
+        chosen = agent.online(*batch.observation).argmax(dim=1)
+    assert (chosen == batch.action).float().mean().item() >= 0.9

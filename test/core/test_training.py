@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from uav_harvest.core.evaluation import evaluate_policy
-from uav_harvest.core.learning_config import LearningConfig, ObservationConfig
+from uav_harvest.core.learning_config import DemonstrationConfig, LearningConfig, ObservationConfig
 from uav_harvest.core.maps import GridMap, ScenarioRanges
 from uav_harvest.core.policies import load_policy_spec
 from uav_harvest.core.training import (
@@ -90,15 +90,20 @@ def recorder(losses: list):
     return lambda trainer, reports: losses.extend(report["loss"] for report in reports)
 
 
-def test_resume_continues_bit_identically(tmp_path):
+DEMONSTRATION_CONFIG = RESUME_CONFIG.replace(
+    demonstrations=DemonstrationConfig(policy="greedy", transitions=150, batch_fraction=0.25, pretrain_updates=20))
+
+
+@pytest.mark.parametrize("config", [RESUME_CONFIG, DEMONSTRATION_CONFIG], ids=["ddqn", "dqfd"])
+def test_resume_continues_bit_identically(tmp_path, config):
     grid_map, steps = resume_map(), 20
     uninterrupted: list[float] = []
-    whole = Trainer(grid_map, RESUME_CONFIG, seed=3, out_dir=tmp_path / "whole", progress=False)
+    whole = Trainer(grid_map, config, seed=3, out_dir=tmp_path / "whole", progress=False)
     whole.train(2 * steps, on_step=recorder(uninterrupted))
     whole.close()
 
     first_half: list[float] = []
-    part = Trainer(grid_map, RESUME_CONFIG, seed=3, out_dir=tmp_path / "split", progress=False)
+    part = Trainer(grid_map, config, seed=3, out_dir=tmp_path / "split", progress=False)
     part.train(steps, on_step=recorder(first_half))  # ends with an evaluation and the checkpoint
     part.close()
     assert not part.world.state.done.all() and part.episode_length.max() > 0  # stopped mid-episode
@@ -180,3 +185,33 @@ def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path):
     assert resumed.step == 12
     assert not resumed.train(16).interrupted
     assert resumed.step == 16
+
+
+def test_demonstrations_are_the_planners_own_missions():
+    """The demonstration memory holds greedy's transitions: each stored action is what greedy does in that state."""
+    from uav_harvest.core.baselines import GreedyBaseline
+
+    grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
+    trainer = Trainer(grid_map, DEMONSTRATION_CONFIG, seed=2, progress=False)
+    trainer.collect_demonstrations()
+    shown = trainer.demonstrations
+    assert len(shown) == 150 and len(trainer.replay) == 0
+    sample = shown.gather(np.arange(len(shown)))
+    rows = np.arange(len(shown))
+    planned = GreedyBaseline(grid_map).act(sample.state)[rows, sample.uav_index]
+    np.testing.assert_array_equal(planned, sample.action)
+    assert (sample.action == Action.LAND).any() and not (sample.reward <= -100).any()  # greedy lands, never crashes
+
+
+def test_minibatches_mix_in_the_demonstrations():
+    grid_map = resume_map()
+    trainer = Trainer(grid_map, DEMONSTRATION_CONFIG, seed=2, progress=False)
+    trainer.collect_demonstrations()
+    sample, demonstrated = trainer._minibatch(demonstrations_only=True)
+    assert len(sample) == 16 and demonstrated == 16
+    trainer.prefill()
+    sample, demonstrated = trainer._minibatch()
+    assert len(sample) == 16 and demonstrated == 4  # round(0.25 * 16), the last rows
+    assert sample.index[0] == trainer.replay.newest  # combined experience replay on the own part
+    outcome = trainer.train(10)
+    assert trainer.pretrain_updates_done == 20 and outcome.updates == 20 + 10

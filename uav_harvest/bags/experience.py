@@ -109,12 +109,14 @@ def directory_experience(directory: str | Path, map_hash: str | None = None) -> 
         yield from bag_experience(path, map_hash)
 
 
-def add_bag_experience(trainer, directory: str | Path) -> ExperienceCounts:
-    """Add every usable bag of ``directory`` to ``trainer``'s replay memory; bags of another map, with
+def add_bag_experience(trainer, directory: str | Path, demonstrations: bool = False) -> ExperienceCounts:
+    """Add every usable bag of ``directory`` to ``trainer``'s replay memory (or, with ``demonstrations``,
+    to its demonstration memory); bags of another map, with
     more UAVs/devices than the memory holds, or unreadable (truncated: repair them first) are skipped
     and listed. UserInputError if no bag could be used."""
     counts = ExperienceCounts()
     replay = trainer.replay
+    add = trainer.add_demonstrations if demonstrations else trainer.add_transitions
     bags = find_bags(directory)
     if not bags:
         raise UserInputError(f"{directory}: no bags (rosbag2 directories or .mcap files) in this directory")
@@ -135,7 +137,7 @@ def add_bag_experience(trainer, directory: str | Path) -> ExperienceCounts:
         counts.bags += 1
         counts.missions += len({message.mission_id for message in messages})
         for state, agents, actions, rewards, next_state, terminal in items:
-            trainer.add_transitions(state, agents, actions, rewards, next_state, terminal)
+            add(state, agents, actions, rewards, next_state, terminal)
             counts.steps += 1
             counts.transitions += len(agents)
     if counts.bags == 0:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import sys
@@ -71,6 +72,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="pool the recorded transitions of every mission bag in DIR into the replay memory "
                              "first (missions flown by any policy, simulated or with real telemetry); they replace "
                              "the random-action pre-fill. With --steps 0 the run is purely offline")
+    parser.add_argument("--demonstrations", action="store_true",
+                        help="with --from-bags: the bags are demonstrations (e.g. missions of the greedy planner or "
+                             "of a pilot): they go into the demonstration memory and get DQfD's large-margin loss "
+                             "(config demonstrations.*) instead of joining the replay memory")
+    parser.add_argument("--demo-policy", choices=("none", "greedy", "greedy-los"),
+                        help="planner whose missions fill the demonstration memory before training "
+                             "(default: config demonstrations.policy, none)")
+    parser.add_argument("--pretrain-updates", type=_non_negative,
+                        help="updates on the demonstrations alone before the agent acts "
+                             "(default: config demonstrations.pretrain_updates)")
     parser.add_argument("--offline-updates", type=_non_negative, default=0, metavar="N",
                         help="with --from-bags: N gradient updates on the bag experience alone before any "
                              "online step (default: %(default)s)")
@@ -115,16 +126,18 @@ def _run_overrides(args: argparse.Namespace) -> dict:
 
 
 def learn_from_bags(trainer, args: argparse.Namespace) -> None:
-    """Pool the bags' transitions into the replay, then ``--offline-updates`` updates on them alone."""
+    """Pool the bags' transitions into the replay (or, with ``--demonstrations``, the demonstration memory),
+    then ``--offline-updates`` updates on them alone."""
     from tqdm import tqdm
 
     from uav_harvest.bags.experience import add_bag_experience
 
     if args.offline_updates < 0:
         raise UserInputError(f"--offline-updates must not be negative, got {args.offline_updates}")
-    counts = add_bag_experience(trainer, args.from_bags)
+    counts = add_bag_experience(trainer, args.from_bags, demonstrations=args.demonstrations)
+    memory = "demonstration memory" if args.demonstrations else "replay memory"
     print(f"from bags: {counts.transitions:,} agent transitions of {counts.steps:,} steps in {counts.missions} "
-          f"missions ({counts.bags} bags) pooled into the replay memory"
+          f"missions ({counts.bags} bags) pooled into the {memory}"
           + (f"; {len(counts.skipped)} bags skipped" if counts.skipped else ""), file=sys.stderr)
     for path, why in list(counts.skipped.items())[:5]:
         print(f"  skipped {path}: {why}", file=sys.stderr)
@@ -133,7 +146,7 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
               leave=False) as bar:
         while done < args.offline_updates:
             chunk = min(100, args.offline_updates - done)
-            reports = trainer.learn(chunk)
+            reports = trainer.learn(chunk, demonstrations_only=args.demonstrations)
             done += chunk
             bar.update(chunk)
             bar.set_postfix(loss=f"{reports[-1]['loss']:.4f}", q=f"{reports[-1]['q_mean']:.2f}")
@@ -158,6 +171,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--device {args.device!r}: {error}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise UserInputError(f"--device {args.device}: CUDA is not available on this machine")
+    if args.demonstrations and args.from_bags is None:
+        raise UserInputError("--demonstrations says what the bags of --from-bags DIR are; give --from-bags DIR")
     if args.steps == 0 and args.from_bags is None:
         raise UserInputError("--steps 0 trains nothing: it is for offline training with --from-bags DIR")
     grid_map = load_map(args.map)
@@ -175,6 +190,12 @@ def run(args: argparse.Namespace) -> int:
                                      f"{', '.join(differing)}; a resumed run keeps its config")
         if args.seed is not None and args.seed != trainer.seed:
             raise UserInputError(f"--resume: the run was started with seed {trainer.seed}, not {args.seed}")
+        stored_demonstrations = trainer.config.demonstrations
+        for option, value, stored in (("--demo-policy", args.demo_policy, stored_demonstrations.policy),
+                                      ("--pretrain-updates", args.pretrain_updates,
+                                       stored_demonstrations.pretrain_updates)):
+            if value is not None and value != stored:
+                raise UserInputError(f"--resume: the run was started with {option} {stored}; it cannot change")
         if args.parallel_missions is not None and args.parallel_missions != trainer.config.parallel_missions:
             raise UserInputError(f"--resume: the run steps {trainer.config.parallel_missions} missions in parallel; "
                                  "--parallel-missions cannot change when resuming")
@@ -187,8 +208,15 @@ def run(args: argparse.Namespace) -> int:
         config = load_learning_config(args.config)
         if args.parallel_missions is not None:
             overrides["parallel_missions"] = args.parallel_missions
-        if args.from_bags is not None:
+        if args.from_bags is not None and not args.demonstrations:
             overrides["replay_prefill"] = 0  # the bags are the pre-fill
+        demonstrations = {}
+        if args.demo_policy is not None:
+            demonstrations["policy"] = args.demo_policy
+        if args.pretrain_updates is not None:
+            demonstrations["pretrain_updates"] = args.pretrain_updates
+        if demonstrations:
+            overrides["demonstrations"] = dataclasses.replace(config.demonstrations, **demonstrations)
         config = config.replace(**overrides)
         trainer = Trainer(grid_map, config, seed=args.seed or 0, out_dir=args.out, **options)
         if args.from_bags is not None:

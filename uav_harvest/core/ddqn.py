@@ -2,6 +2,7 @@
 
 Equation labels refer to ``paper.tex``: (eq:target) the DDQN target, (eq:loss) the loss,
 (eq:soft_update) the target update, (eq:softmax) the exploration policy, (eq:greedy) evaluation.
+The large-margin loss on demonstrated transitions is DQfD's (Hester et al. 2018, eq. 2), not the paper's.
 """
 from __future__ import annotations
 
@@ -29,17 +30,24 @@ class TrainingBatch:
     reward: torch.Tensor  # float32 [B]
     next_observation: Inputs
     terminal: torch.Tensor  # float32 [B]
+    demonstration: torch.Tensor | None = None  # float32 [B], 1.0 where a is a demonstrated action
 
     @classmethod
     def from_sample(cls, sample: ReplaySample, builder: ObservationBuilder,
-                    device: str | torch.device | None = None) -> "TrainingBatch":
+                    device: str | torch.device | None = None, demonstrations: int = 0) -> "TrainingBatch":
+        """The network inputs of ``sample``; its last ``demonstrations`` rows are demonstrations."""
         observation, next_observation = sample.observations(builder)
+        demonstration = None
+        if demonstrations:
+            demonstration = torch.zeros(len(sample), dtype=torch.float32, device=device)
+            demonstration[len(sample) - demonstrations:] = 1.0
         return cls(
             observation=observation.to_torch(device),
             action=torch.as_tensor(sample.action, dtype=torch.int64, device=device),
             reward=torch.as_tensor(sample.reward, dtype=torch.float32, device=device),
             next_observation=next_observation.to_torch(device),
             terminal=torch.as_tensor(sample.terminal, dtype=torch.float32, device=device),
+            demonstration=demonstration,
         )
 
 
@@ -82,23 +90,38 @@ class DDQNAgent:
             next_value = next_q_target.gather(1, next_action[:, None]).squeeze(1)  # theta_bar rates it
             return batch.reward + self.config.discount * (1.0 - batch.terminal) * next_value
 
-    def loss(self, batch: TrainingBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """L(theta) = mean (Q_theta(s, a) - Y)^2 over the minibatch (eq:loss); also returns Q_theta(s, a)."""
+    def loss(self, batch: TrainingBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """L(theta) = mean (Q_theta(s, a) - Y)^2 over the minibatch (eq:loss), plus lambda * J_E on the
+        demonstrated rows; returns the total loss, Q_theta(s, a) and J_E (None without demonstrations)."""
         target = self.td_target(batch)
-        q_taken = self.online(*batch.observation).gather(1, batch.action[:, None]).squeeze(1)
+        q_all = self.online(*batch.observation)
+        q_taken = q_all.gather(1, batch.action[:, None]).squeeze(1)
         if self.config.loss == "huber":
-            return F.smooth_l1_loss(q_taken, target), q_taken
-        return F.mse_loss(q_taken, target), q_taken
+            loss = F.smooth_l1_loss(q_taken, target)
+        else:
+            loss = F.mse_loss(q_taken, target)
+        margin_loss = None
+        if batch.demonstration is not None:
+            # J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), l = margin except 0 at a_E (DQfD eq. 2).
+            margins = torch.full_like(q_all, self.config.demonstrations.margin)
+            margins.scatter_(1, batch.action[:, None], 0.0)
+            violation = (q_all + margins).max(dim=1).values - q_taken
+            margin_loss = (violation * batch.demonstration).sum() / batch.demonstration.sum().clamp(min=1.0)
+            loss = loss + self.config.demonstrations.margin_weight * margin_loss
+        return loss, q_taken, margin_loss
 
     def update(self, batch: TrainingBatch) -> dict[str, float]:
         """One gradient step on ``batch``, then the soft target update; loss and mean Q before the step."""
-        loss, q_taken = self.loss(batch)
+        loss, q_taken, margin_loss = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
         self.soft_update_target()
         self.updates += 1
-        return {"loss": float(loss.detach()), "q_mean": float(q_taken.detach().mean())}
+        report = {"loss": float(loss.detach()), "q_mean": float(q_taken.detach().mean())}
+        if margin_loss is not None:
+            report["margin_loss"] = float(margin_loss.detach())
+        return report
 
     def soft_update_target(self) -> None:
         """theta_bar <- (1 - tau) theta_bar + tau theta (eq:soft_update)."""

@@ -48,6 +48,33 @@ class ObservationConfig:
 
 
 @dataclass(frozen=True)
+class DemonstrationConfig:
+    """Learning from demonstrations as in DQfD (Hester et al. 2018), not in the paper.
+
+    A second, permanent replay memory holds transitions of a planner's missions (or of recorded
+    bags). Every minibatch mixes ``batch_fraction`` of demonstrations into the agent's own
+    experience, and on the demonstrated transitions a large-margin loss
+    ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)`` (l = ``margin`` for a != a_E, 0 for a_E) makes the
+    demonstrated action the greedy one by at least the margin. ``pretrain_updates`` updates on the
+    demonstrations alone come before the agent acts (DQfD's pre-training phase).
+    """
+
+    policy: Literal["none", "greedy", "greedy-los"] = "none"  # planner flying the demonstration missions
+    transitions: int = 50_000  # size of the demonstration memory
+    batch_fraction: float = 0.25  # share of each minibatch drawn from the demonstrations
+    margin: float = 0.8  # l(a_E, a) for a != a_E
+    margin_weight: float = 1.0  # lambda of the margin loss
+    pretrain_updates: int = 0  # updates on the demonstrations alone before acting
+
+    def __post_init__(self) -> None:
+        _require(self.transitions >= 1, "transitions", "an integer >= 1", self.transitions)
+        _require(0 <= self.batch_fraction <= 1, "batch_fraction", "a number in [0, 1]", self.batch_fraction)
+        _require(self.margin >= 0, "margin", "a number >= 0", self.margin)
+        _require(self.margin_weight >= 0, "margin_weight", "a number >= 0", self.margin_weight)
+        _require(self.pretrain_updates >= 0, "pretrain_updates", "an integer >= 0", self.pretrain_updates)
+
+
+@dataclass(frozen=True)
 class LearningConfig:
     """DDQN training hyper-parameters (paper Sec. V, Table "DDQN Hyperparameters"; FACTS.md)."""
 
@@ -72,6 +99,7 @@ class LearningConfig:
     eval_every: int = 25_000  # mission steps between greedy evaluations on the held seeds (0: only at the end)
     eval_episodes: int = 100  # held evaluation scenarios per evaluation
     observation: ObservationConfig = field(default_factory=ObservationConfig)
+    demonstrations: DemonstrationConfig = field(default_factory=DemonstrationConfig)
 
     def __post_init__(self) -> None:
         _require(self.learning_rate > 0, "learning_rate", "a number > 0", self.learning_rate)

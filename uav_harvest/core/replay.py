@@ -49,6 +49,19 @@ class ReplaySample:
     def __len__(self) -> int:
         return int(self.index.shape[0])
 
+    @staticmethod
+    def concatenate(samples: "list[ReplaySample]") -> "ReplaySample":
+        """One minibatch of the rows of ``samples`` in order (e.g. own experience, then demonstrations)."""
+        return ReplaySample(
+            index=np.concatenate([s.index for s in samples]),
+            state=MissionBatch.concatenate([s.state for s in samples]),
+            uav_index=np.concatenate([s.uav_index for s in samples]),
+            action=np.concatenate([s.action for s in samples]),
+            reward=np.concatenate([s.reward for s in samples]),
+            next_state=MissionBatch.concatenate([s.next_state for s in samples]),
+            terminal=np.concatenate([s.terminal for s in samples]),
+        )
+
     def observations(self, builder: ObservationBuilder) -> tuple[Observation, Observation]:
         """(o, o') of the acting agents."""
         agents = np.stack([np.arange(len(self)), self.uav_index], axis=1)

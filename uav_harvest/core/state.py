@@ -49,3 +49,8 @@ class MissionBatch:
         if isinstance(index, (int, np.integer)):
             index = slice(int(index), int(index) + 1)
         return MissionBatch(**{f.name: getattr(self, f.name)[index].copy() for f in fields(self)})
+
+    @staticmethod
+    def concatenate(batches: "list[MissionBatch]") -> "MissionBatch":
+        """The missions of ``batches`` (same UAV and device widths) one after another."""
+        return MissionBatch(**{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(MissionBatch)})

@@ -2,6 +2,13 @@
 
 What one run does (FACTS.md, "Training"):
 
+0. **Demonstrations** (optional, DQfD; ``demonstrations.policy`` not ``none``): the greedy planner
+   flies missions until the demonstration memory holds ``demonstrations.transitions``
+   transitions (scenarios from their own seed stream), then ``demonstrations.pretrain_updates``
+   updates learn from them alone. From then on every minibatch mixes ``batch_fraction`` of
+   demonstrations into the agent's experience, with the large-margin loss on those rows
+   (:meth:`~uav_harvest.core.ddqn.DDQNAgent.loss`). Bags can fill the same memory
+   (``uav-harvest train --from-bags DIR --demonstrations``).
 1. **Pre-fill** the replay memory to ``replay_prefill`` transitions with uniformly random actions.
    Every flying UAV of every pre-fill mission gets its own random action, and its transition is
    stored with *that* action (the reference code applies most pre-fill actions to the wrong UAV;
@@ -68,7 +75,7 @@ SMALL_BATCH = 16
 #: Mission steps between TensorBoard scalars of the loss, Q and update rate.
 LOG_EVERY = 100
 #: Streams of SeedSequence-derived scenario seeds.
-_TRAIN_STREAM, _PREFILL_STREAM = 1, 2
+_TRAIN_STREAM, _PREFILL_STREAM, _DEMONSTRATION_STREAM = 1, 2, 3
 TRAINER_STATE_VERSION = 1
 #: LearningConfig keys that only steer the loop around learning and may change on resume.
 RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes")
@@ -197,6 +204,9 @@ class Trainer:
             network = QNetwork(self.builder.global_shape, self.builder.local_size)
         self.agent = DDQNAgent(network, self.config, device)
         self.replay = ReplayMemory(self.config.replay_capacity, self.max_uavs, self.max_devices)
+        # Kept apart and never overwritten by the agent's own experience (np.zeros costs nothing until used).
+        self.demonstrations = ReplayMemory(self.config.demonstrations.transitions, self.max_uavs, self.max_devices)
+        self.pretrain_updates_done = 0
         self.rng = np.random.default_rng(self.seed)  # exploration, minibatches, pre-fill actions
 
         self.step = 0  # training mission steps
@@ -247,21 +257,116 @@ class Trainer:
                 requested[agents[:, 0], agents[:, 1]] = self.agent.act(observation, greedy=greedy, rng=self.rng)
         return requested, agents
 
-    def learn(self, updates: int = 1) -> list[dict[str, float]]:
-        """``updates`` gradient updates on minibatches from the replay memory (also for the learner node)."""
+    def learn(self, updates: int = 1, demonstrations_only: bool = False) -> list[dict[str, float]]:
+        """``updates`` gradient updates on minibatches from the replay memory (also for the learner node)
+        mixed with demonstrations when there are any; ``demonstrations_only`` for pre-training."""
         from uav_harvest.core.ddqn import TrainingBatch
 
         reports = []
         clock = time.perf_counter
         for _ in range(updates):
             started = clock()
-            sample = self.replay.sample(self.config.batch_size, self.rng, combined=self.config.combined_experience_replay)
-            batch = TrainingBatch.from_sample(sample, self.builder, self.device)
+            sample, demonstrated = self._minibatch(demonstrations_only)
+            batch = TrainingBatch.from_sample(sample, self.builder, self.device, demonstrations=demonstrated)
             sampled = clock()
             reports.append(self.agent.update(batch))
             self.timings["sample"] += sampled - started
             self.timings["update"] += clock() - sampled
         return reports
+
+    def _minibatch(self, demonstrations_only: bool = False):
+        """A minibatch and how many of its rows (the last ones) are demonstrations.
+
+        Without demonstrations: ``batch_size`` from the replay memory (combined experience replay).
+        With them: ``batch_fraction`` of the rows from the demonstration memory, the rest from the
+        replay memory; all rows from the demonstrations with ``demonstrations_only`` or while the
+        replay memory is empty.
+        """
+        from uav_harvest.core.replay import ReplaySample
+
+        size = self.config.batch_size
+        fraction = self.config.demonstrations.batch_fraction
+        demonstrated = 0
+        if len(self.demonstrations) and fraction > 0:
+            demonstrated = size if demonstrations_only or not len(self.replay) else \
+                min(size - 1, int(round(size * fraction)))
+        if demonstrated == size:
+            return self.demonstrations.sample(size, self.rng, combined=False), size
+        own = self.replay.sample(size - demonstrated, self.rng, combined=self.config.combined_experience_replay)
+        if not demonstrated:
+            return own, 0
+        shown = self.demonstrations.sample(demonstrated, self.rng, combined=False)
+        return ReplaySample.concatenate([own, shown]), demonstrated
+
+    def add_demonstrations(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                           next_state: MissionBatch, terminal: np.ndarray) -> None:
+        """Store demonstrated transitions (a planner's or recorded missions'), one per agent row."""
+        self.demonstrations.add(state, agents, actions, rewards, next_state, terminal)
+
+    def collect_demonstrations(self) -> None:
+        """Fill the demonstration memory with missions of ``demonstrations.policy`` (once; no-op for ``none``)."""
+        settings = self.config.demonstrations
+        target = settings.transitions
+        if settings.policy == "none" or len(self.demonstrations) >= target:
+            return
+        from uav_harvest.core.policies import baseline_policy
+
+        planner = baseline_policy(settings.policy, self.grid_map, los_table=self.los_table)
+        world = World(self.grid_map, self.world_config, self.los_table)
+        index = 0
+
+        def scenarios(count: int):
+            nonlocal index
+            seeds = [episode_scenario_seed(self.seed, _DEMONSTRATION_STREAM, index + j) for j in range(count)]
+            index += count
+            return [sample_scenario(self.grid_map, self.spec, s) for s in seeds], seeds
+
+        chosen, seeds = scenarios(PREFILL_MISSIONS)
+        world.set_state(batch_from_scenarios(chosen, self.max_uavs, self.max_devices), seeds)
+        bar = self._bar(total=target, initial=len(self.demonstrations), desc=f"{settings.policy} demonstrations",
+                        unit="transition")
+        while len(self.demonstrations) < target:
+            state = world.state
+            agents = np.argwhere(state.uav_active)[: target - len(self.demonstrations)]
+            requested = planner.act(state)
+            result = world.step(requested)
+            rows, uavs = agents[:, 0], agents[:, 1]
+            before = len(self.demonstrations)
+            self.add_demonstrations(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+                                    result.terminal[rows, uavs])
+            bar.update(len(self.demonstrations) - before)
+            finished = np.flatnonzero(result.done)
+            if len(finished):
+                world.reset_missions(finished, scenarios(len(finished))[0])
+        bar.close()
+
+    def pretrain(self) -> None:
+        """``demonstrations.pretrain_updates`` updates on the demonstrations alone (resumable, once)."""
+        remaining = self.config.demonstrations.pretrain_updates - self.pretrain_updates_done
+        if remaining <= 0 or not len(self.demonstrations):
+            return
+        bar = self._bar(total=self.config.demonstrations.pretrain_updates, initial=self.pretrain_updates_done,
+                        desc="pre-train on demonstrations", unit="update")
+        try:
+            while remaining > 0:
+                chunk = min(100, remaining)
+                reports = self.learn(chunk, demonstrations_only=True)
+                before = self.pretrain_updates_done
+                self.pretrain_updates_done += chunk
+                remaining -= chunk
+                bar.update(chunk)
+                bar.set_postfix(loss=f"{reports[-1]['loss']:.3g}", margin=f"{reports[-1].get('margin_loss', 0):.3g}",
+                                refresh=False)
+                if self._writer is not None:
+                    self._writer.add_scalar("pretrain/loss", reports[-1]["loss"], self.pretrain_updates_done)
+                    self._writer.add_scalar("pretrain/margin_loss", reports[-1].get("margin_loss", 0.0),
+                                            self.pretrain_updates_done)
+                if self.out_dir is not None and _crossed(before, self.pretrain_updates_done,
+                                                         self.config.checkpoint_every):
+                    self.save_checkpoint()
+        finally:
+            bar.close()
+        self._evaluate_and_keep_best()  # what imitation alone reached (step 0 in evaluations.jsonl)
 
     def add_transitions(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                         next_state: MissionBatch, terminal: np.ndarray) -> None:
@@ -307,6 +412,8 @@ class Trainer:
 
     def train_step(self) -> list[dict[str, float]]:
         """One batched step of the M missions (M mission steps), then M x ``updates_per_step`` updates."""
+        self.collect_demonstrations()
+        self.pretrain()
         self.prefill()
         clock = time.perf_counter
         started = clock()
@@ -410,6 +517,7 @@ class Trainer:
             "episodes": self.episodes,
             "episodes_started": self.episodes_started,
             "prefilled": self.prefilled,
+            "pretrain_updates_done": self.pretrain_updates_done,
             "best_score": self.best_score,
             "best_step": self.best_step,
             "last_eval_step": self.last_eval_step,
@@ -431,9 +539,11 @@ class Trainer:
                 raise ValueError("no out_dir: give the checkpoint path")
             path = self.out_dir / CHECKPOINT_LAST
         path = Path(path)
+        extra = {"trainer": self._trainer_state()}
+        if with_replay:
+            extra["demonstrations"] = self.demonstrations.state_dict()
         save_checkpoint(path, agent=self.agent, config=self.config, grid_map=self.grid_map, step=self.step,
-                        numpy_rng=self.rng, replay=self.replay if with_replay else None,
-                        extra={"trainer": self._trainer_state()})
+                        numpy_rng=self.rng, replay=self.replay if with_replay else None, extra=extra)
         return path
 
     @classmethod
@@ -465,6 +575,9 @@ class Trainer:
         try:
             trainer.agent.load_state_dict(checkpoint.agent)
             trainer.replay.load_state_dict(checkpoint.replay)
+            if "demonstrations" in checkpoint.extra:
+                trainer.demonstrations.load_state_dict(checkpoint.extra["demonstrations"])
+            trainer.pretrain_updates_done = int(saved.get("pretrain_updates_done", 0))
             restore_rng_states(checkpoint.rng_states, trainer.rng)
             state = MissionBatch(**{name: tensor.numpy().copy() for name, tensor in saved["world_state"].items()})
             trainer.world.set_state(state, saved["world_seeds"].numpy().astype(np.uint64))
@@ -531,6 +644,8 @@ class Trainer:
         interrupted = False
         try:
             with _InterruptFlag(handle_interrupt) as interrupt:
+                self.collect_demonstrations()
+                self.pretrain()
                 self.prefill()
                 bar = self._bar(total=total_steps, initial=min(self.step, total_steps), desc="train", unit="step")
                 window_loss, window_q, window_updates = 0.0, 0.0, 0

@@ -1,0 +1,43 @@
+# The learning config of the shipped policies: the paper's DDQN (config/learning.yaml) plus learning
+# from the greedy planner's demonstrations (DQfD), a higher learning rate for the short CPU budget,
+# and 4 missions stepped together. Every difference from learning.yaml is marked "# dqfd".
+double_dqn: true              # Double DQN target (false: plain DQN with max over the target net)
+loss: mse                     # mse (paper) or huber
+learning_rate: 1.0e-4         # Adam  # dqfd (paper: 3e-5)
+amsgrad: true
+batch_size: 128               # minibatch size m
+target_update_tau: 0.005      # soft target update after every gradient update
+discount: 0.95                # gamma
+softmax_temperature: 0.1      # beta of the softmax exploration policy (evaluation is greedy)
+replay_capacity: 50000        # |D|
+replay_prefill: 25000         # transitions from uniformly random actions before learning
+combined_experience_replay: true  # the newest transition is always in the minibatch
+updates_per_step: 1           # gradient updates per mission step
+training_steps: null          # null: the paper's (3,000,000 manhattan32, 4,000,000 urban50)
+
+# Training loop (not in the paper). M missions step together; each batched step is M mission steps
+# and gets M x updates_per_step gradient updates, so updates per mission step do not depend on M.
+parallel_missions: 4          # M  # dqfd
+checkpoint_every: 10000       # mission steps between checkpoints (one is also written at the end)
+eval_every: 10000             # mission steps between greedy evaluations on the held seeds (0: end only)
+eval_episodes: 100            # held scenarios per evaluation
+
+observation:
+  local_size: null            # l: side of the local (uncompressed) crop; null: the map's (17)
+  global_pool: null           # g: average-pooling cell of the global map; null: the map's (3 / 5)
+  # The paper feeds raw values; we divide them so the inputs are O(1). 1.0 gives the raw inputs.
+  flight_time_divisor: 100.0  # flight-time channel and scalar flight time (steps)
+  data_divisor: 20.0          # device-data channel (data units)
+  flight_time_map: all        # UAVs drawn in the flight-time channel: all (paper) or active
+
+# Learning from demonstrations (DQfD, Hester et al. 2018; not in the paper). A permanent second
+# replay memory holds a planner's missions (or, with `train --from-bags DIR --demonstrations`, the
+# recorded bags); each minibatch mixes them in, and a large-margin loss makes the demonstrated action
+# the greedy one. policy none switches all of it off (the paper's learner).
+demonstrations:
+  policy: greedy              # dqfd; none | greedy | greedy-los: the planner flying the demonstration missions
+  transitions: 50000          # size of the demonstration memory
+  batch_fraction: 0.25        # share of each minibatch drawn from the demonstrations
+  margin: 0.8                 # l(a_E, a) for a != a_E
+  margin_weight: 1.0          # lambda of the margin loss
+  pretrain_updates: 20000     # dqfd; updates on the demonstrations alone before the agent acts
