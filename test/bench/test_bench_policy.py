@@ -11,9 +11,12 @@ def test_policy_bench_json_keys(capsys):
     out = capsys.readouterr().out
     assert code == 0
     report = json.loads(out)
-    for key in ("p50_ms", "p99_ms", "observation_p50_ms", "total_p99_ms", "eager_p50_ms"):
+    for key in ("p50_ms", "p99_ms", "observation_p50_ms", "total_p99_ms", "eager_p50_ms", "fp32_p99_ms",
+                "int8_p99_ms"):
         assert report[key] > 0
     assert report["p99_ms"] >= report["p50_ms"] and report["torch_threads"] == 1
+    assert report["precision"] == "int8" and report["p99_ms"] == report["int8_p99_ms"]
+    assert 0.9 <= report["int8_action_agreement"] <= 1.0
 
 
 def test_policy_bench_refuses_zero_iterations(capsys):

@@ -77,3 +77,37 @@ def test_cpu_policy_matches_the_network():
     torch.testing.assert_close(policy.q_values(*inputs), expected, rtol=1e-4, atol=1e-5)
     assert torch.equal(policy(*inputs), expected.argmax(dim=1))
     assert torch.backends.mkldnn.enabled  # the switch is restored after the call
+
+
+def test_int8_cpu_policy_stays_close_to_float32_and_copies_the_weights():
+    torch.manual_seed(0)
+    network = q_network_for_map((32, 32), 3)
+    inputs = tuple(torch.rand_like(x) for x in network.example_inputs(64))
+    int8 = CpuPolicy(network, precision="int8")
+    with torch.inference_mode():
+        expected = network(*inputs)
+    q = int8.q_values(*inputs)
+    scale = expected.abs().max().item()
+    assert (q - expected).abs().max().item() <= 0.02 * scale
+    assert (int8(*inputs) == expected.argmax(dim=1)).float().mean().item() >= 0.9
+    with torch.no_grad():
+        for parameter in network.parameters():
+            parameter.zero_()
+    torch.testing.assert_close(int8.q_values(*inputs), q)  # a frozen copy: later changes are not seen
+    with pytest.raises(ValueError, match="precision"):
+        CpuPolicy(network, precision="fp16")
+
+
+def test_a_dqn_policy_with_a_precision_decides_small_batches_through_its_cpu_policy():
+    from uav_harvest.core.policies import DqnPolicy
+
+    grid_map = load_map("manhattan32")
+    builder = ObservationBuilder(grid_map)
+    torch.manual_seed(1)
+    network = QNetwork(builder.global_shape, builder.local_size).eval()
+    state = random_batch(np.random.default_rng(0), grid_map, 2)
+    agents = all_agents(state)[:3]
+    eager = DqnPolicy(network, builder).q_values_of(state, agents)
+    frozen = DqnPolicy(network, builder, precision="fp32")
+    assert frozen.small_batch is not None and frozen.small_batch.precision == "fp32"
+    np.testing.assert_allclose(frozen.q_values_of(state, agents), eager, rtol=1e-4, atol=1e-5)

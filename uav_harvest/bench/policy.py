@@ -2,10 +2,14 @@
 
 One decision = one agent's observation tensors -> Q-values -> greedy action, in
 ``torch.inference_mode`` with one thread (what a UAV's policy node does per step), through
-:class:`~uav_harvest.core.model.CpuPolicy` (TorchScript-frozen, oneDNN off for batch 1); the plain
-eager module is timed too (``eager_*``) for the ratio. Building that
-observation from the mission state is timed separately (``observation_*``) and together
-(``total_*``). The network has random weights: latency does not depend on them.
+:class:`~uav_harvest.core.model.CpuPolicy` (TorchScript-frozen, oneDNN off for batch 1) in both
+precisions: ``fp32`` and ``int8`` (dense-layer weights quantized); the plain eager module is timed
+too (``eager_*``) for the ratio. The headline ``p50_ms`` / ``p99_ms`` are those of ``--precision``
+(default: the policy node's default). Building the observation from the mission state is timed
+separately (``observation_*``). ``int8_action_agreement`` is the share of agents on recorded greedy
+missions whose greedy action is the same in both precisions. The weights are the map's shipped
+policy (or ``--policy``), random weights where none is shipped: latency does not depend on them,
+agreement does.
 """
 from __future__ import annotations
 
@@ -16,19 +20,28 @@ import time
 from uav_harvest.errors import UserInputError
 
 TARGET_P99_MS = 0.5
+#: Agents (of greedy missions) on which the two precisions' greedy actions are compared.
+AGREEMENT_MISSIONS = 40
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from uav_harvest.core.model import DEFAULT_PRECISION, PRECISIONS
+
     parser = subparsers.add_parser(
         "policy",
         help="single-decision latency of the Q-network policy (p50/p99, CPU, 1 thread by default)",
         description=(
             "Time single decisions (observation -> Q-values -> action) of the map's Q-network on the CPU "
-            f"with --threads torch threads (1) and report p50/p99 in ms (target p99 <= {TARGET_P99_MS} ms), plus the "
-            "time to build the observation from a mission state."
+            f"with --threads torch threads (1) and report p50/p99 in ms (target p99 <= {TARGET_P99_MS} ms) for "
+            "float32 and int8 dense weights, how often the two agree on the greedy action, and the time to "
+            "build the observation from a mission state."
         ),
     )
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (default: %(default)s)")
+    parser.add_argument("--policy", help="policy file or training folder whose weights to use (default: the map's "
+                                         "shipped policy, random weights if none is shipped)")
+    parser.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
+                        help="precision of the headline p50/p99 (default: %(default)s, as the policy node)")
     parser.add_argument("--iterations", type=int, default=3000, help="timed decisions (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed decisions first (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mission state and weights (default: %(default)s)")
@@ -47,71 +60,112 @@ def _percentiles(nanoseconds: list[int]) -> dict[str, float]:
             "mean_ms": float(values.mean())}
 
 
+def _network(args: argparse.Namespace, grid_map, builder):
+    """(network, description): --policy, else the shipped policy, else random weights."""
+    import torch
+
+    from uav_harvest.core.model import QNetwork
+    from uav_harvest.core.policies import DqnPolicy, load_policy_spec, shipped_policy_path
+
+    source = args.policy or shipped_policy_path(grid_map)
+    if source is None:
+        torch.manual_seed(args.seed)
+        return QNetwork(builder.global_shape, builder.local_size).eval(), "random weights (no shipped policy)"
+    policy = load_policy_spec(str(source), grid_map)
+    if not isinstance(policy, DqnPolicy):
+        raise UserInputError(f"--policy {args.policy}: a baseline has no Q-network to time")
+    return policy.network.eval(), str(source)
+
+
+def _agreement(grid_map, builder, fp32, int8) -> float:
+    """Share of agents of greedy missions whose greedy action is the same in both precisions."""
+    import numpy as np
+
+    from uav_harvest.core.baselines import GreedyBaseline
+    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.core.world import World
+
+    world = World(grid_map)
+    world.reset([sample_scenario(grid_map, ScenarioSpec(), 7_000 + k) for k in range(AGREEMENT_MISSIONS)])
+    planner = GreedyBaseline(grid_map)
+    same = total = 0
+    while not world.state.done.all():
+        state = world.state
+        agents = np.argwhere(state.uav_active)
+        inputs = builder.build(state, agents).to_torch()
+        same += int((fp32(*inputs) == int8(*inputs)).sum())
+        total += len(agents)
+        world.step(planner.act(state))
+    return same / max(1, total)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.threads < 1:
         raise UserInputError(f"--threads must be >= 1, got {args.threads}")
     if args.iterations < 1 or args.warmup < 0:
         raise UserInputError(f"--iterations must be >= 1 and --warmup >= 0, got {args.iterations} and {args.warmup}")
-    import numpy as np
     import torch
     from tqdm import tqdm
 
     from uav_harvest.core.maps import load_map
-    from uav_harvest.core.model import CpuPolicy, QNetwork
+    from uav_harvest.core.model import PRECISIONS, CpuPolicy
     from uav_harvest.core.observation import ObservationBuilder, active_agents
     from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
 
     torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
     grid_map = load_map(args.map)
     builder = ObservationBuilder(grid_map)
-    network = QNetwork(builder.global_shape, builder.local_size).eval()
+    network, weights = _network(args, grid_map, builder)
     state = batch_from_scenarios([sample_scenario(grid_map, ScenarioSpec(num_uavs=3), args.seed)])
     agent = active_agents(state)[:1]
+    policies = {precision: CpuPolicy(network, precision=precision) for precision in PRECISIONS}
 
-    policy = CpuPolicy(network)
-
-    def decide(observation) -> int:
-        return int(policy(*observation.to_torch())[0])
-
-    def decide_eager(observation) -> int:
+    def decide_eager(*inputs) -> int:
         with torch.inference_mode():
-            return int(network(*observation.to_torch()).argmax(dim=1)[0])
+            return int(network(*inputs).argmax(dim=1)[0])
 
-    for _ in range(args.warmup):
-        decide(builder.build(state, agent))
-        decide_eager(builder.build(state, agent))
-    decision_ns, observation_ns, eager_ns = [], [], []
     clock = time.perf_counter_ns
-    for _ in tqdm(range(args.iterations), desc="policy", disable=args.json, leave=False):
-        start = clock()
-        observation = builder.build(state, agent)
-        built = clock()
-        decide(observation)
-        done = clock()
-        observation_ns.append(built - start)
-        decision_ns.append(done - built)
-    for _ in tqdm(range(args.iterations), desc="eager", disable=args.json, leave=False):
-        start = clock()
-        decide_eager(observation)
-        eager_ns.append(clock() - start)
-    total_ns = [a + b for a, b in zip(observation_ns, decision_ns)]
+    observation_ns: list[int] = []
+    timings: dict[str, list[int]] = {}
+    deciders = {**{precision: (lambda p: lambda *inputs: int(p(*inputs)[0]))(policy)
+                   for precision, policy in policies.items()}, "eager": decide_eager}
+    for name, decide in deciders.items():
+        for _ in range(args.warmup):
+            decide(*builder.build(state, agent).to_torch())
+        timings[name] = []
+        for _ in tqdm(range(args.iterations), desc=name, disable=args.json, leave=False):
+            start = clock()
+            observation = builder.build(state, agent)
+            built = clock()
+            decide(*observation.to_torch())
+            timings[name].append(clock() - built)
+            if name == args.precision:
+                observation_ns.append(built - start)
+    headline = timings[args.precision]
+    total_ns = [a + b for a, b in zip(observation_ns, headline)]
 
-    report = {"map": grid_map.name, "iterations": args.iterations, "torch_threads": torch.get_num_threads(),
-              "target_p99_ms": TARGET_P99_MS}
-    report.update(_percentiles(decision_ns))
+    report = {"map": grid_map.name, "weights": weights, "iterations": args.iterations,
+              "torch_threads": torch.get_num_threads(), "precision": args.precision, "target_p99_ms": TARGET_P99_MS}
+    report.update(_percentiles(headline))
+    for name in deciders:
+        report.update({f"{name}_{k}": v for k, v in _percentiles(timings[name]).items()})
     report.update({f"observation_{k}": v for k, v in _percentiles(observation_ns).items()})
     report.update({f"total_{k}": v for k, v in _percentiles(total_ns).items()})
-    report.update({f"eager_{k}": v for k, v in _percentiles(eager_ns).items()})
     report["speedup_vs_eager_p50"] = report["eager_p50_ms"] / report["p50_ms"]
+    report["int8_speedup_vs_fp32_p50"] = report["fp32_p50_ms"] / report["int8_p50_ms"]
+    report["int8_action_agreement"] = _agreement(grid_map, builder, policies["fp32"], policies["int8"])
     report["meets_target"] = report["p99_ms"] <= TARGET_P99_MS
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"policy decision on {grid_map.name} (CPU, {report['torch_threads']} torch thread(s), {args.iterations} runs)")
-        for label, prefix in (("decision (obs -> Q -> action)", ""), ("observation build", "observation_"),
-                              ("both", "total_"), ("decision, eager module", "eager_")):
-            print(f"  {label:<31} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
+        print(f"policy decision on {grid_map.name} (CPU, {report['torch_threads']} torch thread(s), "
+              f"{args.iterations} runs; weights: {weights})")
+        for label, prefix in (("decision, fp32 frozen", "fp32_"), ("decision, int8 dense weights", "int8_"),
+                              ("decision, eager module", "eager_"), ("observation build", "observation_"),
+                              (f"observation + {args.precision} decision", "total_")):
+            print(f"  {label:<34} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
+        print(f"  int8 vs fp32: {report['int8_speedup_vs_fp32_p50']:.2f}x faster (p50), same greedy action for "
+              f"{100 * report['int8_action_agreement']:.2f} % of agents on greedy missions")
         verdict = "meets" if report["meets_target"] else "misses"
-        print(f"  decision p99 {verdict} the target of {TARGET_P99_MS} ms")
+        print(f"  decision p99 ({args.precision}) {verdict} the target of {TARGET_P99_MS} ms")
     return 0

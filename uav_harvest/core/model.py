@@ -9,6 +9,8 @@ processing" (the M x M map) and "centering" ((2M-1) x (2M-1)), used for FLOP cou
 """
 from __future__ import annotations
 
+import copy
+
 import warnings
 from collections.abc import Sequence
 
@@ -133,30 +135,49 @@ def inference_flops(module: nn.Module, inputs: Sequence[torch.Tensor]) -> int:
     return int(counter.get_total_flops())
 
 
+#: Precisions of :class:`CpuPolicy`: float32 as trained, or int8 weights in the dense layers.
+PRECISIONS = ("fp32", "int8")
+#: What a policy node decides with unless told otherwise (``uav-harvest bench policy`` measures both).
+DEFAULT_PRECISION = "int8"
+
+
 class CpuPolicy:
     """Greedy decisions of a Q-network for a few agents at a time on the CPU (a UAV's policy node).
 
-    Two measured speed-ups for batch 1 (``uav-harvest bench policy``): the network is traced and
-    frozen with TorchScript, and oneDNN (mkldnn) is switched off around the call, because PyTorch's
-    plain im2col + BLAS convolution is about twice as fast as oneDNN for these tiny 5 x 5 convolutions
-    at batch 1 (for training batches oneDNN is faster, so the switch is local to the call; it is a
-    process-wide flag, so do not share the process with a training thread). Q-values equal the
-    network's to float32 rounding.
+    Measured speed-ups for batch 1 (``uav-harvest bench policy``): the network is traced and frozen
+    with TorchScript, and oneDNN (mkldnn) is switched off around the call, because PyTorch's plain
+    im2col + BLAS convolution is about twice as fast as oneDNN for these tiny 5 x 5 convolutions at
+    batch 1 (for training batches oneDNN is faster, so the switch is local to the call; it is a
+    process-wide flag, so do not share the process with a training thread).
+
+    ``precision`` ``fp32`` gives the network's Q-values to float32 rounding. ``int8`` quantizes the
+    dense layers' weights to int8 (``torch.ao`` dynamic quantization, activations quantized per call):
+    the first dense layer holds 1.0 M of the 1.2 M weights and a batch-1 decision is bound by
+    reading them from memory, so int8 cuts that layer about 4x; Q-values then differ by about 1e-3
+    relative and the greedy action can flip where two Q-values nearly tie (the bench reports how often).
+    The weights are copied: later changes to ``network`` are not seen.
     """
 
-    def __init__(self, network: nn.Module, freeze: bool = True) -> None:
+    def __init__(self, network: nn.Module, freeze: bool = True, precision: str = "fp32") -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.precision = precision
         self.network = network.eval()
-        self.module: nn.Module | torch.jit.ScriptModule = self.network
+        source = self.network
+        if precision == "int8":
+            source = torch.ao.quantization.quantize_dynamic(copy.deepcopy(self.network).cpu(), {nn.Linear},
+                                                             dtype=torch.qint8)
+        self.module: nn.Module | torch.jit.ScriptModule = source
         if freeze and hasattr(self.network, "example_inputs"):
             # TorchScript is deprecated but still the cheapest way to cut per-layer Python overhead
             # (about 15 % here); if a future torch drops it, the eager module is used.
             try:
                 with warnings.catch_warnings(), torch.no_grad():
-                    warnings.simplefilter("ignore", DeprecationWarning)
-                    traced = torch.jit.trace(self.network, self.network.example_inputs(1))
+                    warnings.simplefilter("ignore")
+                    traced = torch.jit.trace(source, self.network.example_inputs(1))
                     self.module = torch.jit.freeze(traced.eval())
             except Exception:  # noqa: BLE001 - any tracing failure only costs speed
-                self.module = self.network
+                self.module = source
 
     def q_values(self, *inputs: torch.Tensor) -> torch.Tensor:
         previous = torch.backends.mkldnn.enabled

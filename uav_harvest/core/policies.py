@@ -40,6 +40,8 @@ RUN_FOLDER_POLICIES = ("policy_best.safetensors", "checkpoint_best.pt", "policy_
                        "checkpoint_last.pt")
 #: Agents per forward pass when acting for many missions at once (bounds the memory).
 MAX_AGENTS_PER_FORWARD = 1024
+#: Up to this many agents, a DqnPolicy with a ``precision`` decides through its frozen CpuPolicy.
+SMALL_BATCH_AGENTS = 16
 
 
 @runtime_checkable
@@ -63,20 +65,36 @@ class BaselinePolicy:
 
 
 class DqnPolicy:
-    """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs)."""
+    """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs).
+
+    With a ``precision`` (``fp32`` or ``int8``, CPU only) batches of up to ``SMALL_BATCH_AGENTS``
+    agents (a policy node's one UAV) go through a frozen :class:`~uav_harvest.core.model.CpuPolicy`,
+    a copy of the weights made here: give one only for weights that no longer change. Without it the
+    network is called as is (e.g. the learner's live online network).
+    """
 
     name = "dqn"
 
-    def __init__(self, network, builder, description: str = "DDQN policy", device: str = "cpu") -> None:
+    def __init__(self, network, builder, description: str = "DDQN policy", device: str = "cpu",
+                 precision: str | None = None) -> None:
         self.network = network
         self.builder = builder
         self.description = description
         self.device = device
+        self.precision = precision
+        self.small_batch = None
+        if precision is not None and str(device) == "cpu":
+            from uav_harvest.core.model import CpuPolicy
+
+            self.small_batch = CpuPolicy(network, precision=precision)
 
     def q_values_of(self, state: MissionBatch, agents: np.ndarray) -> np.ndarray:
         """Q-values float32 [A, 6] of ``agents`` (int [A, 2] of (mission, uav)), in chunks."""
         import torch
 
+        if self.small_batch is not None and 0 < len(agents) <= SMALL_BATCH_AGENTS:
+            observation = self.builder.build(state, agents)
+            return self.small_batch.q_values(*observation.to_torch()).float().numpy()
         parts = []
         with torch.inference_mode():
             for start in range(0, len(agents), MAX_AGENTS_PER_FORWARD):
@@ -123,8 +141,9 @@ def dqn_policy_from_network(network, grid_map: GridMap, observation_config, desc
     return DqnPolicy(network, builder, description, device)
 
 
-def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu") -> DqnPolicy:
-    """A safetensors policy file or a training checkpoint as a :class:`DqnPolicy` (map checked)."""
+def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", precision: str | None = None) -> DqnPolicy:
+    """A safetensors policy file or a training checkpoint as a :class:`DqnPolicy` (map checked);
+    ``precision`` as in :class:`DqnPolicy`."""
     from uav_harvest.core.observation import ObservationBuilder
 
     path = Path(path)
@@ -136,7 +155,7 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu") -
         if tuple(builder.global_shape) != tuple(info.global_shape) or builder.local_size != info.local_size:
             raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
                                  f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
-        return DqnPolicy(network.to(device), builder, f"DDQN policy file {path}", device)
+        return DqnPolicy(network.to(device), builder, f"DDQN policy file {path}", device, precision)
 
     from uav_harvest.core.checkpoint import load_checkpoint
     from uav_harvest.core.model import QNetwork
@@ -149,7 +168,8 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu") -
     except (KeyError, TypeError, RuntimeError) as error:
         raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' ({error})") from None
     network.eval()
-    return DqnPolicy(network.to(device), builder, f"DDQN checkpoint {path} (step {checkpoint.step})", device)
+    return DqnPolicy(network.to(device), builder, f"DDQN checkpoint {path} (step {checkpoint.step})", device,
+                     precision)
 
 
 def shipped_policy_path(grid_map: GridMap) -> Path | None:
@@ -160,10 +180,11 @@ def shipped_policy_path(grid_map: GridMap) -> Path | None:
 
 
 def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | None = None, seed: int = 0,
-                     device: str = "cpu") -> Policy:
+                     device: str = "cpu", precision: str | None = None) -> Policy:
     """``greedy`` | ``greedy-los`` | ``random`` | PATH (policy file, checkpoint, training folder) -> Policy.
 
-    ``los_table`` only serves ``greedy-los`` (computed when omitted); ``seed`` seeds ``random``.
+    ``los_table`` only serves ``greedy-los`` (computed when omitted); ``seed`` seeds ``random``;
+    ``precision`` gives a learned policy its frozen small-batch path (:class:`DqnPolicy`).
     """
     if spec in BASELINE_POLICIES:
         return baseline_policy(spec, grid_map, los_table, seed)
@@ -171,8 +192,8 @@ def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | No
     if path.is_dir():
         for name in RUN_FOLDER_POLICIES:
             if (path / name).is_file():
-                return load_policy_file(path / name, grid_map, device)
+                return load_policy_file(path / name, grid_map, device, precision)
         raise UserInputError(f"{path}: folder holds no policy ({', '.join(RUN_FOLDER_POLICIES)})")
     if path.is_file():
-        return load_policy_file(path, grid_map, device)
+        return load_policy_file(path, grid_map, device, precision)
     raise UserInputError(f"policy '{spec}': not one of {', '.join(BASELINE_POLICIES)} and no such file or folder")
