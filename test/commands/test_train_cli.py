@@ -138,3 +138,41 @@ def test_train_from_bags_refuses_a_folder_without_bags(tmp_path, capsys):
     assert main(["train", "--map", "manhattan32", "--from-bags", str(tmp_path / "empty"), "--steps", "0",
                  "--out", str(tmp_path / "run"), "--quiet"]) == 2
     assert "no bags" in capsys.readouterr().err
+
+
+def test_demonstrations_and_init_from(capsys, files):
+    """--demo-policy greedy pre-trains on greedy missions; --init-from starts a new run from a policy's weights."""
+    from safetensors.torch import load_file
+
+    code, out, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--json",
+                           "--demo-policy", "greedy", "--pretrain-updates", "10", "--eval-every", "0")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["updates"] == 10 + 8
+    evaluations = (files / "run" / "evaluations.jsonl").read_text().splitlines()
+    assert json.loads(evaluations[0])["step"] == 0  # what pre-training alone reached
+    code, _, err = train(capsys, files, "--steps", "10", "--resume", "--demo-policy", "none")
+    assert code == 2 and "--demo-policy greedy" in err
+
+    policy = files / "run" / "policy_last.safetensors"
+    code = main(["train", "--map", str(files / "tiny8.yaml"), "--out", str(files / "warm"), "--quiet", "--threads", "1",
+                 "--steps", "4", "--config", str(files / "learning.yaml"), "--init-from", str(policy),
+                 "--eval-every", "0"])
+    assert code == 0
+    capsys.readouterr()
+    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.core.maps import load_map
+
+    checkpoint = load_checkpoint(files / "warm" / "checkpoint_last.pt", load_map(str(files / "tiny8.yaml")))
+    assert checkpoint.extra["trainer"]["initialized_from"] == str(policy)
+    start = load_file(str(policy))
+    assert set(start) == set(checkpoint.agent["online"])
+
+    code, _, err = train(capsys, files, "--steps", "4", "--resume", "--init-from", str(policy))
+    assert code == 2 and "--init-from" in err
+    code = main(["train", "--map", "manhattan32", "--out", str(files / "other"), "--quiet", "--steps", "4",
+                 "--init-from", str(policy)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "tiny8" in err
+    code = main(["train", "--map", "manhattan32", "--out", str(files / "other"), "--demonstrations", "--steps", "4"])
+    assert code == 2 and "--from-bags" in capsys.readouterr().err

@@ -72,6 +72,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="pool the recorded transitions of every mission bag in DIR into the replay memory "
                              "first (missions flown by any policy, simulated or with real telemetry); they replace "
                              "the random-action pre-fill. With --steps 0 the run is purely offline")
+    parser.add_argument("--init-from", metavar="POLICY",
+                        help="start a new run from these weights (policy file, checkpoint or run folder of the same "
+                             "map and observation config, e.g. the shipped policy) instead of random ones; the "
+                             "optimizer and replay memory start fresh")
     parser.add_argument("--demonstrations", action="store_true",
                         help="with --from-bags: the bags are demonstrations (e.g. missions of the greedy planner or "
                              "of a pilot): they go into the demonstration memory and get DQfD's large-margin loss "
@@ -175,6 +179,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError("--demonstrations says what the bags of --from-bags DIR are; give --from-bags DIR")
     if args.steps == 0 and args.from_bags is None:
         raise UserInputError("--steps 0 trains nothing: it is for offline training with --from-bags DIR")
+    if args.init_from is not None and args.resume:
+        raise UserInputError("--init-from starts a new run from given weights; a resumed run has its own "
+                             "(drop --init-from)")
+    if args.from_bags is not None and args.resume:
+        raise UserInputError("--from-bags fills a new run's replay memory; a resumed run has its own (drop --resume)")
     grid_map = load_map(args.map)
     progress = not args.quiet
     options = dict(device=args.device, progress=progress, tensorboard=not args.no_tensorboard)
@@ -219,10 +228,10 @@ def run(args: argparse.Namespace) -> int:
             overrides["demonstrations"] = dataclasses.replace(config.demonstrations, **demonstrations)
         config = config.replace(**overrides)
         trainer = Trainer(grid_map, config, seed=args.seed or 0, out_dir=args.out, **options)
+        if args.init_from is not None:
+            trainer.initialize_from(args.init_from)
         if args.from_bags is not None:
             learn_from_bags(trainer, args)
-    if args.from_bags is not None and args.resume:
-        raise UserInputError("--from-bags fills a new run's replay memory; a resumed run has its own (drop --resume)")
     total = args.steps if args.steps is not None else trainer.config.training_steps_for(grid_map.name)
     if not args.json:
         state = "resuming at step " + f"{trainer.step:,}" if args.resume else "starting"

@@ -207,6 +207,7 @@ class Trainer:
         # Kept apart and never overwritten by the agent's own experience (np.zeros costs nothing until used).
         self.demonstrations = ReplayMemory(self.config.demonstrations.transitions, self.max_uavs, self.max_devices)
         self.pretrain_updates_done = 0
+        self.initialized_from: str | None = None
         self.rng = np.random.default_rng(self.seed)  # exploration, minibatches, pre-fill actions
 
         self.step = 0  # training mission steps
@@ -235,6 +236,26 @@ class Trainer:
         seeds = [episode_scenario_seed(self.seed, _TRAIN_STREAM, self.episodes_started + j) for j in range(count)]
         self.episodes_started += count
         return [sample_scenario(self.grid_map, self.spec, seed) for seed in seeds], np.array(seeds, dtype=np.int64)
+
+    def initialize_from(self, source: str | Path) -> None:
+        """Start from the weights of a policy (file, checkpoint or run folder of this map) instead of
+        random ones: online and target network both, e.g. to continue a shipped policy in a new run.
+        The optimizer, replay memory and counters stay fresh; the observation config must match."""
+        from uav_harvest.core.policies import DqnPolicy, load_policy_spec
+
+        policy = load_policy_spec(str(source), self.grid_map)
+        if not isinstance(policy, DqnPolicy):
+            raise UserInputError(f"--init-from {source}: a baseline has no weights to start from")
+        theirs = policy.builder.config
+        if theirs != self.config.observation:
+            raise UserInputError(f"--init-from {source}: its observation config {asdict(theirs)} differs from this "
+                                 f"run's {asdict(self.config.observation)}")
+        try:
+            self.agent.online.load_state_dict(policy.network.state_dict())
+            self.agent.target.load_state_dict(policy.network.state_dict())
+        except RuntimeError as error:
+            raise UserInputError(f"--init-from {source}: its network does not fit this run's ({error})") from None
+        self.initialized_from = str(source)
 
     def _start_missions(self, indices: np.ndarray, first: bool = False) -> None:
         scenarios, seeds = self._next_scenarios(len(indices))
@@ -518,6 +539,7 @@ class Trainer:
             "episodes_started": self.episodes_started,
             "prefilled": self.prefilled,
             "pretrain_updates_done": self.pretrain_updates_done,
+            "initialized_from": self.initialized_from or "",
             "best_score": self.best_score,
             "best_step": self.best_step,
             "last_eval_step": self.last_eval_step,
@@ -578,6 +600,7 @@ class Trainer:
             if "demonstrations" in checkpoint.extra:
                 trainer.demonstrations.load_state_dict(checkpoint.extra["demonstrations"])
             trainer.pretrain_updates_done = int(saved.get("pretrain_updates_done", 0))
+            trainer.initialized_from = saved.get("initialized_from") or None
             restore_rng_states(checkpoint.rng_states, trainer.rng)
             state = MissionBatch(**{name: tensor.numpy().copy() for name, tensor in saved["world_state"].items()})
             trainer.world.set_state(state, saved["world_seeds"].numpy().astype(np.uint64))
