@@ -1,4 +1,5 @@
-"""``uav-harvest model``: facts about the Q-network (parameters, inference FLOPs of the paper's Table 2)."""
+"""``uav-harvest model``: facts about the Q-network (parameters, inference FLOPs of the paper's Table 2),
+and ``model ship``: make a trained policy the package's default for its map."""
 from __future__ import annotations
 
 import argparse
@@ -38,6 +39,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.add_argument("--map", default="manhattan32", help=MAP_HELP + " (default: %(default)s)")
     info.add_argument("--json", action="store_true", help="print exactly one JSON object")
     info.set_defaults(func=run_info)
+
+    ship = model_subparsers.add_parser(
+        "ship",
+        help="make a trained policy the default of its map (uav_harvest/policies/<map>.safetensors + .json)",
+        description=(
+            "Evaluate the policy of a training run (its policy_best.safetensors, or a given policy file) and "
+            "the greedy baseline on the same --episodes seeded scenarios, then copy the policy to "
+            "uav_harvest/policies/<map>.safetensors with a <map>.json beside it: map hash, training steps and "
+            "updates, learning config, both evaluations, file size, command. `uav-harvest mission`, "
+            "`uav-harvest evaluate` and the policy node then fly it by default. Files over 10 MB are refused."
+        ),
+    )
+    ship.add_argument("source", help="training run folder or policy file (.safetensors / .pt)")
+    ship.add_argument("--map", required=True, help=MAP_HELP)
+    ship.add_argument("--episodes", type=int, default=1000, help="evaluation scenarios (default: %(default)s)")
+    ship.add_argument("--seed", type=int, default=0, help="first scenario seed (default: %(default)s)")
+    ship.add_argument("--dest", help="folder to ship into (default: the package's uav_harvest/policies)")
+    ship.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
+    ship.set_defaults(func=run_ship)
 
 
 def model_info(map_name_or_path: str) -> dict:
@@ -83,4 +103,29 @@ def format_info(info: dict) -> str:
 def run_info(args: argparse.Namespace) -> int:
     info = model_info(args.map)
     print(json.dumps(info, sort_keys=True) if args.json else format_info(info))
+    return 0
+
+
+def run_ship(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from uav_harvest.core.policies import ship_policy
+    from uav_harvest.errors import UserInputError
+
+    if args.episodes < 1:
+        raise UserInputError(f"--episodes must be >= 1, got {args.episodes}")
+    import sys
+
+    metadata = ship_policy(args.source, args.map, episodes=args.episodes, seed=args.seed,
+                           dest=Path(args.dest) if args.dest else None, progress=not args.json,
+                           command="uav-harvest " + " ".join(sys.argv[1:]))
+    if args.json:
+        print(json.dumps(metadata, sort_keys=True))
+    else:
+        ours, greedy = metadata["evaluation"], metadata["greedy_evaluation"]
+        print(f"shipped {metadata['file']} ({metadata['size_bytes'] / 1e6:.1f} MB) for {metadata['map']}")
+        for label, result in (("policy", ours), ("greedy", greedy)):
+            print(f"  {label:<7} landing {100 * result['successful_landing']:.1f} %  collection ratio "
+                  f"{100 * result['collection_ratio']:.1f} %  and landed {100 * result['cral']:.1f} % "
+                  f"({result['episodes']} scenarios, seed {result['seed']})")
     return 0

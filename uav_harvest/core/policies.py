@@ -11,7 +11,7 @@ turns what a user types into one:
 * ``random``: uniformly random actions;
 * a path: a safetensors policy file (``save_policy``), a training checkpoint (``save_checkpoint``,
   its online network), or a training output folder (its ``policy_best.safetensors``, else its last
-  checkpoint).
+  checkpoint); map-based and scalar-input (``observation.kind``) networks alike.
 
 Learned policies act greedily on their Q-values (paper eq:greedy); :meth:`DqnPolicy.act_with_q_values`
 also returns the Q-values of every flying UAV.
@@ -65,7 +65,9 @@ class BaselinePolicy:
 
 
 class DqnPolicy:
-    """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs).
+    """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs):
+    an :class:`~uav_harvest.core.observation.ObservationBuilder` (maps) or a
+    :class:`~uav_harvest.core.observation.ScalarObservationBuilder` with its network.
 
     With a ``precision`` (``fp32`` or ``int8``, CPU only) batches of up to ``SMALL_BATCH_AGENTS``
     agents (a policy node's one UAV) go through a frozen :class:`~uav_harvest.core.model.CpuPolicy`,
@@ -134,57 +136,131 @@ def baseline_policy(name: str, grid_map: GridMap, los_table: np.ndarray | None =
 
 def dqn_policy_from_network(network, grid_map: GridMap, observation_config, description: str = "DDQN policy",
                             device: str = "cpu") -> DqnPolicy:
-    """Wrap a Q-network (e.g. the learner's online network, shared, not copied) as a policy."""
-    from uav_harvest.core.observation import ObservationBuilder
+    """Wrap a Q-network (e.g. the learner's online network, shared, not copied) as a policy; its
+    observations are of ``observation_config.kind`` (maps or scalar)."""
+    from uav_harvest.core.observation import observation_encoder
 
-    builder = ObservationBuilder(grid_map, observation_config)
-    return DqnPolicy(network, builder, description, device)
+    return DqnPolicy(network, observation_encoder(grid_map, observation_config), description, device)
 
 
-def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", precision: str | None = None) -> DqnPolicy:
+def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", precision: str | None = None,
+                     kind: str | None = None) -> DqnPolicy:
     """A safetensors policy file or a training checkpoint as a :class:`DqnPolicy` (map checked);
-    ``precision`` as in :class:`DqnPolicy`."""
-    from uav_harvest.core.observation import ObservationBuilder
+    ``precision`` as in :class:`DqnPolicy`; ``kind`` (maps / scalar) refuses a policy of the other
+    observation kind."""
+    from uav_harvest.core.checkpoint import check_kind
+    from uav_harvest.core.observation import observation_encoder
 
     path = Path(path)
     if path.suffix == ".safetensors":
         from uav_harvest.core.checkpoint import load_policy
 
-        network, info = load_policy(path, grid_map)
-        builder = ObservationBuilder(grid_map, info.observation)
-        if tuple(builder.global_shape) != tuple(info.global_shape) or builder.local_size != info.local_size:
+        network, info = load_policy(path, grid_map, kind=kind)
+        builder = observation_encoder(grid_map, info.observation, info.max_uavs, info.max_devices)
+        if info.kind == "maps" and (tuple(builder.global_shape) != tuple(info.global_shape)
+                                    or builder.local_size != info.local_size):
             raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
                                  f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
-        return DqnPolicy(network.to(device), builder, f"DDQN policy file {path}", device, precision)
+        what = "DDQN policy file" if info.kind == "maps" else "scalar-input DDQN policy file"
+        return DqnPolicy(network.to(device), builder, f"{what} {path}", device, precision)
 
     from uav_harvest.core.checkpoint import load_checkpoint
-    from uav_harvest.core.model import QNetwork
 
     checkpoint = load_checkpoint(path, grid_map)
-    builder = ObservationBuilder(grid_map, checkpoint.config.observation)
-    network = QNetwork(builder.global_shape, builder.local_size)
+    observation = checkpoint.config.observation
+    check_kind(path, observation.kind, kind)
+    builder = observation_encoder(grid_map, observation)
+    network = builder.network()
     try:
         network.load_state_dict(checkpoint.agent["online"])
     except (KeyError, TypeError, RuntimeError) as error:
         raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' ({error})") from None
     network.eval()
-    return DqnPolicy(network.to(device), builder, f"DDQN checkpoint {path} (step {checkpoint.step})", device,
-                     precision)
+    what = "DDQN checkpoint" if observation.kind == "maps" else "scalar-input DDQN checkpoint"
+    return DqnPolicy(network.to(device), builder, f"{what} {path} (step {checkpoint.step})", device, precision)
+
+
+#: Largest policy file the package ships (issue bar).
+MAX_SHIPPED_BYTES = 10 * 1024 * 1024
+
+
+def shipped_policies_folder() -> Path:
+    return Path(__file__).resolve().parent.parent / "policies"
 
 
 def shipped_policy_path(grid_map: GridMap) -> Path | None:
     """The policy shipped for a bundled map (``uav_harvest/policies/<map>.safetensors``), if there is one."""
-    folder = Path(__file__).resolve().parent.parent / "policies"
-    path = folder / f"{grid_map.name}.safetensors"
+    path = shipped_policies_folder() / f"{grid_map.name}.safetensors"
     return path if path.is_file() else None
 
 
+def shipped_policy_metadata(grid_map: GridMap) -> dict | None:
+    """The ``<map>.json`` written beside a shipped policy by :func:`ship_policy`, if there is one."""
+    import json
+
+    path = shipped_policies_folder() / f"{grid_map.name}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed: int = 0, dest: Path | None = None,
+                progress: bool = False, command: str = "") -> dict:
+    """Copy a trained policy to ``<dest>/<map>.safetensors`` with a ``<map>.json`` of what it is and how it
+    flies (its and greedy's Monte Carlo results on the same seeded scenarios); returns the metadata."""
+    import datetime
+    import json
+
+    import uav_harvest
+    from uav_harvest.core.checkpoint import _atomic_write, load_checkpoint, save_policy
+    from uav_harvest.core.evaluation import evaluate_policy
+    from uav_harvest.core.maps import load_map
+
+    grid_map = load_map(map_name)
+    source = Path(source)
+    policy = load_policy_spec(str(source), grid_map)
+    if not isinstance(policy, DqnPolicy):
+        raise UserInputError(f"{source}: a baseline cannot be shipped, only a trained policy")
+    dest = Path(dest) if dest is not None else shipped_policies_folder()
+    target = dest / f"{grid_map.name}.safetensors"
+    dest.mkdir(parents=True, exist_ok=True)
+    save_policy(target, policy.network, grid_map, policy.builder.config)
+    size = target.stat().st_size
+    if size > MAX_SHIPPED_BYTES:
+        target.unlink()
+        raise UserInputError(f"{source}: the policy file is {size / 1e6:.1f} MB, over the {MAX_SHIPPED_BYTES / 1e6:.0f} MB "
+                             "a shipped policy may take")
+    training: dict = {}
+    run = source if source.is_dir() else source.parent
+    for name in ("checkpoint_best.pt", "checkpoint_last.pt"):
+        if (run / name).is_file():
+            checkpoint = load_checkpoint(run / name, grid_map)
+            training = {"checkpoint": name, "steps": checkpoint.step, "updates": int(checkpoint.agent["updates"]),
+                        "config": checkpoint.config.to_dict()}
+            break
+    results = {}
+    for label, candidate in (("evaluation", policy), ("greedy_evaluation", baseline_policy("greedy", grid_map))):
+        summary = evaluate_policy(grid_map, candidate, episodes, seed=seed, progress=progress,
+                                  description=f"{label.split('_')[0]} ({episodes} scenarios)").summary()
+        results[label] = {key: summary[key] for key in ("episodes", "successful_landing", "collection_ratio", "cral",
+                                                        "ci95")} | {"seed": seed}
+    metadata = {
+        "map": grid_map.name, "map_hash": grid_map.content_hash, "file": str(target), "size_bytes": size,
+        "source": str(source), "training": training, **results,
+        "package_version": uav_harvest.__version__,
+        "shipped_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command": command,
+    }
+    text = json.dumps(metadata, indent=2, sort_keys=True) + "\n"
+    _atomic_write(dest / f"{grid_map.name}.json", lambda temporary: Path(temporary).write_text(text))
+    return metadata
+
+
 def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | None = None, seed: int = 0,
-                     device: str = "cpu", precision: str | None = None) -> Policy:
+                     device: str = "cpu", precision: str | None = None, kind: str | None = None) -> Policy:
     """``greedy`` | ``greedy-los`` | ``random`` | PATH (policy file, checkpoint, training folder) -> Policy.
 
     ``los_table`` only serves ``greedy-los`` (computed when omitted); ``seed`` seeds ``random``;
-    ``precision`` gives a learned policy its frozen small-batch path (:class:`DqnPolicy`).
+    ``precision`` gives a learned policy its frozen small-batch path (:class:`DqnPolicy`); ``kind``
+    (maps / scalar) refuses a learned policy of the other observation kind.
     """
     if spec in BASELINE_POLICIES:
         return baseline_policy(spec, grid_map, los_table, seed)
@@ -192,8 +268,8 @@ def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | No
     if path.is_dir():
         for name in RUN_FOLDER_POLICIES:
             if (path / name).is_file():
-                return load_policy_file(path / name, grid_map, device, precision)
+                return load_policy_file(path / name, grid_map, device, precision, kind)
         raise UserInputError(f"{path}: folder holds no policy ({', '.join(RUN_FOLDER_POLICIES)})")
     if path.is_file():
-        return load_policy_file(path, grid_map, device, precision)
+        return load_policy_file(path, grid_map, device, precision, kind)
     raise UserInputError(f"policy '{spec}': not one of {', '.join(BASELINE_POLICIES)} and no such file or folder")

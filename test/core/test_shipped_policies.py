@@ -1,0 +1,33 @@
+"""The shipped policies (issue bar): on 100 seeded scenarios each beats greedy on collection ratio and
+landed and lands at least 98 % of the time; its metadata describes the file."""
+from __future__ import annotations
+
+import pytest
+
+from uav_harvest.core.evaluation import evaluate_policy
+from uav_harvest.core.maps import load_map
+from uav_harvest.core.policies import (
+    MAX_SHIPPED_BYTES,
+    baseline_policy,
+    load_policy_spec,
+    shipped_policy_metadata,
+    shipped_policy_path,
+)
+
+EPISODES, SEED = 100, 12_345
+
+
+@pytest.mark.parametrize("map_name", ["manhattan32", "urban50"])
+def test_the_shipped_policy_beats_greedy_and_lands(map_name):
+    grid_map = load_map(map_name)
+    path = shipped_policy_path(grid_map)
+    if path is None:
+        pytest.skip(f"no policy is shipped for {map_name} yet (missions fly greedy, and say so)")
+    assert path.stat().st_size <= MAX_SHIPPED_BYTES
+    metadata = shipped_policy_metadata(grid_map)
+    assert metadata is not None and metadata["map_hash"] == grid_map.content_hash
+    assert metadata["size_bytes"] == path.stat().st_size
+    ours = evaluate_policy(grid_map, load_policy_spec(str(path), grid_map), EPISODES, seed=SEED).summary()
+    greedy = evaluate_policy(grid_map, baseline_policy("greedy", grid_map), EPISODES, seed=SEED).summary()
+    assert ours["successful_landing"] >= 0.98, ours
+    assert ours["cral"] > greedy["cral"], (ours, greedy)
