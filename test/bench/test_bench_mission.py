@@ -21,3 +21,5 @@ def test_bench_mission_reports_latency_percentiles():
     assert {"p50_ms", "p99_ms", "mission_wall_s"} <= set(report)
     assert 0 < report["p50_ms"] <= report["p99_ms"] and report["mission_wall_s"] > 0
     assert report["steps_measured"] >= 5
+    assert set(report["hops"]) == {"state_to_requests", "requests_to_decisions", "decisions_to_state"}
+    assert all(0 < hop["p50_ms"] <= report["p99_ms"] for hop in report["hops"].values())

@@ -4,11 +4,16 @@ One lockstep mission with the recorder on: step latency is the time between worl
 WorldState stamps (publish state -> every policy decides -> safety controller arbitrates -> world_sim
 applies and steps -> next state), read from the bag. The first step also waits for DDS discovery and
 is reported on its own. Mission wall time is world_sim's, from the mission start to its end.
+
+Each step is also split at the stamps of the messages that make it (``hops``): world state ->
+the last policy's action request (observation, decision, two DDS hops), that request -> the safety
+decisions (arbitration), decisions -> the next world state (physics and publishing).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -36,17 +41,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def step_latencies_ms(bag_path: Path, mission_id: str) -> list[float]:
-    """Gaps between consecutive WorldState stamps of one mission (ms), in step order."""
+#: The parts of a step, between the stamps of the messages that make it.
+HOPS = ("state_to_requests", "requests_to_decisions", "decisions_to_state")
+
+
+def _stamp_ns(message) -> int:
+    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+
+
+def step_latencies_ms(bag_path: Path, mission_id: str) -> tuple[list[float], dict[str, list[float]]]:
+    """Gaps between consecutive WorldState stamps of one mission (ms), in step order, and each step's
+    :data:`HOPS` (ms) where all its messages were recorded."""
     from uav_harvest.bags.reader import WORLD_STATE, read_mission_bag
 
     bag = read_mission_bag(bag_path)
     stamps: dict[int, int] = {}
+    requests: dict[int, int] = {}
+    decisions: dict[int, int] = {}
     for _, state in bag.of_type(WORLD_STATE):
         if state.mission_id == mission_id:
-            stamps.setdefault(int(state.step), state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec)
-    ordered = [stamps[step] for step in sorted(stamps)]
-    return [(b - a) / 1e6 for a, b in zip(ordered, ordered[1:])]
+            stamps.setdefault(int(state.step), _stamp_ns(state))
+    for _, request in bag.of_type("uav_harvest_msgs/msg/ActionRequest"):
+        if request.mission_id == mission_id:
+            requests[int(request.step)] = max(requests.get(int(request.step), 0), _stamp_ns(request))
+    for _, decision in bag.of_type("uav_harvest_msgs/msg/SafetyDecisions"):
+        if decision.mission_id == mission_id:
+            decisions.setdefault(int(decision.step), _stamp_ns(decision))
+    ordered = sorted(stamps)
+    hops: dict[str, list[float]] = {name: [] for name in HOPS}
+    for step in ordered[1:]:  # the first step waits for discovery
+        if step + 1 in stamps and step in requests and step in decisions:
+            hops["state_to_requests"].append((requests[step] - stamps[step]) / 1e6)
+            hops["requests_to_decisions"].append((decisions[step] - requests[step]) / 1e6)
+            hops["decisions_to_state"].append((stamps[step + 1] - decisions[step]) / 1e6)
+    return [(stamps[b] - stamps[a]) / 1e6 for a, b in zip(ordered, ordered[1:])], hops
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
     check_capacity(grid_map, args.uavs, args.devices)
     params_file = bundled_config_path(grid_map.name)
     first_steps, later_steps, walls = [], [], []
+    hops: dict[str, list[float]] = {name: [] for name in HOPS}
     with tempfile.TemporaryDirectory(prefix="uav_harvest_bench_") as folder:
         for mission in range(args.missions):
             config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
@@ -70,7 +99,9 @@ def run(args: argparse.Namespace) -> int:
             with MissionGraph(config) as graph:
                 graph.start()
                 outcome = graph.wait_done(600.0)
-            latencies = step_latencies_ms(outcome.bag, outcome.mission_id)
+            latencies, mission_hops = step_latencies_ms(outcome.bag, outcome.mission_id)
+            for name in HOPS:
+                hops[name].extend(mission_hops[name])
             if latencies:
                 first_steps.append(latencies[0])
                 later_steps.extend(latencies[1:])
@@ -88,6 +119,9 @@ def run(args: argparse.Namespace) -> int:
         "first_step_ms": float(np.median(first_steps)),
         "mission_wall_s": float(np.median(walls)),
         "target_p99_ms": TARGET_P99_MS.get(args.uavs),
+        "executor": os.environ.get("UAV_HARVEST_EXECUTOR", "single"),
+        "hops": {name: {"p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99))}
+                 for name, values in hops.items() if values},
     }
     if args.json:
         print(json.dumps(report))
@@ -97,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  step latency p50 {report['p50_ms']:.2f} ms, p99 {report['p99_ms']:.2f} ms "
               f"(mean {report['mean_ms']:.2f}, max {report['max_ms']:.2f})"
               + (f"; target p99 <= {target:g} ms: {report['p99_ms'] / target:.2f} x target" if target else ""))
+        for name, values in report["hops"].items():
+            print(f"    {name.replace('_', ' '):<24} p50 {values['p50_ms']:.2f} ms, p99 {values['p99_ms']:.2f} ms")
         print(f"  first step (DDS discovery) {report['first_step_ms']:.1f} ms; mission wall time "
-              f"{report['mission_wall_s']:.2f} s (median)")
+              f"{report['mission_wall_s']:.2f} s (median); executor {report['executor']}")
     return 0
