@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 PACKAGE = "uav_harvest"
 
 #: Node executables: `ros2 run uav_harvest <name>` runs <prefix>/lib/uav_harvest/<name>.
-NODES = ("world_sim", "policy", "safety_controller", "learner", "recorder")
+NODES = ("world_sim", "policy", "safety_controller", "learner", "recorder", "telemetry_bridge", "fake_vehicle")
 
 setup(
     name=PACKAGE,

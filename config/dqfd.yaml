@@ -29,6 +29,7 @@ observation:
   flight_time_divisor: 100.0  # flight-time channel and scalar flight time (steps)
   data_divisor: 20.0          # device-data channel (data units)
   flight_time_map: all        # UAVs drawn in the flight-time channel: all (paper) or active
+  # kind: maps                # the observation kind (maps | scalar; see config/learning.yaml)
 
 # Learning from demonstrations (DQfD, Hester et al. 2018; not in the paper). A permanent second
 # replay memory holds a planner's missions (or, with `train --from-bags DIR --demonstrations`, the

@@ -28,6 +28,13 @@ observation:
   flight_time_divisor: 100.0  # flight-time channel and scalar flight time (steps)
   data_divisor: 20.0          # device-data channel (data units)
   flight_time_map: all        # UAVs drawn in the flight-time channel: all (paper) or active
+  # What the network sees: maps (the paper's agent) or scalar (the concatenated values of the paper's
+  # map-vs-scalar comparison, Fig. 4: ego cell and flight time, every UAV's cell, flight time and
+  # status, every device's cell and data, into a dense-only network); config/scalar.yaml uses it.
+  kind: maps
+  scalar_positions: absolute  # scalar only: absolute cells or relative (offsets from the ego UAV)
+  scalar_hidden: 256          # scalar only: width of the dense layers (paper "small": as the map agent)
+  scalar_hidden_layers: 3     # scalar only: number of dense hidden layers
 
 # Learning from demonstrations (DQfD, Hester et al. 2018; not in the paper). A permanent second
 # replay memory holds a planner's missions (or, with `train --from-bags DIR --demonstrations`, the

@@ -31,6 +31,7 @@
     map: urban50            # kind dqn: the map it flies (another map's weights are refused)
     wait_for_weights: false # kind dqn: fly the learner's weights (/learner/policy_weights)
     softmax_temperature: 0.0  # kind dqn: 0 = greedy; > 0 = softmax exploration (training)
+    precision: int8           # kind dqn with a fixed policy: int8 dense weights (fastest) or fp32
 
 /**/recorder:
   ros__parameters:
@@ -39,3 +40,32 @@
     flush_period_s: 1.0     # write the open chunk this often: a killed recorder loses at most this much
     min_free_mb: 64.0       # refuse to start (or to open a bag) with less free space
     fsync: false            # true: also fsync after each flush (power loss)
+
+# --telemetry fake / bag:PATH: telemetry_bridge replaces world_sim. These values suit the fast fake
+# vehicles below (the node defaults suit real drones: max_speed_mps 15, min_step_s 2.0, ...; README,
+# "Real drones: telemetry bridge").
+/**/telemetry_bridge:
+  ros__parameters:
+    max_speed_mps: 60.0     # faster apparent motion between two poses is a jump (unhealthy)
+    jump_slack_m: 2.0
+    stale_after_s: 3.0      # no fresh valid pose for this long: unhealthy
+    recover_after_s: 0.5    # valid again for this long: healthy (then it returns and lands)
+    snap_hysteresis: 0.2    # change cell within 0.3 cells of the new centre
+    arrival_tolerance_m: 2.0
+    min_step_s: 0.0         # real drones: the time one step stands for in the channel model
+    step_timeout_s: 10.0
+    start_timeout_s: 30.0
+    setpoint_rate_hz: 20.0
+    full_flight_time_s: 1200.0  # battery -> flight time: endurance on a full battery
+    battery_reserve: 0.15       # ... minus this reserve
+    step_duration_s: 2.0        # ... in steps of this many seconds
+
+/**/fake_vehicle:
+  ros__parameters:
+    speed_mps: 40.0         # a fast fake: a cell in a quarter of a second
+    lag_s: 0.0
+    descent_mps: 5.0
+    noise_m: 0.0
+    drain_per_s: 0.000833   # a full battery in 20 minutes
+    faults: ""              # e.g. dropout@3+2,nan@8+0.5 (seconds after the first setpoint)
+    rate_hz: 25.0

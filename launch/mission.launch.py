@@ -3,6 +3,9 @@
 The same graph `uav-harvest mission` starts as separate processes: world_sim, safety_controller, one
 policy node per UAV in namespace /uav<i>, and (record:=true) the MCAP recorder. Parameters come from
 config/<map>.yaml of the installed share directory; map:= takes a bundled name or a path.
+telemetry:=fake replaces world_sim by the telemetry_bridge and one fake_vehicle per UAV (each at its
+scenario start cell, computed as `uav-harvest mission --telemetry fake` does); for real drones start
+the telemetry_bridge with your own params file and remap its topics to the flight controller's.
 """
 import os
 
@@ -20,6 +23,7 @@ ARGUMENTS = {
     "policy": ("greedy", "dqn checkpoint path, 'dqn' (shipped policy), 'greedy' or 'random'"),
     "record": ("true", "record the mission to an MCAP bag under bags/"),
     "config": ("", "params file (default: config/<map>.yaml when the map is bundled)"),
+    "telemetry": ("sim", "sim: world_sim simulates; fake: telemetry_bridge + one fake_vehicle per UAV"),
 }
 
 
@@ -30,10 +34,24 @@ def _nodes(context):
     params = [params_file] if os.path.isfile(params_file) else []
     scenario = {"map": value["map"], "seed": int(value["seed"]), "uavs": int(value["uavs"]),
                 "devices": int(value["devices"])}
-    nodes = [
-        Node(package="uav_harvest", executable="world_sim", name="world_sim", parameters=[*params, scenario]),
-        Node(package="uav_harvest", executable="safety_controller", name="safety_controller", parameters=params),
-    ]
+    nodes = [Node(package="uav_harvest", executable="safety_controller", name="safety_controller", parameters=params)]
+    if value["telemetry"] == "sim":
+        nodes.append(Node(package="uav_harvest", executable="world_sim", name="world_sim",
+                          parameters=[*params, scenario]))
+    elif value["telemetry"] == "fake":
+        from uav_harvest.ros.graph import GraphConfig
+
+        graph = GraphConfig(map=value["map"], uavs=int(value["uavs"]), devices=int(value["devices"]),
+                            seed=int(value["seed"]) or 1, telemetry="fake")
+        grid_map, flown = graph.flown_scenario()
+        nodes.append(Node(package="uav_harvest", executable="telemetry_bridge", name="telemetry_bridge",
+                          parameters=[*params, graph.telemetry_bridge_parameters()]))
+        for uav_id in range(int(value["uavs"])):
+            nodes.append(Node(package="uav_harvest", executable="fake_vehicle", name="fake_vehicle",
+                              namespace=f"uav{uav_id}",
+                              parameters=[*params, graph.fake_vehicle_parameters(uav_id, grid_map, flown)]))
+    else:
+        raise ValueError(f"telemetry:={value['telemetry']}: expected sim or fake")
     kind, checkpoint = (value["policy"], "") if value["policy"] in ("dqn", "greedy", "random") else ("dqn", value["policy"])
     for uav_id in range(int(value["uavs"])):
         nodes.append(Node(package="uav_harvest", executable="policy", name="policy", namespace=f"uav{uav_id}",

@@ -15,7 +15,7 @@ pytest.importorskip("ament_index_python", reason="ROS 2 Jazzy wheels not install
 from ament_index_python.packages import get_package_prefix, get_package_share_directory  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-NODES = ("world_sim", "policy", "safety_controller", "learner", "recorder")
+NODES = ("world_sim", "policy", "safety_controller", "learner", "recorder", "telemetry_bridge", "fake_vehicle")
 
 
 def test_ament_index_finds_the_package_and_its_share():

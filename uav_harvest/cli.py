@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "model",
     "train",
     "evaluate",
+    "report",
     "replay",
     "bag",
     "bench",

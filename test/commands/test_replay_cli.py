@@ -201,8 +201,9 @@ def assert_same_transitions(received: list, recorded: list) -> None:
 def test_replay_republishes_the_mission_as_it_was_recorded(peer):
     recorded = bag_transitions(sample_bag())
     transitions, missions = subscribe(peer)
-    process = subprocess.Popen([*CLI, "replay", str(sample_bag()), "--rate", "4"], stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
+    # A long linger keeps the transient-local history up while DDS discovery is slow (a loaded machine).
+    process = subprocess.Popen([*CLI, "replay", str(sample_bag()), "--rate", "4", "--linger", "8"],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert peer.spin_until(lambda: len(transitions) >= len(recorded) and missions, 60)
         output, _ = process.communicate(timeout=60)

@@ -21,6 +21,7 @@ from uav_harvest.core.training import (
     HELD_EVAL_SEED,
     POLICY_BEST,
     POLICY_LAST,
+    RUN_LOG,
     TENSORBOARD_DIR,
     Trainer,
 )
@@ -94,7 +95,13 @@ DEMONSTRATION_CONFIG = RESUME_CONFIG.replace(
     demonstrations=DemonstrationConfig(policy="greedy", transitions=150, batch_fraction=0.25, pretrain_updates=20))
 
 
-@pytest.mark.parametrize("config", [RESUME_CONFIG, DEMONSTRATION_CONFIG], ids=["ddqn", "dqfd"])
+SCALAR_OBSERVATION = ObservationConfig(kind="scalar")  # the paper's Fig. 4 scalar-input agent
+
+
+@pytest.mark.parametrize("config", [RESUME_CONFIG, DEMONSTRATION_CONFIG,
+                                    RESUME_CONFIG.replace(observation=SCALAR_OBSERVATION),
+                                    DEMONSTRATION_CONFIG.replace(observation=SCALAR_OBSERVATION)],
+                         ids=["ddqn", "dqfd", "scalar", "scalar-dqfd"])
 def test_resume_continues_bit_identically(tmp_path, config):
     grid_map, steps = resume_map(), 20
     uninterrupted: list[float] = []
@@ -138,6 +145,19 @@ def test_run_folder_holds_checkpoints_policies_logs(tmp_path):
         Trainer.resume(tmp_path, grid_map, run_overrides={"learning_rate": 1.0}, progress=False)
     with pytest.raises(UserInputError, match="no checkpoint_last.pt"):
         Trainer.resume(tmp_path / "missing", grid_map, progress=False)
+
+
+def test_run_log_records_every_session_for_the_training_cost(tmp_path):
+    grid_map = resume_map()
+    Trainer(grid_map, RESUME_CONFIG, seed=1, out_dir=tmp_path, progress=False, tensorboard=False).train(10)
+    Trainer.resume(tmp_path, grid_map, progress=False, tensorboard=False).train(16)
+    sessions = [json.loads(line) for line in (tmp_path / RUN_LOG).read_text().splitlines()]
+    assert [(s["steps_start"], s["steps_end"]) for s in sessions] == [(0, 10), (10, 16)]
+    assert [(s["updates_start"], s["updates_end"]) for s in sessions] == [(0, 10), (10, 16)]
+    for session in sessions:
+        assert session["outcome"] == "finished" and session["observation_kind"] == "maps"
+        assert session["wall_s"] > 0 and session["cpu_s"] > 0 and session["ended"] >= session["started"]
+        assert isinstance(session["command"], list) and session["torch_threads"] == 1
 
 
 def test_updates_equal_mission_steps_with_parallel_missions():
@@ -185,6 +205,32 @@ def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path):
     assert resumed.step == 12
     assert not resumed.train(16).interrupted
     assert resumed.step == 16
+
+
+@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
+                    reason="SIGINT handlers can only be installed from the main thread")
+def test_ctrl_c_during_pre_training_checkpoints_and_resumes_there(tmp_path):
+    grid_map = resume_map()
+    config = DEMONSTRATION_CONFIG.replace(
+        demonstrations=DemonstrationConfig(policy="greedy", transitions=150, pretrain_updates=300))
+    trainer = Trainer(grid_map, config, seed=2, out_dir=tmp_path, progress=False)
+    learn = trainer.learn
+
+    def learn_then_interrupt(updates, demonstrations_only=False):
+        reports = learn(updates, demonstrations_only)
+        if trainer.pretrain_updates_done == 100:  # Ctrl-C during the second chunk of 100 updates
+            os.kill(os.getpid(), signal.SIGINT)
+        return reports
+
+    trainer.learn = learn_then_interrupt
+    outcome = trainer.train(10)
+    trainer.close()
+    assert outcome.interrupted and outcome.steps == 0 and trainer.pretrain_updates_done == 200
+    assert len(trainer.replay) == 0  # stopped before the random pre-fill
+    resumed = Trainer.resume(tmp_path, grid_map, progress=False)
+    assert resumed.pretrain_updates_done == 200 and resumed.agent.updates == 200
+    outcome = resumed.train(10)
+    assert not outcome.interrupted and resumed.pretrain_updates_done == 300 and outcome.updates == 300 + 10
 
 
 def test_demonstrations_are_the_planners_own_missions():

@@ -74,15 +74,19 @@ class Graph:
                                  self.requests.append, topics.ACTION_REQUEST.qos())
 
 
-def test_dqn_node_answers_like_the_core_policy_from_a_policy_file(tmp_path, peer):
+@pytest.mark.parametrize("precision", ["fp32", "int8"])
+def test_dqn_node_answers_like_the_core_policy_from_a_policy_file(tmp_path, peer, precision):
+    """The node decides like the core policy of the same precision for its one UAV (int8, the node's
+    default, quantizes the dense weights: the same quantized network in both)."""
     path = tmp_path / "policy.safetensors"
     save_policy(path, network_for(MAP, seed=4), MAP, ObservationConfig())
     description, [state], [batch] = mission(seed=21)
-    expected_actions, expected_q = load_policy_spec(str(path), MAP).act_with_q_values(batch)
+    core = load_policy_spec(str(path), MAP, precision=precision)
+    expected_q = core.q_values_of(batch, np.array([[0, 1]]))[0]
     graph = Graph(peer, uav=1)
     with ProcessGroup() as group:
         policy = group.start("policy", namespace="/uav1", parameters={
-            "kind": "dqn", "checkpoint": str(path), "map": MAP.name})
+            "kind": "dqn", "checkpoint": str(path), "map": MAP.name, "precision": precision})
         policy.wait_for("is up", START_TIMEOUT_S)
         graph.mission_pub.publish(description)
         graph.state_pub.publish(state)
@@ -92,9 +96,9 @@ def test_dqn_node_answers_like_the_core_policy_from_a_policy_file(tmp_path, peer
     [request] = graph.requests
     assert (request.mission_id, request.step, request.uav_id) == (description.mission_id, 0, 1)
     assert (request.policy_kind, request.policy_version) == ("dqn", 0)
-    assert request.action == expected_actions[0, 1]
+    assert request.action == expected_q.argmax()
     # The node runs one agent per forward pass without oneDNN: the same network, float rounding apart.
-    np.testing.assert_allclose(request.q_values, expected_q[0, 1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(request.q_values, expected_q, rtol=1e-5, atol=1e-6)
     assert "policy version 0" in policy.output()
 
 

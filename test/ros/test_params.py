@@ -17,7 +17,8 @@ def test_bundled_params_files_are_valid_and_name_their_map(name):
     path = params.config_path(name)
     assert path == REPO / "config" / f"{name}.yaml" or path.name == f"{name}.yaml"
     sections = load_params_file(path)
-    assert {params.section_node(key) for key in sections} == {"world_sim", "safety_controller", "policy", "recorder"}
+    assert {params.section_node(key) for key in sections} == {"world_sim", "safety_controller", "policy", "recorder",
+                                                              "telemetry_bridge", "fake_vehicle"}
     world = node_parameters_from_file(path, "world_sim")
     assert world["map"] == name
     # Every parameter of the tables appears in the file with a value of the right type.

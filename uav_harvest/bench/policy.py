@@ -52,12 +52,53 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _percentiles(nanoseconds: list[int]) -> dict[str, float]:
+def percentiles(nanoseconds: list[int]) -> dict[str, float]:
+    """p50, p99 and mean in milliseconds of per-call durations in nanoseconds."""
     import numpy as np
 
     values = np.asarray(nanoseconds, dtype=np.float64) / 1e6
     return {"p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
             "mean_ms": float(values.mean())}
+
+
+def time_decisions(network, builder, state, agent, *, iterations: int, warmup: int, headline: str,
+                   progress: bool = False) -> tuple[dict, dict[str, list[int]], list[int]]:
+    """Time single decisions of ``network`` on ``agent`` (int [1, 2]) of ``state``: frozen
+    :class:`~uav_harvest.core.model.CpuPolicy` in every precision and the eager module.
+
+    Returns the CpuPolicy per precision, the nanoseconds of every timed decision per decider
+    (``fp32``, ``int8``, ``eager``) and the nanoseconds of building the observation, measured in
+    the runs of ``headline``. Also what ``uav-harvest report`` states as inference latency.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from uav_harvest.core.model import PRECISIONS, CpuPolicy
+
+    policies = {precision: CpuPolicy(network, precision=precision) for precision in PRECISIONS}
+
+    def decide_eager(*inputs) -> int:
+        with torch.inference_mode():
+            return int(network(*inputs).argmax(dim=1)[0])
+
+    clock = time.perf_counter_ns
+    observation_ns: list[int] = []
+    timings: dict[str, list[int]] = {}
+    deciders = {**{precision: (lambda p: lambda *inputs: int(p(*inputs)[0]))(policy)
+                   for precision, policy in policies.items()}, "eager": decide_eager}
+    for name, decide in deciders.items():
+        for _ in range(warmup):
+            decide(*builder.build(state, agent).to_torch())
+        timings[name] = []
+        for _ in tqdm(range(iterations), desc=name, disable=not progress, leave=False):
+            start = clock()
+            observation = builder.build(state, agent)
+            built = clock()
+            decide(*observation.to_torch())
+            timings[name].append(clock() - built)
+            if name == headline:
+                observation_ns.append(built - start)
+    return policies, timings, observation_ns
 
 
 def _network(args: argparse.Namespace, grid_map, builder):
@@ -105,10 +146,8 @@ def run(args: argparse.Namespace) -> int:
     if args.iterations < 1 or args.warmup < 0:
         raise UserInputError(f"--iterations must be >= 1 and --warmup >= 0, got {args.iterations} and {args.warmup}")
     import torch
-    from tqdm import tqdm
 
     from uav_harvest.core.maps import load_map
-    from uav_harvest.core.model import PRECISIONS, CpuPolicy
     from uav_harvest.core.observation import ObservationBuilder, active_agents
     from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
 
@@ -118,39 +157,19 @@ def run(args: argparse.Namespace) -> int:
     network, weights = _network(args, grid_map, builder)
     state = batch_from_scenarios([sample_scenario(grid_map, ScenarioSpec(num_uavs=3), args.seed)])
     agent = active_agents(state)[:1]
-    policies = {precision: CpuPolicy(network, precision=precision) for precision in PRECISIONS}
-
-    def decide_eager(*inputs) -> int:
-        with torch.inference_mode():
-            return int(network(*inputs).argmax(dim=1)[0])
-
-    clock = time.perf_counter_ns
-    observation_ns: list[int] = []
-    timings: dict[str, list[int]] = {}
-    deciders = {**{precision: (lambda p: lambda *inputs: int(p(*inputs)[0]))(policy)
-                   for precision, policy in policies.items()}, "eager": decide_eager}
-    for name, decide in deciders.items():
-        for _ in range(args.warmup):
-            decide(*builder.build(state, agent).to_torch())
-        timings[name] = []
-        for _ in tqdm(range(args.iterations), desc=name, disable=args.json, leave=False):
-            start = clock()
-            observation = builder.build(state, agent)
-            built = clock()
-            decide(*observation.to_torch())
-            timings[name].append(clock() - built)
-            if name == args.precision:
-                observation_ns.append(built - start)
+    policies, timings, observation_ns = time_decisions(network, builder, state, agent, iterations=args.iterations,
+                                                       warmup=args.warmup, headline=args.precision,
+                                                       progress=not args.json)
     headline = timings[args.precision]
     total_ns = [a + b for a, b in zip(observation_ns, headline)]
 
     report = {"map": grid_map.name, "weights": weights, "iterations": args.iterations,
               "torch_threads": torch.get_num_threads(), "precision": args.precision, "target_p99_ms": TARGET_P99_MS}
-    report.update(_percentiles(headline))
-    for name in deciders:
-        report.update({f"{name}_{k}": v for k, v in _percentiles(timings[name]).items()})
-    report.update({f"observation_{k}": v for k, v in _percentiles(observation_ns).items()})
-    report.update({f"total_{k}": v for k, v in _percentiles(total_ns).items()})
+    report.update(percentiles(headline))
+    for name in timings:
+        report.update({f"{name}_{k}": v for k, v in percentiles(timings[name]).items()})
+    report.update({f"observation_{k}": v for k, v in percentiles(observation_ns).items()})
+    report.update({f"total_{k}": v for k, v in percentiles(total_ns).items()})
     report["speedup_vs_eager_p50"] = report["eager_p50_ms"] / report["p50_ms"]
     report["int8_speedup_vs_fp32_p50"] = report["fp32_p50_ms"] / report["int8_p50_ms"]
     report["int8_action_agreement"] = _agreement(grid_map, builder, policies["fp32"], policies["int8"])

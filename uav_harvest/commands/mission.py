@@ -4,6 +4,10 @@ The CLI checks the request first (map, scenario, params file, policy) so that ba
 line and exit code 2 before any process starts. Then it starts recorder, safety_controller, one
 policy per UAV and world_sim from the installed executables, waits for the end of the mission, stops
 every process (also on Ctrl-C), and summarises the mission from its bag, read back with rosbags.
+
+``--telemetry fake`` flies the same mission through the telemetry_bridge and one fake_vehicle per UAV
+instead of world_sim; ``--telemetry bag:PATH`` feeds the bridge the UAV poses of a recorded mission
+(its scenario too), replayed one recorded step per live step.
 """
 from __future__ import annotations
 
@@ -40,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--bag", type=Path, default=Path("bags"), help="directory of the mission bag")
     parser.add_argument("--plot", type=Path, default=None,
                         help="trajectory figure (default: next to the bag, <mission_id>.png)")
+    parser.add_argument("--telemetry", default="sim", metavar="sim|fake|bag:PATH",
+                        help="sim: world_sim simulates the UAVs; fake: telemetry_bridge with one fake_vehicle per UAV; "
+                             "bag:PATH: telemetry_bridge fed the UAV poses (and the scenario) of a recorded mission bag")
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     parser.add_argument("--verbose", action="store_true", help="echo every node's log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
@@ -64,6 +71,30 @@ def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str]:
     return str(Path(requested).resolve()), f"DQN policy {requested}"
 
 
+def parse_telemetry(value: str) -> tuple[str, Path | None]:
+    """``sim`` | ``fake`` | ``bag:PATH`` -> (source, bag path); UserInputError otherwise."""
+    if value in ("sim", "fake"):
+        return value, None
+    if value.startswith("bag:"):
+        path = value[len("bag:"):]
+        if not path:
+            raise UserInputError("--telemetry bag:PATH needs the path of a recorded mission bag, e.g. "
+                                 "bag:bags/sample/manhattan32-3-f5917378")
+        return "bag", Path(path)
+    raise UserInputError(f"--telemetry must be sim, fake or bag:PATH, got {value!r}")
+
+
+def apply_recorded_scenario(args: argparse.Namespace, bag: Path) -> Any:
+    """``--telemetry bag:PATH``: the recorded mission (its scenario replaces --uavs, --devices, ...)."""
+    from uav_harvest.bags.tracks import recorded_mission
+
+    recorded = recorded_mission(bag)
+    scenario = recorded.scenario
+    args.uavs, args.devices, args.seed = scenario.num_uavs, scenario.num_devices, scenario.seed
+    args.flight_time, args.data = 0, 0.0
+    return recorded
+
+
 def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     from uav_harvest.core.maps import check_capacity, load_map
     from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
@@ -77,9 +108,17 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
             raise UserInputError(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
     grid_map = load_map(args.map)
     check_capacity(grid_map, args.uavs, args.devices)
-    spec = ScenarioSpec(num_uavs=args.uavs, num_devices=args.devices,
-                        flight_time=args.flight_time or None, device_data=args.data or None)
-    sample_scenario(grid_map, spec, args.seed)  # the same check world_sim makes, before anything starts
+    if getattr(args, "recorded", None) is not None:
+        from uav_harvest.core.scenario import validate_scenario
+
+        if args.recorded.map_name != grid_map.name:
+            raise UserInputError(f"--telemetry bag: the bag's mission flew map '{args.recorded.map_name}', "
+                                 f"not --map {grid_map.name}")
+        validate_scenario(grid_map, args.recorded.scenario, where=f"the scenario of {args.recorded.mission_id}")
+    else:
+        spec = ScenarioSpec(num_uavs=args.uavs, num_devices=args.devices,
+                            flight_time=args.flight_time or None, device_data=args.data or None)
+        sample_scenario(grid_map, spec, args.seed)  # the same check world_sim makes, before anything starts
     params_file = args.config if args.config is not None else bundled_config_path(grid_map.name)
     if params_file is not None:
         load_params_file(params_file)
@@ -88,6 +127,19 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import tempfile
+
+    telemetry, replay_bag = parse_telemetry(args.telemetry)
+    args.recorded = apply_recorded_scenario(args, replay_bag) if replay_bag is not None else None
+    with tempfile.TemporaryDirectory(prefix="uav_harvest_mission_") as scratch:
+        scenario_file = None
+        if args.recorded is not None:
+            scenario_file = Path(scratch) / "scenario.json"
+            scenario_file.write_text(json.dumps(args.recorded.scenario.to_dict()))
+        return _run(args, telemetry, replay_bag, scenario_file)
+
+
+def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scenario_file: Path | None) -> int:
     from uav_harvest.ros.graph import GraphConfig, MissionGraph
 
     grid_map, params_file, policy, note = validate(args)
@@ -96,9 +148,15 @@ def run(args: argparse.Namespace) -> int:
     check_destination(args.bag, min_free_mb=64.0, what="--bag")  # the recorder's own check, before start
     config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
                          flight_time=args.flight_time, data=args.data, seed=args.seed, policy=policy,
-                         bag_dir=args.bag)
+                         bag_dir=args.bag, telemetry=telemetry, replay_bag=replay_bag, scenario_file=scenario_file)
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
-    say(f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}")
+    source = {"sim": "simulated by world_sim", "fake": "telemetry_bridge + fake vehicles",
+              "bag": f"telemetry_bridge + the poses of {replay_bag}"}[telemetry]
+    if args.recorded is not None:
+        say(f"replaying mission {args.recorded.mission_id}: its scenario replaces --uavs, --devices, --seed, "
+            "--flight-time and --data")
+    say(f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}; "
+        f"telemetry: {source}")
     started = time.monotonic()
     graph = MissionGraph(config, echo=args.verbose)
     try:
@@ -116,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
     codes = graph.stop()
     failed = {name: code for name, code in codes.items() if code != 0}
     report = summarise(grid_map, outcome, args.plot, policy, nodes, time.monotonic() - started)
+    report["telemetry"] = args.telemetry
     report["exit_codes_nonzero"] = failed
     if args.json:
         print(json.dumps(report))
@@ -131,6 +190,8 @@ def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes
     bag = read_mission_bag(outcome.bag)
     trace = trace_from_bag(bag, outcome.mission_id)
     metrics = mission_metrics_message(bag, outcome.mission_id)
+    states = [message for _, message in bag.of_type("uav_harvest_msgs/msg/WorldState")
+              if message.mission_id == outcome.mission_id]
     plot_path = plot or outcome.bag.with_suffix(".png")
     plot_mission(grid_map, trace, plot_path, title=f"{grid_map.name} — {outcome.mission_id} — {Path(policy).name}")
     return {
@@ -143,6 +204,8 @@ def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes
         "safety_replacements": [int(v) for v in metrics.safety_replacements] if metrics else [],
         "data_per_uav": [float(v) for v in trace.collected_per_uav],
         "final_status": [["flying", "landed", "crashed"][int(s)] for s in trace.uav_status[-1]],
+        # False where the telemetry_bridge last reported the UAV's telemetry unhealthy (world_sim: all true).
+        "final_healthy": [bool(u.healthy) for u in states[-1].uavs] if states else [],
         "data_initial": float(trace.device_data_initial.sum()),
         "bag": str(outcome.bag),
         "plot": str(plot_path),
@@ -157,6 +220,9 @@ def print_summary(report: dict) -> None:
     print(f"mission {report['mission_id']} on {report['map']}: {report['steps']} steps")
     print(f"  collection ratio   {report['collection_ratio']:.1%} of {report['data_initial']:.1f} data units")
     print(f"  all landed         {'yes' if report['all_landed'] else 'no'} ({', '.join(report['final_status'])})")
+    unhealthy = [uav for uav, healthy in enumerate(report["final_healthy"]) if not healthy]
+    if unhealthy:
+        print(f"  unhealthy          UAV(s) {unhealthy}: telemetry failed at the end of the mission")
     for uav, data in enumerate(report["data_per_uav"]):
         replaced = report["safety_replacements"][uav] if report["safety_replacements"] else "?"
         print(f"  UAV {uav}              {data:6.1f} data collected, {replaced} safety replacements")

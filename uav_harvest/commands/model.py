@@ -5,18 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from uav_harvest.core.model_facts import FLOP_NOTE, VARIANT_LABELS, model_info
+
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
-VARIANT_LABELS = {
-    "none": "no map processing (M x M map)",
-    "centered": "centering only ((2M-1) x (2M-1) map)",
-    "global_local": "centering + global-local maps (ours)",
-}
-FLOP_NOTE = (
-    "FLOPs counted by torch.utils.flop_counter.FlopCounterMode: 2 per multiply-add of convolutions and "
-    "matrix products, nothing for bias, ReLU or pooling. The paper's Table 2 (TensorFlow graph profiler) "
-    "evidently counts the same way: the centering variants agree to 1 % (80.5 vs 80, 217.4 vs 217); what its "
-    "profiler added or left out elsewhere is not known, so expect differences of a few percent."
-)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -58,29 +49,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ship.add_argument("--dest", help="folder to ship into (default: the package's uav_harvest/policies)")
     ship.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
     ship.set_defaults(func=run_ship)
-
-
-def model_info(map_name_or_path: str) -> dict:
-    """Parameters and MFLOPs of the Table 2 variants for a map (see :data:`FLOP_NOTE`)."""
-    import torch
-
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.model import PAPER_MFLOPS, count_parameters, inference_flops, table2_variants
-
-    grid_map = load_map(map_name_or_path)
-    torch.set_num_threads(1)
-    variants = table2_variants((grid_map.width, grid_map.height), grid_map.global_pool, grid_map.local_size)
-    return {
-        "map": grid_map.name,
-        "global_pool": grid_map.global_pool,
-        "local_size": grid_map.local_size,
-        "global_shape": list(variants["global_local"].global_shape),
-        "parameters": count_parameters(variants["global_local"]),
-        "parameters_by_variant": {name: count_parameters(module) for name, module in variants.items()},
-        "mflops": {name: inference_flops(module, module.example_inputs()) / 1e6 for name, module in variants.items()},
-        "paper_mflops": PAPER_MFLOPS.get(grid_map.name),
-        "flop_convention": FLOP_NOTE,
-    }
 
 
 def format_info(info: dict) -> str:

@@ -7,7 +7,8 @@ tensor or a plain dict / list / tuple / int / float / str, so it loads with
 ``torch.load(weights_only=True)``: opening a checkpoint never runs code from the file.
 
 A policy file (safetensors) holds only the network weights and, in its metadata, what is needed to
-rebuild the network and its observations (map hash, local size, global pool, observation config).
+rebuild the network and its observations (map hash, observation kind and config; local size and
+global pool for a map-based network, the UAV and device slots for a scalar-input one).
 
 Both are written atomically (temporary file in the same folder, then ``os.replace``), so an
 interrupted save leaves the previous file intact. A file that is not ours, is damaged, or belongs
@@ -18,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import tempfile
 import warnings
 from collections.abc import Callable
@@ -126,42 +128,70 @@ def check_map(path: Path, map_name: str, map_hash: str, grid_map: GridMap) -> No
 class PolicyInfo:
     map_name: str
     map_hash: str
-    global_shape: tuple[int, int]
-    local_size: int
-    observation: ObservationConfig
+    global_shape: tuple[int, int] | None  # maps policies: the network's global map; None for scalar ones
+    local_size: int | None  # maps policies: l; None for scalar ones
+    observation: ObservationConfig  # its ``kind`` says which network the file holds
+    max_uavs: int | None = None  # scalar policies: the UAV and device slots of the input
+    max_devices: int | None = None
+
+    @property
+    def kind(self) -> str:
+        return self.observation.kind
+
+
+#: What each observation kind's policy file holds, for messages.
+_KIND_NAMES = {"maps": "map-based", "scalar": "scalar-input"}
+_KIND_NETWORKS = {"maps": "global-local maps, QNetwork", "scalar": "concatenated scalars, ScalarQNetwork"}
 
 
 def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, observation: ObservationConfig) -> None:
-    """Write the weights of a :class:`~uav_harvest.core.model.QNetwork` as safetensors, atomically."""
+    """Write the weights of a Q-network as safetensors, atomically: a
+    :class:`~uav_harvest.core.model.QNetwork` for ``observation.kind`` maps, a
+    :class:`~uav_harvest.core.model.ScalarQNetwork` (slots of the map's largest scenario) for scalar."""
     from dataclasses import asdict
 
     from safetensors.torch import save_file
 
-    from uav_harvest.core.observation import map_global_pool
+    from uav_harvest.core.model import ScalarQNetwork
+    from uav_harvest.core.observation import map_global_pool, scalar_observation_size
 
     observation_dict = asdict(observation)
-    # Resolved against the map, so the file stands on its own.
-    observation_dict["global_pool"] = map_global_pool(grid_map, observation)
-    observation_dict["local_size"] = int(network.local_size)
     metadata = {
         "format": POLICY_FORMAT,
         "format_version": str(FORMAT_VERSION),
         "map_name": grid_map.name,
         "map_hash": grid_map.content_hash,
-        "global_shape": json.dumps(list(network.global_shape)),
-        "local_size": str(network.local_size),
-        "observation": json.dumps(observation_dict),
+        "kind": observation.kind,
     }
+    is_scalar = isinstance(network, ScalarQNetwork)
+    if is_scalar != (observation.kind == "scalar"):
+        raise ValueError(f"a {type(network).__name__} does not go with observation kind {observation.kind!r}")
+    if is_scalar:
+        ranges = grid_map.scenario_ranges
+        max_uavs, max_devices = int(ranges.uavs[1]), int(ranges.devices[1])
+        if network.inputs != scalar_observation_size(max_uavs, max_devices):
+            raise ValueError(f"a ScalarQNetwork of {network.inputs} inputs does not fit map '{grid_map.name}' "
+                             f"({max_uavs} UAVs, {max_devices} devices)")
+        metadata.update({"max_uavs": str(max_uavs), "max_devices": str(max_devices),
+                         "scalar_inputs": str(network.inputs)})
+    else:
+        # Resolved against the map, so the file stands on its own.
+        observation_dict["global_pool"] = map_global_pool(grid_map, observation)
+        observation_dict["local_size"] = int(network.local_size)
+        metadata.update({"global_shape": json.dumps(list(network.global_shape)),
+                         "local_size": str(network.local_size)})
+    metadata["observation"] = json.dumps(observation_dict)
     tensors = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
     _atomic_write(Path(path), lambda temporary: save_file(tensors, temporary, metadata=metadata))
 
 
-def load_policy(path: str | Path, grid_map: GridMap | None = None):
-    """Rebuild the QNetwork of a policy file: ``(network, PolicyInfo)``; checks the map when given."""
+def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | None = None):
+    """Rebuild the Q-network of a policy file: ``(network, PolicyInfo)``; checks the map when given
+    and, with ``kind`` (maps / scalar), that the file holds a policy of that observation kind."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    from uav_harvest.core.model import QNetwork
+    from uav_harvest.core.model import QNetwork, ScalarQNetwork
 
     path = Path(path)
     if not path.is_file():
@@ -178,15 +208,25 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None):
         raise UserInputError(f"{path}: not a uav_harvest policy file (no '{POLICY_FORMAT}' marker)")
     if metadata.get("format_version") != str(FORMAT_VERSION):
         raise UserInputError(f"{path}: policy format version {metadata.get('format_version')!r} is not supported")
+    file_kind = metadata.get("kind", "maps")  # files written before the scalar kind existed are maps policies
+    if file_kind not in _KIND_NAMES:
+        raise UserInputError(f"{path}: unknown policy kind {file_kind!r} (known: {', '.join(_KIND_NAMES)})")
+    check_kind(path, file_kind, kind)
     try:
-        info = PolicyInfo(
-            map_name=metadata["map_name"],
-            map_hash=metadata["map_hash"],
-            global_shape=tuple(json.loads(metadata["global_shape"])),
-            local_size=int(metadata["local_size"]),
-            observation=ObservationConfig(**json.loads(metadata["observation"])),
-        )
-        network = QNetwork(info.global_shape, info.local_size)
+        observation = ObservationConfig(**json.loads(metadata["observation"]))
+        if observation.kind != file_kind:
+            raise ValueError(f"kind {file_kind!r} but observation kind {observation.kind!r}")
+        if file_kind == "scalar":
+            info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"], global_shape=None,
+                              local_size=None, observation=observation, max_uavs=int(metadata["max_uavs"]),
+                              max_devices=int(metadata["max_devices"]))
+            network = ScalarQNetwork(int(metadata["scalar_inputs"]), observation.scalar_hidden,
+                                     observation.scalar_hidden_layers)
+        else:
+            info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"],
+                              global_shape=tuple(json.loads(metadata["global_shape"])),
+                              local_size=int(metadata["local_size"]), observation=observation)
+            network = QNetwork(info.global_shape, info.local_size)
         network.load_state_dict(tensors)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise UserInputError(f"{path}: policy file is incomplete or does not fit the network ({error})") from None
@@ -194,6 +234,13 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None):
         check_map(path, info.map_name, info.map_hash, grid_map)
     network.eval()
     return network, info
+
+
+def check_kind(path: Path, found: str, expected: str | None) -> None:
+    """Refuse a policy of another observation kind than ``expected`` (None: any)."""
+    if expected is not None and found != expected:
+        raise UserInputError(f"{path}: holds a {_KIND_NAMES.get(found, found)} policy ({_KIND_NETWORKS.get(found, '?')}), "
+                             f"expected a {_KIND_NAMES.get(expected, expected)} one (observation.kind {expected})")
 
 
 # --- helpers -------------------------------------------------------------------------------------
@@ -208,6 +255,16 @@ def _torch_load(path: Path, what: str) -> Any:
             return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # zip, pickle, EOF errors and weights_only refusals all mean "not ours"
         first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        if "Weights only load failed" in first_line:
+            # torch's own text goes on to suggest weights_only=False, i.e. running the file's code: never.
+            text = str(error)
+            wanted = re.search(r"GLOBAL (\S+)", text)
+            if wanted:
+                raise UserInputError(f"{path}: not a readable {what}: it asks to load the Python object "
+                                     f"{wanted.group(1)}, which is never loaded (it could run code)") from None
+            detail = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", text)
+            raise UserInputError(f"{path}: not a readable {what}: not a torch checkpoint file"
+                                 + (f" ({detail.group(1).strip()[:200]})" if detail else "")) from None
         raise UserInputError(f"{path}: not a readable {what} ({type(error).__name__}: {first_line[:200]})") from None
 
 

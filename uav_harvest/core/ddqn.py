@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from uav_harvest.core.learning_config import LearningConfig
-from uav_harvest.core.observation import Observation, ObservationBuilder
+from uav_harvest.core.observation import ObservationEncoder
 from uav_harvest.core.replay import ReplaySample
 
 Inputs = tuple[torch.Tensor, ...]
@@ -33,7 +33,7 @@ class TrainingBatch:
     demonstration: torch.Tensor | None = None  # float32 [B], 1.0 where a is a demonstrated action
 
     @classmethod
-    def from_sample(cls, sample: ReplaySample, builder: ObservationBuilder,
+    def from_sample(cls, sample: ReplaySample, builder: ObservationEncoder,
                     device: str | torch.device | None = None, demonstrations: int = 0) -> "TrainingBatch":
         """The network inputs of ``sample``; its last ``demonstrations`` rows are demonstrations."""
         observation, next_observation = sample.observations(builder)
@@ -64,12 +64,13 @@ class DDQNAgent:
 
     # --- acting -------------------------------------------------------------------------------
 
-    def q_values(self, observation: Observation | Inputs) -> torch.Tensor:
-        inputs = observation.to_torch(self.device) if isinstance(observation, Observation) else observation
+    def q_values(self, observation) -> torch.Tensor:
+        """Q-values of an encoder's observation (anything with ``to_torch``) or of ready network inputs."""
+        inputs = observation.to_torch(self.device) if hasattr(observation, "to_torch") else observation
         with torch.inference_mode():
             return self.online(*inputs)
 
-    def act(self, observation: Observation | Inputs, greedy: bool, rng: np.random.Generator) -> np.ndarray:
+    def act(self, observation, greedy: bool, rng: np.random.Generator) -> np.ndarray:
         """One action per agent: argmax Q (eq:greedy) or a draw from softmax(Q / beta) (eq:softmax)."""
         q = self.q_values(observation)
         if greedy:

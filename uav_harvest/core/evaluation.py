@@ -274,37 +274,57 @@ def sweep(grid_map: GridMap, policy, parameter: str, values: Sequence[float | in
 def plot_sweep(grid_map: GridMap, parameter: str, points: Sequence[SweepPoint], path: str | Path,
                policy_label: str) -> None:
     """Paper Fig. 8: cral (with its 95 % band) over the parameter; solid inside the training range, dashed outside."""
+    plot_sweeps(grid_map, parameter, {policy_label: points}, path, title=policy_label)
+
+
+def plot_sweeps(grid_map: GridMap, parameter: str, series: dict[str, Sequence[SweepPoint]], path: str | Path,
+                title: str | None = None) -> None:
+    """Paper Fig. 8 for several policies on one axis: per policy (label -> its sweep points) the cral
+    with its 95 % band, solid between points inside the training range, dashed where a segment
+    leaves it, filled markers inside and open markers outside."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     from uav_harvest.core.maps import atomic_write_bytes
 
-    x = np.array([p.value for p in points], dtype=np.float64)
-    y = np.array([100.0 * p.result.mean("cral") for p in points])
-    band = np.array([[100.0 * v for v in p.result.ci95("cral")] for p in points])
-    inside = np.array([p.in_training_range for p in points])
     figure, axes = plt.subplots(figsize=(5.0, 3.6), dpi=150)
-    axes.fill_between(x, band[:, 0], band[:, 1], color="C0", alpha=0.15, linewidth=0, label="95 % interval")
-    for index in range(len(x) - 1):
-        both_inside = inside[index] and inside[index + 1]
-        axes.plot(x[index:index + 2], y[index:index + 2], color="C0", linestyle="-" if both_inside else "--")
-    axes.plot(x[inside], y[inside], "o", color="C0", label="training range")
-    axes.plot(x[~inside], y[~inside], "o", color="C0", markerfacecolor="white", label="outside training range")
+    episodes = 0
+    handles = []
+    for number, (label, points) in enumerate(series.items()):
+        color = f"C{number}"
+        x = np.array([p.value for p in points], dtype=np.float64)
+        y = np.array([100.0 * p.result.mean("cral") for p in points])
+        band = np.array([[100.0 * v for v in p.result.ci95("cral")] for p in points]).reshape(-1, 2)
+        inside = np.array([p.in_training_range for p in points], dtype=bool)
+        episodes = max([episodes, *(p.result.episodes for p in points)])
+        axes.fill_between(x, band[:, 0], band[:, 1], color=color, alpha=0.15, linewidth=0)
+        for index in range(len(x) - 1):
+            both_inside = inside[index] and inside[index + 1]
+            axes.plot(x[index:index + 2], y[index:index + 2], color=color, linestyle="-" if both_inside else "--")
+        axes.plot(x[inside], y[inside], "o", color=color)
+        axes.plot(x[~inside], y[~inside], "o", color=color, markerfacecolor="white")
+        handles.append(Line2D([], [], color=color, marker="o", label=label))
+    handles += [Line2D([], [], color="0.3", linestyle="-", label="training range"),
+                Line2D([], [], color="0.3", linestyle="--", marker="o", markerfacecolor="white",
+                       label="outside training range"),
+                Patch(color="0.3", alpha=0.15, label="95 % interval")]
     low, high = training_range(grid_map, parameter)
-    episodes = points[0].result.episodes if points else 0
     axes.set_xlabel(SCENARIO_PARAMETERS[parameter][2])
     axes.set_ylabel("collection ratio and landed (%)")
     axes.set_ylim(0, 103)  # room for markers at 100 %
-    axes.set_title(f"{grid_map.name}: {policy_label}\n{episodes} episodes per point, training range {low:g}..{high:g}",
+    heading = f"{grid_map.name}: {title}" if title else grid_map.name
+    axes.set_title(f"{heading}\n{episodes} episodes per point, training range {low:g}..{high:g}",
                    fontsize=8, wrap=True)
     if SCENARIO_PARAMETERS[parameter][1]:
         from matplotlib.ticker import MaxNLocator
 
         axes.xaxis.set_major_locator(MaxNLocator(integer=True))
     axes.grid(alpha=0.3)
-    axes.legend(fontsize=7, loc="best")
+    axes.legend(handles=handles, fontsize=7, loc="best")
     figure.tight_layout()
     import io
 

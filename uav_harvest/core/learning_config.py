@@ -37,8 +37,19 @@ class ObservationConfig:
     # Which UAVs appear in the flight-time channel B(t). The paper's Eq. maps b_i(t) of every UAV
     # (as does the reference code); "active" keeps only flying ones (landed UAVs then vanish).
     flight_time_map: Literal["all", "active"] = "all"
+    # What the network sees: "maps" (the paper's centred global-local maps, above) or "scalar", the
+    # concatenated values of the paper's map-vs-scalar comparison (Fig. 4, eq:scalar_obs_space):
+    # ego cell and flight time, every UAV slot's cell, flight time and status, every device slot's
+    # cell and data, fixed to the map's largest scenario, into a dense-only network. Only
+    # ``flight_time_divisor`` and ``data_divisor`` apply to it besides the two keys below.
+    kind: Literal["maps", "scalar"] = "maps"
+    scalar_positions: Literal["absolute", "relative"] = "absolute"  # cells, or offsets from the ego UAV
+    scalar_hidden: int = 256  # width of the scalar network's dense layers (paper "small": as the map agent's)
+    scalar_hidden_layers: int = 3
 
     def __post_init__(self) -> None:
+        _require(self.scalar_hidden >= 1, "scalar_hidden", "an integer >= 1", self.scalar_hidden)
+        _require(self.scalar_hidden_layers >= 1, "scalar_hidden_layers", "an integer >= 1", self.scalar_hidden_layers)
         _require(self.local_size is None or (self.local_size >= 1 and self.local_size % 2 == 1), "local_size",
                  "an odd integer >= 1 or null", self.local_size)
         _require(self.global_pool is None or self.global_pool >= 1, "global_pool", "an integer >= 1 or null",

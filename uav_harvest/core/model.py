@@ -165,8 +165,11 @@ class CpuPolicy:
         self.network = network.eval()
         source = self.network
         if precision == "int8":
-            source = torch.ao.quantization.quantize_dynamic(copy.deepcopy(self.network).cpu(), {nn.Linear},
-                                                             dtype=torch.qint8)
+            # torch.ao quantization is deprecated (but present in the pinned torch); it warns on use.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                source = torch.ao.quantization.quantize_dynamic(copy.deepcopy(self.network).cpu(), {nn.Linear},
+                                                                 dtype=torch.qint8)
         self.module: nn.Module | torch.jit.ScriptModule = source
         if freeze and hasattr(self.network, "example_inputs"):
             # TorchScript is deprecated but still the cheapest way to cut per-layer Python overhead

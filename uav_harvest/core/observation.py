@@ -28,6 +28,7 @@ scattered straight into the centered frame by offset arithmetic; no loop over ag
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -86,6 +87,32 @@ def map_local_size(grid_map: GridMap, config: ObservationConfig) -> int:
     return int(config.local_size if config.local_size is not None else grid_map.local_size)
 
 
+class ObservationEncoder(Protocol):
+    """What turns mission states into network inputs: :class:`ObservationBuilder` (maps) or
+    :class:`ScalarObservationBuilder` (concatenated scalars), picked by ``ObservationConfig.kind``
+    (:func:`observation_encoder`). Its ``build`` returns an object with ``len()`` and
+    ``to_torch(device)`` -> the tuple of tensors its ``network()`` takes."""
+
+    kind: str
+    config: ObservationConfig
+
+    def build(self, batch: MissionBatch, agents: np.ndarray): ...
+
+    def network(self): ...
+
+
+def observation_encoder(grid_map: GridMap, config: ObservationConfig | None = None, max_uavs: int | None = None,
+                        max_devices: int | None = None) -> "ObservationBuilder | ScalarObservationBuilder":
+    """The encoder of ``config.kind`` on ``grid_map``; a scalar one holds ``max_uavs`` / ``max_devices``
+    slots (default: the largest scenario of the map's ranges, as the trainer's replay memory)."""
+    config = config if config is not None else ObservationConfig()
+    if config.kind == "maps":
+        return ObservationBuilder(grid_map, config)
+    ranges = grid_map.scenario_ranges
+    return ScalarObservationBuilder(grid_map, config, int(max_uavs if max_uavs is not None else ranges.uavs[1]),
+                                    int(max_devices if max_devices is not None else ranges.devices[1]))
+
+
 def active_agents(batch: MissionBatch) -> np.ndarray:
     """(mission, uav) pairs of every flying UAV, int64 [A, 2], missions in order then UAVs in order."""
     return np.argwhere(batch.uav_active)
@@ -93,6 +120,8 @@ def active_agents(batch: MissionBatch) -> np.ndarray:
 
 class ObservationBuilder:
     """Builds observations on one map; construct once per map (it precomputes the static part)."""
+
+    kind = "maps"
 
     def __init__(self, grid_map: GridMap, config: ObservationConfig | None = None) -> None:
         self.config = config if config is not None else ObservationConfig()
@@ -183,6 +212,12 @@ class ObservationBuilder:
         agents = active_agents(batch)
         return self.build(batch, agents), agents
 
+    def network(self):
+        """A new Q-network taking these observations (:class:`~uav_harvest.core.model.QNetwork`)."""
+        from uav_harvest.core.model import QNetwork
+
+        return QNetwork(self.global_shape, self.local_size)
+
 
 def _pad_for_centering(layers: np.ndarray, padding: np.ndarray) -> np.ndarray:
     """[C, W, H] -> [C, 3W-2, 3H-2] with the map at offset (W-1, H-1) and ``padding[c]`` around it."""
@@ -237,9 +272,9 @@ def build_scalar_observations(batch: MissionBatch, agents: np.ndarray, map_size:
 
     Layout (the paper's O_scalar): ego (x, y, flight time), then per UAV slot (x, y, flight time,
     phi), then per device slot (x, y, data left); empty slots are 0. Positions are absolute cells or,
-    with ``relative``, offsets from the ego UAV; both divided by ``map_size`` (default: the largest
-    cell coordinate + 1 seen, pass the map width to make it fixed). Data and flight time use the
-    same divisors as the map observation.
+    with ``relative``, offsets from the ego UAV; both divided by ``map_size`` (the map's larger side
+    in :class:`ScalarObservationBuilder`). Data and flight time use the same divisors as the map
+    observation.
     """
     config = config if config is not None else ObservationConfig()
     agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
@@ -269,3 +304,55 @@ def build_scalar_observations(batch: MissionBatch, agents: np.ndarray, map_size:
     out[:, 3 : 3 + 4 * max_uavs] = uav_block.reshape(len(agents), -1)
     out[:, 3 + 4 * max_uavs :] = device_block.reshape(len(agents), -1)
     return out.astype(np.float32)
+
+
+@dataclass
+class ScalarObservation:
+    """Scalar observations of A agents: float32 [A, scalar_observation_size(...)]."""
+
+    values: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.values.shape[0])
+
+    def select(self, index: np.ndarray | slice) -> "ScalarObservation":
+        return ScalarObservation(self.values[index])
+
+    @staticmethod
+    def concatenate(parts: list["ScalarObservation"]) -> "ScalarObservation":
+        return ScalarObservation(np.concatenate([p.values for p in parts]))
+
+    def to_torch(self, device: str | None = None):
+        """``(values,)`` as a float32 tensor (the scalar network's one input)."""
+        import torch
+
+        return (torch.as_tensor(self.values, device=device),)
+
+
+class ScalarObservationBuilder:
+    """The encoder of ``ObservationConfig.kind`` ``scalar``: :func:`build_scalar_observations` with
+    slots for ``max_uavs`` UAVs and ``max_devices`` devices, positions divided by the map's larger side."""
+
+    kind = "scalar"
+
+    def __init__(self, grid_map: GridMap, config: ObservationConfig, max_uavs: int, max_devices: int) -> None:
+        self.config = config
+        self.map_shape = (grid_map.width, grid_map.height)
+        self.map_size = int(max(grid_map.width, grid_map.height))
+        self.max_uavs, self.max_devices = int(max_uavs), int(max_devices)
+        self.relative = config.scalar_positions == "relative"
+        self.input_size = scalar_observation_size(self.max_uavs, self.max_devices)
+
+    def build(self, batch: MissionBatch, agents: np.ndarray) -> ScalarObservation:
+        return ScalarObservation(build_scalar_observations(batch, agents, self.map_size, self.max_uavs,
+                                                           self.max_devices, self.config, self.relative))
+
+    def build_active(self, batch: MissionBatch) -> tuple[ScalarObservation, np.ndarray]:
+        agents = active_agents(batch)
+        return self.build(batch, agents), agents
+
+    def network(self):
+        """A new :class:`~uav_harvest.core.model.ScalarQNetwork` of the config's hidden sizes."""
+        from uav_harvest.core.model import ScalarQNetwork
+
+        return ScalarQNetwork(self.input_size, self.config.scalar_hidden, self.config.scalar_hidden_layers)

@@ -3,8 +3,9 @@
 A transition (s, a, r, s') of one agent is kept as the compact *state* of its mission before and
 after (UAV cells, flight times, status, device cells and data: a few hundred bytes) plus the
 agent's UAV index, not as observation tensors (2 x 4,381 floats). Sampling rebuilds the
-observations with the vectorized :class:`~uav_harvest.core.observation.ObservationBuilder`, which
-gives bit-identical inputs for 2 x 128 agents in about a millisecond.
+observations with the run's encoder (the vectorized
+:class:`~uav_harvest.core.observation.ObservationBuilder`, which gives bit-identical inputs for
+2 x 128 agents in about a millisecond, or the scalar one), so one memory serves either kind.
 
 ``sample`` draws m - 1 transitions uniformly (with replacement) and, with combined experience
 replay, puts the newest transition first, so every new experience is learned from at once.
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uav_harvest.core.observation import Observation, ObservationBuilder
+from uav_harvest.core.observation import ObservationEncoder
 from uav_harvest.core.state import MissionBatch
 from uav_harvest.errors import UserInputError
 
@@ -62,8 +63,8 @@ class ReplaySample:
             terminal=np.concatenate([s.terminal for s in samples]),
         )
 
-    def observations(self, builder: ObservationBuilder) -> tuple[Observation, Observation]:
-        """(o, o') of the acting agents."""
+    def observations(self, builder: ObservationEncoder):
+        """(o, o') of the acting agents, as ``builder`` builds them (maps or scalars)."""
         agents = np.stack([np.arange(len(self)), self.uav_index], axis=1)
         return builder.build(self.state, agents), builder.build(self.next_state, agents)
 

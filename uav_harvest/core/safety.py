@@ -127,3 +127,68 @@ def arbitrate(
         decided_cell[:, i] = np.where(collides[:, None], decided_cell[:, i], candidate)
         holds_cell[:, i] &= (executed[:, i] != Action.LAND) & ~runs_out[:, i]
     return executed, reasons
+
+
+# --- UAVs with unhealthy telemetry (telemetry_bridge) ----------------------------------------------
+
+class ReturnPlanner:
+    """The way home for a UAV the safety controller takes over: shortest flyable path to L, then land.
+
+    Distances come from the greedy baseline's breadth-first search on the flyable grid (computed on
+    first use: a fraction of a second on the bundled maps).
+    """
+
+    def __init__(self, grid_map: GridMap) -> None:
+        self.grid_map = grid_map
+        self._landing_distance: np.ndarray | None = None
+
+    @property
+    def landing_distance(self) -> np.ndarray:
+        """Steps from every cell to the nearest landing cell, int [W, H] (UNREACHABLE where none)."""
+        if self._landing_distance is None:
+            from uav_harvest.core.baselines import flyable_distances
+
+            distance = flyable_distances(self.grid_map.flyable)
+            landing = np.flatnonzero(self.grid_map.landing.reshape(-1))
+            self._landing_distance = distance[landing].min(axis=0).reshape(self.grid_map.width, self.grid_map.height)
+        return self._landing_distance
+
+    def action(self, cell) -> Action:
+        """LAND on a landing cell, else the first move (E, N, W, S) that gets closer; HOVER if none does."""
+        x, y = int(cell[0]), int(cell[1])
+        width, height = self.grid_map.width, self.grid_map.height
+        if 0 <= x < width and 0 <= y < height and self.grid_map.landing[x, y]:
+            return Action.LAND
+        distance = self.landing_distance
+        here = int(distance[x, y]) if 0 <= x < width and 0 <= y < height else np.iinfo(np.int64).max
+        best, best_distance = Action.HOVER, here
+        for action in (Action.EAST, Action.NORTH, Action.WEST, Action.SOUTH):
+            nx, ny = x + int(ACTION_DELTAS[action][0]), y + int(ACTION_DELTAS[action][1])
+            if 0 <= nx < width and 0 <= ny < height and self.grid_map.flyable[nx, ny] and distance[nx, ny] < best_distance:
+                best, best_distance = action, int(distance[nx, ny])
+        return best
+
+
+def health_overrides(
+    planner: ReturnPlanner,
+    uav_cell: np.ndarray,
+    uav_active: np.ndarray,
+    healthy: np.ndarray,
+    returning: np.ndarray,
+    requested_actions: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(actions to arbitrate int8 [N, I], overridden bool [N, I]) for UAVs whose telemetry failed.
+
+    While a UAV is unhealthy it hovers (its position is not trusted, so it must not move); once it is
+    healthy again but ``returning`` (it was unhealthy earlier in the mission) it no longer flies its
+    policy: it returns along a shortest path to the landing zone and lands. Overridden actions still
+    go through :func:`arbitrate`, so the way home obeys every rule (collisions included); their reason
+    is ``UNHEALTHY`` unless a rule replaces them.
+    """
+    uav_active = np.asarray(uav_active, dtype=bool)
+    held = uav_active & ~np.asarray(healthy, dtype=bool)
+    homing = uav_active & np.asarray(healthy, dtype=bool) & np.asarray(returning, dtype=bool)
+    actions = np.where(held, Action.HOVER, np.asarray(requested_actions)).astype(np.int8)
+    for mission, uav in np.argwhere(homing):
+        actions[mission, uav] = planner.action(uav_cell[mission, uav])
+    return actions, held | homing

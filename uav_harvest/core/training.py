@@ -35,18 +35,24 @@ sampling draw from one numpy Generator seeded with the run seed; evaluation draw
 it cannot disturb the training stream.
 
 Output folder: ``checkpoint_last.pt``, ``checkpoint_best.pt``, ``policy_best.safetensors``,
-``policy_last.safetensors``, ``evaluations.jsonl`` (one line per evaluation) and ``tensorboard/``.
+``policy_last.safetensors``, ``evaluations.jsonl`` (one line per evaluation), ``run_log.jsonl`` (one
+line per :meth:`Trainer.train` session: start and end time, wall and process CPU seconds, steps and
+updates before and after, the command line; what ``uav-harvest report`` states as training cost)
+and ``tensorboard/``.
 """
 from __future__ import annotations
 
 import json
+import os
 import signal
+import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +71,7 @@ CHECKPOINT_BEST = "checkpoint_best.pt"
 POLICY_BEST = "policy_best.safetensors"
 POLICY_LAST = "policy_last.safetensors"
 EVALUATION_LOG = "evaluations.jsonl"
+RUN_LOG = "run_log.jsonl"
 TENSORBOARD_DIR = "tensorboard"
 #: First scenario seed of the held evaluation set (far from the small seeds ``evaluate`` uses by default).
 HELD_EVAL_SEED = 1 << 40
@@ -174,8 +181,7 @@ class Trainer:
         import torch
 
         from uav_harvest.core.ddqn import DDQNAgent
-        from uav_harvest.core.model import QNetwork
-        from uav_harvest.core.observation import ObservationBuilder
+        from uav_harvest.core.observation import observation_encoder
         from uav_harvest.core.replay import ReplayMemory
 
         if not 0 <= int(seed) <= MAX_SEED:
@@ -193,15 +199,16 @@ class Trainer:
             los_table = compute_los_table(grid_map)
         self.los_table = los_table
         self.world_config = world_config or WorldConfig()
-        self.builder = ObservationBuilder(grid_map, self.config.observation)
         ranges = grid_map.scenario_ranges
         self.max_uavs, self.max_devices = int(ranges.uavs[1]), int(ranges.devices[1])
+        # Maps (the paper's agent) or scalars (its Fig. 4 comparison), by observation.kind.
+        self.builder = observation_encoder(grid_map, self.config.observation, self.max_uavs, self.max_devices)
         self.spec = ScenarioSpec()
 
         # The initial weights come from the run seed without touching the caller's torch RNG.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
-            network = QNetwork(self.builder.global_shape, self.builder.local_size)
+            network = self.builder.network()
         self.agent = DDQNAgent(network, self.config, device)
         self.replay = ReplayMemory(self.config.replay_capacity, self.max_uavs, self.max_devices)
         # Kept apart and never overwritten by the agent's own experience (np.zeros costs nothing until used).
@@ -243,7 +250,7 @@ class Trainer:
         The optimizer, replay memory and counters stay fresh; the observation config must match."""
         from uav_harvest.core.policies import DqnPolicy, load_policy_spec
 
-        policy = load_policy_spec(str(source), self.grid_map)
+        policy = load_policy_spec(str(source), self.grid_map, kind=self.config.observation.kind)
         if not isinstance(policy, DqnPolicy):
             raise UserInputError(f"--init-from {source}: a baseline has no weights to start from")
         theirs = policy.builder.config
@@ -361,15 +368,18 @@ class Trainer:
                 world.reset_missions(finished, scenarios(len(finished))[0])
         bar.close()
 
-    def pretrain(self) -> None:
-        """``demonstrations.pretrain_updates`` updates on the demonstrations alone (resumable, once)."""
+    def pretrain(self, should_stop: Callable[[], bool] | None = None) -> bool:
+        """``demonstrations.pretrain_updates`` updates on the demonstrations alone (resumable, once);
+        checks ``should_stop`` every 100 updates; True when pre-training is complete."""
         remaining = self.config.demonstrations.pretrain_updates - self.pretrain_updates_done
         if remaining <= 0 or not len(self.demonstrations):
-            return
+            return True
         bar = self._bar(total=self.config.demonstrations.pretrain_updates, initial=self.pretrain_updates_done,
                         desc="pre-train on demonstrations", unit="update")
         try:
             while remaining > 0:
+                if should_stop is not None and should_stop():
+                    return False
                 chunk = min(100, remaining)
                 reports = self.learn(chunk, demonstrations_only=True)
                 before = self.pretrain_updates_done
@@ -388,6 +398,7 @@ class Trainer:
         finally:
             bar.close()
         self._evaluate_and_keep_best()  # what imitation alone reached (step 0 in evaluations.jsonl)
+        return True
 
     def add_transitions(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                         next_state: MissionBatch, terminal: np.ndarray) -> None:
@@ -499,6 +510,7 @@ class Trainer:
         result = evaluate_policy(self.grid_map, self.greedy_policy(), episodes, seed=HELD_EVAL_SEED,
                                  world=self._eval_world, progress=progress, description="held evaluation")
         result.info["step"] = self.step
+        result.info["updates"] = self.agent.updates  # pre-training included (learning curves at equal updates)
         return result
 
     def _evaluate_and_keep_best(self) -> dict:
@@ -653,6 +665,32 @@ class Trainer:
             postfix["best_cral"] = f"{self.best_score:.3f}"
         return postfix
 
+    def _session_start(self) -> dict[str, Any]:
+        return {"started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "wall": time.monotonic(),
+                "cpu": time.process_time(), "steps": self.step, "updates": self.agent.updates}
+
+    def _log_session(self, session: dict[str, Any], outcome: str) -> None:
+        """Append one line to ``run_log.jsonl``: what this :meth:`train` call cost (training cost of the report)."""
+        if self.out_dir is None:
+            return
+        import torch
+
+        line = {
+            "started": session["started"],
+            "ended": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "wall_s": round(time.monotonic() - session["wall"], 3),
+            # All threads of this process (torch's included), pre-fill, demonstrations and evaluations too.
+            "cpu_s": round(time.process_time() - session["cpu"], 3),
+            "steps_start": session["steps"], "steps_end": self.step,
+            "updates_start": session["updates"], "updates_end": self.agent.updates,
+            "pretrain_updates": self.pretrain_updates_done, "episodes": self.episodes, "outcome": outcome,
+            "observation_kind": self.config.observation.kind, "device": str(self.device),
+            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else [],
+        }
+        with open(self.out_dir / RUN_LOG, "a") as log:
+            log.write(json.dumps(line) + "\n")
+
     def train(self, total_steps: int, *, on_step: Callable[["Trainer", list[dict[str, float]]], None] | None = None,
               handle_interrupt: bool = True) -> TrainingOutcome:
         """Train until ``total_steps`` mission steps (counted from the run's start, so resuming continues).
@@ -665,11 +703,13 @@ class Trainer:
             self.out_dir.mkdir(parents=True, exist_ok=True)
         self._open_writer()
         interrupted = False
+        session = self._session_start()
+        outcome = "error"
         try:
             with _InterruptFlag(handle_interrupt) as interrupt:
                 self.collect_demonstrations()
-                self.pretrain()
-                self.prefill()
+                if self.pretrain(lambda: interrupt.requested):
+                    self.prefill()
                 bar = self._bar(total=total_steps, initial=min(self.step, total_steps), desc="train", unit="step")
                 window_loss, window_q, window_updates = 0.0, 0.0, 0
                 window_started = time.perf_counter()
@@ -707,9 +747,11 @@ class Trainer:
                 if self.out_dir is not None:
                     self.save_checkpoint()
                     self.export_policy(self.out_dir / POLICY_LAST)
+            outcome = "interrupted" if interrupted else "finished"
         finally:
             if self._writer is not None:
                 self._writer.flush()
+            self._log_session(session, outcome)
         return TrainingOutcome(
             steps=self.step, episodes=self.episodes, updates=self.agent.updates, interrupted=interrupted,
             best_score=self.best_score, best_step=self.best_step, last_evaluation=self.last_evaluation,

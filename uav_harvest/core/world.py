@@ -2,8 +2,10 @@
 
 One :class:`World` holds N missions on one map. ``step(requested_actions)`` arbitrates with the
 safety rules and advances every mission by one mission time step; ``apply(executed_actions, reasons)``
-advances with actions already arbitrated elsewhere (the safety_controller node). Both go through
-:meth:`World._advance`, so the ROS graph and the learner share one implementation.
+advances with actions already arbitrated elsewhere (the safety_controller node);
+``observe(requested, observed, reasons)`` advances with the moves real vehicles were seen to make
+(the telemetry bridge), unchecked, since they happened. All go through :meth:`World._advance`, so
+the ROS graph, the bridge and the learner share one implementation.
 
 Order inside a step (FACTS.md, "Order inside a mission step"): UAVs act in id order 0..I-1; each is
 arbitrated, moves and then communicates for its lambda slots before the next one, so devices are drained
@@ -213,6 +215,11 @@ class World:
             reasons = np.where(active, np.asarray(reasons), SafetyReason.INACTIVE).astype(np.int8)
         requested = check_actions if requested_actions is None else np.asarray(requested_actions)
         return self._advance(requested, check_actions, reasons)
+
+    def observe(self, requested_actions: np.ndarray, observed_actions: np.ndarray, reasons: np.ndarray) -> StepResult:
+        """Advance with the actions the vehicles were observed to take (telemetry): not checked against
+        the safety rules, because they already happened; ``reasons`` still set the safety penalty."""
+        return self._advance(np.asarray(requested_actions), np.asarray(observed_actions), np.asarray(reasons))
 
     def _advance(self, requested: np.ndarray, executed: np.ndarray, reasons: np.ndarray) -> StepResult:
         state = self.state

@@ -21,6 +21,14 @@ DDQN agent, pre-fill and checkpoints); this node only feeds it from DDS and publ
 
 Updates are counted by the agent (``DDQNAgent.updates``, continued on resume); the checkpoint's step
 is the number of mission steps pooled.
+
+Faults: the checkpoint holds the replay memory, and ``learner_journal.tsv`` beside it lists every
+transition stored after it (:class:`ReplayJournal`), so a learner killed with ``kill -9`` and started
+again with ``resume`` continues from the checkpoint and logs how many transitions it lost (those a
+simulator still holds in its transient-local history are pooled again; the ones the checkpoint has are
+dropped as duplicates). A simulator whose world_sim disappears is logged once
+(:class:`~uav_harvest.ros.watch.PublisherWatch`), a checkpoint is written at once, and the learner keeps
+pooling the others and waits for it.
 """
 from __future__ import annotations
 
@@ -50,6 +58,83 @@ READER_DEPTH = 1000
 #: Seconds the shutdown waits for the worker (a pre-fill in progress cannot be interrupted).
 WORKER_JOIN_S = 5.0
 _NAMESPACE = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*)*")
+#: Transitions stored after the last checkpoint (and the newest keys the checkpoint holds), one per line.
+JOURNAL_FILE = "learner_journal.tsv"
+#: Keys of the newest stored transitions written with each checkpoint (more than the simulators'
+#: transient-local history of 100 per writer), to drop the history they replay after a restart.
+JOURNAL_KEYS = 2000
+
+
+@dataclass
+class JournalRecord:
+    """A journal read back: the checkpoint it belongs to, what that checkpoint holds, what came after."""
+
+    updates: int
+    step: int
+    checkpointed: list[tuple[str, int]]  # (mission id, step), the newest ones in the checkpoint's replay
+    lost: list[tuple[str, str, int]]  # (sim, mission id, step) stored after the checkpoint
+    last_version: int = -1  # the newest weights version published (also after the checkpoint)
+
+
+class ReplayJournal:
+    """``<out>/learner_journal.tsv``: rewritten (atomically) with every checkpoint, then one line appended per
+    stored transition, so after a crash it says exactly what the replay held beyond the checkpoint. The
+    lines reach the OS at once (line buffered): a killed process loses none of them."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.stream = None
+
+    def start(self, updates: int, step: int, checkpointed: Sequence[tuple[str, int]], last_version: int) -> None:
+        self.close()
+        temporary = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        with open(temporary, "w") as stream:
+            stream.write(f"checkpoint\t{updates}\t{step}\n")
+            stream.write(f"published\t{last_version}\n")
+            stream.writelines(f"in_checkpoint\t{mission}\t{mission_step}\n" for mission, mission_step in checkpointed)
+        os.replace(temporary, self.path)
+        self.stream = open(self.path, "a", buffering=1)
+
+    def stored(self, sim: str, mission_id: str, step: int) -> None:
+        if self.stream is not None:
+            self.stream.write(f"stored\t{sim or '/'}\t{mission_id}\t{step}\n")
+
+    def published(self, version: int) -> None:
+        """A weights version went out: a resumed learner must not publish that number again."""
+        if self.stream is not None:
+            self.stream.write(f"published\t{version}\n")
+
+    def close(self) -> None:
+        if self.stream is not None:
+            self.stream.close()
+            self.stream = None
+
+    @staticmethod
+    def read(path: Path) -> JournalRecord | None:
+        """The journal at ``path``; None if there is none or it is unreadable (a cut last line is ignored)."""
+        try:
+            lines = path.read_text().splitlines()
+        except (OSError, UnicodeDecodeError):
+            return None
+        try:
+            kind, updates, step = lines[0].split("\t")
+            if kind != "checkpoint":
+                return None
+            record = JournalRecord(int(updates), int(step), [], [])
+        except (IndexError, ValueError):
+            return None
+        for line in lines[1:]:
+            fields = line.split("\t")
+            try:
+                if fields[0] == "in_checkpoint" and len(fields) == 3:
+                    record.checkpointed.append((fields[1], int(fields[2])))
+                elif fields[0] == "stored" and len(fields) == 4:
+                    record.lost.append((fields[1], fields[2], int(fields[3])))
+                elif fields[0] == "published" and len(fields) == 2:
+                    record.last_version = max(record.last_version, int(fields[1]))
+            except ValueError:
+                continue  # the last line, cut by the crash
+        return record
 
 
 @dataclass
@@ -114,6 +199,7 @@ def make_node():
     from uav_harvest.errors import UserInputError
     from uav_harvest.ros import topics
     from uav_harvest.ros.params import declare_node_parameters
+    from uav_harvest.ros.watch import PublisherWatch
     from uav_harvest.ros.weights import weights_to_msg
 
     class Learner(Node):
@@ -141,6 +227,8 @@ def make_node():
             options = dict(device=str(device), progress=False, tensorboard=False)
             config = load_learning_config(str(p["config"]) or None)
             self.previous_stats: dict = {}
+            self.journal = ReplayJournal(self.out / JOURNAL_FILE) if self.out is not None else None
+            resumed_journal: JournalRecord | None = None
             if p["resume"]:
                 if self.out is None:
                     raise UserInputError("learner: resume needs parameter 'out' (the run folder)")
@@ -155,6 +243,7 @@ def make_node():
                 stats_path = self.out / STATS_FILE
                 if stats_path.is_file():
                     self.previous_stats = json.loads(stats_path.read_text())
+                resumed_journal = ReplayJournal.read(self.out / JOURNAL_FILE)
             else:
                 if self.out is not None and (self.out / CHECKPOINT_LAST).exists():
                     raise UserInputError(f"learner: {self.out} already holds a run ({CHECKPOINT_LAST}); set "
@@ -176,7 +265,12 @@ def make_node():
             self.sim_counts = {sim: self._new_counts(previous.get(self._label(sim), {})) for sim in sims}
             self.version = int(self.previous_stats.get("version", -1)) + 1 if self.previous_stats else 0
             self.published_updates = -1
-            self.checkpointed_updates = self.trainer.agent.updates if p["resume"] else -1
+            # (updates, mission steps) of the last checkpoint: a new one only when either changed.
+            self.checkpointed = (self.trainer.agent.updates, self.trainer.step) if p["resume"] else None
+            self.checkpoint_requested = False
+            self.stored_keys: deque[tuple[str, int]] = deque(maxlen=JOURNAL_KEYS)  # the oldest drop out
+            self.lost_at_resume: set[tuple[str, int]] = set()
+            self.recovered = 0
             self.debt = 0  # updates owed to the transitions received
             self.finished = False
             self.stopping = threading.Event()
@@ -188,6 +282,8 @@ def make_node():
             self.session_transitions = 0
             self.start_updates = self.trainer.agent.updates
             self.skipped_missions: set[str] = set()
+            if p["resume"]:
+                self._resume_journal(resumed_journal)
 
             self.weights_pub = self.create_publisher(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(),
                                                      topics.POLICY_WEIGHTS.qos())
@@ -200,6 +296,7 @@ def make_node():
             self.listed_sims = list(sims)
             self.wait_for_sims = bool(p["wait_for_sims"]) and bool(sims) and not p["resume"]
             self.said_waiting = False
+            self.world_watches: dict[str, PublisherWatch] = {}
             for sim in sims:
                 self._subscribe(sim)
             if self.sim_regex is not None:
@@ -223,6 +320,34 @@ def make_node():
         def _label(sim: str) -> str:
             return sim or "/"
 
+        def _resume_journal(self, record: JournalRecord | None) -> None:
+            """Log what the resumed checkpoint lacks; drop what it holds if a simulator replays it."""
+            trainer = self.trainer
+            where = self.out / CHECKPOINT_LAST
+            head = (f"resumed from {where}: {trainer.agent.updates} updates, {trainer.step} transitions pooled, "
+                    f"{len(trainer.replay)} replay rows")
+            if record is None or (record.updates, record.step) != (trainer.agent.updates, trainer.step):
+                self.get_logger().warning(f"{head}; no journal of this checkpoint ({JOURNAL_FILE}): how many "
+                                          "transitions since the checkpoint were lost is unknown")
+                checkpointed: list[tuple[str, int]] = []
+            else:
+                lost = {(mission, step) for _, mission, step in record.lost}
+                self.lost_at_resume = lost
+                per_sim = ", ".join(f"{sim} {sum(1 for s, _, _ in record.lost if s == sim)}"
+                                    for sim in sorted({s for s, _, _ in record.lost}))
+                self.get_logger().info(f"{head}; {len(lost)} transitions since the checkpoint lost"
+                                       + (f" ({per_sim}); those still in a simulator's history are pooled again"
+                                          if lost else ""))
+                checkpointed = record.checkpointed
+                for key in checkpointed:  # history replayed by a simulator: already in the replay
+                    self.seen.add(key)
+                    self.seen_order.append(key)
+            if record is not None:
+                # Versions published after the checkpoint were other networks: never reuse their numbers.
+                self.version = max(self.version, record.last_version + 1)
+            self.stored_keys.extend(checkpointed)
+            self.journal.start(trainer.agent.updates, trainer.step, list(self.stored_keys), self.version - 1)
+
         @staticmethod
         def _new_counts(previous: dict) -> dict:
             """Per sim: transitions stored in the replay (continued on resume), received, duplicates dropped."""
@@ -241,6 +366,14 @@ def make_node():
             self.subscriptions_by_sim[sim] = self.create_subscription(
                 topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=sim),
                 lambda message, sim=sim: self._on_transition(sim, message), topics.TRANSITION.qos(depth=READER_DEPTH))
+            self.world_watches[sim] = PublisherWatch(
+                self, topics.TRANSITION.topic(sim_namespace=sim), f"world_sim of {self._label(sim)}",
+                while_lost="checkpointing, pooling the others and waiting for it", on_lost=self._request_checkpoint)
+
+        def _request_checkpoint(self) -> None:
+            with self.lock:
+                self.checkpoint_requested = True
+                self.lock.notify_all()
 
         def _discover(self) -> None:
             for name, types in self.get_topic_names_and_types():
@@ -259,6 +392,9 @@ def make_node():
                 if key in self.seen:
                     self.sim_counts[sim]["duplicates"] += 1
                     return
+                if key in self.lost_at_resume:
+                    self.lost_at_resume.discard(key)
+                    self.recovered += 1
             try:
                 rows = replay_rows(message)
             except ValueError as error:
@@ -299,13 +435,16 @@ def make_node():
                 self._finish_if_done()  # a resumed run may be there already
                 while not self.stopping.is_set():
                     with self.lock:
-                        if not self.inbox and (self.finished or self.debt <= 0 or not len(trainer.replay)
-                                               or self._waiting_for_sims()):
+                        if not self.inbox and not self.checkpoint_requested and (
+                                self.finished or self.debt <= 0 or not len(trainer.replay) or self._waiting_for_sims()):
                             self.lock.wait(timeout=0.2)
                         arrived, self.inbox = list(self.inbox), deque()
+                        checkpoint_now, self.checkpoint_requested = self.checkpoint_requested, False
                     for sim, rows in arrived:
                         self._store(sim, rows)
                     self._publish_backlog()
+                    if checkpoint_now and self.out is not None:
+                        self._checkpoint()
                     if self.finished or self.debt <= 0 or not len(trainer.replay) or self._waiting_for_sims():
                         continue
                     trainer.learn(1)
@@ -321,7 +460,10 @@ def make_node():
                     self.session_updates += 1
                     self._after_update()
             except Exception:
-                self.worker_error = traceback.format_exc()
+                # A SIGTERM shuts the context down under the worker (its next publish raises): that is a
+                # clean stop, and destroy_node still writes the checkpoint. Anything else is a failure.
+                if self.context.ok():
+                    self.worker_error = traceback.format_exc()
 
         def _waiting_for_sims(self) -> bool:
             """True while a listed simulator has sent nothing yet (parameter wait_for_sims)."""
@@ -358,6 +500,9 @@ def make_node():
                 return
             self.trainer.step += 1  # the checkpoint's step: mission steps pooled
             self.debt += self.updates_per_transition
+            self.stored_keys.append((rows.mission_id, rows.step))
+            if self.journal is not None:
+                self.journal.stored(sim, rows.mission_id, rows.step)
             with self.lock:
                 self.sim_counts[sim]["transitions"] += 1
 
@@ -389,18 +534,21 @@ def make_node():
             message = weights_to_msg(trainer.agent.online, self.grid_map, trainer.config.observation,
                                      version=self.version, updates=updates, stamp=self.get_clock().now().to_msg())
             self.weights_pub.publish(message)
+            if self.journal is not None:
+                self.journal.published(self.version)
             self.get_logger().info(f"published policy version {self.version} ({updates} updates)")
             self.version += 1
             self.published_updates = updates
 
         def _checkpoint(self) -> None:
             trainer = self.trainer
-            if self.checkpointed_updates == trainer.agent.updates:
+            if self.checkpointed == (trainer.agent.updates, trainer.step):
                 return
             started = time.monotonic()
             path = trainer.save_checkpoint()
+            self.journal.start(trainer.agent.updates, trainer.step, list(self.stored_keys), self.version - 1)
             trainer.export_policy(self.out / POLICY_LAST)
-            self.checkpointed_updates = trainer.agent.updates
+            self.checkpointed = (trainer.agent.updates, trainer.step)
             self._write_stats()
             self.get_logger().info(f"checkpoint {path} written at {trainer.agent.updates} updates "
                                    f"({time.monotonic() - started:.2f} s)")
@@ -421,6 +569,7 @@ def make_node():
                 "version": self.version - 1, "transitions": sum(s["transitions"] for s in sims.values()),
                 "received_this_run": self.session_transitions, "sims": sims, "replay": len(trainer.replay),
                 "replay_added": trainer.replay.added, "backlog_updates": self.debt, **rates,
+                "recovered_after_resume": self.recovered,
                 "update_ms": 1000.0 * busy / self.session_updates if self.session_updates else None,
                 "wall_s": time.monotonic() - self.started, "finished": self.finished,
             }
@@ -464,6 +613,8 @@ def make_node():
                 self._write_stats()
                 self.get_logger().info(f"learner stopped: {self.trainer.agent.updates} updates, version "
                                        f"{self.version - 1}; {self._counts_text()}")
+            if self.journal is not None:
+                self.journal.close()
             super().destroy_node()
 
     return Learner()

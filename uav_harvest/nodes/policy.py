@@ -10,6 +10,7 @@ The decision itself is a pluggable :class:`PolicyBackend` chosen by ``kind`` (se
   mission is reproducible whatever the message timing and can be replayed in-process;
 * ``greedy``: :class:`uav_harvest.core.baselines.GreedyBaseline` (every node plans the whole team the
   same way and sends its own UAV's action);
+* ``adversarial``: :class:`AdversarialBackend`, requests built to break the safety rules (tests);
 * ``dqn``: :class:`DqnBackend`, the shared Q-network on the UAV's centered global/local observation
   (the core's ObservationBuilder): greedy on its Q-values, or softmax exploration for training. Its
   weights come from ``checkpoint`` (policy file, training checkpoint or run folder; '' = the policy
@@ -122,7 +123,8 @@ class DqnBackend:
     kind = "dqn"
 
     def __init__(self, *, checkpoint: str = "", map: str = "manhattan32", wait_for_weights: bool = False,
-                 softmax_temperature: float = 0.0, seed: int = 0, logger=None, **_: Any) -> None:
+                 softmax_temperature: float = 0.0, seed: int = 0, precision: str = "int8", logger=None,
+                 **_: Any) -> None:
         import torch
 
         from uav_harvest.core.maps import load_map
@@ -154,7 +156,8 @@ class DqnBackend:
                     "folder) or wait_for_weights:=true to fly the learner's weights")
             source = str(shipped)
         if source:
-            policy = load_policy_spec(source, self.grid_map)  # refuses another map's file (UserInputError)
+            # A fixed network: frozen for batch-1 decisions, int8 dense weights by default (bench policy).
+            policy = load_policy_spec(source, self.grid_map, precision=str(precision))  # refuses another map's file
             if not isinstance(policy, DqnPolicy):
                 raise UserInputError(f"policy kind dqn: checkpoint '{source}' is a baseline, not a Q-network; "
                                      f"use kind {source.split('-')[0]} instead")
@@ -199,7 +202,8 @@ class DqnBackend:
             self._refused.add(key)
             self.logger.error(f"weights refused: {error}")
             return
-        builder = self._builder(received.info.observation)
+        # Learner weights change every few hundred updates: float32 as trained, not re-frozen per version.
+        builder = self._builder(received.info)
         policy = DqnPolicy(received.network, builder, f"learner weights version {received.version}")
         first = self.current is None
         self.current = _LoadedNetwork(policy, received.version, received.updates)  # the one swap
@@ -207,12 +211,13 @@ class DqnBackend:
         if first and self._on_ready is not None:
             self._on_ready()
 
-    def _builder(self, observation):
-        from uav_harvest.core.observation import ObservationBuilder
+    def _builder(self, info):
+        """The observation encoder of a received network (maps or scalar, kept per config)."""
+        from uav_harvest.core.observation import observation_encoder
 
-        key = repr(observation)
+        key = repr((info.observation, info.max_uavs, info.max_devices))
         if key not in self._builders:
-            self._builders[key] = ObservationBuilder(self.grid_map, observation)
+            self._builders[key] = observation_encoder(self.grid_map, info.observation, info.max_uavs, info.max_devices)
         return self._builders[key]
 
     def start_mission(self, description: Any) -> None:
@@ -239,11 +244,39 @@ class DqnBackend:
         return int(sample_categorical(probabilities, rng)[0]), q_values
 
 
+class AdversarialBackend:
+    """Kind ``adversarial``: :class:`uav_harvest.core.adversarial.AdversarialPolicy` (strategy ``mixed``),
+    deliberately unsafe requests for safety tests; keyed like the random policy, so reproducible."""
+
+    kind = "adversarial"
+    version = 0
+
+    def __init__(self, seed: int = 0, **_: Any) -> None:
+        self.seed = int(seed)
+        self.mission_seed = 0
+        self._policies: dict[str, Any] = {}  # map hash -> AdversarialPolicy (per-map tables)
+        self.policy = None
+
+    def start_mission(self, description: Any) -> None:
+        from uav_harvest.core.adversarial import AdversarialPolicy
+        from uav_harvest.ros.convert import grid_map_from_description
+
+        if description.map_hash not in self._policies:
+            self._policies[description.map_hash] = AdversarialPolicy(grid_map_from_description(description))
+        self.policy = self._policies[description.map_hash]
+        self.mission_seed = int(description.scenario.seed)
+
+    def decide(self, state, uav_id: int) -> tuple[int, np.ndarray]:
+        rng = np.random.default_rng([self.seed, self.mission_seed, int(uav_id), int(state.step[0])])
+        return int(self.policy.act(state, rng)[0, uav_id]), NO_Q_VALUES
+
+
 #: kind -> factory(seed=..., checkpoint=..., logger=...) -> PolicyBackend. Add a kind here.
 BACKENDS: dict[str, Callable[..., PolicyBackend]] = {
     "random": RandomPolicy,
     "greedy": GreedyPolicy,
     "dqn": DqnBackend,
+    "adversarial": AdversarialBackend,
 }
 
 
@@ -259,6 +292,7 @@ def make_node():
     from uav_harvest.errors import UserInputError
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import declare_node_parameters
+    from uav_harvest.ros.watch import PublisherWatch
     from uav_harvest_msgs.msg import ActionRequest
 
     class Policy(Node):
@@ -279,7 +313,8 @@ def make_node():
             self.backend: PolicyBackend = BACKENDS[str(self.params["kind"])](
                 seed=int(self.params["seed"]), checkpoint=str(self.params["checkpoint"]), logger=self.get_logger(),
                 map=str(self.params["map"]), wait_for_weights=bool(self.params["wait_for_weights"]),
-                softmax_temperature=float(self.params["softmax_temperature"]))
+                softmax_temperature=float(self.params["softmax_temperature"]),
+                precision=str(self.params["precision"]))
             self.request_pub = self.create_publisher(topics.ACTION_REQUEST.msg_type,
                                                      topics.action_request_topic(uav_id, self.sim_ns), topics.ACTION_REQUEST.qos())
             self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
@@ -289,6 +324,9 @@ def make_node():
             self.waiting_state = None
             self.unanswered = None  # a state that came while the backend had no network yet
             self.answered: tuple[str, int] | None = None
+            # A dead world_sim is said once; the node waits for it (a restarted one starts a new mission).
+            self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
+                                              while_lost="waiting for it")
             attach = getattr(self.backend, "attach", None)  # backends with their own inputs (dqn weights)
             if attach is not None:
                 attach(self, self._on_backend_ready)

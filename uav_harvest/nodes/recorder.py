@@ -18,6 +18,10 @@ for repair) without stopping the node.
 The mission's metadata (map name and content hash, scenario and its seed, the fading seed, policy and
 policy version, package versions, message type hashes) is in the MCAP metadata record ``uav_harvest``
 and in metadata.yaml's ``custom_data``.
+
+A world_sim that disappears mid-mission (stopped or killed; :class:`~uav_harvest.ros.watch.PublisherWatch`)
+is logged once and the open bag is closed as it is, complete up to the last message received (its
+mission has no metrics); the recorder then waits for the next mission.
 """
 from __future__ import annotations
 
@@ -83,6 +87,7 @@ def make_node():
     from uav_harvest.bags.mcap_writer import Rosbag2BagWriter
     from uav_harvest.ros import topics
     from uav_harvest.ros.params import declare_node_parameters
+    from uav_harvest.ros.watch import PublisherWatch
 
     class Recorder(Node):
         def __init__(self) -> None:
@@ -110,6 +115,9 @@ def make_node():
                                      topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns), self._on_metrics,
                                      topics.MISSION_METRICS.qos())
             self.create_timer(float(self.params["flush_period_s"]), self._flush)
+            self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
+                                              while_lost="closing the open bag and waiting for it",
+                                              on_lost=self._on_world_lost)
             self.get_logger().info(
                 f"recorder is up: bags go to {self.directory}/<mission_id>/ (rosbag2, MCAP chunks of "
                 f"{self.chunk_size} B, flushed every {self.params['flush_period_s']:g} s)")
@@ -186,6 +194,12 @@ def make_node():
                     self._write(topic, spec, data, received)
             self.get_logger().info(f"recording mission {description.mission_id} to {self.bag_path}")
             self._close_soon_if_finished()
+
+        def _on_world_lost(self) -> None:
+            if self.writer is not None and self.mission_id not in self.finished:
+                self.get_logger().warning(f"mission {self.mission_id} did not finish: its bag ends here")
+            self._close()
+            self.buffer = []  # stragglers of that mission must not open the next bag
 
         def _on_metrics(self, metrics) -> None:
             # Latched metrics can overtake the description of their mission (a recorder that discovers

@@ -9,6 +9,7 @@ import argparse
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import uav_harvest  # noqa: F401  (network defaults before rclpy)
@@ -39,6 +40,30 @@ def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> 
     return [executable, *ros_args]
 
 
+def params_file_problem(ros_args: Sequence[str]) -> str | None:
+    """What is wrong with a ``--params-file`` (missing, unreadable, not YAML), in one line; None if nothing.
+
+    rcl's own refusal is two lines without the position; parameter names and values are checked later,
+    when the node declares its parameters.
+    """
+    import yaml
+
+    files = [ros_args[i + 1] for i, arg in enumerate(ros_args[:-1]) if arg == "--params-file"]
+    for name in files:
+        path = Path(name)
+        if not path.is_file():
+            return f"params file not found: {path}"
+        try:
+            yaml.safe_load(path.read_text())
+        except (OSError, UnicodeDecodeError) as error:
+            return f"{path}: cannot read: {error}"
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            where = f"row {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+            return f"{path}: {where}invalid YAML: {getattr(error, 'problem', None) or error}"
+    return None
+
+
 def make_executor():
     """The classic SingleThreadedExecutor; ``UAV_HARVEST_EXECUTOR=events`` selects rclpy's experimental
     events executor (lower latency per callback, but it aborted once at shutdown in CI: opt-in only)."""
@@ -59,6 +84,10 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
              argv: Sequence[str] | None = None) -> int:
     """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
     rclpy_args = parse_cli(executable, description, argv)
+    problem = params_file_problem(rclpy_args)
+    if problem is not None:
+        print(f"{executable}: error: {problem}", file=sys.stderr)
+        return UserInputError.exit_code
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -71,6 +100,7 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         print(f"{executable}: error: bad ROS arguments: {str(error).splitlines()[0]}", file=sys.stderr)
         return UserInputError.exit_code
     node = None
+    executor = None
     code = 0
     try:
         executor = make_executor()
@@ -91,6 +121,13 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         if rclpy.ok():
             raise
     finally:
+        # Executor first, then the node: the events executor holds the node's waitables in C++ and
+        # must let go of them before they are destroyed.
+        if executor is not None:
+            try:
+                executor.shutdown(timeout_sec=1.0)
+            except Exception:  # noqa: BLE001 - best effort while the context is going away
+                pass
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

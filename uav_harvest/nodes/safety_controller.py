@@ -2,9 +2,12 @@
 
 The only path from the policies to the world. For the WorldState of step t it collects the
 ActionRequest of every active UAV from ``/uav<i>/action_request``, waits at most ``timeout_s`` (a UAV
-without a request hovers, reason ``timeout``; an unhealthy UAV is held, reason ``unhealthy``), runs
-the core's :func:`uav_harvest.core.safety.arbitrate` on the map rebuilt from the MissionDescription
-(so it always matches world_sim's) and publishes the SafetyDecisions of step t.
+without a request hovers, reason ``timeout``), runs the core's :func:`uav_harvest.core.safety.arbitrate`
+on the map rebuilt from the MissionDescription (so it always matches world_sim's) and publishes the
+SafetyDecisions of step t. A UAV whose telemetry is unhealthy (UavState.healthy false, set by the
+telemetry_bridge) is held (hover, reason ``unhealthy``); once it is healthy again it flies home on a
+shortest path and lands, whatever its policy asks (:func:`uav_harvest.core.safety.health_overrides`,
+reason ``unhealthy``; the way home still obeys every rule).
 """
 from __future__ import annotations
 
@@ -33,21 +36,23 @@ class Round:
     healthy: np.ndarray  # bool [1, I]
     flight_time_left: np.ndarray  # int32 [1, I]
     started: float  # monotonic
+    returning: np.ndarray  # bool [1, I], flown home by the safety controller (telemetry failed earlier)
     requests: dict[int, int] = field(default_factory=dict)  # uav id -> requested action
 
     @property
     def waiting_for(self) -> list[int]:
-        needed = np.flatnonzero(self.active[0] & self.healthy[0]).tolist()
+        needed = np.flatnonzero(self.active[0] & self.healthy[0] & ~self.returning[0]).tolist()
         return [uav for uav in needed if uav not in self.requests]
 
 
 def make_node():
     from rclpy.node import Node
 
-    from uav_harvest.core.safety import SafetyReason, arbitrate
+    from uav_harvest.core.safety import ReturnPlanner, SafetyReason, arbitrate, health_overrides
     from uav_harvest.core.types import NUM_ACTIONS, Action
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import declare_node_parameters
+    from uav_harvest.ros.watch import PublisherWatch
 
     class SafetyController(Node):
         def __init__(self) -> None:
@@ -61,10 +66,16 @@ def make_node():
             # Only the newest state matters; history replayed to a late joiner is skipped.
             self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), self._on_state,
                                      topics.WORLD_STATE.qos(depth=1))
+            # A dead world_sim (or telemetry_bridge) is said once; the controller waits for a new one.
+            self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
+                                              while_lost="waiting for it")
             self.request_subscriptions: dict[int, object] = {}
             self.mission_id = ""
             self.grid_map = None
             self.maps: dict[str, object] = {}  # map hash -> GridMap
+            self.planners: dict[str, ReturnPlanner] = {}  # map hash -> the way home of returning UAVs
+            self.returning = np.zeros((1, 0), dtype=bool)  # UAVs of this mission whose telemetry failed
+            self.homing = np.zeros((1, 0), dtype=bool)  # ... and that recovered (their way home is logged)
             self.round: Round | None = None
             self.last_decided: tuple[str, int] | None = None
             self.early: dict[tuple[str, int, int], int] = {}  # requests that came before their state
@@ -95,6 +106,8 @@ def make_node():
             self.mission_id = message.mission_id
             self.round = None
             self.timeout_timer.cancel()
+            self.returning = np.zeros((1, message.scenario.num_uavs), dtype=bool)
+            self.homing = np.zeros_like(self.returning)
             self.early = {key: value for key, value in self.early.items() if key[0] == message.mission_id}
             self._subscribe_requests(message.scenario.num_uavs)
             self.get_logger().info(f"mission {message.mission_id}: map {grid_map.name}, "
@@ -117,9 +130,11 @@ def make_node():
             if self.round is not None and (self.round.mission_id, self.round.step) == key:
                 return
             batch = convert.world_state_from_msg(message)
+            healthy = convert.healthy_from_msg(message)
+            self._note_health(batch.uav_active, healthy)
             self.round = Round(mission_id=key[0], step=key[1], uav_cell=batch.uav_cell, active=batch.uav_active,
-                               healthy=convert.healthy_from_msg(message), flight_time_left=batch.flight_time_left,
-                               started=time.monotonic())
+                               healthy=healthy, flight_time_left=batch.flight_time_left,
+                               started=time.monotonic(), returning=self.returning.copy())
             for (mission_id, step, uav), action in list(self.early.items()):
                 if mission_id == key[0] and step == key[1]:
                     self.round.requests[uav] = action
@@ -153,6 +168,19 @@ def make_node():
                 self.early.pop(next(iter(self.early)))
             self.early.setdefault((request.mission_id, int(request.step), uav), int(request.action))
 
+        def _note_health(self, active: np.ndarray, healthy: np.ndarray) -> None:
+            """Remember the UAVs whose telemetry failed (they return once healthy); log each change once."""
+            if self.returning.shape != active.shape:
+                self.returning = np.zeros(active.shape, dtype=bool)
+                self.homing = np.zeros(active.shape, dtype=bool)
+            for uav in np.flatnonzero(active[0] & ~healthy[0] & ~self.returning[0]):
+                self.get_logger().warning(f"mission {self.mission_id}: UAV {uav} is unhealthy: holding it; once its "
+                                          "telemetry recovers it returns to the landing zone and lands")
+            self.returning |= active & ~healthy
+            for uav in np.flatnonzero(active[0] & healthy[0] & self.returning[0] & ~self.homing[0]):
+                self.get_logger().info(f"mission {self.mission_id}: UAV {uav} recovered: returning to land")
+            self.homing |= active & healthy & self.returning
+
         # --- decisions -----------------------------------------------------------------------
         def _decide_if_complete(self) -> None:
             if self.round is not None and not self.round.waiting_for:
@@ -177,12 +205,13 @@ def make_node():
             for uav, action in current.requests.items():
                 if uav < num_uavs:
                     requested[0, uav] = action
-            held = current.active & ~current.healthy
-            # Held and timed-out UAVs hover; hovering is always safe, and they still hold their cells.
-            to_arbitrate = np.where(held, Action.HOVER, requested)
+            # Unhealthy UAVs hover (always safe; they still hold their cells), recovered ones fly home.
+            planner = self.planners.setdefault(self.grid_map.content_hash, ReturnPlanner(self.grid_map))
+            to_arbitrate, overridden = health_overrides(planner, current.uav_cell, current.active, current.healthy,
+                                                        current.returning, requested)
             executed, reasons = arbitrate(self.grid_map, current.uav_cell, current.active, to_arbitrate,
                                           current.flight_time_left)
-            reasons[held] = SafetyReason.UNHEALTHY
+            reasons[overridden & (reasons == SafetyReason.ACCEPTED)] = SafetyReason.UNHEALTHY
             for uav in timed_out:
                 reasons[0, uav] = SafetyReason.TIMEOUT
             message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],

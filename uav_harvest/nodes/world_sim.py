@@ -8,6 +8,9 @@ Transition; it never executes an action that did not come through the safety con
 missing decision makes the step wait; the safety controller's timeout produces one). With ``repeat``
 (training) a finished or timed-out mission is followed at once by the next one: the request that
 started the first, with the scenario seed derived from its seed and the count of repeats.
+
+A safety controller that disappears (stopped or killed) is logged once: the mission holds at its step,
+since nothing is executed without the safety controller, and goes on when one is back.
 """
 from __future__ import annotations
 
@@ -33,8 +36,10 @@ def make_node():
     from uav_harvest.core.scenario import sample_scenario
     from uav_harvest.core.world import UnsafeActionError, World
     from uav_harvest.errors import UserInputError
-    from uav_harvest.ros import convert, topics, viewer
+    from uav_harvest.ros import convert, topics
+    from uav_harvest.ros.mission_output import MissionOutput, mission_summary
     from uav_harvest.ros.params import declare_node_parameters
+    from uav_harvest.ros.watch import PublisherWatch
 
     class WorldSim(Node):
         def __init__(self) -> None:
@@ -48,20 +53,8 @@ def make_node():
             self.period_s = 1.0 / float(self.params["rate_hz"])
             self.viewer_enabled = bool(self.params["publish_viewer"])
 
-            self.mission_pub = self.create_publisher(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), topics.MISSION.qos())
-            self.state_pub = self.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
-                                                   topics.WORLD_STATE.qos())
-            self.transition_pub = self.create_publisher(topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=self.sim_ns),
-                                                        topics.TRANSITION.qos())
-            self.metrics_pub = self.create_publisher(topics.MISSION_METRICS.msg_type, topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns),
-                                                     topics.MISSION_METRICS.qos())
-            if self.viewer_enabled:
-                self.grid_pub = self.create_publisher(topics.MAP_GRID.msg_type, topics.MAP_GRID.topic(sim_namespace=self.sim_ns),
-                                                      topics.MAP_GRID.qos())
-                self.map_markers_pub = self.create_publisher(topics.MAP_MARKERS.msg_type, topics.MAP_MARKERS.topic(sim_namespace=self.sim_ns),
-                                                             topics.MAP_MARKERS.qos())
-                self.markers_pub = self.create_publisher(topics.MARKERS.msg_type, topics.MARKERS.topic(sim_namespace=self.sim_ns),
-                                                         topics.MARKERS.qos())
+            # mission, world_state, transition, mission_metrics (+ viewer topics): shared with telemetry_bridge.
+            self.output = MissionOutput(self, self.sim_ns, self.viewer_enabled)
             self.backlog_limit = int(self.params["learner_backlog_limit"])
             self.learner_backlog: int | None = None
             if self.backlog_limit:
@@ -70,6 +63,9 @@ def make_node():
                                          self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
             self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                      self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
+            self.safety_watch = PublisherWatch(
+                self, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), "safety_controller",
+                while_lost="the mission holds (nothing is executed without the safety controller) until it is back")
             self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns), self._on_start_mission)
 
             self.mission_id = ""
@@ -81,7 +77,6 @@ def make_node():
             self.pending = None  # (requested, executed, reasons) [1, I] for the current step
             self.step_started = 0.0  # monotonic time the current step's state was published
             self.mission_started = 0.0
-            self.trajectories: list[list[tuple[float, float, float]]] = []
             self.data_per_uav = np.zeros(0)
             self.replacements = np.zeros(0, dtype=np.int64)
             # Realtime: re-armed whenever a step's state goes out, so a step lasts at least one period.
@@ -116,17 +111,10 @@ def make_node():
                 self._finish(aborted=True)
             self.mission_id = f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}"
             self.world.reset([scenario])
-            now = self.get_clock().now().to_msg()
-            self.mission_pub.publish(convert.mission_description_to_msg(
-                self.grid_map, self.mission_id, scenario, altitude=self.altitude, policy=str(self.params["policy"]),
-                package_version=uav_harvest.__version__, stamp=now))
-            if self.viewer_enabled:
-                self.grid_pub.publish(viewer.occupancy_grid(self.grid_map, now))
-                self.map_markers_pub.publish(viewer.map_markers(self.grid_map, now))
-                self.markers_pub.publish(viewer.delete_all())
+            self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
+                                        policy=str(self.params["policy"]), package_version=uav_harvest.__version__)
             self.running = True
             self.pending = None
-            self.trajectories = [[] for _ in range(scenario.num_uavs)]
             self.data_per_uav = np.zeros(scenario.num_uavs)
             self.replacements = np.zeros(scenario.num_uavs, dtype=np.int64)
             self.mission_started = time.monotonic()
@@ -158,22 +146,12 @@ def make_node():
             return response
 
         def _publish_state(self, done: bool | None = None) -> None:
-            stamp = self.get_clock().now().to_msg()
-            self.state_msg = convert.world_state_to_msg(self.world.state, 0, self.mission_id,
-                                                        self.grid_map.cell_size, altitude=self.altitude,
-                                                        done=done, stamp=stamp)
-            for uav in self.state_msg.uavs:
-                point = (uav.position.x, uav.position.y, uav.position.z)
-                if not self.trajectories[uav.id] or self.trajectories[uav.id][-1] != point:
-                    self.trajectories[uav.id].append(point)
-            self.state_pub.publish(self.state_msg)
+            self.state_msg = self.output.publish_state(self.world.state, self.mission_id, self.grid_map.cell_size,
+                                                       altitude=self.altitude, done=done)
             self.step_started = time.monotonic()
             if self.step_timer is not None:
                 self.step_due = False
                 self.step_timer.reset()
-            if self.viewer_enabled:
-                self.markers_pub.publish(viewer.mission_markers(self.state_msg, self.trajectories,
-                                                                self.grid_map.cell_size, stamp))
 
         # --- stepping ------------------------------------------------------------------------
         def _on_decisions(self, message) -> None:
@@ -226,8 +204,7 @@ def make_node():
             self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
             done = bool(result.done[0])
             self._publish_state(done=done)
-            self.transition_pub.publish(convert.transition_to_msg(result, 0, self.mission_id, before.step, before,
-                                                                  self.state_msg, self.state_msg.header.stamp))
+            self.output.publish_transition(result, self.mission_id, before, self.state_msg)
             if done:
                 self._finish()
                 self._repeat_if_asked()
@@ -253,17 +230,9 @@ def make_node():
             self.running = False
             self.pending = None
             state = self.world.state
-            metrics = convert.metrics_to_msg(state, 0, self.mission_id, self.data_per_uav, self.replacements,
-                                             self.get_clock().now().to_msg())
-            self.metrics_pub.publish(metrics)
-            elapsed = time.monotonic() - self.mission_started
-            # The first step also waits for DDS discovery of late-started nodes: reported apart.
-            later = (elapsed - self.first_step_s) / max(int(metrics.steps) - 1, 1)
-            self.get_logger().info(
-                f"mission {self.mission_id} {'aborted' if aborted else 'done'}: {metrics.steps} steps in "
-                f"{elapsed:.3f} s (first step {1000.0 * self.first_step_s:.1f} ms, then {1000.0 * later:.2f} ms/step), "
-                "collection ratio "
-                f"{metrics.collection_ratio:.3f}, all landed {metrics.all_landed}, cral {metrics.cral:.3f}")
+            metrics = self.output.publish_metrics(state, self.mission_id, self.data_per_uav, self.replacements)
+            self.get_logger().info(mission_summary(self.mission_id, metrics, time.monotonic() - self.mission_started,
+                                                   self.first_step_s, aborted))
 
     return WorldSim()
 

@@ -247,6 +247,14 @@ class MissionRequest:
                    device_cells=cells(request.device_cell_x, request.device_cell_y, "device"))
 
 
+def autostart_request(parameters) -> MissionRequest:
+    """The mission a world node starts from its parameters (seed, uavs, devices, data, flight_time; 0 = sampled)."""
+    return MissionRequest(
+        seed=int(parameters["seed"]), num_uavs=int(parameters["uavs"]), num_devices=int(parameters["devices"]),
+        data_min=float(parameters["data"]), data_max=float(parameters["data"]),
+        flight_time_min=int(parameters["flight_time"]), flight_time_max=int(parameters["flight_time"]))
+
+
 def _fixed_or_range(low, high, what: str):
     """None (sample from the map), a fixed value, or a (low, high) range; UserInputError if invalid."""
     if low == 0 and high == 0:

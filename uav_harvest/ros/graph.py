@@ -4,6 +4,10 @@ Used by ``uav-harvest mission``, ``uav-harvest bench mission`` and the tests. Th
 installed executables (``<prefix>/lib/uav_harvest/<exe>``) in the graph's namespace (``/sim<k>`` or
 the root), the recorder and the safety controller first so that nothing of the mission is missed, then
 the policies, then world_sim, which starts the mission at once (autostart) and steps in lockstep.
+
+With telemetry ``fake`` or ``bag`` the world is the telemetry_bridge instead of world_sim, and one
+fake_vehicle per UAV (namespace ``/uav<i>``) starts with the policies: at the scenario's start cell,
+following the bridge's setpoints (``fake``), or flying a recorded bag's trajectory (``bag``).
 """
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ from uav_harvest.errors import UserInputError
 from uav_harvest.ros.processes import NodeProcess, ProcessGroup
 
 BASELINE_POLICIES = ("greedy", "random")
+TELEMETRY_SOURCES = ("sim", "fake", "bag")
 
 
 @dataclass
@@ -38,6 +43,11 @@ class GraphConfig:
     publish_viewer: bool = True
     mission_timeout_s: float = 0.0
     world_parameters: dict[str, Any] = field(default_factory=dict)  # extra world_sim parameters
+    telemetry: str = "sim"  # sim: world_sim; fake / bag: telemetry_bridge and one fake_vehicle per UAV
+    replay_bag: Path | None = None  # telemetry bag: the recorded mission the vehicles fly
+    scenario_file: Path | None = None  # telemetry_bridge: fly this scenario (JSON/YAML) instead of sampling
+    bridge_parameters: dict[str, Any] = field(default_factory=dict)  # extra telemetry_bridge parameters
+    vehicle_parameters: dict[str, Any] = field(default_factory=dict)  # extra fake_vehicle parameters
 
     def policy_parameters(self) -> dict[str, Any]:
         if self.policy in BASELINE_POLICIES:
@@ -55,6 +65,40 @@ class GraphConfig:
         }
         parameters.update(self.world_parameters)
         return parameters
+
+    def telemetry_bridge_parameters(self) -> dict[str, Any]:
+        parameters: dict[str, Any] = {
+            "map": self.map, "seed": self.seed, "uavs": self.uavs, "devices": self.devices,
+            "flight_time": self.flight_time, "data": float(self.data), "policy": self.policy,
+            "publish_viewer": self.publish_viewer, "mission_timeout_s": float(self.mission_timeout_s),
+            "scenario_file": str(Path(self.scenario_file).resolve()) if self.scenario_file else "",
+        }
+        parameters.update(self.bridge_parameters)
+        return parameters
+
+    def fake_vehicle_parameters(self, uav: int, grid_map: Any, scenario: Any) -> dict[str, Any]:
+        """Parameters of UAV ``uav``'s fake vehicle: at its start cell, or replaying the bag."""
+        if self.telemetry == "bag":
+            parameters: dict[str, Any] = {"uav_id": uav, "replay_bag": str(Path(self.replay_bag).resolve())}
+        else:
+            x, y = (float(v) * grid_map.cell_size for v in scenario.start_cells[uav])
+            parameters = {"uav_id": uav, "start_x": x, "start_y": y}
+        parameters.update(self.vehicle_parameters)
+        return parameters
+
+    def flown_scenario(self) -> tuple[Any, Any]:
+        """(GridMap, Scenario) the telemetry_bridge will fly: the scenario file's, else sampled as world_sim does."""
+        from uav_harvest.core.maps import load_map
+        from uav_harvest.core.scenario import sample_scenario
+        from uav_harvest.nodes.telemetry_bridge import load_scenario_file
+        from uav_harvest.ros import convert
+
+        grid_map = load_map(self.map)
+        if self.scenario_file:
+            return grid_map, load_scenario_file(str(self.scenario_file), grid_map)
+        request = convert.autostart_request({"seed": self.seed, "uavs": self.uavs, "devices": self.devices,
+                                             "data": self.data, "flight_time": self.flight_time})
+        return grid_map, sample_scenario(grid_map, convert.scenario_spec_from_request(request, grid_map), request.seed)
 
 
 @dataclass
@@ -93,6 +137,12 @@ class MissionGraph:
     def start(self, timeout_s: float = 60.0) -> None:
         """Start every node and wait until each has joined; world_sim last (it starts the mission)."""
         config = self.config
+        if config.telemetry not in TELEMETRY_SOURCES:
+            raise UserInputError(f"telemetry must be one of {', '.join(TELEMETRY_SOURCES)}, got {config.telemetry!r}")
+        if config.telemetry != "sim" and config.seed == 0 and not config.scenario_file:
+            from uav_harvest.ros.convert import fresh_seed
+
+            config.seed = fresh_seed()  # the vehicles must start where the bridge's scenario says
         ready = []
         if config.bag_dir is not None:
             self.recorder = self._start("recorder", {"path": str(Path(config.bag_dir).resolve())}, config.namespace)
@@ -102,10 +152,18 @@ class MissionGraph:
         for uav in range(config.uavs):
             ready.append(self._start("policy", {**config.policy_parameters(), "uav_id": uav},
                                      f"{config.namespace}/uav{uav}"))
+        if config.telemetry != "sim":
+            grid_map, scenario = config.flown_scenario()
+            for uav in range(scenario.num_uavs):
+                ready.append(self._start("fake_vehicle", config.fake_vehicle_parameters(uav, grid_map, scenario),
+                                         f"{config.namespace}/uav{uav}"))
         deadline = time.monotonic() + timeout_s
         for process in ready:
             self._wait_up(process, deadline)
-        self.world = self._start("world_sim", config.world_sim_parameters(), config.namespace)
+        if config.telemetry == "sim":
+            self.world = self._start("world_sim", config.world_sim_parameters(), config.namespace)
+        else:
+            self.world = self._start("telemetry_bridge", config.telemetry_bridge_parameters(), config.namespace)
         self._wait_up(self.world, deadline)
 
     def _wait_up(self, process: NodeProcess, deadline: float) -> None:

@@ -91,8 +91,9 @@ SAFETY_CONTROLLER = (
 
 POLICY = (
     ParamSpec("uav_id", -1, "the UAV this policy flies; -1 = from the namespace /uav<i>", minimum=-1),
-    ParamSpec("kind", "random", "policy: dqn (learned Q-network), greedy (shortest-path baseline) or random",
-              choices=("dqn", "greedy", "random")),
+    ParamSpec("kind", "random", "policy: dqn (learned Q-network), greedy (shortest-path baseline), random or "
+                                "adversarial (deliberately unsafe requests, for safety tests)",
+              choices=("dqn", "greedy", "random", "adversarial")),
     ParamSpec("checkpoint", "", "kind dqn: a .safetensors policy file, a .pt training checkpoint or a training "
                                 "run folder; '' = the policy shipped for the map (unless wait_for_weights)"),
     ParamSpec("seed", 0, "seed of the random policy and of the dqn softmax exploration (mixed with the mission "
@@ -104,6 +105,9 @@ POLICY = (
                                          "until the first version arrives"),
     ParamSpec("softmax_temperature", 0.0, "kind dqn: 0 = greedy (evaluation); > 0 = softmax exploration at this "
                                           "temperature (training, the paper's 0.1)", minimum=0.0),
+    ParamSpec("precision", "int8", "kind dqn with a checkpoint or the shipped policy: int8 (dense-layer weights "
+                                   "quantized, the fastest single decisions: uav-harvest bench policy) or fp32; "
+                                   "learner weights always run in float32", choices=("int8", "fp32")),
 )
 
 RECORDER = (
@@ -146,12 +150,83 @@ LEARNER = (
               minimum=0.0, exclusive_minimum=True),
 )
 
+def _world_sim_spec(name: str) -> ParamSpec:
+    return next(spec for spec in WORLD_SIM if spec.name == name)
+
+
+# Topic parameters of the vehicle side (telemetry_bridge and fake_vehicle share the defaults).
+_VEHICLE_TOPICS = (
+    ParamSpec("pose_topic", "pose", "geometry_msgs/PoseStamped of the UAV, ENU metres in the map frame; relative "
+                                    "names live under uav<i>/, absolute ones may contain {uav}"),
+    ParamSpec("battery_topic", "battery", "sensor_msgs/BatteryState of the UAV (same naming)"),
+    ParamSpec("landed_topic", "landed", "std_msgs/Bool, true on the ground (same naming; '' = none)"),
+    ParamSpec("setpoint_topic", "setpoint", "geometry_msgs/PoseStamped position setpoints (same naming)"),
+    ParamSpec("land_topic", "land", "std_msgs/Empty land requests (same naming)"),
+)
+
+TELEMETRY_BRIDGE = (
+    *(_world_sim_spec(name) for name in ("map", "seed", "uavs", "devices", "data", "flight_time")),
+    ParamSpec("scenario_file", "", "JSON or YAML scenario (start_cells, flight_time, device_cells, device_data, seed) "
+                                   "to fly instead of sampling one; '' = sampled from the parameters above"),
+    *(_world_sim_spec(name) for name in ("policy", "publish_viewer", "mission_timeout_s")),
+    *_VEHICLE_TOPICS,
+    ParamSpec("device_report_topic", "device{device}/report",
+              "uav_harvest_msgs/DeviceReport of each device ({device} = id; '' = no device reports: estimate)"),
+    ParamSpec("max_speed_mps", 15.0, "a pose further from the last valid one than this speed allows is a jump "
+                                     "(unhealthy)", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("jump_slack_m", 2.0, "distance always allowed between two poses (position noise)", minimum=0.0),
+    ParamSpec("stale_after_s", 1.0, "no fresh valid pose for this long: unhealthy (a repeated stamp is not fresh)",
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec("recover_after_s", 0.5, "valid poses needed for this long before an unhealthy UAV is healthy again",
+              minimum=0.0),
+    ParamSpec("snap_hysteresis", 0.2, "fraction of a cell: a UAV changes cell once within 0.5 - this of the new "
+                                      "cell's centre (Chebyshev)", minimum=0.0),
+    ParamSpec("arrival_tolerance_m", 2.0, "horizontal distance to the target centre that counts as arrived",
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec("min_step_s", 2.0, "a step lasts at least this long (on real drones the time the channel model "
+                                 "gives one step); 0 = as soon as every UAV arrived", minimum=0.0),
+    ParamSpec("step_timeout_s", 10.0, "a step ends after this long even if a UAV has not arrived",
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec("start_timeout_s", 30.0, "wait this long for every UAV's first valid pose; UAVs still without one "
+                                       "start unhealthy at their scenario start cell", minimum=0.0),
+    ParamSpec("setpoint_rate_hz", 10.0, "setpoints are re-sent this often while a UAV flies (offboard modes need "
+                                        "a stream)", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("full_flight_time_s", 1200.0, "battery conversion: flight time on a full battery",
+              minimum=0.0, exclusive_minimum=True),
+    ParamSpec("battery_reserve", 0.15, "battery conversion: fraction kept back for landing, never offered to the "
+                                       "mission", minimum=0.0),
+    ParamSpec("step_duration_s", 2.0, "battery conversion: seconds one mission step takes on the vehicle",
+              minimum=0.0, exclusive_minimum=True),
+)
+
+FAKE_VEHICLE = (
+    ParamSpec("uav_id", -1, "the UAV this vehicle is; -1 = from the namespace /uav<i>", minimum=-1),
+    ParamSpec("start_x", 0.0, "start position east (m, map frame); the vehicle starts hovering there"),
+    ParamSpec("start_y", 0.0, "start position north (m, map frame)"),
+    ParamSpec("altitude", 10.0, "start altitude (m)", minimum=0.0),
+    ParamSpec("speed_mps", 5.0, "horizontal and climb speed towards the setpoint", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("lag_s", 0.0, "time constant of the first-order lag of the velocity (0 = none)", minimum=0.0),
+    ParamSpec("descent_mps", 2.0, "landing descent speed", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("noise_m", 0.0, "standard deviation of the reported position, east and north (m)", minimum=0.0),
+    ParamSpec("drain_per_s", 1.0 / 1200.0, "battery fraction used per second airborne", minimum=0.0),
+    ParamSpec("faults", "", "telemetry faults kind@start+duration[,...] in seconds after the first setpoint; kinds "
+                            "dropout, nan, freeze, jump, off_map"),
+    ParamSpec("jump_m", 50.0, "displacement east of a jump fault (m)"),
+    ParamSpec("seed", 0, "seed of the position noise", minimum=0),
+    ParamSpec("rate_hz", 20.0, "pose, battery and landed publishing rate", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("replay_bag", "", "fly a recorded mission instead of the setpoints: the UAV's positions from this "
+                                "bag's world states, one recorded step per live mission step ('' = setpoints)"),
+    *_VEHICLE_TOPICS,
+)
+
 NODE_PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
     "world_sim": WORLD_SIM,
     "safety_controller": SAFETY_CONTROLLER,
     "policy": POLICY,
     "recorder": RECORDER,
     "learner": LEARNER,
+    "telemetry_bridge": TELEMETRY_BRIDGE,
+    "fake_vehicle": FAKE_VEHICLE,
 }
 
 #: Declared by rclpy itself on every node, or handled by rcl (QoS overrides): never "unknown".

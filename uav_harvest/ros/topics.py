@@ -71,6 +71,11 @@ class QosSpec:
 LATCHED = QosSpec("latched", depth=1, transient_local=True)
 STREAM = QosSpec("stream", depth=100, transient_local=True)
 VIEWER = QosSpec("viewer", depth=10, transient_local=True)
+#: Telemetry as flight-controller bridges publish it (PX4, MAVROS: best effort). A best-effort reader
+#: also matches reliable writers, so the bridge reads every kind of source.
+SENSOR = QosSpec("sensor", depth=10, transient_local=False, reliable=False)
+#: Setpoints: a stream the flight controller follows (reliable writers match any reader).
+SETPOINT_STREAM = QosSpec("setpoint", depth=10, transient_local=False)
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,8 @@ class TopicSpec:
     per_uav: bool = False
     #: True: one topic for every simulator graph (the learner's), never prefixed by a sim namespace.
     root_level: bool = False
+    #: True: one topic per IoT device, ``{device}`` in the name.
+    per_device: bool = False
 
     @property
     def msg_type(self) -> type:
@@ -93,8 +100,12 @@ class TopicSpec:
     def qos(self, depth: int | None = None):
         return self.qos_spec.profile(depth)
 
-    def topic(self, uav_id: int | None = None, sim_namespace: str = "") -> str:
+    def topic(self, uav_id: int | None = None, sim_namespace: str = "", device_id: int | None = None) -> str:
         """The absolute topic name in the graph under ``sim_namespace`` (``""`` or ``"/"`` = root)."""
+        if self.per_device:
+            if device_id is None:
+                raise ValueError(f"{self.name} is a per-device topic: give the device id")
+            return join_namespace(sim_namespace, self.name.format(device=int(device_id)))
         if self.per_uav:
             if uav_id is None:
                 raise ValueError(f"{self.name} is a per-UAV topic: give the UAV id")
@@ -122,6 +133,30 @@ MAP_MARKERS = TopicSpec("/map_markers", "visualization_msgs/msg/MarkerArray", LA
                         "static 3-D map: buildings, no-fly zones, landing zone (world_sim)")
 MARKERS = TopicSpec("/markers", "visualization_msgs/msg/MarkerArray", VIEWER,
                     "UAVs, devices (size/colour by data left) and trajectories, every step (world_sim)")
+
+# Telemetry of real (or fake) vehicles around the telemetry_bridge, which replaces world_sim. The
+# names are the bridge's and fake_vehicle's default topic parameters, relative to /uav<i>
+# (``pose`` -> /uav<i>/pose), so a flight-controller bridge's own names are one parameter away.
+POSE = TopicSpec("/uav{uav}/pose", "geometry_msgs/msg/PoseStamped", SENSOR,
+                 "the UAV's pose, ENU metres in frame map (flight-controller bridge or fake_vehicle; read by "
+                 "telemetry_bridge)", per_uav=True)
+BATTERY = TopicSpec("/uav{uav}/battery", "sensor_msgs/msg/BatteryState", SENSOR,
+                    "battery state, percentage 0..1 (flight-controller bridge or fake_vehicle; telemetry_bridge "
+                    "turns it into flight time)", per_uav=True)
+LANDED = TopicSpec("/uav{uav}/landed", "std_msgs/msg/Bool", SENSOR,
+                   "optional: true once the vehicle is on the ground (fake_vehicle, or a relay of the flight "
+                   "controller's land detector)", per_uav=True)
+SETPOINT = TopicSpec("/uav{uav}/setpoint", "geometry_msgs/msg/PoseStamped", SETPOINT_STREAM,
+                     "position setpoint: the target cell's centre at the flying altitude, streamed while the UAV "
+                     "flies (telemetry_bridge)", per_uav=True)
+LAND_REQUEST = TopicSpec("/uav{uav}/land", "std_msgs/msg/Empty", LATCHED,
+                         "land where you are: the executed land action, or the end of the UAV's mission "
+                         "(telemetry_bridge)", per_uav=True)
+DEVICE_REPORT = TopicSpec("/device{device}/report", "uav_harvest_msgs/msg/DeviceReport", SENSOR,
+                          "optional: an IoT device's own report of its remaining data (read by telemetry_bridge; "
+                          "without reports it estimates)", per_device=True)
+#: Topics between telemetry_bridge and the vehicles (not part of a simulated mission's bag).
+TELEMETRY_TOPICS: tuple[TopicSpec, ...] = (POSE, BATTERY, LANDED, SETPOINT, LAND_REQUEST, DEVICE_REPORT)
 
 #: Every topic, in the order of the mission pipeline then the viewer topics.
 TOPICS: tuple[TopicSpec, ...] = (MISSION, WORLD_STATE, ACTION_REQUEST, SAFETY_DECISIONS, TRANSITION,
@@ -194,10 +229,36 @@ def action_request_topic(uav_id: int, sim_namespace: str = "") -> str:
     return ACTION_REQUEST.topic(uav_id, sim_namespace)
 
 
+def vehicle_topic(name: str, uav_id: int) -> str:
+    """A telemetry topic parameter as the bridge subscribes to it: relative names live under
+    ``uav<i>/`` (resolved in the bridge's namespace), absolute ones may hold ``{uav}``."""
+    if name.startswith("/"):
+        return name.format(uav=int(uav_id))
+    return f"uav{int(uav_id)}/{name}"
+
+
+def topic_parameter_error(node: str, error: Exception):
+    """The UserInputError for a malformed topic parameter (rclpy's Invalid*NameException, a bad
+    ``{placeholder}``), or None if ``error`` is something else."""
+    from uav_harvest.errors import UserInputError
+
+    if "Invalid" not in type(error).__name__ and not isinstance(error, (KeyError, ValueError, IndexError)):
+        return None
+    first_line = (str(error).splitlines() or [""])[0]
+    return UserInputError(f"{node}: bad topic parameter ({type(error).__name__}): {first_line}")
+
+
+def default_vehicle_topic(spec: TopicSpec) -> str:
+    """``/uav{uav}/pose`` -> ``pose``: the default of a topic parameter."""
+    return spec.name.split("/", 2)[2]
+
+
 def topic_table() -> list[dict[str, Any]]:
     """Rows (name, type, qos, namespace, description) for docs and ``--help`` texts."""
-    rows = [{"name": t.name.replace("{uav}", "<i>"), "type": t.type_name, "qos": t.qos_spec.describe(),
-             "namespace": "/uav<i>" if t.per_uav else "/", "description": t.description} for t in TOPICS]
+    rows = [{"name": t.name.replace("{uav}", "<i>").replace("{device}", "<k>"), "type": t.type_name,
+             "qos": t.qos_spec.describe(),
+             "namespace": "/uav<i>" if t.per_uav else "/device<k>" if t.per_device else "/",
+             "description": t.description} for t in (*TOPICS, *TELEMETRY_TOPICS)]
     rows += [{"name": t.name, "type": t.type_name, "qos": t.qos_spec.describe(), "namespace": "(root only)",
               "description": t.description} for t in LEARNER_TOPICS]
     rows += [{"name": s.name, "type": s.type_name, "qos": "service", "namespace": "/",

@@ -1,0 +1,137 @@
+"""`uav-harvest mission --telemetry sim|fake|bag:PATH`: the telemetry bridge flies the simulator's mission.
+
+Without noise the fake vehicles reach every target, so the bridge collects exactly what world_sim
+collects on the same scenario; a recorded bag's poses reproduce the recorded mission; with noise and
+dropouts every UAV still ends landed or reported unhealthy, never in Z and never sharing a cell.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+
+pytestmark = pytest.mark.ros
+
+CLI = [sys.executable, "-m", "uav_harvest.cli"]
+SCENARIO = ["--uavs", "2", "--devices", "4", "--seed", "5", "--flight-time", "60", "--policy", "greedy"]
+COMPARED = ("steps", "collection_ratio", "all_landed", "data_per_uav", "final_status", "safety_replacements",
+            "data_initial")
+
+
+def patient_config(directory: Path, **sections: dict) -> Path:
+    """The bundled params file with waits no loaded machine runs into (a policy answering late would
+    hover with reason timeout, a stalled vehicle would go stale), plus ``sections`` overrides."""
+    import yaml
+
+    from uav_harvest.ros.params import config_path
+
+    document = yaml.safe_load(config_path("manhattan32").read_text())
+    document["/**/safety_controller"]["ros__parameters"]["timeout_s"] = 30.0
+    document["/**/telemetry_bridge"]["ros__parameters"].update(stale_after_s=20.0, step_timeout_s=60.0)
+    for key, parameters in sections.items():
+        document.setdefault(key, {"ros__parameters": {}})["ros__parameters"].update(parameters)
+    path = directory / "params.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def fly(tmp_path: Path, name: str, *args: str, config: Path | None = None) -> dict:
+    config = config or patient_config(tmp_path)
+    result = subprocess.run([*CLI, "mission", *SCENARIO, "--bag", str(tmp_path / name), "--config", str(config),
+                             "--json", *args], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-4000:]
+    return json.loads(result.stdout)
+
+
+def unusual_decisions(bag: str) -> list:
+    """(step, uav, reason) of every decision that was not simply accepted: the diagnosis of a mismatch."""
+    from uav_harvest.bags.reader import read_mission_bag
+
+    decisions = read_mission_bag(bag, types={"uav_harvest_msgs/msg/SafetyDecisions"})
+    return [(m.step, d.uav_id, d.reason) for _, m in decisions.of_type("uav_harvest_msgs/msg/SafetyDecisions")
+            for d in m.decisions if d.reason not in ("accepted", "inactive")]
+
+
+def recorded_states(bag: str) -> list:
+    from uav_harvest.bags.reader import read_mission_bag
+
+    states = read_mission_bag(bag, types={"uav_harvest_msgs/msg/WorldState"}).of_type("uav_harvest_msgs/msg/WorldState")
+    by_step = {int(m.step): m for _, m in states}
+    return [by_step[step] for step in sorted(by_step)]
+
+
+@pytest.fixture(scope="module")
+def sim_mission(tmp_path_factory) -> dict:
+    return fly(tmp_path_factory.mktemp("sim"), "bags")
+
+
+def test_fake_telemetry_without_noise_collects_what_the_simulator_collects(sim_mission, tmp_path):
+    fake = fly(tmp_path, "bags", "--telemetry", "fake")
+    assert fake["telemetry"] == "fake" and sim_mission["telemetry"] == "sim"
+    assert {key: fake[key] for key in COMPARED} == {key: sim_mission[key] for key in COMPARED}, \
+        (unusual_decisions(fake["bag"]), unusual_decisions(sim_mission["bag"]))
+    assert fake["steps"] > 20 and fake["collection_ratio"] > 0.5 and fake["all_landed"]
+    assert fake["final_healthy"] == [True, True]
+    names = sorted(node["name"] for node in fake["nodes"])
+    assert names == ["recorder", "safety_controller", "telemetry_bridge", "uav0/fake_vehicle", "uav0/policy",
+                     "uav1/fake_vehicle", "uav1/policy"]
+    # Step by step: the same cells and the same remaining data in every recorded state.
+    flown, simulated = recorded_states(fake["bag"]), recorded_states(sim_mission["bag"])
+    assert [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in flown] == \
+           [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in simulated]
+    assert [[d.data_remaining for d in s.devices] for s in flown] == [[d.data_remaining for d in s.devices] for s in simulated]
+
+
+def test_a_recorded_bag_fed_as_telemetry_reproduces_its_mission(sim_mission, tmp_path):
+    # The scenario comes from the bag: the other scenario flags are replaced by it.
+    result = subprocess.run([*CLI, "mission", "--uavs", "3", "--seed", "99", "--policy", "greedy", "--telemetry",
+                             f"bag:{sim_mission['bag']}", "--bag", str(tmp_path / "bags"), "--json",
+                             "--config", str(patient_config(tmp_path))], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-4000:]
+    replayed = json.loads(result.stdout)
+    assert "replaying mission" in result.stderr
+    assert {key: replayed[key] for key in COMPARED} == {key: sim_mission[key] for key in COMPARED}, \
+        unusual_decisions(replayed["bag"])
+
+
+def test_noise_and_dropouts_end_landed_or_unhealthy_never_in_z_or_colliding(tmp_path):
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.types import UavStatus
+
+    # Real detection times here (stale after 2 s), but no policy timeouts.
+    config = patient_config(tmp_path, **{
+        "/**/telemetry_bridge": {"stale_after_s": 2.0, "step_timeout_s": 5.0},
+        "/**/fake_vehicle": {"noise_m": 0.6, "lag_s": 0.05},
+        "/uav0/fake_vehicle": {"faults": "dropout@1.5+4.0,nan@9+0.4"},
+        "/uav1/fake_vehicle": {"faults": "dropout@3+0.3"}})
+    report = fly(tmp_path, "bags", "--telemetry", "fake", config=config)
+    states = recorded_states(report["bag"])
+    final = states[-1]
+    assert final.done
+    for uav in final.uavs:
+        assert uav.status == UavStatus.LANDED or not uav.healthy, uav
+    assert report["final_status"] == [["flying", "landed", "crashed"][u.status] for u in final.uavs]
+    assert not all(u.healthy for s in states for u in s.uavs), "the dropout of UAV 0 must show in the state"
+    grid_map = load_map("manhattan32")
+    for state in states:
+        flying = [(u.cell_x, u.cell_y) for u in state.uavs if u.status == UavStatus.FLYING]
+        assert len(set(flying)) == len(flying), ("collision", state.step, flying)
+        assert not any(grid_map.obstacles[cell] for cell in flying), ("in Z", state.step, flying)
+
+
+@pytest.mark.parametrize("value, expected", [
+    ("radio", "--telemetry must be sim, fake or bag:PATH"),
+    ("bag:", "bag:PATH needs the path"),
+    ("bag:/nonexistent/uav_harvest_bag", "/nonexistent/uav_harvest_bag"),
+])
+def test_bad_telemetry_values_are_one_line_and_exit_code_2(value, expected, tmp_path):
+    result = subprocess.run([*CLI, "mission", "--bag", str(tmp_path), "--telemetry", value], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr and expected in lines[0], result.stderr

@@ -1,0 +1,158 @@
+"""``uav-harvest report --quick``: EVALUATION.md with its sections, tables and figures, on a tiny map;
+also the scalar-input agent end to end through ``train --config`` and ``evaluate --policy RUN``."""
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+import torch
+from PIL import Image
+
+from uav_harvest.cli import main
+
+LAYOUT = """\
+..........
+..........
+...T......
+...T......
+..........
+......b...
+..........
+..........
+LL........
+LL........
+"""
+MAP_YAML = """\
+name: tiny10
+cell_size: 10.0
+cell_edge_snr_db: -10.0   # a small map needs a stronger link budget (see test_training.small_map)
+layout: tiny10.txt
+scenario:
+  uavs: [1, 2]
+  devices: [1, 3]
+  data: [5.0, 15.0]
+  flight_time: [8, 12]
+observation:
+  global_pool: 1
+  local_size: 9
+"""
+CONFIG_YAML = """\
+learning_rate: 1.0e-3
+batch_size: 16
+replay_capacity: 300
+replay_prefill: 50
+eval_episodes: 3
+observation:
+  local_size: 9
+  global_pool: 1
+"""
+SCALAR_YAML = CONFIG_YAML + "  kind: scalar\n"
+DEMO_YAML = CONFIG_YAML + """\
+demonstrations:
+  policy: greedy
+  transitions: 100
+  pretrain_updates: 10
+"""
+SECTIONS = ("# Evaluation", "## Monte Carlo performance (paper Table 3)", "## Generalization sweeps (paper Fig. 8)",
+            "## Example trajectories (paper Fig. 5)", "## Map-based vs scalar-input agent (paper Fig. 4)",
+            "## Learning with and without demonstrations", "## Training cost",
+            "## Inference cost (paper Table 2) and decision latency")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A tiny map, and three short training runs on it: map-based, scalar-input, with demonstrations."""
+    threads = torch.get_num_threads()
+    folder = tmp_path_factory.mktemp("report")
+    (folder / "tiny10.txt").write_text(LAYOUT)
+    (folder / "tiny10.yaml").write_text(MAP_YAML)
+    for name, text in (("maps", CONFIG_YAML), ("scalar", SCALAR_YAML), ("demo", DEMO_YAML)):
+        (folder / f"{name}.yaml").write_text(text)
+        code = main(["train", "--map", str(folder / "tiny10.yaml"), "--out", str(folder / name), "--config",
+                     str(folder / f"{name}.yaml"), "--steps", "16", "--eval-every", "8", "--quiet", "--threads", "1",
+                     "--no-tensorboard"])
+        assert code == 0
+    torch.set_num_threads(threads)
+    return folder
+
+
+def report(capsys, runs, name: str, *extra: str) -> tuple[int, str]:
+    threads = torch.get_num_threads()
+    code = main(["report", "--quick", "--quiet", "--maps", str(runs / "tiny10.yaml"), "--out",
+                 str(runs / name / "EVALUATION.md"), "--figures", str(runs / name / "figures"), *extra])
+    torch.set_num_threads(threads)
+    return code, capsys.readouterr().err
+
+
+def linked_figures(markdown: str, folder) -> list:
+    paths = [folder / link for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", markdown)]
+    for path in paths:
+        assert path.suffix == ".png" and path.is_file(), path
+        with Image.open(path) as image:
+            image.verify()
+    return paths
+
+
+def test_scalar_agent_trains_and_evaluates_from_the_command_line(capsys, runs):
+    from uav_harvest.core.checkpoint import load_checkpoint
+
+    assert load_checkpoint(runs / "scalar" / "checkpoint_last.pt").config.observation.kind == "scalar"
+    code = main(["evaluate", "--map", str(runs / "tiny10.yaml"), "--policy", str(runs / "scalar"), "--episodes", "3",
+                 "--json", "--threads", "1"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["episodes"] == 3 and "scalar-input" in summary["policy_description"]
+
+
+def test_quick_report_with_baselines_only(capsys, runs):
+    code, err = report(capsys, runs, "baselines")
+    assert code == 0, err
+    markdown = (runs / "baselines" / "EVALUATION.md").read_text()
+    for section in SECTIONS:
+        assert f"\n{section}\n" in f"\n{markdown}\n", section
+    assert "--maps " + str(runs / "tiny10.yaml") in markdown and "--quick" in markdown  # the command that made it
+    assert "**No learned policy** for tiny10" in markdown
+    assert "| metric | paper (Table 3) | greedy | random |" in markdown
+    assert "The paper has no results for map `tiny10`." in markdown
+    assert "Not in this report: no runs were given (`--fig4 map=RUN_DIR,scalar=RUN_DIR`)." in markdown
+    assert "Not in this report: no run folders were given" in markdown
+    figures = linked_figures(markdown, runs / "baselines")
+    names = {path.name for path in figures}
+    assert {f"tiny10_sweep_{p}.png" for p in ("uavs", "devices", "data", "flight_time")} <= names
+    assert {f"tiny10_fig5_I{i}_greedy.png" for i in (1, 2, 3)} <= names
+    assert "| 4 (outside) |" in markdown  # out-of-distribution sweep points are marked
+
+
+def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
+    code, err = report(capsys, runs, "learned", "--policy", f"tiny10={runs / 'maps'}",
+                       "--fig4", f"map={runs / 'maps'},scalar={runs / 'scalar'}",
+                       "--demo-curves", f"with={runs / 'demo'},without={runs / 'maps'}",
+                       "--training-cost", str(runs / "maps"), str(runs / "demo"))
+    assert code == 0, err
+    markdown = (runs / "learned" / "EVALUATION.md").read_text()
+    for section in SECTIONS:
+        assert section in markdown
+    assert "| metric | ours (DDQN) | paper (Table 3) | greedy | random |" in markdown
+    assert "| collection ratio and landed | " in markdown
+    assert "Update budget: **16 gradient updates**" in markdown  # map and scalar runs: 16 each
+    assert "Update budget: **16 gradient updates**" in markdown.split("## Learning with and without")[1]
+    cost = markdown.split("## Training cost")[1].split("## Inference")[0]
+    assert f"| `{runs / 'maps'}` | tiny10 | maps | none | 16 | 16 |" in cost
+    assert f"| `{runs / 'demo'}` | tiny10 | maps | greedy | 16 | 26 |" in cost  # 10 pre-training updates
+    assert "run_log.jsonl" in cost and "not recorded" not in cost
+    assert "scalar input (Fig. 4 run)" in markdown
+    names = {path.name for path in linked_figures(markdown, runs / "learned")}
+    assert {"fig4_map_vs_scalar.png", "demonstrations_learning_curves.png", "tiny10_fig5_I3_ours.png",
+            "tiny10_sweep_uavs.png"} <= names
+
+
+def test_bad_report_arguments_are_refused(capsys, runs):
+    for extra, message in (
+        (["--fig4", f"map={runs / 'scalar'},scalar={runs / 'scalar'}"], "observation.kind is scalar, expected maps"),
+        (["--fig4", "maps=x"], "expected map=RUN_DIR,scalar=RUN_DIR"),
+        (["--policy", "elsewhere=x"], "not one of the --maps"),
+        (["--policy", "tiny10=greedy"], "a baseline is not a learned policy"),
+        (["--training-cost", str(runs / "missing")], "no such run folder"),
+    ):
+        code, err = report(capsys, runs, "bad", *extra)
+        assert code == 2 and message in err and "Traceback" not in err, (extra, err)

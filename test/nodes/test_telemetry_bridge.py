@@ -1,0 +1,141 @@
+"""telemetry_bridge over real DDS, with fake_vehicle processes that inject telemetry faults.
+
+Each of five UAVs suffers one fault (NaN, off-map, jump, frozen stamps, dropout): the bridge reports
+it once with its reason, marks the UAV unhealthy in the world state, the safety controller holds it
+and, once it recovers, flies it home and lands it; nobody enters Z or shares a cell, and the bridge
+keeps running. Device reports replace the estimate; a malformed one is logged and ignored.
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+
+from uav_harvest.core.maps import load_map  # noqa: E402
+from uav_harvest.core.types import Action, UavStatus  # noqa: E402
+from uav_harvest.ros import topics  # noqa: E402
+from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+MAP = load_map("manhattan32")
+START_TIMEOUT_S = 60.0
+MISSION_TIMEOUT_S = 180.0
+FAULTS = {0: ("nan@1+0.6", "non_finite"), 1: ("off_map@1+0.6", "off_map"), 2: ("jump@1+0.6", "jump"),
+          3: ("freeze@1+4", "stale"), 4: ("dropout@1+4", "stale")}
+#: Stale after 2 s (the faults last 4 s); steps wait long enough for a loaded machine.
+BRIDGE = {"stale_after_s": 2.0, "step_timeout_s": 10.0}
+SCENARIO = {"seed": 5, "uavs": 5, "devices": 6, "flight_time": 60}
+
+
+def test_faulty_telemetry_is_reported_once_held_then_brought_home_and_device_reports_are_used():
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from uav_harvest.ros.graph import GraphConfig
+
+    params_file = config_path("manhattan32")
+    config = GraphConfig(**SCENARIO, policy="greedy", bag_dir=None, telemetry="fake", publish_viewer=False)
+    grid_map, scenario = config.flown_scenario()
+    peer = Peer("bridge_test_peer")
+    states, decisions = {}, {}
+    peer.node.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name,
+                                  lambda m: states.__setitem__(m.step, m), topics.WORLD_STATE.qos(depth=1000))
+    peer.node.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name,
+                                  lambda m: decisions.__setitem__(m.step, m), topics.SAFETY_DECISIONS.qos(depth=1000))
+    reports = peer.node.create_publisher(topics.DEVICE_REPORT.msg_type, topics.DEVICE_REPORT.topic(device_id=0),
+                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    bad_reports = peer.node.create_publisher(topics.DEVICE_REPORT.msg_type, topics.DEVICE_REPORT.topic(device_id=1),
+                                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+
+    def publish_reports():
+        reports.publish(msgs.DeviceReport(device_id=0, data_remaining=0.0))  # device 0 says it is empty
+        bad_reports.publish(msgs.DeviceReport(device_id=1, data_remaining=float("nan")))
+
+    try:
+        with ProcessGroup() as group:
+            nodes = [group.start("safety_controller", params_file=params_file, parameters={"timeout_s": 20.0})]
+            for uav in range(scenario.num_uavs):
+                nodes.append(group.start("policy", params_file=params_file, namespace=f"/uav{uav}",
+                                         parameters={"kind": "greedy"}))
+                vehicle = config.fake_vehicle_parameters(uav, grid_map, scenario)
+                nodes.append(group.start("fake_vehicle", params_file=params_file, namespace=f"/uav{uav}",
+                                         parameters={**vehicle, "faults": FAULTS[uav][0]}))
+            for node in nodes:
+                node.wait_for(r"is up", START_TIMEOUT_S)
+            bridge = group.start("telemetry_bridge", params_file=params_file,
+                                 parameters={**config.telemetry_bridge_parameters(), **BRIDGE})
+
+            def finished() -> bool:
+                publish_reports()
+                return any(state.done for state in states.values())
+
+            assert peer.spin_until(finished, MISSION_TIMEOUT_S), bridge.output()[-3000:]
+            bridge.wait_for(r"mission \S+ done", 30.0)
+            assert bridge.running(), "the bridge must survive bad telemetry"
+            codes = group.terminate_all()
+        assert set(codes.values()) == {0}, (codes, {p.name: p.output()[-800:] for p in group.processes if codes[p.name]})
+    finally:
+        peer.close()
+
+    log = bridge.lines()
+    ordered = [states[step] for step in sorted(states)]
+    assert [s.step for s in ordered] == list(range(len(ordered)))
+    for uav, (_, reason) in FAULTS.items():
+        events = [line for line in log if re.search(rf"UAV {uav} telemetry (unhealthy|healthy \(recovered)", line)]
+        assert events and f"UAV {uav} telemetry unhealthy: {reason}" in events[0], (uav, events)
+        # Logged once: every unhealthy line is followed by a recovery before the next one.
+        kinds = ["unhealthy" if "unhealthy" in line else "healthy" for line in events]
+        assert all(a != b for a, b in zip(kinds, kinds[1:])), (uav, events)
+
+        health = [s.uavs[uav].healthy for s in ordered]
+        first_bad = health.index(False)
+        decision = {d.uav_id: d for d in decisions[first_bad].decisions}[uav]
+        assert decision.executed_action == Action.HOVER and decision.reason == "unhealthy"
+        # From then on the safety controller flies it (hold, then home) until it lands.
+        for step in range(first_bad, len(ordered) - 1):
+            if ordered[step].uavs[uav].status != UavStatus.FLYING:
+                break
+            decision = {d.uav_id: d for d in decisions[step].decisions}[uav]
+            assert decision.reason in ("unhealthy", "collision"), (uav, step, decision)
+        assert ordered[-1].uavs[uav].status == UavStatus.LANDED, (uav, [(s.uavs[uav].status, s.uavs[uav].healthy, s.uavs[uav].flight_time_left) for s in ordered], "\n".join(log[-60:]))
+
+    for state in ordered:
+        flying = [(u.cell_x, u.cell_y) for u in state.uavs if u.status == UavStatus.FLYING]
+        assert len(set(flying)) == len(flying), ("collision", state.step, flying)
+        assert not any(MAP.obstacles[cell] for cell in flying), ("in Z", state.step, flying)
+
+    # Device 0 reported itself empty: from the first step on its remaining data is the report.
+    assert ordered[0].devices[0].data_remaining == scenario.device_data[0] > 0
+    assert all(s.devices[0].data_remaining == 0.0 for s in ordered[2:])
+    assert sum("device 1: report" in line for line in log) == 1
+
+
+def test_bad_parameters_are_one_line_and_exit_code_2():
+    from uav_harvest.ros.processes import node_executable
+
+    result = subprocess.run([str(node_executable("telemetry_bridge")), "--ros-args", "-p", "arrival_tolerance_m:=4.0"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "arrival_tolerance_m" in result.stderr and "Traceback" not in result.stderr
+    result = subprocess.run([str(node_executable("fake_vehicle")), "--ros-args", "-p", "faults:=warp@1+2"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "warp@1+2" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_help_lists_the_parameters():
+    from uav_harvest.ros.processes import node_executable
+
+    for executable, name in (("telemetry_bridge", "stale_after_s"), ("fake_vehicle", "replay_bag")):
+        result = subprocess.run([str(node_executable(executable)), "--help"], capture_output=True, text=True,
+                                timeout=60)
+        assert result.returncode == 0 and name in result.stdout, result.stderr
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-q"]))

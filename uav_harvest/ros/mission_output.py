@@ -1,0 +1,87 @@
+"""What the world of a mission graph publishes, shared by world_sim and telemetry_bridge.
+
+Both own a mission and publish the same topics in the same way: the latched MissionDescription (and
+the static viewer topics), a WorldState per step (with the viewer markers and trajectories), a
+Transition per step, the final MissionMetrics and one summary log line, which
+:class:`uav_harvest.ros.graph.MissionGraph` waits for. So policy, safety_controller, learner and
+recorder cannot tell which of the two runs the mission.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from uav_harvest.ros import convert, topics, viewer
+
+
+class MissionOutput:
+    """The publishers of one mission graph's world node (``viewer``: also map_grid, map_markers, markers)."""
+
+    def __init__(self, node: Any, sim_namespace: str, viewer_enabled: bool) -> None:
+        self.node = node
+        self.viewer_enabled = viewer_enabled
+
+        def publisher(spec):
+            return node.create_publisher(spec.msg_type, spec.topic(sim_namespace=sim_namespace), spec.qos())
+
+        self.mission_pub = publisher(topics.MISSION)
+        self.state_pub = publisher(topics.WORLD_STATE)
+        self.transition_pub = publisher(topics.TRANSITION)
+        self.metrics_pub = publisher(topics.MISSION_METRICS)
+        if viewer_enabled:
+            self.grid_pub = publisher(topics.MAP_GRID)
+            self.map_markers_pub = publisher(topics.MAP_MARKERS)
+            self.markers_pub = publisher(topics.MARKERS)
+        self.trajectories: list[list[tuple[float, float, float]]] = []
+
+    def _now(self):
+        return self.node.get_clock().now().to_msg()
+
+    def publish_mission(self, grid_map, mission_id: str, scenario, *, altitude: float, policy: str,
+                        package_version: str) -> None:
+        """The mission description (and the static viewer topics); starts new trajectories."""
+        now = self._now()
+        self.mission_pub.publish(convert.mission_description_to_msg(
+            grid_map, mission_id, scenario, altitude=altitude, policy=policy, package_version=package_version,
+            stamp=now))
+        if self.viewer_enabled:
+            self.grid_pub.publish(viewer.occupancy_grid(grid_map, now))
+            self.map_markers_pub.publish(viewer.map_markers(grid_map, now))
+            self.markers_pub.publish(viewer.delete_all())
+        self.trajectories = [[] for _ in range(scenario.num_uavs)]
+
+    def publish_state(self, state, mission_id: str, cell_size: float, *, altitude: float, done: bool | None = None,
+                      healthy: Sequence[bool] | None = None):
+        """The WorldState of mission 0 of ``state`` (and the markers); returns the message."""
+        stamp = self._now()
+        message = convert.world_state_to_msg(state, 0, mission_id, cell_size, altitude=altitude, done=done,
+                                             healthy=healthy, stamp=stamp)
+        for uav in message.uavs:
+            point = (uav.position.x, uav.position.y, uav.position.z)
+            if not self.trajectories[uav.id] or self.trajectories[uav.id][-1] != point:
+                self.trajectories[uav.id].append(point)
+        self.state_pub.publish(message)
+        if self.viewer_enabled:
+            self.markers_pub.publish(viewer.mission_markers(message, self.trajectories, cell_size, stamp))
+        return message
+
+    def publish_transition(self, result, mission_id: str, before, after) -> None:
+        """The Transition from WorldState ``before`` to ``after`` (stamped like ``after``)."""
+        self.transition_pub.publish(convert.transition_to_msg(result, 0, mission_id, before.step, before, after,
+                                                              after.header.stamp))
+
+    def publish_metrics(self, state, mission_id: str, data_per_uav, replacements):
+        """The final MissionMetrics; returns the message."""
+        metrics = convert.metrics_to_msg(state, 0, mission_id, data_per_uav, replacements, self._now())
+        self.metrics_pub.publish(metrics)
+        return metrics
+
+
+def mission_summary(mission_id: str, metrics, elapsed_s: float, first_step_s: float, aborted: bool) -> str:
+    """The line a finished mission logs (``MissionGraph.wait_done`` parses it)."""
+    # The first step also waits for DDS discovery of late-started nodes: reported apart.
+    later = (elapsed_s - first_step_s) / max(int(metrics.steps) - 1, 1)
+    return (f"mission {mission_id} {'aborted' if aborted else 'done'}: {metrics.steps} steps in "
+            f"{elapsed_s:.3f} s (first step {1000.0 * first_step_s:.1f} ms, then {1000.0 * later:.2f} ms/step), "
+            "collection ratio "
+            f"{metrics.collection_ratio:.3f}, all landed {metrics.all_landed}, cral {metrics.cral:.3f}")
