@@ -6,21 +6,10 @@ import shlex
 import sys
 from pathlib import Path
 
+from uav_harvest.commands.arguments import non_negative, positive
 from uav_harvest.errors import UserInputError
 
 DEFAULT_MAPS = "manhattan32,urban50"
-
-
-def _whole_number(minimum: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {value}")
-        return value
-    return parse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,11 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the learned policy of a map (policy file, checkpoint or run folder; repeatable); "
                              "default: the policy shipped for the map (uav_harvest/policies/<map>.safetensors), "
                              "and where none is, the map's sections show greedy and random only")
-    parser.add_argument("--episodes", type=_whole_number(1), help="scenarios per Table 3 evaluation (default: 1000; "
+    parser.add_argument("--episodes", type=positive, help="scenarios per Table 3 evaluation (default: 1000; "
                                                                    "--quick: 20)")
-    parser.add_argument("--sweep-episodes", type=_whole_number(1),
+    parser.add_argument("--sweep-episodes", type=positive,
                         help="scenarios per Fig. 8 sweep point (default: 500; --quick: 2)")
-    parser.add_argument("--seed", type=_whole_number(0), default=0, help="first scenario seed (default: %(default)s)")
+    parser.add_argument("--seed", type=non_negative, default=0, help="first scenario seed (default: %(default)s)")
     parser.add_argument("--fig4", metavar="map=RUN_DIR,scalar=RUN_DIR",
                         help="training runs of the map-based and the scalar-input agent (config/scalar.yaml) on the "
                              "same map: their learning curves at an equal update budget (paper Fig. 4)")

@@ -9,27 +9,11 @@ import sys
 import time
 from pathlib import Path
 
+from uav_harvest.commands.arguments import non_negative, positive
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 INTERRUPTED_EXIT_CODE = 130
-
-
-def _whole_number(minimum: int):
-    """An argparse type: an int of at least ``minimum``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {value}")
-        return value
-    return parse
-
-
-_positive = _whole_number(1)
-_non_negative = _whole_number(0)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,21 +35,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--map", required=True, help=MAP_HELP)
     parser.add_argument("--out", required=True, type=Path, help="output folder of the run")
-    parser.add_argument("--steps", type=_non_negative,
+    parser.add_argument("--steps", type=non_negative,
                         help="train until this many mission steps in total (default: the config's training_steps, "
                              "null there = the paper's 3,000,000 for manhattan32 / 4,000,000 for urban50)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in OUT from its checkpoint_last.pt (config and seed come from it)")
     parser.add_argument("--config", type=Path,
                         help="learning config YAML (default: the bundled config/learning.yaml)")
-    parser.add_argument("--seed", type=_non_negative, help="run seed: weights, scenarios, exploration (default: 0)")
-    parser.add_argument("--eval-every", type=_non_negative,
+    parser.add_argument("--seed", type=non_negative, help="run seed: weights, scenarios, exploration (default: 0)")
+    parser.add_argument("--eval-every", type=non_negative,
                         help="mission steps between greedy held evaluations, 0 = only at the end (default: config)")
-    parser.add_argument("--eval-episodes", type=_positive, help="held scenarios per evaluation (default: config)")
-    parser.add_argument("--checkpoint-every", type=_positive, help="mission steps between checkpoints (default: config)")
-    parser.add_argument("--parallel-missions", type=_positive,
+    parser.add_argument("--eval-episodes", type=positive, help="held scenarios per evaluation (default: config)")
+    parser.add_argument("--checkpoint-every", type=positive, help="mission steps between checkpoints (default: config)")
+    parser.add_argument("--parallel-missions", type=positive,
                         help="missions stepped together, M (default: config, 1); M updates per batched step")
-    parser.add_argument("--threads", type=_positive, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--threads", type=positive, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help="torch device of the networks (default: %(default)s)")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--from-bags", type=Path, metavar="DIR",
@@ -83,10 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--demo-policy", choices=("none", "greedy", "greedy-los"),
                         help="planner whose missions fill the demonstration memory before training "
                              "(default: config demonstrations.policy, none)")
-    parser.add_argument("--pretrain-updates", type=_non_negative,
+    parser.add_argument("--pretrain-updates", type=non_negative,
                         help="updates on the demonstrations alone before the agent acts "
                              "(default: config demonstrations.pretrain_updates)")
-    parser.add_argument("--offline-updates", type=_non_negative, default=0, metavar="N",
+    parser.add_argument("--offline-updates", type=non_negative, default=0, metavar="N",
                         help="with --from-bags: N gradient updates on the bag experience alone before any "
                              "online step (default: %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -100,19 +84,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "config's training steps), then stops every process (also on Ctrl-C; the learner checkpoints). OUT "
         "receives checkpoint_last.pt, policy_last.safetensors, learner.json (counts, rates) and logs/<node>.log.")
     ros.add_argument("--ros", action="store_true", help="train through the ROS 2 node graph (see above)")
-    ros.add_argument("--sims", type=_positive, default=1, help="simulator graphs pooled by the learner (default: 1)")
-    ros.add_argument("--uavs", type=_non_negative, default=0,
+    ros.add_argument("--sims", type=positive, default=1, help="simulator graphs pooled by the learner (default: 1)")
+    ros.add_argument("--uavs", type=non_negative, default=0,
                      help="UAVs per mission, 0 = sampled per mission from the map's range (default: 0)")
-    ros.add_argument("--publish-every", type=_positive, default=100,
+    ros.add_argument("--publish-every", type=positive, default=100,
                      help="learner updates between weight versions (default: %(default)s)")
-    ros.add_argument("--prefill", type=_non_negative,
+    ros.add_argument("--prefill", type=non_negative,
                      help="random-action transitions pre-filled in the learner before learning (default: config)")
-    ros.add_argument("--updates-per-transition", type=_non_negative, default=1,
+    ros.add_argument("--updates-per-transition", type=non_negative, default=1,
                      help="gradient updates per pooled mission step (default: %(default)s, as the paper)")
     ros.add_argument("--sim-rate", type=float, default=0.0, metavar="HZ",
                      help="mission steps per second of each simulator (world_sim realtime mode); 0 = lockstep, "
                           "as fast as the graph and the learner allow (default)")
-    ros.add_argument("--backlog-limit", type=_non_negative, default=8,
+    ros.add_argument("--backlog-limit", type=non_negative, default=8,
                      help="each simulator holds its next step while the learner owes more than this many updates "
                           "(backpressure: keeps the paper's one update per mission step); 0 = never wait "
                           "(default: %(default)s)")

@@ -340,29 +340,35 @@ class Trainer:
         from uav_harvest.core.policies import baseline_policy
 
         planner = baseline_policy(settings.policy, self.grid_map, los_table=self.los_table)
+        self._fly_into(self.demonstrations, target, _DEMONSTRATION_STREAM, planner.act,
+                       f"{settings.policy} demonstrations")
+
+    def _fly_into(self, memory, target: int, stream: int, choose_actions: Callable[[MissionBatch], np.ndarray],
+                  description: str) -> None:
+        """Fly ``PREFILL_MISSIONS`` missions at a time (scenarios of seed ``stream``) with ``choose_actions``
+        until ``memory`` holds ``target`` transitions, each UAV's stored with its own requested action."""
         world = World(self.grid_map, self.world_config, self.los_table)
         index = 0
 
         def scenarios(count: int):
             nonlocal index
-            seeds = [episode_scenario_seed(self.seed, _DEMONSTRATION_STREAM, index + j) for j in range(count)]
+            seeds = [episode_scenario_seed(self.seed, stream, index + j) for j in range(count)]
             index += count
             return [sample_scenario(self.grid_map, self.spec, s) for s in seeds], seeds
 
         chosen, seeds = scenarios(PREFILL_MISSIONS)
         world.set_state(batch_from_scenarios(chosen, self.max_uavs, self.max_devices), seeds)
-        bar = self._bar(total=target, initial=len(self.demonstrations), desc=f"{settings.policy} demonstrations",
-                        unit="transition")
-        while len(self.demonstrations) < target:
+        bar = self._bar(total=target, initial=len(memory), desc=description, unit="transition")
+        while len(memory) < target:
             state = world.state
-            agents = np.argwhere(state.uav_active)[: target - len(self.demonstrations)]
-            requested = planner.act(state)
+            agents = np.argwhere(state.uav_active)[: target - len(memory)]
+            requested = choose_actions(state)
             result = world.step(requested)
             rows, uavs = agents[:, 0], agents[:, 1]
-            before = len(self.demonstrations)
-            self.add_demonstrations(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
-                                    result.terminal[rows, uavs])
-            bar.update(len(self.demonstrations) - before)
+            before = len(memory)
+            memory.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+                       result.terminal[rows, uavs])
+            bar.update(len(memory) - before)
             finished = np.flatnonzero(result.done)
             if len(finished):
                 world.reset_missions(finished, scenarios(len(finished))[0])
@@ -411,35 +417,10 @@ class Trainer:
             return
         target = self.config.replay_prefill
         if len(self.replay) < target:
-            world = World(self.grid_map, self.world_config, self.los_table)
-            missions = PREFILL_MISSIONS
-            index = 0
-
-            def scenarios(count: int):
-                nonlocal index
-                seeds = [episode_scenario_seed(self.seed, _PREFILL_STREAM, index + j) for j in range(count)]
-                index += count
-                return [sample_scenario(self.grid_map, self.spec, s) for s in seeds], seeds
-
-            chosen, seeds = scenarios(missions)
-            world.set_state(batch_from_scenarios(chosen, self.max_uavs, self.max_devices), seeds)
-            bar = self._bar(total=target, initial=len(self.replay), desc="pre-fill", unit="transition")
-            while len(self.replay) < target:
-                state = world.state
-                agents = np.argwhere(state.uav_active)[: target - len(self.replay)]
-                # One random action per UAV, stored with that same UAV's transition.
-                requested = self.rng.integers(0, NUM_ACTIONS, size=state.uav_mask.shape).astype(np.int8)
-                result = world.step(requested)
-                rows, uavs = agents[:, 0], agents[:, 1]
-                before = len(self.replay)
-                self.replay.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
-                                result.terminal[rows, uavs])
-                bar.update(len(self.replay) - before)
-                finished = np.flatnonzero(result.done)
-                if len(finished):
-                    chosen, _ = scenarios(len(finished))
-                    world.reset_missions(finished, chosen)
-            bar.close()
+            # One random action per UAV, stored with that same UAV's transition.
+            self._fly_into(self.replay, target, _PREFILL_STREAM,
+                           lambda state: self.rng.integers(0, NUM_ACTIONS, size=state.uav_mask.shape).astype(np.int8),
+                           "pre-fill")
         self.prefilled = True
 
     def train_step(self) -> list[dict[str, float]]:
