@@ -168,7 +168,7 @@ def remote_is_local(address: str) -> bool:
     return host == "00000000000000000000000001000000" or (host[:24] == "0000000000000000FFFF0000" and host[30:32] == "7F")
 
 
-def test_running_nodes_join_no_multicast_group_and_talk_to_no_other_host():
+def test_running_nodes_join_no_multicast_group_and_talk_to_no_other_host(tmp_path):
     if not Path("/proc/net/igmp").is_file():
         pytest.skip("no /proc/net/igmp (not Linux)")
     environment = default_user_environment()
@@ -176,7 +176,7 @@ def test_running_nodes_join_no_multicast_group_and_talk_to_no_other_host():
         nodes = [group.start("world_sim", parameters={"autostart": False}, env=environment),
                  group.start("safety_controller", env=environment),
                  group.start("policy", namespace="/uav0", parameters={"kind": "greedy"}, env=environment),
-                 group.start("recorder", parameters={"path": "/tmp"}, env=environment)]
+                 group.start("recorder", parameters={"path": str(tmp_path)}, env=environment)]
         for node in nodes:
             node.wait_for("is up", 60)
         time.sleep(1.0)  # discovery under way
