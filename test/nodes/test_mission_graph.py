@@ -309,7 +309,7 @@ def test_start_mission_service_refuses_impossible_scenarios_and_starts_fixed_one
         world.wait_for(rf"mission {accepted.mission_id} done: [1-3] steps", MISSION_TIMEOUT_S)
         assert world.running()
         codes = group.terminate_all()
-    assert set(codes.values()) == {0}
+    assert set(codes.values()) == {0}, (codes, {p.name: p.output()[-4000:] for p in group.processes if p.returncode})
     assert "start_mission rejected" in world.output()
 
 

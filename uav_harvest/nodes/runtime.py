@@ -6,6 +6,8 @@ before rclpy is imported here.
 from __future__ import annotations
 
 import argparse
+import faulthandler
+import signal
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
@@ -84,6 +86,8 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
              argv: Sequence[str] | None = None) -> int:
     """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
     rclpy_args = parse_cli(executable, description, argv)
+    # `kill -USR1 <pid>` (and a launcher that gives up waiting for a stop) gets every thread's traceback.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     problem = params_file_problem(rclpy_args)
     if problem is not None:
         print(f"{executable}: error: {problem}", file=sys.stderr)

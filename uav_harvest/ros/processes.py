@@ -205,6 +205,13 @@ class NodeProcess:
             try:
                 self.process.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
+                # Ask for a traceback of every thread first (nodes register faulthandler on SIGUSR1), so the
+                # output says where it hung, then kill.
+                try:
+                    os.kill(self.process.pid, signal.SIGUSR1)
+                    self.process.wait(timeout=1.0)
+                except (ProcessLookupError, subprocess.TimeoutExpired):
+                    pass
                 self.process.kill()
                 self.process.wait()
         self._reader.join(timeout=5)
