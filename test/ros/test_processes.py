@@ -53,6 +53,18 @@ def test_a_process_that_ignores_sigterm_is_killed():
         os.kill(process.pid, 0)
 
 
+def test_a_stuck_node_is_asked_for_its_tracebacks_before_it_is_killed():
+    """As a node does (nodes.runtime registers faulthandler on SIGUSR1): the log says where it hung."""
+    code = ("import faulthandler, signal, time\nfaulthandler.register(signal.SIGUSR1, all_threads=True)\n"
+            "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "def stuck_in_teardown():\n    while True: time.sleep(0.05)\n"
+            "print('ready', flush=True)\nstuck_in_teardown()\n")
+    process = python(code, "stuck")
+    process.wait_for("ready", timeout=20)
+    assert process.terminate(timeout=0.5) == -9
+    assert "most recent call first" in process.output() and "stuck_in_teardown" in process.output()
+
+
 def test_wait_for_reports_early_exit_and_timeout():
     process = python("print('bye')", "short")
     with pytest.raises(RuntimeError, match="exited"):

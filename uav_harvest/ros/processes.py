@@ -86,6 +86,18 @@ def _yaml_is_not_string(text: str) -> bool:
         return True
 
 
+def _catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler for ``signum`` (Linux: the SigCgt mask of /proc/<pid>/status);
+    a signal it does not catch would kill it instead."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    except (OSError, ValueError):
+        pass
+    return False
+
+
 def _load_prctl():
     """libc's prctl, loaded in the parent: the pre-exec hook must not import or allocate much."""
     if not sys.platform.startswith("linux"):
@@ -207,11 +219,12 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 # Ask for a traceback of every thread first (nodes register faulthandler on SIGUSR1), so the
                 # output says where it hung, then kill.
-                try:
-                    os.kill(self.process.pid, signal.SIGUSR1)
-                    self.process.wait(timeout=1.0)
-                except (ProcessLookupError, subprocess.TimeoutExpired):
-                    pass
+                if _catches(self.process.pid, signal.SIGUSR1):
+                    try:
+                        os.kill(self.process.pid, signal.SIGUSR1)
+                        self.process.wait(timeout=1.0)
+                    except (ProcessLookupError, subprocess.TimeoutExpired):
+                        pass
                 self.process.kill()
                 self.process.wait()
         self._reader.join(timeout=5)
