@@ -21,6 +21,23 @@ os.environ.pop("UAV_HARVEST_NETWORK", None)
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
+_SESSION_DOMAIN = int(os.environ["ROS_DOMAIN_ID"])
+_modules_seen = 0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def domain_per_module():
+    """Each test module gets the next DDS domain (1..101, starting at the session's): nodes a test
+    module starts, and the DDS state they leave behind (a killed participant, shared-memory ports),
+    never meet the next module's graph. Module-scoped, so module fixtures start in the same domain."""
+    global _modules_seen
+    domain = (_SESSION_DOMAIN - 1 + _modules_seen) % 101 + 1
+    _modules_seen += 1
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("ROS_DOMAIN_ID", str(domain))
+        yield domain
+
+
 @pytest.fixture(autouse=True, scope="session")
 def isolated_cache(tmp_path_factory):
     """Point UAV_HARVEST_CACHE (shadowing tables, ...) at a per-session folder, never at ~/.cache."""

@@ -149,7 +149,9 @@ def test_lockstep_random_mission_equals_the_core_world_and_its_bag_reads_back(tm
     assert [d.step for d in decisions] == list(range(len(results)))
     assert not any(d.reason == "timeout" for step in decisions for d in step.decisions)
     requests = [r for uav in range(3) for r in bag.get(f"/uav{uav}/action_request", [])]
-    assert len(requests) == sum(int(r.acted[0].sum()) for r in results)
+    expected = {(uav, step) for step, r in enumerate(results) for uav in np.flatnonzero(r.acted[0])}
+    recorded = {(int(r.uav_id), int(r.step)) for r in requests}
+    assert len(requests) == len(expected) and recorded == expected, sorted(expected - recorded)
     assert all(np.isnan(r.q_values).all() and r.policy_kind == "random" for r in requests)
 
     # The recorder's bag: all topics with their types, one state per step plus the final one.
