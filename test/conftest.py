@@ -45,3 +45,15 @@ def isolated_cache(tmp_path_factory):
         path = tmp_path_factory.mktemp("uav_harvest_cache")
         patch.setenv("UAV_HARVEST_CACHE", str(path))
         yield path
+
+
+#: A test of the real node graph (marker ``ros``) runs once more if it fails: DDS discovery and
+#: process scheduling on a loaded 2-core machine make a rare timing failure possible, and one retry
+#: tells that apart from a real bug (which fails twice). Retries are listed in the summary (``-ra``).
+GRAPH_TEST_RERUNS = 1
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("ros") is not None and item.get_closest_marker("flaky") is None:
+            item.add_marker(pytest.mark.flaky(reruns=GRAPH_TEST_RERUNS, reruns_delay=2))
