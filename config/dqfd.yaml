@@ -37,8 +37,9 @@ observation:
 # the greedy one. policy none switches all of it off (the paper's learner).
 demonstrations:
   policy: greedy              # dqfd; none | greedy | greedy-los: the planner flying the demonstration missions
-  transitions: 50000          # size of the demonstration memory
+  transitions: 100000         # dqfd; size of the demonstration memory
   batch_fraction: 0.25        # share of each minibatch drawn from the demonstrations
   margin: 0.8                 # l(a_E, a) for a != a_E
   margin_weight: 1.0          # lambda of the margin loss
-  pretrain_updates: 20000     # dqfd; updates on the demonstrations alone before the agent acts
+  pretrain_updates: 50000     # dqfd; updates on the demonstrations alone before the agent acts
+  balance: 0.5                # dqfd; margin weight of a row: (share of its action)^-balance (lands, hovers)

@@ -1,6 +1,7 @@
 """The training loop: it learns, resumes bit-identically, attributes pre-fill actions, stops cleanly on Ctrl-C."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -261,3 +262,29 @@ def test_minibatches_mix_in_the_demonstrations():
     assert sample.index[0] == trainer.replay.newest  # combined experience replay on the own part
     outcome = trainer.train(10)
     assert trainer.pretrain_updates_done == 20 and outcome.updates == 20 + 10
+
+
+def test_balanced_margin_weights_give_every_demonstrated_action_the_same_total_weight():
+    """balance = 1: each action's rows together weigh the same; weights average 1 over the memory."""
+    grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
+    balanced = DEMONSTRATION_CONFIG.replace(demonstrations=dataclasses.replace(DEMONSTRATION_CONFIG.demonstrations, balance=1.0))
+    trainer = Trainer(grid_map, balanced, seed=2, progress=False)
+    assert trainer._demonstration_action_weights() is None  # nothing demonstrated yet
+    trainer.collect_demonstrations()
+    actions = trainer.demonstrations.actions()
+    weights = trainer._demonstration_action_weights()
+    per_row = weights[actions]
+    assert per_row.mean() == pytest.approx(1.0, rel=1e-5)
+    totals = [per_row[actions == action].sum() for action in np.unique(actions)]
+    np.testing.assert_allclose(totals, totals[0], rtol=1e-5)
+    counts = np.bincount(actions, minlength=len(Action))
+    rarest = min(np.flatnonzero(counts), key=lambda action: counts[action])
+    assert weights[rarest] == weights.max() > 1.0  # the rarest demonstrated action weighs most
+    sample, demonstrated = trainer._minibatch(demonstrations_only=True)
+    from uav_harvest.core.ddqn import TrainingBatch
+
+    batch = TrainingBatch.from_sample(sample, trainer.builder, demonstrations=demonstrated, action_weights=weights)
+    np.testing.assert_allclose(batch.demonstration.numpy(), weights[sample.action.astype(np.int64)], rtol=1e-6)
+    plain = Trainer(grid_map, DEMONSTRATION_CONFIG, seed=2, progress=False)
+    plain.collect_demonstrations()
+    assert plain._demonstration_action_weights() is None  # balance 0: every row weighs 1

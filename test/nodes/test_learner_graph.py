@@ -136,8 +136,15 @@ def read_requests(bags: Path) -> list:
         bag = path.parent if (path.parent / "metadata.yaml").is_file() else path
         with AnyReader([bag]) as reader:
             connections = [c for c in reader.connections if c.topic.endswith("/action_request")]
-            for connection, _, raw in reader.messages(connections=connections):
-                requests.append(reader.deserialize(raw, connection.msgtype))
+            for connection, timestamp, raw in reader.messages(connections=connections):
+                request = reader.deserialize(raw, connection.msgtype)
+                # Seen once in CI: a message of an action_request channel that was not an ActionRequest.
+                # Say everything about the bag if it happens again.
+                assert hasattr(request, "policy_kind"), (
+                    f"{bag}: message at {timestamp} on {connection.topic} ({connection.msgtype}, {len(raw)} B) "
+                    f"decoded as {type(request).__name__}; channels: "
+                    f"{[(c.id, c.topic, c.msgtype, c.msgcount) for c in reader.connections]}")
+                requests.append(request)
     return requests
 
 

@@ -30,17 +30,22 @@ class TrainingBatch:
     reward: torch.Tensor  # float32 [B]
     next_observation: Inputs
     terminal: torch.Tensor  # float32 [B]
-    demonstration: torch.Tensor | None = None  # float32 [B], 1.0 where a is a demonstrated action
+    # float32 [B]: margin-loss weight, > 0 exactly where a is a demonstrated action (1.0 unless balanced)
+    demonstration: torch.Tensor | None = None
 
     @classmethod
     def from_sample(cls, sample: ReplaySample, builder: ObservationEncoder,
-                    device: str | torch.device | None = None, demonstrations: int = 0) -> "TrainingBatch":
-        """The network inputs of ``sample``; its last ``demonstrations`` rows are demonstrations."""
+                    device: str | torch.device | None = None, demonstrations: int = 0,
+                    action_weights: np.ndarray | None = None) -> "TrainingBatch":
+        """The network inputs of ``sample``; its last ``demonstrations`` rows are demonstrations, their
+        margin-loss weight ``action_weights[a]`` (per action; 1.0 when omitted)."""
         observation, next_observation = sample.observations(builder)
         demonstration = None
         if demonstrations:
-            demonstration = torch.zeros(len(sample), dtype=torch.float32, device=device)
-            demonstration[len(sample) - demonstrations:] = 1.0
+            weight = np.zeros(len(sample), dtype=np.float32)
+            shown = slice(len(sample) - demonstrations, len(sample))
+            weight[shown] = 1.0 if action_weights is None else action_weights[sample.action[shown]]
+            demonstration = torch.as_tensor(weight, device=device)
         return cls(
             observation=observation.to_torch(device),
             action=torch.as_tensor(sample.action, dtype=torch.int64, device=device),

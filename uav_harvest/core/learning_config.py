@@ -68,6 +68,11 @@ class DemonstrationConfig:
     ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)`` (l = ``margin`` for a != a_E, 0 for a_E) makes the
     demonstrated action the greedy one by at least the margin. ``pretrain_updates`` updates on the
     demonstrations alone come before the agent acts (DQfD's pre-training phase).
+
+    ``balance`` re-weights the margin loss per demonstrated action by ``(share of that action)^-balance``
+    (0: every row counts the same, 1: every action counts the same). A planner lands once per mission
+    and hovers only at a device, so without it the rare actions that decide landing and collection are
+    the ones imitation gets wrong.
     """
 
     policy: Literal["none", "greedy", "greedy-los"] = "none"  # planner flying the demonstration missions
@@ -76,6 +81,7 @@ class DemonstrationConfig:
     margin: float = 0.8  # l(a_E, a) for a != a_E
     margin_weight: float = 1.0  # lambda of the margin loss
     pretrain_updates: int = 0  # updates on the demonstrations alone before acting
+    balance: float = 0.0  # margin-loss weight of a row: (share of its action in the memory)^-balance
 
     def __post_init__(self) -> None:
         _require(self.transitions >= 1, "transitions", "an integer >= 1", self.transitions)
@@ -83,6 +89,7 @@ class DemonstrationConfig:
         _require(self.margin >= 0, "margin", "a number >= 0", self.margin)
         _require(self.margin_weight >= 0, "margin_weight", "a number >= 0", self.margin_weight)
         _require(self.pretrain_updates >= 0, "pretrain_updates", "an integer >= 0", self.pretrain_updates)
+        _require(0 <= self.balance <= 1, "balance", "a number in [0, 1]", self.balance)
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,10 @@ class ReplayMemory:
     def __len__(self) -> int:
         return self.size
 
+    def actions(self) -> np.ndarray:
+        """The actions of the stored transitions, int64 [len(self)] (slot order)."""
+        return self._arrays["action"][:self.size].astype(np.int64)
+
     @property
     def newest(self) -> int:
         """Slot of the most recently added transition."""

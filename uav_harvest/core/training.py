@@ -213,6 +213,8 @@ class Trainer:
         self.replay = ReplayMemory(self.config.replay_capacity, self.max_uavs, self.max_devices)
         # Kept apart and never overwritten by the agent's own experience (np.zeros costs nothing until used).
         self.demonstrations = ReplayMemory(self.config.demonstrations.transitions, self.max_uavs, self.max_devices)
+        self._action_weights: np.ndarray | None = None  # cache of _demonstration_action_weights
+        self._action_weights_at = -1  # demonstrations.added when it was computed
         self.pretrain_updates_done = 0
         self.initialized_from: str | None = None
         self.rng = np.random.default_rng(self.seed)  # exploration, minibatches, pre-fill actions
@@ -295,7 +297,8 @@ class Trainer:
         for _ in range(updates):
             started = clock()
             sample, demonstrated = self._minibatch(demonstrations_only)
-            batch = TrainingBatch.from_sample(sample, self.builder, self.device, demonstrations=demonstrated)
+            batch = TrainingBatch.from_sample(sample, self.builder, self.device, demonstrations=demonstrated,
+                                              action_weights=self._demonstration_action_weights())
             sampled = clock()
             reports.append(self.agent.update(batch))
             self.timings["sample"] += sampled - started
@@ -325,6 +328,20 @@ class Trainer:
             return own, 0
         shown = self.demonstrations.sample(demonstrated, self.rng, combined=False)
         return ReplaySample.concatenate([own, shown]), demonstrated
+
+    def _demonstration_action_weights(self) -> np.ndarray | None:
+        """Margin-loss weight per action, (share of the action among the demonstrations)^-balance,
+        normalized to mean 1 over the demonstrations; None when not balanced."""
+        balance = self.config.demonstrations.balance
+        if balance == 0 or not len(self.demonstrations):
+            return None
+        if self._action_weights_at != self.demonstrations.added:  # the memory changed: recount
+            actions = self.demonstrations.actions()
+            share = np.bincount(actions, minlength=NUM_ACTIONS) / len(actions)
+            weights = np.where(share > 0, np.maximum(share, 1e-12) ** -balance, 0.0)
+            self._action_weights = (weights / (share * weights).sum()).astype(np.float32)
+            self._action_weights_at = self.demonstrations.added
+        return self._action_weights
 
     def add_demonstrations(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                            next_state: MissionBatch, terminal: np.ndarray) -> None:
