@@ -7,6 +7,7 @@ amsgrad: true
 batch_size: 128               # minibatch size m
 target_update_tau: 0.005      # soft target update after every gradient update
 discount: 0.95                # gamma
+n_step: 1                     # rewards summed per transition before bootstrapping (1: the paper)
 softmax_temperature: 0.1      # beta of the softmax exploration policy (evaluation is greedy)
 replay_capacity: 50000        # |D|
 replay_prefill: 25000         # transitions from uniformly random actions before learning

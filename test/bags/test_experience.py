@@ -49,7 +49,7 @@ def test_bags_of_another_map_are_skipped_and_an_empty_directory_is_refused(tmp_p
     class Recorder:
         grid_map, replay, added = small, Replay(), []
 
-        def add_transitions(self, *transition):
+        def add_transitions(self, *transition, keys=None):
             self.added.append(transition)
 
     trainer = Recorder()

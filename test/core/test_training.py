@@ -101,8 +101,9 @@ SCALAR_OBSERVATION = ObservationConfig(kind="scalar")  # the paper's Fig. 4 scal
 
 @pytest.mark.parametrize("config", [RESUME_CONFIG, DEMONSTRATION_CONFIG,
                                     RESUME_CONFIG.replace(observation=SCALAR_OBSERVATION),
-                                    DEMONSTRATION_CONFIG.replace(observation=SCALAR_OBSERVATION)],
-                         ids=["ddqn", "dqfd", "scalar", "scalar-dqfd"])
+                                    DEMONSTRATION_CONFIG.replace(observation=SCALAR_OBSERVATION),
+                                    DEMONSTRATION_CONFIG.replace(n_step=3)],
+                         ids=["ddqn", "dqfd", "scalar", "scalar-dqfd", "dqfd-3-step"])
 def test_resume_continues_bit_identically(tmp_path, config):
     grid_map, steps = resume_map(), 20
     uninterrupted: list[float] = []
@@ -117,6 +118,8 @@ def test_resume_continues_bit_identically(tmp_path, config):
     assert not part.world.state.done.all() and part.episode_length.max() > 0  # stopped mid-episode
     resumed = Trainer.resume(tmp_path / "split", grid_map, progress=False)
     assert resumed.step == steps and resumed.episodes == part.episodes
+    if config.n_step > 1:  # streams were open at the checkpoint and continue from it
+        assert part.nstep.pending and resumed.nstep.pending == part.nstep.pending
     second_half: list[float] = []
     resumed.train(2 * steps, on_step=recorder(second_half))
     resumed.close()

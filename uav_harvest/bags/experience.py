@@ -136,8 +136,15 @@ def add_bag_experience(trainer, directory: str | Path, demonstrations: bool = Fa
             continue
         counts.bags += 1
         counts.missions += len({message.mission_id for message in messages})
-        for state, agents, actions, rewards, next_state, terminal in items:
-            add(state, agents, actions, rewards, next_state, terminal)
+        segment, previous = 0, None
+        for message, (state, agents, actions, rewards, next_state, terminal) in zip(messages, items):
+            # Messages come mission by mission in step order. A UAV's n-step stream runs through
+            # consecutive steps of its mission; a gap (a message the bag lost) starts new streams.
+            if previous != (message.mission_id, message.step - 1):
+                segment += 1
+            previous = (message.mission_id, message.step)
+            add(state, agents, actions, rewards, next_state, terminal,
+                keys=[(str(path), segment, int(uav)) for uav in agents[:, 1]])
             counts.steps += 1
             counts.transitions += len(agents)
     if counts.bags == 0:

@@ -30,15 +30,18 @@ class TrainingBatch:
     reward: torch.Tensor  # float32 [B]
     next_observation: Inputs
     terminal: torch.Tensor  # float32 [B]
+    # float32 [B]: gamma^k of each row's bootstrap, k = rewards summed in ``reward`` (n-step returns)
+    bootstrap_discount: torch.Tensor | None = None
     # float32 [B]: margin-loss weight, > 0 exactly where a is a demonstrated action (1.0 unless balanced)
     demonstration: torch.Tensor | None = None
 
     @classmethod
     def from_sample(cls, sample: ReplaySample, builder: ObservationEncoder,
                     device: str | torch.device | None = None, demonstrations: int = 0,
-                    action_weights: np.ndarray | None = None) -> "TrainingBatch":
+                    action_weights: np.ndarray | None = None, discount: float = 1.0) -> "TrainingBatch":
         """The network inputs of ``sample``; its last ``demonstrations`` rows are demonstrations, their
-        margin-loss weight ``action_weights[a]`` (per action; 1.0 when omitted)."""
+        margin-loss weight ``action_weights[a]`` (per action; 1.0 when omitted); rows of k > 1 steps
+        bootstrap with ``discount``^k."""
         observation, next_observation = sample.observations(builder)
         demonstration = None
         if demonstrations:
@@ -53,6 +56,8 @@ class TrainingBatch:
             next_observation=next_observation.to_torch(device),
             terminal=torch.as_tensor(sample.terminal, dtype=torch.float32, device=device),
             demonstration=demonstration,
+            bootstrap_discount=None if sample.steps is None or (sample.steps == 1).all() else
+            torch.as_tensor(float(discount) ** sample.steps, dtype=torch.float32, device=device),
         )
 
 
@@ -86,7 +91,8 @@ class DDQNAgent:
     # --- learning -----------------------------------------------------------------------------
 
     def td_target(self, batch: TrainingBatch) -> torch.Tensor:
-        """Y = r + gamma * Q_theta_bar(s', argmax_a' Q_theta(s', a')), no bootstrap at terminal s' (eq:target)."""
+        """Y = r + gamma * Q_theta_bar(s', argmax_a' Q_theta(s', a')), no bootstrap at terminal s' (eq:target);
+        gamma^k for a k-step row (r then sums k discounted rewards; not in the paper)."""
         with torch.no_grad():
             next_q_target = self.target(*batch.next_observation)
             if self.config.double_dqn:
@@ -94,7 +100,8 @@ class DDQNAgent:
             else:
                 next_action = next_q_target.argmax(dim=1)  # DQN: max over theta_bar
             next_value = next_q_target.gather(1, next_action[:, None]).squeeze(1)  # theta_bar rates it
-            return batch.reward + self.config.discount * (1.0 - batch.terminal) * next_value
+            discount = self.config.discount if batch.bootstrap_discount is None else batch.bootstrap_discount
+            return batch.reward + discount * (1.0 - batch.terminal) * next_value
 
     def loss(self, batch: TrainingBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """L(theta) = mean (Q_theta(s, a) - Y)^2 over the minibatch (eq:loss), plus lambda * J_E on the

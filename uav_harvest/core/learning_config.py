@@ -103,6 +103,7 @@ class LearningConfig:
     batch_size: int = 128  # m
     target_update_tau: float = 0.005  # tau of the soft update, applied after every update
     discount: float = 0.95  # gamma
+    n_step: int = 1  # rewards per stored transition before bootstrapping (1: the paper; uav_harvest.core.nstep)
     softmax_temperature: float = 0.1  # beta of the softmax exploration policy
     replay_capacity: int = 50_000  # |D|
     replay_prefill: int = 25_000  # transitions from random actions before learning starts
@@ -124,6 +125,7 @@ class LearningConfig:
         _require(self.batch_size >= 1, "batch_size", "an integer >= 1", self.batch_size)
         _require(0 < self.target_update_tau <= 1, "target_update_tau", "a number in (0, 1]", self.target_update_tau)
         _require(0 <= self.discount <= 1, "discount", "a number in [0, 1]", self.discount)
+        _require(self.n_step >= 1, "n_step", "an integer >= 1", self.n_step)
         _require(self.softmax_temperature > 0, "softmax_temperature", "a number > 0", self.softmax_temperature)
         _require(self.replay_capacity >= 1, "replay_capacity", "an integer >= 1", self.replay_capacity)
         _require(0 <= self.replay_prefill <= self.replay_capacity, "replay_prefill",

@@ -9,6 +9,11 @@ observations with the run's encoder (the vectorized
 
 ``sample`` draws m - 1 transitions uniformly (with replacement) and, with combined experience
 replay, puts the newest transition first, so every new experience is learned from at once.
+
+A stored transition may span several steps (``steps`` = k: r is the discounted sum of k rewards and
+s' the state k steps later; :mod:`uav_harvest.core.nstep` extends them in place); the paper's
+transitions have k = 1. Every transition has a serial number (its index among all ever added), so
+an extension never lands on a slot that has since been overwritten.
 """
 from __future__ import annotations
 
@@ -46,6 +51,7 @@ class ReplaySample:
     reward: np.ndarray  # float64 [B]
     next_state: MissionBatch
     terminal: np.ndarray  # bool [B], no bootstrapping from next_state
+    steps: np.ndarray | None = None  # int64 [B]: rewards summed in ``reward`` (bootstrap with gamma^k); None: all 1
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -61,6 +67,7 @@ class ReplaySample:
             reward=np.concatenate([s.reward for s in samples]),
             next_state=MissionBatch.concatenate([s.next_state for s in samples]),
             terminal=np.concatenate([s.terminal for s in samples]),
+            steps=np.concatenate([s.steps if s.steps is not None else np.ones(len(s), np.int64) for s in samples]),
         )
 
     def observations(self, builder: ObservationEncoder):
@@ -84,6 +91,8 @@ class ReplayMemory:
         self._arrays["action"] = np.zeros(self.capacity, dtype=np.int8)
         self._arrays["reward"] = np.zeros(self.capacity, dtype=np.float64)
         self._arrays["terminal"] = np.zeros(self.capacity, dtype=np.bool_)
+        self._arrays["steps"] = np.ones(self.capacity, dtype=np.int8)
+        self._arrays["serial"] = np.full(self.capacity, -1, dtype=np.int64)
         self.size = 0  # filled slots
         self.position = 0  # next slot to write
         self.added = 0  # transitions ever added
@@ -107,15 +116,17 @@ class ReplayMemory:
         return (self.position - 1) % self.capacity
 
     def add(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-            next_state: MissionBatch, terminal: np.ndarray) -> None:
-        """Add one transition per row of ``agents`` (int [A, 2] of (mission, uav) in both batches).
+            next_state: MissionBatch, terminal: np.ndarray) -> np.ndarray:
+        """Add one 1-step transition per row of ``agents`` (int [A, 2] of (mission, uav) in both batches).
 
-        The rows are written in order, so the last one becomes the newest transition.
+        The rows are written in order, so the last one becomes the newest transition. Returns their
+        serial numbers, int64 [A] (for :meth:`extend`).
         """
         agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
         count = offered = len(agents)
+        serials = self.added + np.arange(count, dtype=np.int64)
         if count == 0:
-            return
+            return serials
         if count > self.capacity:  # keep the newest ones only
             keep = slice(count - self.capacity, count)
             agents, actions, rewards, terminal = agents[keep], np.asarray(actions)[keep], \
@@ -136,9 +147,36 @@ class ReplayMemory:
         self._arrays["action"][slots] = np.asarray(actions).reshape(-1)
         self._arrays["reward"][slots] = np.asarray(rewards, dtype=np.float64).reshape(-1)
         self._arrays["terminal"][slots] = np.asarray(terminal, dtype=bool).reshape(-1)
+        self._arrays["steps"][slots] = 1
+        self._arrays["serial"][slots] = serials[len(serials) - count:]
         self.position = int((self.position + count) % self.capacity)
         self.size = int(min(self.size + count, self.capacity))
         self.added += offered
+        return serials
+
+    def extend(self, serials: np.ndarray, rewards: np.ndarray, next_state: MissionBatch, missions: np.ndarray,
+               terminal: np.ndarray) -> int:
+        """Extend stored transitions by one more step of their agent: r += ``rewards`` (already
+        discounted by the caller), s' = row ``missions`` of ``next_state``, terminal, k += 1.
+
+        Transitions no longer in the memory (their slot was overwritten) are skipped; returns how
+        many were extended.
+        """
+        serials = np.asarray(serials, dtype=np.int64).reshape(-1)
+        slots = serials % self.capacity
+        alive = self._arrays["serial"][slots] == serials
+        if not alive.any():
+            return 0
+        slots, missions = slots[alive], np.asarray(missions, dtype=np.int64).reshape(-1)[alive]
+        for name in _STATE_FIELDS:
+            source = getattr(next_state, name)[missions]
+            target = self._arrays["next_state_" + name]
+            target[slots] = 0
+            target[slots, :source.shape[1]] = source
+        self._arrays["reward"][slots] += np.asarray(rewards, dtype=np.float64).reshape(-1)[alive]
+        self._arrays["terminal"][slots] = np.asarray(terminal, dtype=bool).reshape(-1)[alive]
+        self._arrays["steps"][slots] += 1
+        return int(alive.sum())
 
     def sample(self, batch_size: int, rng: np.random.Generator, combined: bool = True) -> ReplaySample:
         """``batch_size`` transitions: uniform with replacement; with ``combined`` the newest is index 0."""
@@ -159,6 +197,7 @@ class ReplayMemory:
             reward=self._arrays["reward"][index].copy(),
             next_state=self._state(index, "next_state_"),
             terminal=self._arrays["terminal"][index].copy(),
+            steps=self._arrays["steps"][index].astype(np.int64),
         )
 
     def _state(self, index: np.ndarray, prefix: str) -> MissionBatch:
@@ -199,8 +238,10 @@ class ReplayMemory:
                     f"replay memory was saved with capacity, max UAVs, max devices = {dims}, this run uses "
                     f"{(self.capacity, self.max_uavs, self.max_devices)}")
             size = int(state["size"])
+            arrays = dict(state["arrays"])
+            self._complete_older_state(arrays, size, int(state["position"]), int(state["added"]))
             for name, array in self._arrays.items():
-                loaded = state["arrays"][name].numpy()
+                loaded = arrays[name].numpy()
                 if loaded.shape != (size, *array.shape[1:]) or loaded.dtype != array.dtype:
                     raise UserInputError(f"replay memory array '{name}' has shape {loaded.shape}, expected "
                                          f"{(size, *array.shape[1:])}")
@@ -209,3 +250,14 @@ class ReplayMemory:
             self.size, self.position, self.added = size, int(state["position"]), int(state["added"])
         except (KeyError, TypeError, AttributeError) as error:
             raise UserInputError(f"replay memory state is incomplete or malformed ({error!r})") from None
+
+    def _complete_older_state(self, arrays: dict, size: int, position: int, added: int) -> None:
+        """Checkpoints from before multi-step transitions: every transition is 1-step, and the serial
+        of a slot follows from the ring's position (the newest slot holds ``added - 1``)."""
+        import torch
+
+        if "steps" not in arrays:
+            arrays["steps"] = torch.ones(size, dtype=torch.int8)
+        if "serial" not in arrays:
+            age = (position - 1 - np.arange(size)) % self.capacity  # 0 for the newest slot
+            arrays["serial"] = torch.from_numpy((added - 1 - age).astype(np.int64))

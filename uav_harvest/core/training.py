@@ -60,6 +60,7 @@ import numpy as np
 
 from uav_harvest.core.learning_config import LearningConfig
 from uav_harvest.core.maps import GridMap
+from uav_harvest.core.nstep import NStepReturns
 from uav_harvest.core.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.core.state import MissionBatch
 from uav_harvest.core.types import NUM_ACTIONS, Action
@@ -163,6 +164,11 @@ def _small_batch_convolutions(enabled: bool):
         torch.backends.mkldnn.enabled = previous
 
 
+def _agent_keys(agents: np.ndarray) -> list[tuple[int, int]]:
+    """The n-step stream key of each (mission slot, UAV) row."""
+    return [(int(mission), int(uav)) for mission, uav in agents]
+
+
 def _crossed(before: int, after: int, every: int) -> bool:
     return every > 0 and after // every > before // every
 
@@ -213,6 +219,9 @@ class Trainer:
         self.replay = ReplayMemory(self.config.replay_capacity, self.max_uavs, self.max_devices)
         # Kept apart and never overwritten by the agent's own experience (np.zeros costs nothing until used).
         self.demonstrations = ReplayMemory(self.config.demonstrations.transitions, self.max_uavs, self.max_devices)
+        # n-step returns (n_step: 1 = the paper's 1-step transitions), one writer per memory.
+        self.nstep = NStepReturns(self.replay, self.config.n_step, self.config.discount)
+        self.demonstration_nstep = NStepReturns(self.demonstrations, self.config.n_step, self.config.discount)
         self._action_weights: np.ndarray | None = None  # cache of _demonstration_action_weights
         self._action_weights_at = -1  # demonstrations.added when it was computed
         self.pretrain_updates_done = 0
@@ -273,6 +282,8 @@ class Trainer:
             self.world.set_state(batch_from_scenarios(scenarios, self.max_uavs, self.max_devices), seeds.astype(np.uint64))
         else:
             self.world.reset_missions(indices, scenarios)
+            restarted = {int(index) for index in indices}
+            self.nstep.end(keep=lambda key: key[0] not in restarted)  # a new mission is a new stream
         self._mission_seed[indices] = seeds
 
     # --- acting and learning ----------------------------------------------------------------------
@@ -298,7 +309,8 @@ class Trainer:
             started = clock()
             sample, demonstrated = self._minibatch(demonstrations_only)
             batch = TrainingBatch.from_sample(sample, self.builder, self.device, demonstrations=demonstrated,
-                                              action_weights=self._demonstration_action_weights())
+                                              action_weights=self._demonstration_action_weights(),
+                                              discount=self.config.discount)
             sampled = clock()
             reports.append(self.agent.update(batch))
             self.timings["sample"] += sampled - started
@@ -344,9 +356,10 @@ class Trainer:
         return self._action_weights
 
     def add_demonstrations(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                           next_state: MissionBatch, terminal: np.ndarray) -> None:
-        """Store demonstrated transitions (a planner's or recorded missions'), one per agent row."""
-        self.demonstrations.add(state, agents, actions, rewards, next_state, terminal)
+                           next_state: MissionBatch, terminal: np.ndarray, keys=None) -> None:
+        """Store demonstrated transitions (a planner's or recorded missions'), one per agent row;
+        ``keys`` (one agent key per row, see :mod:`~uav_harvest.core.nstep`) chains them into n-step ones."""
+        self.demonstration_nstep.add(state, agents, actions, rewards, next_state, terminal, keys)
 
     def collect_demonstrations(self) -> None:
         """Fill the demonstration memory with missions of ``demonstrations.policy`` (once; no-op for ``none``)."""
@@ -365,6 +378,7 @@ class Trainer:
         """Fly ``PREFILL_MISSIONS`` missions at a time (scenarios of seed ``stream``) with ``choose_actions``
         until ``memory`` holds ``target`` transitions, each UAV's stored with its own requested action."""
         world = World(self.grid_map, self.world_config, self.los_table)
+        writer = NStepReturns(memory, self.config.n_step, self.config.discount)
         index = 0
 
         def scenarios(count: int):
@@ -383,8 +397,8 @@ class Trainer:
             result = world.step(requested)
             rows, uavs = agents[:, 0], agents[:, 1]
             before = len(memory)
-            memory.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
-                       result.terminal[rows, uavs])
+            writer.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+                       result.terminal[rows, uavs], keys=_agent_keys(agents))
             bar.update(len(memory) - before)
             finished = np.flatnonzero(result.done)
             if len(finished):
@@ -424,9 +438,10 @@ class Trainer:
         return True
 
     def add_transitions(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                        next_state: MissionBatch, terminal: np.ndarray) -> None:
-        """Store one transition per agent row (the learner node feeds transitions from DDS here)."""
-        self.replay.add(state, agents, actions, rewards, next_state, terminal)
+                        next_state: MissionBatch, terminal: np.ndarray, keys=None) -> None:
+        """Store one transition per agent row (the learner node feeds transitions from DDS here);
+        ``keys`` (one agent key per row, see :mod:`~uav_harvest.core.nstep`) chains them into n-step ones."""
+        self.nstep.add(state, agents, actions, rewards, next_state, terminal, keys)
 
     def prefill(self) -> None:
         """Fill the replay memory to ``replay_prefill`` transitions with uniformly random actions (once)."""
@@ -453,8 +468,8 @@ class Trainer:
         result = self.world.step(requested)
         stepped = clock()
         rows, uavs = agents[:, 0], agents[:, 1]
-        self.replay.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
-                        result.terminal[rows, uavs])
+        self.nstep.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+                       result.terminal[rows, uavs], keys=_agent_keys(agents))
         missions = self.config.parallel_missions
         self.episode_return += result.rewards
         self.episode_length += 1
@@ -560,6 +575,8 @@ class Trainer:
             "episode_return": torch.from_numpy(self.episode_return.copy()),
             "episode_length": torch.from_numpy(self.episode_length.copy()),
             "recent_episodes": [asdict(report) for report in self.recent_episodes],
+            "nstep": self.nstep.state_dict(),
+            "demonstration_nstep": self.demonstration_nstep.state_dict(),
         }
 
     def save_checkpoint(self, path: str | Path | None = None, with_replay: bool = True) -> Path:
@@ -623,6 +640,8 @@ class Trainer:
             trainer.last_eval_step = saved["last_eval_step"]
             trainer.last_evaluation = json.loads(saved["last_evaluation"])
             trainer.recent_episodes.extend(EpisodeReport(**report) for report in saved["recent_episodes"])
+            trainer.nstep.load_state_dict(saved.get("nstep", {}))  # absent before n-step returns: none pending
+            trainer.demonstration_nstep.load_state_dict(saved.get("demonstration_nstep", {}))
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
             raise UserInputError(f"{path}: checkpoint does not fit this run ({error})") from None
         if state.num_missions != config.parallel_missions:

@@ -282,6 +282,7 @@ def make_node():
             self.session_transitions = 0
             self.start_updates = self.trainer.agent.updates
             self.skipped_missions: set[str] = set()
+            self.last_step: dict[tuple[str, str], int] = {}  # (sim, mission id) -> its last stored step
             if p["resume"]:
                 self._resume_journal(resumed_journal)
 
@@ -490,9 +491,16 @@ def make_node():
         def _store(self, sim: str, rows: ReplayRows) -> None:
             if self.finished:
                 return
+            # n-step streams follow one UAV through consecutive steps of one mission of one simulator.
+            mission = (sim, rows.mission_id)
+            if self.last_step.get(mission, rows.step - 1) != rows.step - 1:  # a step is missing: restart them
+                self.trainer.nstep.end(keep=lambda key: key[:2] != mission)
+            self.last_step[mission] = rows.step
+            while len(self.last_step) > 1000:
+                self.last_step.pop(next(iter(self.last_step)))
             try:
                 self.trainer.add_transitions(rows.state, rows.agents, rows.actions, rows.rewards, rows.next_state,
-                                             rows.terminal)
+                                             rows.terminal, keys=[(*mission, int(uav)) for uav in rows.agents[:, 1]])
             except ValueError as error:  # e.g. more UAVs than the map's range, which the replay holds
                 if rows.mission_id not in self.skipped_missions:
                     self.skipped_missions.add(rows.mission_id)
