@@ -15,6 +15,7 @@
     mission_timeout_s: 0.0  # 0 = no wall-clock limit
     policy: ""              # label stored in the mission description and the bag
     publish_viewer: true    # map_grid, map_markers, markers for RViz / Foxglove
+    markers_max_hz: 10.0    # most /markers per second (first and final state always); 0 = every state
     learner_backlog_limit: 0  # training: hold a step while the learner owes more updates (0 = off)
     repeat: false           # true: start the next mission as soon as one ends (training)
 
@@ -31,7 +32,7 @@
     map: urban50            # kind dqn: the map it flies (another map's weights are refused)
     wait_for_weights: false # kind dqn: fly the learner's weights (/learner/policy_weights)
     softmax_temperature: 0.0  # kind dqn: 0 = greedy; > 0 = softmax exploration (training)
-    precision: int8           # kind dqn with a fixed policy: int8 dense weights (fastest) or fp32
+    precision: int8_first     # kind dqn with a fixed policy: int8_first (int8 first dense layer), fp32 or int8
 
 /**/recorder:
   ros__parameters:

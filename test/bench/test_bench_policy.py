@@ -12,11 +12,21 @@ def test_policy_bench_json_keys(capsys):
     assert code == 0
     report = json.loads(out)
     for key in ("p50_ms", "p99_ms", "observation_p50_ms", "total_p99_ms", "eager_p50_ms", "fp32_p99_ms",
-                "int8_p99_ms"):
+                "int8_p99_ms", "int8_first_p50_ms", "int8_first_p99_ms", "fp32_speedup_vs_eager_p50",
+                "int8_speedup_vs_eager_p99", "int8_first_speedup_vs_eager_p50", "int8_first_speedup_vs_fp32_p99"):
         assert report[key] > 0
-    assert report["p99_ms"] >= report["p50_ms"] and report["torch_threads"] == 1
-    assert report["precision"] == "int8" and report["p99_ms"] == report["int8_p99_ms"]
+    assert report["p99_ms"] >= report["p50_ms"] and report["torch_threads"] == 1 and report["threads"] == 1
+    assert report["precision"] == "int8_first" and report["p99_ms"] == report["int8_first_p99_ms"]
+    assert report["runtime"] == "onnxruntime"
+    assert report["fp32_action_agreement"] >= 0.99  # float32 rounding flips at most an exact tie
     assert 0.9 <= report["int8_action_agreement"] <= 1.0
+    assert report["int8_first_action_agreement"] >= 0.99  # float32 later layers: hardly a flip
+
+
+def test_policy_bench_headline_follows_the_precision(capsys):
+    code = main(["bench", "policy", "--json", "--iterations", "5", "--warmup", "0", "--precision", "fp32"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["precision"] == "fp32" and report["p99_ms"] == report["fp32_p99_ms"]
 
 
 def test_policy_bench_refuses_zero_iterations(capsys):

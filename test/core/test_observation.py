@@ -191,3 +191,21 @@ def test_scalar_observation_layout():
                     np.testing.assert_allclose(block, expected, rtol=1e-6, atol=1e-7)
                 else:
                     np.testing.assert_array_equal(block, 0.0)
+
+
+def test_agents_built_one_at_a_time_are_those_built_together_and_numpy_inputs_are_the_tensors():
+    """A policy node builds its one UAV per call: bit for bit the batch's rows."""
+    grid_map = load_map("manhattan32")
+    batch = random_batch(np.random.default_rng(17), grid_map, num_missions=4)
+    batch.uav_cell[0, 1] = batch.uav_cell[0, 0]  # a shared cell (a landed UAV under a flying one)
+    agents = all_agents(batch)
+    builder = ObservationBuilder(grid_map)
+    together = builder.build(batch, agents)
+    for a in range(len(agents)):
+        alone = builder.build(batch, agents[a : a + 1])
+        np.testing.assert_array_equal(alone.global_map[0], together.global_map[a])
+        np.testing.assert_array_equal(alone.local_map[0], together.local_map[a])
+        assert alone.flight_time[0] == together.flight_time[a]
+    for array, tensor in zip(together.to_numpy(), together.to_torch(), strict=True):
+        assert array.dtype == np.float32 and array.shape == tuple(tensor.shape)
+        np.testing.assert_array_equal(array, tensor.numpy())

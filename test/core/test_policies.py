@@ -112,3 +112,19 @@ def test_bad_specs_are_refused_with_the_valid_names(grid_map, tmp_path):
 
 def test_no_shipped_policy_for_an_unknown_map(grid_map):
     assert shipped_policy_path(grid_map) is None
+
+
+@pytest.mark.parametrize("precision", ["fp32", "int8"])
+def test_a_policy_file_with_a_precision_decides_one_uav_at_a_time_like_the_network(grid_map, tmp_path, precision):
+    """What a policy node does: one flying UAV per call through the ONNX Runtime path."""
+    network = make_network(seed=3)
+    save_policy(tmp_path / "policy.safetensors", network, grid_map, OBSERVATION)
+    policy = load_policy_spec(str(tmp_path / "policy.safetensors"), grid_map, precision=precision)
+    assert policy.small_batch is not None and policy.small_batch.precision == precision
+    state = random_batch(np.random.default_rng(6), grid_map, num_missions=12)
+    expected, q, agents = reference_actions(network, grid_map, state)
+    single = np.concatenate([policy.q_values_of(state, agents[a : a + 1]) for a in range(len(agents))])
+    tolerance = 1e-5 if precision == "fp32" else 0.02 * float(np.abs(q).max())
+    np.testing.assert_allclose(single, q, rtol=0, atol=tolerance)
+    same = (single.argmax(axis=1) == expected[agents[:, 0], agents[:, 1]]).mean()
+    assert (same == 1.0) if precision == "fp32" else (same >= 0.9)

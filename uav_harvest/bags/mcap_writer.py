@@ -16,6 +16,8 @@ every flush (atomically), so it always describes exactly the flushed messages.
 """
 from __future__ import annotations
 
+import copy
+import functools
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,12 +213,26 @@ class McapBagWriter:
 
 def _qos_list(qos_profiles: str) -> list[dict[str, Any]]:
     """The channel's offered_qos_profiles text as the list metadata.yaml (version 9) holds."""
+    return copy.deepcopy(_parsed_qos_list(qos_profiles))
+
+
+@functools.lru_cache(maxsize=256)
+def _parsed_qos_list(qos_profiles: str) -> list[dict[str, Any]]:
+    # Parsed once per distinct text: metadata.yaml is rewritten on every flush (the recorder flushes
+    # during the mission), and parsing every channel's QoS each time cost as much as the dump itself.
     import yaml
 
     if not qos_profiles.strip():
         return []
     loaded = yaml.safe_load(qos_profiles)
     return loaded if isinstance(loaded, list) else []
+
+
+def _yaml_dumper():
+    """libyaml's emitter where PyYAML has it (same text, about 4x faster), else the pure-Python one."""
+    import yaml
+
+    return getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 @dataclass
@@ -262,8 +278,8 @@ def write_metadata_yaml(directory: Path, information: dict[str, Any]) -> None:
     """Write ``<directory>/metadata.yaml`` atomically (a crash leaves the old or the new one)."""
     import yaml
 
-    text = yaml.safe_dump({"rosbag2_bagfile_information": information}, sort_keys=False,
-                          default_flow_style=False, allow_unicode=True, width=100_000)
+    text = yaml.dump({"rosbag2_bagfile_information": information}, Dumper=_yaml_dumper(), sort_keys=False,
+                     default_flow_style=False, allow_unicode=True, width=100_000)
     temporary = directory / f".{METADATA_FILE}.tmp"
     with open(temporary, "w") as stream:
         stream.write(text)

@@ -8,6 +8,11 @@ is reported on its own. Mission wall time is world_sim's, from the mission start
 Each step is also split at the stamps of the messages that make it (``hops``): world state ->
 the last policy's action request (observation, decision, two DDS hops), that request -> the safety
 decisions (arbitration), decisions -> the next world state (physics and publishing).
+
+Every node spins the executor named by ``UAV_HARVEST_EXECUTOR`` (``events`` by default, ``classic``).
+``--executors events,classic`` (the default) flies each mission under both, one after the other, so
+the report compares them in the same run on the same machine state; the top-level numbers are the
+first executor's.
 """
 from __future__ import annotations
 
@@ -37,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--policy", default="greedy", help="greedy, random or a DQN policy file")
     parser.add_argument("--viewer", action="store_true", help="also publish the RViz/Foxglove topics")
     parser.add_argument("--seed", type=int, default=1, help="scenario seed of the first mission")
+    parser.add_argument("--executors", default="events,classic",
+                        help="node executors to compare, comma-separated (events, classic); each mission is "
+                             "flown under each in turn, the first one's numbers are the headline")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
@@ -77,62 +85,107 @@ def step_latencies_ms(bag_path: Path, mission_id: str) -> tuple[list[float], dic
     return [(stamps[b] - stamps[a]) / 1e6 for a, b in zip(ordered, ordered[1:])], hops
 
 
-def run(args: argparse.Namespace) -> int:
+def _executors(text: str) -> list[str]:
+    from uav_harvest.nodes.runtime import EXECUTORS
+
+    names = [{"single": "classic"}.get(name.strip(), name.strip()) for name in text.split(",") if name.strip()]
+    if not names or len(set(names)) != len(names) or not set(names) <= set(EXECUTORS):
+        raise UserInputError(f"--executors: give each of events, classic at most once, got {text!r}")
+    return names
+
+
+def _summary(steps: list[float], first_steps: list[float], walls: list[float],
+             hops: dict[str, list[float]], target: float | None) -> dict:
     import numpy as np
 
+    values = np.asarray(steps)
+    p99 = float(np.percentile(values, 99))
+    return {
+        "steps_measured": int(values.size),
+        "p50_ms": float(np.percentile(values, 50)), "p99_ms": p99,
+        "mean_ms": float(values.mean()), "max_ms": float(values.max()),
+        "first_step_ms": float(np.median(first_steps)),
+        "mission_wall_s": float(np.median(walls)),
+        "p99_over_target": p99 / target if target else None,
+        "hops": {name: {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99))}
+                 for name, v in hops.items() if v},
+    }
+
+
+def run(args: argparse.Namespace) -> int:
     from uav_harvest.core.maps import check_capacity, load_map
+    from uav_harvest.nodes.runtime import EXECUTOR_ENV
     from uav_harvest.ros.graph import GraphConfig, MissionGraph
     from uav_harvest.ros.params import bundled_config_path
 
     if args.uavs < 1 or args.missions < 1:
         raise UserInputError("--uavs and --missions must be at least 1")
+    executors = _executors(args.executors)
     grid_map = load_map(args.map)
     check_capacity(grid_map, args.uavs, args.devices)
     params_file = bundled_config_path(grid_map.name)
-    first_steps, later_steps, walls = [], [], []
-    hops: dict[str, list[float]] = {name: [] for name in HOPS}
-    with tempfile.TemporaryDirectory(prefix="uav_harvest_bench_") as folder:
-        for mission in range(args.missions):
-            config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
-                                 flight_time=args.flight_time, seed=args.seed + mission, policy=args.policy,
-                                 bag_dir=Path(folder), publish_viewer=args.viewer, safety_timeout_s=5.0)
-            with MissionGraph(config) as graph:
-                graph.start()
-                outcome = graph.wait_done(600.0)
-            latencies, mission_hops = step_latencies_ms(outcome.bag, outcome.mission_id)
-            for name in HOPS:
-                hops[name].extend(mission_hops[name])
-            if latencies:
-                first_steps.append(latencies[0])
-                later_steps.extend(latencies[1:])
-            walls.append(outcome.wall_s)
-            if not args.json:
-                print(f"mission {mission + 1}/{args.missions}: {len(latencies)} steps, {outcome.wall_s:.2f} s")
-    if not later_steps:
+    target = TARGET_P99_MS.get(args.uavs)
+    first_steps = {name: [] for name in executors}
+    later_steps = {name: [] for name in executors}
+    walls = {name: [] for name in executors}
+    hops = {name: {hop: [] for hop in HOPS} for name in executors}
+    saved = os.environ.get(EXECUTOR_ENV)
+    try:
+        with tempfile.TemporaryDirectory(prefix="uav_harvest_bench_") as folder:
+            for mission in range(args.missions):
+                # Alternating executors per mission: a change in machine load hits both alike.
+                for name in executors:
+                    os.environ[EXECUTOR_ENV] = name  # the node processes inherit it
+                    config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs,
+                                         devices=args.devices, flight_time=args.flight_time,
+                                         seed=args.seed + mission, policy=args.policy, bag_dir=Path(folder),
+                                         publish_viewer=args.viewer, safety_timeout_s=5.0)
+                    with MissionGraph(config) as graph:
+                        graph.start()
+                        outcome = graph.wait_done(600.0)
+                    latencies, mission_hops = step_latencies_ms(outcome.bag, outcome.mission_id)
+                    for hop in HOPS:
+                        hops[name][hop].extend(mission_hops[hop])
+                    if latencies:
+                        first_steps[name].append(latencies[0])
+                        later_steps[name].extend(latencies[1:])
+                    walls[name].append(outcome.wall_s)
+                    if not args.json:
+                        print(f"mission {mission + 1}/{args.missions} ({name} executor): {len(latencies)} steps, "
+                              f"{outcome.wall_s:.2f} s")
+    finally:
+        if saved is None:
+            os.environ.pop(EXECUTOR_ENV, None)
+        else:
+            os.environ[EXECUTOR_ENV] = saved
+    if not all(later_steps.values()):
         raise UserInputError("the missions were too short to measure (raise --flight-time)")
-    steps = np.asarray(later_steps)
-    report = {
-        "map": grid_map.name, "uavs": args.uavs, "policy": args.policy, "missions": args.missions,
-        "steps_measured": int(steps.size),
-        "p50_ms": float(np.percentile(steps, 50)), "p99_ms": float(np.percentile(steps, 99)),
-        "mean_ms": float(steps.mean()), "max_ms": float(steps.max()),
-        "first_step_ms": float(np.median(first_steps)),
-        "mission_wall_s": float(np.median(walls)),
-        "target_p99_ms": TARGET_P99_MS.get(args.uavs),
-        "executor": os.environ.get("UAV_HARVEST_EXECUTOR", "single"),
-        "hops": {name: {"p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99))}
-                 for name, values in hops.items() if values},
-    }
+    results = {name: _summary(later_steps[name], first_steps[name], walls[name], hops[name], target)
+               for name in executors}
+    headline = executors[0]
+    report = {"map": grid_map.name, "uavs": args.uavs, "policy": args.policy, "missions": args.missions,
+              "target_p99_ms": target, "executor": headline, **results[headline], "executors": results}
+    if len(executors) > 1:
+        # How much slower each other executor is than the headline one, in this run.
+        report["p50_ratio_to_" + headline] = {name: results[name]["p50_ms"] / results[headline]["p50_ms"]
+                                               for name in executors[1:]}
+        report["p99_ratio_to_" + headline] = {name: results[name]["p99_ms"] / results[headline]["p99_ms"]
+                                               for name in executors[1:]}
     if args.json:
         print(json.dumps(report))
-    else:
-        target = report["target_p99_ms"]
-        print(f"{args.uavs} UAVs ({args.policy}), {report['steps_measured']} steps after the first:")
-        print(f"  step latency p50 {report['p50_ms']:.2f} ms, p99 {report['p99_ms']:.2f} ms "
-              f"(mean {report['mean_ms']:.2f}, max {report['max_ms']:.2f})"
-              + (f"; target p99 <= {target:g} ms: {report['p99_ms'] / target:.2f} x target" if target else ""))
-        for name, values in report["hops"].items():
-            print(f"    {name.replace('_', ' '):<24} p50 {values['p50_ms']:.2f} ms, p99 {values['p99_ms']:.2f} ms")
-        print(f"  first step (DDS discovery) {report['first_step_ms']:.1f} ms; mission wall time "
-              f"{report['mission_wall_s']:.2f} s (median); executor {report['executor']}")
+        return 0
+    print(f"{args.uavs} UAVs ({args.policy}), {args.missions} mission(s) per executor:")
+    for name in executors:
+        result = results[name]
+        print(f"  {name} executor, {result['steps_measured']} steps after the first: step latency "
+              f"p50 {result['p50_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms "
+              f"(mean {result['mean_ms']:.2f}, max {result['max_ms']:.2f})"
+              + (f"; target p99 <= {target:g} ms: {result['p99_over_target']:.2f} x target" if target else ""))
+        for hop, values in result["hops"].items():
+            print(f"    {hop.replace('_', ' '):<24} p50 {values['p50_ms']:.2f} ms, p99 {values['p99_ms']:.2f} ms")
+        print(f"    first step (DDS discovery) {result['first_step_ms']:.1f} ms; mission wall time "
+              f"{result['mission_wall_s']:.2f} s (median)")
+    for name in executors[1:]:
+        print(f"  {name} / {headline}: p50 {report['p50_ratio_to_' + headline][name]:.2f} x, "
+              f"p99 {report['p99_ratio_to_' + headline][name]:.2f} x (same run)")
     return 0

@@ -1,13 +1,16 @@
 """``uav-harvest bench policy``: latency of one decision of the learned policy on the CPU.
 
-One decision = one agent's observation tensors -> Q-values -> greedy action, in
-``torch.inference_mode`` with one thread (what a UAV's policy node does per step), through
-:class:`~uav_harvest.core.model.CpuPolicy` (TorchScript-frozen, oneDNN off for batch 1) in both
-precisions: ``fp32`` and ``int8`` (dense-layer weights quantized); the plain eager module is timed
-too (``eager_*``) for the ratio. The headline ``p50_ms`` / ``p99_ms`` are those of ``--precision``
-(default: the policy node's default). Building the observation from the mission state is timed
-separately (``observation_*``). ``int8_action_agreement`` is the share of agents on recorded greedy
-missions whose greedy action is the same in both precisions. The weights are the map's shipped
+One decision = one agent's observation arrays -> Q-values -> greedy action on one thread (what a
+UAV's policy node does per step), through :class:`~uav_harvest.core.model.CpuPolicy` (the network
+exported to ONNX Runtime) in every precision: ``fp32``, ``int8`` (every dense layer's weights
+quantized) and ``int8_first`` (the first dense layer's only); the plain eager torch module
+(``torch.inference_mode``) is timed too (``eager_*``), in the same run, for the ratios
+``*_speedup_vs_eager_*`` and ``*_speedup_vs_fp32_*``; the deciders take turns in rounds of
+``ROUND_DECISIONS``, so that a change of the machine's load meets all of them alike. The headline
+``p50_ms`` / ``p99_ms`` are those of ``--precision`` (default: the policy node's default). Building the observation from the
+mission state is timed separately (``observation_*``) and before each decision, so that a decision
+meets the caches as in a node. ``<precision>_action_agreement`` is the share of agents on greedy
+missions whose greedy action is the eager float32 network's. The weights are the map's shipped
 policy (or ``--policy``), random weights where none is shipped: latency does not depend on them,
 agreement does.
 """
@@ -20,8 +23,10 @@ import time
 from uav_harvest.errors import UserInputError
 
 TARGET_P99_MS = 0.5
-#: Agents (of greedy missions) on which the two precisions' greedy actions are compared.
+#: Agents (of greedy missions) on which the precisions' greedy actions are compared.
 AGREEMENT_MISSIONS = 40
+#: Timed decisions of one decider before the next one takes its turn.
+ROUND_DECISIONS = 100
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,8 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Time single decisions (observation -> Q-values -> action) of the map's Q-network on the CPU "
             f"with --threads torch threads (1) and report p50/p99 in ms (target p99 <= {TARGET_P99_MS} ms) for "
-            "float32 and int8 dense weights, how often the two agree on the greedy action, and the time to "
-            "build the observation from a mission state."
+            "float32, int8 weights in every dense layer and int8 weights in the first dense layer (ONNX Runtime) "
+            "and the eager torch module, how often each "
+            "precision takes the eager float32 network's greedy action, and the time to build the observation "
+            "from a mission state."
         ),
     )
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (default: %(default)s)")
@@ -46,8 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--warmup", type=int, default=200, help="untimed decisions first (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mission state and weights (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads of the decision (a policy node on its own companion computer may use "
-                             "2; default: %(default)s)")
+                        help="threads of the decision, ONNX Runtime's and torch's (a policy node uses 1; "
+                             "default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(func=run)
 
@@ -62,12 +69,12 @@ def percentiles(nanoseconds: list[int]) -> dict[str, float]:
 
 
 def time_decisions(network, builder, state, agent, *, iterations: int, warmup: int, headline: str,
-                   progress: bool = False) -> tuple[dict, dict[str, list[int]], list[int]]:
-    """Time single decisions of ``network`` on ``agent`` (int [1, 2]) of ``state``: frozen
+                   progress: bool = False, threads: int = 1) -> tuple[dict, dict[str, list[int]], list[int]]:
+    """Time single decisions of ``network`` on ``agent`` (int [1, 2]) of ``state``:
     :class:`~uav_harvest.core.model.CpuPolicy` in every precision and the eager module.
 
     Returns the CpuPolicy per precision, the nanoseconds of every timed decision per decider
-    (``fp32``, ``int8``, ``eager``) and the nanoseconds of building the observation, measured in
+    (each precision and ``eager``) and the nanoseconds of building the observation, measured in
     the runs of ``headline``. Also what ``uav-harvest report`` states as inference latency.
     """
     import torch
@@ -75,29 +82,35 @@ def time_decisions(network, builder, state, agent, *, iterations: int, warmup: i
 
     from uav_harvest.core.model import PRECISIONS, CpuPolicy
 
-    policies = {precision: CpuPolicy(network, precision=precision) for precision in PRECISIONS}
+    policies = {precision: CpuPolicy(network, precision=precision, threads=threads) for precision in PRECISIONS}
 
-    def decide_eager(*inputs) -> int:
+    def decide_eager(observation) -> int:
         with torch.inference_mode():
-            return int(network(*inputs).argmax(dim=1)[0])
+            return int(network(*observation.to_torch()).argmax(dim=1)[0])
 
     clock = time.perf_counter_ns
     observation_ns: list[int] = []
     timings: dict[str, list[int]] = {}
-    deciders = {**{precision: (lambda p: lambda *inputs: int(p(*inputs)[0]))(policy)
+    deciders = {**{precision: (lambda p: lambda observation: int(p(*observation.to_numpy())[0]))(policy)
                    for precision, policy in policies.items()}, "eager": decide_eager}
     for name, decide in deciders.items():
         for _ in range(warmup):
-            decide(*builder.build(state, agent).to_torch())
+            decide(builder.build(state, agent))
         timings[name] = []
-        for _ in tqdm(range(iterations), desc=name, disable=not progress, leave=False):
-            start = clock()
-            observation = builder.build(state, agent)
-            built = clock()
-            decide(*observation.to_torch())
-            timings[name].append(clock() - built)
-            if name == headline:
-                observation_ns.append(built - start)
+    bar = tqdm(total=iterations * len(deciders), desc="decisions", disable=not progress, leave=False)
+    while len(timings["eager"]) < iterations:
+        for name, decide in deciders.items():
+            turn = min(ROUND_DECISIONS, iterations - len(timings[name]))
+            for _ in range(turn):
+                start = clock()
+                observation = builder.build(state, agent)
+                built = clock()
+                decide(observation)
+                timings[name].append(clock() - built)
+                if name == headline:
+                    observation_ns.append(built - start)
+            bar.update(turn)
+    bar.close()
     return policies, timings, observation_ns
 
 
@@ -118,9 +131,11 @@ def _network(args: argparse.Namespace, grid_map, builder):
     return policy.network.eval(), str(source)
 
 
-def _agreement(grid_map, builder, fp32, int8) -> float:
-    """Share of agents of greedy missions whose greedy action is the same in both precisions."""
+def _agreement(grid_map, builder, network, policies: dict) -> dict[str, float]:
+    """Per precision, the share of agents of greedy missions whose greedy action is the one of the
+    eager float32 ``network`` (the reference)."""
     import numpy as np
+    import torch
 
     from uav_harvest.core.baselines import GreedyBaseline
     from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
@@ -129,15 +144,19 @@ def _agreement(grid_map, builder, fp32, int8) -> float:
     world = World(grid_map)
     world.reset([sample_scenario(grid_map, ScenarioSpec(), 7_000 + k) for k in range(AGREEMENT_MISSIONS)])
     planner = GreedyBaseline(grid_map)
-    same = total = 0
+    same = dict.fromkeys(policies, 0)
+    total = 0
     while not world.state.done.all():
         state = world.state
         agents = np.argwhere(state.uav_active)
-        inputs = builder.build(state, agents).to_torch()
-        same += int((fp32(*inputs) == int8(*inputs)).sum())
+        observation = builder.build(state, agents)
+        with torch.inference_mode():
+            reference = network(*observation.to_torch()).argmax(dim=1).numpy()
+        for name, policy in policies.items():
+            same[name] += int((policy(*observation.to_numpy()) == reference).sum())
         total += len(agents)
         world.step(planner.act(state))
-    return same / max(1, total)
+    return {name: count / max(1, total) for name, count in same.items()}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -159,32 +178,44 @@ def run(args: argparse.Namespace) -> int:
     agent = active_agents(state)[:1]
     policies, timings, observation_ns = time_decisions(network, builder, state, agent, iterations=args.iterations,
                                                        warmup=args.warmup, headline=args.precision,
-                                                       progress=not args.json)
+                                                       progress=not args.json, threads=args.threads)
     headline = timings[args.precision]
     total_ns = [a + b for a, b in zip(observation_ns, headline)]
 
     report = {"map": grid_map.name, "weights": weights, "iterations": args.iterations,
-              "torch_threads": torch.get_num_threads(), "precision": args.precision, "target_p99_ms": TARGET_P99_MS}
+              "torch_threads": torch.get_num_threads(), "threads": args.threads, "runtime": "onnxruntime",
+              "precision": args.precision, "target_p99_ms": TARGET_P99_MS}
     report.update(percentiles(headline))
     for name in timings:
         report.update({f"{name}_{k}": v for k, v in percentiles(timings[name]).items()})
     report.update({f"observation_{k}": v for k, v in percentiles(observation_ns).items()})
     report.update({f"total_{k}": v for k, v in percentiles(total_ns).items()})
     report["speedup_vs_eager_p50"] = report["eager_p50_ms"] / report["p50_ms"]
-    report["int8_speedup_vs_fp32_p50"] = report["fp32_p50_ms"] / report["int8_p50_ms"]
-    report["int8_action_agreement"] = _agreement(grid_map, builder, policies["fp32"], policies["int8"])
+    for precision in policies:
+        for stat in ("p50", "p99"):
+            report[f"{precision}_speedup_vs_eager_{stat}"] = report[f"eager_{stat}_ms"] / report[f"{precision}_{stat}_ms"]
+    for precision in policies:
+        if precision != "fp32":
+            for stat in ("p50", "p99"):
+                report[f"{precision}_speedup_vs_fp32_{stat}"] = report[f"fp32_{stat}_ms"] / report[f"{precision}_{stat}_ms"]
+    for precision, share in _agreement(grid_map, builder, network, policies).items():
+        report[f"{precision}_action_agreement"] = share
     report["meets_target"] = report["p99_ms"] <= TARGET_P99_MS
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"policy decision on {grid_map.name} (CPU, {report['torch_threads']} torch thread(s), "
-              f"{args.iterations} runs; weights: {weights})")
-        for label, prefix in (("decision, fp32 frozen", "fp32_"), ("decision, int8 dense weights", "int8_"),
-                              ("decision, eager module", "eager_"), ("observation build", "observation_"),
+        print(f"policy decision on {grid_map.name} (CPU, {args.threads} thread(s), {args.iterations} runs; "
+              f"weights: {weights})")
+        for label, prefix in (("decision, fp32 (ONNX Runtime)", "fp32_"),
+                              ("decision, int8 dense (ONNX Runtime)", "int8_"),
+                              ("decision, int8 first dense (ONNX Runtime)", "int8_first_"),
+                              ("decision, eager torch module", "eager_"), ("observation build", "observation_"),
                               (f"observation + {args.precision} decision", "total_")):
-            print(f"  {label:<34} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
-        print(f"  int8 vs fp32: {report['int8_speedup_vs_fp32_p50']:.2f}x faster (p50), same greedy action for "
-              f"{100 * report['int8_action_agreement']:.2f} % of agents on greedy missions")
+            print(f"  {label:<42} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
+        for precision in policies:
+            print(f"  {precision}: {report[f'{precision}_speedup_vs_eager_p50']:.2f}x faster than eager (p50), "
+                  f"{report[f'{precision}_speedup_vs_eager_p99']:.2f}x (p99); the eager float32 network's greedy "
+                  f"action for {100 * report[f'{precision}_action_agreement']:.2f} % of agents on greedy missions")
         verdict = "meets" if report["meets_target"] else "misses"
         print(f"  decision p99 ({args.precision}) {verdict} the target of {TARGET_P99_MS} ms")
     return 0

@@ -10,10 +10,10 @@ processing" (the M x M map) and "centering" ((2M-1) x (2M-1)), used for FLOP cou
 from __future__ import annotations
 
 import copy
-
 import warnings
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -135,65 +135,124 @@ def inference_flops(module: nn.Module, inputs: Sequence[torch.Tensor]) -> int:
     return int(counter.get_total_flops())
 
 
-#: Precisions of :class:`CpuPolicy`: float32 as trained, or int8 weights in the dense layers.
-PRECISIONS = ("fp32", "int8")
-#: What a policy node decides with unless told otherwise (``uav-harvest bench policy`` measures both).
-DEFAULT_PRECISION = "int8"
+#: Precisions of :class:`CpuPolicy`: float32 as trained, int8 weights in every dense layer, or int8
+#: weights (per output channel) in the first dense layer only.
+PRECISIONS = ("fp32", "int8", "int8_first")
+#: What a policy node decides with unless told otherwise (``uav-harvest bench policy`` measures all):
+#: ``int8_first``, about as fast as ``int8`` and about twice as fast as fp32, and it takes the float32
+#: network's greedy action for 99.4-99.8 % of agents with trained weights (three manhattan32 DQfD
+#: policies), where ``int8`` (all dense layers) does so for only 64-97 %.
+DEFAULT_PRECISION = "int8_first"
+#: ONNX operator set of the exported network (any the pinned onnxruntime runs will do).
+ONNX_OPSET = 17
 
 
 class CpuPolicy:
     """Greedy decisions of a Q-network for a few agents at a time on the CPU (a UAV's policy node).
 
-    Measured speed-ups for batch 1 (``uav-harvest bench policy``): the network is traced and frozen
-    with TorchScript, and oneDNN (mkldnn) is switched off around the call, because PyTorch's plain
-    im2col + BLAS convolution is about twice as fast as oneDNN for these tiny 5 x 5 convolutions at
-    batch 1 (for training batches oneDNN is faster, so the switch is local to the call; it is a
-    process-wide flag, so do not share the process with a training thread).
+    The network is exported to ONNX (``torch.onnx``, batch size left free) and run by ONNX Runtime
+    on one thread, sequentially: a batch-1 decision is some 15 tiny operators, and PyTorch's
+    per-operator dispatch cost about as much as their arithmetic (``uav-harvest bench policy``
+    times both against the eager module). Building takes some 0.1 s, so it is done once per set of
+    weights: the weights are copied, later changes to ``network`` are not seen (a policy node
+    builds a new one for every learner version).
 
-    ``precision`` ``fp32`` gives the network's Q-values to float32 rounding. ``int8`` quantizes the
-    dense layers' weights to int8 (``torch.ao`` dynamic quantization, activations quantized per call):
-    the first dense layer holds 1.0 M of the 1.2 M weights and a batch-1 decision is bound by
-    reading them from memory, so int8 cuts that layer about 4x; Q-values then differ by about 1e-3
-    relative and the greedy action can flip where two Q-values nearly tie (the bench reports how often).
-    The weights are copied: later changes to ``network`` are not seen.
+    ``precision`` ``fp32`` gives the network's Q-values to float32 rounding. The quantized ones use
+    ONNX Runtime dynamic quantization (int8 weights; the activations quantized per call, per tensor;
+    convolutions stay float32, their int8 kernels are slower here). A batch-1 decision is bound by
+    reading the first dense layer's 1.0 M of the 1.2 M weights from memory, so quantizing that layer
+    halves the decision time. ``int8_first`` quantizes only it, per output channel, and keeps the
+    small later layers in float32: trained Q-values reach magnitudes of 100 while the best two
+    actions of 5 % of agents differ by under 0.06, and int8 weights in those later layers flip such near ties.
+    ``int8`` quantizes every dense layer, per tensor: as fast, but on trained weights the greedy
+    action then flips for 3-36 % of agents (random weights: hardly any). ``uav-harvest bench policy
+    --policy ...`` reports how often each precision agrees with the float32 network.
+
+    Inputs are the network's, as float32 numpy arrays (``Observation.to_numpy()``) or tensors.
+    ``threads``: ONNX Runtime threads of one call (a policy node uses 1).
     """
 
-    def __init__(self, network: nn.Module, freeze: bool = True, precision: str = "fp32") -> None:
+    def __init__(self, network: nn.Module, precision: str = "fp32", threads: int = 1) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        import onnxruntime
+
         self.precision = precision
-        self.network = network.eval()
-        source = self.network
-        if precision == "int8":
-            # torch.ao quantization is deprecated (but present in the pinned torch); it warns on use.
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                source = torch.ao.quantization.quantize_dynamic(copy.deepcopy(self.network).cpu(), {nn.Linear},
-                                                                 dtype=torch.qint8)
-        self.module: nn.Module | torch.jit.ScriptModule = source
-        if freeze and hasattr(self.network, "example_inputs"):
-            # TorchScript is deprecated but still the cheapest way to cut per-layer Python overhead
-            # (about 15 % here); if a future torch drops it, the eager module is used.
-            try:
-                with warnings.catch_warnings(), torch.no_grad():
-                    warnings.simplefilter("ignore")
-                    traced = torch.jit.trace(source, self.network.example_inputs(1))
-                    self.module = torch.jit.freeze(traced.eval())
-            except Exception:  # noqa: BLE001 - any tracing failure only costs speed
-                self.module = source
+        model = export_onnx(network)
+        if precision != "fp32":
+            model = quantize_dense_layers(model, first_only=precision == "int8_first")
+        options = onnxruntime.SessionOptions()
+        # One UAV per process and several processes per computer: by default one thread, no pool to wake.
+        options.intra_op_num_threads = int(threads)
+        options.inter_op_num_threads = 1
+        options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.log_severity_level = 3  # errors only: it would print to the node's terminal
+        self.session = onnxruntime.InferenceSession(model, options, providers=["CPUExecutionProvider"])
+        self.input_names = [node.name for node in self.session.get_inputs()]
+        self.output_names = [node.name for node in self.session.get_outputs()]
 
-    def q_values(self, *inputs: torch.Tensor) -> torch.Tensor:
-        previous = torch.backends.mkldnn.enabled
-        torch.backends.mkldnn.enabled = False
-        try:
-            with torch.inference_mode():
-                return self.module(*inputs)
-        finally:
-            torch.backends.mkldnn.enabled = previous
+    def q_values(self, *inputs) -> np.ndarray:
+        """Q-values float32 [A, 6] of the network's inputs (float32 [A, ...] each)."""
+        feeds = {name: _float32_array(value) for name, value in zip(self.input_names, inputs, strict=True)}
+        return self.session.run(self.output_names, feeds)[0]
 
-    def __call__(self, *inputs: torch.Tensor) -> torch.Tensor:
+    def __call__(self, *inputs) -> np.ndarray:
         """Greedy actions, int64 [A] (paper eq:greedy)."""
-        return self.q_values(*inputs).argmax(dim=1)
+        return self.q_values(*inputs).argmax(axis=1)
+
+
+def _float32_array(value) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    return np.ascontiguousarray(value, dtype=np.float32)
+
+
+def export_onnx(network: nn.Module) -> bytes:
+    """``network`` (with ``example_inputs``) as a serialized ONNX model, float32, any batch size."""
+    import io
+
+    # A copy: eval() and cpu() act in place, and the network may be a learner's live one.
+    network = copy.deepcopy(network).cpu().eval()
+    inputs = network.example_inputs(1)
+    names = [f"input{index}" for index in range(len(inputs))]
+    buffer = io.BytesIO()
+    # The TorchScript-based exporter: the default (dynamo) one needs onnxscript and is slower to run.
+    # Both warn about deprecations of torch that do not concern an export of plain convolutions.
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(network, inputs, buffer, dynamo=False, opset_version=ONNX_OPSET,
+                          input_names=names, output_names=["q_values"],
+                          dynamic_axes={name: {0: "agents"} for name in (*names, "q_values")})
+    return buffer.getvalue()
+
+
+def quantize_dense_layers(model: bytes, first_only: bool = False) -> bytes:
+    """An ONNX model with the weights of its dense layers quantized to int8: per tensor in every one,
+    or with ``first_only`` per output channel in the first one (the others stay float32)."""
+    import tempfile
+    from pathlib import Path
+
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+    from onnxruntime.quantization.onnx_model import ONNXModel
+    from onnxruntime.quantization.quant_utils import add_pre_process_metadata
+
+    graph = ONNXModel(onnx.load_from_string(model))
+    # The tool does this rewrite itself, under names of its own; done here, the MatMul names are known.
+    graph.replace_gemm_with_matmul()
+    proto = graph.model
+    dense = [node.name for node in proto.graph.node if node.op_type == "MatMul"]
+    # The tool's optional pre-processing is shape inference and graph fusions, which the session does
+    # on loading anyway; the tag only keeps it from logging a warning through the root logger.
+    add_pre_process_metadata(proto)
+    with tempfile.TemporaryDirectory(prefix="uav_harvest_int8_") as folder:
+        target = Path(folder) / "int8.onnx"
+        quantize_dynamic(proto, target, weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul"],
+                         per_channel=first_only, nodes_to_quantize=dense[:1] if first_only else dense)
+        return target.read_bytes()
 
 
 def table2_variants(map_shape: Sequence[int], global_pool: int, local_size: int = 17) -> dict[str, nn.Module]:

@@ -76,6 +76,10 @@ class Observation:
             torch.as_tensor(self.flight_time, device=device).unsqueeze(1),
         )
 
+    def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The same inputs as float32 arrays (no copy): what :class:`~uav_harvest.core.model.CpuPolicy` takes."""
+        return self.global_map, self.local_map, self.flight_time[:, None]
+
 
 def map_global_pool(grid_map: GridMap, config: ObservationConfig) -> int:
     """g: the config's ``global_pool`` or, when null, the map's own (3 manhattan32, 5 urban50)."""
@@ -90,8 +94,9 @@ def map_local_size(grid_map: GridMap, config: ObservationConfig) -> int:
 class ObservationEncoder(Protocol):
     """What turns mission states into network inputs: :class:`ObservationBuilder` (maps) or
     :class:`ScalarObservationBuilder` (concatenated scalars), picked by ``ObservationConfig.kind``
-    (:func:`observation_encoder`). Its ``build`` returns an object with ``len()`` and
-    ``to_torch(device)`` -> the tuple of tensors its ``network()`` takes."""
+    (:func:`observation_encoder`). Its ``build`` returns an object with ``len()``,
+    ``to_torch(device)`` -> the tuple of tensors its ``network()`` takes, and ``to_numpy()`` -> the
+    same as float32 arrays."""
 
     kind: str
     config: ObservationConfig
@@ -138,6 +143,12 @@ class ObservationBuilder:
         # Paper f_local: x_ij = b_{i + M - ceil(l/2), ...}; the same offset per axis.
         self.local_offset = (width - (self.local_size + 1) // 2, height - (self.local_size + 1) // 2)
 
+        # Per-call constants of build(), as arrays.
+        self._center_shift = np.array(self.map_shape, dtype=np.int64) - 1
+        self._local_offset = np.array(self.local_offset, dtype=np.int64)
+        self._global_shape = np.array(self.global_shape, dtype=np.int64)
+        self._channels_by_slots: dict[tuple[int, int], np.ndarray] = {}
+
         static = np.stack([grid_map.obstacles, grid_map.blocking, grid_map.landing]).astype(np.float64)
         self.static_padded = _pad_for_centering(static, STATIC_PADDING)
         self.static_local, self.static_global = self._precompute_static()
@@ -162,50 +173,54 @@ class ObservationBuilder:
 
     def build(self, batch: MissionBatch, agents: np.ndarray) -> Observation:
         """Observations of ``agents`` (int [A, 2] of (mission index, UAV index)) in ``batch``."""
+        # A policy node builds one agent per step: the cost is the number of numpy calls, so they are few.
         agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
         missions, uavs = agents[:, 0], agents[:, 1]
-        ego = batch.uav_cell[missions, uavs].astype(np.int64)  # [A, 2]
-        local = self.static_local[ego[:, 0], ego[:, 1]]  # [A, 3, l, l] (a copy)
-        global_ = self.static_global[ego[:, 0], ego[:, 1]]
         num_agents = len(agents)
-        local_map = np.zeros((num_agents, NUM_CHANNELS, self.local_size, self.local_size), dtype=np.float32)
-        global_map = np.zeros((num_agents, NUM_CHANNELS, *self.global_shape), dtype=np.float32)
-        local_map[:, :3] = local
-        global_map[:, :3] = global_
+        ego = batch.uav_cell[missions, uavs].astype(np.int64)  # [A, 2]
+        local_map = np.empty((num_agents, NUM_CHANNELS, self.local_size, self.local_size), dtype=np.float32)
+        global_map = np.empty((num_agents, NUM_CHANNELS, *self.global_shape), dtype=np.float32)
+        local_map[:, :3] = self.static_local[ego[:, 0], ego[:, 1]]
+        local_map[:, 3:] = 0.0
+        global_map[:, :3] = self.static_global[ego[:, 0], ego[:, 1]]
+        global_map[:, 3:] = 0.0
 
-        # Sparse dynamic layers: (channel, cell, value, present) per entry, [A, entries] after indexing by mission.
+        # Sparse dynamic layers: (channel, cell, value, present) per entry, [A, entries] for the agents' missions.
         cfg = self.config
-        uav_cell = batch.uav_cell.astype(np.int64)
         active = batch.uav_active
-        flight_shown = _flight_time_entries(batch, include_inactive=cfg.flight_time_map == "all")
-        entry_cells = np.concatenate([uav_cell, uav_cell, batch.device_cell.astype(np.int64)], axis=1)[missions]
+        flight_shown = _flight_time_entries(batch, include_inactive=cfg.flight_time_map == "all", active=active)
+        uav_cell = batch.uav_cell[missions]
+        entry_cells = np.concatenate([uav_cell, uav_cell, batch.device_cell[missions]], axis=1)  # [A, E, 2]
         entry_values = np.concatenate([
-            np.ones(active.shape),
-            batch.flight_time_left / cfg.flight_time_divisor,
-            batch.device_data_left / cfg.data_divisor,
-        ], axis=1)[missions]
-        entry_present = np.concatenate([active, flight_shown, batch.device_mask], axis=1)[missions]
-        num_uav_slots, num_device_slots = active.shape[1], batch.device_mask.shape[1]
-        entry_channels = np.repeat(
-            [CHANNEL_ACTIVE_UAVS, CHANNEL_FLIGHT_TIME, CHANNEL_DEVICE_DATA],
-            [num_uav_slots, num_uav_slots, num_device_slots])
+            np.ones(uav_cell.shape[:2]),
+            batch.flight_time_left[missions] / cfg.flight_time_divisor,
+            batch.device_data_left[missions] / cfg.data_divisor,
+        ], axis=1)
+        entry_present = np.concatenate([active[missions], flight_shown[missions], batch.device_mask[missions]], axis=1)
+        entry_channels = self._entry_channels(active.shape[1], batch.device_mask.shape[1])
 
         # Paper f_center: entry at cell q sits at q - p + (M - 1) in the centered frame of an agent at p.
-        centered = entry_cells - ego[:, None, :] + (np.array(self.map_shape) - 1)  # [A, E, 2]
-        agent_of_entry = np.broadcast_to(np.arange(num_agents)[:, None], entry_present.shape)
-        channel_of_entry = np.broadcast_to(entry_channels[None, :], entry_present.shape)
+        centered = entry_cells - (ego - self._center_shift)[:, None, :]  # [A, E, 2]
 
-        in_local = centered - np.array(self.local_offset)
-        keep = entry_present & ((in_local >= 0) & (in_local < self.local_size)).all(axis=-1)
-        _scatter_add(local_map, agent_of_entry[keep], channel_of_entry[keep], in_local[keep], entry_values[keep])
+        in_local = centered - self._local_offset
+        agent, entry = np.nonzero(entry_present & ((in_local >= 0) & (in_local < self.local_size)).all(axis=-1))
+        _scatter_add(local_map, agent, entry_channels[entry], in_local[agent, entry], entry_values[agent, entry])
 
         in_global = centered // self.global_pool
-        keep = entry_present & (in_global < np.array(self.global_shape)).all(axis=-1)
-        _scatter_add(global_map, agent_of_entry[keep], channel_of_entry[keep], in_global[keep],
-                     entry_values[keep] / self.global_pool**2)
+        agent, entry = np.nonzero(entry_present & (in_global < self._global_shape).all(axis=-1))
+        _scatter_add(global_map, agent, entry_channels[entry], in_global[agent, entry],
+                     entry_values[agent, entry] / self.global_pool**2)
 
         flight_time = (batch.flight_time_left[missions, uavs] / cfg.flight_time_divisor).astype(np.float32)
         return Observation(global_map, local_map, flight_time)
+
+    def _entry_channels(self, num_uav_slots: int, num_device_slots: int) -> np.ndarray:
+        """Channel of every entry: the UAV slots (active UAVs), again (flight time), the device slots."""
+        key = (num_uav_slots, num_device_slots)
+        if key not in self._channels_by_slots:
+            self._channels_by_slots[key] = np.repeat([CHANNEL_ACTIVE_UAVS, CHANNEL_FLIGHT_TIME, CHANNEL_DEVICE_DATA],
+                                                     [num_uav_slots, num_uav_slots, num_device_slots])
+        return self._channels_by_slots[key]
 
     def build_active(self, batch: MissionBatch) -> tuple[Observation, np.ndarray]:
         """Observations of every flying UAV and their (mission, uav) pairs."""
@@ -228,21 +243,23 @@ def _pad_for_centering(layers: np.ndarray, padding: np.ndarray) -> np.ndarray:
     return padded
 
 
-def _flight_time_entries(batch: MissionBatch, include_inactive: bool) -> np.ndarray:
-    """Which UAVs write their flight time into channel 5, bool [N, I].
+def _flight_time_entries(batch: MissionBatch, include_inactive: bool, active: np.ndarray | None = None) -> np.ndarray:
+    """Which UAVs write their flight time into channel 5, bool [N, I] (``active``: ``batch.uav_active``).
 
     The paper's mapping writes one value per cell. Flying UAVs never share a cell (safety
     controller), but a landed UAV does not block its cell, so with ``include_inactive`` two UAVs can
     meet: then the flying one is shown, else the one with more flight time, else the higher index.
     """
+    active = batch.uav_active if active is None else active
     if not include_inactive:
-        return batch.uav_active
-    shown = batch.uav_mask.copy()
-    active = batch.uav_active
-    time_left = batch.flight_time_left
+        return active
+    shown = batch.uav_mask
     index = np.arange(shown.shape[1])
     same_cell = (batch.uav_cell[:, :, None, :] == batch.uav_cell[:, None, :, :]).all(axis=-1)
     same_cell &= shown[:, :, None] & shown[:, None, :] & (index[:, None] != index[None, :])
+    if not same_cell.any():  # the usual case: every UAV alone in its cell, all shown
+        return shown
+    time_left = batch.flight_time_left
     # beats[n, i, j]: UAV j has priority over UAV i (lexicographic on active, time left, index).
     a_i, a_j = active[:, :, None], active[:, None, :]
     t_i, t_j = time_left[:, :, None], time_left[:, None, :]
@@ -327,6 +344,10 @@ class ScalarObservation:
         import torch
 
         return (torch.as_tensor(self.values, device=device),)
+
+    def to_numpy(self) -> tuple[np.ndarray]:
+        """``(values,)``, the array itself (what :class:`~uav_harvest.core.model.CpuPolicy` takes)."""
+        return (self.values,)
 
 
 class ScalarObservationBuilder:

@@ -40,7 +40,7 @@ RUN_FOLDER_POLICIES = ("policy_best.safetensors", "checkpoint_best.pt", "policy_
                        "checkpoint_last.pt")
 #: Agents per forward pass when acting for many missions at once (bounds the memory).
 MAX_AGENTS_PER_FORWARD = 1024
-#: Up to this many agents, a DqnPolicy with a ``precision`` decides through its frozen CpuPolicy.
+#: Up to this many agents, a DqnPolicy with a ``precision`` decides through its CpuPolicy (ONNX Runtime).
 SMALL_BATCH_AGENTS = 16
 
 
@@ -70,9 +70,10 @@ class DqnPolicy:
     :class:`~uav_harvest.core.observation.ScalarObservationBuilder` with its network.
 
     With a ``precision`` (``fp32`` or ``int8``, CPU only) batches of up to ``SMALL_BATCH_AGENTS``
-    agents (a policy node's one UAV) go through a frozen :class:`~uav_harvest.core.model.CpuPolicy`,
-    a copy of the weights made here: give one only for weights that no longer change. Without it the
-    network is called as is (e.g. the learner's live online network).
+    agents (a policy node's one UAV) go through a :class:`~uav_harvest.core.model.CpuPolicy` (the
+    network exported to ONNX Runtime), a copy of the weights made here: give one only for weights
+    that no longer change (new weights, new DqnPolicy). Larger batches, and every batch without a
+    precision, call the network as is (e.g. the learner's live online network).
     """
 
     name = "dqn"
@@ -96,7 +97,7 @@ class DqnPolicy:
 
         if self.small_batch is not None and 0 < len(agents) <= SMALL_BATCH_AGENTS:
             observation = self.builder.build(state, agents)
-            return self.small_batch.q_values(*observation.to_torch()).float().numpy()
+            return self.small_batch.q_values(*observation.to_numpy())
         parts = []
         with torch.inference_mode():
             for start in range(0, len(agents), MAX_AGENTS_PER_FORWARD):
@@ -259,7 +260,7 @@ def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | No
     """``greedy`` | ``greedy-los`` | ``random`` | PATH (policy file, checkpoint, training folder) -> Policy.
 
     ``los_table`` only serves ``greedy-los`` (computed when omitted); ``seed`` seeds ``random``;
-    ``precision`` gives a learned policy its frozen small-batch path (:class:`DqnPolicy`); ``kind``
+    ``precision`` gives a learned policy its ONNX Runtime small-batch path (:class:`DqnPolicy`); ``kind``
     (maps / scalar) refuses a learned policy of the other observation kind.
     """
     if spec in BASELINE_POLICIES:

@@ -54,7 +54,7 @@ METRIC_LABELS = {"successful_landing": "successful landing", "collection_ratio":
 #: Episode counts and timing repetitions of ``--quick`` (smoke tests and CI, not results).
 QUICK_EPISODES, QUICK_SWEEP_EPISODES, QUICK_LATENCY_ITERATIONS = 20, 2, 50
 LATENCY_ITERATIONS, LATENCY_WARMUP = 2000, 200
-LATENCY_PRECISION = "int8"  # the policy node's default (uav_harvest.core.model.DEFAULT_PRECISION)
+LATENCY_PRECISION = "int8_first"  # the policy node's default (uav_harvest.core.model.DEFAULT_PRECISION)
 
 
 @dataclass
@@ -611,8 +611,8 @@ def _inference_section(contexts: list[_MapContext], settings: ReportSettings, sc
     lines += [f"Latency of one decision (one agent: observation already built -> Q-values -> action) on this "
               f"machine's CPU with 1 torch thread, {settings.latency_iterations:,} timed decisions after "
               f"{settings.latency_warmup} warm-up ones, measured as `uav-harvest bench policy` does "
-              "(frozen TorchScript module, oneDNN off; int8 = dynamically quantized dense layers, the policy "
-              f"node's default; eager = the plain module). {os.cpu_count()} CPU cores; other work on the machine "
+              "(the network exported to ONNX Runtime; int8_first, the policy node's default = int8 weights in the "
+              "first dense layer; int8 = in every dense layer; eager = the plain torch module). {os.cpu_count()} CPU cores; other work on the machine "
               "shows in the tails.", ""]
     rows = []
     torch.set_num_threads(1)

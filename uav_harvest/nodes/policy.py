@@ -31,6 +31,8 @@ from uav_harvest.nodes.runtime import run_node
 DESCRIPTION = "Runs one UAV's Double-DQN (or greedy/random) policy on maps centred on its UAV and publishes action requests."
 
 NO_Q_VALUES = np.full(6, math.nan, dtype=np.float32)
+#: Precision of the learner's weights (the ``precision`` parameter is the one of a fixed policy).
+LEARNER_PRECISION = "fp32"
 
 
 class PolicyBackend(Protocol):
@@ -123,7 +125,7 @@ class DqnBackend:
     kind = "dqn"
 
     def __init__(self, *, checkpoint: str = "", map: str = "manhattan32", wait_for_weights: bool = False,
-                 softmax_temperature: float = 0.0, seed: int = 0, precision: str = "int8", logger=None,
+                 softmax_temperature: float = 0.0, seed: int = 0, precision: str | None = None, logger=None,
                  **_: Any) -> None:
         import torch
 
@@ -156,8 +158,11 @@ class DqnBackend:
                     "folder) or wait_for_weights:=true to fly the learner's weights")
             source = str(shipped)
         if source:
-            # A fixed network: frozen for batch-1 decisions, int8 dense weights by default (bench policy).
-            policy = load_policy_spec(source, self.grid_map, precision=str(precision))  # refuses another map's file
+            # A fixed network: ONNX Runtime for batch-1 decisions, in the default precision (bench policy).
+            from uav_harvest.core.model import DEFAULT_PRECISION
+
+            precision = str(precision or DEFAULT_PRECISION)
+            policy = load_policy_spec(source, self.grid_map, precision=precision)  # refuses another map's file
             if not isinstance(policy, DqnPolicy):
                 raise UserInputError(f"policy kind dqn: checkpoint '{source}' is a baseline, not a Q-network; "
                                      f"use kind {source.split('-')[0]} instead")
@@ -202,9 +207,11 @@ class DqnBackend:
             self._refused.add(key)
             self.logger.error(f"weights refused: {error}")
             return
-        # Learner weights change every few hundred updates: float32 as trained, not re-frozen per version.
+        # Float32 as trained (what the learner computes Q-values with), exported to ONNX Runtime for
+        # this version: some 0.1 s per version, every few hundred updates.
         builder = self._builder(received.info)
-        policy = DqnPolicy(received.network, builder, f"learner weights version {received.version}")
+        policy = DqnPolicy(received.network, builder, f"learner weights version {received.version}",
+                           precision=LEARNER_PRECISION)
         first = self.current is None
         self.current = _LoadedNetwork(policy, received.version, received.updates)  # the one swap
         self.logger.info(f"policy version {received.version} ({received.updates} updates)")

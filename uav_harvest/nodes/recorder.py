@@ -2,7 +2,9 @@
 
 One bag per mission: the rosbag2 (Jazzy) directory ``<path>/<mission_id>/`` with ``metadata.yaml``
 (format version 9) and ``<mission_id>_0.mcap``, opened when the MissionDescription arrives and closed
-shortly after the MissionMetrics (or when the next mission starts, or on shutdown); then the node logs
+once the MissionMetrics have arrived and no message came for ``CLOSE_QUIET_S`` (a recorder that lags
+behind a busy graph first writes its backlog; at most ``CLOSE_WAIT_MAX_S`` after the metrics), or
+when the next mission starts, or on shutdown; then the node logs
 ``bag <directory> closed: N messages``. Messages are recorded as the serialized CDR bytes DDS delivered
 (generic ``raw=True`` subscriptions: nothing is deserialized), with ros2msg schemas and the offered QoS
 of each topic, in zstd chunks of at most ``chunk_size`` bytes, by
@@ -40,8 +42,11 @@ BAG_FORMAT = "2"
 READER_DEPTH = 1000
 #: Messages kept while no bag is open (e.g. latched topics that arrive before the description).
 MAX_BUFFERED = 10_000
-#: Seconds to keep a bag open after the mission's metrics, for messages still in flight.
-CLOSE_DELAY_S = 1.0
+#: After the mission's metrics, the bag closes once no message came for this many seconds: the
+#: messages still in flight (a lagging recorder's backlog) go into it, not into the next one.
+CLOSE_QUIET_S = 1.0
+#: ... but at most this long after the metrics (a graph that keeps talking, e.g. a learner's topics).
+CLOSE_WAIT_MAX_S = 5.0
 
 
 def mission_metadata(description, sim_namespace: str = "") -> dict[str, str]:
@@ -104,6 +109,8 @@ def make_node():
             self.mission_id = ""
             self.buffer: list[tuple[str, object, bytes, int]] = []
             self.close_timer = None
+            self.close_requested_ns = 0  # when the metrics asked to close the open bag
+            self.last_received_ns = 0
             self.finished: dict[str, None] = {}  # missions whose metrics arrived (ordered, bounded)
             self.recorded: dict[str, object] = {}
             for spec in topics.RECORDED:
@@ -132,6 +139,7 @@ def make_node():
 
         def _on_raw(self, spec, topic: str, data: bytes) -> None:
             received = self.get_clock().now().nanoseconds
+            self.last_received_ns = received
             if self.writer is None:
                 if len(self.buffer) < MAX_BUFFERED:
                     self.buffer.append((topic, spec, data, received))
@@ -211,7 +219,14 @@ def make_node():
 
         def _close_soon_if_finished(self) -> None:
             if self.writer is not None and self.mission_id in self.finished and self.close_timer is None:
-                self.close_timer = self.create_timer(CLOSE_DELAY_S, self._close)
+                self.close_requested_ns = self.get_clock().now().nanoseconds
+                self.close_timer = self.create_timer(CLOSE_QUIET_S / 4, self._close_when_quiet)
+
+        def _close_when_quiet(self) -> None:
+            now = self.get_clock().now().nanoseconds
+            quiet = now - max(self.last_received_ns, self.close_requested_ns) >= CLOSE_QUIET_S * 1e9
+            if quiet or now - self.close_requested_ns >= CLOSE_WAIT_MAX_S * 1e9:
+                self._close()
 
         def _close(self) -> None:
             if self.close_timer is not None:

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
+import gc
 import signal
 import sys
 import textwrap
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -66,14 +67,33 @@ def params_file_problem(ros_args: Sequence[str]) -> str | None:
     return None
 
 
-def make_executor():
-    """The classic SingleThreadedExecutor; ``UAV_HARVEST_EXECUTOR=events`` selects rclpy's experimental
-    events executor (lower latency per callback, but it aborted once at shutdown in CI: opt-in only)."""
+#: Values of ``UAV_HARVEST_EXECUTOR`` (``single`` is the old name of ``classic``).
+EXECUTORS = ("events", "classic")
+EXECUTOR_ENV = "UAV_HARVEST_EXECUTOR"
+
+
+def executor_kind(environ: Mapping[str, str] | None = None) -> str:
+    """The executor the nodes spin: ``events`` (default) or ``classic`` (``UAV_HARVEST_EXECUTOR``).
+
+    UserInputError for another value.
+    """
     import os
 
+    value = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "").strip().lower() or "events"
+    value = "classic" if value == "single" else value
+    if value not in EXECUTORS:
+        raise UserInputError(f"{EXECUTOR_ENV} must be one of {', '.join(EXECUTORS)}, got {value!r}")
+    return value
+
+
+def make_executor(kind: str | None = None):
+    """rclpy's EventsExecutor by default: per message it costs a fraction of the classic executor, which
+    rebuilds its wait set in Python on every spin (``uav-harvest bench mission`` compares the two).
+    ``UAV_HARVEST_EXECUTOR=classic`` selects the classic SingleThreadedExecutor; so does an rclpy
+    without the events executor."""
     from rclpy.executors import SingleThreadedExecutor
 
-    if os.environ.get("UAV_HARVEST_EXECUTOR", "single") == "events":
+    if (kind or executor_kind()) == "events":
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:
@@ -107,9 +127,12 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
     executor = None
     code = 0
     try:
-        executor = make_executor()
+        executor = make_executor(executor_kind())
         node = make_node()
         executor.add_node(node)
+        # What start-up built (modules, maps, tables, networks) lives as long as the node: out of the
+        # garbage collector's generations, so a full collection mid-mission scans only what is new.
+        gc.freeze()
         # Bounded waits instead of executor.spin(): a SIGTERM that lands while the executor is being
         # set up shuts the context down without waking an unbounded wait (seen as a rare hang).
         while rclpy.ok():

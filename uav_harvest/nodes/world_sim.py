@@ -54,7 +54,8 @@ def make_node():
             self.viewer_enabled = bool(self.params["publish_viewer"])
 
             # mission, world_state, transition, mission_metrics (+ viewer topics): shared with telemetry_bridge.
-            self.output = MissionOutput(self, self.sim_ns, self.viewer_enabled)
+            self.output = MissionOutput(self, self.sim_ns, self.viewer_enabled,
+                                        markers_max_hz=float(self.params["markers_max_hz"]))
             self.backlog_limit = int(self.params["learner_backlog_limit"])
             self.learner_backlog: int | None = None
             if self.backlog_limit:

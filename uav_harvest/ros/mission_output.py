@@ -8,18 +8,33 @@ recorder cannot tell which of the two runs the mission.
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
 from uav_harvest.ros import convert, topics, viewer
 
 
-class MissionOutput:
-    """The publishers of one mission graph's world node (``viewer``: also map_grid, map_markers, markers)."""
+#: Default most /markers messages per second (wall clock): a lockstep mission steps a few hundred times a
+#: second, far more than a viewer draws, and each MarkerArray (with every trajectory) costs the world
+#: node's time on the mission's critical path.
+MARKERS_MAX_HZ = 10.0
 
-    def __init__(self, node: Any, sim_namespace: str, viewer_enabled: bool) -> None:
+
+class MissionOutput:
+    """The publishers of one mission graph's world node (``viewer``: also map_grid, map_markers, markers).
+
+    ``markers_max_hz`` limits /markers by wall clock (0 = every state); the first and the final state of a
+    mission always go out, so a viewer ends on the true picture.
+    """
+
+    def __init__(self, node: Any, sim_namespace: str, viewer_enabled: bool,
+                 markers_max_hz: float = MARKERS_MAX_HZ) -> None:
         self.node = node
         self.viewer_enabled = viewer_enabled
+        self.markers_period_s = 1.0 / markers_max_hz if markers_max_hz > 0 else 0.0
+        self.markers_sent = -float("inf")  # monotonic time of the last /markers
+        self.static_viewer: dict[str, tuple[Any, Any]] = {}  # map hash -> (OccupancyGrid, MarkerArray)
 
         def publisher(spec):
             return node.create_publisher(spec.msg_type, spec.topic(sim_namespace=sim_namespace), spec.qos())
@@ -45,10 +60,19 @@ class MissionOutput:
             grid_map, mission_id, scenario, altitude=altitude, policy=policy, package_version=package_version,
             stamp=now))
         if self.viewer_enabled:
-            self.grid_pub.publish(viewer.occupancy_grid(grid_map, now))
-            self.map_markers_pub.publish(viewer.map_markers(grid_map, now))
+            # The static map is built once per map (a repeating simulator flies it again and again) and
+            # re-sent with each mission's stamp, so every mission's bag holds it.
+            if grid_map.content_hash not in self.static_viewer:
+                self.static_viewer[grid_map.content_hash] = (viewer.occupancy_grid(grid_map), viewer.map_markers(grid_map))
+            grid, map_markers = self.static_viewer[grid_map.content_hash]
+            grid.header.stamp = grid.info.map_load_time = now
+            for marker in map_markers.markers:
+                marker.header.stamp = now
+            self.grid_pub.publish(grid)
+            self.map_markers_pub.publish(map_markers)
             self.markers_pub.publish(viewer.delete_all())
         self.trajectories = [[] for _ in range(scenario.num_uavs)]
+        self.markers_sent = -float("inf")
 
     def publish_state(self, state, mission_id: str, cell_size: float, *, altitude: float, done: bool | None = None,
                       healthy: Sequence[bool] | None = None):
@@ -62,7 +86,10 @@ class MissionOutput:
                 self.trajectories[uav.id].append(point)
         self.state_pub.publish(message)
         if self.viewer_enabled:
-            self.markers_pub.publish(viewer.mission_markers(message, self.trajectories, cell_size, stamp))
+            now = time.monotonic()
+            if message.done or now - self.markers_sent >= self.markers_period_s:
+                self.markers_sent = now
+                self.markers_pub.publish(viewer.mission_markers(message, self.trajectories, cell_size, stamp))
         return message
 
     def publish_transition(self, result, mission_id: str, before, after) -> None:

@@ -78,6 +78,8 @@ WORLD_SIM = (
               minimum=0.0),
     ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
     ParamSpec("publish_viewer", True, "publish the RViz/Foxglove topics (map_grid, map_markers, markers)"),
+    ParamSpec("markers_max_hz", 10.0, "most /markers per second (wall clock; the first and final state of a mission "
+                                      "always); 0 = every state", minimum=0.0),
     ParamSpec("learner_backlog_limit", 0, "training: hold each step while the learner owes more than this many "
                                           "updates to this simulator's transitions (<sim>/learner_backlog); 0 = never wait", minimum=0),
     ParamSpec("repeat", False, "start the next mission as soon as one ends (training): the same parameters, "
@@ -105,9 +107,12 @@ POLICY = (
                                          "until the first version arrives"),
     ParamSpec("softmax_temperature", 0.0, "kind dqn: 0 = greedy (evaluation); > 0 = softmax exploration at this "
                                           "temperature (training, the paper's 0.1)", minimum=0.0),
-    ParamSpec("precision", "int8", "kind dqn with a checkpoint or the shipped policy: int8 (dense-layer weights "
-                                   "quantized, the fastest single decisions: uav-harvest bench policy) or fp32; "
-                                   "learner weights always run in float32", choices=("int8", "fp32")),
+    ParamSpec("precision", "int8_first", "kind dqn with a checkpoint or the shipped policy: int8_first (int8 "
+                                         "weights in the first dense layer: twice as fast as fp32, the same greedy "
+                                         "action for >= 99 % of agents), fp32 (as trained) or int8 (every dense "
+                                         "layer: flips more greedy actions of trained weights); uav-harvest bench "
+                                         "policy; learner weights always run in float32",
+              choices=("fp32", "int8", "int8_first")),
 )
 
 RECORDER = (

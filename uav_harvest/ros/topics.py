@@ -132,7 +132,8 @@ MAP_GRID = TopicSpec("/map_grid", "nav_msgs/msg/OccupancyGrid", LATCHED,
 MAP_MARKERS = TopicSpec("/map_markers", "visualization_msgs/msg/MarkerArray", LATCHED,
                         "static 3-D map: buildings, no-fly zones, landing zone (world_sim)")
 MARKERS = TopicSpec("/markers", "visualization_msgs/msg/MarkerArray", VIEWER,
-                    "UAVs, devices (size/colour by data left) and trajectories, every step (world_sim)")
+                    "UAVs, devices (size/colour by data left) and trajectories, at most markers_max_hz per second "
+                    "and the first and final state of a mission (world_sim)")
 
 # Telemetry of real (or fake) vehicles around the telemetry_bridge, which replaces world_sim. The
 # names are the bridge's and fake_vehicle's default topic parameters, relative to /uav<i>
