@@ -135,3 +135,20 @@ def test_oracle_differs_where_the_nearest_cell_of_an_nfz_device_is_shadowed():
     assert plain == (3, 4) and not table[3, 3, 3, 4]
     assert oracle != plain and table[3, 3, oracle[0], oracle[1]]
     assert (oracle[0] - 3) ** 2 + (oracle[1] - 3) ** 2 == 2  # the nearest LoS cells are the diagonals
+
+
+def test_one_uavs_greedy_action_is_its_action_in_the_team_plan(manhattan):
+    """act_for (a policy node's one decision) stops planning at that UAV and decides as act does."""
+    grid_map, table = manhattan
+    world = World(grid_map, los_table=table)
+    world.reset(sample_scenarios(grid_map, ScenarioSpec(num_uavs=3), range(8)))
+    planner, compared = GreedyBaseline(grid_map), 0
+    while not world.state.done.all():
+        state = world.state
+        team = planner.act(state)
+        for mission in range(team.shape[0]):
+            for uav in range(team.shape[1]):
+                assert planner.act_for(state, uav, mission) == team[mission, uav]
+                compared += int(state.uav_active[mission, uav])
+        world.step(team)
+    assert compared > 500

@@ -121,7 +121,17 @@ class GreedyBaseline:
             self._act_mission(state, int(mission), active[mission], actions[mission])
         return actions
 
-    def _act_mission(self, state: MissionBatch, mission: int, active: np.ndarray, actions: np.ndarray) -> None:
+    def act_for(self, state: MissionBatch, uav: int, mission: int = 0) -> int:
+        """The action of one UAV, the same as ``act(state)[mission, uav]``: the team is planned in
+        order of urgency only up to that UAV (a policy node's one decision; about half the work)."""
+        actions = np.full(state.uav_mask.shape[1], Action.HOVER, dtype=np.int8)
+        active = state.uav_active[mission]
+        if active[uav]:
+            self._act_mission(state, mission, active, actions, stop_after=uav)
+        return int(actions[uav])
+
+    def _act_mission(self, state: MissionBatch, mission: int, active: np.ndarray, actions: np.ndarray,
+                     stop_after: int | None = None) -> None:
         cells = state.uav_cell[mission].astype(np.int64)
         time_left = state.flight_time_left[mission].astype(np.int64)
         here = cells[:, 0] * self.height + cells[:, 1]
@@ -164,6 +174,8 @@ class GreedyBaseline:
                 must_leave[soft[new_cell[uav]]] = uav
             # A UAV that lands or runs out of flight time in this step frees its cell.
             frees_cell[uav] = action == Action.LAND or time_left[uav] <= 1
+            if uav == stop_after:
+                return  # the less urgent UAVs cannot change this one's decision
 
     def _decide(self, state: MissionBatch, mission: int, uav: int, data_left: np.ndarray, claimed: set[int],
                 blocked: set[tuple[int, int]], soft: dict, yield_to: list, must_leave: bool) -> tuple[int, np.ndarray]:

@@ -89,7 +89,7 @@ class GreedyPolicy:
         self.planner = self._planners[description.map_hash]
 
     def decide(self, state, uav_id: int) -> tuple[int, np.ndarray]:
-        return int(self.planner.act(state)[0, uav_id]), NO_Q_VALUES
+        return self.planner.act_for(state, uav_id), NO_Q_VALUES
 
 
 class _SilentLogger:
