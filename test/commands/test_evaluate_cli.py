@@ -100,3 +100,24 @@ def test_help_texts_match_the_core():
         assert name in PARAMETER_HELP and name in SWEEP_HELP
     for name, values in DEFAULT_SWEEP_VALUES.items():
         assert f"{name} {min(values):g}" in SWEEP_HELP and f"{max(values):g}" in SWEEP_HELP
+
+
+def test_agreement_with_greedy_counts_every_decision_of_its_missions(capsys):
+    """greedy agrees with itself everywhere; random with greedy about once in six; bad combinations exit 2."""
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--agreement-with",
+                           "greedy", "--episodes", "5", "--json")
+    assert code == 0
+    itself = json.loads(out)
+    assert itself["agreement"] == 1.0 and itself["reference"] == "greedy" and itself["decisions"] > 100
+    confusion = itself["confusion"]
+    assert sum(map(sum, confusion)) == itself["decisions"]
+    assert all(confusion[i][j] == 0 for i in range(6) for j in range(6) if i != j)
+    assert itself["agreement_per_action"]["land"] == 1.0  # every UAV of greedy lands
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "random", "--agreement-with",
+                           "greedy", "--episodes", "5")
+    assert code == 0 and "decisions" in out and "land" in out
+    random_share = float(out.split(" decisions, ")[1].split("%")[0])
+    assert 5.0 < random_share < 35.0  # about 1/6
+    code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--agreement-with", "greedy", "--sweep",
+                           "uavs")
+    assert code == 2 and "one or the other" in err

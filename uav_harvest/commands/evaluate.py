@@ -11,6 +11,7 @@ from uav_harvest.errors import UserInputError
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 DEFAULT_EPISODES = 1000  # the paper's Table 3
 DEFAULT_SWEEP_EPISODES = 500  # the paper's Fig. 8, per point
+DEFAULT_AGREEMENT_EPISODES = 60  # --agreement-with: some 7,000 decisions on manhattan32
 
 
 #: Kept here (not imported from the core) so that ``--help`` does not load numpy and the simulator;
@@ -44,7 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "training output folder (default: the policy shipped for the map, else greedy)")
     parser.add_argument("--episodes", type=int,
                         help=f"Monte Carlo episodes (per sweep point) (default: {DEFAULT_EPISODES}, "
-                             f"{DEFAULT_SWEEP_EPISODES} per point with --sweep)")
+                             f"{DEFAULT_SWEEP_EPISODES} per point with --sweep, {DEFAULT_AGREEMENT_EPISODES} "
+                             "with --agreement-with)")
     parser.add_argument("--seed", type=int, default=0, help="first scenario seed (default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="fix a scenario parameter for every episode (repeatable), e.g. --set uavs=2 "
@@ -52,6 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sweep", metavar="PARAM", help="vary one scenario parameter (paper Fig. 8)")
     parser.add_argument("--values", nargs="+", metavar="V", help="the sweep's points (default: the paper's range)")
     parser.add_argument("--plot", type=Path, metavar="OUT.png", help="draw the sweep to this image (.png, .pdf, .svg)")
+    parser.add_argument("--agreement-with", metavar="POLICY",
+                        help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
+                             "demonstrator) and report how often --policy takes its action, per action")
     parser.add_argument("--missions-per-batch", type=int, default=250,
                         help="episodes flown at once in the batched simulator (default: %(default)s)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
@@ -110,6 +115,20 @@ def run(args: argparse.Namespace) -> int:
     world = World(grid_map, None, table)
     progress = not (args.quiet or args.json)
 
+    if args.agreement_with is not None:
+        if args.sweep is not None:
+            raise UserInputError("--agreement-with and --sweep: one or the other")
+        from uav_harvest.core.evaluation import action_agreement
+
+        reference = resolve_policy(args.agreement_with, grid_map, table, args.seed)[0]
+        episodes = args.episodes or DEFAULT_AGREEMENT_EPISODES
+        agreement = action_agreement(grid_map, policy, reference, episodes, seed=args.seed, spec=spec, world=world)
+        report = {"map": grid_map.name, "policy": policy.name, "policy_description": policy.description,
+                  "reference": reference.name, "episodes": episodes, "seed": args.seed, "settings": settings,
+                  **agreement.summary()}
+        print(json.dumps(report) if args.json else format_agreement(report))
+        return 0
+
     if args.sweep is None:
         episodes = args.episodes or DEFAULT_EPISODES
         result = evaluate_policy(grid_map, policy, episodes, seed=args.seed, spec=spec, world=world,
@@ -149,6 +168,21 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{label:<34}{_percent(summary[key]):>9}   [{100 * low:.1f}, {100 * high:.1f}] %")
     lines.append(f"{'mean return per UAV':<34}{summary['mean_return']:>9.2f}")
     lines.append(f"{'mean mission length (steps)':<34}{summary['mean_steps']:>9.1f}")
+    return "\n".join(lines)
+
+
+def format_agreement(report: dict) -> str:
+    names = list(report["agreement_per_action"])
+    lines = [f"{report['map']}: {report['policy_description']} ({report['policy']}) in the states "
+             f"{report['reference']} flies into, {report['episodes']} episodes from seed {report['seed']}: "
+             f"{report['decisions']:,} decisions, {_percent(report['agreement'])} the same",
+             f"{report['reference'] + ' chose':<16}{'times':>7}{'agreed':>9}   what {report['policy']} chose "
+             f"({', '.join(names)})"]
+    for index, name in enumerate(names):
+        row = report["confusion"][index]
+        share = report["agreement_per_action"][name]
+        lines.append(f"{name:<16}{sum(row):>7}{'-' if share is None else _percent(share):>9}   "
+                     + " ".join(f"{count:>5}" for count in row))
     return "\n".join(lines)
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from uav_harvest.core.maps import GridMap
 from uav_harvest.core.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.core.world import World, WorldConfig, mission_metrics
+from uav_harvest.core.types import Action
 from uav_harvest.errors import UserInputError
 
 Z_95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
@@ -233,6 +234,47 @@ def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, 
         steps=joined["steps"],
         info={"map": grid_map.name, "policy": getattr(policy, "name", type(policy).__name__), "seed": int(seed)},
     )
+
+
+@dataclass
+class ActionAgreement:
+    """How often ``policy`` takes ``reference``'s action in the states ``reference`` flies into
+    (imitation quality, e.g. of a policy learned from greedy demonstrations)."""
+
+    confusion: np.ndarray  # int64 [6, 6]: rows the reference's action, columns the policy's
+
+    @property
+    def overall(self) -> float:
+        return float(np.trace(self.confusion) / max(1, self.confusion.sum()))
+
+    def per_action(self) -> dict[str, float | None]:
+        """Per reference action (by name), the share the policy agreed on; None where it never occurred."""
+        shown = self.confusion.sum(axis=1)
+        return {Action(a).name.lower(): (float(self.confusion[a, a] / shown[a]) if shown[a] else None)
+                for a in range(len(Action))}
+
+    def summary(self) -> dict[str, Any]:
+        return {"agreement": self.overall, "agreement_per_action": self.per_action(),
+                "decisions": int(self.confusion.sum()), "confusion": self.confusion.tolist()}
+
+
+def action_agreement(grid_map: GridMap, policy, reference, episodes: int, *, seed: int = 0,
+                     spec: ScenarioSpec | None = None, world: World | None = None) -> ActionAgreement:
+    """Fly ``episodes`` scenarios (the evaluation seeds of ``seed``) with ``reference`` and compare,
+    for every flying UAV at every step, its action with the one ``policy`` would take there."""
+    spec = spec if spec is not None else ScenarioSpec()
+    seeds = evaluation_seeds(int(seed), int(episodes))
+    world = world if world is not None else World(grid_map)
+    world.set_state(batch_from_scenarios([sample_scenario(grid_map, spec, int(s)) for s in seeds]),
+                    seeds.astype(np.uint64))
+    confusion = np.zeros((len(Action), len(Action)), dtype=np.int64)
+    while not world.state.done.all():
+        state = world.state
+        shown, taken = reference.act(state), policy.act(state)
+        flying = state.uav_active
+        np.add.at(confusion, (shown[flying].astype(np.int64), taken[flying].astype(np.int64)), 1)
+        world.step(shown)
+    return ActionAgreement(confusion)
 
 
 @dataclass
