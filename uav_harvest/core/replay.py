@@ -134,15 +134,8 @@ class ReplayMemory:
             count = self.capacity
         slots = (self.position + np.arange(count)) % self.capacity
         missions = agents[:, 0]
-        for prefix, batch in (("state_", state), ("next_state_", next_state)):
-            for name in _STATE_FIELDS:
-                source = getattr(batch, name)[missions]
-                target = self._arrays[prefix + name]
-                width = source.shape[1]
-                if width > target.shape[1]:
-                    raise ValueError(f"replay memory holds {target.shape[1]} slots for {name}, batch has {width}")
-                target[slots] = 0
-                target[slots, :width] = source
+        self._write_state("state_", slots, state, missions)
+        self._write_state("next_state_", slots, next_state, missions)
         self._arrays["uav_index"][slots] = agents[:, 1]
         self._arrays["action"][slots] = np.asarray(actions).reshape(-1)
         self._arrays["reward"][slots] = np.asarray(rewards, dtype=np.float64).reshape(-1)
@@ -153,6 +146,17 @@ class ReplayMemory:
         self.size = int(min(self.size + count, self.capacity))
         self.added += offered
         return serials
+
+    def _write_state(self, prefix: str, slots: np.ndarray, batch: MissionBatch, missions: np.ndarray) -> None:
+        """Rows ``missions`` of ``batch`` into ``slots`` of the ``prefix`` arrays (padded with zeros)."""
+        for name in _STATE_FIELDS:
+            source = getattr(batch, name)[missions]
+            target = self._arrays[prefix + name]
+            width = source.shape[1]
+            if width > target.shape[1]:
+                raise ValueError(f"replay memory holds {target.shape[1]} slots for {name}, batch has {width}")
+            target[slots] = 0
+            target[slots, :width] = source
 
     def extend(self, serials: np.ndarray, rewards: np.ndarray, next_state: MissionBatch, missions: np.ndarray,
                terminal: np.ndarray) -> int:
@@ -168,11 +172,7 @@ class ReplayMemory:
         if not alive.any():
             return 0
         slots, missions = slots[alive], np.asarray(missions, dtype=np.int64).reshape(-1)[alive]
-        for name in _STATE_FIELDS:
-            source = getattr(next_state, name)[missions]
-            target = self._arrays["next_state_" + name]
-            target[slots] = 0
-            target[slots, :source.shape[1]] = source
+        self._write_state("next_state_", slots, next_state, missions)
         self._arrays["reward"][slots] += np.asarray(rewards, dtype=np.float64).reshape(-1)[alive]
         self._arrays["terminal"][slots] = np.asarray(terminal, dtype=bool).reshape(-1)[alive]
         self._arrays["steps"][slots] += 1
