@@ -35,30 +35,60 @@ def test_node_executable_is_where_ros2_run_looks_and_prints_help(node):
     assert f"ros2 run uav_harvest {node}" in result.stdout
 
 
-@pytest.mark.parametrize("node", NODES)
-def test_node_joins_the_graph_and_stops_cleanly_on_sigterm(node):
+def start_and_wait_until_up(node: str) -> tuple[subprocess.Popen, list[str]]:
+    """Start the node's executable and read its output until it says it is up (at most 30 s)."""
     executable = Path(get_package_prefix("uav_harvest")) / "lib" / "uav_harvest" / node
     process = subprocess.Popen([str(executable)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 30
+    lines = []
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if f"[{node}]" in line and "is up" in line:
+            return process, lines
+    process.kill()
+    process.wait()
+    raise AssertionError(f"{node} did not come up:\n" + "".join(lines))
+
+
+def stop(process: subprocess.Popen, lines: list[str], *signals: int) -> None:
+    """Send the signals (in order), then assert a clean exit within 15 s."""
     try:
-        deadline = time.monotonic() + 30
-        started = False
-        lines = []
-        while time.monotonic() < deadline:
-            line = process.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if f"[{node}]" in line and "is up" in line:
-                started = True
-                break
-        assert started, "".join(lines)
-        process.send_signal(signal.SIGTERM)
+        for number in signals:
+            process.send_signal(number)
         returncode = process.wait(timeout=15)
         assert returncode == 0, "".join(lines) + process.stdout.read()
     finally:
         if process.poll() is None:
             process.kill()
             process.wait()
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_node_joins_the_graph_and_stops_cleanly_on_sigterm(node):
+    stop(*start_and_wait_until_up(node), signal.SIGTERM)
+
+
+@pytest.mark.parametrize("node", ("telemetry_bridge", "world_sim"))
+def test_a_stop_signal_right_after_start_up_is_a_clean_stop(node):
+    # "is up" is logged before the executor registers the node's entities; a stop in between once
+    # made the events executor abort (about 1 start in 30, so this tries several times).
+    for attempt in range(6):
+        process, lines = start_and_wait_until_up(node)
+        time.sleep(0.002 * attempt)
+        stop(process, lines, signal.SIGTERM if attempt % 2 else signal.SIGINT)
+
+
+def test_a_second_sigterm_during_the_teardown_is_not_a_kill():
+    # What launchers do: one SIGTERM to the whole group, then one to each process still running.
+    process, lines = start_and_wait_until_up("policy")
+    stop(process, lines, signal.SIGTERM, signal.SIGTERM)
+    process, lines = start_and_wait_until_up("policy")
+    process.send_signal(signal.SIGTERM)
+    time.sleep(0.3)
+    stop(process, lines, signal.SIGTERM)
 
 
 def test_cli_entry_point_is_installed():

@@ -98,7 +98,7 @@ def fly(tmp_path: Path, kind: str, world_params: dict, policy_seed: int = 0, pol
         world.wait_for(r"mission \S+ done", MISSION_TIMEOUT_S)
         recorder.wait_for(r"bag .* closed", START_TIMEOUT_S)
         codes = group.terminate_all()
-    assert set(codes.values()) == {0}, {p.name: p.output()[-2000:] for p in group.processes}
+    assert set(codes.values()) == {0}, (codes, {p.name: p.output()[-600:] for p in group.processes if codes[p.name]})
     [bag] = sorted(p for p in bags.iterdir() if (p / "metadata.yaml").is_file())  # rosbag2 bag directories
     return bag, world.output()
 

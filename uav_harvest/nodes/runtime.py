@@ -102,6 +102,31 @@ def make_executor(kind: str | None = None):
     return SingleThreadedExecutor()
 
 
+#: The longest a spin waits before the loop looks for a stop request.
+STOP_POLL_S = 0.25
+
+
+class StopRequest:
+    """SIGINT/SIGTERM handlers that only record the request.
+
+    A repeated SIGTERM changes nothing (launchers send one to the group, then one per process); a
+    second Ctrl-C stops at once, for a user whose teardown hangs.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested = False
+        for number in self.SIGNALS:
+            signal.signal(number, self._on_signal)
+
+    def _on_signal(self, number: int, frame) -> None:  # noqa: ARG002 - signal handler signature
+        if self.requested and number == signal.SIGINT:
+            signal.signal(number, signal.SIG_DFL)
+            signal.raise_signal(number)
+        self.requested = True
+
+
 def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
              argv: Sequence[str] | None = None) -> int:
     """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
@@ -115,11 +140,15 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
-    # rclpy's own handlers (C level, they wake a blocked spin) turn SIGINT into KeyboardInterrupt and
-    # SIGTERM (what `uav-harvest mission` and launch send) into a context shutdown.
+    # Ctrl-C and SIGTERM (what `uav-harvest mission` and launch send) only ask this thread to stop;
+    # it then tears down in order. rclpy's own handlers shut the context down from another thread at
+    # any moment, and a shutdown while the events executor registers the node's entities leaves it
+    # holding callbacks it never tracked: it aborts when destroyed. A second signal stops at once.
+    stop = StopRequest()
     try:
-        rclpy.init(args=rclpy_args)
+        rclpy.init(args=rclpy_args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rcl refuses its arguments (e.g. an unreadable --params-file)
         print(f"{executable}: error: bad ROS arguments: {str(error).splitlines()[0]}", file=sys.stderr)
         return UserInputError.exit_code
@@ -133,10 +162,9 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         # What start-up built (modules, maps, tables, networks) lives as long as the node: out of the
         # garbage collector's generations, so a full collection mid-mission scans only what is new.
         gc.freeze()
-        # Bounded waits instead of executor.spin(): a SIGTERM that lands while the executor is being
-        # set up shuts the context down without waking an unbounded wait (seen as a rare hang).
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.25)
+        # Bounded waits: the signal handler runs between them, so a stop takes at most one wait.
+        while not stop.requested and rclpy.ok():
+            executor.spin_once(timeout_sec=STOP_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except UserInputError as error:
@@ -144,7 +172,7 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         print(f"{executable}: error: {error}", file=sys.stderr)
         code = UserInputError.exit_code
     except Exception:
-        # A SIGTERM during start-up invalidates the context under our feet: that is a clean stop.
+        # Something else shut the context down under our feet: that is a clean stop.
         if rclpy.ok():
             raise
     finally:
@@ -158,4 +186,8 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # The node is down; the interpreter's exit (DDS, ONNX Runtime and torch unloading) can take a
+        # while, and Python gives handled signals their default action back for it: a launcher's
+        # second SIGTERM would turn a clean stop into a kill.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return code
