@@ -152,3 +152,48 @@ def test_one_uavs_greedy_action_is_its_action_in_the_team_plan(manhattan):
                 compared += int(state.uav_active[mission, uav])
         world.step(team)
     assert compared > 500
+
+
+def test_greedy_reports_both_streets_to_a_diagonal_goal_as_equally_good():
+    # One UAV at (0, 0) on an open 6 x 6 map, one device at (3, 2): east and north are equally short.
+    # With a building east of the UAV, north is the only shortest move.
+    from uav_harvest.core.scenario import Scenario, batch_from_scenarios
+
+    def plan(buildings):
+        empty = np.zeros((6, 6), dtype=bool)
+        landing = empty.copy()
+        landing[0, 0] = True
+        grid_map = GridMap("open", 10.0, -10.0, empty, buildings, empty, landing)
+        scenario = Scenario(start_cells=[[0, 0]], flight_time=[40], device_cells=[[3, 2]], device_data=[5.0], seed=0)
+        actions, equals = GreedyBaseline(grid_map).act_with_equals(batch_from_scenarios([scenario]))
+        return int(actions[0, 0]), int(equals[0, 0])
+
+    action, equals = plan(np.zeros((6, 6), dtype=bool))
+    assert action == Action.EAST and equals == (1 << Action.EAST) | (1 << Action.NORTH)
+    wall = np.zeros((6, 6), dtype=bool)
+    wall[1, 0] = True
+    action, equals = plan(wall)
+    assert action == Action.NORTH and equals == 1 << Action.NORTH
+
+
+def test_equally_good_actions_hold_the_action_taken_and_otherwise_only_moves(manhattan):
+    grid_map, table = manhattan
+    world = World(grid_map, los_table=table)
+    world.reset(sample_scenarios(grid_map, ScenarioSpec(num_uavs=3), range(6)))
+    planner = GreedyBaseline(grid_map)
+    moves = tied = 0
+    move_bits = sum(1 << int(a) for a in (Action.EAST, Action.NORTH, Action.WEST, Action.SOUTH))
+    while not world.state.done.all():
+        state = world.state
+        actions, equals = planner.act_with_equals(state)
+        np.testing.assert_array_equal(actions, planner.act(state))
+        flying = state.uav_active
+        taken = (1 << actions.astype(np.uint8)).astype(np.uint8)
+        assert ((equals & taken) == taken)[flying].all()
+        several = flying & (equals != taken)
+        assert ((equals[several] & ~np.uint8(move_bits)) == 0).all()  # ties are between moves only
+        is_move = flying & ((taken & move_bits) != 0)
+        moves += int(is_move.sum())
+        tied += int(several.sum())
+        world.step(actions)
+    assert 0.1 < tied / moves < 0.9  # diagonal goals are common on a street grid

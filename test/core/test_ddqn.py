@@ -143,3 +143,27 @@ def test_the_margin_loss_makes_the_demonstrated_action_greedy():
     with torch.no_grad():
         chosen = agent.online(*batch.observation).argmax(dim=1)
     assert (chosen == batch.action).float().mean().item() >= 0.9
+
+
+def test_the_margin_loss_accepts_any_action_shown_as_equally_good():
+    """With E the demonstrated action and those shown as equally good: J_E = max_a [Q + l] - max_E Q,
+    l = 0 on E; for E = {a_E} it is DQfD's, and a larger E never raises it."""
+    from uav_harvest.core.learning_config import DemonstrationConfig
+
+    config = LearningConfig(demonstrations=DemonstrationConfig(margin=0.5))
+    agent, builder, memory, rng = small_setup(config=config)
+    sample = memory.gather(np.arange(16))
+    single = agent.loss(TrainingBatch.from_sample(sample, builder, demonstrations=16))[2]
+    with torch.no_grad():
+        q = agent.online(*TrainingBatch.from_sample(sample, builder).observation).numpy().astype(np.float64)
+    best = q.argmax(axis=1)
+    sample.equal_actions = (1 << best.astype(np.uint8)).astype(np.uint8)  # each row: its best action is as good
+    batch = TrainingBatch.from_sample(sample, builder, demonstrations=16)
+    expert = batch.expert_actions.numpy()
+    assert expert[np.arange(16), sample.action].all() and expert[np.arange(16), best].all()
+    margin_loss = agent.loss(batch)[2].item()
+    bonus = np.where(expert, 0.0, 0.5)
+    expected = (q + bonus).max(axis=1) - np.where(expert, q, -np.inf).max(axis=1)
+    assert margin_loss == pytest.approx(expected.mean(), rel=1e-5)
+    assert margin_loss <= single.item() + 1e-6
+    assert expected.max() <= 0.5 + 1e-9  # the best action is acceptable: only the margin can remain

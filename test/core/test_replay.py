@@ -107,3 +107,28 @@ def test_state_of_another_size_is_refused(grid_map):
 def test_sampling_an_empty_memory_fails():
     with pytest.raises(IndexError):
         ReplayMemory(5, 1, 1).sample(4, np.random.default_rng(0))
+
+
+def test_equally_good_actions_are_kept_with_the_action_and_survive_a_resume(grid_map):
+    rng = np.random.default_rng(6)
+    memory = ReplayMemory(40, max_uavs=3, max_devices=10)
+    state, next_state = random_batch(rng, grid_map, 4), random_batch(rng, grid_map, 4)
+    agents = all_agents(state)
+    actions = np.full(len(agents), 1)  # east
+    equals = np.where(np.arange(len(agents)) % 2 == 0, 0b00110, 0).astype(np.uint8)  # east or north on even rows
+    memory.add(state, agents, actions, np.zeros(len(agents)), next_state, np.zeros(len(agents), bool), equals)
+    memory.add(state, agents, np.full(len(agents), 5), np.zeros(len(agents)), next_state, np.zeros(len(agents), bool))
+    sample = memory.gather(np.arange(2 * len(agents)))
+    expected = np.concatenate([np.where(np.arange(len(agents)) % 2 == 0, 0b00110, 0b00010), np.full(len(agents), 0b100000)])
+    np.testing.assert_array_equal(sample.equal_action_mask(), expected)
+
+    saved = memory.state_dict()
+    restored = ReplayMemory(40, max_uavs=3, max_devices=10)
+    restored.load_state_dict(saved)
+    np.testing.assert_array_equal(restored.gather(np.arange(2 * len(agents))).equal_action_mask(), expected)
+    # A checkpoint from before equally good actions were kept: each transition's own action only.
+    del saved["arrays"]["equal_actions"]
+    older = ReplayMemory(40, max_uavs=3, max_devices=10)
+    older.load_state_dict(saved)
+    np.testing.assert_array_equal(older.gather(np.arange(2 * len(agents))).equal_action_mask(),
+                                  1 << sample.action.astype(np.uint8))

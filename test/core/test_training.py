@@ -251,6 +251,25 @@ def test_demonstrations_are_the_planners_own_missions():
     planned = GreedyBaseline(grid_map).act(sample.state)[rows, sample.uav_index]
     np.testing.assert_array_equal(planned, sample.action)
     assert (sample.action == Action.LAND).any() and not (sample.reward <= -100).any()  # greedy lands, never crashes
+    np.testing.assert_array_equal(sample.equal_action_mask(), 1 << sample.action.astype(np.uint8))  # equal_moves off
+
+
+def test_demonstrations_keep_the_planners_equally_good_moves_when_asked():
+    from uav_harvest.core.baselines import GreedyBaseline
+
+    grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
+    config = DEMONSTRATION_CONFIG.replace(
+        demonstrations=dataclasses.replace(DEMONSTRATION_CONFIG.demonstrations, equal_moves=True))
+    trainer = Trainer(grid_map, config, seed=2, progress=False)
+    trainer.collect_demonstrations()
+    sample = trainer.demonstrations.gather(np.arange(len(trainer.demonstrations)))
+    rows = np.arange(len(sample))
+    planned, equals = GreedyBaseline(grid_map).act_with_equals(sample.state)
+    np.testing.assert_array_equal(planned[rows, sample.uav_index], sample.action)
+    np.testing.assert_array_equal(equals[rows, sample.uav_index], sample.equal_action_mask())
+    assert (sample.equal_action_mask() != 1 << sample.action.astype(np.uint8)).any()  # some moves are tied
+    outcome = trainer.train(5)  # pre-training and training run on the set-valued margin loss
+    assert trainer.pretrain_updates_done == 20 and outcome.updates > 20
 
 
 def test_minibatches_mix_in_the_demonstrations():

@@ -175,7 +175,10 @@ def format_agreement(report: dict) -> str:
     names = list(report["agreement_per_action"])
     lines = [f"{report['map']}: {report['policy_description']} ({report['policy']}) in the states "
              f"{report['reference']} flies into, {report['episodes']} episodes from seed {report['seed']}: "
-             f"{report['decisions']:,} decisions, {_percent(report['agreement'])} the same",
+             f"{report['decisions']:,} decisions, {_percent(report['agreement'])} the same"
+             + ("" if report.get("agreement_with_equal_moves") is None else
+                f", {_percent(report['agreement_with_equal_moves'])} the same or a move {report['reference']} "
+                f"rates as good"),
              f"{report['reference'] + ' chose':<16}{'times':>7}{'agreed':>9}   what {report['policy']} chose "
              f"({', '.join(names)})"]
     for index, name in enumerate(names):

@@ -30,6 +30,11 @@ Collisions: UAVs decide in order of urgency (least spare flight time first) and 
 the safety controller (which arbitrates in id order) could refuse them, plus the cells already
 chosen by others. A blocked UAV waits, unless a more urgent UAV is next to it: then it steps aside,
 preferring cells off that UAV's way, so a UAV on its way home is never pushed back down a street.
+
+Equally good moves: a goal diagonal from a UAV is often as close by one street as by the other, and
+the planner takes the first of them in ``MOVES`` order. :meth:`GreedyBaseline.act_with_equals` also
+returns, per UAV, every action the planner rates the same as the one it took (a bit mask), so an
+imitating learner is not taught that the tie-break is the only right move.
 """
 from __future__ import annotations
 
@@ -115,11 +120,18 @@ class GreedyBaseline:
         return int(np.argmin(np.where(candidates, squared, np.iinfo(np.int64).max)))
 
     def act(self, state: MissionBatch) -> np.ndarray:
+        return self.act_with_equals(state)[0]
+
+    def act_with_equals(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(actions int8 [N, I] as :meth:`act`, equally good actions uint8 [N, I]: bit ``a`` set for
+        each action ``a`` the planner rates the same as the one taken, that one included)."""
         actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+        equals = np.zeros(state.uav_mask.shape, dtype=np.uint8)
         active = state.uav_active
         for mission in np.flatnonzero(active.any(axis=1)):
-            self._act_mission(state, int(mission), active[mission], actions[mission])
-        return actions
+            self._act_mission(state, int(mission), active[mission], actions[mission], equals=equals[mission])
+        equals |= (1 << actions.astype(np.uint8)).astype(np.uint8)
+        return actions, equals
 
     def act_for(self, state: MissionBatch, uav: int, mission: int = 0) -> int:
         """The action of one UAV, the same as ``act(state)[mission, uav]``: the team is planned in
@@ -131,7 +143,7 @@ class GreedyBaseline:
         return int(actions[uav])
 
     def _act_mission(self, state: MissionBatch, mission: int, active: np.ndarray, actions: np.ndarray,
-                     stop_after: int | None = None) -> None:
+                     stop_after: int | None = None, equals: np.ndarray | None = None) -> None:
         cells = state.uav_cell[mission].astype(np.int64)
         time_left = state.flight_time_left[mission].astype(np.int64)
         here = cells[:, 0] * self.height + cells[:, 1]
@@ -165,9 +177,11 @@ class GreedyBaseline:
                     blocked.update((current, new_cell[other]))
             yield_to = [(cells[other], goal_field[other]) for other in new_cell
                         if slack[other] < slack[uav] and np.abs(cells[other] - cells[uav]).sum() <= 2]
-            action, goal_field[uav] = self._decide(state, mission, uav, data_left, claimed, blocked, soft,
-                                                   yield_to, uav in must_leave)
+            action, goal_field[uav], equal_moves = self._decide(state, mission, uav, data_left, claimed, blocked,
+                                                                soft, yield_to, uav in must_leave)
             actions[uav] = action
+            if equals is not None:
+                equals[uav] = equal_moves
             moved = cells[uav] + ACTION_DELTAS[int(action)]
             new_cell[uav] = (int(moved[0]), int(moved[1]))
             if new_cell[uav] in soft:
@@ -178,8 +192,10 @@ class GreedyBaseline:
                 return  # the less urgent UAVs cannot change this one's decision
 
     def _decide(self, state: MissionBatch, mission: int, uav: int, data_left: np.ndarray, claimed: set[int],
-                blocked: set[tuple[int, int]], soft: dict, yield_to: list, must_leave: bool) -> tuple[int, np.ndarray]:
-        """(action, distance field of the goal) for one UAV; ``must_leave``: a more urgent UAV follows into its cell."""
+                blocked: set[tuple[int, int]], soft: dict, yield_to: list,
+                must_leave: bool) -> tuple[int, np.ndarray, int]:
+        """(action, distance field of the goal, bit mask of the moves as good as the action) for one
+        UAV; ``must_leave``: a more urgent UAV follows into its cell."""
         cell = state.uav_cell[mission, uav]
         here = self._flat(cell)
         time_left = int(state.flight_time_left[mission, uav])
@@ -198,16 +214,18 @@ class GreedyBaseline:
             claimed.add(best_device)
             field = self.distance[:, target]
             if target == here and not must_leave:
-                return Action.HOVER, field  # collect
+                return Action.HOVER, field, 1 << Action.HOVER  # collect
         else:
             field = self.landing_distance
             if self.grid_map.landing[int(cell[0]), int(cell[1])]:
-                return Action.LAND, field  # landing frees the cell too
-        return self._step_towards(cell, field, blocked, soft, yield_to, must_leave), field
+                return Action.LAND, field, 1 << Action.LAND  # landing frees the cell too
+        action, equal_moves = self._step_towards(cell, field, blocked, soft, yield_to, must_leave)
+        return action, field, equal_moves
 
     def _step_towards(self, cell, distance_to_goal: np.ndarray, blocked: set[tuple[int, int]], soft: dict,
-                      yield_to: list, must_leave: bool) -> int:
-        """A move along a shortest path to the goal (``distance_to_goal``: per flat cell).
+                      yield_to: list, must_leave: bool) -> tuple[int, int]:
+        """A move along a shortest path to the goal (``distance_to_goal``: per flat cell), and the bit
+        mask of the moves exactly as good (same distance, same softness; the move itself included).
 
         Blocked with no shorter free step: wait, unless a more urgent UAV is close (``yield_to``:
         its cell and goal field) or follows into this cell (``must_leave``); then step aside,
@@ -215,7 +233,7 @@ class GreedyBaseline:
         are taken only when nothing else gets closer.
         """
         current = int(distance_to_goal[self._flat(cell)])
-        best, best_key, free_moves = Action.HOVER, (current, False), []
+        best, best_key, free_moves, equal_moves = Action.HOVER, (current, False), [], 0
         for action in MOVES:
             nx, ny = int(cell[0]) + ACTION_DELTAS[action][0], int(cell[1]) + ACTION_DELTAS[action][1]
             if not (0 <= nx < self.width and 0 <= ny < self.height) or not self.flyable[nx, ny]:
@@ -230,10 +248,13 @@ class GreedyBaseline:
             in_the_way = any(field[flat] < field[self._flat(other)] for other, field in yield_to)
             free_moves.append((in_the_way, is_soft, step_distance, int(action)))
             if step_distance < current and (step_distance, is_soft) < best_key:
-                best, best_key = action, (step_distance, is_soft)
+                best, best_key, equal_moves = action, (step_distance, is_soft), 1 << int(action)
+            elif step_distance < current and (step_distance, is_soft) == best_key:
+                equal_moves |= 1 << int(action)
         if best == Action.HOVER and (yield_to or must_leave) and free_moves:
-            return min(free_moves)[3]
-        return int(best)
+            step_aside = min(free_moves)[3]
+            return step_aside, 1 << step_aside
+        return int(best), equal_moves or 1 << int(best)
 
 
 class LosGreedyBaseline(GreedyBaseline):

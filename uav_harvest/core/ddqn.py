@@ -17,6 +17,7 @@ from torch import nn
 from uav_harvest.core.learning_config import LearningConfig
 from uav_harvest.core.observation import ObservationEncoder
 from uav_harvest.core.replay import ReplaySample
+from uav_harvest.core.types import NUM_ACTIONS
 
 Inputs = tuple[torch.Tensor, ...]
 
@@ -34,6 +35,8 @@ class TrainingBatch:
     bootstrap_discount: torch.Tensor | None = None
     # float32 [B]: margin-loss weight, > 0 exactly where a is a demonstrated action (1.0 unless balanced)
     demonstration: torch.Tensor | None = None
+    # bool [B, 6]: the demonstrated action and those shown as equally good (None: a alone)
+    expert_actions: torch.Tensor | None = None
 
     @classmethod
     def from_sample(cls, sample: ReplaySample, builder: ObservationEncoder,
@@ -43,12 +46,14 @@ class TrainingBatch:
         margin-loss weight ``action_weights[a]`` (per action; 1.0 when omitted); rows of k > 1 steps
         bootstrap with ``discount``^k."""
         observation, next_observation = sample.observations(builder)
-        demonstration = None
+        demonstration = expert_actions = None
         if demonstrations:
             weight = np.zeros(len(sample), dtype=np.float32)
             shown = slice(len(sample) - demonstrations, len(sample))
             weight[shown] = 1.0 if action_weights is None else action_weights[sample.action[shown]]
             demonstration = torch.as_tensor(weight, device=device)
+            bits = (sample.equal_action_mask()[:, None] >> np.arange(NUM_ACTIONS, dtype=np.uint8)) & 1
+            expert_actions = torch.as_tensor(bits.astype(bool), device=device)
         return cls(
             observation=observation.to_torch(device),
             action=torch.as_tensor(sample.action, dtype=torch.int64, device=device),
@@ -56,6 +61,7 @@ class TrainingBatch:
             next_observation=next_observation.to_torch(device),
             terminal=torch.as_tensor(sample.terminal, dtype=torch.float32, device=device),
             demonstration=demonstration,
+            expert_actions=expert_actions,
             bootstrap_discount=None if sample.steps is None or (sample.steps == 1).all() else
             torch.as_tensor(float(discount) ** sample.steps, dtype=torch.float32, device=device),
         )
@@ -115,10 +121,14 @@ class DDQNAgent:
             loss = F.mse_loss(q_taken, target)
         margin_loss = None
         if batch.demonstration is not None:
-            # J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), l = margin except 0 at a_E (DQfD eq. 2).
-            margins = torch.full_like(q_all, self.config.demonstrations.margin)
-            margins.scatter_(1, batch.action[:, None], 0.0)
-            violation = (q_all + margins).max(dim=1).values - q_taken
+            # J_E = max_a [Q(s, a) + l(a)] - max_{a in E} Q(s, a), l = margin except 0 on E (DQfD eq. 2,
+            # where E = {a_E}; E also holds the moves shown as equally good, when the config keeps them).
+            expert = batch.expert_actions
+            if expert is None:
+                expert = F.one_hot(batch.action, q_all.shape[1]).bool()
+            margins = self.config.demonstrations.margin * (~expert).to(q_all.dtype)
+            expert_value = q_all.masked_fill(~expert, float("-inf")).max(dim=1).values
+            violation = (q_all + margins).max(dim=1).values - expert_value
             margin_loss = (violation * batch.demonstration).sum() / batch.demonstration.sum().clamp(min=1.0)
             loss = loss + self.config.demonstrations.margin_weight * margin_loss
         return loss, q_taken, margin_loss

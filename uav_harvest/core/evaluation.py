@@ -242,6 +242,9 @@ class ActionAgreement:
     (imitation quality, e.g. of a policy learned from greedy demonstrations)."""
 
     confusion: np.ndarray  # int64 [6, 6]: rows the reference's action, columns the policy's
+    # decisions where the policy took an action the reference rates as good as its own (None: the
+    # reference reports no equally good actions)
+    agreed_with_equals: int | None = None
 
     @property
     def overall(self) -> float:
@@ -253,28 +256,42 @@ class ActionAgreement:
         return {Action(a).name.lower(): (float(self.confusion[a, a] / shown[a]) if shown[a] else None)
                 for a in range(len(Action))}
 
+    @property
+    def overall_with_equals(self) -> float | None:
+        """Share of decisions the policy took the reference's action or one it rates the same."""
+        if self.agreed_with_equals is None:
+            return None
+        return float(self.agreed_with_equals / max(1, self.confusion.sum()))
+
     def summary(self) -> dict[str, Any]:
-        return {"agreement": self.overall, "agreement_per_action": self.per_action(),
+        return {"agreement": self.overall, "agreement_with_equal_moves": self.overall_with_equals,
+                "agreement_per_action": self.per_action(),
                 "decisions": int(self.confusion.sum()), "confusion": self.confusion.tolist()}
 
 
 def action_agreement(grid_map: GridMap, policy, reference, episodes: int, *, seed: int = 0,
                      spec: ScenarioSpec | None = None, world: World | None = None) -> ActionAgreement:
     """Fly ``episodes`` scenarios (the evaluation seeds of ``seed``) with ``reference`` and compare,
-    for every flying UAV at every step, its action with the one ``policy`` would take there."""
+    for every flying UAV at every step, its action with the one ``policy`` would take there (and, for a
+    reference with ``act_with_equals`` such as greedy, with the actions it rates the same)."""
     spec = spec if spec is not None else ScenarioSpec()
     seeds = evaluation_seeds(int(seed), int(episodes))
     world = world if world is not None else World(grid_map)
     world.set_state(batch_from_scenarios([sample_scenario(grid_map, spec, int(s)) for s in seeds]),
                     seeds.astype(np.uint64))
     confusion = np.zeros((len(Action), len(Action)), dtype=np.int64)
+    with_equals = hasattr(reference, "act_with_equals")
+    agreed_with_equals = 0
     while not world.state.done.all():
         state = world.state
-        shown, taken = reference.act(state), policy.act(state)
+        shown, equals = reference.act_with_equals(state) if with_equals else (reference.act(state), None)
+        taken = policy.act(state)
         flying = state.uav_active
         np.add.at(confusion, (shown[flying].astype(np.int64), taken[flying].astype(np.int64)), 1)
+        if equals is not None:
+            agreed_with_equals += int(((equals[flying] >> taken[flying].astype(np.uint8)) & 1).sum())
         world.step(shown)
-    return ActionAgreement(confusion)
+    return ActionAgreement(confusion, agreed_with_equals if with_equals else None)
 
 
 @dataclass

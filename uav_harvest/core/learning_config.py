@@ -73,6 +73,11 @@ class DemonstrationConfig:
     (0: every row counts the same, 1: every action counts the same). A planner lands once per mission
     and hovers only at a device, so without it the rare actions that decide landing and collection are
     the ones imitation gets wrong.
+
+    ``equal_moves`` makes the margin loss set-valued: the greedy planner reports every move as short as
+    the one it took (a diagonal goal is as near by either street; about a third of its moves), and
+    the loss ``max_a [Q(s, a) + l(a)] - max_{a in E} Q(s, a)`` (l = 0 on that set E) accepts any of
+    them instead of teaching the planner's tie-break.
     """
 
     policy: Literal["none", "greedy", "greedy-los"] = "none"  # planner flying the demonstration missions
@@ -82,6 +87,7 @@ class DemonstrationConfig:
     margin_weight: float = 1.0  # lambda of the margin loss
     pretrain_updates: int = 0  # updates on the demonstrations alone before acting
     balance: float = 0.0  # margin-loss weight of a row: (share of its action in the memory)^-balance
+    equal_moves: bool = False  # the margin accepts every move the planner rates as good as its own
 
     def __post_init__(self) -> None:
         _require(self.transitions >= 1, "transitions", "an integer >= 1", self.transitions)

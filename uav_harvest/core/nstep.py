@@ -37,10 +37,12 @@ class NStepReturns:
         self.pending: OrderedDict[Hashable, list[tuple[int, int]]] = OrderedDict()
 
     def add(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-            next_state: MissionBatch, terminal: np.ndarray, keys: Sequence[Hashable] | None = None) -> None:
-        """``memory.add`` of one transition per agent row, then the extension of each agent's pending
-        ones by this step (``keys``: one agent key per row; None stores 1-step transitions only)."""
-        serials = self.memory.add(state, agents, actions, rewards, next_state, terminal)
+            next_state: MissionBatch, terminal: np.ndarray, keys: Sequence[Hashable] | None = None,
+            equal_actions: np.ndarray | None = None) -> None:
+        """``memory.add`` of one transition per agent row (``equal_actions``: see it), then the extension
+        of each agent's pending ones by this step (``keys``: one agent key per row; None stores 1-step
+        transitions only)."""
+        serials = self.memory.add(state, agents, actions, rewards, next_state, terminal, equal_actions)
         if self.steps == 1 or keys is None:
             return
         agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)

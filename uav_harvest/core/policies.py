@@ -63,6 +63,14 @@ class BaselinePolicy:
     def act(self, state: MissionBatch) -> np.ndarray:
         return self.baseline.act(state)
 
+    def act_with_equals(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(actions, bit mask uint8 of the actions as good as each one): the planner's own ties
+        where it reports them (greedy), else only the action taken."""
+        if hasattr(self.baseline, "act_with_equals"):
+            return self.baseline.act_with_equals(state)
+        actions = self.baseline.act(state)
+        return actions, (1 << actions.astype(np.uint8)).astype(np.uint8)
+
 
 class DqnPolicy:
     """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs):

@@ -14,6 +14,10 @@ A stored transition may span several steps (``steps`` = k: r is the discounted s
 s' the state k steps later; :mod:`uav_harvest.core.nstep` extends them in place); the paper's
 transitions have k = 1. Every transition has a serial number (its index among all ever added), so
 an extension never lands on a slot that has since been overwritten.
+
+A transition also keeps ``equal_actions``, a bit mask of the actions its policy rated as good as the
+one taken (that one included; demonstrations of the greedy planner can have several, see
+:meth:`~uav_harvest.core.baselines.GreedyBaseline.act_with_equals`); only the margin loss reads it.
 """
 from __future__ import annotations
 
@@ -52,6 +56,7 @@ class ReplaySample:
     next_state: MissionBatch
     terminal: np.ndarray  # bool [B], no bootstrapping from next_state
     steps: np.ndarray | None = None  # int64 [B]: rewards summed in ``reward`` (bootstrap with gamma^k); None: all 1
+    equal_actions: np.ndarray | None = None  # uint8 [B]: bit a set for each action as good as ``action``; None: only it
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -68,7 +73,13 @@ class ReplaySample:
             next_state=MissionBatch.concatenate([s.next_state for s in samples]),
             terminal=np.concatenate([s.terminal for s in samples]),
             steps=np.concatenate([s.steps if s.steps is not None else np.ones(len(s), np.int64) for s in samples]),
+            equal_actions=np.concatenate([s.equal_action_mask() for s in samples]),
         )
+
+    def equal_action_mask(self) -> np.ndarray:
+        """``equal_actions`` with the action taken always set, uint8 [B]."""
+        taken = (1 << self.action.astype(np.uint8)).astype(np.uint8)
+        return taken if self.equal_actions is None else self.equal_actions.astype(np.uint8) | taken
 
     def observations(self, builder: ObservationEncoder):
         """(o, o') of the acting agents, as ``builder`` builds them (maps or scalars)."""
@@ -93,6 +104,7 @@ class ReplayMemory:
         self._arrays["terminal"] = np.zeros(self.capacity, dtype=np.bool_)
         self._arrays["steps"] = np.ones(self.capacity, dtype=np.int8)
         self._arrays["serial"] = np.full(self.capacity, -1, dtype=np.int64)
+        self._arrays["equal_actions"] = np.zeros(self.capacity, dtype=np.uint8)
         self.size = 0  # filled slots
         self.position = 0  # next slot to write
         self.added = 0  # transitions ever added
@@ -116,12 +128,16 @@ class ReplayMemory:
         return (self.position - 1) % self.capacity
 
     def add(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-            next_state: MissionBatch, terminal: np.ndarray) -> np.ndarray:
-        """Add one 1-step transition per row of ``agents`` (int [A, 2] of (mission, uav) in both batches).
+            next_state: MissionBatch, terminal: np.ndarray, equal_actions: np.ndarray | None = None) -> np.ndarray:
+        """Add one 1-step transition per row of ``agents`` (int [A, 2] of (mission, uav) in both batches);
+        ``equal_actions``: per row, the bit mask of the actions as good as the one taken (default: it alone).
 
         The rows are written in order, so the last one becomes the newest transition. Returns their
         serial numbers, int64 [A] (for :meth:`extend`).
         """
+        actions = np.asarray(actions).reshape(-1)
+        taken = (1 << actions.astype(np.uint8)).astype(np.uint8)
+        equal_actions = taken if equal_actions is None else np.asarray(equal_actions, np.uint8).reshape(-1) | taken
         agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
         count = offered = len(agents)
         serials = self.added + np.arange(count, dtype=np.int64)
@@ -129,15 +145,17 @@ class ReplayMemory:
             return serials
         if count > self.capacity:  # keep the newest ones only
             keep = slice(count - self.capacity, count)
-            agents, actions, rewards, terminal = agents[keep], np.asarray(actions)[keep], \
+            agents, actions, rewards, terminal = agents[keep], actions[keep], \
                 np.asarray(rewards)[keep], np.asarray(terminal)[keep]
+            equal_actions = equal_actions[keep]
             count = self.capacity
         slots = (self.position + np.arange(count)) % self.capacity
         missions = agents[:, 0]
         self._write_state("state_", slots, state, missions)
         self._write_state("next_state_", slots, next_state, missions)
         self._arrays["uav_index"][slots] = agents[:, 1]
-        self._arrays["action"][slots] = np.asarray(actions).reshape(-1)
+        self._arrays["action"][slots] = actions
+        self._arrays["equal_actions"][slots] = equal_actions
         self._arrays["reward"][slots] = np.asarray(rewards, dtype=np.float64).reshape(-1)
         self._arrays["terminal"][slots] = np.asarray(terminal, dtype=bool).reshape(-1)
         self._arrays["steps"][slots] = 1
@@ -198,6 +216,7 @@ class ReplayMemory:
             next_state=self._state(index, "next_state_"),
             terminal=self._arrays["terminal"][index].copy(),
             steps=self._arrays["steps"][index].astype(np.int64),
+            equal_actions=self._arrays["equal_actions"][index].copy(),
         )
 
     def _state(self, index: np.ndarray, prefix: str) -> MissionBatch:
@@ -253,7 +272,8 @@ class ReplayMemory:
 
     def _complete_older_state(self, arrays: dict, size: int, position: int, added: int) -> None:
         """Checkpoints from before multi-step transitions: every transition is 1-step, and the serial
-        of a slot follows from the ring's position (the newest slot holds ``added - 1``)."""
+        of a slot follows from the ring's position (the newest slot holds ``added - 1``). From before
+        equally good actions: only the action taken."""
         import torch
 
         if "steps" not in arrays:
@@ -261,3 +281,6 @@ class ReplayMemory:
         if "serial" not in arrays:
             age = (position - 1 - np.arange(size)) % self.capacity  # 0 for the newest slot
             arrays["serial"] = torch.from_numpy((added - 1 - age).astype(np.int64))
+        if "equal_actions" not in arrays:
+            taken = arrays["action"].numpy().astype(np.uint8)
+            arrays["equal_actions"] = torch.from_numpy((1 << taken).astype(np.uint8))

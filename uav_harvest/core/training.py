@@ -356,10 +356,12 @@ class Trainer:
         return self._action_weights
 
     def add_demonstrations(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                           next_state: MissionBatch, terminal: np.ndarray, keys=None) -> None:
+                           next_state: MissionBatch, terminal: np.ndarray, keys=None,
+                           equal_actions: np.ndarray | None = None) -> None:
         """Store demonstrated transitions (a planner's or recorded missions'), one per agent row;
-        ``keys`` (one agent key per row, see :mod:`~uav_harvest.core.nstep`) chains them into n-step ones."""
-        self.demonstration_nstep.add(state, agents, actions, rewards, next_state, terminal, keys)
+        ``keys`` (one agent key per row, see :mod:`~uav_harvest.core.nstep`) chains them into n-step ones;
+        ``equal_actions``: per row, the bit mask of the actions as good as the one shown."""
+        self.demonstration_nstep.add(state, agents, actions, rewards, next_state, terminal, keys, equal_actions)
 
     def collect_demonstrations(self) -> None:
         """Fill the demonstration memory with missions of ``demonstrations.policy`` (once; no-op for ``none``)."""
@@ -370,13 +372,15 @@ class Trainer:
         from uav_harvest.core.policies import baseline_policy
 
         planner = baseline_policy(settings.policy, self.grid_map, los_table=self.los_table)
-        self._fly_into(self.demonstrations, target, _DEMONSTRATION_STREAM, planner.act,
+        self._fly_into(self.demonstrations, target, _DEMONSTRATION_STREAM,
+                       planner.act_with_equals if settings.equal_moves else planner.act,
                        f"{settings.policy} demonstrations")
 
-    def _fly_into(self, memory, target: int, stream: int, choose_actions: Callable[[MissionBatch], np.ndarray],
+    def _fly_into(self, memory, target: int, stream: int, choose_actions: Callable[[MissionBatch], Any],
                   description: str) -> None:
         """Fly ``PREFILL_MISSIONS`` missions at a time (scenarios of seed ``stream``) with ``choose_actions``
-        until ``memory`` holds ``target`` transitions, each UAV's stored with its own requested action."""
+        until ``memory`` holds ``target`` transitions, each UAV's stored with its own requested action.
+        ``choose_actions`` returns the actions, or (actions, bit masks of the equally good ones)."""
         world = World(self.grid_map, self.world_config, self.los_table)
         writer = NStepReturns(memory, self.config.n_step, self.config.discount)
         index = 0
@@ -393,12 +397,14 @@ class Trainer:
         while len(memory) < target:
             state = world.state
             agents = np.argwhere(state.uav_active)[: target - len(memory)]
-            requested = choose_actions(state)
+            chosen = choose_actions(state)
+            requested, equals = chosen if isinstance(chosen, tuple) else (chosen, None)
             result = world.step(requested)
             rows, uavs = agents[:, 0], agents[:, 1]
             before = len(memory)
             writer.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
-                       result.terminal[rows, uavs], keys=_agent_keys(agents))
+                       result.terminal[rows, uavs], keys=_agent_keys(agents),
+                       equal_actions=None if equals is None else equals[rows, uavs])
             bar.update(len(memory) - before)
             finished = np.flatnonzero(result.done)
             if len(finished):
