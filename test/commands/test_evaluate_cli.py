@@ -113,11 +113,16 @@ def test_agreement_with_greedy_counts_every_decision_of_its_missions(capsys):
     assert sum(map(sum, confusion)) == itself["decisions"]
     assert all(confusion[i][j] == 0 for i in range(6) for j in range(6) if i != j)
     assert itself["agreement_per_action"]["land"] == 1.0  # every UAV of greedy lands
+    assert itself["agreement_with_equal_moves"] == 1.0
+    assert 0 < itself["tied_decisions"] < itself["decisions"]  # some moves have an equally short second one
     code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "random", "--agreement-with",
                            "greedy", "--episodes", "5")
     assert code == 0 and "decisions" in out and "land" in out
     random_share = float(out.split(" decisions, ")[1].split("%")[0])
     assert 5.0 < random_share < 35.0  # about 1/6
+    with_equals = float(out.split(" the same, ")[1].split("%")[0])
+    assert random_share < with_equals < 60.0  # a random move is sometimes one of greedy's equal ones
+    assert "had such a second choice in" in out
     code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--agreement-with", "greedy", "--sweep",
                            "uavs")
     assert code == 2 and "one or the other" in err

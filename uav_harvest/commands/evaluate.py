@@ -178,7 +178,8 @@ def format_agreement(report: dict) -> str:
              f"{report['decisions']:,} decisions, {_percent(report['agreement'])} the same"
              + ("" if report.get("agreement_with_equal_moves") is None else
                 f", {_percent(report['agreement_with_equal_moves'])} the same or a move {report['reference']} "
-                f"rates as good"),
+                f"rates as good ({report['reference']} had such a second choice in "
+                f"{report['tied_decisions'] / max(1, report['decisions']):.1%} of the decisions)"),
              f"{report['reference'] + ' chose':<16}{'times':>7}{'agreed':>9}   what {report['policy']} chose "
              f"({', '.join(names)})"]
     for index, name in enumerate(names):

@@ -245,6 +245,7 @@ class ActionAgreement:
     # decisions where the policy took an action the reference rates as good as its own (None: the
     # reference reports no equally good actions)
     agreed_with_equals: int | None = None
+    tied: int | None = None  # decisions where the reference rates another action as good as its own
 
     @property
     def overall(self) -> float:
@@ -265,6 +266,7 @@ class ActionAgreement:
 
     def summary(self) -> dict[str, Any]:
         return {"agreement": self.overall, "agreement_with_equal_moves": self.overall_with_equals,
+                "tied_decisions": self.tied,
                 "agreement_per_action": self.per_action(),
                 "decisions": int(self.confusion.sum()), "confusion": self.confusion.tolist()}
 
@@ -281,7 +283,7 @@ def action_agreement(grid_map: GridMap, policy, reference, episodes: int, *, see
                     seeds.astype(np.uint64))
     confusion = np.zeros((len(Action), len(Action)), dtype=np.int64)
     with_equals = hasattr(reference, "act_with_equals")
-    agreed_with_equals = 0
+    agreed_with_equals = tied = 0
     while not world.state.done.all():
         state = world.state
         shown, equals = reference.act_with_equals(state) if with_equals else (reference.act(state), None)
@@ -290,8 +292,9 @@ def action_agreement(grid_map: GridMap, policy, reference, episodes: int, *, see
         np.add.at(confusion, (shown[flying].astype(np.int64), taken[flying].astype(np.int64)), 1)
         if equals is not None:
             agreed_with_equals += int(((equals[flying] >> taken[flying].astype(np.uint8)) & 1).sum())
+            tied += int((np.bitwise_count(equals[flying]) > 1).sum())
         world.step(shown)
-    return ActionAgreement(confusion, agreed_with_equals if with_equals else None)
+    return ActionAgreement(confusion, agreed_with_equals if with_equals else None, tied if with_equals else None)
 
 
 @dataclass
