@@ -176,3 +176,17 @@ def test_demonstrations_and_init_from(capsys, files):
     assert code == 2 and "Traceback" not in err and "tiny8" in err
     code = main(["train", "--map", "manhattan32", "--out", str(files / "other"), "--demonstrations", "--steps", "4"])
     assert code == 2 and "--from-bags" in capsys.readouterr().err
+
+
+def test_observation_scalar_trains_the_scalar_input_agent_with_any_config(capsys, files):
+    code, out, err = train(capsys, files, "--steps", "6", "--config", str(files / "learning.yaml"), "--json",
+                           "--observation", "scalar", "--eval-every", "0")
+    assert code == 0, err
+    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.core.maps import load_map
+
+    checkpoint = load_checkpoint(files / "run" / "checkpoint_last.pt", load_map(str(files / "tiny8.yaml")))
+    assert checkpoint.config.observation.kind == "scalar"
+    assert checkpoint.config.learning_rate == 1.0e-3  # the rest is the given config's
+    code, _, err = train(capsys, files, "--steps", "8", "--resume", "--observation", "maps")
+    assert code == 2 and "--observation cannot change" in err

@@ -67,6 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--demo-policy", choices=("none", "greedy", "greedy-los"),
                         help="planner whose missions fill the demonstration memory before training "
                              "(default: config demonstrations.policy, none)")
+    parser.add_argument("--observation", choices=("maps", "scalar"),
+                        help="what the network sees (default: config observation.kind, maps): scalar is the "
+                             "paper's Fig. 4 scalar-input agent, so any config can train it, e.g. for a map-vs-"
+                             "scalar comparison with equal hyper-parameters")
     parser.add_argument("--pretrain-updates", type=non_negative,
                         help="updates on the demonstrations alone before the agent acts "
                              "(default: config demonstrations.pretrain_updates)")
@@ -189,6 +193,9 @@ def run(args: argparse.Namespace) -> int:
                                        stored_demonstrations.pretrain_updates)):
             if value is not None and value != stored:
                 raise UserInputError(f"--resume: the run was started with {option} {stored}; it cannot change")
+        if args.observation is not None and args.observation != trainer.config.observation.kind:
+            raise UserInputError(f"--resume: the run's network sees {trainer.config.observation.kind}; "
+                                 "--observation cannot change")
         if args.parallel_missions is not None and args.parallel_missions != trainer.config.parallel_missions:
             raise UserInputError(f"--resume: the run steps {trainer.config.parallel_missions} missions in parallel; "
                                  "--parallel-missions cannot change when resuming")
@@ -210,6 +217,8 @@ def run(args: argparse.Namespace) -> int:
             demonstrations["pretrain_updates"] = args.pretrain_updates
         if demonstrations:
             overrides["demonstrations"] = dataclasses.replace(config.demonstrations, **demonstrations)
+        if args.observation is not None:
+            overrides["observation"] = dataclasses.replace(config.observation, kind=args.observation)
         config = config.replace(**overrides)
         trainer = Trainer(grid_map, config, seed=args.seed or 0, out_dir=args.out, **options)
         if args.init_from is not None:
