@@ -44,3 +44,4 @@ demonstrations:
   margin_weight: 1.0          # lambda of the margin loss
   pretrain_updates: 50000     # dqfd; updates on the demonstrations alone before the agent acts
   balance: 0.5                # dqfd; margin weight of a row: (share of its action)^-balance (lands, hovers)
+  equal_moves: true           # dqfd; the margin accepts every move greedy rates as good as its own (ties)
