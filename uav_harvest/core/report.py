@@ -264,6 +264,17 @@ def _curve_section(heading: str, runs: dict[str, Path], compared: tuple[list[Lea
         return lines + ["Not in this report: " + "; ".join(missing) + ".", ""]
     budget = int(min(curve.updates.max() for curve in curves))
     clipped = [curve.until(budget) for curve in curves]
+    late = [curve for curve in clipped if not len(curve.updates)]
+    if late:
+        # e.g. a run whose pre-training is longer than the whole other run: no common budget yet.
+        path = figures.path(figure_name)
+        _plot_learning_curves(curves, budget, path, heading)
+        firsts = "; ".join(f"{curve.label} (`{curve.run}`) first evaluated at "
+                           f"{int(next(c for c in curves if c.run == curve.run).updates.min()):,} updates"
+                           for curve in late)
+        return lines + [f"No equal update budget yet: the shorter run ends at {budget:,} updates, and {firsts}. "
+                        "The figure shows every evaluation of both runs as they are; train the shorter run on "
+                        "for a comparison.", "", figures.link(path, heading), ""]
     lines.append(f"Update budget: **{budget:,} gradient updates** per run (the last evaluation of the shorter "
                  "run); evaluations beyond it are not shown. Each point is a greedy held evaluation of "
                  f"{clipped[0].episodes} scenarios (the trainer's fixed held seeds).")
