@@ -132,6 +132,7 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
     markdown = (runs / "learned" / "EVALUATION.md").read_text()
     for section in SECTIONS:
         assert section in markdown
+    assert not re.findall(r"\{[A-Za-z_.()]+\}", markdown)  # no unformatted placeholder
     assert "| metric | ours (DDQN) | paper (Table 3) | greedy | random |" in markdown
     assert "| collection ratio and landed | " in markdown
     assert "Update budget: **16 gradient updates**" in markdown  # map and scalar runs: 16 each

@@ -623,7 +623,8 @@ def _inference_section(contexts: list[_MapContext], settings: ReportSettings, sc
               f"machine's CPU with 1 torch thread, {settings.latency_iterations:,} timed decisions after "
               f"{settings.latency_warmup} warm-up ones, measured as `uav-harvest bench policy` does "
               "(the network exported to ONNX Runtime; int8_first, the policy node's default = int8 weights in the "
-              "first dense layer; int8 = in every dense layer; eager = the plain torch module). {os.cpu_count()} CPU cores; other work on the machine "
+              f"first dense layer; int8 = in every dense layer; eager = the plain torch module). {os.cpu_count()} CPU "
+              "cores; other work on the machine "
               "shows in the tails.", ""]
     rows = []
     torch.set_num_threads(1)

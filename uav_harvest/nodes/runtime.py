@@ -145,7 +145,7 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
     # Ctrl-C and SIGTERM (what `uav-harvest mission` and launch send) only ask this thread to stop;
     # it then tears down in order. rclpy's own handlers shut the context down from another thread at
     # any moment, and a shutdown while the events executor registers the node's entities leaves it
-    # holding callbacks it never tracked: it aborts when destroyed. A second signal stops at once.
+    # holding callbacks it never tracked: it aborts when destroyed. A second Ctrl-C stops at once.
     stop = StopRequest()
     try:
         rclpy.init(args=rclpy_args, signal_handler_options=SignalHandlerOptions.NO)
