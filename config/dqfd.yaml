@@ -44,4 +44,7 @@ demonstrations:
   margin_weight: 1.0          # lambda of the margin loss
   pretrain_updates: 50000     # dqfd; updates on the demonstrations alone before the agent acts
   balance: 0.5                # dqfd; margin weight of a row: (share of its action)^-balance (lands, hovers)
-  equal_moves: true           # dqfd; the margin accepts every move greedy rates as good as its own (ties)
+  # true: the margin accepts every move greedy rates as good as its own (ties). Off: after the 50,000
+  # pre-training updates it imitated more moves but landed less (manhattan32, 100 held scenarios:
+  # landing 5 % / cral 3.8 % against 12 % / 9.8 % without).
+  equal_moves: false
