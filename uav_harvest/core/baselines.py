@@ -42,7 +42,7 @@ import numpy as np
 
 from uav_harvest.core.maps import GridMap
 from uav_harvest.core.state import MissionBatch
-from uav_harvest.core.types import ACTION_DELTAS, Action
+from uav_harvest.core.types import ACTION_DELTAS, Action, action_bits
 
 UNREACHABLE = np.iinfo(np.int16).max
 MOVES = (Action.EAST, Action.NORTH, Action.WEST, Action.SOUTH)
@@ -130,7 +130,7 @@ class GreedyBaseline:
         active = state.uav_active
         for mission in np.flatnonzero(active.any(axis=1)):
             self._act_mission(state, int(mission), active[mission], actions[mission], equals=equals[mission])
-        equals |= (1 << actions.astype(np.uint8)).astype(np.uint8)
+        equals |= action_bits(actions)
         return actions, equals
 
     def act_for(self, state: MissionBatch, uav: int, mission: int = 0) -> int:

@@ -25,7 +25,7 @@ import numpy as np
 
 from uav_harvest.core.maps import GridMap
 from uav_harvest.core.state import MissionBatch
-from uav_harvest.core.types import NUM_ACTIONS, Action
+from uav_harvest.core.types import NUM_ACTIONS, Action, action_bits
 from uav_harvest.errors import UserInputError
 
 #: Names :func:`load_policy_spec` accepts besides paths, with what they are.
@@ -69,7 +69,7 @@ class BaselinePolicy:
         if hasattr(self.baseline, "act_with_equals"):
             return self.baseline.act_with_equals(state)
         actions = self.baseline.act(state)
-        return actions, (1 << actions.astype(np.uint8)).astype(np.uint8)
+        return actions, action_bits(actions)
 
 
 class DqnPolicy:

@@ -27,6 +27,7 @@ import numpy as np
 
 from uav_harvest.core.observation import ObservationEncoder
 from uav_harvest.core.state import MissionBatch
+from uav_harvest.core.types import action_bits
 from uav_harvest.errors import UserInputError
 
 FORMAT_VERSION = 1
@@ -78,7 +79,7 @@ class ReplaySample:
 
     def equal_action_mask(self) -> np.ndarray:
         """``equal_actions`` with the action taken always set, uint8 [B]."""
-        taken = (1 << self.action.astype(np.uint8)).astype(np.uint8)
+        taken = action_bits(self.action)
         return taken if self.equal_actions is None else self.equal_actions.astype(np.uint8) | taken
 
     def observations(self, builder: ObservationEncoder):
@@ -136,7 +137,7 @@ class ReplayMemory:
         serial numbers, int64 [A] (for :meth:`extend`).
         """
         actions = np.asarray(actions).reshape(-1)
-        taken = (1 << actions.astype(np.uint8)).astype(np.uint8)
+        taken = action_bits(actions)
         equal_actions = taken if equal_actions is None else np.asarray(equal_actions, np.uint8).reshape(-1) | taken
         agents = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
         count = offered = len(agents)
@@ -282,5 +283,4 @@ class ReplayMemory:
             age = (position - 1 - np.arange(size)) % self.capacity  # 0 for the newest slot
             arrays["serial"] = torch.from_numpy((added - 1 - age).astype(np.int64))
         if "equal_actions" not in arrays:
-            taken = arrays["action"].numpy().astype(np.uint8)
-            arrays["equal_actions"] = torch.from_numpy((1 << taken).astype(np.uint8))
+            arrays["equal_actions"] = torch.from_numpy(action_bits(arrays["action"].numpy()))

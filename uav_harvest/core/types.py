@@ -25,6 +25,11 @@ class Action(IntEnum):
 
 NUM_ACTIONS = len(Action)
 
+def action_bits(actions) -> np.ndarray:
+    """The bit mask uint8 of each action (bit ``a`` set for action ``a``): sets of equally good actions."""
+    return (np.uint8(1) << np.asarray(actions).astype(np.uint8)).astype(np.uint8)
+
+
 #: Cell displacement of each action, indexed by ``Action`` (land keeps the cell, it lowers the altitude).
 ACTION_DELTAS = np.array([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1], [0, 0]], dtype=np.int32)
 
