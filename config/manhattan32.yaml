@@ -22,6 +22,7 @@
 /**/safety_controller:
   ros__parameters:
     timeout_s: 1.0          # a UAV without an action request by then hovers (reason timeout)
+    return_reserve: -1      # >= 0: fly a UAV home and land it once its flight time left is its way home + 1 + this (off: -1)
 
 /**/policy:
   ros__parameters:

@@ -7,10 +7,10 @@ from uav_harvest.core.types import Action
 from uav_harvest.core.world import World
 
 
-def fly_in_process(grid_map, scenario, decide):
+def fly_in_process(grid_map, scenario, decide, world_config=None):
     """(state, requested, StepResult) of every step of the core World flying ``scenario``;
     ``decide(state) -> requested [1, I]``, inactive UAVs hover."""
-    world = World(grid_map)
+    world = World(grid_map, world_config)
     world.reset([scenario])
     steps = []
     while not world.state.done[0]:

@@ -126,3 +126,17 @@ def test_agreement_with_greedy_counts_every_decision_of_its_missions(capsys):
     code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--agreement-with", "greedy", "--sweep",
                            "uavs")
     assert code == 2 and "one or the other" in err
+
+
+def test_return_reserve_lands_the_random_policy_and_says_so(capsys):
+    common = ("evaluate", "--map", "manhattan32", "--policy", "random", "--episodes", "30", "--seed", "4")
+    code, out, _ = run_cli(capsys, *common, "--json")
+    plain = json.loads(out)
+    code, out, _ = run_cli(capsys, *common, "--return-reserve", "1", "--json")
+    guarded = json.loads(out)
+    assert code == 0 and plain["return_reserve"] is None and guarded["return_reserve"] == 1
+    assert plain["successful_landing"] < 0.9 and guarded["successful_landing"] == 1.0
+    code, out, _ = run_cli(capsys, *common, "--return-reserve", "1", "--quiet")
+    assert "with the low-battery return (reserve 1 steps)" in out
+    code, out, err = run_cli(capsys, *common, "--return-reserve", "-1")
+    assert code == 2 and out == "" and "--return-reserve must be >= 0" in err

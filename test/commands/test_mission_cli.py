@@ -73,11 +73,20 @@ def test_ctrl_c_stops_every_node(tmp_path):
     assert not [pid for pid in pids if alive(pid)]
 
 
+def test_return_reserve_reaches_the_safety_controller(tmp_path):
+    result = subprocess.run([*CLI, "mission", "--uavs", "1", "--devices", "3", "--seed", "2", "--policy", "random",
+                             "--return-reserve", "2", "--bag", str(tmp_path), "--verbose"],
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "low-battery return with 2 spare steps" in result.stdout + result.stderr
+
+
 @pytest.mark.parametrize("args, expected", [
     (["--map", "nowhere"], "nowhere"),
     (["--uavs", "19"], "landing"),
     (["--uavs", "0"], "--uavs"),
     (["--flight-time", "-3"], "--flight-time"),
+    (["--return-reserve", "-2"], "--return-reserve"),
     (["--policy", "greedy-los"], "greedy-los"),
     (["--policy", "/nonexistent/policy.safetensors"], "policy"),
     (["--bag", "/proc/uav_harvest_no_bags_here"], "--bag"),

@@ -127,13 +127,15 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
     code, err = report(capsys, runs, "learned", "--policy", f"tiny10={runs / 'maps'}",
                        "--fig4", f"map={runs / 'maps'},scalar={runs / 'scalar'}",
                        "--demo-curves", f"with={runs / 'demo'},without={runs / 'maps'}",
-                       "--training-cost", str(runs / "maps"), str(runs / "demo"))
+                       "--training-cost", str(runs / "maps"), str(runs / "demo"), "--return-reserve", "1")
     assert code == 0, err
     markdown = (runs / "learned" / "EVALUATION.md").read_text()
+    assert "--return-reserve 1" in markdown.split("```")[1]  # the command that regenerates it
     for section in SECTIONS:
         assert section in markdown
     assert not re.findall(r"\{[A-Za-z_.()]+\}", markdown)  # no unformatted placeholder
-    assert "| metric | ours (DDQN) | paper (Table 3) | greedy | random |" in markdown
+    assert ("| metric | ours (DDQN) | ours + low-battery return (1) | paper (Table 3) | greedy | random |"
+            in markdown)
     assert "| collection ratio and landed | " in markdown
     assert "Update budget: **16 gradient updates**" in markdown  # map and scalar runs: 16 each
     assert "Update budget: **16 gradient updates**" in markdown.split("## Learning with and without")[1]

@@ -127,8 +127,9 @@ def test_reason_labels_are_stable():
         "timeout",
         "unhealthy",
         "inactive",
+        "low_battery",
     ]
-    assert [int(r) for r in R] == list(range(9))
+    assert [int(r) for r in R] == list(range(10))
     assert R.from_label("collision") is R.COLLISION
     with pytest.raises(ValueError, match="unknown safety reason"):
         R.from_label("meteor")

@@ -58,9 +58,9 @@ def read_metadata(path: Path) -> dict[str, str]:
     return records[METADATA_NAME]
 
 
-def replay(scenario: Scenario, decide) -> list:
+def replay(scenario: Scenario, decide, world_config=None) -> list:
     """StepResults of the core World flying ``scenario`` with ``decide(state) -> requested [1, I]``."""
-    return [result for _, _, result in fly_in_process(MAP, scenario, decide)]
+    return [result for _, _, result in fly_in_process(MAP, scenario, decide, world_config)]
 
 
 def random_decider(policy_seed: int, scenario: Scenario):
@@ -183,6 +183,28 @@ def test_lockstep_greedy_mission_equals_the_core_world(tmp_path):
     bag = read_bag(bag_path)
     assert_mission_equals_replay(bag, results, scenario)
     assert "/markers" not in bag["__types__"]
+
+
+def test_the_safety_controllers_low_battery_return_equals_the_core_worlds(tmp_path):
+    """With return_reserve the safety controller flies UAVs home that the random policy would crash."""
+    from uav_harvest.core.world import WorldConfig
+
+    world_params = {"seed": 6, "uavs": 2, "devices": 4, "flight_time": 30, "publish_viewer": False}
+    scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=30), 6)
+    guarded = WorldConfig(return_reserve=0)
+    for policy_seed in range(200):  # one whose UAVs stay out long enough for the return to act
+        results = replay(scenario, random_decider(policy_seed, scenario), guarded)
+        if (np.stack([r.reasons[0] for r in results]) == SafetyReason.LOW_BATTERY).any(axis=0).all():
+            break
+    else:
+        raise AssertionError("no random policy seed keeps both UAVs out until their batteries run low")
+    assert (results[-1].state.uav_status[0] == UavStatus.LANDED).all()
+    bag_path, _ = fly(tmp_path, "random", world_params, policy_seed,
+                      safety_params={"timeout_s": 20.0, "return_reserve": 0})
+    bag = read_bag(bag_path)
+    assert_mission_equals_replay(bag, results, scenario)
+    reasons = [[d.reason for d in step.decisions] for step in bag["/safety_decisions"]]
+    assert reasons == [[SafetyReason(int(r)).label for r in result.reasons[0]] for result in results]
 
 
 def test_a_graph_under_a_simulator_namespace_flies_the_same_mission(tmp_path):

@@ -57,6 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--agreement-with", metavar="POLICY",
                         help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
                              "demonstrator) and report how often --policy takes its action, per action")
+    parser.add_argument("--return-reserve", type=int, metavar="STEPS",
+                        help="fly with the safety controller's low-battery return (not in the paper): a UAV whose "
+                             "flight time left is at most its way home + 1 + STEPS is flown home and lands "
+                             "(default: off, as in the paper)")
     parser.add_argument("--missions-per-batch", type=int, default=250,
                         help="episodes flown at once in the batched simulator (default: %(default)s)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
@@ -94,13 +98,15 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--missions-per-batch must be at least 1, got {args.missions_per_batch}")
     if args.seed < 0:
         raise UserInputError(f"--seed must be >= 0, got {args.seed}")
+    if args.return_reserve is not None and args.return_reserve < 0:
+        raise UserInputError(f"--return-reserve must be >= 0 steps, got {args.return_reserve}")
 
     import torch
 
     from uav_harvest.core.evaluation import evaluate_policy, plot_sweep, sweep
     from uav_harvest.core.maps import load_map
     from uav_harvest.core.shadowing import los_table
-    from uav_harvest.core.world import World
+    from uav_harvest.core.world import World, WorldConfig
 
     if args.threads is not None:
         if args.threads < 1:
@@ -112,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     policy, note = resolve_policy(args.policy, grid_map, table, args.seed)
     if note:
         print(f"uav-harvest evaluate: {note}", file=sys.stderr)
-    world = World(grid_map, None, table)
+    world = World(grid_map, WorldConfig(return_reserve=args.return_reserve), table)
     progress = not (args.quiet or args.json)
 
     if args.agreement_with is not None:
@@ -135,18 +141,21 @@ def run(args: argparse.Namespace) -> int:
                                  missions_per_batch=args.missions_per_batch, progress=progress,
                                  description=f"evaluate {policy.name}")
         summary = {**result.summary(), "policy": policy.name, "policy_description": policy.description,
-                   "settings": settings}
+                   "settings": settings, "return_reserve": args.return_reserve}
         print(json.dumps(summary) if args.json else format_summary(summary))
         return 0
 
     episodes = args.episodes or DEFAULT_SWEEP_EPISODES
     points = sweep(grid_map, policy, args.sweep, args.values, episodes, seed=args.seed, settings=settings,
                    world=world, missions_per_batch=args.missions_per_batch, progress=progress)
+    label = policy.description + ("" if args.return_reserve is None else
+                                  f" + low-battery return (reserve {args.return_reserve})")
     if args.plot is not None:
-        plot_sweep(grid_map, args.sweep, points, args.plot, policy.description)
-    report = {"map": grid_map.name, "policy": policy.name, "policy_description": policy.description,
+        plot_sweep(grid_map, args.sweep, points, args.plot, label)
+    report = {"map": grid_map.name, "policy": policy.name, "policy_description": label,
               "parameter": args.sweep, "episodes": episodes, "seed": args.seed, "settings": settings,
-              "points": [point.summary() for point in points], "plot": str(args.plot) if args.plot else None}
+              "points": [point.summary() for point in points], "return_reserve": args.return_reserve,
+              "plot": str(args.plot) if args.plot else None}
     print(json.dumps(report) if args.json else format_sweep(report))
     return 0
 
@@ -159,7 +168,9 @@ def format_summary(summary: dict) -> str:
     settings = ", ".join(f"{k}={v:g}" for k, v in summary["settings"].items()) or "sampled from the map's ranges"
     lines = [
         f"{summary['map']}: {summary['policy_description']} ({summary['policy']}), {summary['episodes']} episodes "
-        f"from seed {summary['seed']}; scenarios: {settings}",
+        f"from seed {summary['seed']}; scenarios: {settings}"
+        + ("" if summary.get("return_reserve") is None else
+           f"; with the low-battery return (reserve {summary['return_reserve']} steps)"),
         f"{'metric':<34}{'mean':>9}   95 % interval",
     ]
     for key, label in (("successful_landing", "successful landing"), ("collection_ratio", "collection ratio"),

@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--telemetry", default="sim", metavar="sim|fake|bag:PATH",
                         help="sim: world_sim simulates the UAVs; fake: telemetry_bridge with one fake_vehicle per UAV; "
                              "bag:PATH: telemetry_bridge fed the UAV poses (and the scenario) of a recorded mission bag")
+    parser.add_argument("--return-reserve", type=int, metavar="STEPS",
+                        help="the safety controller's low-battery return (not in the paper): a UAV whose flight "
+                             "time left is at most its way home + 1 + STEPS is flown home and lands "
+                             "(default: the params file's return_reserve, -1 = off)")
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     parser.add_argument("--verbose", action="store_true", help="echo every node's log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
@@ -103,6 +107,8 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     for name in ("uavs", "devices"):
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
+    if args.return_reserve is not None and args.return_reserve < 0:
+        raise UserInputError(f"--return-reserve must be >= 0 steps, got {args.return_reserve}")
     for name in ("flight_time", "data", "seed"):
         if getattr(args, name) < 0:
             raise UserInputError(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
@@ -148,7 +154,8 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
     check_destination(args.bag, min_free_mb=64.0, what="--bag")  # the recorder's own check, before start
     config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
                          flight_time=args.flight_time, data=args.data, seed=args.seed, policy=policy,
-                         bag_dir=args.bag, telemetry=telemetry, replay_bag=replay_bag, scenario_file=scenario_file)
+                         bag_dir=args.bag, telemetry=telemetry, replay_bag=replay_bag, scenario_file=scenario_file,
+                         return_reserve=args.return_reserve)
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     source = {"sim": "simulated by world_sim", "fake": "telemetry_bridge + fake vehicles",
               "bag": f"telemetry_bridge + the poses of {replay_bag}"}[telemetry]

@@ -49,6 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="training runs with and without demonstrations: learning curves at an equal update budget")
     parser.add_argument("--training-cost", nargs="+", type=Path, default=[], metavar="RUN_DIR",
                         help="training run folders whose steps, updates, wall and CPU time to report")
+    parser.add_argument("--return-reserve", type=non_negative, metavar="STEPS",
+                        help="Table 3 also evaluates each learned policy with the safety controller's low-battery "
+                             "return with STEPS spare steps (not in the paper; default: not shown)")
     parser.add_argument("--quick", action="store_true",
                         help="tiny episode counts and few latency samples (smoke tests, CI); not a result")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -95,6 +98,8 @@ def command_line(args: argparse.Namespace, maps: list[str], episodes: int, sweep
         words += ["--demo-curves", args.demo_curves]
     if args.training_cost:
         words += ["--training-cost", *map(str, args.training_cost)]
+    if args.return_reserve is not None:
+        words += ["--return-reserve", str(args.return_reserve)]
     if args.quick:
         words.append("--quick")
     return shlex.join(words)
@@ -112,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out, figures=args.figures, maps=maps, policies=parse_policies(args.policy), episodes=episodes,
         sweep_episodes=sweep_episodes, seed=args.seed, fig4=parse_pairs(args.fig4, "--fig4", ("map", "scalar")),
         demo_curves=parse_pairs(args.demo_curves, "--demo-curves", ("with", "without")),
-        training_cost=list(args.training_cost), quick=args.quick,
+        training_cost=list(args.training_cost), return_reserve=args.return_reserve, quick=args.quick,
         command=command_line(args, maps, episodes, sweep_episodes), progress=not args.quiet,
         latency_iterations=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_ITERATIONS,
         latency_warmup=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_WARMUP,

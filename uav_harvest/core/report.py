@@ -69,6 +69,7 @@ class ReportSettings:
     fig4: dict[str, Path] = field(default_factory=dict)  # "map" / "scalar" -> run folder
     demo_curves: dict[str, Path] = field(default_factory=dict)  # "with" / "without" -> run folder
     training_cost: list[Path] = field(default_factory=list)
+    return_reserve: int | None = None  # also evaluate the learned policy with the low-battery return
     quick: bool = False
     command: str = "uav-harvest report"
     progress: bool = True
@@ -427,21 +428,37 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
                                              world=context.world, progress=settings.progress,
                                              description=f"{name} {label}")
             bar.update(1)
+        guarded = "ours" in results and settings.return_reserve is not None
+        if guarded:
+            from uav_harvest.core.world import World, WorldConfig
+
+            world = World(context.grid_map, WorldConfig(return_reserve=settings.return_reserve), context.los_table)
+            results["ours_return"] = evaluate_policy(context.grid_map, context.policies["ours"], settings.episodes,
+                                                     seed=settings.seed, world=world, progress=settings.progress,
+                                                     description=f"{name} ours + return")
+            bar.update(1)
         paper = PAPER_TABLE3.get(name)
-        header = ["metric", *([_label("ours")] if "ours" in results else []), "paper (Table 3)", "greedy", "random"]
+        ours = [label for label in ("ours", "ours_return") if label in results]
+        header = ["metric", *[_label("ours")] * ("ours" in results),
+                  *[f"ours + low-battery return ({settings.return_reserve})"] * guarded,
+                  "paper (Table 3)", "greedy", "random"]
         rows = []
         for metric in METRICS:
             row = [METRIC_LABELS[metric]]
-            if "ours" in results:
-                row.append(f"{_pct(results['ours'].mean(metric))} {_ci(results['ours'].ci95(metric))}")
+            row += [f"{_pct(results[label].mean(metric))} {_ci(results[label].ci95(metric))}" for label in ours]
             row.append(_pct(paper[metric]) if paper else "—")
             for label in ("greedy", "random"):
                 row.append(f"{_pct(results[label].mean(metric))} {_ci(results[label].ci95(metric))}")
             rows.append(row)
-        rows.append(["mean return per UAV", *([f"{results['ours'].mean('episode_return'):.1f}"] if "ours" in results
-                                               else []), "—", f"{results['greedy'].mean('episode_return'):.1f}",
+        rows.append(["mean return per UAV", *[f"{results[label].mean('episode_return'):.1f}" for label in ours],
+                     "—", f"{results['greedy'].mean('episode_return'):.1f}",
                      f"{results['random'].mean('episode_return'):.1f}"])
         lines += _table(header, rows)
+        if guarded:
+            lines += [f"*ours + low-battery return*: the same policy with the safety controller's optional "
+                      f"low-battery return (`--return-reserve {settings.return_reserve}`, not in the paper): a UAV "
+                      f"whose flight time left is at most its way home + 1 + {settings.return_reserve} steps is "
+                      "flown home on a shortest path and lands.", ""]
         if paper is None:
             lines += [f"The paper has no results for map `{name}`.", ""]
     return lines
@@ -686,7 +703,8 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     figures = _Figures(settings.figures, settings.out)
     started = datetime.datetime.now(datetime.timezone.utc)
     sweeps = sum(len(c.policies) for c in contexts) * len(SCENARIO_PARAMETERS)
-    total = sum(len(c.policies) for c in contexts) + sweeps + len(FIG5_UAVS) * len(contexts) + len(contexts)
+    guarded = sum("ours" in c.policies for c in contexts) if settings.return_reserve is not None else 0
+    total = sum(len(c.policies) for c in contexts) + guarded + sweeps + len(FIG5_UAVS) * len(contexts) + len(contexts)
     lines = ["# Evaluation", "",
              f"Generated on {started:%Y-%m-%d %H:%M} UTC by", "", "```bash", settings.command, "```", "",
              f"uav_harvest {uav_harvest.__version__}, torch {torch.__version__}, Python {platform.python_version()}, "

@@ -31,6 +31,7 @@ class SafetyReason(IntEnum):
     TIMEOUT = 6  # set by the safety_controller node: no action arrived in time
     UNHEALTHY = 7  # set by the safety_controller node: the UAV's policy is not healthy
     INACTIVE = 8  # the UAV is landed, crashed or absent: it takes no action
+    LOW_BATTERY = 9  # the low-battery return flew the UAV home (optional, not in the paper)
 
     @property
     def label(self) -> str:
@@ -192,3 +193,42 @@ def health_overrides(
     for mission, uav in np.argwhere(homing):
         actions[mission, uav] = planner.action(uav_cell[mission, uav])
     return actions, held | homing
+
+
+# --- the low-battery return (optional; not in the paper) ---------------------------------------------
+
+def low_battery_overrides(
+    planner: ReturnPlanner,
+    uav_cell: np.ndarray,
+    uav_active: np.ndarray,
+    flight_time_left: np.ndarray,
+    requested_actions: np.ndarray,
+    reserve: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(actions to arbitrate int8 [N, I], overridden bool [N, I]): return to land on a low battery.
+
+    A real autopilot's return-to-home: a UAV whose flight time left is at most the steps of its way
+    home, plus one for the landing, plus ``reserve`` spare steps, no longer flies its policy but the
+    planner's shortest path to L, and lands. The paper's UAVs must learn when to turn back (running out
+    of flight time airborne is a crash); this rule only ever acts when the policy has left it late.
+    Its actions still go through :func:`arbitrate`. UAVs that cannot reach L at all fly their policy.
+    """
+    if reserve < 0:
+        raise ValueError(f"the low-battery reserve must be >= 0 steps, got {reserve}")
+    uav_cell = np.asarray(uav_cell)
+    actions = np.asarray(requested_actions).astype(np.int8, copy=True)
+    distance = planner.landing_distance
+    x = uav_cell[..., 0].clip(0, planner.grid_map.width - 1)
+    y = uav_cell[..., 1].clip(0, planner.grid_map.height - 1)
+    steps_home = distance[x, y].astype(np.int64)
+    reachable = steps_home < np.iinfo(distance.dtype).max
+    low = np.asarray(uav_active, dtype=bool) & reachable & (
+        np.asarray(flight_time_left, dtype=np.int64) <= steps_home + 1 + int(reserve))
+    for mission, uav in np.argwhere(low):
+        actions[mission, uav] = planner.action(uav_cell[mission, uav])
+    return actions, low
+
+
+def label_overrides(reasons: np.ndarray, overridden: np.ndarray, reason: SafetyReason) -> np.ndarray:
+    """``reasons`` with ``reason`` where an override's action was accepted (a rule may still replace it)."""
+    return np.where(overridden & (reasons == SafetyReason.ACCEPTED), np.int8(reason), reasons).astype(np.int8)

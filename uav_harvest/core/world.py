@@ -24,7 +24,14 @@ from uav_harvest.core import fading
 from uav_harvest.core.channel import ChannelConfig, ChannelTables
 from uav_harvest.core.maps import GridMap
 from uav_harvest.core.rewards import RewardConfig, step_rewards
-from uav_harvest.core.safety import SafetyReason, arbitrate, rejected_by_rules
+from uav_harvest.core.safety import (
+    ReturnPlanner,
+    SafetyReason,
+    arbitrate,
+    label_overrides,
+    low_battery_overrides,
+    rejected_by_rules,
+)
 from uav_harvest.core.scenario import Scenario, batch_from_scenarios
 from uav_harvest.core.state import MissionBatch
 from uav_harvest.core.types import ACTION_DELTAS, Action, UavStatus
@@ -34,6 +41,9 @@ from uav_harvest.core.types import ACTION_DELTAS, Action, UavStatus
 class WorldConfig:
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
+    # The safety controller's low-battery return (core.safety.low_battery_overrides) with this many
+    # spare steps; None: off, as in the paper (UAVs must turn back by themselves).
+    return_reserve: int | None = None
 
 
 @dataclass
@@ -121,6 +131,7 @@ class World:
         self._seeds = np.zeros(0, dtype=np.uint64)
         self._fading_keys = np.zeros(0, dtype=np.uint64)
         self._scenarios: list[Scenario] = []
+        self._return_planner: ReturnPlanner | None = None
 
     # --- state -----------------------------------------------------------------------------------
     @property
@@ -182,8 +193,15 @@ class World:
         """Arbitrate the requested actions [N, I] with the safety rules and advance one step."""
         state = self.state
         requested = np.asarray(requested_actions)
-        executed, reasons = arbitrate(self.grid_map, state.uav_cell, state.uav_active, requested, state.flight_time_left)
-        return self._advance(requested, executed, reasons)
+        if self.config.return_reserve is None:
+            executed, reasons = arbitrate(self.grid_map, state.uav_cell, state.uav_active, requested, state.flight_time_left)
+            return self._advance(requested, executed, reasons)
+        if self._return_planner is None:
+            self._return_planner = ReturnPlanner(self.grid_map)
+        to_arbitrate, overridden = low_battery_overrides(self._return_planner, state.uav_cell, state.uav_active,
+                                                         state.flight_time_left, requested, self.config.return_reserve)
+        executed, reasons = arbitrate(self.grid_map, state.uav_cell, state.uav_active, to_arbitrate, state.flight_time_left)
+        return self._advance(requested, executed, label_overrides(reasons, overridden, SafetyReason.LOW_BATTERY))
 
     def apply(
         self,

@@ -7,7 +7,9 @@ on the map rebuilt from the MissionDescription (so it always matches world_sim's
 SafetyDecisions of step t. A UAV whose telemetry is unhealthy (UavState.healthy false, set by the
 telemetry_bridge) is held (hover, reason ``unhealthy``); once it is healthy again it flies home on a
 shortest path and lands, whatever its policy asks (:func:`uav_harvest.core.safety.health_overrides`,
-reason ``unhealthy``; the way home still obeys every rule).
+reason ``unhealthy``; the way home still obeys every rule). With ``return_reserve`` >= 0, a UAV whose
+flight time left is at most its way home + 1 + return_reserve steps is flown home the same way (reason
+``low_battery``, :func:`uav_harvest.core.safety.low_battery_overrides`); off (-1) by default, as in the paper.
 """
 from __future__ import annotations
 
@@ -48,7 +50,14 @@ class Round:
 def make_node():
     from rclpy.node import Node
 
-    from uav_harvest.core.safety import ReturnPlanner, SafetyReason, arbitrate, health_overrides
+    from uav_harvest.core.safety import (
+        ReturnPlanner,
+        SafetyReason,
+        arbitrate,
+        health_overrides,
+        label_overrides,
+        low_battery_overrides,
+    )
     from uav_harvest.core.types import NUM_ACTIONS, Action
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import declare_node_parameters
@@ -60,6 +69,8 @@ def make_node():
             self.sim_ns = topics.sim_namespace_of(self.get_namespace())
             self.params = declare_node_parameters(self, "safety_controller")
             self.timeout_s = float(self.params["timeout_s"])
+            reserve = int(self.params["return_reserve"])
+            self.return_reserve = None if reserve < 0 else reserve
             self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                                        topics.SAFETY_DECISIONS.qos())
             self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
@@ -83,7 +94,8 @@ def make_node():
             self.timeout_timer = self.create_timer(self.timeout_s, self._on_timeout)
             self.timeout_timer.cancel()
             self._subscribe_requests(topics.PRESUBSCRIBED_UAVS)
-            self.get_logger().info(f"safety_controller is up: timeout {self.timeout_s:g} s")
+            self.get_logger().info(f"safety_controller is up: timeout {self.timeout_s:g} s, low-battery return "
+                                   + ("off" if self.return_reserve is None else f"with {self.return_reserve} spare steps"))
 
         # --- inputs --------------------------------------------------------------------------
         def _subscribe_requests(self, num_uavs: int) -> None:
@@ -209,11 +221,18 @@ def make_node():
             planner = self.planners.setdefault(self.grid_map.content_hash, ReturnPlanner(self.grid_map))
             to_arbitrate, overridden = health_overrides(planner, current.uav_cell, current.active, current.healthy,
                                                         current.returning, requested)
+            low_battery = np.zeros_like(overridden)
+            if self.return_reserve is not None:  # the rest fly home too when their flight time runs low
+                to_arbitrate, low_battery = low_battery_overrides(planner, current.uav_cell, current.active & ~overridden,
+                                                                  current.flight_time_left, to_arbitrate,
+                                                                  self.return_reserve)
             executed, reasons = arbitrate(self.grid_map, current.uav_cell, current.active, to_arbitrate,
                                           current.flight_time_left)
-            reasons[overridden & (reasons == SafetyReason.ACCEPTED)] = SafetyReason.UNHEALTHY
+            reasons = label_overrides(reasons, overridden, SafetyReason.UNHEALTHY)
+            reasons = label_overrides(reasons, low_battery, SafetyReason.LOW_BATTERY)
             for uav in timed_out:
-                reasons[0, uav] = SafetyReason.TIMEOUT
+                if not low_battery[0, uav]:  # a UAV flown home did not need its request
+                    reasons[0, uav] = SafetyReason.TIMEOUT
             message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
                                                       reasons[0], self.get_clock().now().to_msg())
             self.decisions_pub.publish(message)

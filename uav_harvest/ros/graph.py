@@ -40,6 +40,7 @@ class GraphConfig:
     bag_dir: Path | None = Path("bags")  # None: no recorder
     mode: str = "lockstep"
     safety_timeout_s: float | None = None  # None: the params file's / node default
+    return_reserve: int | None = None  # safety_controller's low-battery return; None: the params file's (off)
     publish_viewer: bool = True
     mission_timeout_s: float = 0.0
     world_parameters: dict[str, Any] = field(default_factory=dict)  # extra world_sim parameters
@@ -148,6 +149,8 @@ class MissionGraph:
             self.recorder = self._start("recorder", {"path": str(Path(config.bag_dir).resolve())}, config.namespace)
             ready.append(self.recorder)
         safety = {} if config.safety_timeout_s is None else {"timeout_s": float(config.safety_timeout_s)}
+        if config.return_reserve is not None:
+            safety["return_reserve"] = int(config.return_reserve)
         ready.append(self._start("safety_controller", safety, config.namespace))
         for uav in range(config.uavs):
             ready.append(self._start("policy", {**config.policy_parameters(), "uav_id": uav},

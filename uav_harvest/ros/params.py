@@ -89,6 +89,9 @@ WORLD_SIM = (
 SAFETY_CONTROLLER = (
     ParamSpec("timeout_s", 1.0, "how long to wait for a UAV's action request before it hovers (reason timeout)",
               minimum=0.0, exclusive_minimum=True),
+    ParamSpec("return_reserve", -1, "low-battery return (not in the paper): a UAV whose flight time left is at most "
+                                    "its way home + 1 + return_reserve steps is flown home and lands (reason "
+                                    "low_battery); -1 = off, as in the paper", minimum=-1),
 )
 
 POLICY = (
