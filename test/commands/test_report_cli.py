@@ -123,6 +123,20 @@ def test_quick_report_with_baselines_only(capsys, runs):
     assert "| 4 (outside) |" in markdown  # out-of-distribution sweep points are marked
 
 
+def test_a_second_report_reads_its_evaluations_from_the_cache_with_the_same_numbers(capsys, runs):
+    cache = runs / "evaluation-cache"
+    tables = []
+    for name in ("cached-first", "cached-second"):
+        code, err = report(capsys, runs, name, "--cache", str(cache))
+        assert code == 0, err
+        markdown = (runs / name / "EVALUATION.md").read_text()
+        tables.append(markdown.split("## Monte Carlo performance")[1].split("## Generalization")[0])
+    assert "read from the evaluation cache" not in (runs / "cached-first" / "EVALUATION.md").read_text()
+    assert f"read from the evaluation cache (`{cache}`)" in markdown
+    assert tables[0] == tables[1]
+    assert list(cache.glob("*.npz"))
+
+
 def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
     code, err = report(capsys, runs, "learned", "--policy", f"tiny10={runs / 'maps'}",
                        "--fig4", f"map={runs / 'maps'},scalar={runs / 'scalar'}",
@@ -156,6 +170,7 @@ def test_bad_report_arguments_are_refused(capsys, runs):
         (["--policy", "elsewhere=x"], "not one of the --maps"),
         (["--policy", "tiny10=greedy"], "a baseline is not a learned policy"),
         (["--training-cost", str(runs / "missing")], "no such run folder"),
+        (["--cache", str(runs / "cache"), "--no-cache"], "one or the other"),
     ):
         code, err = report(capsys, runs, "bad", *extra)
         assert code == 2 and message in err and "Traceback" not in err, (extra, err)

@@ -52,6 +52,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--return-reserve", type=non_negative, metavar="STEPS",
                         help="Table 3 also evaluates each learned policy with the safety controller's low-battery "
                              "return with STEPS spare steps (not in the paper; default: not shown)")
+    parser.add_argument("--cache", type=Path, metavar="DIR",
+                        help="evaluation cache: an evaluation of the same code, map, policy, scenarios and world "
+                             "is read back instead of flown again (default: $UAV_HARVEST_CACHE/evaluations, else "
+                             "~/.cache/uav_harvest/evaluations)")
+    parser.add_argument("--no-cache", action="store_true", help="fly every evaluation, read and write no cache")
     parser.add_argument("--quick", action="store_true",
                         help="tiny episode counts and few latency samples (smoke tests, CI); not a result")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -107,7 +112,10 @@ def command_line(args: argparse.Namespace, maps: list[str], episodes: int, sweep
 
 def run(args: argparse.Namespace) -> int:
     from uav_harvest.core import report
+    from uav_harvest.core.evaluation_cache import evaluation_cache_dir
 
+    if args.cache is not None and args.no_cache:
+        raise UserInputError("--cache and --no-cache: one or the other")
     maps = [entry.strip() for entry in args.maps.split(",") if entry.strip()]
     if not maps:
         raise UserInputError(f"--maps {args.maps!r}: give at least one map")
@@ -118,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         sweep_episodes=sweep_episodes, seed=args.seed, fig4=parse_pairs(args.fig4, "--fig4", ("map", "scalar")),
         demo_curves=parse_pairs(args.demo_curves, "--demo-curves", ("with", "without")),
         training_cost=list(args.training_cost), return_reserve=args.return_reserve, quick=args.quick,
+        cache=None if args.no_cache else (args.cache or evaluation_cache_dir()),
         command=command_line(args, maps, episodes, sweep_episodes), progress=not args.quiet,
         latency_iterations=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_ITERATIONS,
         latency_warmup=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_WARMUP,

@@ -24,7 +24,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from uav_harvest.core.scenario import MAX_SEED, ScenarioSpec, batch_from_scenari
 from uav_harvest.core.world import World, WorldConfig, mission_metrics
 from uav_harvest.core.types import Action
 from uav_harvest.errors import UserInputError
+
+if TYPE_CHECKING:
+    from uav_harvest.core.evaluation_cache import EvaluationCache
 
 Z_95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
 METRICS = ("successful_landing", "collection_ratio", "cral")
@@ -191,11 +194,14 @@ def evaluation_seeds(seed: int, episodes: int) -> np.ndarray:
 def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, spec: ScenarioSpec | None = None,
                     world: World | None = None, los_table: np.ndarray | None = None,
                     world_config: WorldConfig | None = None, missions_per_batch: int = 250,
-                    progress: bool = False, description: str = "evaluate") -> EvaluationResult:
+                    progress: bool = False, description: str = "evaluate",
+                    cache: "EvaluationCache | None" = None) -> EvaluationResult:
     """Fly ``episodes`` random scenarios with ``policy`` (any object with ``act(state)``), greedy.
 
     ``world`` is reused when given (its state is replaced); otherwise one is built from ``los_table``
-    (computed or read from the cache when omitted) and ``world_config``.
+    (computed or read from the cache when omitted) and ``world_config``. With a ``cache``
+    (:class:`~uav_harvest.core.evaluation_cache.EvaluationCache`) a stored identical evaluation is
+    returned instead of flown, and a flown one is stored.
     """
     from tqdm import tqdm
 
@@ -203,6 +209,11 @@ def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, 
     seeds = evaluation_seeds(int(seed), int(episodes))
     if world is None:
         world = World(grid_map, world_config, los_table)
+    key = None if cache is None else cache.key(grid_map, policy, episodes, seed, spec, world.config,
+                                               max(1, missions_per_batch))
+    stored = None if key is None else cache.load(key)
+    if stored is not None:
+        return stored
     outcome = {name: [] for name in ("num_uavs", "landed", "ratio", "cral", "return", "steps")}
     with tqdm(total=len(seeds), desc=description, unit="episode", disable=not progress, leave=False) as bar:
         for start in range(0, len(seeds), max(1, missions_per_batch)):
@@ -228,12 +239,15 @@ def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, 
             outcome["return"].append(returns.sum(axis=1) / np.maximum(num_uavs, 1))
             outcome["steps"].append(state.step.astype(np.int64))
     joined = {name: np.concatenate(parts) for name, parts in outcome.items()}
-    return EvaluationResult(
+    result = EvaluationResult(
         seeds=seeds, num_uavs=joined["num_uavs"], successful_landing=joined["landed"].astype(bool),
         collection_ratio=joined["ratio"], cral=joined["cral"], episode_return=joined["return"],
         steps=joined["steps"],
         info={"map": grid_map.name, "policy": getattr(policy, "name", type(policy).__name__), "seed": int(seed)},
     )
+    if key is not None:
+        cache.store(key, result)
+    return result
 
 
 @dataclass
@@ -310,7 +324,7 @@ class SweepPoint:
 def sweep(grid_map: GridMap, policy, parameter: str, values: Sequence[float | int] | None, episodes: int, *,
           seed: int = 0, settings: dict[str, float | int] | None = None, world: World | None = None,
           los_table: np.ndarray | None = None, missions_per_batch: int = 250,
-          progress: bool = False) -> list[SweepPoint]:
+          progress: bool = False, cache: "EvaluationCache | None" = None) -> list[SweepPoint]:
     """Evaluate at each value of one scenario parameter (paper Fig. 8); the same seeds for every point."""
     if parameter not in SCENARIO_PARAMETERS:
         raise UserInputError(f"--sweep: unknown scenario parameter '{parameter}' (valid: {', '.join(SCENARIO_PARAMETERS)})")
@@ -327,7 +341,7 @@ def sweep(grid_map: GridMap, policy, parameter: str, values: Sequence[float | in
         spec = scenario_spec(grid_map, {**settings, parameter: value})
         result = evaluate_policy(grid_map, policy, episodes, seed=seed, spec=spec, world=world,
                                  missions_per_batch=missions_per_batch, progress=progress,
-                                 description=f"{parameter}={value:g}")
+                                 description=f"{parameter}={value:g}", cache=cache)
         result.info[parameter] = value
         points.append(SweepPoint(value, bool(low <= value <= high), result))
     return points

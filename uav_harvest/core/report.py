@@ -70,11 +70,17 @@ class ReportSettings:
     demo_curves: dict[str, Path] = field(default_factory=dict)  # "with" / "without" -> run folder
     training_cost: list[Path] = field(default_factory=list)
     return_reserve: int | None = None  # also evaluate the learned policy with the low-battery return
+    cache: Path | None = None  # evaluation cache folder (core.evaluation_cache); None: fly every evaluation
     quick: bool = False
     command: str = "uav-harvest report"
     progress: bool = True
     latency_iterations: int = LATENCY_ITERATIONS
     latency_warmup: int = LATENCY_WARMUP
+
+    def __post_init__(self) -> None:
+        from uav_harvest.core.evaluation_cache import EvaluationCache
+
+        self.evaluation_cache = EvaluationCache(self.cache) if self.cache is not None else None
 
 
 @dataclass
@@ -426,7 +432,7 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
         for label, policy in context.policies.items():
             results[label] = evaluate_policy(context.grid_map, policy, settings.episodes, seed=settings.seed,
                                              world=context.world, progress=settings.progress,
-                                             description=f"{name} {label}")
+                                             description=f"{name} {label}", cache=settings.evaluation_cache)
             bar.update(1)
         guarded = "ours" in results and settings.return_reserve is not None
         if guarded:
@@ -435,7 +441,8 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
             world = World(context.grid_map, WorldConfig(return_reserve=settings.return_reserve), context.los_table)
             results["ours_return"] = evaluate_policy(context.grid_map, context.policies["ours"], settings.episodes,
                                                      seed=settings.seed, world=world, progress=settings.progress,
-                                                     description=f"{name} ours + return")
+                                                     description=f"{name} ours + return",
+                                                     cache=settings.evaluation_cache)
             bar.update(1)
         paper = PAPER_TABLE3.get(name)
         ours = [label for label in ("ours", "ours_return") if label in results]
@@ -483,7 +490,7 @@ def _sweep_section(contexts: list[_MapContext], settings: ReportSettings, figure
                 try:
                     series[_label(label)] = sweep(context.grid_map, policy, parameter, None, settings.sweep_episodes,
                                                   seed=settings.seed, world=context.world,
-                                                  progress=settings.progress)
+                                                  progress=settings.progress, cache=settings.evaluation_cache)
                 except UserInputError as error:
                     problems.append(f"{_label(label)}: {error}")
                 bar.update(1)
@@ -715,6 +722,7 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     if settings.quick:
         lines += [f"> **Quick mode** (`--quick`): {settings.episodes} scenarios per table, {settings.sweep_episodes} "
                   "per sweep point, few latency samples. A smoke test of the pipeline, not a result.", ""]
+    cache_note_at = len(lines)
     lines += ["Policies per map:", ""]
     lines += [f"- **{c.grid_map.name}**: {c.learned_note}" for c in contexts] + [""]
     with tqdm(total=total, desc="report", unit="part", disable=not settings.progress, leave=False) as bar:
@@ -735,6 +743,13 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
             figures, "demonstrations_learning_curves.png")
         lines += _training_cost_section([Path(run) for run in settings.training_cost])
         lines += _inference_section(contexts, settings, settings.fig4.get("scalar"), bar)
+    cache = settings.evaluation_cache
+    if cache is not None and cache.hits:
+        lines[cache_note_at:cache_note_at] = [
+            f"{cache.hits} of the {cache.hits + cache.misses} cacheable evaluations (learned and greedy policies; "
+            f"random is always flown) were read from the evaluation cache (`{cache.folder}`): results of an "
+            "earlier run with the same simulator code, map, policy weights, scenarios and world config, so "
+            "identical to flying them again.", ""]
     finished = datetime.datetime.now(datetime.timezone.utc)
     lines += [f"Report run time: {_duration((finished - started).total_seconds())}.", ""]
     markdown = "\n".join(lines)
