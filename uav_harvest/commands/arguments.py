@@ -20,3 +20,8 @@ def whole_number(minimum: int) -> Callable[[str], int]:
 
 positive = whole_number(1)
 non_negative = whole_number(0)
+
+
+#: What --return-reserve STEPS does (evaluate, mission, report).
+RETURN_RESERVE_RULE = ("the safety controller's low-battery return (not in the paper): a UAV whose flight time left "
+                       "is at most its way home + 1 + STEPS is flown home and lands")

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -58,9 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
                              "demonstrator) and report how often --policy takes its action, per action")
     parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help="fly with the safety controller's low-battery return (not in the paper): a UAV whose "
-                             "flight time left is at most its way home + 1 + STEPS is flown home and lands "
-                             "(default: off, as in the paper)")
+                        help=f"fly with {RETURN_RESERVE_RULE} (default: off, as in the paper)")
     parser.add_argument("--missions-per-batch", type=int, default=250,
                         help="episodes flown at once in the batched simulator (default: %(default)s)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
 
 
@@ -48,9 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="sim: world_sim simulates the UAVs; fake: telemetry_bridge with one fake_vehicle per UAV; "
                              "bag:PATH: telemetry_bridge fed the UAV poses (and the scenario) of a recorded mission bag")
     parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help="the safety controller's low-battery return (not in the paper): a UAV whose flight "
-                             "time left is at most its way home + 1 + STEPS is flown home and lands "
-                             "(default: the params file's return_reserve, -1 = off)")
+                        help=f"{RETURN_RESERVE_RULE} (default: the params file's return_reserve, -1 = off)")
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     parser.add_argument("--verbose", action="store_true", help="echo every node's log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")

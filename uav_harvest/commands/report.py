@@ -6,7 +6,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from uav_harvest.commands.arguments import non_negative, positive
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive
 from uav_harvest.errors import UserInputError
 
 DEFAULT_MAPS = "manhattan32,urban50"
@@ -50,8 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--training-cost", nargs="+", type=Path, default=[], metavar="RUN_DIR",
                         help="training run folders whose steps, updates, wall and CPU time to report")
     parser.add_argument("--return-reserve", type=non_negative, metavar="STEPS",
-                        help="Table 3 also evaluates each learned policy with the safety controller's low-battery "
-                             "return with STEPS spare steps (not in the paper; default: not shown)")
+                        help=f"Table 3 also evaluates each learned policy with {RETURN_RESERVE_RULE} "
+                             "(default: not shown)")
     parser.add_argument("--cache", type=Path, metavar="DIR",
                         help="evaluation cache: an evaluation of the same code, map, policy, scenarios and world "
                              "is read back instead of flown again (default: $UAV_HARVEST_CACHE/evaluations, else "
