@@ -192,6 +192,29 @@ def test_prefill_stores_each_uav_with_its_own_action():
     assert (np.bincount(sample.uav_index, minlength=3) > 0).all()
 
 
+@pytest.mark.parametrize("return_reserve", [None, 2])  # 2 spare steps: room for a UAV in the way
+def test_with_the_low_battery_return_no_uav_crashes_and_a_uav_flown_home_learns_its_move(return_reserve):
+    grid_map = small_map(8, uavs=(2, 2), devices=(2, 2), flight_time=(10, 14))
+    config = RESUME_CONFIG.replace(return_reserve=return_reserve, eval_episodes=10)
+    trainer = Trainer(grid_map, config, seed=4, progress=False)
+    trainer.train(80)  # the untrained network rarely turns back by itself
+    online = np.arange(config.replay_prefill, len(trainer.replay))  # the network's own transitions
+    sample = trainer.replay.gather(online)
+    rows = np.arange(len(online))
+    before = sample.state.uav_cell[rows, sample.uav_index]
+    after = sample.next_state.uav_cell[rows, sample.uav_index]
+    moved = (after != before).any(axis=1)
+    # Every stored move is the action that moved the UAV, also where the return overrode the network.
+    np.testing.assert_array_equal(after[moved] - before[moved], ACTION_DELTAS[sample.action[moved]])
+    status = sample.next_state.uav_status[rows, sample.uav_index]
+    held = trainer.evaluate().summary()
+    if return_reserve is None:
+        assert (status == UavStatus.CRASHED).any() and held["successful_landing"] < 1.0
+    else:
+        assert not (status == UavStatus.CRASHED).any() and (status == UavStatus.LANDED).any()
+        assert held["successful_landing"] == 1.0
+
+
 @pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
                     reason="SIGINT handlers can only be installed from the main thread")
 def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path):

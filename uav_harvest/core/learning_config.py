@@ -123,6 +123,9 @@ class LearningConfig:
     checkpoint_every: int = 25_000  # mission steps between checkpoints (one is also written at the end)
     eval_every: int = 25_000  # mission steps between greedy evaluations on the held seeds (0: only at the end)
     eval_episodes: int = 100  # held evaluation scenarios per evaluation
+    # Not in the paper: train (and hold out) with the safety controller's low-battery return with this
+    # many spare steps (core.safety.low_battery_overrides); null: off, the UAVs learn to turn back.
+    return_reserve: int | None = None
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     demonstrations: DemonstrationConfig = field(default_factory=DemonstrationConfig)
 
@@ -143,6 +146,8 @@ class LearningConfig:
         _require(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)
         _require(self.eval_every >= 0, "eval_every", "an integer >= 0", self.eval_every)
         _require(self.eval_episodes >= 1, "eval_episodes", "an integer >= 1", self.eval_episodes)
+        _require(self.return_reserve is None or self.return_reserve >= 0, "return_reserve",
+                 "an integer >= 0 or null", self.return_reserve)
 
     def training_steps_for(self, map_name: str) -> int:
         """``training_steps`` or, when null, the paper's length for ``map_name``."""

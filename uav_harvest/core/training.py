@@ -63,7 +63,8 @@ from uav_harvest.core.maps import GridMap
 from uav_harvest.core.nstep import NStepReturns
 from uav_harvest.core.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.core.state import MissionBatch
-from uav_harvest.core.types import NUM_ACTIONS, Action
+from uav_harvest.core.safety import SafetyReason
+from uav_harvest.core.types import NUM_ACTIONS, Action, action_bits
 from uav_harvest.core.world import World, WorldConfig, mission_metrics
 from uav_harvest.errors import UserInputError
 
@@ -164,6 +165,14 @@ def _small_batch_convolutions(enabled: bool):
         torch.backends.mkldnn.enabled = previous
 
 
+def taken_actions(requested: np.ndarray, result) -> np.ndarray:
+    """The actions to learn from, int8 [N, I]: the requested ones (the paper: a safety rule's hover still
+    teaches the requested action, with its penalty), except where the low-battery return flew the UAV
+    home: those learn the action they took."""
+    flown_home = result.reasons == SafetyReason.LOW_BATTERY
+    return np.where(flown_home, result.executed_actions, requested).astype(np.int8)
+
+
 def _agent_keys(agents: np.ndarray) -> list[tuple[int, int]]:
     """The n-step stream key of each (mission slot, UAV) row."""
     return [(int(mission), int(uav)) for mission, uav in agents]
@@ -204,7 +213,7 @@ class Trainer:
 
             los_table = compute_los_table(grid_map)
         self.los_table = los_table
-        self.world_config = world_config or WorldConfig()
+        self.world_config = world_config or WorldConfig(return_reserve=self.config.return_reserve)
         ranges = grid_map.scenario_ranges
         self.max_uavs, self.max_devices = int(ranges.uavs[1]), int(ranges.devices[1])
         # Maps (the paper's agent) or scalars (its Fig. 4 comparison), by observation.kind.
@@ -401,8 +410,11 @@ class Trainer:
             requested, equals = chosen if isinstance(chosen, tuple) else (chosen, None)
             result = world.step(requested)
             rows, uavs = agents[:, 0], agents[:, 1]
+            taken = taken_actions(requested, result)
+            if equals is not None:  # a UAV flown home had one action: the one it took
+                equals = np.where(taken != requested, action_bits(taken), equals)
             before = len(memory)
-            writer.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+            writer.add(state, agents, taken[rows, uavs], result.rewards[rows, uavs], result.state,
                        result.terminal[rows, uavs], keys=_agent_keys(agents),
                        equal_actions=None if equals is None else equals[rows, uavs])
             bar.update(len(memory) - before)
@@ -474,7 +486,8 @@ class Trainer:
         result = self.world.step(requested)
         stepped = clock()
         rows, uavs = agents[:, 0], agents[:, 1]
-        self.nstep.add(state, agents, requested[rows, uavs], result.rewards[rows, uavs], result.state,
+        taken = taken_actions(requested, result)
+        self.nstep.add(state, agents, taken[rows, uavs], result.rewards[rows, uavs], result.state,
                        result.terminal[rows, uavs], keys=_agent_keys(agents))
         missions = self.config.parallel_missions
         self.episode_return += result.rewards
