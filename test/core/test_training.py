@@ -192,6 +192,21 @@ def test_prefill_stores_each_uav_with_its_own_action():
     assert (np.bincount(sample.uav_index, minlength=3) > 0).all()
 
 
+def test_init_from_the_policy_file_of_a_run_with_the_maps_own_observation_sizes(tmp_path):
+    """Policy files store local size and global pool resolved; a run with null ones (the map's) matches them."""
+    grid_map = resume_map()
+    config = RESUME_CONFIG.replace(observation=ObservationConfig())
+    first = Trainer(grid_map, config, seed=0, out_dir=tmp_path / "first", progress=False, tensorboard=False)
+    first.train(4)
+    second = Trainer(grid_map, config, seed=1, progress=False)
+    second.initialize_from(tmp_path / "first" / "policy_last.safetensors")
+    for name, weights in first.agent.online.state_dict().items():
+        assert torch.equal(second.agent.online.state_dict()[name], weights), name
+    with pytest.raises(UserInputError, match="differs from this run's"):
+        Trainer(grid_map, config.replace(observation=ObservationConfig(local_size=11)), seed=1,
+                progress=False).initialize_from(tmp_path / "first" / "policy_last.safetensors")
+
+
 @pytest.mark.parametrize("return_reserve", [None, 2])  # 2 spare steps: room for a UAV in the way
 def test_with_the_low_battery_return_no_uav_crashes_and_a_uav_flown_home_learns_its_move(return_reserve):
     grid_map = small_map(8, uavs=(2, 2), devices=(2, 2), flight_time=(10, 14))

@@ -51,7 +51,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -273,10 +273,16 @@ class Trainer:
         policy = load_policy_spec(str(source), self.grid_map, kind=self.config.observation.kind)
         if not isinstance(policy, DqnPolicy):
             raise UserInputError(f"--init-from {source}: a baseline has no weights to start from")
-        theirs = policy.builder.config
-        if theirs != self.config.observation:
+        from uav_harvest.core.observation import map_global_pool, map_local_size
+
+        def resolved(config):  # null sizes are the map's own; policy files store them resolved
+            return replace(config, local_size=map_local_size(self.grid_map, config),
+                                       global_pool=map_global_pool(self.grid_map, config))
+
+        theirs, ours = resolved(policy.builder.config), resolved(self.config.observation)
+        if theirs != ours:
             raise UserInputError(f"--init-from {source}: its observation config {asdict(theirs)} differs from this "
-                                 f"run's {asdict(self.config.observation)}")
+                                 f"run's {asdict(ours)}")
         try:
             self.agent.online.load_state_dict(policy.network.state_dict())
             self.agent.target.load_state_dict(policy.network.state_dict())
