@@ -235,6 +235,20 @@ def test_missing_policy_hovers_with_reason_timeout_in_realtime_mode(tmp_path):
     assert "/uav1/action_request" not in bag["__types__"]
 
 
+
+def test_the_low_battery_return_lands_a_uav_whose_policy_never_started(tmp_path):
+    world_params = {"seed": 2, "uavs": 2, "devices": 3, "flight_time": 4, "mode": "realtime", "rate_hz": 50.0}
+    bag_path, _ = fly(tmp_path, "random", world_params, policies=range(1),
+                      safety_params={"timeout_s": 0.3, "return_reserve": 0})
+    bag = read_bag(bag_path)
+    missing = [[d for d in step.decisions if d.uav_id == 1][0] for step in bag["/safety_decisions"]]
+    # It starts in L: it hovers (no request, timeout) until its last step of flight time, then the
+    # return lands it (reason low_battery: the missing request did not decide that step).
+    assert [(d.executed_action, d.reason) for d in missing] == [(Action.HOVER, "timeout")] * 3 + [
+        (Action.LAND, "low_battery")]
+    assert bag["/mission_metrics"][0].final_status.tolist()[1] == UavStatus.LANDED
+
+
 # --- tests that talk to the graph from this process --------------------------------------------------
 
 

@@ -230,8 +230,10 @@ def make_node():
                                           current.flight_time_left)
             reasons = label_overrides(reasons, overridden, SafetyReason.UNHEALTHY)
             reasons = label_overrides(reasons, low_battery, SafetyReason.LOW_BATTERY)
+            # Requests of UAVs flown home are still awaited (the bag records what every policy asked, and
+            # the graph stays in lockstep with the core World); a missing one is not a timeout.
             for uav in timed_out:
-                if not low_battery[0, uav]:  # a UAV flown home did not need its request
+                if not low_battery[0, uav]:
                     reasons[0, uav] = SafetyReason.TIMEOUT
             message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
                                                       reasons[0], self.get_clock().now().to_msg())
