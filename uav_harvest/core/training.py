@@ -277,7 +277,7 @@ class Trainer:
 
         def resolved(config):  # null sizes are the map's own; policy files store them resolved
             return replace(config, local_size=map_local_size(self.grid_map, config),
-                                       global_pool=map_global_pool(self.grid_map, config))
+                           global_pool=map_global_pool(self.grid_map, config))
 
         theirs, ours = resolved(policy.builder.config), resolved(self.config.observation)
         if theirs != ours:

@@ -193,15 +193,17 @@ class World:
         """Arbitrate the requested actions [N, I] with the safety rules and advance one step."""
         state = self.state
         requested = np.asarray(requested_actions)
-        if self.config.return_reserve is None:
-            executed, reasons = arbitrate(self.grid_map, state.uav_cell, state.uav_active, requested, state.flight_time_left)
-            return self._advance(requested, executed, reasons)
-        if self._return_planner is None:
-            self._return_planner = ReturnPlanner(self.grid_map)
-        to_arbitrate, overridden = low_battery_overrides(self._return_planner, state.uav_cell, state.uav_active,
-                                                         state.flight_time_left, requested, self.config.return_reserve)
+        to_arbitrate = requested
+        if self.config.return_reserve is not None:
+            if self._return_planner is None:
+                self._return_planner = ReturnPlanner(self.grid_map)
+            to_arbitrate, flown_home = low_battery_overrides(self._return_planner, state.uav_cell, state.uav_active,
+                                                             state.flight_time_left, requested,
+                                                             self.config.return_reserve)
         executed, reasons = arbitrate(self.grid_map, state.uav_cell, state.uav_active, to_arbitrate, state.flight_time_left)
-        return self._advance(requested, executed, label_overrides(reasons, overridden, SafetyReason.LOW_BATTERY))
+        if self.config.return_reserve is not None:
+            reasons = label_overrides(reasons, flown_home, SafetyReason.LOW_BATTERY)
+        return self._advance(requested, executed, reasons)
 
     def apply(
         self,
