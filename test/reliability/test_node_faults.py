@@ -366,7 +366,8 @@ def test_a_stopped_safety_controller_holds_the_mission_and_a_new_one_resumes_it(
         group.terminate_all()
     assert_all_gone(group)
     assert [code for _, code in exit_codes(group)] == [0, 0, 0, 0]
-    assert world.output().count("safety_controller is gone") == 1
+    # Said once while it was away (terminate_all may stop the new one before world_sim: not counted).
+    assert world.output().split("safety_controller is back")[0].count("safety_controller is gone") == 1
 
 
 LAUNCHER = """
