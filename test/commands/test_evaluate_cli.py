@@ -138,5 +138,5 @@ def test_return_reserve_lands_the_random_policy_and_says_so(capsys):
     assert plain["successful_landing"] < 0.9 and guarded["successful_landing"] == 1.0
     code, out, _ = run_cli(capsys, *common, "--return-reserve", "1", "--quiet")
     assert "with the low-battery return (reserve 1 steps)" in out
-    code, out, err = run_cli(capsys, *common, "--return-reserve", "-1")
-    assert code == 2 and out == "" and "--return-reserve must be >= 0" in err
+    code, out, err = run_cli(capsys, *common, "--return-reserve", "-2")
+    assert code == 2 and out == "" and "--return-reserve must be >= 0 steps (or -1: off), got -2" in err

@@ -81,6 +81,25 @@ def test_return_reserve_reaches_the_safety_controller(tmp_path):
     assert "low-battery return with 2 spare steps" in result.stdout + result.stderr
 
 
+def test_a_policy_trained_with_the_low_battery_return_flies_with_it(tmp_path):
+    from uav_harvest.core.checkpoint import save_policy
+    from uav_harvest.core.learning_config import ObservationConfig
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.model import q_network_for_map
+
+    grid_map = load_map("manhattan32")
+    path = tmp_path / "returning.safetensors"
+    save_policy(path, q_network_for_map((32, 32), grid_map.global_pool, 17), grid_map, ObservationConfig(),
+                return_reserve=2)
+    result = subprocess.run([*CLI, "mission", "--uavs", "1", "--devices", "3", "--seed", "2", "--policy", str(path),
+                             "--bag", str(tmp_path / "bags"), "--verbose"],
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr[-3000:]
+    output = result.stdout + result.stderr
+    assert "trained with the low-battery return, reserve 2: on" in output
+    assert "low-battery return with 2 spare steps" in output  # the safety controller's own log
+
+
 @pytest.mark.parametrize("args, expected", [
     (["--map", "nowhere"], "nowhere"),
     (["--uavs", "19"], "landing"),

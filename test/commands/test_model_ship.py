@@ -46,3 +46,54 @@ def test_ship_refuses_baselines_and_other_maps(tiny_run, capsys):
     err = capsys.readouterr().err
     assert "tiny8" in err and "Traceback" not in err
     assert not (tiny_run / "p" / "manhattan32.safetensors").exists()
+
+
+def test_a_policy_trained_with_the_low_battery_return_ships_and_flies_with_it(tmp_path, capsys):
+    (tmp_path / "tiny8.txt").write_text(LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
+    (tmp_path / "learning.yaml").write_text(CONFIG_YAML + "return_reserve: 1\n")
+    tiny_map = str(tmp_path / "tiny8.yaml")
+    assert main(["train", "--map", tiny_map, "--out", str(tmp_path / "run"), "--quiet", "--threads", "1",
+                 "--steps", "10", "--config", str(tmp_path / "learning.yaml"), "--eval-every", "0"]) == 0
+    capsys.readouterr()
+    dest = tmp_path / "policies"
+    assert main(["model", "ship", str(tmp_path / "run"), "--map", tiny_map, "--episodes", "6", "--dest", str(dest),
+                 "--json"]) == 0
+    metadata = json.loads(capsys.readouterr().out)
+    assert metadata["return_reserve"] == 1 and metadata["evaluation"]["return_reserve"] == 1
+    assert metadata["greedy_evaluation"]["return_reserve"] is None  # greedy flies as in the paper
+    shipped = str(dest / "tiny8.safetensors")
+
+    def evaluate(*extra: str) -> dict:
+        assert main(["evaluate", "--map", tiny_map, "--policy", shipped, "--episodes", "6", "--json", *extra]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    # The file records the return: evaluate turns it on by default, -1 turns it off.
+    default, off = evaluate(), evaluate("--return-reserve", "-1")
+    assert default["return_reserve"] == 1 and default["cral"] == metadata["evaluation"]["cral"]
+    assert off["return_reserve"] is None
+    assert "trained with the low-battery return (reserve 1)" in default["policy_description"]
+
+
+def test_a_policy_file_that_does_not_record_its_return_ships_with_its_runs(tmp_path, capsys):
+    """Policy files written before they recorded the return: the run's checkpoint config says it."""
+    from uav_harvest.core.checkpoint import load_policy, save_policy
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.policies import load_policy_spec
+
+    (tmp_path / "tiny8.txt").write_text(LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
+    (tmp_path / "learning.yaml").write_text(CONFIG_YAML + "return_reserve: 2\n")
+    tiny_map = str(tmp_path / "tiny8.yaml")
+    assert main(["train", "--map", tiny_map, "--out", str(tmp_path / "run"), "--quiet", "--threads", "1",
+                 "--steps", "10", "--config", str(tmp_path / "learning.yaml"), "--eval-every", "0"]) == 0
+    grid_map = load_map(tiny_map)
+    old_file = tmp_path / "run" / "policy_last.safetensors"
+    policy = load_policy_spec(str(old_file), grid_map)
+    save_policy(old_file, policy.network, grid_map, policy.builder.config)  # as older versions wrote it
+    assert load_policy(old_file, grid_map)[1].return_reserve is None
+    capsys.readouterr()
+    assert main(["model", "ship", str(old_file), "--map", tiny_map, "--episodes", "4", "--dest",
+                 str(tmp_path / "p"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["return_reserve"] == 2
+    assert load_policy(tmp_path / "p" / "tiny8.safetensors", grid_map)[1].return_reserve == 2

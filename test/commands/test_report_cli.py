@@ -163,6 +163,24 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
             "tiny10_sweep_uavs.png"} <= names
 
 
+def test_a_policy_trained_with_the_low_battery_return_is_reported_flying_with_it(capsys, runs):
+    from uav_harvest.core.checkpoint import save_policy
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.policies import load_policy_spec
+
+    grid_map = load_map(str(runs / "tiny10.yaml"))
+    trained = load_policy_spec(str(runs / "maps"), grid_map)
+    returning = runs / "returning.safetensors"
+    save_policy(returning, trained.network, grid_map, trained.builder.config, return_reserve=1)
+    code, err = report(capsys, runs, "returning", "--policy", f"tiny10={returning}", "--return-reserve", "-1")
+    assert code == 0, err
+    markdown = (runs / "returning" / "EVALUATION.md").read_text()
+    assert ("| metric | ours (DDQN) + low-battery return (1) | ours without the low-battery return | paper (Table 3) "
+            "| greedy | random |") in markdown
+    assert "This policy was trained with the return (1) and flies with it by default" in markdown
+    assert "*low-battery return (1)*" in markdown
+
+
 def test_bad_report_arguments_are_refused(capsys, runs):
     for extra, message in (
         (["--fig4", f"map={runs / 'scalar'},scalar={runs / 'scalar'}"], "observation.kind is scalar, expected maps"),

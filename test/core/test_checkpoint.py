@@ -153,3 +153,14 @@ def test_policy_file_round_trip_and_refusals(grid_map, tmp_path):
     damaged.write_bytes(path.read_bytes()[:100])
     with pytest.raises(UserInputError, match="damaged.safetensors: not a readable"):
         load_policy(damaged)
+
+
+def test_a_policy_file_records_the_low_battery_return_it_was_trained_with(grid_map, tmp_path):
+    agent, *_ = make_run(grid_map)
+    plain, returning = tmp_path / "plain.safetensors", tmp_path / "returning.safetensors"
+    save_policy(plain, agent.online, grid_map, CONFIG.observation)
+    save_policy(returning, agent.online, grid_map, CONFIG.observation, return_reserve=2)
+    assert load_policy(plain, grid_map)[1].return_reserve is None
+    assert load_policy(returning, grid_map)[1].return_reserve == 2
+    with pytest.raises(ValueError, match="return_reserve"):
+        save_policy(returning, agent.online, grid_map, CONFIG.observation, return_reserve=-1)

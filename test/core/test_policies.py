@@ -15,6 +15,7 @@ from uav_harvest.core.policies import (
     BASELINE_POLICIES,
     DqnPolicy,
     Policy,
+    flown_return_reserve,
     load_policy_spec,
     shipped_policy_path,
 )
@@ -96,6 +97,23 @@ def test_checkpoint_and_run_folder_load_the_online_network(grid_map, tmp_path):
     save_policy(tmp_path / "policy_best.safetensors", best, grid_map, OBSERVATION)
     from_folder = load_policy_spec(str(tmp_path), grid_map)
     np.testing.assert_array_equal(from_folder.act(state), reference_actions(best, grid_map, state)[0])
+
+
+def test_a_policy_trained_with_the_low_battery_return_flies_with_it_unless_told_otherwise(grid_map, tmp_path):
+    config = LearningConfig(observation=OBSERVATION, return_reserve=1)
+    save_checkpoint(tmp_path / "checkpoint_last.pt", agent=DDQNAgent(make_network(), config), config=config,
+                    grid_map=grid_map, step=3)
+    save_policy(tmp_path / "file.safetensors", make_network(), grid_map, OBSERVATION, return_reserve=2)
+    from_checkpoint = load_policy_spec(str(tmp_path / "checkpoint_last.pt"), grid_map)
+    from_file = load_policy_spec(str(tmp_path / "file.safetensors"), grid_map)
+    assert from_checkpoint.return_reserve == 1 and from_file.return_reserve == 2
+    assert "trained with the low-battery return (reserve 2)" in from_file.description
+    assert flown_return_reserve(from_file, None) == 2  # its own by default
+    assert flown_return_reserve(from_file, 0) == 0 and flown_return_reserve(from_file, -1) is None
+    greedy = load_policy_spec("greedy", grid_map)
+    assert flown_return_reserve(greedy, None) is None and flown_return_reserve(greedy, 3) == 3
+    with pytest.raises(UserInputError, match="--return-reserve"):
+        flown_return_reserve(from_file, -2)
 
 
 def test_bad_specs_are_refused_with_the_valid_names(grid_map, tmp_path):

@@ -1,14 +1,17 @@
 """The shipped policies (issue bar): on 100 seeded scenarios each beats greedy on collection ratio and
-landed and lands at least 98 % of the time; its metadata describes the file."""
+landed and lands at least 98 % of the time; its metadata describes the file. A policy trained with the
+low-battery return flies with it, as every command flies it by default; greedy flies as in the paper."""
 from __future__ import annotations
 
 import pytest
 
 from uav_harvest.core.evaluation import evaluate_policy
 from uav_harvest.core.maps import load_map
+from uav_harvest.core.world import WorldConfig
 from uav_harvest.core.policies import (
     MAX_SHIPPED_BYTES,
     baseline_policy,
+    flown_return_reserve,
     load_policy_spec,
     shipped_policy_metadata,
     shipped_policy_path,
@@ -27,7 +30,11 @@ def test_the_shipped_policy_beats_greedy_and_lands(map_name):
     metadata = shipped_policy_metadata(grid_map)
     assert metadata is not None and metadata["map_hash"] == grid_map.content_hash
     assert metadata["size_bytes"] == path.stat().st_size
-    ours = evaluate_policy(grid_map, load_policy_spec(str(path), grid_map), EPISODES, seed=SEED).summary()
+    policy = load_policy_spec(str(path), grid_map)
+    reserve = flown_return_reserve(policy, None)
+    assert metadata.get("return_reserve") == reserve
+    ours = evaluate_policy(grid_map, policy, EPISODES, seed=SEED,
+                           world_config=WorldConfig(return_reserve=reserve)).summary()
     greedy = evaluate_policy(grid_map, baseline_policy("greedy", grid_map), EPISODES, seed=SEED).summary()
     assert ours["successful_landing"] >= 0.98, ours
     assert ours["cral"] > greedy["cral"], (ours, greedy)

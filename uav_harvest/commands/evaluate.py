@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
+from uav_harvest.commands.arguments import RETURN_RESERVE_DEFAULT, RETURN_RESERVE_RULE, check_return_reserve
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
                              "demonstrator) and report how often --policy takes its action, per action")
     parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help=f"fly with {RETURN_RESERVE_RULE} (default: off, as in the paper)")
+                        help=f"fly with {RETURN_RESERVE_RULE}; -1: off (default: {RETURN_RESERVE_DEFAULT})")
     parser.add_argument("--missions-per-batch", type=int, default=250,
                         help="episodes flown at once in the batched simulator (default: %(default)s)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
@@ -97,13 +97,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--missions-per-batch must be at least 1, got {args.missions_per_batch}")
     if args.seed < 0:
         raise UserInputError(f"--seed must be >= 0, got {args.seed}")
-    if args.return_reserve is not None and args.return_reserve < 0:
-        raise UserInputError(f"--return-reserve must be >= 0 steps, got {args.return_reserve}")
-
+    check_return_reserve(args.return_reserve)
     import torch
 
     from uav_harvest.core.evaluation import evaluate_policy, plot_sweep, sweep
     from uav_harvest.core.maps import load_map
+    from uav_harvest.core.policies import flown_return_reserve
     from uav_harvest.core.shadowing import los_table
     from uav_harvest.core.world import World, WorldConfig
 
@@ -117,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     policy, note = resolve_policy(args.policy, grid_map, table, args.seed)
     if note:
         print(f"uav-harvest evaluate: {note}", file=sys.stderr)
-    world = World(grid_map, WorldConfig(return_reserve=args.return_reserve), table)
+    return_reserve = flown_return_reserve(policy, args.return_reserve)
+    world = World(grid_map, WorldConfig(return_reserve=return_reserve), table)
     progress = not (args.quiet or args.json)
 
     if args.agreement_with is not None:
@@ -140,20 +140,20 @@ def run(args: argparse.Namespace) -> int:
                                  missions_per_batch=args.missions_per_batch, progress=progress,
                                  description=f"evaluate {policy.name}")
         summary = {**result.summary(), "policy": policy.name, "policy_description": policy.description,
-                   "settings": settings, "return_reserve": args.return_reserve}
+                   "settings": settings, "return_reserve": return_reserve}
         print(json.dumps(summary) if args.json else format_summary(summary))
         return 0
 
     episodes = args.episodes or DEFAULT_SWEEP_EPISODES
     points = sweep(grid_map, policy, args.sweep, args.values, episodes, seed=args.seed, settings=settings,
                    world=world, missions_per_batch=args.missions_per_batch, progress=progress)
-    label = policy.description + ("" if args.return_reserve is None else
-                                  f" + low-battery return (reserve {args.return_reserve})")
+    label = policy.description + ("" if return_reserve is None else
+                                  f", flown with the low-battery return (reserve {return_reserve})")
     if args.plot is not None:
         plot_sweep(grid_map, args.sweep, points, args.plot, label)
     report = {"map": grid_map.name, "policy": policy.name, "policy_description": label,
               "parameter": args.sweep, "episodes": episodes, "seed": args.seed, "settings": settings,
-              "points": [point.summary() for point in points], "return_reserve": args.return_reserve,
+              "points": [point.summary() for point in points], "return_reserve": return_reserve,
               "plot": str(args.plot) if args.plot else None}
     print(json.dumps(report) if args.json else format_sweep(report))
     return 0

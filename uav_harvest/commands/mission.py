@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, check_return_reserve
 from uav_harvest.errors import UserInputError
 
 
@@ -49,29 +49,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="sim: world_sim simulates the UAVs; fake: telemetry_bridge with one fake_vehicle per UAV; "
                              "bag:PATH: telemetry_bridge fed the UAV poses (and the scenario) of a recorded mission bag")
     parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help=f"{RETURN_RESERVE_RULE} (default: the params file's return_reserve, -1 = off)")
+                        help=f"{RETURN_RESERVE_RULE}; -1: off (default: the return a learned policy was trained "
+                             "with, recorded in its file, else the params file's return_reserve)")
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     parser.add_argument("--verbose", action="store_true", help="echo every node's log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     parser.set_defaults(func=run)
 
 
-def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str]:
-    """(policy for the graph, a note for the user)."""
+def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int | None]:
+    """(policy for the graph, a note for the user, the low-battery return it was trained with)."""
     from uav_harvest.core.policies import load_policy_spec, shipped_policy_path
 
     if requested is None:
         shipped = shipped_policy_path(grid_map)
         if shipped is None:
-            return "greedy", f"no trained policy is shipped for {grid_map.name} yet: flying the greedy baseline"
-        return str(shipped), f"shipped policy {shipped.name}"
+            return "greedy", f"no trained policy is shipped for {grid_map.name} yet: flying the greedy baseline", None
+        return str(shipped), f"shipped policy {shipped.name}", load_policy_spec(str(shipped), grid_map).return_reserve
     if requested in ("greedy", "random"):
-        return requested, f"{requested} baseline"
+        return requested, f"{requested} baseline", None
     if requested in ("greedy-los",):
         raise UserInputError("--policy greedy-los is an evaluation-only oracle; the policy node flies greedy, "
                              "random or a DQN policy file")
-    load_policy_spec(requested, grid_map)  # refuses files of another map, corrupt or foreign files
-    return str(Path(requested).resolve()), f"DQN policy {requested}"
+    policy = load_policy_spec(requested, grid_map)  # refuses files of another map, corrupt or foreign files
+    return str(Path(requested).resolve()), f"DQN policy {requested}", policy.return_reserve
 
 
 def parse_telemetry(value: str) -> tuple[str, Path | None]:
@@ -106,8 +107,7 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     for name in ("uavs", "devices"):
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
-    if args.return_reserve is not None and args.return_reserve < 0:
-        raise UserInputError(f"--return-reserve must be >= 0 steps, got {args.return_reserve}")
+    check_return_reserve(args.return_reserve)
     for name in ("flight_time", "data", "seed"):
         if getattr(args, name) < 0:
             raise UserInputError(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
@@ -127,7 +127,11 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     params_file = args.config if args.config is not None else bundled_config_path(grid_map.name)
     if params_file is not None:
         load_params_file(params_file)
-    policy, note = _resolve_policy(args.policy, grid_map)
+    policy, note, trained_reserve = _resolve_policy(args.policy, grid_map)
+    if args.return_reserve is None and trained_reserve is not None:
+        # The policy leaves its way home to the safety controller: fly it as it was trained.
+        args.return_reserve = trained_reserve
+        note += f" (trained with the low-battery return, reserve {trained_reserve}: on)"
     return grid_map, params_file, policy, note
 
 

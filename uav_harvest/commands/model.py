@@ -39,7 +39,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "the greedy baseline on the same --episodes seeded scenarios, then copy the policy to "
             "uav_harvest/policies/<map>.safetensors with a <map>.json beside it: map hash, training steps and "
             "updates, learning config, both evaluations, file size, command. `uav-harvest mission`, "
-            "`uav-harvest evaluate` and the policy node then fly it by default. Files over 10 MB are refused."
+            "`uav-harvest evaluate` and the policy node then fly it by default. A policy trained with the "
+            "low-battery return (its file, else its run's learning config, says so) is shipped with that "
+            "return_reserve recorded, evaluated flying with it and flown with it by default; greedy flies "
+            "without it, as in the paper. Files over 10 MB are refused."
         ),
     )
     ship.add_argument("source", help="training run folder or policy file (.safetensors / .pt)")
@@ -93,7 +96,8 @@ def run_ship(args: argparse.Namespace) -> int:
         ours, greedy = metadata["evaluation"], metadata["greedy_evaluation"]
         print(f"shipped {metadata['file']} ({metadata['size_bytes'] / 1e6:.1f} MB) for {metadata['map']}")
         for label, result in (("policy", ours), ("greedy", greedy)):
+            flown = "" if result["return_reserve"] is None else f", low-battery return {result['return_reserve']}"
             print(f"  {label:<7} landing {100 * result['successful_landing']:.1f} %  collection ratio "
                   f"{100 * result['collection_ratio']:.1f} %  and landed {100 * result['cral']:.1f} % "
-                  f"({result['episodes']} scenarios, seed {result['seed']})")
+                  f"({result['episodes']} scenarios, seed {result['seed']}{flown})")
     return 0

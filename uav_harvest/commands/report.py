@@ -6,7 +6,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, whole_number
 from uav_harvest.errors import UserInputError
 
 DEFAULT_MAPS = "manhattan32,urban50"
@@ -49,8 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="training runs with and without demonstrations: learning curves at an equal update budget")
     parser.add_argument("--training-cost", nargs="+", type=Path, default=[], metavar="RUN_DIR",
                         help="training run folders whose steps, updates, wall and CPU time to report")
-    parser.add_argument("--return-reserve", type=non_negative, metavar="STEPS",
-                        help=f"Table 3 also evaluates each learned policy with {RETURN_RESERVE_RULE} "
+    parser.add_argument("--return-reserve", type=whole_number(-1), metavar="STEPS",
+                        help=f"Table 3 also evaluates each learned policy with {RETURN_RESERVE_RULE}; -1: "
+                             "without any return (for a policy trained with one, which it otherwise flies with) "
                              "(default: not shown)")
     parser.add_argument("--cache", type=Path, metavar="DIR",
                         help="evaluation cache: an evaluation of the same code, map, policy, scenarios and world "

@@ -8,7 +8,9 @@ tensor or a plain dict / list / tuple / int / float / str, so it loads with
 
 A policy file (safetensors) holds only the network weights and, in its metadata, what is needed to
 rebuild the network and its observations (map hash, observation kind and config; local size and
-global pool for a map-based network, the UAV and device slots for a scalar-input one).
+global pool for a map-based network, the UAV and device slots for a scalar-input one) and, for a
+policy trained with the low-battery return, its reserve: the policy expects the safety controller to
+fly it home.
 
 Both are written atomically (temporary file in the same folder, then ``os.replace``), so an
 interrupted save leaves the previous file intact. A file that is not ours, is damaged, or belongs
@@ -133,6 +135,7 @@ class PolicyInfo:
     observation: ObservationConfig  # its ``kind`` says which network the file holds
     max_uavs: int | None = None  # scalar policies: the UAV and device slots of the input
     max_devices: int | None = None
+    return_reserve: int | None = None  # trained with the low-battery return of this reserve (None: without)
 
     @property
     def kind(self) -> str:
@@ -144,10 +147,13 @@ _KIND_NAMES = {"maps": "map-based", "scalar": "scalar-input"}
 _KIND_NETWORKS = {"maps": "global-local maps, QNetwork", "scalar": "concatenated scalars, ScalarQNetwork"}
 
 
-def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, observation: ObservationConfig) -> None:
+def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, observation: ObservationConfig,
+                return_reserve: int | None = None) -> None:
     """Write the weights of a Q-network as safetensors, atomically: a
     :class:`~uav_harvest.core.model.QNetwork` for ``observation.kind`` maps, a
-    :class:`~uav_harvest.core.model.ScalarQNetwork` (slots of the map's largest scenario) for scalar."""
+    :class:`~uav_harvest.core.model.ScalarQNetwork` (slots of the map's largest scenario) for scalar.
+    ``return_reserve``: the low-battery return the network was trained with (recorded so that whoever
+    flies it turns the same return on)."""
     from dataclasses import asdict
 
     from safetensors.torch import save_file
@@ -163,6 +169,10 @@ def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, o
         "map_hash": grid_map.content_hash,
         "kind": observation.kind,
     }
+    if return_reserve is not None:
+        if int(return_reserve) < 0:
+            raise ValueError(f"return_reserve must be >= 0 or None, got {return_reserve}")
+        metadata["return_reserve"] = str(int(return_reserve))
     is_scalar = isinstance(network, ScalarQNetwork)
     if is_scalar != (observation.kind == "scalar"):
         raise ValueError(f"a {type(network).__name__} does not go with observation kind {observation.kind!r}")
@@ -216,16 +226,20 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | N
         observation = ObservationConfig(**json.loads(metadata["observation"]))
         if observation.kind != file_kind:
             raise ValueError(f"kind {file_kind!r} but observation kind {observation.kind!r}")
+        return_reserve = int(metadata["return_reserve"]) if "return_reserve" in metadata else None
+        if return_reserve is not None and return_reserve < 0:
+            raise ValueError(f"return_reserve {return_reserve} is negative")
         if file_kind == "scalar":
             info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"], global_shape=None,
                               local_size=None, observation=observation, max_uavs=int(metadata["max_uavs"]),
-                              max_devices=int(metadata["max_devices"]))
+                              max_devices=int(metadata["max_devices"]), return_reserve=return_reserve)
             network = ScalarQNetwork(int(metadata["scalar_inputs"]), observation.scalar_hidden,
                                      observation.scalar_hidden_layers)
         else:
             info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"],
                               global_shape=tuple(json.loads(metadata["global_shape"])),
-                              local_size=int(metadata["local_size"]), observation=observation)
+                              local_size=int(metadata["local_size"]), observation=observation,
+                              return_reserve=return_reserve)
             network = QNetwork(info.global_shape, info.local_size)
         network.load_state_dict(tensors)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:

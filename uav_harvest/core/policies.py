@@ -14,7 +14,9 @@ turns what a user types into one:
   checkpoint); map-based and scalar-input (``observation.kind``) networks alike.
 
 Learned policies act greedily on their Q-values (paper eq:greedy); :meth:`DqnPolicy.act_with_q_values`
-also returns the Q-values of every flying UAV.
+also returns the Q-values of every flying UAV. A learned policy trained with the low-battery return
+(``return_reserve`` in its file or checkpoint) leaves the way home to the safety controller, so it
+should fly with that return on: :func:`flown_return_reserve` decides which return a mission uses.
 """
 from __future__ import annotations
 
@@ -87,10 +89,12 @@ class DqnPolicy:
     name = "dqn"
 
     def __init__(self, network, builder, description: str = "DDQN policy", device: str = "cpu",
-                 precision: str | None = None) -> None:
+                 precision: str | None = None, return_reserve: int | None = None) -> None:
         self.network = network
         self.builder = builder
-        self.description = description
+        self.return_reserve = return_reserve  # the low-battery return it was trained with (None: none)
+        self.description = description + ("" if return_reserve is None else
+                                          f", trained with the low-battery return (reserve {return_reserve})")
         self.device = device
         self.precision = precision
         self.small_batch = None
@@ -126,6 +130,20 @@ class DqnPolicy:
 
     def act(self, state: MissionBatch) -> np.ndarray:
         return self.act_with_q_values(state)[0]
+
+
+#: ``--return-reserve`` / ``return_reserve`` value that switches the low-battery return off.
+RETURN_OFF = -1
+
+
+def flown_return_reserve(policy, requested: int | None) -> int | None:
+    """The low-battery return reserve a mission flies ``policy`` with (None: no return): ``requested``
+    (-1: off) when given, else the one the policy was trained with (baselines: none)."""
+    if requested is not None:
+        if requested < RETURN_OFF:
+            raise UserInputError(f"--return-reserve must be >= 0 steps (or {RETURN_OFF}: off), got {requested}")
+        return None if requested == RETURN_OFF else int(requested)
+    return getattr(policy, "return_reserve", None)
 
 
 def baseline_policy(name: str, grid_map: GridMap, los_table: np.ndarray | None = None, seed: int = 0) -> BaselinePolicy:
@@ -171,7 +189,7 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
             raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
                                  f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
         what = "DDQN policy file" if info.kind == "maps" else "scalar-input DDQN policy file"
-        return DqnPolicy(network.to(device), builder, f"{what} {path}", device, precision)
+        return DqnPolicy(network.to(device), builder, f"{what} {path}", device, precision, info.return_reserve)
 
     from uav_harvest.core.checkpoint import load_checkpoint
 
@@ -186,7 +204,8 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
         raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' ({error})") from None
     network.eval()
     what = "DDQN checkpoint" if observation.kind == "maps" else "scalar-input DDQN checkpoint"
-    return DqnPolicy(network.to(device), builder, f"{what} {path} (step {checkpoint.step})", device, precision)
+    return DqnPolicy(network.to(device), builder, f"{what} {path} (step {checkpoint.step})", device, precision,
+                     checkpoint.config.return_reserve)
 
 
 #: Largest policy file the package ships (issue bar).
@@ -214,7 +233,10 @@ def shipped_policy_metadata(grid_map: GridMap) -> dict | None:
 def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed: int = 0, dest: Path | None = None,
                 progress: bool = False, command: str = "") -> dict:
     """Copy a trained policy to ``<dest>/<map>.safetensors`` with a ``<map>.json`` of what it is and how it
-    flies (its and greedy's Monte Carlo results on the same seeded scenarios); returns the metadata."""
+    flies (its and greedy's Monte Carlo results on the same seeded scenarios); returns the metadata.
+
+    A policy trained with the low-battery return (its file, else its run's checkpoint, says so) is shipped
+    with that reserve recorded and evaluated flying with it; greedy flies as in the paper's Table 3."""
     import datetime
     import json
 
@@ -222,21 +244,13 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
     from uav_harvest.core.checkpoint import _atomic_write, load_checkpoint, save_policy
     from uav_harvest.core.evaluation import evaluate_policy
     from uav_harvest.core.maps import load_map
+    from uav_harvest.core.world import WorldConfig
 
     grid_map = load_map(map_name)
     source = Path(source)
     policy = load_policy_spec(str(source), grid_map)
     if not isinstance(policy, DqnPolicy):
         raise UserInputError(f"{source}: a baseline cannot be shipped, only a trained policy")
-    dest = Path(dest) if dest is not None else shipped_policies_folder()
-    target = dest / f"{grid_map.name}.safetensors"
-    dest.mkdir(parents=True, exist_ok=True)
-    save_policy(target, policy.network, grid_map, policy.builder.config)
-    size = target.stat().st_size
-    if size > MAX_SHIPPED_BYTES:
-        target.unlink()
-        raise UserInputError(f"{source}: the policy file is {size / 1e6:.1f} MB, over the {MAX_SHIPPED_BYTES / 1e6:.0f} MB "
-                             "a shipped policy may take")
     training: dict = {}
     run = source if source.is_dir() else source.parent
     for name in ("checkpoint_best.pt", "checkpoint_last.pt"):
@@ -245,15 +259,31 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
             training = {"checkpoint": name, "steps": checkpoint.step, "updates": int(checkpoint.agent["updates"]),
                         "config": checkpoint.config.to_dict()}
             break
+    # Policy files written before they recorded the return: the run's learning config says it.
+    return_reserve = policy.return_reserve
+    if return_reserve is None:
+        return_reserve = (training.get("config") or {}).get("return_reserve")
+    dest = Path(dest) if dest is not None else shipped_policies_folder()
+    target = dest / f"{grid_map.name}.safetensors"
+    dest.mkdir(parents=True, exist_ok=True)
+    save_policy(target, policy.network, grid_map, policy.builder.config, return_reserve)
+    size = target.stat().st_size
+    if size > MAX_SHIPPED_BYTES:
+        target.unlink()
+        raise UserInputError(f"{source}: the policy file is {size / 1e6:.1f} MB, over the {MAX_SHIPPED_BYTES / 1e6:.0f} MB "
+                             "a shipped policy may take")
     results = {}
-    for label, candidate in (("evaluation", policy), ("greedy_evaluation", baseline_policy("greedy", grid_map))):
+    flown = ((load_policy_file(target, grid_map), return_reserve),
+             (baseline_policy("greedy", grid_map), None))
+    for label, (candidate, reserve) in zip(("evaluation", "greedy_evaluation"), flown):
         summary = evaluate_policy(grid_map, candidate, episodes, seed=seed, progress=progress,
+                                  world_config=WorldConfig(return_reserve=reserve),
                                   description=f"{label.split('_')[0]} ({episodes} scenarios)").summary()
         results[label] = {key: summary[key] for key in ("episodes", "successful_landing", "collection_ratio", "cral",
-                                                        "ci95")} | {"seed": seed}
+                                                        "ci95")} | {"seed": seed, "return_reserve": reserve}
     metadata = {
         "map": grid_map.name, "map_hash": grid_map.content_hash, "file": str(target), "size_bytes": size,
-        "source": str(source), "training": training, **results,
+        "source": str(source), "training": training, "return_reserve": return_reserve, **results,
         "package_version": uav_harvest.__version__,
         "shipped_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": command,

@@ -69,7 +69,7 @@ class ReportSettings:
     fig4: dict[str, Path] = field(default_factory=dict)  # "map" / "scalar" -> run folder
     demo_curves: dict[str, Path] = field(default_factory=dict)  # "with" / "without" -> run folder
     training_cost: list[Path] = field(default_factory=list)
-    return_reserve: int | None = None  # also evaluate the learned policy with the low-battery return
+    return_reserve: int | None = None  # also evaluate the learned policy with this low-battery return (-1: none)
     cache: Path | None = None  # evaluation cache folder (core.evaluation_cache); None: fly every evaluation
     quick: bool = False
     command: str = "uav-harvest report"
@@ -357,10 +357,14 @@ class _MapContext:
     entry: str
     grid_map: Any
     los_table: np.ndarray
-    world: Any
+    world: Any  # the baselines' world: no low-battery return, as in the paper
     policies: dict[str, Any]  # label -> Policy, "ours" first when there is a learned one
     learned_source: str | None
     learned_note: str
+    learned_world: Any = None  # ours: with the low-battery return it was trained with, if any
+
+    def world_for(self, label: str):
+        return self.learned_world if label == "ours" and self.learned_world is not None else self.world
 
 
 def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
@@ -400,7 +404,7 @@ def _map_context(entry: str, settings: ReportSettings) -> _MapContext:
     from uav_harvest.core.maps import load_map
     from uav_harvest.core.policies import baseline_policy
     from uav_harvest.core.shadowing import los_table
-    from uav_harvest.core.world import World
+    from uav_harvest.core.world import World, WorldConfig
 
     grid_map = load_map(entry)
     table = los_table(grid_map)
@@ -408,11 +412,30 @@ def _map_context(entry: str, settings: ReportSettings) -> _MapContext:
     policies = {"ours": learned} if learned is not None else {}
     policies["greedy"] = baseline_policy("greedy", grid_map)
     policies["random"] = baseline_policy("random", grid_map, seed=settings.seed)
-    return _MapContext(entry, grid_map, table, World(grid_map, None, table), policies, source, note)
+    trained_reserve = getattr(learned, "return_reserve", None)
+    learned_world = (World(grid_map, WorldConfig(return_reserve=trained_reserve), table)
+                     if trained_reserve is not None else None)
+    return _MapContext(entry, grid_map, table, World(grid_map, None, table), policies, source, note, learned_world)
 
 
 def _label(name: str) -> str:
     return {"ours": "ours (DDQN)", "greedy": "greedy", "random": "random"}.get(name, name)
+
+
+def _return_label(reserve: int | None) -> str:
+    return "ours without the low-battery return" if reserve is None else f"ours + low-battery return ({reserve})"
+
+
+def _other_return(context: _MapContext, settings: ReportSettings) -> tuple[bool, int | None]:
+    """(whether Table 3 also flies ours with ``--return-reserve``, that reserve): only when it differs
+    from the return the policy flies with anyway."""
+    from uav_harvest.core.policies import flown_return_reserve
+
+    learned = context.policies.get("ours")
+    if learned is None or settings.return_reserve is None:
+        return False, None
+    other = flown_return_reserve(learned, settings.return_reserve)
+    return other != learned.return_reserve, other
 
 
 def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) -> list[str]:
@@ -431,23 +454,24 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
         results = {}
         for label, policy in context.policies.items():
             results[label] = evaluate_policy(context.grid_map, policy, settings.episodes, seed=settings.seed,
-                                             world=context.world, progress=settings.progress,
+                                             world=context.world_for(label), progress=settings.progress,
                                              description=f"{name} {label}", cache=settings.evaluation_cache)
             bar.update(1)
-        guarded = "ours" in results and settings.return_reserve is not None
+        guarded, other_reserve = _other_return(context, settings)
         if guarded:
             from uav_harvest.core.world import World, WorldConfig
 
-            world = World(context.grid_map, WorldConfig(return_reserve=settings.return_reserve), context.los_table)
+            world = World(context.grid_map, WorldConfig(return_reserve=other_reserve), context.los_table)
             results["ours_return"] = evaluate_policy(context.grid_map, context.policies["ours"], settings.episodes,
                                                      seed=settings.seed, world=world, progress=settings.progress,
-                                                     description=f"{name} ours + return",
+                                                     description=f"{name} ours, other return",
                                                      cache=settings.evaluation_cache)
             bar.update(1)
         paper = PAPER_TABLE3.get(name)
         ours = [label for label in ("ours", "ours_return") if label in results]
-        header = ["metric", *[_label("ours")] * ("ours" in results),
-                  *[f"ours + low-battery return ({settings.return_reserve})"] * guarded,
+        trained_reserve = getattr(context.policies.get("ours"), "return_reserve", None)
+        ours_label = _label("ours") if trained_reserve is None else f"{_label('ours')} + low-battery return ({trained_reserve})"
+        header = ["metric", *[ours_label] * ("ours" in results), *[_return_label(other_reserve)] * guarded,
                   "paper (Table 3)", "greedy", "random"]
         rows = []
         for metric in METRICS:
@@ -461,11 +485,15 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
                      "—", f"{results['greedy'].mean('episode_return'):.1f}",
                      f"{results['random'].mean('episode_return'):.1f}"])
         lines += _table(header, rows)
-        if guarded:
-            lines += [f"*ours + low-battery return*: the same policy with the safety controller's optional "
-                      f"low-battery return (`--return-reserve {settings.return_reserve}`, not in the paper): a UAV "
-                      f"whose flight time left is at most its way home + 1 + {settings.return_reserve} steps is "
-                      "flown home on a shortest path and lands.", ""]
+        returns = sorted({reserve for reserve in (trained_reserve, other_reserve if guarded else None)
+                          if reserve is not None})
+        for reserve in returns:
+            lines += [f"*low-battery return ({reserve})*: the safety controller's optional return (not in the "
+                      f"paper; `--return-reserve {reserve}`): a UAV whose flight time left is at most its way home "
+                      f"+ 1 + {reserve} steps is flown home on a shortest path and lands.", ""]
+        if trained_reserve is not None:
+            lines += [f"This policy was trained with the return ({trained_reserve}) and flies with it by default "
+                      "(its file records it); greedy and random fly without it, as in the paper.", ""]
         if paper is None:
             lines += [f"The paper has no results for map `{name}`.", ""]
     return lines
@@ -489,7 +517,7 @@ def _sweep_section(contexts: list[_MapContext], settings: ReportSettings, figure
             for label, policy in context.policies.items():
                 try:
                     series[_label(label)] = sweep(context.grid_map, policy, parameter, None, settings.sweep_episodes,
-                                                  seed=settings.seed, world=context.world,
+                                                  seed=settings.seed, world=context.world_for(label),
                                                   progress=settings.progress, cache=settings.evaluation_cache)
                 except UserInputError as error:
                     problems.append(f"{_label(label)}: {error}")
@@ -560,7 +588,7 @@ def _fig5_section(contexts: list[_MapContext], figures: _Figures, bar) -> list[s
         for uavs, scenario in scenarios.items():
             row = [str(uavs)]
             for label, policy in flown.items():
-                trace = fly_trace(context.world, policy, scenario)
+                trace = fly_trace(context.world_for(label), policy, scenario)
                 path = figures.path(f"{_safe_name(name)}_fig5_I{uavs}_{label}.png")
                 plot_mission(context.grid_map, trace, path,
                              title=f"{name}, {_label(label)}: I = {uavs}, K = {FIG5_DEVICES}, D = {FIG5_DATA:g}, "
@@ -710,7 +738,7 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     figures = _Figures(settings.figures, settings.out)
     started = datetime.datetime.now(datetime.timezone.utc)
     sweeps = sum(len(c.policies) for c in contexts) * len(SCENARIO_PARAMETERS)
-    guarded = sum("ours" in c.policies for c in contexts) if settings.return_reserve is not None else 0
+    guarded = sum(_other_return(context, settings)[0] for context in contexts)
     total = sum(len(c.policies) for c in contexts) + guarded + sweeps + len(FIG5_UAVS) * len(contexts) + len(contexts)
     lines = ["# Evaluation", "",
              f"Generated on {started:%Y-%m-%d %H:%M} UTC by", "", "```bash", settings.command, "```", "",

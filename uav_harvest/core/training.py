@@ -576,7 +576,7 @@ class Trainer:
     def export_policy(self, path: str | Path) -> None:
         from uav_harvest.core.checkpoint import save_policy
 
-        save_policy(path, self.agent.online, self.grid_map, self.config.observation)
+        save_policy(path, self.agent.online, self.grid_map, self.config.observation, self.config.return_reserve)
 
     def _trainer_state(self) -> dict:
         import torch

@@ -169,6 +169,11 @@ class DqnBackend:
             # updates -1: not any learner version, so the learner's version 0 still replaces it.
             self.current = _LoadedNetwork(policy, 0, -1)
             self.logger.info(f"policy version 0: {policy.description}")
+            if policy.return_reserve is not None:
+                # It never learned to turn back: without the return most of its UAVs run dry.
+                self.logger.warning(f"this policy was trained with the low-battery return: run the "
+                                    f"safety_controller with return_reserve:={policy.return_reserve} "
+                                    "(uav-harvest mission does)")
 
     @property
     def ready(self) -> bool:
