@@ -90,6 +90,24 @@ def test_tiny_run_then_resume(capsys, files):
     assert code == 2 and "batch_size" in err
 
 
+def test_return_reserve_trains_with_the_low_battery_return_and_its_files_record_it(capsys, files):
+    from uav_harvest.core.checkpoint import load_checkpoint, load_policy
+    from uav_harvest.core.maps import load_map
+
+    code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0",
+                         "--return-reserve", "2")
+    assert code == 0, err
+    run, grid_map = files / "run", load_map(str(files / "tiny8.yaml"))
+    assert load_checkpoint(run / "checkpoint_last.pt", grid_map).config.return_reserve == 2
+    assert load_policy(run / "policy_last.safetensors", grid_map)[1].return_reserve == 2
+    code, _, err = train(capsys, files, "--steps", "12", "--resume", "--return-reserve", "1")
+    assert code == 2 and "return_reserve 2" in err
+    code, _, err = train(capsys, files, "--steps", "12", "--resume", "--return-reserve", "2")
+    assert code == 0, err
+    code, _, err = train(capsys, files, "--steps", "12", "--resume", "--return-reserve", "-3")
+    assert code == 2 and "--return-reserve must be >= 0 steps (or -1: off), got -3" in err
+
+
 def test_resume_without_a_run_is_refused(capsys, files):
     code, out, err = train(capsys, files, "--steps", "5", "--resume")
     assert code == 2 and out == "" and "no checkpoint_last.pt" in err

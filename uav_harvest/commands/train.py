@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from uav_harvest.commands.arguments import non_negative, positive
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, check_return_reserve, non_negative, positive
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -74,6 +74,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--pretrain-updates", type=non_negative,
                         help="updates on the demonstrations alone before the agent acts "
                              "(default: config demonstrations.pretrain_updates)")
+    parser.add_argument("--return-reserve", type=int, metavar="STEPS",
+                        help=f"train and hold out with {RETURN_RESERVE_RULE}; -1: off (default: config "
+                             "return_reserve, null = off as in the paper); the run's policy files record it")
     parser.add_argument("--offline-updates", type=non_negative, default=0, metavar="N",
                         help="with --from-bags: N gradient updates on the bag experience alone before any "
                              "online step (default: %(default)s)")
@@ -117,6 +120,12 @@ def _run_overrides(args: argparse.Namespace) -> dict:
     return overrides
 
 
+def _return_reserve(args: argparse.Namespace) -> int | None:
+    """--return-reserve as the learning config's return_reserve (-1: None, off)."""
+    check_return_reserve(args.return_reserve)
+    return None if args.return_reserve == -1 else args.return_reserve
+
+
 def learn_from_bags(trainer, args: argparse.Namespace) -> None:
     """Pool the bags' transitions into the replay (or, with ``--demonstrations``, the demonstration memory),
     then ``--offline-updates`` updates on them alone."""
@@ -148,6 +157,9 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "ros", False):
+        if args.return_reserve is not None:
+            raise UserInputError("--return-reserve trains in the core simulator; with --ros the safety_controller's "
+                                 "return_reserve parameter is not set by train (drop one of them)")
         return run_ros(args)
     import torch
 
@@ -193,6 +205,9 @@ def run(args: argparse.Namespace) -> int:
                                        stored_demonstrations.pretrain_updates)):
             if value is not None and value != stored:
                 raise UserInputError(f"--resume: the run was started with {option} {stored}; it cannot change")
+        if args.return_reserve is not None and _return_reserve(args) != trainer.config.return_reserve:
+            raise UserInputError(f"--resume: the run was started with return_reserve "
+                                 f"{trainer.config.return_reserve}; --return-reserve cannot change")
         if args.observation is not None and args.observation != trainer.config.observation.kind:
             raise UserInputError(f"--resume: the run's network sees {trainer.config.observation.kind}; "
                                  "--observation cannot change")
@@ -219,6 +234,8 @@ def run(args: argparse.Namespace) -> int:
             overrides["demonstrations"] = dataclasses.replace(config.demonstrations, **demonstrations)
         if args.observation is not None:
             overrides["observation"] = dataclasses.replace(config.observation, kind=args.observation)
+        if args.return_reserve is not None:
+            overrides["return_reserve"] = _return_reserve(args)
         config = config.replace(**overrides)
         trainer = Trainer(grid_map, config, seed=args.seed or 0, out_dir=args.out, **options)
         if args.init_from is not None:
