@@ -22,6 +22,8 @@ def test_bench_train_json_keys(capsys):
     assert report["loop_ratio"] == report["loop_steps_per_s"] / report["updates_per_s"]
     assert report["prefill_transitions"] == 200 and report["map"] == "manhattan32"
     assert set(report["loop_ms_per_step"]) >= {"act", "env", "replay", "sample", "update"}
+    assert report["adam_fused_ms"] > 0 and report["adam_loop_ms"] > 0
+    assert report["adam_speedup"] == report["adam_loop_ms"] / report["adam_fused_ms"]
 
 
 def test_bench_train_refuses_bad_sizes(capsys):

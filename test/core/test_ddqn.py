@@ -6,7 +6,7 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
-from uav_harvest.core.ddqn import DDQNAgent, TrainingBatch, sample_categorical, softmax_policy
+from uav_harvest.core.ddqn import DDQNAgent, TrainingBatch, adam_optimizer, sample_categorical, softmax_policy
 from uav_harvest.core.learning_config import LearningConfig
 from uav_harvest.core.model import QNetwork
 from uav_harvest.core.observation import ObservationBuilder
@@ -167,3 +167,21 @@ def test_the_margin_loss_accepts_any_action_shown_as_equally_good():
     assert margin_loss == pytest.approx(expected.mean(), rel=1e-5)
     assert margin_loss <= single.item() + 1e-6
     assert expected.max() <= 0.5 + 1e-9  # the best action is acceptable: only the margin can remain
+
+
+@pytest.mark.parametrize("amsgrad", [True, False])
+def test_the_fused_adam_makes_the_per_tensor_loops_update(amsgrad):
+    torch.manual_seed(0)
+    config = LearningConfig(learning_rate=1e-3, amsgrad=amsgrad)
+    fused_net, loop_net = QNetwork((9, 9), 9), QNetwork((9, 9), 9)
+    loop_net.load_state_dict(fused_net.state_dict())
+    fused, loop = adam_optimizer(fused_net.parameters(), config), adam_optimizer(loop_net.parameters(), config, fused=False)
+    assert fused.defaults["fused"] and not loop.defaults["fused"]
+    for _ in range(5):
+        gradients = [torch.randn_like(parameter) for parameter in fused_net.parameters()]
+        for network, optimizer in ((fused_net, fused), (loop_net, loop)):
+            for parameter, gradient in zip(network.parameters(), gradients):
+                parameter.grad = gradient.clone()
+            optimizer.step()
+    for a, b in zip(fused_net.parameters(), loop_net.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

@@ -12,7 +12,9 @@ the rest costs (target >= 0.85). The two are timed alternately, one update then 
 (one batched step of M missions, i.e. M mission steps), and the rates come from the medians, so
 that bursts of load from other processes on the machine hit both alike and do not skew the ratio
 (the means are reported too). The replay memory is pre-filled with random actions first
-(``--prefill``, not timed). ``loop_ms_per_step`` breaks the loop's mean time down.
+(``--prefill``, not timed). ``loop_ms_per_step`` breaks the loop's mean time down. Last, the Adam step
+alone, the fused implementation the agent uses against torch's per-tensor loop, alternately on the
+same gradients (``adam_speedup``).
 """
 from __future__ import annotations
 
@@ -127,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         "loop_ms_per_step": breakdown,
     }
     report["loop_ratio_mean"] = report["loop_steps_per_s_mean"] / report["updates_per_s_mean"]
+    report.update(_adam_step_times(trainer.agent.online, config, args.iterations))
     if args.json:
         print(json.dumps(report))
     else:
@@ -139,4 +142,32 @@ def run(args: argparse.Namespace) -> int:
               f"{report['loop_ratio_mean']:.3f} from the means)")
         print("  loop time per mission step (means): "
               + ", ".join(f"{name} {value:.2f} ms" for name, value in breakdown.items()))
+        print(f"  Adam step:      fused {report['adam_fused_ms']:.2f} ms, per-tensor loop {report['adam_loop_ms']:.2f} ms "
+              f"(speed-up {report['adam_speedup']:.2f}x; the agent uses fused)")
     return 0
+
+
+def _adam_step_times(network, config, iterations: int) -> dict:
+    """Median ms of one Adam step, fused vs per-tensor loop, alternating on copies of ``network``."""
+    import copy
+
+    import numpy as np
+    import torch
+
+    from uav_harvest.core.ddqn import adam_optimizer
+
+    optimizers = {}
+    for fused in (True, False):
+        model = copy.deepcopy(network)
+        for parameter in model.parameters():
+            parameter.grad = torch.randn_like(parameter)
+        optimizers[fused] = adam_optimizer(model.parameters(), config, fused=fused)
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for index in range(iterations + 3):
+        for fused, optimizer in optimizers.items():
+            started = time.perf_counter()
+            optimizer.step()
+            if index >= 3:  # the first steps allocate the moments
+                times[fused].append(time.perf_counter() - started)
+    fused_ms, loop_ms = (1e3 * float(np.median(times[fused])) for fused in (True, False))
+    return {"adam_fused_ms": fused_ms, "adam_loop_ms": loop_ms, "adam_speedup": loop_ms / fused_ms}

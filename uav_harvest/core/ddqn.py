@@ -67,6 +67,12 @@ class TrainingBatch:
         )
 
 
+def adam_optimizer(parameters, config: LearningConfig, fused: bool = True) -> torch.optim.Adam:
+    """Adam with the config's learning rate and AMSGrad. ``fused``: torch's single-kernel Adam (CPU and
+    CUDA), the same update as the per-tensor loop but several times faster on CPU (``bench train``)."""
+    return torch.optim.Adam(parameters, lr=config.learning_rate, amsgrad=config.amsgrad, fused=fused or None)
+
+
 class DDQNAgent:
     """Online network Q_theta, target network Q_theta_bar and their Adam optimizer."""
 
@@ -75,7 +81,7 @@ class DDQNAgent:
         self.device = torch.device(device)
         self.online = network.to(self.device)
         self.target = copy.deepcopy(self.online).requires_grad_(False)  # theta_bar starts as theta
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, amsgrad=config.amsgrad)
+        self.optimizer = adam_optimizer(self.online.parameters(), config)
         self.updates = 0
 
     # --- acting -------------------------------------------------------------------------------
