@@ -185,3 +185,22 @@ def test_the_fused_adam_makes_the_per_tensor_loops_update(amsgrad):
             optimizer.step()
     for a, b in zip(fused_net.parameters(), loop_net.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_a_checkpoint_of_the_per_tensor_adam_resumes_into_the_fused_one():
+    torch.manual_seed(1)
+    config = LearningConfig(learning_rate=1e-3)
+    old = DDQNAgent(QNetwork((9, 9), 9), config)
+    old.optimizer = adam_optimizer(old.online.parameters(), config, fused=False)  # as older versions built it
+    for parameter in old.online.parameters():
+        parameter.grad = torch.randn_like(parameter)
+    old.optimizer.step()
+    new = DDQNAgent(QNetwork((9, 9), 9), config)
+    new.load_state_dict(old.state_dict())
+    assert new.optimizer.param_groups[0]["fused"]
+    first = next(iter(new.optimizer.state.values()))
+    torch.testing.assert_close(first["exp_avg"], next(iter(old.optimizer.state.values()))["exp_avg"])
+    for parameter in new.online.parameters():
+        parameter.grad = torch.randn_like(parameter)
+    new.optimizer.step()  # the fused step accepts the per-tensor loop's state
+    assert int(first["step"]) == 2

@@ -172,7 +172,12 @@ class DDQNAgent:
     def load_state_dict(self, state: dict) -> None:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
+        # The moments come from the file; the implementation stays this agent's (older checkpoints saved
+        # the per-tensor loop's settings).
+        implementation = [{key: group[key] for key in ("fused", "foreach")} for group in self.optimizer.param_groups]
         self.optimizer.load_state_dict(state["optimizer"])
+        for group, kept in zip(self.optimizer.param_groups, implementation):
+            group.update(kept)
         self.updates = int(state["updates"])
 
 
