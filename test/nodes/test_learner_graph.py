@@ -201,7 +201,11 @@ def test_train_ros_refuses_bad_input_before_starting_anything(tmp_path, capsys):
     base = ["train", "--ros", "--map", "manhattan32", "--out", str(out)]
     bad_config = tmp_path / "bad.yaml"
     bad_config.write_text("batch_sise: 4\n")
+    returning = tmp_path / "returning.yaml"
+    returning.write_text("return_reserve: 1\n")
     cases = {
+        ("--config", str(returning)): "train --ros does not turn it on",
+        ("--return-reserve", "1"): "--return-reserve trains in the core simulator",
         ("--uavs", "4"): "at most 3 UAVs",
         ("--parallel-missions", "2"): "--parallel-missions: not used with --ros",
         ("--resume",): "no checkpoint_last.pt to resume from",

@@ -336,6 +336,10 @@ def run_ros(args: argparse.Namespace) -> int:
         raise UserInputError(f"--sim-rate {args.sim_rate}: expected a number of steps per second >= 0")
     grid_map = load_map(args.map)
     config = load_learning_config(args.config)
+    if config.return_reserve is not None:
+        raise UserInputError(f"{args.config}: return_reserve {config.return_reserve} trains with the low-battery "
+                             "return in the core simulator; train --ros does not turn it on in its graphs yet "
+                             "(set return_reserve: null, or train without --ros)")
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise UserInputError(f"{out}: exists and is not a folder")
