@@ -30,6 +30,10 @@ def test_ship_copies_the_policy_with_its_evaluation(tiny_run, capsys):
     assert (dest / "tiny8.safetensors").is_file() and json.loads((dest / "tiny8.json").read_text()) == metadata
     assert metadata["map"] == "tiny8" and metadata["size_bytes"] == (dest / "tiny8.safetensors").stat().st_size
     assert metadata["training"]["steps"] == 10 and metadata["training"]["config"]["batch_size"] == 16
+    # The last policy of a run ships with the last checkpoint's facts (here the same step; the name says which).
+    assert main(["model", "ship", str(tiny_run / "run" / "policy_last.safetensors"), "--map",
+                 str(tiny_run / "tiny8.yaml"), "--episodes", "2", "--dest", str(tiny_run / "last"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["training"]["checkpoint"] == "checkpoint_last.pt"
     for key in ("evaluation", "greedy_evaluation"):
         result = metadata[key]
         assert result["episodes"] == 6 and 0 <= result["cral"] <= 1 and "cral" in result["ci95"]

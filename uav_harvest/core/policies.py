@@ -253,7 +253,11 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
         raise UserInputError(f"{source}: a baseline cannot be shipped, only a trained policy")
     training: dict = {}
     run = source if source.is_dir() else source.parent
-    for name in ("checkpoint_best.pt", "checkpoint_last.pt"):
+    # The checkpoint saved with the shipped weights: the source itself, or its best / last sibling.
+    names = ((source.name,) if source.suffix == ".pt" else
+             ("checkpoint_last.pt", "checkpoint_best.pt") if "last" in source.name else
+             ("checkpoint_best.pt", "checkpoint_last.pt"))
+    for name in names:
         if (run / name).is_file():
             checkpoint = load_checkpoint(run / name, grid_map)
             training = {"checkpoint": name, "steps": checkpoint.step, "updates": int(checkpoint.agent["updates"]),
