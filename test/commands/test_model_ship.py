@@ -52,14 +52,20 @@ def test_ship_refuses_baselines_and_other_maps(tiny_run, capsys):
     assert not (tiny_run / "p" / "manhattan32.safetensors").exists()
 
 
-def test_a_policy_trained_with_the_low_battery_return_ships_and_flies_with_it(tmp_path, capsys):
-    (tmp_path / "tiny8.txt").write_text(LAYOUT)
-    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
-    (tmp_path / "learning.yaml").write_text(CONFIG_YAML + "return_reserve: 1\n")
-    tiny_map = str(tmp_path / "tiny8.yaml")
-    assert main(["train", "--map", tiny_map, "--out", str(tmp_path / "run"), "--quiet", "--threads", "1",
-                 "--steps", "10", "--config", str(tmp_path / "learning.yaml"), "--eval-every", "0"]) == 0
+def train_with_the_return(folder, capsys, reserve: int) -> str:
+    """A 10-step run on the tiny map in ``folder/run`` with ``return_reserve``; the map file's path."""
+    (folder / "tiny8.txt").write_text(LAYOUT)
+    (folder / "tiny8.yaml").write_text(MAP_YAML)
+    (folder / "learning.yaml").write_text(CONFIG_YAML + f"return_reserve: {reserve}\n")
+    tiny_map = str(folder / "tiny8.yaml")
+    assert main(["train", "--map", tiny_map, "--out", str(folder / "run"), "--quiet", "--threads", "1",
+                 "--steps", "10", "--config", str(folder / "learning.yaml"), "--eval-every", "0"]) == 0
     capsys.readouterr()
+    return tiny_map
+
+
+def test_a_policy_trained_with_the_low_battery_return_ships_and_flies_with_it(tmp_path, capsys):
+    tiny_map = train_with_the_return(tmp_path, capsys, 1)
     dest = tmp_path / "policies"
     assert main(["model", "ship", str(tmp_path / "run"), "--map", tiny_map, "--episodes", "6", "--dest", str(dest),
                  "--json"]) == 0
@@ -85,12 +91,7 @@ def test_a_policy_file_that_does_not_record_its_return_ships_with_its_runs(tmp_p
     from uav_harvest.core.maps import load_map
     from uav_harvest.core.policies import load_policy_spec
 
-    (tmp_path / "tiny8.txt").write_text(LAYOUT)
-    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
-    (tmp_path / "learning.yaml").write_text(CONFIG_YAML + "return_reserve: 2\n")
-    tiny_map = str(tmp_path / "tiny8.yaml")
-    assert main(["train", "--map", tiny_map, "--out", str(tmp_path / "run"), "--quiet", "--threads", "1",
-                 "--steps", "10", "--config", str(tmp_path / "learning.yaml"), "--eval-every", "0"]) == 0
+    tiny_map = train_with_the_return(tmp_path, capsys, 2)
     grid_map = load_map(tiny_map)
     old_file = tmp_path / "run" / "policy_last.safetensors"
     policy = load_policy_spec(str(old_file), grid_map)
