@@ -25,13 +25,6 @@ non_negative = whole_number(0)
 #: What --return-reserve STEPS does (evaluate, mission, report).
 RETURN_RESERVE_RULE = ("the safety controller's low-battery return (not in the paper): a UAV whose flight time left "
                        "is at most its way home + 1 + STEPS is flown home and lands")
+
 #: What the commands fly when --return-reserve is not given.
 RETURN_RESERVE_DEFAULT = "the return a learned policy was trained with (recorded in its file), else off as in the paper"
-
-
-def check_return_reserve(value: int | None) -> None:
-    """--return-reserve is spare steps >= 0, or -1 for off (checked before anything is loaded)."""
-    from uav_harvest.errors import UserInputError
-
-    if value is not None and value < -1:
-        raise UserInputError(f"--return-reserve must be >= 0 steps (or -1: off), got {value}")

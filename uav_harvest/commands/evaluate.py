@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_DEFAULT, RETURN_RESERVE_RULE, check_return_reserve
+from uav_harvest.commands.arguments import RETURN_RESERVE_DEFAULT, RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--missions-per-batch must be at least 1, got {args.missions_per_batch}")
     if args.seed < 0:
         raise UserInputError(f"--seed must be >= 0, got {args.seed}")
+    from uav_harvest.core.policies import check_return_reserve
+
     check_return_reserve(args.return_reserve)
     import torch
 

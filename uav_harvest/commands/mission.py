@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, check_return_reserve
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
 
 
@@ -101,6 +101,7 @@ def apply_recorded_scenario(args: argparse.Namespace, bag: Path) -> Any:
 
 def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     from uav_harvest.core.maps import check_capacity, load_map
+    from uav_harvest.core.policies import check_return_reserve
     from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
     from uav_harvest.ros.params import bundled_config_path, load_params_file
 

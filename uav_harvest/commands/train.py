@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, check_return_reserve, non_negative, positive
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -122,8 +122,9 @@ def _run_overrides(args: argparse.Namespace) -> dict:
 
 def _return_reserve(args: argparse.Namespace) -> int | None:
     """--return-reserve as the learning config's return_reserve (-1: None, off)."""
-    check_return_reserve(args.return_reserve)
-    return None if args.return_reserve == -1 else args.return_reserve
+    from uav_harvest.core.policies import flown_return_reserve
+
+    return flown_return_reserve(None, args.return_reserve)
 
 
 def learn_from_bags(trainer, args: argparse.Namespace) -> None:

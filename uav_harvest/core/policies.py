@@ -136,12 +136,17 @@ class DqnPolicy:
 RETURN_OFF = -1
 
 
+def check_return_reserve(requested: int | None) -> None:
+    """``--return-reserve`` is spare steps >= 0, or -1 for off (None: not given)."""
+    if requested is not None and requested < RETURN_OFF:
+        raise UserInputError(f"--return-reserve must be >= 0 steps (or {RETURN_OFF}: off), got {requested}")
+
+
 def flown_return_reserve(policy, requested: int | None) -> int | None:
     """The low-battery return reserve a mission flies ``policy`` with (None: no return): ``requested``
-    (-1: off) when given, else the one the policy was trained with (baselines: none)."""
+    (-1: off) when given, else the one the policy was trained with (baselines, or no policy: none)."""
+    check_return_reserve(requested)
     if requested is not None:
-        if requested < RETURN_OFF:
-            raise UserInputError(f"--return-reserve must be >= 0 steps (or {RETURN_OFF}: off), got {requested}")
         return None if requested == RETURN_OFF else int(requested)
     return getattr(policy, "return_reserve", None)
 
