@@ -108,6 +108,29 @@ def test_return_reserve_trains_with_the_low_battery_return_and_its_files_record_
     assert code == 2 and "--return-reserve must be >= 0 steps (or -1: off), got -3" in err
 
 
+def test_learning_rate_starts_a_run_and_changes_a_resumed_one(capsys, files):
+    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.core.maps import load_map
+
+    code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0",
+                         "--learning-rate", "2e-3")
+    assert code == 0 and "starting, learning rate 0.002" in err
+    run, grid_map = files / "run", load_map(str(files / "tiny8.yaml"))
+    code, _, err = train(capsys, files, "--steps", "12", "--resume", "--learning-rate", "5e-4")
+    assert code == 0 and "resuming at step 8, learning rate 0.0005" in err
+    assert load_checkpoint(run / "checkpoint_last.pt", grid_map).config.learning_rate == 5e-4
+    # The config file may still be given on resume; its learning_rate yields to --learning-rate only.
+    code, _, err = train(capsys, files, "--steps", "14", "--resume", "--config", str(files / "learning.yaml"))
+    assert code == 2 and "learning_rate" in err and "--learning-rate LR changes its rate" in err
+    code, _, err = train(capsys, files, "--steps", "14", "--resume", "--config", str(files / "learning.yaml"),
+                         "--learning-rate", "1e-4")
+    assert code == 0, err
+    for bad in ("0", "-1e-4", "nan", "fast"):
+        with pytest.raises(SystemExit) as info:
+            train(capsys, files, "--steps", "16", "--resume", "--learning-rate", bad)
+        assert info.value.code == 2 and "--learning-rate" in capsys.readouterr().err
+
+
 def test_resume_without_a_run_is_refused(capsys, files):
     code, out, err = train(capsys, files, "--steps", "5", "--resume")
     assert code == 2 and out == "" and "no checkpoint_last.pt" in err

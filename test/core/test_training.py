@@ -145,8 +145,8 @@ def test_run_folder_holds_checkpoints_policies_logs(tmp_path):
     assert any(path.name.startswith("events.out.tfevents") for path in (tmp_path / TENSORBOARD_DIR).iterdir())
     policy = load_policy_spec(str(tmp_path / POLICY_BEST), grid_map)
     assert policy.name == "dqn"
-    with pytest.raises(UserInputError, match="only training_steps, checkpoint_every"):
-        Trainer.resume(tmp_path, grid_map, run_overrides={"learning_rate": 1.0}, progress=False)
+    with pytest.raises(UserInputError, match="batch_size cannot change when resuming .only training_steps, "):
+        Trainer.resume(tmp_path, grid_map, run_overrides={"batch_size": 8}, progress=False)
     with pytest.raises(UserInputError, match="no checkpoint_last.pt"):
         Trainer.resume(tmp_path / "missing", grid_map, progress=False)
 
@@ -162,6 +162,37 @@ def test_run_log_records_every_session_for_the_training_cost(tmp_path):
         assert session["outcome"] == "finished" and session["observation_kind"] == "maps"
         assert session["wall_s"] > 0 and session["cpu_s"] > 0 and session["ended"] >= session["started"]
         assert isinstance(session["command"], list) and session["torch_threads"] == 1
+
+
+def test_a_resumed_run_can_lower_its_learning_rate_and_keeps_replay_and_moments(tmp_path):
+    from uav_harvest.core.checkpoint import load_checkpoint
+
+    grid_map = resume_map()
+    first = Trainer(grid_map, RESUME_CONFIG, seed=1, out_dir=tmp_path, progress=False, tensorboard=False)
+    first.train(20)
+    first.close()
+    stored = load_checkpoint(tmp_path / CHECKPOINT_LAST, grid_map)
+    slowed = Trainer.resume(tmp_path, grid_map, run_overrides={"learning_rate": 1e-12}, progress=False,
+                            tensorboard=False)
+    assert slowed.config.learning_rate == 1e-12
+    assert {group["lr"] for group in slowed.agent.optimizer.param_groups} == {1e-12}
+    assert len(slowed.replay) == len(first.replay) > 0
+    moments = stored.agent["optimizer"]["state"]
+    for index, state in slowed.agent.optimizer.state_dict()["state"].items():
+        assert torch.equal(state["exp_avg"], moments[index]["exp_avg"])  # Adam's moments come along
+    before = [parameter.detach().clone() for parameter in slowed.agent.online.parameters()]
+    slowed.train(30)
+    slowed.close()
+    # Adam moves each weight by about lr per update: 10 updates at 1e-12 leave the network as it was.
+    change = max(float((after.detach() - old).abs().max()) for after, old in zip(slowed.agent.online.parameters(), before))
+    assert change < 1e-9
+
+    # The new rate is the run's from now on: the next resume keeps it, and the run log says which rate each
+    # session trained with.
+    assert load_checkpoint(tmp_path / CHECKPOINT_LAST, grid_map).config.learning_rate == 1e-12
+    assert Trainer.resume(tmp_path, grid_map, progress=False, tensorboard=False).config.learning_rate == 1e-12
+    sessions = [json.loads(line) for line in (tmp_path / RUN_LOG).read_text().splitlines()]
+    assert [(s["steps_end"], s["learning_rate"]) for s in sessions] == [(20, 1e-3), (30, 1e-12)]
 
 
 def test_updates_equal_mission_steps_with_parallel_missions():

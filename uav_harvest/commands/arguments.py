@@ -22,6 +22,17 @@ positive = whole_number(1)
 non_negative = whole_number(0)
 
 
+def positive_number(text: str) -> float:
+    """An argparse type: a finite float > 0 (a learning rate, a rate)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
 #: What --return-reserve STEPS does (evaluate, mission, report).
 RETURN_RESERVE_RULE = ("the safety controller's low-battery return (not in the paper): a UAV whose flight time left "
                        "is at most its way home + 1 + STEPS is flown home and lands")

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, positive_number
 from uav_harvest.errors import UserInputError
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -77,6 +77,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--return-reserve", type=int, metavar="STEPS",
                         help=f"train and hold out with {RETURN_RESERVE_RULE}; -1: off (default: config "
                              "return_reserve, null = off as in the paper); the run's policy files record it")
+    parser.add_argument("--learning-rate", type=positive_number, metavar="LR",
+                        help="Adam's learning rate (default: the config's learning_rate). With --resume it changes a "
+                             "run's rate from its next update on, keeping its replay memory and Adam moments (e.g. "
+                             "lower it once the held evaluations level off); the checkpoints store the new rate and "
+                             "run_log.jsonl the rate of every session")
     parser.add_argument("--offline-updates", type=non_negative, default=0, metavar="N",
                         help="with --from-bags: N gradient updates on the bag experience alone before any "
                              "online step (default: %(default)s)")
@@ -117,6 +122,8 @@ def _run_overrides(args: argparse.Namespace) -> dict:
                         ("checkpoint_every", "checkpoint_every")):
         if getattr(args, option) is not None:
             overrides[key] = getattr(args, option)
+    if args.learning_rate is not None:
+        overrides["learning_rate"] = args.learning_rate
     return overrides
 
 
@@ -194,10 +201,12 @@ def run(args: argparse.Namespace) -> int:
         if args.config is not None:
             wanted = load_learning_config(args.config).to_dict()
             stored = trainer.config.to_dict()
-            differing = [key for key in stored if key not in RUN_ONLY_KEYS and stored[key] != wanted[key]]
+            changeable = (*RUN_ONLY_KEYS, *(("learning_rate",) if args.learning_rate is not None else ()))
+            differing = [key for key in stored if key not in changeable and stored[key] != wanted[key]]
             if differing:
                 raise UserInputError(f"--resume: {args.config} differs from the run's stored config in "
-                                     f"{', '.join(differing)}; a resumed run keeps its config")
+                                     f"{', '.join(differing)}; a resumed run keeps its config"
+                                     + (" (--learning-rate LR changes its rate)" if "learning_rate" in differing else ""))
         if args.seed is not None and args.seed != trainer.seed:
             raise UserInputError(f"--resume: the run was started with seed {trainer.seed}, not {args.seed}")
         stored_demonstrations = trainer.config.demonstrations
@@ -246,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
     total = args.steps if args.steps is not None else trainer.config.training_steps_for(grid_map.name)
     if not args.json:
         state = "resuming at step " + f"{trainer.step:,}" if args.resume else "starting"
+        state += f", learning rate {trainer.config.learning_rate:g}"
         print(f"train {grid_map.name}: {state}, until step {total:,}; output in {args.out}", file=sys.stderr)
     try:
         outcome = trainer.train(total)
@@ -330,6 +340,8 @@ def run_ros(args: argparse.Namespace) -> int:
     not_here = [option for option, value in (("--parallel-missions", args.parallel_missions),
                                              ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes))
                 if value is not None]
+    if args.learning_rate is not None:
+        raise UserInputError("--learning-rate: not used with --ros (the learner node reads learning_rate from --config)")
     if not_here:
         raise UserInputError(f"{', '.join(not_here)}: not used with --ros (the learner does no held evaluations "
                              "and each simulator flies one mission at a time)")

@@ -180,6 +180,11 @@ class DDQNAgent:
             group.update(kept)
         self.updates = int(state["updates"])
 
+    def set_learning_rate(self, learning_rate: float) -> None:
+        """Adam's step size from the next update on (a resumed run lowering its rate); moments are kept."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate
+
 
 def softmax_policy(q: torch.Tensor, temperature: float) -> torch.Tensor:
     """pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (eq:softmax), in float64."""

@@ -88,6 +88,9 @@ _TRAIN_STREAM, _PREFILL_STREAM, _DEMONSTRATION_STREAM = 1, 2, 3
 TRAINER_STATE_VERSION = 1
 #: LearningConfig keys that only steer the loop around learning and may change on resume.
 RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes")
+#: Keys :meth:`Trainer.resume` may also change: lowering the learning rate of a run keeps its
+#: replay memory and Adam moments (a fresh fine-tuning run would start both anew).
+RESUME_OVERRIDABLE_KEYS = (*RUN_ONLY_KEYS, "learning_rate")
 
 
 def episode_scenario_seed(run_seed: int, stream: int, index: int) -> int:
@@ -625,7 +628,9 @@ class Trainer:
                **kwargs: Any) -> "Trainer":
         """Continue the run in ``out_dir`` exactly where its ``checkpoint_last.pt`` left it.
 
-        The stored config is used; ``run_overrides`` may change only :data:`RUN_ONLY_KEYS`.
+        The stored config is used; ``run_overrides`` may change only :data:`RESUME_OVERRIDABLE_KEYS`.
+        A changed ``learning_rate`` applies from the next update on and is stored in the checkpoints
+        (``run_log.jsonl`` records the rate of every session).
         """
         from uav_harvest.core.checkpoint import load_checkpoint, restore_rng_states
 
@@ -640,14 +645,15 @@ class Trainer:
         if saved.get("version") != TRAINER_STATE_VERSION:
             raise UserInputError(f"{path}: trainer state version {saved.get('version')!r} is not {TRAINER_STATE_VERSION}")
         overrides = dict(run_overrides or {})
-        refused = sorted(set(overrides) - set(RUN_ONLY_KEYS))
+        refused = sorted(set(overrides) - set(RESUME_OVERRIDABLE_KEYS))
         if refused:
             raise UserInputError(f"resume: {', '.join(refused)} cannot change when resuming (only "
-                                 f"{', '.join(RUN_ONLY_KEYS)} can)")
+                                 f"{', '.join(RESUME_OVERRIDABLE_KEYS)} can)")
         config = checkpoint.config.replace(**overrides)
         trainer = cls(grid_map, config, seed=int(saved["seed"]), out_dir=out_dir, **kwargs)
         try:
             trainer.agent.load_state_dict(checkpoint.agent)
+            trainer.agent.set_learning_rate(config.learning_rate)  # the file's optimizer state has the old one
             trainer.replay.load_state_dict(checkpoint.replay)
             if "demonstrations" in checkpoint.extra:
                 trainer.demonstrations.load_state_dict(checkpoint.extra["demonstrations"])
@@ -726,7 +732,8 @@ class Trainer:
             "steps_start": session["steps"], "steps_end": self.step,
             "updates_start": session["updates"], "updates_end": self.agent.updates,
             "pretrain_updates": self.pretrain_updates_done, "episodes": self.episodes, "outcome": outcome,
-            "observation_kind": self.config.observation.kind, "device": str(self.device),
+            "observation_kind": self.config.observation.kind, "learning_rate": self.config.learning_rate,
+            "device": str(self.device),
             "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
             "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else [],
         }
@@ -775,6 +782,7 @@ class Trainer:
                             self._writer.add_scalar("train/loss", loss, self.step)
                             self._writer.add_scalar("train/q_mean", q_mean, self.step)
                             self._writer.add_scalar("train/updates_per_s", updates_per_s, self.step)
+                            self._writer.add_scalar("train/learning_rate", self.config.learning_rate, self.step)
                         bar.set_postfix(self._postfix(loss, q_mean, updates_per_s), refresh=False)
                         window_loss, window_q, window_updates = 0.0, 0.0, 0
                         window_started = time.perf_counter()
