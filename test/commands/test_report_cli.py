@@ -121,6 +121,8 @@ def test_quick_report_with_baselines_only(capsys, runs):
     assert {f"tiny10_sweep_{p}.png" for p in ("uavs", "devices", "data", "flight_time")} <= names
     assert {f"tiny10_fig5_I{i}_greedy.png" for i in (1, 2, 3)} <= names
     assert "| 4 (outside) |" in markdown  # out-of-distribution sweep points are marked
+    assert re.search(r"Machine load while timing \(1-minute load average, \d+ cores\): [\d.]+ before, [\d.]+ after",
+                     markdown)
 
 
 def test_a_second_report_reads_its_evaluations_from_the_cache_with_the_same_numbers(capsys, runs):

@@ -679,6 +679,7 @@ def _inference_section(contexts: list[_MapContext], settings: ReportSettings, sc
               "cores; other work on the machine "
               "shows in the tails.", ""]
     rows = []
+    load_before = _load_average()
     torch.set_num_threads(1)
     try:
         for context in contexts:
@@ -705,7 +706,20 @@ def _inference_section(contexts: list[_MapContext], settings: ReportSettings, sc
     finally:
         torch.set_num_threads(threads)
     lines += _table(["map", "weights", "decision", "MFLOPs", "p50 (ms)", "p99 (ms)"], rows)
+    load_after = _load_average()
+    if load_before is not None and load_after is not None:
+        # The tails move with whatever else runs (a training, a test suite); say how busy the machine was.
+        lines += [f"Machine load while timing (1-minute load average, {os.cpu_count()} cores): {load_before:.2f} "
+                  f"before, {load_after:.2f} after.", ""]
     return lines
+
+
+def _load_average() -> float | None:
+    """The 1-minute load average, None where the OS has none (Windows)."""
+    try:
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return None
 
 
 def generate_report(settings: ReportSettings) -> ReportOutcome:
