@@ -29,8 +29,9 @@ START_TIMEOUT_S = 60.0
 MISSION_TIMEOUT_S = 180.0
 FAULTS = {0: ("nan@1+0.6", "non_finite"), 1: ("off_map@1+0.6", "off_map"), 2: ("jump@1+0.6", "jump"),
           3: ("freeze@1+4", "stale"), 4: ("dropout@1+4", "stale")}
-#: Stale after 2 s (the faults last 4 s); steps wait long enough for a loaded machine.
-BRIDGE = {"stale_after_s": 2.0, "step_timeout_s": 10.0}
+#: Stale after 2 s (the faults last 4 s); steps wait long enough for a loaded machine. The vehicles start
+#: after the bridge, which waits for their telemetry longer than the test waits for them to start.
+BRIDGE = {"stale_after_s": 2.0, "step_timeout_s": 10.0, "start_timeout_s": 2 * START_TIMEOUT_S}
 SCENARIO = {"seed": 5, "uavs": 5, "devices": 6, "flight_time": 60}
 
 
@@ -57,25 +58,55 @@ def test_faulty_telemetry_is_reported_once_held_then_brought_home_and_device_rep
         reports.publish(msgs.DeviceReport(device_id=0, data_remaining=0.0))  # device 0 says it is empty
         bad_reports.publish(msgs.DeviceReport(device_id=1, data_remaining=float("nan")))
 
+    def running(process):
+        assert process.running(), f"{process.name} exited:\n{process.output()[-3000:]}"
+        return process
+
     try:
         with ProcessGroup() as group:
             nodes = [group.start("safety_controller", params_file=params_file, parameters={"timeout_s": 20.0})]
             for uav in range(scenario.num_uavs):
                 nodes.append(group.start("policy", params_file=params_file, namespace=f"/uav{uav}",
                                          parameters={"kind": "greedy"}))
-                vehicle = config.fake_vehicle_parameters(uav, grid_map, scenario)
-                nodes.append(group.start("fake_vehicle", params_file=params_file, namespace=f"/uav{uav}",
-                                         parameters={**vehicle, "faults": FAULTS[uav][0]}))
             for node in nodes:
                 node.wait_for(r"is up", START_TIMEOUT_S)
+            # The device reports are best effort, like a flight controller's telemetry: what goes out before
+            # the bridge has matched the publisher is lost. The mission starts as soon as every vehicle's
+            # pose is in, so the vehicles start only once the bridge takes the reports (it logs the bad one),
+            # and the reports go out all along: device 0's is in before the first step ends, however late
+            # DDS discovery matched the two.
             bridge = group.start("telemetry_bridge", params_file=params_file,
                                  parameters={**config.telemetry_bridge_parameters(), **BRIDGE})
+            bridge.wait_for(r"is up", START_TIMEOUT_S)
+
+            def reports_taken() -> bool:
+                publish_reports()
+                return "device 1: report" in running(bridge).output()
+
+            assert peer.spin_until(reports_taken, START_TIMEOUT_S), bridge.output()[-3000:]
+            vehicles = []
+            for uav in range(scenario.num_uavs):
+                vehicle = config.fake_vehicle_parameters(uav, grid_map, scenario)
+                vehicles.append(group.start("fake_vehicle", params_file=params_file, namespace=f"/uav{uav}",
+                                            parameters={**vehicle, "faults": FAULTS[uav][0]}))
+
+            def vehicles_up() -> bool:
+                publish_reports()
+                return all(any("is up" in line for line in running(vehicle).lines()) for vehicle in vehicles)
+
+            assert peer.spin_until(vehicles_up, START_TIMEOUT_S), \
+                {vehicle.name: vehicle.output()[-800:] for vehicle in vehicles}
 
             def finished() -> bool:
                 publish_reports()
                 return any(state.done for state in states.values())
 
             assert peer.spin_until(finished, MISSION_TIMEOUT_S), bridge.output()[-3000:]
+            # The final state and the decisions of the step before it come from two processes a few ms apart,
+            # and a spin that finds both takes the state first: wait for the decisions of every step too.
+            final_step = min(step for step, state in states.items() if state.done)
+            assert peer.spin_until(lambda: all(step in decisions for step in range(final_step)), 30.0), \
+                ("decisions never arrived for steps", sorted(set(range(final_step)) - set(decisions)))
             bridge.wait_for(r"mission \S+ done", 30.0)
             assert bridge.running(), "the bridge must survive bad telemetry"
             codes = group.terminate_all()
