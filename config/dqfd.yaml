@@ -22,6 +22,7 @@ parallel_missions: 4          # M  # dqfd
 checkpoint_every: 10000       # mission steps between checkpoints (one is also written at the end)
 eval_every: 10000             # mission steps between greedy evaluations on the held seeds (0: end only)
 eval_episodes: 100            # held scenarios per evaluation
+keep_policies: false          # true: also OUT/policies/policy_<step>.safetensors at every checkpoint
 return_reserve: null          # not in the paper: train and evaluate with the low-battery return (spare steps); null: off
 
 observation:

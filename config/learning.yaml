@@ -21,6 +21,7 @@ parallel_missions: 1          # M
 checkpoint_every: 25000       # mission steps between checkpoints (one is also written at the end)
 eval_every: 25000             # mission steps between greedy evaluations on the held seeds (0: end only)
 eval_episodes: 100            # held scenarios per evaluation
+keep_policies: false          # true: also OUT/policies/policy_<step>.safetensors at every checkpoint
 return_reserve: null          # not in the paper: train and evaluate with the low-battery return (spare steps); null: off
 
 observation:

@@ -131,6 +131,52 @@ def test_learning_rate_starts_a_run_and_changes_a_resumed_one(capsys, files):
         assert info.value.code == 2 and "--learning-rate" in capsys.readouterr().err
 
 
+def test_kept_policy_snapshots_average_into_a_policy_that_flies(capsys, files):
+    from uav_harvest.core.checkpoint import load_policy
+    from uav_harvest.core.maps import load_map
+
+    code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0",
+                         "--checkpoint-every", "4", "--return-reserve", "1")
+    assert code == 0, err
+    run, grid_map = files / "run", load_map(str(files / "tiny8.yaml"))
+    assert not (run / "policies").exists()  # off by default
+    code, _, err = train(capsys, files, "--steps", "20", "--resume", "--keep-policies")  # may be turned on later
+    assert code == 0, err
+    assert sorted(path.name for path in (run / "policies").iterdir()) == [
+        f"policy_{step}.safetensors" for step in (12, 16, 20)]
+    last, _ = load_policy(run / "policy_last.safetensors", grid_map)
+    snapshot, info = load_policy(run / "policies" / "policy_20.safetensors", grid_map)
+    assert info.return_reserve == 1
+    assert all(torch.equal(a, b) for a, b in zip(last.state_dict().values(), snapshot.state_dict().values()))
+
+    averaged = files / "averaged.safetensors"
+    code = main(["model", "average", str(run / "policies"), "--last", "2", "--map", str(files / "tiny8.yaml"),
+                 "--out", str(averaged), "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and [name.rsplit("/", 1)[-1] for name in report["averaged"]] == [
+        "policy_16.safetensors", "policy_20.safetensors"]
+    network, info = load_policy(averaged, grid_map)
+    assert info.return_reserve == 1  # flown with the return its inputs were trained with
+    older, _ = load_policy(run / "policies" / "policy_16.safetensors", grid_map)
+    for name, tensor in network.state_dict().items():
+        torch.testing.assert_close(tensor, (older.state_dict()[name] + snapshot.state_dict()[name]) / 2)
+    code = main(["evaluate", "--map", str(files / "tiny8.yaml"), "--policy", str(averaged), "--episodes", "3",
+                 "--json", "--quiet"])
+    assert code == 0 and json.loads(capsys.readouterr().out)["episodes"] == 3
+
+    for extra, message in (((str(run / "policies"), "--last", "1"), "at least two policy files, got 1"),
+                           ((str(files),), "without policy_<step>.safetensors snapshots"),
+                           ((str(run / "policies" / "policy_20.safetensors"), str(files / "tiny8.yaml")),
+                            "not a readable safetensors policy file"),
+                           ((str(run / "policies"), "--out", str(run / "policies" / "policy_20.safetensors")),
+                            "is one of the averaged files")):
+        args = ["model", "average", *extra, "--map", str(files / "tiny8.yaml")]
+        if "--out" not in extra:
+            args += ["--out", str(files / "x.safetensors")]
+        assert main(args) == 2, extra
+        assert message in capsys.readouterr().err, extra
+
+
 def test_resume_without_a_run_is_refused(capsys, files):
     code, out, err = train(capsys, files, "--steps", "5", "--resume")
     assert code == 2 and out == "" and "no checkpoint_last.pt" in err

@@ -209,6 +209,7 @@ def test_train_ros_refuses_bad_input_before_starting_anything(tmp_path, capsys):
         ("--uavs", "4"): "at most 3 UAVs",
         ("--parallel-missions", "2"): "--parallel-missions: not used with --ros",
         ("--learning-rate", "3e-5"): "--learning-rate: not used with --ros (the learner node reads learning_rate",
+        ("--keep-policies",): "--keep-policies: not used with --ros (the learner node reads keep_policies",
         ("--resume",): "no checkpoint_last.pt to resume from",
         ("--config", str(bad_config)): "batch_sise",
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from uav_harvest.commands.arguments import positive
 from uav_harvest.core.model_facts import FLOP_NOTE, VARIANT_LABELS, model_info
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -53,6 +54,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ship.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
     ship.set_defaults(func=run_ship)
 
+    average = model_subparsers.add_parser(
+        "average",
+        help="one policy file whose weights are the mean of several (stochastic weight averaging)",
+        description=(
+            "Average the weights of policy files of one lineage (the snapshots of a run trained with "
+            "--keep-policies, or a run and the runs started from its weights) into one policy file: stochastic "
+            "weight averaging (Izmailov et al. 2018). The mean of snapshots taken along a run lies nearer the "
+            "centre of the weights they wander among; evaluate it against the last one before using it "
+            "(`uav-harvest evaluate --policy OUT --seed 500000`). The files must share map, network, "
+            "observation settings and low-battery return; the result records the same."
+        ),
+    )
+    average.add_argument("sources", nargs="+", metavar="POLICY",
+                         help="policy files (.safetensors), or a folder standing for its policy_<step>.safetensors "
+                              "snapshots in step order (e.g. RUN/policies)")
+    average.add_argument("--map", required=True, help=MAP_HELP)
+    average.add_argument("--out", required=True, help="policy file to write (.safetensors)")
+    average.add_argument("--last", type=positive, metavar="K",
+                         help="average only the last K of the files (after folders are expanded), e.g. the last "
+                              "snapshots of a run")
+    average.add_argument("--json", action="store_true", help="print one JSON object (inputs, output)")
+    average.set_defaults(func=run_average)
+
 
 def format_info(info: dict) -> str:
     lines = [
@@ -100,4 +124,31 @@ def run_ship(args: argparse.Namespace) -> int:
             print(f"  {label:<7} landing {100 * result['successful_landing']:.1f} %  collection ratio "
                   f"{100 * result['collection_ratio']:.1f} %  and landed {100 * result['cral']:.1f} % "
                   f"({result['episodes']} scenarios, seed {result['seed']}{flown})")
+    return 0
+
+
+def run_average(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from uav_harvest.core.checkpoint import save_policy
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.policy_averaging import average_policies, expand_policy_sources
+    from uav_harvest.errors import UserInputError
+
+    grid_map = load_map(args.map)
+    paths = expand_policy_sources(args.sources)
+    if args.last is not None:
+        paths = paths[-args.last:]
+    out = Path(args.out)
+    if out.suffix != ".safetensors":
+        raise UserInputError(f"--out {out}: a policy file ends in .safetensors")
+    if any(out.resolve() == path.resolve() for path in paths):
+        raise UserInputError(f"--out {out}: is one of the averaged files; write the mean elsewhere")
+    network, info = average_policies(paths, grid_map)
+    save_policy(out, network, grid_map, info.observation, info.return_reserve)
+    if args.json:
+        print(json.dumps({"map": grid_map.name, "averaged": [str(path) for path in paths], "out": str(out),
+                          "return_reserve": info.return_reserve}))
+    else:
+        print(f"averaged {len(paths)} policies of {grid_map.name} ({paths[0].name} ... {paths[-1].name}) -> {out}")
     return 0

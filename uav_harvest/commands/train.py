@@ -51,6 +51,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="missions stepped together, M (default: config, 1); M updates per batched step")
     parser.add_argument("--threads", type=positive, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help="torch device of the networks (default: %(default)s)")
+    parser.add_argument("--keep-policies", action="store_true",
+                        help="also write OUT/policies/policy_<step>.safetensors at every checkpoint (config "
+                             "keep_policies), e.g. for `uav-harvest model average OUT/policies --last K`; may be "
+                             "turned on when resuming")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--from-bags", type=Path, metavar="DIR",
                         help="pool the recorded transitions of every mission bag in DIR into the replay memory "
@@ -124,6 +128,8 @@ def _run_overrides(args: argparse.Namespace) -> dict:
             overrides[key] = getattr(args, option)
     if args.learning_rate is not None:
         overrides["learning_rate"] = args.learning_rate
+    if args.keep_policies:
+        overrides["keep_policies"] = True
     return overrides
 
 
@@ -340,8 +346,10 @@ def run_ros(args: argparse.Namespace) -> int:
     not_here = [option for option, value in (("--parallel-missions", args.parallel_missions),
                                              ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes))
                 if value is not None]
-    if args.learning_rate is not None:
-        raise UserInputError("--learning-rate: not used with --ros (the learner node reads learning_rate from --config)")
+    for option, value, key in (("--learning-rate", args.learning_rate, "learning_rate"),
+                               ("--keep-policies", args.keep_policies or None, "keep_policies")):
+        if value is not None:
+            raise UserInputError(f"{option}: not used with --ros (the learner node reads {key} from --config)")
     if not_here:
         raise UserInputError(f"{', '.join(not_here)}: not used with --ros (the learner does no held evaluations "
                              "and each simulator flies one mission at a time)")

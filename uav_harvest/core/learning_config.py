@@ -123,6 +123,9 @@ class LearningConfig:
     checkpoint_every: int = 25_000  # mission steps between checkpoints (one is also written at the end)
     eval_every: int = 25_000  # mission steps between greedy evaluations on the held seeds (0: only at the end)
     eval_episodes: int = 100  # held evaluation scenarios per evaluation
+    # Also write OUT/policies/policy_<step>.safetensors at every checkpoint, e.g. to average the last
+    # ones (uav-harvest model average; stochastic weight averaging).
+    keep_policies: bool = False
     # Not in the paper: train (and hold out) with the safety controller's low-battery return with this
     # many spare steps (core.safety.low_battery_overrides); null: off, the UAVs learn to turn back.
     return_reserve: int | None = None

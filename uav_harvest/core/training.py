@@ -72,6 +72,8 @@ CHECKPOINT_LAST = "checkpoint_last.pt"
 CHECKPOINT_BEST = "checkpoint_best.pt"
 POLICY_BEST = "policy_best.safetensors"
 POLICY_LAST = "policy_last.safetensors"
+#: With ``keep_policies``: the policy of every checkpoint, ``policy_<step>.safetensors``.
+POLICY_HISTORY_DIR = "policies"
 EVALUATION_LOG = "evaluations.jsonl"
 RUN_LOG = "run_log.jsonl"
 TENSORBOARD_DIR = "tensorboard"
@@ -87,7 +89,7 @@ LOG_EVERY = 100
 _TRAIN_STREAM, _PREFILL_STREAM, _DEMONSTRATION_STREAM = 1, 2, 3
 TRAINER_STATE_VERSION = 1
 #: LearningConfig keys that only steer the loop around learning and may change on resume.
-RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes")
+RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes", "keep_policies")
 #: Keys :meth:`Trainer.resume` may also change: lowering the learning rate of a run keeps its
 #: replay memory and Adam moments (a fresh fine-tuning run would start both anew).
 RESUME_OVERRIDABLE_KEYS = (*RUN_ONLY_KEYS, "learning_rate")
@@ -621,6 +623,8 @@ class Trainer:
             extra["demonstrations"] = self.demonstrations.state_dict()
         save_checkpoint(path, agent=self.agent, config=self.config, grid_map=self.grid_map, step=self.step,
                         numpy_rng=self.rng, replay=self.replay if with_replay else None, extra=extra)
+        if self.config.keep_policies and self.out_dir is not None:
+            self.export_policy(self.out_dir / POLICY_HISTORY_DIR / f"policy_{self.step}.safetensors")
         return path
 
     @classmethod
