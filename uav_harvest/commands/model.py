@@ -1,5 +1,6 @@
 """``uav-harvest model``: facts about the Q-network (parameters, inference FLOPs of the paper's Table 2),
-and ``model ship``: make a trained policy the package's default for its map."""
+``model ship``: make a trained policy the package's default for its map, and ``model average``: one
+policy from the mean weights of several."""
 from __future__ import annotations
 
 import argparse
@@ -14,8 +15,9 @@ MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png m
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "model",
-        help="Q-network facts (parameters, inference MFLOPs)",
-        description="Facts about the DDQN Q-network of a map.",
+        help="Q-network facts, shipping a trained policy, averaging policies",
+        description="Facts about the DDQN Q-network of a map (info), making a trained policy the default of its "
+                    "map (ship), and averaging the weights of policy snapshots (average).",
     )
     model_subparsers = parser.add_subparsers(dest="model_command", metavar="ACTION", required=True)
     info = model_subparsers.add_parser(
