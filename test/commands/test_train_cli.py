@@ -157,6 +157,7 @@ def test_kept_policy_snapshots_average_into_a_policy_that_flies(capsys, files):
         "policy_16.safetensors", "policy_20.safetensors"]
     network, info = load_policy(averaged, grid_map)
     assert info.return_reserve == 1  # flown with the return its inputs were trained with
+    assert [name.rsplit("/", 1)[-1] for name in info.averaged_from] == ["policy_16.safetensors", "policy_20.safetensors"]
     older, _ = load_policy(run / "policies" / "policy_16.safetensors", grid_map)
     for name, tensor in network.state_dict().items():
         torch.testing.assert_close(tensor, (older.state_dict()[name] + snapshot.state_dict()[name]) / 2)

@@ -8,7 +8,7 @@ from uav_harvest.core.checkpoint import load_policy, save_policy
 from uav_harvest.core.learning_config import ObservationConfig
 from uav_harvest.core.maps import load_map
 from uav_harvest.core.observation import observation_encoder
-from uav_harvest.core.policy_averaging import average_policies, expand_policy_sources
+from uav_harvest.core.policy_averaging import average_policies, averaged_description, expand_policy_sources
 from uav_harvest.errors import UserInputError
 
 
@@ -63,3 +63,14 @@ def test_policies_of_other_returns_maps_or_kinds_are_refused(tmp_path, grid_map)
         average_policies(plain + plain, load_map("urban50"))
     with pytest.raises(UserInputError, match="at least two policy files, got 1"):
         average_policies(plain, grid_map)
+
+
+def test_an_averaged_file_says_what_it_is_the_mean_of(tmp_path, grid_map):
+    paths = write_policies(tmp_path, grid_map, seeds=(1, 2, 3))
+    network, info = average_policies(paths, grid_map)
+    assert averaged_description(info) == ""  # the inputs are plain policies
+    save_policy(tmp_path / "mean.safetensors", network, grid_map, info.observation,
+                averaged_from=tuple(str(path) for path in paths))
+    _, averaged = load_policy(tmp_path / "mean.safetensors", grid_map)
+    assert averaged.averaged_from == tuple(str(path) for path in paths)
+    assert averaged_description(averaged) == "the mean weights of 3 policies (policy_1000 ... policy_3000)"

@@ -147,7 +147,8 @@ def run_average(args: argparse.Namespace) -> int:
     if any(out.resolve() == path.resolve() for path in paths):
         raise UserInputError(f"--out {out}: is one of the averaged files; write the mean elsewhere")
     network, info = average_policies(paths, grid_map)
-    save_policy(out, network, grid_map, info.observation, info.return_reserve)
+    save_policy(out, network, grid_map, info.observation, info.return_reserve,
+                averaged_from=tuple(str(path) for path in paths))
     if args.json:
         print(json.dumps({"map": grid_map.name, "averaged": [str(path) for path in paths], "out": str(out),
                           "return_reserve": info.return_reserve}))

@@ -136,6 +136,7 @@ class PolicyInfo:
     max_uavs: int | None = None  # scalar policies: the UAV and device slots of the input
     max_devices: int | None = None
     return_reserve: int | None = None  # trained with the low-battery return of this reserve (None: without)
+    averaged_from: tuple[str, ...] = ()  # uav-harvest model average: the files whose mean weights these are
 
     @property
     def kind(self) -> str:
@@ -148,12 +149,12 @@ _KIND_NETWORKS = {"maps": "global-local maps, QNetwork", "scalar": "concatenated
 
 
 def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, observation: ObservationConfig,
-                return_reserve: int | None = None) -> None:
+                return_reserve: int | None = None, averaged_from: tuple[str, ...] = ()) -> None:
     """Write the weights of a Q-network as safetensors, atomically: a
     :class:`~uav_harvest.core.model.QNetwork` for ``observation.kind`` maps, a
     :class:`~uav_harvest.core.model.ScalarQNetwork` (slots of the map's largest scenario) for scalar.
     ``return_reserve``: the low-battery return the network was trained with (recorded so that whoever
-    flies it turns the same return on)."""
+    flies it turns the same return on); ``averaged_from``: the policy files it is the mean of."""
     from dataclasses import asdict
 
     from safetensors.torch import save_file
@@ -173,6 +174,8 @@ def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, o
         if int(return_reserve) < 0:
             raise ValueError(f"return_reserve must be >= 0 or None, got {return_reserve}")
         metadata["return_reserve"] = str(int(return_reserve))
+    if averaged_from:
+        metadata["averaged_from"] = json.dumps([str(name) for name in averaged_from])
     is_scalar = isinstance(network, ScalarQNetwork)
     if is_scalar != (observation.kind == "scalar"):
         raise ValueError(f"a {type(network).__name__} does not go with observation kind {observation.kind!r}")
@@ -227,19 +230,21 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | N
         if observation.kind != file_kind:
             raise ValueError(f"kind {file_kind!r} but observation kind {observation.kind!r}")
         return_reserve = int(metadata["return_reserve"]) if "return_reserve" in metadata else None
+        averaged_from = tuple(str(name) for name in json.loads(metadata.get("averaged_from", "[]")))
         if return_reserve is not None and return_reserve < 0:
             raise ValueError(f"return_reserve {return_reserve} is negative")
         if file_kind == "scalar":
             info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"], global_shape=None,
                               local_size=None, observation=observation, max_uavs=int(metadata["max_uavs"]),
-                              max_devices=int(metadata["max_devices"]), return_reserve=return_reserve)
+                              max_devices=int(metadata["max_devices"]), return_reserve=return_reserve,
+                              averaged_from=averaged_from)
             network = ScalarQNetwork(int(metadata["scalar_inputs"]), observation.scalar_hidden,
                                      observation.scalar_hidden_layers)
         else:
             info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"],
                               global_shape=tuple(json.loads(metadata["global_shape"])),
                               local_size=int(metadata["local_size"]), observation=observation,
-                              return_reserve=return_reserve)
+                              return_reserve=return_reserve, averaged_from=averaged_from)
             network = QNetwork(info.global_shape, info.local_size)
         network.load_state_dict(tensors)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:

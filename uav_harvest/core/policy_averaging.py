@@ -22,6 +22,14 @@ SNAPSHOT_NAME = re.compile(r"policy_(\d+)\.safetensors")
 _MUST_AGREE = ("map_hash", "global_shape", "local_size", "observation", "max_uavs", "max_devices", "return_reserve")
 
 
+def averaged_description(info: PolicyInfo) -> str:
+    """"the mean of 5 policies (policy_150000 ... policy_190000)", or "" for a policy that is not one."""
+    if not info.averaged_from:
+        return ""
+    names = [Path(name).stem for name in info.averaged_from]
+    return f"the mean weights of {len(names)} policies ({names[0]} ... {names[-1]})"
+
+
 def snapshot_files(folder: Path) -> list[Path]:
     """The ``policy_<step>.safetensors`` files of ``folder``, by step."""
     found = [(int(match.group(1)), path) for path in folder.iterdir()

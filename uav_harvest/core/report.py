@@ -367,6 +367,17 @@ class _MapContext:
         return self.learned_world if label == "ours" and self.learned_world is not None else self.world
 
 
+def _averaged_note(spec: str) -> str:
+    """", the mean weights of N policies (...)" for a policy file written by ``model average``."""
+    from uav_harvest.core.checkpoint import load_policy
+    from uav_harvest.core.policy_averaging import averaged_description
+
+    if not spec.endswith(".safetensors"):
+        return ""
+    description = averaged_description(load_policy(spec)[1])
+    return f", {description}" if description else ""
+
+
 def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
     """(policy or None, source, note) for a map: --policy MAP=PATH, else the shipped policy."""
     from uav_harvest.core.policies import DqnPolicy, load_policy_spec, shipped_policy_path
@@ -377,7 +388,7 @@ def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
         if not isinstance(policy, DqnPolicy):
             raise UserInputError(f"--policy {entry}={spec}: a baseline is not a learned policy (greedy and random "
                                  "are in every table anyway)")
-        return policy, spec, f"`{spec}` (given with --policy): {policy.description}"
+        return policy, spec, f"`{spec}` (given with --policy): {policy.description}{_averaged_note(spec)}"
     shipped = shipped_policy_path(grid_map)
     if shipped is not None:
         policy = load_policy_spec(str(shipped), grid_map)
