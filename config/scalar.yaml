@@ -25,6 +25,7 @@ checkpoint_every: 25000       # mission steps between checkpoints (one is also w
 eval_every: 25000             # mission steps between greedy evaluations on the held seeds (0: end only)
 eval_episodes: 100            # held scenarios per evaluation
 keep_policies: false          # true: also OUT/policies/policy_<step>.safetensors at every checkpoint
+balance_uav_counts: false     # true: draw training missions with I UAVs with probability 1/I (equal transitions per I)
 return_reserve: null          # not in the paper: train and evaluate with the low-battery return (spare steps); null: off
 
 observation:

@@ -131,6 +131,20 @@ def test_learning_rate_starts_a_run_and_changes_a_resumed_one(capsys, files):
         assert info.value.code == 2 and "--learning-rate" in capsys.readouterr().err
 
 
+def test_uav_counts_can_be_balanced_when_resuming_and_the_run_keeps_them(capsys, files):
+    code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0")
+    assert code == 0, err
+    code, _, err = train(capsys, files, "--steps", "12", "--resume", "--balance-uav-counts",
+                         "--config", str(files / "learning.yaml"))  # the flag is the one difference allowed
+    assert code == 0 and "UAV counts balanced" in err, err
+    code, _, err = train(capsys, files, "--steps", "14", "--resume")
+    assert code == 0 and "UAV counts balanced" in err, err  # stored in the checkpoint
+    code, _, err = train(capsys, files, "--steps", "16", "--resume", "--config", str(files / "learning.yaml"))
+    assert code == 2 and "differs from the run's stored config in balance_uav_counts" in err
+    sessions = [json.loads(line) for line in (files / "run" / "run_log.jsonl").read_text().splitlines()]
+    assert [s["balance_uav_counts"] for s in sessions] == [False, True, True]
+
+
 def test_kept_policy_snapshots_average_into_a_policy_that_flies(capsys, files):
     from uav_harvest.core.checkpoint import load_policy
     from uav_harvest.core.maps import load_map

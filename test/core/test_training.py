@@ -25,6 +25,7 @@ from uav_harvest.core.training import (
     RUN_LOG,
     TENSORBOARD_DIR,
     Trainer,
+    balanced_uav_count,
 )
 from uav_harvest.core.types import ACTION_DELTAS, Action, UavStatus
 from uav_harvest.errors import UserInputError
@@ -193,6 +194,51 @@ def test_a_resumed_run_can_lower_its_learning_rate_and_keeps_replay_and_moments(
     assert Trainer.resume(tmp_path, grid_map, progress=False, tensorboard=False).config.learning_rate == 1e-12
     sessions = [json.loads(line) for line in (tmp_path / RUN_LOG).read_text().splitlines()]
     assert [(s["steps_end"], s["learning_rate"]) for s in sessions] == [(20, 1e-3), (30, 1e-12)]
+
+
+def test_balanced_uav_counts_give_each_count_the_same_share_of_uav_steps():
+    counts = np.array([balanced_uav_count((1, 3), seed) for seed in range(6000)])
+    share = np.bincount(counts, minlength=4)[1:] / len(counts)
+    np.testing.assert_allclose(share, np.array([6, 3, 2]) / 11, atol=0.02)  # probability 1/I
+    uav_steps = share * np.arange(1, 4)  # what each count adds to a replay memory per mission step
+    np.testing.assert_allclose(uav_steps / uav_steps.sum(), 1 / 3, atol=0.03)
+    assert [balanced_uav_count((1, 3), seed) for seed in range(50)] == counts[:50].tolist()  # per seed
+    assert {balanced_uav_count((2, 2), seed) for seed in range(20)} == {2}
+    with pytest.raises(UserInputError, match="UAV count range"):
+        balanced_uav_count((0, 2), 1)
+
+
+def test_balanced_uav_counts_fill_the_replay_with_as_many_one_uav_steps_and_can_be_turned_on_when_resuming(tmp_path):
+    grid_map = small_map(8, uavs=(1, 3), devices=(1, 2))
+    config = RESUME_CONFIG.replace(replay_capacity=3000, replay_prefill=3000, updates_per_step=0)
+
+    def uav_count_shares(trainer: Trainer) -> np.ndarray:
+        """Share of the replay's transitions that come from missions of 1, 2, 3 UAVs."""
+        sample = trainer.replay.gather(np.arange(len(trainer.replay)))
+        uavs = sample.state.uav_mask.sum(axis=1)
+        return np.bincount(uavs, minlength=4)[1:] / len(uavs)
+
+    uniform = Trainer(grid_map, config, seed=3, progress=False)
+    uniform.prefill()
+    balanced = Trainer(grid_map, config.replace(balance_uav_counts=True), seed=3, progress=False)
+    balanced.prefill()
+    assert uav_count_shares(uniform)[0] < 0.25  # uniform counts: about 1/6 of the transitions
+    np.testing.assert_allclose(uav_count_shares(balanced), 1 / 3, atol=0.08)
+
+    first = Trainer(grid_map, RESUME_CONFIG.replace(parallel_missions=1), seed=1, out_dir=tmp_path, progress=False,
+                    tensorboard=False)
+    first.train(12)
+    first.close()
+    resumed = Trainer.resume(tmp_path, grid_map, run_overrides={"balance_uav_counts": True}, progress=False,
+                             tensorboard=False)
+    assert resumed.config.balance_uav_counts and len(resumed.replay) == len(first.replay)
+    drawn = [resumed._next_scenarios(1)[0][0].num_uavs for _ in range(600)]
+    assert np.bincount(drawn, minlength=4)[1] / len(drawn) == pytest.approx(6 / 11, abs=0.06)
+    resumed.train(20)
+    resumed.close()
+    assert Trainer.resume(tmp_path, grid_map, progress=False, tensorboard=False).config.balance_uav_counts
+    sessions = [json.loads(line) for line in (tmp_path / RUN_LOG).read_text().splitlines()]
+    assert [s["balance_uav_counts"] for s in sessions] == [False, True]
 
 
 def test_updates_equal_mission_steps_with_parallel_missions():

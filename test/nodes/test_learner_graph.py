@@ -203,7 +203,11 @@ def test_train_ros_refuses_bad_input_before_starting_anything(tmp_path, capsys):
     bad_config.write_text("batch_sise: 4\n")
     returning = tmp_path / "returning.yaml"
     returning.write_text("return_reserve: 1\n")
+    balancing = tmp_path / "balancing.yaml"
+    balancing.write_text("balance_uav_counts: true\n")
     cases = {
+        ("--config", str(balancing)): "each world_sim draws its own missions",
+        ("--balance-uav-counts",): "--balance-uav-counts: not used with --ros",
         ("--config", str(returning)): "train --ros does not turn it on",
         ("--return-reserve", "1"): "--return-reserve trains in the core simulator",
         ("--uavs", "4"): "at most 3 UAVs",

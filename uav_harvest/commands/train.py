@@ -55,6 +55,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also write OUT/policies/policy_<step>.safetensors at every checkpoint (config "
                              "keep_policies), e.g. for `uav-harvest model average OUT/policies --last K`; may be "
                              "turned on when resuming")
+    parser.add_argument("--balance-uav-counts", action="store_true",
+                        help="draw the UAV count I of each training mission with probability 1/I (config "
+                             "balance_uav_counts), so one-UAV missions give as many transitions as three-UAV ones "
+                             "(uniform counts give 1:2:3); held evaluations stay uniform; may be turned on when "
+                             "resuming")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--from-bags", type=Path, metavar="DIR",
                         help="pool the recorded transitions of every mission bag in DIR into the replay memory "
@@ -130,6 +135,8 @@ def _run_overrides(args: argparse.Namespace) -> dict:
         overrides["learning_rate"] = args.learning_rate
     if args.keep_policies:
         overrides["keep_policies"] = True
+    if args.balance_uav_counts:
+        overrides["balance_uav_counts"] = True
     return overrides
 
 
@@ -207,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         if args.config is not None:
             wanted = load_learning_config(args.config).to_dict()
             stored = trainer.config.to_dict()
-            changeable = (*RUN_ONLY_KEYS, *(("learning_rate",) if args.learning_rate is not None else ()))
+            changeable = (*RUN_ONLY_KEYS, *(key for key in ("learning_rate", "balance_uav_counts") if key in overrides))
             differing = [key for key in stored if key not in changeable and stored[key] != wanted[key]]
             if differing:
                 raise UserInputError(f"--resume: {args.config} differs from the run's stored config in "
@@ -262,6 +269,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         state = "resuming at step " + f"{trainer.step:,}" if args.resume else "starting"
         state += f", learning rate {trainer.config.learning_rate:g}"
+        if trainer.config.balance_uav_counts:
+            state += ", UAV counts balanced"
         print(f"train {grid_map.name}: {state}, until step {total:,}; output in {args.out}", file=sys.stderr)
     try:
         outcome = trainer.train(total)
@@ -347,7 +356,8 @@ def run_ros(args: argparse.Namespace) -> int:
                                              ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes))
                 if value is not None]
     for option, value, key in (("--learning-rate", args.learning_rate, "learning_rate"),
-                               ("--keep-policies", args.keep_policies or None, "keep_policies")):
+                               ("--keep-policies", args.keep_policies or None, "keep_policies"),
+                               ("--balance-uav-counts", args.balance_uav_counts or None, "balance_uav_counts")):
         if value is not None:
             raise UserInputError(f"{option}: not used with --ros (the learner node reads {key} from --config)")
     if not_here:
@@ -357,6 +367,9 @@ def run_ros(args: argparse.Namespace) -> int:
         raise UserInputError(f"--sim-rate {args.sim_rate}: expected a number of steps per second >= 0")
     grid_map = load_map(args.map)
     config = load_learning_config(args.config)
+    if config.balance_uav_counts:
+        raise UserInputError(f"{args.config}: balance_uav_counts is true, but under --ros each world_sim draws its "
+                             "own missions (--uavs fixes their UAV count); set it false, or train without --ros")
     if config.return_reserve is not None:
         raise UserInputError(f"{args.config}: return_reserve {config.return_reserve} trains with the low-battery "
                              "return in the core simulator; train --ros does not turn it on in its graphs yet "

@@ -126,6 +126,10 @@ class LearningConfig:
     # Also write OUT/policies/policy_<step>.safetensors at every checkpoint, e.g. to average the last
     # ones (uav-harvest model average; stochastic weight averaging).
     keep_policies: bool = False
+    # Not in the paper: draw the UAV count of each training mission with probability 1 / I instead of
+    # uniformly, so one-UAV missions give as many transitions as three-UAV ones (uniform: 1 : 2 : 3).
+    # Held evaluations keep the map's uniform counts. May be turned on when resuming.
+    balance_uav_counts: bool = False
     # Not in the paper: train (and hold out) with the safety controller's low-battery return with this
     # many spare steps (core.safety.low_battery_overrides); null: off, the UAVs learn to turn back.
     return_reserve: int | None = None

@@ -61,7 +61,7 @@ import numpy as np
 from uav_harvest.core.learning_config import LearningConfig
 from uav_harvest.core.maps import GridMap
 from uav_harvest.core.nstep import NStepReturns
-from uav_harvest.core.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.core.scenario import MAX_SEED, Scenario, ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.core.state import MissionBatch
 from uav_harvest.core.safety import SafetyReason
 from uav_harvest.core.types import NUM_ACTIONS, Action, action_bits
@@ -87,12 +87,31 @@ SMALL_BATCH = 16
 LOG_EVERY = 100
 #: Streams of SeedSequence-derived scenario seeds.
 _TRAIN_STREAM, _PREFILL_STREAM, _DEMONSTRATION_STREAM = 1, 2, 3
+#: Second entropy word of the generator of :func:`balanced_uav_count` (apart from the scenario's own draws).
+_BALANCED_COUNT_STREAM = 1
 TRAINER_STATE_VERSION = 1
 #: LearningConfig keys that only steer the loop around learning and may change on resume.
 RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes", "keep_policies")
 #: Keys :meth:`Trainer.resume` may also change: lowering the learning rate of a run keeps its
-#: replay memory and Adam moments (a fresh fine-tuning run would start both anew).
-RESUME_OVERRIDABLE_KEYS = (*RUN_ONLY_KEYS, "learning_rate")
+#: replay memory and Adam moments (a fresh fine-tuning run would start both anew); balancing the UAV
+#: counts changes which missions it flies from then on.
+RESUME_OVERRIDABLE_KEYS = (*RUN_ONLY_KEYS, "learning_rate", "balance_uav_counts")
+
+
+def balanced_uav_count(uav_range: tuple[int, int], scenario_seed: int) -> int:
+    """A UAV count in ``uav_range`` (inclusive) drawn with probability proportional to 1 / count.
+
+    A mission with I UAVs gives I transitions per step, so uniform counts fill a replay memory with
+    1 : 2 : 3 transitions of one-, two- and three-UAV missions; these weights make the shares equal.
+    Reproducible per scenario seed, and independent of what ``sample_scenario`` draws from it.
+    """
+    low, high = int(uav_range[0]), int(uav_range[1])
+    if not 1 <= low <= high:
+        raise UserInputError(f"UAV count range ({low}, {high}): expected 1 <= low <= high")
+    counts = np.arange(low, high + 1)
+    weights = 1.0 / counts
+    rng = np.random.default_rng([int(scenario_seed), _BALANCED_COUNT_STREAM])
+    return int(rng.choice(counts, p=weights / weights.sum()))
 
 
 def episode_scenario_seed(run_seed: int, stream: int, index: int) -> int:
@@ -267,7 +286,14 @@ class Trainer:
     def _next_scenarios(self, count: int):
         seeds = [episode_scenario_seed(self.seed, _TRAIN_STREAM, self.episodes_started + j) for j in range(count)]
         self.episodes_started += count
-        return [sample_scenario(self.grid_map, self.spec, seed) for seed in seeds], np.array(seeds, dtype=np.int64)
+        return [self._training_scenario(seed) for seed in seeds], np.array(seeds, dtype=np.int64)
+
+    def _training_scenario(self, seed: int) -> Scenario:
+        """The scenario of one of the run's own missions (training, pre-fill, demonstrations; not held)."""
+        spec = self.spec
+        if self.config.balance_uav_counts:
+            spec = replace(spec, num_uavs=balanced_uav_count(self.grid_map.scenario_ranges.uavs, seed))
+        return sample_scenario(self.grid_map, spec, seed)
 
     def initialize_from(self, source: str | Path) -> None:
         """Start from the weights of a policy (file, checkpoint or run folder of this map) instead of
@@ -409,7 +435,7 @@ class Trainer:
             nonlocal index
             seeds = [episode_scenario_seed(self.seed, stream, index + j) for j in range(count)]
             index += count
-            return [sample_scenario(self.grid_map, self.spec, s) for s in seeds], seeds
+            return [self._training_scenario(s) for s in seeds], seeds
 
         chosen, seeds = scenarios(PREFILL_MISSIONS)
         world.set_state(batch_from_scenarios(chosen, self.max_uavs, self.max_devices), seeds)
@@ -737,6 +763,7 @@ class Trainer:
             "updates_start": session["updates"], "updates_end": self.agent.updates,
             "pretrain_updates": self.pretrain_updates_done, "episodes": self.episodes, "outcome": outcome,
             "observation_kind": self.config.observation.kind, "learning_rate": self.config.learning_rate,
+            "balance_uav_counts": self.config.balance_uav_counts,
             "device": str(self.device),
             "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
             "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else [],
