@@ -131,6 +131,18 @@ def test_learning_rate_starts_a_run_and_changes_a_resumed_one(capsys, files):
         assert info.value.code == 2 and "--learning-rate" in capsys.readouterr().err
 
 
+def test_resume_with_a_config_applies_its_loop_settings(capsys, files):
+    code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0")
+    assert code == 0, err
+    looser = files / "looser.yaml"
+    looser.write_text((files / "learning.yaml").read_text() + "keep_policies: true\ncheckpoint_every: 3\n")
+    code, _, err = train(capsys, files, "--steps", "14", "--resume", "--config", str(looser), "--checkpoint-every", "6")
+    assert code == 0, err
+    # keep_policies comes from the file; --checkpoint-every wins over the file's 3.
+    assert sorted(path.name for path in (files / "run" / "policies").iterdir()) == [
+        "policy_12.safetensors", "policy_14.safetensors"]
+
+
 def test_uav_counts_can_be_balanced_when_resuming_and_the_run_keeps_them(capsys, files):
     code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0")
     assert code == 0, err

@@ -210,12 +210,13 @@ def run(args: argparse.Namespace) -> int:
     options = dict(device=args.device, progress=progress, tensorboard=not args.no_tensorboard)
     overrides = _run_overrides(args)
     if args.resume:
+        wanted = load_learning_config(args.config).to_dict() if args.config is not None else None
+        if wanted is not None:  # the given config's loop settings apply; the options above still win
+            overrides = {**{key: wanted[key] for key in RUN_ONLY_KEYS}, **overrides}
         trainer = Trainer.resume(args.out, grid_map, run_overrides=overrides, **options)
-        if args.config is not None:
-            wanted = load_learning_config(args.config).to_dict()
+        if wanted is not None:
             stored = trainer.config.to_dict()
-            changeable = (*RUN_ONLY_KEYS, *(key for key in ("learning_rate", "balance_uav_counts") if key in overrides))
-            differing = [key for key in stored if key not in changeable and stored[key] != wanted[key]]
+            differing = [key for key in stored if key not in overrides and stored[key] != wanted[key]]
             if differing:
                 raise UserInputError(f"--resume: {args.config} differs from the run's stored config in "
                                      f"{', '.join(differing)}; a resumed run keeps its config"
