@@ -17,7 +17,9 @@ from uav_harvest.core.maps import load_map  # noqa: E402
 from uav_harvest.core.policies import DqnPolicy, load_policy_spec  # noqa: E402
 from uav_harvest.core.replay import ReplayMemory  # noqa: E402
 from uav_harvest.core.scenario import ScenarioSpec, sample_scenario  # noqa: E402
-from uav_harvest.core.world import World  # noqa: E402
+from uav_harvest.core.safety import SafetyReason  # noqa: E402
+from uav_harvest.core.training import taken_actions  # noqa: E402
+from uav_harvest.core.world import World, WorldConfig  # noqa: E402
 from uav_harvest.nodes.learner import STATS_FILE, replay_rows  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
@@ -34,10 +36,10 @@ checkpoint_every: 1000000
 """
 
 
-def flown_transitions(seed: int, steps: int, mission_id: str):
+def flown_transitions(seed: int, steps: int, mission_id: str, return_reserve: int | None = None):
     """(Transition messages, [(state before, StepResult)]) of a random 3-UAV mission flown by the core World."""
     scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=3, num_devices=5, flight_time=30), seed)
-    world = World(MAP)
+    world = World(MAP, WorldConfig(return_reserve=return_reserve))
     world.reset([scenario])
     rng = np.random.default_rng(seed)
     messages, steps_flown = [], []
@@ -53,8 +55,11 @@ def flown_transitions(seed: int, steps: int, mission_id: str):
     return messages, steps_flown
 
 
-def test_transition_messages_fill_the_replay_like_the_trainer_does():
-    messages, steps_flown = flown_transitions(seed=4, steps=25, mission_id="rows-test")
+@pytest.mark.parametrize("return_reserve", [None, 1])
+def test_transition_messages_fill_the_replay_like_the_trainer_does(return_reserve):
+    messages, steps_flown = flown_transitions(seed=4, steps=25, mission_id="rows-test", return_reserve=return_reserve)
+    flown_home = [result.reasons[0] == SafetyReason.LOW_BATTERY for _, result in steps_flown]
+    assert np.any(flown_home) == (return_reserve is not None)  # the return flew some steps: they learn its moves
     from_messages, in_process = ReplayMemory(200, 3, 10), ReplayMemory(200, 3, 10)
     for message, (state, result) in zip(messages, steps_flown):
         rows = replay_rows(message)
@@ -62,7 +67,8 @@ def test_transition_messages_fill_the_replay_like_the_trainer_does():
         # What Trainer.train_step stores for the same step (rewards travel as float32).
         agents = np.argwhere(state.uav_active)
         m, u = agents[:, 0], agents[:, 1]
-        in_process.add(state, agents, result.requested_actions[m, u], result.rewards[m, u].astype(np.float32),
+        taken = taken_actions(result.requested_actions, result.executed_actions, result.reasons)
+        in_process.add(state, agents, taken[m, u], result.rewards[m, u].astype(np.float32),
                        result.state, result.terminal[m, u])
     assert len(from_messages) == len(in_process) > len(messages)  # several UAVs per step
     index = np.arange(len(in_process))
@@ -75,6 +81,21 @@ def test_transition_messages_fill_the_replay_like_the_trainer_does():
                       "device_mask"):
             assert np.array_equal(getattr(getattr(got, which), field), getattr(getattr(want, which), field)), \
                 (which, field)
+
+
+def test_a_transition_without_reasons_learns_the_requested_actions():
+    """Bags recorded before Transition.reasons existed: every row keeps its requested action."""
+    messages, _ = flown_transitions(seed=4, steps=25, mission_id="old", return_reserve=1)
+
+    def requested(message, rows):
+        return np.asarray(message.requested_actions)[rows.agents[:, 1]]
+
+    changed = [m for m in messages if not np.array_equal(replay_rows(m).actions, requested(m, replay_rows(m)))]
+    assert changed  # with reasons, the flown moves replace some requests
+    for message in changed:
+        message.reasons = []
+        rows = replay_rows(message)
+        assert np.array_equal(rows.actions, requested(message, rows))
 
 
 def test_a_malformed_transition_is_refused():
@@ -153,7 +174,7 @@ def test_train_ros_pools_two_simulators_and_policies_fly_new_versions(tmp_path, 
     from uav_harvest.cli import main
 
     config = tmp_path / "tiny.yaml"
-    config.write_text(TINY_CONFIG)
+    config.write_text(TINY_CONFIG + "return_reserve: 1\n")  # the simulators fly the learner's return
     out = tmp_path / "ros_run"
     # Enough updates that the second simulator, which may start a second or two after the first on a
     # loaded machine, delivers before the learner is done (the learner is the slowest part).
@@ -186,12 +207,20 @@ def test_train_ros_pools_two_simulators_and_policies_fly_new_versions(tmp_path, 
     checkpoint = load_checkpoint(out / "checkpoint_last.pt", MAP)
     assert checkpoint.agent["updates"] == updates and checkpoint.step == report["transitions"]
     assert isinstance(load_policy_spec(str(out), MAP), DqnPolicy)  # policy_last.safetensors
+    assert load_policy_spec(str(out), MAP).return_reserve == 1
+    for sim in ("sim0", "sim1"):
+        assert "low-battery return with 1 spare steps" in (out / "logs" / f"{sim}_safety_controller.log").read_text()
 
     # --resume continues the run: updates, versions and per-sim counts go on from the checkpoint.
     assert main([*common, "--steps", str(updates + 10), "--resume"]) == 0
     resumed = json.loads(capsys.readouterr().out)
     assert resumed["updates"] == updates + 10 and resumed["versions"] > report["versions"]
     assert resumed["sims"]["/sim0"] >= report["sims"]["/sim0"] and resumed["transitions"] > report["transitions"]
+    # Without --config the run's own return (from its policy file) still reaches the simulators.
+    resumed_again = [part for part in common if part not in ("--config", str(config))]
+    assert main([*resumed_again, "--steps", str(updates + 20), "--resume"]) == 0
+    capsys.readouterr()
+    assert "low-battery return with 1 spare steps" in (out / "logs" / "sim0_safety_controller.log").read_text()
 
 
 def test_train_ros_refuses_bad_input_before_starting_anything(tmp_path, capsys):
@@ -201,15 +230,12 @@ def test_train_ros_refuses_bad_input_before_starting_anything(tmp_path, capsys):
     base = ["train", "--ros", "--map", "manhattan32", "--out", str(out)]
     bad_config = tmp_path / "bad.yaml"
     bad_config.write_text("batch_sise: 4\n")
-    returning = tmp_path / "returning.yaml"
-    returning.write_text("return_reserve: 1\n")
     balancing = tmp_path / "balancing.yaml"
     balancing.write_text("balance_uav_counts: true\n")
     cases = {
         ("--config", str(balancing)): "each world_sim draws its own missions",
         ("--balance-uav-counts",): "--balance-uav-counts: not used with --ros",
-        ("--config", str(returning)): "train --ros does not turn it on",
-        ("--return-reserve", "1"): "--return-reserve trains in the core simulator",
+        ("--return-reserve", "1"): "--return-reserve: with --ros set return_reserve in --config",
         ("--uavs", "4"): "at most 3 UAVs",
         ("--parallel-missions", "2"): "--parallel-missions: not used with --ros",
         ("--learning-rate", "3e-5"): "--learning-rate: not used with --ros (the learner node reads learning_rate",

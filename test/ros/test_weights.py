@@ -50,6 +50,13 @@ def test_round_trip_rebuilds_the_same_network_and_the_payload_is_a_policy_file(t
     actions, q_values = load_policy_spec(str(path), MAP).act_with_q_values(state)
     expected_actions, expected_q = load_policy_spec(str(reference), MAP).act_with_q_values(state)
     assert np.array_equal(actions, expected_actions) and np.array_equal(q_values, expected_q, equal_nan=True)
+    assert received.info.return_reserve is None
+
+
+def test_the_weights_say_which_low_battery_return_they_are_trained_with():
+    network = network_for(MAP, ObservationConfig(), seed=2)
+    message = weights_to_msg(network, MAP, ObservationConfig(), version=1, updates=10, return_reserve=2)
+    assert weights_from_msg(message, MAP).info.return_reserve == 2
 
 
 def test_weights_for_another_map_or_in_another_format_are_refused():

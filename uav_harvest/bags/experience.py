@@ -61,13 +61,13 @@ def _flying(message) -> np.ndarray:
 
 def transition_experience(message) -> Experience:
     """The replay tuple of one Transition message (rclpy or rosbags object)."""
-    from uav_harvest.ros.convert import world_state_from_msg
+    from uav_harvest.ros.convert import transition_actions, world_state_from_msg
 
     state = world_state_from_msg(message.state)
     next_state = world_state_from_msg(message.next_state)
     uavs = np.flatnonzero(_flying(message.state))
     agents = np.stack([np.zeros(len(uavs), dtype=np.int64), uavs.astype(np.int64)], axis=1)
-    actions = np.asarray(message.requested_actions, dtype=np.int64)[uavs]
+    actions = transition_actions(message, uavs).astype(np.int64)
     rewards = np.asarray(message.rewards, dtype=np.float64)[uavs]
     terminal = np.asarray(message.terminal, dtype=bool)[uavs]
     return state, agents, actions, rewards, next_state, terminal

@@ -179,8 +179,8 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "ros", False):
         if args.return_reserve is not None:
-            raise UserInputError("--return-reserve trains in the core simulator; with --ros the safety_controller's "
-                                 "return_reserve parameter is not set by train (drop one of them)")
+            raise UserInputError("--return-reserve: with --ros set return_reserve in --config (the learner node "
+                                 "reads it, and train gives it to every simulator's safety_controller)")
         return run_ros(args)
     import torch
 
@@ -343,11 +343,22 @@ def _wait_up(process, pattern: str, timeout: float) -> None:
         raise
 
 
+def _stored_return_reserve(out: Path, grid_map) -> int | None:
+    """The low-battery return of the run in ``out``, as its last policy file records it."""
+    from uav_harvest.core.checkpoint import load_policy
+    from uav_harvest.core.training import POLICY_LAST
+
+    if not (out / POLICY_LAST).is_file():
+        raise UserInputError(f"{out}: no {POLICY_LAST} (the learner writes it with every checkpoint)")
+    return load_policy(out / POLICY_LAST, grid_map)[1].return_reserve
+
+
 def run_ros(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from uav_harvest.core.learning_config import load_learning_config
     from uav_harvest.core.maps import load_map
+    from uav_harvest.core.policies import RETURN_OFF
     from uav_harvest.core.training import CHECKPOINT_LAST
     from uav_harvest.nodes.learner import STATS_FILE
     from uav_harvest.ros.params import bundled_config_path
@@ -371,10 +382,6 @@ def run_ros(args: argparse.Namespace) -> int:
     if config.balance_uav_counts:
         raise UserInputError(f"{args.config}: balance_uav_counts is true, but under --ros each world_sim draws its "
                              "own missions (--uavs fixes their UAV count); set it false, or train without --ros")
-    if config.return_reserve is not None:
-        raise UserInputError(f"{args.config}: return_reserve {config.return_reserve} trains with the low-battery "
-                             "return in the core simulator; train --ros does not turn it on in its graphs yet "
-                             "(set return_reserve: null, or train without --ros)")
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise UserInputError(f"{out}: exists and is not a folder")
@@ -383,6 +390,8 @@ def run_ros(args: argparse.Namespace) -> int:
                              "or choose another --out")
     if args.resume and not (out / CHECKPOINT_LAST).exists():
         raise UserInputError(f"{out}: no {CHECKPOINT_LAST} to resume from")
+    # The simulators fly with the low-battery return the learner trains with: on --resume the run's own.
+    return_reserve = _stored_return_reserve(out, grid_map) if args.resume else config.return_reserve
     total = args.steps if args.steps is not None else config.training_steps_for(grid_map.name)
     if total < 1:
         raise UserInputError("--steps must be at least 1 with --ros (the learner's updates)")
@@ -423,7 +432,8 @@ def run_ros(args: argparse.Namespace) -> int:
         nodes = []
         for k, sim in enumerate(sims):
             graph = dict(params_file=params_file, namespace=sim)
-            nodes.append(sim_group.start("safety_controller", **graph))
+            nodes.append(sim_group.start("safety_controller", parameters={
+                "return_reserve": RETURN_OFF if return_reserve is None else int(return_reserve)}, **graph))
             for uav in range(uavs):
                 nodes.append(sim_group.start("policy", params_file=params_file, namespace=f"{sim}/uav{uav}", parameters={
                     "kind": "dqn", "uav_id": uav, "map": str(args.map), "checkpoint": "", "wait_for_weights": True,

@@ -189,12 +189,13 @@ def _small_batch_convolutions(enabled: bool):
         torch.backends.mkldnn.enabled = previous
 
 
-def taken_actions(requested: np.ndarray, result) -> np.ndarray:
-    """The actions to learn from, int8 [N, I]: the requested ones (the paper: a safety rule's hover still
-    teaches the requested action, with its penalty), except where the low-battery return flew the UAV
-    home: those learn the action they took."""
-    flown_home = result.reasons == SafetyReason.LOW_BATTERY
-    return np.where(flown_home, result.executed_actions, requested).astype(np.int8)
+def taken_actions(requested: np.ndarray, executed: np.ndarray, reasons: np.ndarray) -> np.ndarray:
+    """The actions to learn from (same shape, int8): the requested ones (the paper: a safety rule's hover
+    still teaches the requested action, with its penalty), except where the low-battery return flew the
+    UAV home (reason LOW_BATTERY): those learn the action they took. The Trainer and the learner node
+    both store their transitions with it."""
+    flown_home = np.asarray(reasons) == SafetyReason.LOW_BATTERY
+    return np.where(flown_home, executed, requested).astype(np.int8)
 
 
 def _agent_keys(agents: np.ndarray) -> list[tuple[int, int]]:
@@ -447,7 +448,7 @@ class Trainer:
             requested, equals = chosen if isinstance(chosen, tuple) else (chosen, None)
             result = world.step(requested)
             rows, uavs = agents[:, 0], agents[:, 1]
-            taken = taken_actions(requested, result)
+            taken = taken_actions(requested, result.executed_actions, result.reasons)
             if equals is not None:  # a UAV flown home had one action: the one it took
                 equals = np.where(taken != requested, action_bits(taken), equals)
             before = len(memory)
@@ -523,7 +524,7 @@ class Trainer:
         result = self.world.step(requested)
         stepped = clock()
         rows, uavs = agents[:, 0], agents[:, 1]
-        taken = taken_actions(requested, result)
+        taken = taken_actions(requested, result.executed_actions, result.reasons)
         self.nstep.add(state, agents, taken[rows, uavs], result.rewards[rows, uavs], result.state,
                        result.terminal[rows, uavs], keys=_agent_keys(agents))
         missions = self.config.parallel_missions

@@ -8,7 +8,8 @@ DDQN agent, pre-fill and checkpoints); this node only feeds it from DDS and publ
   (key: mission id, step: a late reader gets the writer's history), rebuilds the states with
   :func:`uav_harvest.ros.convert.world_state_from_msg` and stores one replay transition per UAV that
   was flying at the start of the step, with the action its policy *requested* (as the Trainer does:
-  the safety penalty belongs to the action that caused it), its reward and terminal flag;
+  the safety penalty belongs to the action that caused it; a step the low-battery return flew keeps
+  the move it made), its reward and terminal flag;
 * a worker thread owns the Trainer: it pre-fills the replay with random actions in-process
   (``prefill``, as the paper), then runs ``updates_per_transition`` gradient updates per received
   mission step, so subscriptions are served while it learns (the executor thread only converts
@@ -145,7 +146,7 @@ class ReplayRows:
     step: int
     state: object  # MissionBatch, N = 1
     agents: np.ndarray  # int64 [A, 2] of (0, uav)
-    actions: np.ndarray  # int8 [A], requested
+    actions: np.ndarray  # int8 [A], requested (flown where the low-battery return flew the UAV)
     rewards: np.ndarray  # float64 [A]
     next_state: object  # MissionBatch, N = 1
     terminal: np.ndarray  # bool [A]
@@ -166,7 +167,7 @@ def replay_rows(message) -> ReplayRows:
     return ReplayRows(
         mission_id=message.mission_id, step=int(message.step), state=state,
         agents=np.stack([np.zeros_like(uavs), uavs], axis=1).astype(np.int64),
-        actions=np.asarray(message.requested_actions, dtype=np.int8)[uavs],
+        actions=convert.transition_actions(message, uavs),
         rewards=np.asarray(message.rewards, dtype=np.float64)[uavs],
         next_state=next_state,
         terminal=np.asarray(message.terminal, dtype=bool)[uavs],
@@ -540,7 +541,8 @@ def make_node():
             trainer = self.trainer
             updates = trainer.agent.updates
             message = weights_to_msg(trainer.agent.online, self.grid_map, trainer.config.observation,
-                                     version=self.version, updates=updates, stamp=self.get_clock().now().to_msg())
+                                     version=self.version, updates=updates, stamp=self.get_clock().now().to_msg(),
+                                     return_reserve=trainer.config.return_reserve)
             self.weights_pub.publish(message)
             if self.journal is not None:
                 self.journal.published(self.version)

@@ -216,7 +216,7 @@ class DqnBackend:
         # this version: some 0.1 s per version, every few hundred updates.
         builder = self._builder(received.info)
         policy = DqnPolicy(received.network, builder, f"learner weights version {received.version}",
-                           precision=LEARNER_PRECISION)
+                           precision=LEARNER_PRECISION, return_reserve=received.info.return_reserve)
         first = self.current is None
         self.current = _LoadedNetwork(policy, received.version, received.updates)  # the one swap
         self.logger.info(f"policy version {received.version} ({received.updates} updates)")

@@ -334,6 +334,20 @@ def safety_decisions_from_msg(message: SafetyDecisions, num_uavs: int) -> tuple[
 
 # --- transitions and metrics ---------------------------------------------------------------------
 
+def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
+    """The actions to learn from of a Transition's ``uavs`` (int8): the requested ones, or where the
+    low-battery return flew a UAV home, the move it made (core ``taken_actions``). A message without
+    ``reasons`` (a bag recorded before the field) gives the requested ones."""
+    from uav_harvest.core.training import taken_actions
+
+    requested = np.asarray(message.requested_actions, dtype=np.int8)
+    reasons = np.asarray(getattr(message, "reasons", ()), dtype=np.int8)
+    if len(reasons) != len(requested):
+        return requested[uavs]
+    executed = np.asarray(message.executed_actions, dtype=np.int8)
+    return taken_actions(requested, executed, reasons)[uavs]
+
+
 def transition_to_msg(result: StepResult, mission: int, mission_id: str, step: int, state: WorldState,
                       next_state: WorldState, stamp=None) -> Transition:
     """Mission ``mission`` of a step: ``state``/``next_state`` are the WorldStates before and after."""
@@ -342,6 +356,7 @@ def transition_to_msg(result: StepResult, mission: int, mission_id: str, step: i
         mission_id=mission_id, step=int(step), state=state, next_state=next_state,
         requested_actions=result.requested_actions[mission, uavs].astype(np.uint8),
         executed_actions=result.executed_actions[mission, uavs].astype(np.uint8),
+        reasons=result.reasons[mission, uavs].astype(np.uint8),
         rewards=result.rewards[mission, uavs].astype(np.float32),
         data_collected=result.collected[mission, uavs].astype(np.float32),
         served_device=served_device(result.collected_from[mission, uavs]).astype(np.int16),

@@ -1,9 +1,10 @@
 """PolicyWeights messages <-> Q-networks (the learner publishes them, dqn policy nodes load them).
 
 The payload is a complete policy file, exactly what :func:`uav_harvest.core.checkpoint.save_policy`
-writes (safetensors: the network's tensors plus, in its metadata, the map hash and the observation
-config), so a message can be saved as a ``.safetensors`` file and a policy node rebuilds the network
-and its observations from the message alone. The one file format stays defined in the core: both
+writes (safetensors: the network's tensors plus, in its metadata, the map hash, the observation
+config and the low-battery return it is trained with), so a message can be saved as a
+``.safetensors`` file and a policy node rebuilds the network and its observations from the message
+alone. The one file format stays defined in the core: both
 directions go through a file in a RAM-backed temporary folder (``/dev/shm`` where it exists), which
 costs some 25 ms to encode and 10 ms to decode the 4.7 MB of the manhattan32 network.
 
@@ -34,25 +35,28 @@ def _scratch_folder():
     return tempfile.TemporaryDirectory(prefix="uav_harvest_weights_", dir=ram)
 
 
-def policy_file_bytes(network, grid_map: GridMap, observation) -> bytes:
-    """The bytes of the policy file :func:`~uav_harvest.core.checkpoint.save_policy` writes for ``network``."""
+def policy_file_bytes(network, grid_map: GridMap, observation, return_reserve: int | None = None) -> bytes:
+    """The bytes of the policy file :func:`~uav_harvest.core.checkpoint.save_policy` writes for ``network``
+    (``return_reserve``: the low-battery return it is trained with, recorded in the file)."""
     from uav_harvest.core.checkpoint import save_policy
 
     with _scratch_folder() as folder:
         path = Path(folder) / "policy.safetensors"
-        save_policy(path, network, grid_map, observation)
+        save_policy(path, network, grid_map, observation, return_reserve=return_reserve)
         return path.read_bytes()
 
 
-def weights_to_msg(network, grid_map: GridMap, observation, *, version: int, updates: int, stamp=None):
-    """A PolicyWeights message holding ``network`` (a QNetwork trained on ``grid_map``)."""
+def weights_to_msg(network, grid_map: GridMap, observation, *, version: int, updates: int, stamp=None,
+                   return_reserve: int | None = None):
+    """A PolicyWeights message holding ``network`` (a QNetwork trained on ``grid_map``, with the
+    low-battery return of ``return_reserve`` spare steps, None: without)."""
     from uav_harvest.ros.topics import FRAME_ID
     from uav_harvest_msgs.msg import PolicyWeights
 
     message = PolicyWeights(version=int(version), updates=int(updates), map_hash=grid_map.content_hash,
                             format=PAYLOAD_FORMAT)
     # array('B', bytes) copies the buffer at once (a list of ints would cost seconds for 4.7 MB).
-    message.payload = array.array("B", policy_file_bytes(network, grid_map, observation))
+    message.payload = array.array("B", policy_file_bytes(network, grid_map, observation, return_reserve))
     message.header.frame_id = FRAME_ID
     if stamp is not None:
         message.header.stamp = stamp
