@@ -55,7 +55,8 @@ demonstrations:
   pretrain_updates: 10
 """
 SECTIONS = ("# Evaluation", "## Monte Carlo performance (paper Table 3)", "## Generalization sweeps (paper Fig. 8)",
-            "## Example trajectories (paper Fig. 5)", "## Map-based vs scalar-input agent (paper Fig. 4)",
+            "## Example trajectories (paper Fig. 5)", "## Where the learned policy loses to greedy",
+            "## Map-based vs scalar-input agent (paper Fig. 4)",
             "## Learning with and without demonstrations", "## Training cost",
             "## Inference cost (paper Table 2) and decision latency")
 
@@ -160,6 +161,12 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
     assert f"| `{runs / 'demo'}` | tiny10 | maps | greedy | 16 | 26 |" in cost  # 10 pre-training updates
     assert "run_log.jsonl" in cost and "not recorded" not in cost
     assert "scalar input (Fig. 4 run)" in markdown
+    behaviour = markdown.split("## Where the learned policy loses to greedy")[1].split("\n## ")[0]
+    for scenarios in ("one UAV", "Table 3's"):
+        for policy in ("ours (DDQN)", "greedy"):
+            assert re.search(rf"\| tiny10 \| {re.escape(scenarios)} \| {re.escape(policy)} \| [\d.]+ % \|", behaviour), \
+                (scenarios, policy)
+        assert f"- tiny10, {scenarios} scenarios: greedy collects" in behaviour
     names = {path.name for path in linked_figures(markdown, runs / "learned")}
     assert {"fig4_map_vs_scalar.png", "demonstrations_learning_curves.png", "tiny10_fig5_I3_ours.png",
             "tiny10_sweep_uavs.png"} <= names

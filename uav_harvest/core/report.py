@@ -617,6 +617,66 @@ def _fig5_section(contexts: list[_MapContext], figures: _Figures, bar) -> list[s
     return lines
 
 
+def _relative_gap(ours: float, greedy: float) -> str:
+    return "—" if ours == 0 else f"{100 * (greedy - ours) / abs(ours):+.1f} %"
+
+
+def _shortfall(ours, greedy, discount: float) -> float:
+    """How much more greedy's discounted return is than ours, relative to ours (inf if ours is 0)."""
+    mine, theirs = ours.discounted_return[discount], greedy.discounted_return[discount]
+    return float("inf") if mine == 0 else (theirs - mine) / abs(mine)
+
+
+def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, bar) -> list[str]:
+    """Per-UAV behaviour of the learned policy and greedy (core.mission_diagnostics), on one-UAV missions
+    (where the sweeps show the largest gap) and on Table 3's scenario distribution."""
+    from uav_harvest.core.evaluation import evaluation_seeds, scenario_spec
+    from uav_harvest.core.mission_diagnostics import DISCOUNTS, EARLY_MARGIN_STEPS, IDLE_STEPS, diagnose
+    from uav_harvest.core.scenario import sample_scenario
+
+    count = settings.sweep_episodes
+    seeds = evaluation_seeds(settings.seed, count)
+    lines = ["## Where the learned policy loses to greedy", "",
+             f"Each policy flies {count:,} scenarios with one UAV and {count:,} of Table 3's (seeds "
+             f"{int(seeds[0])}..{int(seeds[-1])}); the numbers are means per UAV "
+             "(`uav_harvest.core.mission_diagnostics`). *G(γ)* is a UAV's return discounted with γ; the paper "
+             f"trains on G(0.95). *Early landing*: landed by its own choice with at least {EARLY_MARGIN_STEPS} "
+             "steps to spare beyond its way home while more than 1 % of the mission's data was left. *Idle*: "
+             f"{IDLE_STEPS} or more steps in a row airborne without moving or collecting. *Flown home*: the "
+             "low-battery return took over.", ""]
+    header = ["map", "scenarios", "policy", "collection ratio", *[f"G({d:g})" for d in DISCOUNTS],
+              "early landing", "idle", "flown home", "steps airborne"]
+    rows, notes, compressed = [], [], []
+    for context in contexts:
+        grid_map = context.grid_map
+        flown = {label: policy for label, policy in context.policies.items() if label in ("ours", "greedy")}
+        for title, settings_ in (("one UAV", {"uavs": 1}), ("Table 3's", {})):
+            spec = scenario_spec(grid_map, settings_)
+            scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in seeds]
+            found = {label: diagnose(context.world_for(label), policy, scenarios) for label, policy in flown.items()}
+            for label, result in found.items():
+                rows.append([grid_map.name, title, _label(label), _pct(result.collection_ratio),
+                             *[f"{result.discounted_return[d]:.2f}" for d in DISCOUNTS], _pct(result.early_landing),
+                             _pct(result.idle_stretch), _pct(result.flown_home), f"{result.steps_airborne:.1f}"])
+            bar.update(1)
+            if set(found) == {"ours", "greedy"}:
+                ours, greedy = found["ours"], found["greedy"]
+                compressed.append(0 <= _shortfall(ours, greedy, DISCOUNTS[0]) < _shortfall(ours, greedy, 1.0))
+                gaps = ", ".join(f"G({d:g}) {_relative_gap(ours.discounted_return[d], greedy.discounted_return[d])}"
+                                 for d in DISCOUNTS)
+                notes.append(f"- {grid_map.name}, {title} scenarios: greedy collects "
+                             f"{100 * (greedy.collection_ratio - ours.collection_ratio):+.1f} points more; its returns "
+                             f"against ours: {gaps}.")
+    lines += _table(header, rows)
+    if notes:
+        lines += notes + [""]
+        if all(compressed):
+            lines += ["In every row greedy's lead is smaller in G(0.95) than in G(1): data many steps away weighs "
+                      "little in the objective the policy is trained on, so the learning signal that would "
+                      "close the gap is weaker than the gap itself.", ""]
+    return lines
+
+
 def _training_cost_section(runs: list[Path]) -> list[str]:
     lines = ["## Training cost", "",
              f"The paper: {PAPER_TRAINING_COST}. Ours, per run folder given with `--training-cost` (wall and CPU "
@@ -764,7 +824,8 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     started = datetime.datetime.now(datetime.timezone.utc)
     sweeps = sum(len(c.policies) for c in contexts) * len(SCENARIO_PARAMETERS)
     guarded = sum(_other_return(context, settings)[0] for context in contexts)
-    total = sum(len(c.policies) for c in contexts) + guarded + sweeps + len(FIG5_UAVS) * len(contexts) + len(contexts)
+    total = (sum(len(c.policies) for c in contexts) + guarded + sweeps + len(FIG5_UAVS) * len(contexts)
+             + 2 * len(contexts))
     lines = ["# Evaluation", "",
              f"Generated on {started:%Y-%m-%d %H:%M} UTC by", "", "```bash", settings.command, "```", "",
              f"uav_harvest {uav_harvest.__version__}, torch {torch.__version__}, Python {platform.python_version()}, "
@@ -782,6 +843,7 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
         lines += _table3_section(contexts, settings, bar)
         lines += _sweep_section(contexts, settings, figures, bar)
         lines += _fig5_section(contexts, figures, bar)
+        lines += _diagnostics_section(contexts, settings, bar)
         lines += _curve_section(
             "Map-based vs scalar-input agent (paper Fig. 4)", settings.fig4, fig4, fig4_roles, "--fig4",
             "The paper trains its map-based agent beside agents that see only concatenated scalars (ego and "
