@@ -140,3 +140,22 @@ def test_return_reserve_lands_the_random_policy_and_says_so(capsys):
     assert "with the low-battery return (reserve 1 steps)" in out
     code, out, err = run_cli(capsys, *common, "--return-reserve", "-2")
     assert code == 2 and out == "" and "--return-reserve must be >= 0 steps (or -1: off), got -2" in err
+
+
+def test_diagnose_counts_per_uav_behaviour_on_the_same_scenarios(capsys):
+    code, out, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--episodes", "6",
+                             "--set", "uavs=1", "--diagnose", "--json")
+    assert code == 0, err
+    summary = json.loads(out)
+    diagnostics = summary["diagnostics"]
+    assert diagnostics["missions"] == diagnostics["uavs"] == 6
+    # One UAV per mission: the undiscounted return per UAV is the evaluation's mean return.
+    assert abs(diagnostics["discounted_return"]["1.0"] - summary["mean_return"]) < 1e-9
+    assert abs(diagnostics["collection_ratio"] - summary["collection_ratio"]) < 1e-9
+    assert 0 <= diagnostics["early_landing"] <= 1 and diagnostics["idle_stretch"] == 0.0
+    code, out, _ = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--episodes", "2",
+                           "--diagnose", "--quiet")
+    assert code == 0 and "return discounted with 0.95" in out and "landed early, data left" in out
+    code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--sweep", "uavs",
+                           "--diagnose")
+    assert code == 2 and "--diagnose goes with a plain evaluation" in err

@@ -58,6 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--agreement-with", metavar="POLICY",
                         help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
                              "demonstrator) and report how often --policy takes its action, per action")
+    parser.add_argument("--diagnose", action="store_true",
+                        help="also fly the same scenarios once more and count, per UAV, early landings (landed by "
+                             "its own choice with flight time to spare while data was left), idle hover stretches "
+                             "and the return discounted with 0.95 (the paper's training objective), 0.99 and 1: "
+                             "where a policy loses collection (not with --sweep or --agreement-with)")
     parser.add_argument("--return-reserve", type=int, metavar="STEPS",
                         help=f"fly with {RETURN_RESERVE_RULE}; -1: off (default: {RETURN_RESERVE_DEFAULT})")
     parser.add_argument("--missions-per-batch", type=int, default=250,
@@ -91,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--sweep: unknown scenario parameter '{args.sweep}' (valid: {', '.join(SCENARIO_PARAMETERS)})")
     if args.sweep is None and (args.values or args.plot):
         raise UserInputError("--values and --plot need --sweep PARAM")
+    if args.diagnose and (args.sweep is not None or args.agreement_with is not None):
+        raise UserInputError("--diagnose goes with a plain evaluation, not with --sweep or --agreement-with")
     if args.episodes is not None and args.episodes < 1:
         raise UserInputError(f"--episodes must be at least 1, got {args.episodes}")
     if args.missions_per_batch < 1:
@@ -143,6 +150,15 @@ def run(args: argparse.Namespace) -> int:
                                  description=f"evaluate {policy.name}")
         summary = {**result.summary(), "policy": policy.name, "policy_description": policy.description,
                    "settings": settings, "return_reserve": return_reserve}
+        if args.diagnose:
+            from dataclasses import asdict
+
+            from uav_harvest.core.evaluation import evaluation_seeds
+            from uav_harvest.core.mission_diagnostics import diagnose
+            from uav_harvest.core.scenario import sample_scenario
+
+            scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in evaluation_seeds(args.seed, episodes)]
+            summary["diagnostics"] = asdict(diagnose(world, policy, scenarios))
         print(json.dumps(summary) if args.json else format_summary(summary))
         return 0
 
@@ -180,6 +196,15 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{label:<34}{_percent(summary[key]):>9}   [{100 * low:.1f}, {100 * high:.1f}] %")
     lines.append(f"{'mean return per UAV':<34}{summary['mean_return']:>9.2f}")
     lines.append(f"{'mean mission length (steps)':<34}{summary['mean_steps']:>9.1f}")
+    diagnostics = summary.get("diagnostics")
+    if diagnostics is not None:
+        lines.append(f"per UAV ({diagnostics['uavs']:,} UAVs):")
+        for key, label in (("early_landing", "landed early, data left"), ("idle_stretch", "idle hover stretch"),
+                           ("flown_home", "flown home by the return")):
+            lines.append(f"  {label:<32}{_percent(diagnostics[key]):>9}")
+        lines.append(f"  {'steps airborne':<32}{diagnostics['steps_airborne']:>9.1f}")
+        for discount, value in diagnostics["discounted_return"].items():
+            lines.append(f"  {f'return discounted with {discount:g}':<32}{value:>9.2f}")
     return "\n".join(lines)
 
 
