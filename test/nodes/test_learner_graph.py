@@ -211,11 +211,17 @@ def test_train_ros_pools_two_simulators_and_policies_fly_new_versions(tmp_path, 
     for sim in ("sim0", "sim1"):
         assert "low-battery return with 1 spare steps" in (out / "logs" / f"{sim}_safety_controller.log").read_text()
 
-    # --resume continues the run: updates, versions and per-sim counts go on from the checkpoint.
-    assert main([*common, "--steps", str(updates + 10), "--resume"]) == 0
+    # --resume continues the run: updates, versions and per-sim counts go on from the checkpoint; a
+    # config given with it sets the loop settings (here: policy snapshots at every checkpoint).
+    keeping = tmp_path / "keeping.yaml"
+    keeping.write_text(config.read_text() + "keep_policies: true\n")
+    assert not (out / "policies").exists()
+    assert main([*[str(keeping) if part == str(config) else part for part in map(str, common)], "--steps",
+                 str(updates + 10), "--resume"]) == 0
     resumed = json.loads(capsys.readouterr().out)
     assert resumed["updates"] == updates + 10 and resumed["versions"] > report["versions"]
     assert resumed["sims"]["/sim0"] >= report["sims"]["/sim0"] and resumed["transitions"] > report["transitions"]
+    assert list((out / "policies").glob("policy_*.safetensors"))  # written with the final checkpoint
     # Without --config the run's own return (from its policy file) still reaches the simulators.
     resumed_again = [part for part in common if part not in ("--config", str(config))]
     assert main([*resumed_again, "--steps", str(updates + 20), "--resume"]) == 0

@@ -233,7 +233,9 @@ def make_node():
             if p["resume"]:
                 if self.out is None:
                     raise UserInputError("learner: resume needs parameter 'out' (the run folder)")
-                self.trainer = Trainer.resume(self.out, self.grid_map, **options)
+                # A config given on resume sets the loop settings (keep_policies, ...); nothing else may differ.
+                loop = {key: getattr(config, key) for key in RUN_ONLY_KEYS} if p["config"] else {}
+                self.trainer = Trainer.resume(self.out, self.grid_map, run_overrides=loop, **options)
                 if p["config"]:
                     stored = self.trainer.config.to_dict()
                     differing = [key for key, value in config.to_dict().items()
