@@ -58,3 +58,8 @@ def test_undiscounted_return_and_collection_match_the_monte_carlo_evaluation():
 def test_no_scenarios_is_an_error():
     with pytest.raises(ValueError, match="no scenarios"):
         diagnose(World(MAP), Constant(Action.HOVER), [])
+
+
+def test_batches_give_the_same_numbers_as_one_batch():
+    policy, chosen = GreedyBaseline(MAP), scenarios(5, ScenarioSpec())
+    assert diagnose(World(MAP), policy, chosen, missions_per_batch=2) == diagnose(World(MAP), policy, chosen)

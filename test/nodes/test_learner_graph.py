@@ -103,6 +103,10 @@ def test_a_malformed_transition_is_refused():
     message.rewards = message.rewards[:1]
     with pytest.raises(ValueError, match="array lengths"):
         replay_rows(message)
+    [message], _ = flown_transitions(seed=4, steps=1, mission_id="bad")
+    message.executed_actions = message.executed_actions[:1]
+    with pytest.raises(ValueError, match="1 executed actions for 3 requested ones"):
+        replay_rows(message)
 
 
 

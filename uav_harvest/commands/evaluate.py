@@ -158,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
             from uav_harvest.core.scenario import sample_scenario
 
             scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in evaluation_seeds(args.seed, episodes)]
-            summary["diagnostics"] = asdict(diagnose(world, policy, scenarios))
+            summary["diagnostics"] = asdict(diagnose(world, policy, scenarios, progress=progress,
+                                                     missions_per_batch=args.missions_per_batch))
         print(json.dumps(summary) if args.json else format_summary(summary))
         return 0
 

@@ -7,7 +7,7 @@ collection without showing in a safety log:
   with at least ``early_margin`` steps of flight time left beyond its way home, while its mission
   still had more than 1 % of its data left;
 * **idle stretch**: at least ``idle_steps`` consecutive steps in which the UAV was airborne, did
-  not move and collected less data than a step's movement penalty is worth (a hover loop: the
+  not move and collected less data than the step's movement penalty is worth (a hover loop: the
   policy's greedy action is the same in a state that only loses flight time).
 
 It also sums each UAV's rewards discounted with several factors. The paper trains with
@@ -31,9 +31,6 @@ from uav_harvest.core.world import World
 DISCOUNTS = (0.95, 0.99, 1.0)
 EARLY_MARGIN_STEPS = 10
 IDLE_STEPS = 10
-#: Data a UAV collects in a step below which it counts as idle: less than the step's movement penalty
-#: (FACTS.md: 0.1 per step), so such a step costs reward.
-IDLE_COLLECTION = 0.1
 #: A mission "still has data left" while more than this share of its initial data is uncollected.
 DATA_LEFT_SHARE = 0.01
 
@@ -53,15 +50,45 @@ class FlightDiagnostics:
 
 
 def diagnose(world: World, policy, scenarios: Sequence[Scenario], *, discounts: Sequence[float] = DISCOUNTS,
-             early_margin: int = EARLY_MARGIN_STEPS, idle_steps: int = IDLE_STEPS,
-             idle_collection: float = IDLE_COLLECTION) -> FlightDiagnostics:
-    """Fly ``scenarios`` (one batch) with ``policy`` in ``world`` and count what the module doc lists."""
+             early_margin: int = EARLY_MARGIN_STEPS, idle_steps: int = IDLE_STEPS, missions_per_batch: int = 250,
+             progress: bool = False) -> FlightDiagnostics:
+    """Fly ``scenarios`` with ``policy`` in ``world`` (``missions_per_batch`` at a time) and count what the
+    module doc lists. A step counts as idle when the UAV collects less data than the movement penalty
+    of ``world``'s rewards is worth, i.e. the step's own reward is negative."""
+    from tqdm import tqdm
+
     if not scenarios:
         raise ValueError("diagnose: no scenarios")
-    state = world.reset(list(scenarios))
-    shape = state.uav_mask.shape
+    rewards = world.config.rewards
+    idle_collection = -rewards.movement_penalty / rewards.data_multiplier if rewards.data_multiplier > 0 else 0.0
     way_home = ReturnPlanner(world.grid_map).landing_distance.astype(np.int64)
-    discounted = {float(discount): np.zeros(shape) for discount in discounts}
+    per_uav: dict[str, list[np.ndarray]] = {name: [] for name in ("early", "idle", "home", "airborne")}
+    per_uav.update({f"return {discount}": [] for discount in discounts})
+    ratios = []
+    batch = max(1, int(missions_per_batch))
+    with tqdm(total=len(scenarios), desc="diagnose", unit="episode", disable=not progress, leave=False) as bar:
+        for start in range(0, len(scenarios), batch):
+            chunk = list(scenarios[start:start + batch])
+            found, ratio = _fly(world, policy, chunk, discounts, way_home, early_margin, idle_steps, idle_collection)
+            for name, values in found.items():
+                per_uav[name].append(values)
+            ratios.append(ratio)
+            bar.update(len(chunk))
+    joined = {name: np.concatenate(parts) for name, parts in per_uav.items()}
+    return FlightDiagnostics(
+        missions=len(scenarios), uavs=int(len(joined["early"])), collection_ratio=float(np.concatenate(ratios).mean()),
+        discounted_return={float(d): float(joined[f"return {d}"].mean()) for d in discounts},
+        early_landing=float(joined["early"].mean()), idle_stretch=float(joined["idle"].mean()),
+        flown_home=float(joined["home"].mean()), steps_airborne=float(joined["airborne"].mean()),
+    )
+
+
+def _fly(world: World, policy, scenarios: list[Scenario], discounts: Sequence[float], way_home: np.ndarray,
+         early_margin: int, idle_steps: int, idle_collection: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One batch: per-UAV values (of the UAVs that exist) and per-mission collection ratios."""
+    state = world.reset(scenarios)
+    shape = state.uav_mask.shape
+    discounted = {discount: np.zeros(shape) for discount in discounts}
     early = np.zeros(shape, dtype=bool)
     idle_run = np.zeros(shape, dtype=np.int64)
     idle = np.zeros(shape, dtype=bool)
@@ -79,8 +106,7 @@ def diagnose(world: World, policy, scenarios: Sequence[Scenario], *, discounts: 
         home = way_home[cells[..., 0], cells[..., 1]]
         by_return = result.reasons == SafetyReason.LOW_BATTERY
         flown_home |= acted & by_return
-        early |= (result.landed & ~by_return & data_left[:, None]
-                  & (time_left >= home + 1 + early_margin))
+        early |= result.landed & ~by_return & data_left[:, None] & (time_left >= home + 1 + early_margin)
         moved = (result.state.uav_cell != cells).any(axis=2)
         still = (acted & ~result.terminal & ~moved & (result.collected < idle_collection)
                  & (result.executed_actions != Action.LAND))
@@ -92,9 +118,6 @@ def diagnose(world: World, policy, scenarios: Sequence[Scenario], *, discounts: 
     initial_data = final.device_data_initial.sum(axis=1)
     ratio = 1.0 - final.device_data_left.sum(axis=1) / np.where(initial_data > 0, initial_data, 1.0)
     uavs = final.uav_mask
-    return FlightDiagnostics(
-        missions=len(scenarios), uavs=int(uavs.sum()), collection_ratio=float(ratio.mean()),
-        discounted_return={discount: float(total[uavs].mean()) for discount, total in discounted.items()},
-        early_landing=float(early[uavs].mean()), idle_stretch=float(idle[uavs].mean()),
-        flown_home=float(flown_home[uavs].mean()), steps_airborne=float(airborne[uavs].mean()),
-    )
+    found = {"early": early[uavs], "idle": idle[uavs], "home": flown_home[uavs], "airborne": airborne[uavs]}
+    found.update({f"return {discount}": total[uavs] for discount, total in discounted.items()})
+    return found, ratio

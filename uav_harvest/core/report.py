@@ -653,7 +653,8 @@ def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, 
         for title, settings_ in (("one UAV", {"uavs": 1}), ("Table 3's", {})):
             spec = scenario_spec(grid_map, settings_)
             scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in seeds]
-            found = {label: diagnose(context.world_for(label), policy, scenarios) for label, policy in flown.items()}
+            found = {label: diagnose(context.world_for(label), policy, scenarios, progress=settings.progress)
+                     for label, policy in flown.items()}
             for label, result in found.items():
                 rows.append([grid_map.name, title, _label(label), _pct(result.collection_ratio),
                              *[f"{result.discounted_return[d]:.2f}" for d in DISCOUNTS], _pct(result.early_landing),
@@ -672,8 +673,8 @@ def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, 
         lines += notes + [""]
         if all(compressed):
             lines += ["In every row greedy's lead is smaller in G(0.95) than in G(1): data many steps away weighs "
-                      "little in the objective the policy is trained on, so the learning signal that would "
-                      "close the gap is weaker than the gap itself.", ""]
+                      "little in G(0.95), the objective the paper's policy is trained on, so that objective "
+                      "rewards closing the gap less than the gap in collected data would suggest.", ""]
     return lines
 
 
@@ -825,7 +826,7 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     sweeps = sum(len(c.policies) for c in contexts) * len(SCENARIO_PARAMETERS)
     guarded = sum(_other_return(context, settings)[0] for context in contexts)
     total = (sum(len(c.policies) for c in contexts) + guarded + sweeps + len(FIG5_UAVS) * len(contexts)
-             + 2 * len(contexts))
+             + 3 * len(contexts))
     lines = ["# Evaluation", "",
              f"Generated on {started:%Y-%m-%d %H:%M} UTC by", "", "```bash", settings.command, "```", "",
              f"uav_harvest {uav_harvest.__version__}, torch {torch.__version__}, Python {platform.python_version()}, "

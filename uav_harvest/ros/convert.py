@@ -337,7 +337,8 @@ def safety_decisions_from_msg(message: SafetyDecisions, num_uavs: int) -> tuple[
 def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
     """The actions to learn from of a Transition's ``uavs`` (int8): the requested ones, or where the
     low-battery return flew a UAV home, the move it made (core ``taken_actions``). A message without
-    ``reasons`` (a bag recorded before the field) gives the requested ones."""
+    ``reasons`` (a bag recorded before the field) gives the requested ones; ValueError if the executed
+    actions do not match the requested ones in number."""
     from uav_harvest.core.training import taken_actions
 
     requested = np.asarray(message.requested_actions, dtype=np.int8)
@@ -345,6 +346,9 @@ def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
     if len(reasons) != len(requested):
         return requested[uavs]
     executed = np.asarray(message.executed_actions, dtype=np.int8)
+    if len(executed) != len(requested):
+        raise ValueError(f"transition {message.mission_id} step {message.step}: {len(executed)} executed actions "
+                         f"for {len(requested)} requested ones")
     return taken_actions(requested, executed, reasons)[uavs]
 
 
