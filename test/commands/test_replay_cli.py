@@ -106,8 +106,12 @@ def corrupt_bag(tmp_path: Path) -> Path:
     copy = tmp_path / "corrupt"
     shutil.copytree(sample_bag(), copy)
     [file] = copy.glob("*.mcap")
+    from mcap.reader import make_reader
+
+    with open(file, "rb") as stream:  # zero 64 bytes inside the first chunk: the messages themselves
+        chunk = make_reader(stream).get_summary().chunk_indexes[0]
     data = bytearray(file.read_bytes())
-    middle = len(data) // 3
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
     data[middle: middle + 64] = bytes(64)
     file.write_bytes(bytes(data))
     return copy
