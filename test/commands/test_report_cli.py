@@ -166,7 +166,7 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
         for policy in ("ours (DDQN)", "greedy"):
             assert re.search(rf"\| tiny10 \| {re.escape(scenarios)} \| {re.escape(policy)} \| [\d.]+ % \|", behaviour), \
                 (scenarios, policy)
-        assert f"- tiny10, {scenarios} scenarios: greedy collects" in behaviour
+        assert f"- tiny10, {scenarios} scenarios: greedy's collection ratio minus ours" in behaviour
     names = {path.name for path in linked_figures(markdown, runs / "learned")}
     assert {"fig4_map_vs_scalar.png", "demonstrations_learning_curves.png", "tiny10_fig5_I3_ours.png",
             "tiny10_sweep_uavs.png"} <= names

@@ -642,8 +642,8 @@ def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, 
              "(`uav_harvest.core.mission_diagnostics`). *G(γ)* is a UAV's return discounted with γ; the paper "
              f"trains on G(0.95). *Early landing*: landed by its own choice with at least {EARLY_MARGIN_STEPS} "
              "steps to spare beyond its way home while more than 1 % of the mission's data was left. *Idle*: "
-             f"{IDLE_STEPS} or more steps in a row airborne without moving or collecting. *Flown home*: the "
-             "low-battery return took over.", ""]
+             f"{IDLE_STEPS} or more steps in a row airborne without moving, collecting less data per step than "
+             "the step's movement penalty is worth. *Flown home*: the low-battery return took over.", ""]
     header = ["map", "scenarios", "policy", "collection ratio", *[f"G({d:g})" for d in DISCOUNTS],
               "early landing", "idle", "flown home", "steps airborne"]
     rows, notes, compressed = [], [], []
@@ -665,8 +665,8 @@ def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, 
                 compressed.append(0 <= _shortfall(ours, greedy, DISCOUNTS[0]) < _shortfall(ours, greedy, 1.0))
                 gaps = ", ".join(f"G({d:g}) {_relative_gap(ours.discounted_return[d], greedy.discounted_return[d])}"
                                  for d in DISCOUNTS)
-                notes.append(f"- {grid_map.name}, {title} scenarios: greedy collects "
-                             f"{100 * (greedy.collection_ratio - ours.collection_ratio):+.1f} points more; its returns "
+                notes.append(f"- {grid_map.name}, {title} scenarios: greedy's collection ratio minus ours "
+                             f"{100 * (greedy.collection_ratio - ours.collection_ratio):+.1f} points; its returns "
                              f"against ours: {gaps}.")
     lines += _table(header, rows)
     if notes:
