@@ -617,14 +617,15 @@ def _fig5_section(contexts: list[_MapContext], figures: _Figures, bar) -> list[s
     return lines
 
 
-def _relative_gap(ours: float, greedy: float) -> str:
-    return "—" if ours == 0 else f"{100 * (greedy - ours) / abs(ours):+.1f} %"
-
-
 def _shortfall(ours, greedy, discount: float) -> float:
     """How much more greedy's discounted return is than ours, relative to ours (inf if ours is 0)."""
     mine, theirs = ours.discounted_return[discount], greedy.discounted_return[discount]
     return float("inf") if mine == 0 else (theirs - mine) / abs(mine)
+
+
+def _relative_gap(ours, greedy, discount: float) -> str:
+    gap = _shortfall(ours, greedy, discount)
+    return "—" if gap == float("inf") else f"{100 * gap:+.1f} %"
 
 
 def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, bar) -> list[str]:
@@ -663,8 +664,7 @@ def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, 
             if set(found) == {"ours", "greedy"}:
                 ours, greedy = found["ours"], found["greedy"]
                 compressed.append(0 <= _shortfall(ours, greedy, DISCOUNTS[0]) < _shortfall(ours, greedy, 1.0))
-                gaps = ", ".join(f"G({d:g}) {_relative_gap(ours.discounted_return[d], greedy.discounted_return[d])}"
-                                 for d in DISCOUNTS)
+                gaps = ", ".join(f"G({d:g}) {_relative_gap(ours, greedy, d)}" for d in DISCOUNTS)
                 notes.append(f"- {grid_map.name}, {title} scenarios: greedy's collection ratio minus ours "
                              f"{100 * (greedy.collection_ratio - ours.collection_ratio):+.1f} points; its returns "
                              f"against ours: {gaps}.")
