@@ -107,6 +107,7 @@ def test_a_policy_trained_with_the_low_battery_return_flies_with_it(tmp_path):
     (["--flight-time", "-3"], "--flight-time"),
     (["--return-reserve", "-2"], "--return-reserve"),
     (["--policy", "greedy-los"], "greedy-los"),
+    (["--policy", "greedy-rollout"], "greedy-rollout"),
     (["--policy", "/nonexistent/policy.safetensors"], "policy"),
     (["--bag", "/proc/uav_harvest_no_bags_here"], "--bag"),
 ])

@@ -43,6 +43,28 @@ def test_ship_copies_the_policy_with_its_evaluation(tiny_run, capsys):
     assert code == 0 and json.loads(capsys.readouterr().out)["cral"] == metadata["evaluation"]["cral"]
 
 
+def test_mean_weights_ship_with_the_files_they_are_the_mean_of(tiny_run, capsys):
+    """An averaged file in a run folder is not that run's best checkpoint: its metadata and the shipped
+    file say what it is the mean of."""
+    from uav_harvest.core.checkpoint import load_policy
+    from uav_harvest.core.maps import load_map
+
+    run, tiny_map = tiny_run / "run", str(tiny_run / "tiny8.yaml")
+    mean = run / "mean.safetensors"
+    assert main(["model", "average", str(run / "policy_best.safetensors"), str(run / "policy_last.safetensors"),
+                 "--map", tiny_map, "--out", str(mean), "--json"]) == 0
+    capsys.readouterr()
+    dest = tiny_run / "policies"
+    assert main(["model", "ship", str(mean), "--map", tiny_map, "--episodes", "2", "--dest", str(dest), "--json"]) == 0
+    metadata = json.loads(capsys.readouterr().out)
+    sources = [str(run / "policy_best.safetensors"), str(run / "policy_last.safetensors")]
+    assert metadata["training"] == {"averaged_from": sources}
+    _, info = load_policy(dest / "tiny8.safetensors", load_map(tiny_map))
+    assert list(info.averaged_from) == sources
+    assert main(["evaluate", "--map", tiny_map, "--policy", str(dest / "tiny8.safetensors"), "--episodes", "2"]) == 0
+    assert "the mean weights of 2 policies (policy_best ... policy_last)" in capsys.readouterr().out
+
+
 def test_ship_refuses_baselines_and_other_maps(tiny_run, capsys):
     assert main(["model", "ship", "greedy", "--map", "manhattan32", "--dest", str(tiny_run / "p")]) == 2
     assert "baseline" in capsys.readouterr().err

@@ -117,7 +117,7 @@ def test_a_policy_trained_with_the_low_battery_return_flies_with_it_unless_told_
 
 
 def test_bad_specs_are_refused_with_the_valid_names(grid_map, tmp_path):
-    with pytest.raises(UserInputError, match="not one of greedy, greedy-los, random"):
+    with pytest.raises(UserInputError, match="not one of greedy, greedy-los, greedy-rollout, random"):
         load_policy_spec("gredy", grid_map)
     with pytest.raises(UserInputError, match="folder holds no policy"):
         load_policy_spec(str(tmp_path), grid_map)

@@ -68,9 +68,9 @@ def test_policies_of_other_returns_maps_or_kinds_are_refused(tmp_path, grid_map)
 def test_an_averaged_file_says_what_it_is_the_mean_of(tmp_path, grid_map):
     paths = write_policies(tmp_path, grid_map, seeds=(1, 2, 3))
     network, info = average_policies(paths, grid_map)
-    assert averaged_description(info) == ""  # the inputs are plain policies
+    assert averaged_description(info.averaged_from) == ""  # the inputs are plain policies
     save_policy(tmp_path / "mean.safetensors", network, grid_map, info.observation,
                 averaged_from=tuple(str(path) for path in paths))
     _, averaged = load_policy(tmp_path / "mean.safetensors", grid_map)
     assert averaged.averaged_from == tuple(str(path) for path in paths)
-    assert averaged_description(averaged) == "the mean weights of 3 policies (policy_1000 ... policy_3000)"
+    assert averaged_description(averaged.averaged_from) == "the mean weights of 3 policies (policy_1000 ... policy_3000)"

@@ -68,8 +68,8 @@ def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int
         return str(shipped), f"shipped policy {shipped.name}", load_policy_spec(str(shipped), grid_map).return_reserve
     if requested in ("greedy", "random"):
         return requested, f"{requested} baseline", None
-    if requested in ("greedy-los",):
-        raise UserInputError("--policy greedy-los is an evaluation-only oracle; the policy node flies greedy, "
+    if requested in ("greedy-los", "greedy-rollout"):
+        raise UserInputError(f"--policy {requested} is an evaluation-only oracle; the policy node flies greedy, "
                              "random or a DQN policy file")
     policy = load_policy_spec(requested, grid_map)  # refuses files of another map, corrupt or foreign files
     return str(Path(requested).resolve()), f"DQN policy {requested}", policy.return_reserve

@@ -8,6 +8,8 @@ turns what a user types into one:
   planner (shortest paths, no channel knowledge);
 * ``greedy-los``: :class:`~uav_harvest.core.baselines.LosGreedyBaseline`, "oracle greedy (knows
   LoS map)": the same planner reading the hidden LoS table;
+* ``greedy-rollout``: :class:`~uav_harvest.core.rollout.GreedyRollout`, greedy improved by one step
+  of rollout (simulates every action; an oracle reference of the room greedy leaves, slow);
 * ``random``: uniformly random actions;
 * a path: a safetensors policy file (``save_policy``), a training checkpoint (``save_checkpoint``,
   its online network), or a training output folder (its ``policy_best.safetensors``, else its last
@@ -34,6 +36,7 @@ from uav_harvest.errors import UserInputError
 BASELINE_POLICIES = {
     "greedy": "greedy planner (shortest paths, no channel knowledge)",
     "greedy-los": "oracle greedy (knows LoS map)",
+    "greedy-rollout": "rollout over greedy (simulates every action with the LoS map: an oracle reference)",
     "random": "uniformly random actions",
 }
 #: Files a training run writes into its output folder (``uav_harvest.core.training``), in the order
@@ -89,10 +92,13 @@ class DqnPolicy:
     name = "dqn"
 
     def __init__(self, network, builder, description: str = "DDQN policy", device: str = "cpu",
-                 precision: str | None = None, return_reserve: int | None = None) -> None:
+                 precision: str | None = None, return_reserve: int | None = None, info=None) -> None:
         self.network = network
         self.builder = builder
         self.return_reserve = return_reserve  # the low-battery return it was trained with (None: none)
+        # What its policy file says (checkpoint.PolicyInfo: map, inputs, return, averaged_from); None for
+        # a network that did not come from a policy file (a checkpoint, the learner's live network).
+        self.info = info
         self.description = description + ("" if return_reserve is None else
                                           f", trained with the low-battery return (reserve {return_reserve})")
         self.device = device
@@ -152,13 +158,17 @@ def flown_return_reserve(policy, requested: int | None) -> int | None:
 
 
 def baseline_policy(name: str, grid_map: GridMap, los_table: np.ndarray | None = None, seed: int = 0) -> BaselinePolicy:
-    """``greedy``, ``greedy-los`` or ``random`` (seeded) as a :class:`Policy`."""
+    """``greedy``, ``greedy-los``, ``greedy-rollout`` or ``random`` (seeded) as a :class:`Policy`."""
     from uav_harvest.core.baselines import GreedyBaseline, LosGreedyBaseline, RandomBaseline
 
     if name == "greedy":
         baseline = GreedyBaseline(grid_map)
     elif name == "greedy-los":
         baseline = LosGreedyBaseline(grid_map, los_table)
+    elif name == "greedy-rollout":
+        from uav_harvest.core.rollout import GreedyRollout
+
+        baseline = GreedyRollout(grid_map, los_table)
     elif name == "random":
         baseline = RandomBaseline(seed)
     else:
@@ -193,8 +203,12 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
                                     or builder.local_size != info.local_size):
             raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
                                  f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
+        from uav_harvest.core.policy_averaging import averaged_description
+
         what = "DDQN policy file" if info.kind == "maps" else "scalar-input DDQN policy file"
-        return DqnPolicy(network.to(device), builder, f"{what} {path}", device, precision, info.return_reserve)
+        averaged = averaged_description(info.averaged_from)
+        description = f"{what} {path}" + (f", {averaged}" if averaged else "")
+        return DqnPolicy(network.to(device), builder, description, device, precision, info.return_reserve, info)
 
     from uav_harvest.core.checkpoint import load_checkpoint
 
@@ -257,11 +271,15 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
     if not isinstance(policy, DqnPolicy):
         raise UserInputError(f"{source}: a baseline cannot be shipped, only a trained policy")
     training: dict = {}
+    averaged_from = policy.info.averaged_from if policy.info is not None else ()
     run = source if source.is_dir() else source.parent
-    # The checkpoint saved with the shipped weights: the source itself, or its best / last sibling.
-    names = ((source.name,) if source.suffix == ".pt" else
+    # The checkpoint saved with the shipped weights: the source itself, or its best / last sibling. Mean
+    # weights (model average) have none: they record the files they are the mean of instead.
+    names = (() if averaged_from else (source.name,) if source.suffix == ".pt" else
              ("checkpoint_last.pt", "checkpoint_best.pt") if "last" in source.name else
              ("checkpoint_best.pt", "checkpoint_last.pt"))
+    if averaged_from:
+        training = {"averaged_from": list(averaged_from)}
     for name in names:
         if (run / name).is_file():
             checkpoint = load_checkpoint(run / name, grid_map)
@@ -275,7 +293,7 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
     dest = Path(dest) if dest is not None else shipped_policies_folder()
     target = dest / f"{grid_map.name}.safetensors"
     dest.mkdir(parents=True, exist_ok=True)
-    save_policy(target, policy.network, grid_map, policy.builder.config, return_reserve)
+    save_policy(target, policy.network, grid_map, policy.builder.config, return_reserve, averaged_from)
     size = target.stat().st_size
     if size > MAX_SHIPPED_BYTES:
         target.unlink()
@@ -304,9 +322,11 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
 
 def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | None = None, seed: int = 0,
                      device: str = "cpu", precision: str | None = None, kind: str | None = None) -> Policy:
-    """``greedy`` | ``greedy-los`` | ``random`` | PATH (policy file, checkpoint, training folder) -> Policy.
+    """``greedy`` | ``greedy-los`` | ``greedy-rollout`` | ``random`` | PATH (policy file, checkpoint, training
+    folder) -> Policy.
 
-    ``los_table`` only serves ``greedy-los`` (computed when omitted); ``seed`` seeds ``random``;
+    ``los_table`` only serves the oracles ``greedy-los`` and ``greedy-rollout`` (computed when omitted);
+    ``seed`` seeds ``random``;
     ``precision`` gives a learned policy its ONNX Runtime small-batch path (:class:`DqnPolicy`); ``kind``
     (maps / scalar) refuses a learned policy of the other observation kind.
     """

@@ -22,11 +22,12 @@ SNAPSHOT_NAME = re.compile(r"policy_(\d+)\.safetensors")
 _MUST_AGREE = ("map_hash", "global_shape", "local_size", "observation", "max_uavs", "max_devices", "return_reserve")
 
 
-def averaged_description(info: PolicyInfo) -> str:
-    """"the mean of 5 policies (policy_150000 ... policy_190000)", or "" for a policy that is not one."""
-    if not info.averaged_from:
+def averaged_description(averaged_from: Sequence[str]) -> str:
+    """"the mean weights of 5 policies (policy_150000 ... policy_190000)" for a policy's ``averaged_from``
+    (:class:`PolicyInfo`), or "" for a policy that is not a mean."""
+    if not averaged_from:
         return ""
-    names = [Path(name).stem for name in info.averaged_from]
+    names = [Path(name).stem for name in averaged_from]
     return f"the mean weights of {len(names)} policies ({names[0]} ... {names[-1]})"
 
 

@@ -367,20 +367,10 @@ class _MapContext:
         return self.learned_world if label == "ours" and self.learned_world is not None else self.world
 
 
-def _averaged_note(spec: str) -> str:
-    """", the mean weights of N policies (...)" for a policy file written by ``model average``."""
-    from uav_harvest.core.checkpoint import load_policy
-    from uav_harvest.core.policy_averaging import averaged_description
-
-    if not spec.endswith(".safetensors"):
-        return ""
-    description = averaged_description(load_policy(spec)[1])
-    return f", {description}" if description else ""
-
-
 def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
     """(policy or None, source, note) for a map: --policy MAP=PATH, else the shipped policy."""
     from uav_harvest.core.policies import DqnPolicy, load_policy_spec, shipped_policy_path
+    from uav_harvest.core.policy_averaging import averaged_description
 
     spec = policies.get(entry, policies.get(grid_map.name))
     if spec is not None:
@@ -388,7 +378,7 @@ def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
         if not isinstance(policy, DqnPolicy):
             raise UserInputError(f"--policy {entry}={spec}: a baseline is not a learned policy (greedy and random "
                                  "are in every table anyway)")
-        return policy, spec, f"`{spec}` (given with --policy): {policy.description}{_averaged_note(spec)}"
+        return policy, spec, f"`{spec}` (given with --policy): {policy.description}"
     shipped = shipped_policy_path(grid_map)
     if shipped is not None:
         policy = load_policy_spec(str(shipped), grid_map)
@@ -396,7 +386,9 @@ def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
         info = shipped.with_suffix(".json")
         if info.is_file():
             training = json.loads(info.read_text()).get("training") or {}
-            if training:
+            if training.get("averaged_from"):
+                note += f" ({averaged_description(training['averaged_from'])}, from its `{info.name}`)"
+            elif training:
                 note += (f" (trained {training.get('steps', 0):,} steps, {training.get('updates', 0):,} updates, "
                          f"from its `{info.name}`)")
         return policy, str(shipped), note
