@@ -50,7 +50,8 @@ def isolated_cache(tmp_path_factory):
 #: A test of the real node graph (marker ``ros``) runs once more if it fails: DDS discovery and
 #: process scheduling on a loaded 2-core machine make a rare timing failure possible, and one retry
 #: tells that apart from a real bug (which fails twice). Retries are listed in the summary (``-ra``).
-GRAPH_TEST_RERUNS = 1
+#: ``UAV_HARVEST_GRAPH_RERUNS=0`` turns the retry off, to count how often a graph test fails.
+GRAPH_TEST_RERUNS = int(os.environ.get("UAV_HARVEST_GRAPH_RERUNS", "1"))
 
 
 def pytest_collection_modifyitems(config, items):

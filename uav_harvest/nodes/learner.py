@@ -367,12 +367,12 @@ def make_node():
                 topics.LEARNER_BACKLOG.msg_type, topics.LEARNER_BACKLOG.topic(sim_namespace=sim),
                 topics.LEARNER_BACKLOG.qos())
             self.owed_by_sim.setdefault(sim, 0)
-            self.subscriptions_by_sim[sim] = self.create_subscription(
-                topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=sim),
-                lambda message, sim=sim: self._on_transition(sim, message), topics.TRANSITION.qos(depth=READER_DEPTH))
             self.world_watches[sim] = PublisherWatch(
                 self, topics.TRANSITION.topic(sim_namespace=sim), f"world_sim of {self._label(sim)}",
                 while_lost="checkpointing, pooling the others and waiting for it", on_lost=self._request_checkpoint)
+            self.subscriptions_by_sim[sim] = self.create_subscription(
+                topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace=sim),
+                lambda message, sim=sim: self._on_transition(sim, message), topics.TRANSITION.qos(depth=READER_DEPTH))
 
         def _request_checkpoint(self) -> None:
             with self.lock:
@@ -389,6 +389,7 @@ def make_node():
                     self.get_logger().info(f"pooling {self._label(sim)} (discovered)")
 
         def _on_transition(self, sim: str, message) -> None:
+            self.world_watches[sim].heard()
             key = (message.mission_id, int(message.step))
             with self.lock:
                 if self.finished:

@@ -359,6 +359,7 @@ def make_node():
                 self._on_state(state)
 
         def _on_state(self, message) -> None:
+            self.world_watch.heard()
             if message.mission_id != self.mission_id:
                 self.waiting_state = message  # the description is on its way
                 return

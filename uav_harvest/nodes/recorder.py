@@ -138,6 +138,8 @@ def make_node():
                 spec.qos(depth=READER_DEPTH), raw=True)
 
         def _on_raw(self, spec, topic: str, data: bytes) -> None:
+            if spec is topics.WORLD_STATE:
+                self.world_watch.heard()
             received = self.get_clock().now().nanoseconds
             self.last_received_ns = received
             if self.writer is None:

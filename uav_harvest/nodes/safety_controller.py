@@ -129,6 +129,7 @@ def make_node():
                 self._on_state(state)
 
         def _on_state(self, message) -> None:
+            self.world_watch.heard()
             if message.mission_id != self.mission_id:
                 self.waiting_state = message  # its description has not arrived yet
                 return

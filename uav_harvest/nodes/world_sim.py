@@ -156,6 +156,7 @@ def make_node():
 
         # --- stepping ------------------------------------------------------------------------
         def _on_decisions(self, message) -> None:
+            self.safety_watch.heard()
             if not self.running or message.mission_id != self.mission_id or message.step != self.state_msg.step:
                 return  # another mission's, an old step's, or history replayed to a late joiner
             if self.pending is not None:

@@ -4,7 +4,12 @@
 positive, the node that fed it has stopped or died: the watch logs one warning and calls ``on_lost``;
 when a publisher appears again it logs one line and calls ``on_back``. A clean stop is seen at once;
 a ``kill -9`` when DDS's participant lease runs out (Fast DDS: 20 s by default). Used by the policy,
-learner and recorder nodes to notice a dead world_sim and keep waiting for it cleanly.
+learner and recorder nodes to notice a dead world_sim and keep waiting for it cleanly, and by world_sim
+to notice a gone safety controller.
+
+The node also calls :meth:`PublisherWatch.heard` when a message of the topic arrives: a publisher that
+was there only between two polls (a node stopped within half a second of the mission start) has been
+seen all the same, so its going is said too, instead of the node waiting silently.
 """
 from __future__ import annotations
 
@@ -23,6 +28,10 @@ class PublisherWatch:
         self.seen = False  # a publisher was there at least once (before that, nothing is "lost")
         self.lost = False
         self.timer = node.create_timer(period_s, self.check)
+
+    def heard(self) -> None:
+        """A message of the topic arrived: its publisher was there (even if no poll caught it)."""
+        self.seen = True
 
     def check(self) -> None:
         present = self.node.count_publishers(self.topic) > 0
