@@ -42,9 +42,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--map", required=True, help=MAP_HELP)
     parser.add_argument("--policy",
                         help="greedy (shortest-path planner, no channel knowledge), greedy-los (oracle greedy, knows the "
-                             "LoS map), greedy-rollout (greedy improved by simulating every action with the LoS "
-                             "map: an oracle bound on the room greedy leaves; slow), random, or a path: a .safetensors policy file, a training checkpoint .pt, or a "
-                             "training output folder (default: the policy shipped for the map, else greedy)")
+                             "LoS map), greedy-rollout (greedy improved by simulating every action with the LoS map: "
+                             "an oracle bound on the room greedy leaves; slow), random, or a path: a .safetensors "
+                             "policy file, a training checkpoint .pt, or a training output folder (default: the "
+                             "policy shipped for the map, else greedy)")
     parser.add_argument("--episodes", type=int,
                         help=f"Monte Carlo episodes (per sweep point) (default: {DEFAULT_EPISODES}, "
                              f"{DEFAULT_SWEEP_EPISODES} per point with --sweep, {DEFAULT_AGREEMENT_EPISODES} "

@@ -1,7 +1,7 @@
 """Rollout over the greedy planner: one step of policy improvement by simulation (an oracle reference).
 
 How much better than greedy can a policy be? Rollout (Bertsekas, "Rollout, Policy Iteration, and
-Distributed Reinforcement Learning", 2020) answers a lower bound on it: at every step each UAV, in id
+Distributed Reinforcement Learning", 2020) gives a lower bound: at every step each UAV, in id
 order, tries each of the 6 actions (teammates take the actions already chosen, or greedy's), lets
 greedy fly the rest of the mission in a copy of the world and keeps the action whose copies end with
 the best mean collection-ratio-and-landed. Greedy's own action is kept unless another one is strictly
