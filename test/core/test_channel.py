@@ -85,6 +85,30 @@ def test_los_at_the_half_way_point_rounds_half_to_even(start_x, half_way_cell):
         assert rates[slot] == pytest.approx(expected, rel=1e-12), slot
 
 
+@pytest.mark.parametrize(
+    ("height", "start_y", "half_way_y"),
+    # The reference rounds the row (0 = first text row, the north edge) half to even: on a 32-high
+    # map y = 4.5 is row 26.5 -> 26 -> y = 5, and y = 5.5 is row 25.5 -> 26 -> y = 5 as well. On a
+    # 31-high map the row and y have the same parity and y itself rounds half to even.
+    [(32, 4, 5), (32, 5, 5), (31, 4, 4), (31, 5, 6)],
+)
+def test_los_at_a_vertical_half_step_rounds_the_row_as_the_reference(height, start_y, half_way_y):
+    grid_map = open_map(4, height, -25.0)
+    device = np.array([[[0, 0]]], dtype=np.int32)
+    table = np.zeros((4, height, 4, height), dtype=bool)
+    table[0, 0, 2, half_way_y] = True  # LoS only from the half-way cell: borders on both sides
+    tables = ChannelTables(grid_map, table, ChannelConfig(fading=False))
+    uav = np.array([[[2, start_y]]], dtype=np.int32)
+    north = np.array([[[0, 1]]], dtype=np.int32)
+    rates = tables.slot_rates(uav, north, device, None)[0, 0, :, 0]
+    lookup_y = [start_y, half_way_y, start_y + 1, start_y + 1]
+    for slot, cell_y in enumerate(lookup_y):
+        distance = math.sqrt(20.0**2 + ((start_y + (slot + 1) / 4) * 10.0) ** 2 + 10.0**2)
+        exponent = 2.27 if cell_y == half_way_y else 3.64
+        expected = rate_from_snr_db(tables.k_db - 10 * exponent * math.log10(distance))
+        assert rates[slot] == pytest.approx(expected, rel=1e-12), slot
+
+
 def test_fading_shifts_the_snr_by_sigma_times_the_normal_sample():
     grid_map = open_map(8, 8, -25.0)
     table = np.zeros((8, 8, 8, 8), dtype=bool)

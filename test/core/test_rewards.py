@@ -37,3 +37,12 @@ def test_weights_come_from_the_config():
 def test_uavs_that_did_not_act_get_nothing_even_if_the_team_collected():
     rewards = step_rewards(RewardConfig(), np.array([9.0]), np.array([[False]]), np.array([[False]]), np.array([[False]]))
     assert rewards.tolist() == [[0.0]]
+
+
+def test_the_landing_step_has_no_movement_penalty_as_in_the_reference():
+    config = RewardConfig()
+    acted = np.array([[True, True, True]])
+    landed = np.array([[True, False, False]])
+    crashed = np.array([[False, False, True]])
+    rewards = step_rewards(config, np.array([2.0]), acted, np.zeros_like(acted), crashed, landed)
+    assert rewards[0].tolist() == pytest.approx([2.0, 2.0 - 0.1, 2.0 - 0.1 - 250.0])

@@ -78,10 +78,11 @@ def test_scripted_single_uav_mission():
     back = sum(far_rate(1 - f, 0) for f in (0.25, 0.5, 0.75, 1.0))
     assert result.collected[0, 0] == pytest.approx(back, rel=1e-12)
 
-    # Step 3, land: the terminal step has no communication and ends the mission.
+    # Step 3, land: the terminal step has no communication and ends the mission; as in the reference,
+    # the landing step has no movement penalty.
     result = world.step(one(A.LAND))
     assert result.collected[0, 0] == 0.0
-    assert result.rewards[0, 0] == pytest.approx(-0.1)
+    assert result.rewards[0, 0] == 0.0
     assert result.landed[0, 0] and result.terminal[0, 0] and not result.crashed[0, 0]
     assert result.done.tolist() == [True]
     assert world.state.uav_status[0, 0] == UavStatus.LANDED
@@ -136,7 +137,7 @@ def test_crash_when_flight_time_runs_out_airborne():
     assert result.crashed.tolist() == [[True, False]]
     assert result.landed.tolist() == [[False, True]]
     assert result.collected.tolist() == [[0.0, 0.0]]  # terminal steps have no communication
-    assert result.rewards[0].tolist() == pytest.approx([-250.1, -0.1])
+    assert result.rewards[0].tolist() == pytest.approx([-250.1, 0.0])  # crash step: movement too; landing step: none
     assert world.state.uav_status[0].tolist() == [UavStatus.CRASHED, UavStatus.LANDED]
     assert world.state.uav_cell[0].tolist() == [[0, 1], [1, 0]]
     assert world.state.flight_time_left[0].tolist() == [0, 0]

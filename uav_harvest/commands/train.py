@@ -94,6 +94,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--offline-updates", type=non_negative, default=0, metavar="N",
                         help="with --from-bags: N gradient updates on the bag experience alone before any "
                              "online step (default: %(default)s)")
+    recipe = parser.add_argument_group(
+        "the whole pipeline in one command (--recipe)",
+        "Run a training recipe: every phase of config/recipes/NAME.yaml (or a recipe file) in its own run "
+        "folder under OUT (demonstrations and pre-training, online phases, the low-battery return, "
+        "learning-rate changes, kept snapshots), then the mean of the last snapshots (model average) and "
+        "`model ship` into OUT/ship/ (or --ship-dest). Each phase shows a progress bar with its ETA and the "
+        "recipe's; OUT/run_log.jsonl records every phase session; Ctrl-C or SIGTERM checkpoints, and --resume "
+        "continues where it stopped, across sessions. `--recipe shipped` makes the shipped policies.")
+    recipe.add_argument("--recipe", metavar="NAME|FILE",
+                        help="a bundled recipe (shipped) or a recipe YAML; only --map, --out, --resume, --seed, "
+                             "--threads, --device, --ship-dest, --no-tensorboard, --quiet and --json go with it")
+    recipe.add_argument("--ship-dest", type=Path, metavar="DIR",
+                        help="with --recipe: ship the final policy into DIR, e.g. uav_harvest/policies to make it the "
+                             "package's default (default: OUT/ship)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
     ros = parser.add_argument_group(
@@ -176,7 +190,73 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
         print(f"offline: {args.offline_updates:,} updates on the bag experience", file=sys.stderr)
 
 
+#: Options that go with --recipe (the recipe sets everything else).
+_RECIPE_OPTIONS = {"map", "out", "resume", "seed", "threads", "device", "ship_dest", "no_tensorboard", "quiet", "json",
+                   "recipe", "func", "command", "model_command"}
+
+
+#: Defaults of the options that have one other than None / False (a value equal to it was not given).
+_OPTION_DEFAULTS = {"offline_updates": 0, "sims": 1, "uavs": 0, "publish_every": 100, "updates_per_transition": 1,
+                    "sim_rate": 0.0, "backlog_limit": 8}
+
+
+def run_recipe(args: argparse.Namespace) -> int:
+    """``train --recipe``: every phase, the averaging and the shipping (:mod:`uav_harvest.core.recipe`)."""
+    import torch
+
+    from uav_harvest.core.recipe import RecipeRun, load_recipe
+
+    given = sorted(f"--{key.replace('_', '-')}" for key, value in vars(args).items()
+                   if key not in _RECIPE_OPTIONS and value not in (None, False, _OPTION_DEFAULTS.get(key)))
+    if given:
+        raise UserInputError(f"--recipe sets the training itself; {', '.join(given)} cannot go with it "
+                             "(write a recipe file instead)")
+    if args.ros:
+        raise UserInputError("--recipe trains in-process; --ros cannot go with it")
+    try:
+        torch.device(args.device)
+    except RuntimeError as error:
+        raise UserInputError(f"--device {args.device!r}: {error}") from None
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserInputError(f"--device {args.device}: CUDA is not available on this machine")
+    from uav_harvest.core.maps import load_map
+
+    grid_map = load_map(args.map)
+    recipe = load_recipe(args.recipe, grid_map.name)
+    quiet = args.quiet or args.json
+    runner = RecipeRun(recipe, args.map, args.out, seed=args.seed or 0, device=args.device, progress=not quiet,
+                       tensorboard=not args.no_tensorboard, ship_dest=args.ship_dest,
+                       say=(lambda line: None) if args.json else None)
+    runner.start(resume=args.resume)
+    if not args.json:
+        print(f"train --recipe {recipe.name} on {grid_map.name}: {len(recipe.phases)} phases, "
+              f"{recipe.total_steps():,} online steps, then the mean of the last {recipe.average_last} snapshots "
+              f"shipped into {runner.ship_dest}; output in {args.out}", file=sys.stderr)
+    outcome = runner.run(threads=args.threads)
+    report = {"map": grid_map.name, "recipe": recipe.name, "out": str(args.out), "phases_done": outcome.phases_done,
+              "interrupted": outcome.interrupted, "averaged": outcome.averaged,
+              "shipped": outcome.shipped["file"] if outcome.shipped else None,
+              "evaluation": outcome.shipped["evaluation"] if outcome.shipped else None,
+              "greedy_evaluation": outcome.shipped["greedy_evaluation"] if outcome.shipped else None}
+    if args.json:
+        print(json.dumps(report))
+    elif outcome.shipped:
+        ours, greedy = outcome.shipped["evaluation"], outcome.shipped["greedy_evaluation"]
+        print(f"shipped {outcome.shipped['file']}: collection ratio and landed {100 * ours['cral']:.1f} % "
+              f"(landing {100 * ours['successful_landing']:.1f} %), greedy {100 * greedy['cral']:.1f} %, on "
+              f"{ours['episodes']} scenarios from seed {ours['seed']}")
+    if outcome.interrupted:
+        print(f"uav-harvest train --recipe: interrupted in phase {outcome.phase_reports[-1]['phase']}; checkpoint "
+              "written, continue with --resume", file=sys.stderr)
+        return INTERRUPTED_EXIT_CODE
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "recipe", None) is not None:
+        return run_recipe(args)
+    if getattr(args, "ship_dest", None) is not None:
+        raise UserInputError("--ship-dest goes with --recipe")
     if getattr(args, "ros", False):
         if args.return_reserve is not None:
             raise UserInputError("--return-reserve: with --ros set return_reserve in --config (the learner node "

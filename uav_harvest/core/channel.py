@@ -17,7 +17,7 @@ from uav_harvest.core.maps import GridMap
 
 @dataclass(frozen=True)
 class ChannelConfig:
-    """Channel constants; defaults are the reference implementation's (FACTS.md, Channel)."""
+    """Channel constants (paper §II-B); defaults are the reference implementation's values."""
 
     uav_altitude_m: float = 10.0
     path_loss_exponent_los: float = 2.27
@@ -56,6 +56,18 @@ def mean_snr_db(distance_m: np.ndarray, los: np.ndarray, k_db: float, config: Ch
 def rate_from_snr_db(snr_db: np.ndarray) -> np.ndarray:
     """Maximum achievable rate log2(1 + SNR): data units per communication slot."""
     return np.log2(1.0 + np.power(10.0, np.asarray(snr_db) / 10.0))
+
+
+def los_lookup_cells(position_units: np.ndarray, slots: int, height: int) -> np.ndarray:
+    """Cells int64 [..., 2] whose LoS state serves positions given in 1/``slots``-cell units [..., 2].
+
+    Rounds half to even as the reference does, x as a column and y as a row counted from the north
+    edge (row = H - 1 - y), so a vertical half-step picks the reference's cell on maps of any height.
+    """
+    x_cell = np.round(position_units[..., 0] / slots)
+    row_units = (height - 1) * slots - position_units[..., 1]
+    y_cell = (height - 1) - np.round(row_units / slots)
+    return np.stack([x_cell, y_cell], axis=-1).astype(np.int64)
 
 
 class ChannelTables:
@@ -101,13 +113,16 @@ class ChannelTables:
         ``uav_cell`` [N, I, 2] and ``move_delta`` [N, I, 2] describe each UAV's move in this step,
         ``device_cell`` [N, K, 2]; ``normals`` [N, I, S, K] are standard normal fading samples, or None
         for no fading. Slot s samples the position at fraction (s + 1) / S of the move; its LoS state is
-        looked up at that position rounded half to even (numpy's round, as the reference does).
+        looked up at that position rounded half to even (numpy's round, as the reference does) in the
+        reference's own coordinates: x is the column, and the row counts from the map's first text row
+        (the north edge), so y = H - 1 - row is rounded as a row. Rounding y itself would pick the
+        other cell at every vertical half-step whenever H - 1 is odd.
         """
         slots = self.config.comm_slots_per_step
         steps = np.arange(1, slots + 1, dtype=np.int64)
         # Sub-positions in 1/slots-cell units, [N, I, S, 2].
         position_units = uav_cell[:, :, None, :].astype(np.int64) * slots + move_delta[:, :, None, :] * steps[None, None, :, None]
-        los_cell = np.round(position_units / slots).astype(np.int64)
+        los_cell = los_lookup_cells(position_units, slots, self.grid_map.height)
         device_units = device_cell.astype(np.int64) * slots  # [N, K, 2]
         offset = np.abs(device_units[:, None, None, :, :] - position_units[:, :, :, None, :])  # [N, I, S, K, 2]
         los = self.los_table[

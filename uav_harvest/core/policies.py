@@ -250,7 +250,7 @@ def shipped_policy_metadata(grid_map: GridMap) -> dict | None:
 
 
 def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed: int = 0, dest: Path | None = None,
-                progress: bool = False, command: str = "") -> dict:
+                progress: bool = False, command: str = "", recipe: dict | None = None) -> dict:
     """Copy a trained policy to ``<dest>/<map>.safetensors`` with a ``<map>.json`` of what it is and how it
     flies (its and greedy's Monte Carlo results on the same seeded scenarios); returns the metadata.
 
@@ -280,6 +280,12 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
              ("checkpoint_best.pt", "checkpoint_last.pt"))
     if averaged_from:
         training = {"averaged_from": list(averaged_from)}
+        # The run the snapshots came from, as it stood when the last of them was taken or later.
+        last_run = Path(averaged_from[-1]).parent.parent
+        if (last_run / "checkpoint_last.pt").is_file():
+            checkpoint = load_checkpoint(last_run / "checkpoint_last.pt", grid_map)
+            training |= {"run": str(last_run), "checkpoint": "checkpoint_last.pt", "steps": checkpoint.step,
+                         "updates": int(checkpoint.agent["updates"]), "config": checkpoint.config.to_dict()}
     for name in names:
         if (run / name).is_file():
             checkpoint = load_checkpoint(run / name, grid_map)
@@ -315,6 +321,8 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
         "shipped_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": command,
     }
+    if recipe is not None:
+        metadata["recipe"] = recipe
     text = json.dumps(metadata, indent=2, sort_keys=True) + "\n"
     _atomic_write(dest / f"{grid_map.name}.json", lambda temporary: Path(temporary).write_text(text))
     return metadata

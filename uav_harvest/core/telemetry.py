@@ -351,4 +351,4 @@ class TelemetryMission:
         result.collected = result.collected_from.sum(axis=2)
         rejected = result.acted & rejected_by_rules(result.reasons)
         result.rewards = step_rewards(self.world.config.rewards, result.collected.sum(axis=1), result.acted,
-                                      rejected, result.crashed)
+                                      rejected, result.crashed, result.landed)

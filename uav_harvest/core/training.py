@@ -148,17 +148,19 @@ class TrainingOutcome:
 
 
 class _InterruptFlag:
-    """Turns the first Ctrl-C into a request to stop at the next step boundary (then checkpoint);
-    a second Ctrl-C raises KeyboardInterrupt at once. Only installable from the main thread."""
+    """Turns the first Ctrl-C (or SIGTERM, e.g. from a supervisor) into a request to stop at the next
+    step boundary (then checkpoint); a second one raises KeyboardInterrupt at once. Only installable
+    from the main thread."""
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled and threading.current_thread() is threading.main_thread()
         self.requested = False
-        self._previous: Any = None
+        self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> "_InterruptFlag":
         if self.enabled:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -167,8 +169,9 @@ class _InterruptFlag:
         self.requested = True
 
     def __exit__(self, *exc) -> None:
-        if self.enabled:
-            signal.signal(signal.SIGINT, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous = {}
 
 
 @contextmanager

@@ -285,7 +285,7 @@ class World:
 
         collected = collected_from.sum(axis=2)
         rejected = active & rejected_by_rules(reasons)
-        rewards = step_rewards(self.config.rewards, collected.sum(axis=1), active, rejected, crashed)
+        rewards = step_rewards(self.config.rewards, collected.sum(axis=1), active, rejected, crashed, landed)
         new_state = MissionBatch(
             uav_cell=new_cell,
             flight_time_left=flight_time_left,

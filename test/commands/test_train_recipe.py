@@ -1,0 +1,184 @@
+"""``uav-harvest train --recipe``: the whole pipeline (DQfD, return, lower rate, averaging, ship) on a
+tiny map, interrupted and resumed, with its phase log; the bundled recipe parses for both maps."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from uav_harvest.cli import main
+from uav_harvest.core.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
+from uav_harvest.errors import UserInputError
+
+from test_train_cli import LAYOUT, MAP_YAML
+
+CONFIG_YAML = """\
+learning_rate: 1.0e-3
+batch_size: 16
+replay_capacity: 300
+replay_prefill: 60
+eval_every: 10
+eval_episodes: 4
+checkpoint_every: 10
+observation:
+  local_size: 9
+  global_pool: 1
+demonstrations:
+  policy: greedy
+  transitions: 80
+  pretrain_updates: 10
+"""
+RECIPE_YAML = """\
+config: learning.yaml
+phases:
+  - name: demonstrations
+    run: dqfd
+    steps: 20
+    by_map: {tiny8: {steps: 12}}
+  - name: return
+    run: return
+    init_from: dqfd/policy_best.safetensors
+    return_reserve: 1
+    pretrain_updates: 0
+    keep_policies: true
+    steps: 20
+  - name: lower-rate
+    run: return
+    learning_rate: 3.0e-4
+    keep_policies: true
+    steps: 40
+average: {run: return, last: 2}
+ship: {episodes: 6, seed: 3}
+"""
+
+
+@pytest.fixture()
+def files(tmp_path):
+    (tmp_path / "tiny8.txt").write_text(LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
+    (tmp_path / "learning.yaml").write_text(CONFIG_YAML)
+    (tmp_path / "tiny.recipe.yaml").write_text(RECIPE_YAML)
+    return tmp_path
+
+
+@pytest.fixture(autouse=True)
+def restore_torch_threads():
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def recipe(capsys, files, *extra: str) -> tuple[int, str, str]:
+    code = main(["train", "--map", str(files / "tiny8.yaml"), "--recipe", str(files / "tiny.recipe.yaml"),
+                 "--out", str(files / "run"), "--threads", "1", "--quiet", "--no-tensorboard", *extra])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_the_bundled_recipe_resolves_for_both_maps():
+    manhattan, urban = load_recipe("shipped", "manhattan32"), load_recipe("shipped", "urban50")
+    assert [phase.name for phase in manhattan.phases] == ["demonstrations", "return", "low-learning-rate"]
+    assert manhattan.phases[0].steps != urban.phases[0].steps  # by_map applies
+    assert manhattan.phases[1].return_reserve == 1 and manhattan.phases[1].init_from.startswith("dqfd/")
+    assert manhattan.config.name == "dqfd.yaml" and manhattan.config.is_file()
+    assert manhattan.total_steps() == manhattan.phases[0].steps + manhattan.phases[2].steps
+
+
+@pytest.mark.slow
+def test_a_recipe_runs_every_phase_averages_ships_and_logs_them(capsys, files):
+    code, out, err = recipe(capsys, files, "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["phases_done"] == ["demonstrations", "return", "lower-rate"]
+    run = files / "run"
+    shipped = json.loads((run / "ship" / "tiny8.json").read_text())
+    assert shipped["return_reserve"] == 1  # the return phase's runs fly with the low-battery return
+    assert shipped["evaluation"]["episodes"] == 6 and shipped["evaluation"]["seed"] == 3
+    assert [Path(name).name for name in shipped["training"]["averaged_from"]] == [
+        "policy_30.safetensors", "policy_40.safetensors"]
+    assert shipped["training"]["steps"] == 40 and shipped["training"]["config"]["learning_rate"] == 3e-4
+    assert shipped["recipe"]["name"] == "tiny.recipe" and len(shipped["recipe"]["phases"]) == 3
+    phases = [json.loads(line) for line in (run / RECIPE_LOG).read_text().splitlines()]
+    assert [line["event"] for line in phases] == ["phase", "phase", "phase", "average", "ship"]
+    assert [line.get("steps_end") for line in phases[:3]] == [12, 20, 40]
+    assert phases[2]["learning_rate"] == 3e-4 and phases[1]["learning_rate"] == 1e-3
+    assert all(line["cpu_s"] > 0 for line in phases[:3])
+    # The first run trained DQfD (pre-training) without the return; the return run started from its weights.
+    dqfd_log = [json.loads(line) for line in (run / "dqfd" / "run_log.jsonl").read_text().splitlines()]
+    assert dqfd_log[-1]["pretrain_updates"] == 10
+    # Done is done: a resume has nothing left to train and ships again the same weights.
+    code, out, err = recipe(capsys, files, "--json", "--resume")
+    assert code == 0, err
+    assert json.loads(out)["phases_done"] == ["demonstrations", "return", "lower-rate"]
+
+
+@pytest.mark.slow
+def test_a_recipe_interrupted_by_sigterm_resumes_where_it_stopped(files):
+    command = [sys.executable, "-m", "uav_harvest.cli", "train", "--map", str(files / "tiny8.yaml"), "--recipe",
+               str(files / "tiny.recipe.yaml"), "--out", str(files / "run"), "--threads", "1", "--no-tensorboard"]
+    slow = files / "tiny.recipe.yaml"
+    slow.write_text(RECIPE_YAML.replace("steps: 40", "steps: 100000"))  # the last phase runs until stopped
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=Path.cwd())
+    try:
+        deadline = time.monotonic() + 240
+        state = files / "run" / RECIPE_STATE
+        while time.monotonic() < deadline:
+            if state.is_file() and "return" in json.loads(state.read_text())["phases_done"]:
+                break
+            time.sleep(0.5)
+        else:
+            pytest.fail("the recipe did not reach its third phase")
+        time.sleep(2.0)
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 130, err
+    assert "interrupted in phase lower-rate" in err and "--resume" in err
+    assert "phase 3/3 lower-rate" in err and "recipe ETA about" in err  # the ETA uses the phases measured before
+    lines = [json.loads(line) for line in (files / "run" / RECIPE_LOG).read_text().splitlines()]
+    assert lines[-1]["phase"] == "lower-rate" and lines[-1]["interrupted"]
+    stopped_at = lines[-1]["steps_end"]
+    slow.write_text(RECIPE_YAML.replace("steps: 40", f"steps: {stopped_at + 10}"))
+    resumed = subprocess.run([*command, "--resume", "--quiet"], capture_output=True, text=True, timeout=240)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "phase 1/3 demonstrations: done" in resumed.stderr and "phase 2/3 return: done" in resumed.stderr
+    lines = [json.loads(line) for line in (files / "run" / RECIPE_LOG).read_text().splitlines()]
+    resumed_phase = [line for line in lines if line.get("event") == "phase"][-1]
+    assert resumed_phase["steps_start"] == stopped_at and resumed_phase["steps_end"] == stopped_at + 10
+    assert (files / "run" / "ship" / "tiny8.safetensors").is_file()
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (("{tiny8: {steps: 12}}", "{tiny8: {steps: -1}}"), "phases[0]: steps: expected a whole number >= 1"),
+    (("pretrain_updates: 0", "pretrain_updates: 0\n    colour: red"), "phases[1]: expected known keys"),
+    (("config: learning.yaml", "config: missing.yaml"), "config: expected an existing file"),
+    (("init_from: dqfd/", "init_from: nowhere/"), "init_from: expected a file of an earlier phase's run"),
+    (("    learning_rate: 3.0e-4", "    return_reserve: 2"), "cannot set return_reserve"),
+    (("steps: 40", "steps: 15"), "steps: expected more than the 20 steps"),
+])
+def test_a_bad_recipe_is_one_clear_message(capsys, files, change, message):
+    (files / "tiny.recipe.yaml").write_text(RECIPE_YAML.replace(*change))
+    code, _, err = recipe(capsys, files)
+    assert code == 2
+    assert message in err and "Traceback" not in err and str(files / "tiny.recipe.yaml") in err
+    assert not (files / "run").exists()  # nothing started
+
+
+def test_recipe_refusals(capsys, files):
+    code, _, err = recipe(capsys, files, "--steps", "10")
+    assert code == 2 and "--steps cannot go with it" in err
+    code, _, err = recipe(capsys, files, "--resume")
+    assert code == 2 and "no recipe.json to resume" in err
+    code = main(["train", "--map", str(files / "tiny8.yaml"), "--recipe", "no-such-recipe", "--out", str(files / "x")])
+    assert code == 2 and "bundled: shipped" in capsys.readouterr().err
+    with pytest.raises(UserInputError, match="no such recipe"):
+        load_recipe("no-such-recipe", "tiny8")
