@@ -17,12 +17,17 @@ STAMP_PKG := $(VENV)/.stamp-pkg
 MSG_SOURCES := $(wildcard uav_harvest_msgs/msg/*.msg uav_harvest_msgs/srv/*.srv) \
 	uav_harvest_msgs/CMakeLists.txt uav_harvest_msgs/package.xml scripts/build_msgs.sh
 
-.PHONY: setup test mission lint clean help
+#: The numeric tests, run once more on numpy's other SIMD path (`make test-simd`).
+SIMD_TESTS ?= test/core test/bags
+
+.PHONY: setup test test-simd mission lint clean help
 .DEFAULT_GOAL := help
 
 help:
 	@echo "make mission   fly one mission (manhattan32, 3 UAVs, 10 devices) through the ROS 2 node graph"
 	@echo "make test      run the test suite"
+	@echo "make test-simd run the numeric tests again on numpy's next-lower SIMD path (AVX-512 off, else AVX2 off)"
+	@echo "make lint      ruff over the package, tests and scripts"
 	@echo "make setup     create $(VENV) with ROS 2 Jazzy (PyPI wheels), torch==2.13.0 (CPU), the messages and uav_harvest"
 	@echo "make clean     remove $(VENV) and build/"
 
@@ -53,6 +58,17 @@ $(STAMP_PKG): $(STAMP_MSGS) setup.py setup.cfg package.xml scripts/install_layou
 
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The same numbers on another CPU's code path: float64 log2/power/exp differ in the last bit between
+# numpy's AVX-512 and AVX2 kernels, so results must hold within tolerance on either (README, Bags).
+test-simd: setup
+	@features="$$($(PY) scripts/npy_other_simd.py)"; \
+	if [ -z "$$features" ]; then echo "test-simd: numpy runs its baseline path only here; nothing to switch"; \
+	else echo "test-simd: NPY_DISABLE_CPU_FEATURES=\"$$features\""; \
+	NPY_DISABLE_CPU_FEATURES="$$features" $(PY) -m pytest $(PYTEST_ARGS) $(SIMD_TESTS); fi
+
+lint: setup
+	$(VENV)/bin/ruff check uav_harvest test scripts launch
 
 mission: setup
 	$(VENV)/bin/uav-harvest mission

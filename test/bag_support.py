@@ -60,6 +60,23 @@ def random_decider(seed: int = 0):
     return decide
 
 
+def other_rounding_world(grid_map, seed: int = 0):
+    """A core World whose slot rates are one ulp off in a random 70 % of the entries: what numpy's
+    float64 log2/power give on a CPU with another SIMD path (AVX-512 against AVX2), made on any CPU."""
+    from uav_harvest.core.world import World
+
+    world = World(grid_map)
+    rng = np.random.default_rng(seed)
+    slot_rates = world.channel.slot_rates
+
+    def off_by_an_ulp(*args):
+        rates = slot_rates(*args)
+        direction = np.where(rng.random(rates.shape) < 0.5, -np.inf, np.inf)
+        return np.where((rng.random(rates.shape) < 0.7) & (rates > 0), np.nextafter(rates, direction), rates)
+    world.channel.slot_rates = off_by_an_ulp
+    return world
+
+
 def simulated_bag(path: Path, grid_map, scenario, decide, **kwargs) -> Path:
     from uav_harvest.bags.simulated import write_simulated_mission
 

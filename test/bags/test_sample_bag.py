@@ -1,4 +1,5 @@
-"""The shipped sample bag (bags/sample/) still reads, replays and re-simulates identically with today's code.
+"""The shipped sample bag (bags/sample/) still reads, replays and re-simulates with today's code: equivalent
+on any x86-64 CPU (bitwise identical only on one whose numpy takes the recording CPU's SIMD path).
 
 If a message definition changes, these tests fail: regenerate the sample as bags/README.md says.
 """
@@ -10,7 +11,7 @@ from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import check_current_schemas, read_mission_bag
-from uav_harvest.bags.resim import RESIM_TYPES, resimulate
+from uav_harvest.bags.resim import RESIM_TYPES, TOLERANCE, resimulate
 from uav_harvest.ros import topics
 
 REGENERATE = "regenerate the sample bag (see bags/README.md)"
@@ -43,6 +44,7 @@ def test_the_sample_re_simulates_identically_with_the_current_code():
     bag = read_mission_bag(sample_bag(), types=RESIM_TYPES)
     check_current_schemas(bag)  # fails after a message change: REGENERATE
     result = resimulate(bag)
-    assert result.identical, f"{result.first_divergence.describe()}: {REGENERATE}"
+    assert result.equivalent, f"{result.first_divergence.describe()}: {REGENERATE}"
+    assert result.identical or 0.0 < result.max_abs_deviation <= TOLERANCE.abs  # last-bit SIMD rounding only
     assert result.steps_checked == result.steps_recorded > 10
     assert metrics_report(bag)["matches"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 from uav_harvest.cli import main
+from uav_harvest.core.model import MIN_ACTION_AGREEMENT, PRECISIONS, cpu_features, int8_reduce_range
 
 
 def test_policy_bench_json_keys(capsys):
@@ -16,7 +17,16 @@ def test_policy_bench_json_keys(capsys):
                 "int8_speedup_vs_eager_p99", "int8_first_speedup_vs_eager_p50", "int8_first_speedup_vs_fp32_p99"):
         assert report[key] > 0
     assert report["p99_ms"] >= report["p50_ms"] and report["torch_threads"] == 1 and report["threads"] == 1
-    assert report["precision"] == "int8_first" and report["p99_ms"] == report["int8_first_p99_ms"]
+    # Loaded as a policy node loads it: checked, the headline in the precision that is in use.
+    assert report["precision"] == "int8_first" and report["precision_in_use"] in PRECISIONS
+    assert report["p99_ms"] == report[f"{report['precision_in_use']}_p99_ms"]
+    assert 0.0 <= report["probe_agreement"] <= 1.0 and report["probe_decisions"] > 0
+    assert report["min_action_agreement"] == MIN_ACTION_AGREEMENT
+    assert (report["precision_in_use"] == "int8_first") == (report["probe_agreement"] >= MIN_ACTION_AGREEMENT)
+    features = cpu_features()
+    isa = (report["cpu_avx2"], report["cpu_avx512"], report["cpu_vnni"])
+    assert isa == (features.avx2, features.avx512, features.vnni)
+    assert report["cpu_features"] == features.describe() and report["int8_reduce_range"] == int8_reduce_range()
     assert report["runtime"] == "onnxruntime"
     assert report["fp32_action_agreement"] >= 0.99  # float32 rounding flips at most an exact tie
     assert 0.9 <= report["int8_action_agreement"] <= 1.0
@@ -27,6 +37,14 @@ def test_policy_bench_headline_follows_the_precision(capsys):
     code = main(["bench", "policy", "--json", "--iterations", "5", "--warmup", "0", "--precision", "fp32"])
     report = json.loads(capsys.readouterr().out)
     assert code == 0 and report["precision"] == "fp32" and report["p99_ms"] == report["fp32_p99_ms"]
+    assert report["precision_in_use"] == "fp32" and report["probe_agreement"] is None  # the reference: no check
+
+
+def test_policy_bench_text_names_the_cpu_and_the_precision_in_use(capsys):
+    assert main(["bench", "policy", "--iterations", "5", "--warmup", "0"]) == 0
+    out = capsys.readouterr().out
+    assert f"CPU: {cpu_features().describe()}" in out
+    assert "loaded as a policy node: precision " in out and "probe decisions" in out
 
 
 def test_policy_bench_refuses_zero_iterations(capsys):

@@ -36,11 +36,43 @@ def bag_transitions(path: Path) -> list:
 # --- analysis ------------------------------------------------------------------------------------
 
 def test_resim_json_reports_identical():
+    """The sample was recorded on some x86-64 CPU: equivalent everywhere, bitwise identical only where
+    numpy takes the recording CPU's SIMD path (so ``identical`` is reported, not asserted)."""
     result = replay(sample_bag(), "--resim", "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
-    assert report["identical"] is True and "first_divergence" not in report
+    assert report["equivalent"] is True and report["first_divergence"] is None, report["first_divergence"]
+    assert isinstance(report["identical"], bool) and report["tolerance"] == {"rel": 1e-9, "abs": 1e-10}
+    assert 0.0 <= report["max_abs_deviation"] <= 1e-10
+    assert report["identical"] is (report["first_difference"] is None)
     assert report["steps_checked"] == len(bag_transitions(sample_bag()))
+
+
+@pytest.fixture(scope="module")
+def other_cpu_bag(tmp_path_factory) -> Path:
+    """A greedy mission flown by a World whose slot rates round one ulp differently (another SIMD path)."""
+    from bag_support import greedy_decider, other_rounding_world, simulated_bag
+
+    from uav_harvest.core.maps import load_map
+    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+
+    grid_map = load_map("manhattan32")
+    scenario = sample_scenario(grid_map, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=60), 21)
+    return simulated_bag(tmp_path_factory.mktemp("replay") / "other_cpu", grid_map, scenario,
+                         greedy_decider(grid_map), policy="greedy", world=other_rounding_world(grid_map))
+
+
+def test_resim_of_a_bag_from_another_cpu_is_equivalent_and_exact_refuses_it(other_cpu_bag):
+    result = replay(other_cpu_bag, "--resim", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["identical"] is False and report["equivalent"] is True and report["first_divergence"] is None
+    assert 0.0 < report["max_abs_deviation"] < 1e-12 and report["first_difference"]["step"] >= 0
+    human = replay(other_cpu_bag, "--resim")
+    assert human.returncode == 0 and "equivalent within tolerance" in human.stdout and "max deviation" in human.stdout
+    exact = replay(other_cpu_bag, "--resim", "--exact")
+    assert exact.returncode == 1 and "NOT identical (--exact)" in exact.stdout, exact.stdout
+    assert f"step {report['first_difference']['step']}: " in exact.stdout
 
 
 def test_json_alone_recomputes_the_metrics_and_matches_the_recorded_ones():
@@ -166,6 +198,7 @@ def bag_of_an_older_message_version(tmp_path: Path) -> Path:
     (lambda tmp: sample_bag(), ["--topics", "/nope"], "no topic /nope"),
     (lambda tmp: sample_bag(), ["--rate", "0"], "--rate"),
     (lambda tmp: sample_bag(), ["--plot", "fig.txt"], ".png"),
+    (lambda tmp: sample_bag(), ["--exact", "--json"], "--exact applies to --resim"),
 ])
 def test_bad_bags_get_one_line_and_exit_code_2(tmp_path, make, args, expected):
     result = replay(make(tmp_path), *args, timeout=60)

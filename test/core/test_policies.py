@@ -1,15 +1,18 @@
 """One policy interface: baselines by name, learned policies from policy files, checkpoints and run folders."""
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import torch
 from learning_helpers import random_batch, random_grid_map
 
+from uav_harvest.core import model
 from uav_harvest.core.checkpoint import save_checkpoint, save_policy
 from uav_harvest.core.ddqn import DDQNAgent
 from uav_harvest.core.learning_config import LearningConfig, ObservationConfig
-from uav_harvest.core.model import QNetwork
+from uav_harvest.core.model import MIN_ACTION_AGREEMENT, QNetwork
 from uav_harvest.core.observation import ObservationBuilder
 from uav_harvest.core.policies import (
     BASELINE_POLICIES,
@@ -132,17 +135,44 @@ def test_no_shipped_policy_for_an_unknown_map(grid_map):
     assert shipped_policy_path(grid_map) is None
 
 
-@pytest.mark.parametrize("precision", ["fp32", "int8"])
+@pytest.mark.parametrize("precision", ["fp32", "int8", "int8_first"])
 def test_a_policy_file_with_a_precision_decides_one_uav_at_a_time_like_the_network(grid_map, tmp_path, precision):
-    """What a policy node does: one flying UAV per call through the ONNX Runtime path."""
+    """What a policy node does: one flying UAV per call through the ONNX Runtime path, in the precision
+    that passed its check at loading (test_model: the quantized arithmetic is exact on any CPU)."""
     network = make_network(seed=3)
     save_policy(tmp_path / "policy.safetensors", network, grid_map, OBSERVATION)
     policy = load_policy_spec(str(tmp_path / "policy.safetensors"), grid_map, precision=precision)
-    assert policy.small_batch is not None and policy.small_batch.precision == precision
+    assert policy.small_batch is not None and policy.small_batch.requested_precision == precision
+    if precision == "fp32":
+        assert policy.agreement is None and policy.precision_in_use == "fp32"
+    else:
+        assert 0.0 <= policy.agreement <= 1.0 and policy.small_batch.probe_size > 0
+        assert (policy.precision_in_use == precision) == (policy.agreement >= MIN_ACTION_AGREEMENT)
     state = random_batch(np.random.default_rng(6), grid_map, num_missions=12)
     expected, q, agents = reference_actions(network, grid_map, state)
     single = np.concatenate([policy.q_values_of(state, agents[a : a + 1]) for a in range(len(agents))])
-    tolerance = 1e-5 if precision == "fp32" else 0.02 * float(np.abs(q).max())
-    np.testing.assert_allclose(single, q, rtol=0, atol=tolerance)
     same = (single.argmax(axis=1) == expected[agents[:, 0], agents[:, 1]]).mean()
-    assert (same == 1.0) if precision == "fp32" else (same >= 0.9)
+    if policy.precision_in_use == "fp32":
+        np.testing.assert_allclose(single, q, rtol=0, atol=1e-5)
+        assert same == 1.0
+    else:
+        # The error of 8- or 7-bit steps alone (no saturated sums on any CPU): about 0.5 % of max|Q| here.
+        np.testing.assert_allclose(single, q, rtol=0, atol=0.02 * float(np.abs(q).max()))
+        assert same >= 0.9
+
+
+def test_a_policy_file_whose_precision_fails_its_check_decides_in_fp32(grid_map, tmp_path, monkeypatch, caplog):
+    network = make_network(seed=3)
+    save_policy(tmp_path / "policy.safetensors", network, grid_map, OBSERVATION)
+    monkeypatch.setattr(model, "MIN_ACTION_AGREEMENT", 1.01)  # no precision can agree that much
+    with caplog.at_level(logging.WARNING, logger="uav_harvest.core.model"):
+        policy = load_policy_spec(str(tmp_path / "policy.safetensors"), grid_map, precision="int8_first")
+        state = random_batch(np.random.default_rng(6), grid_map, num_missions=12)
+        expected, q, agents = reference_actions(network, grid_map, state)
+        single = np.concatenate([policy.q_values_of(state, agents[a : a + 1]) for a in range(len(agents))])
+    assert policy.precision_in_use == "fp32" and policy.precision == "int8_first" and policy.agreement <= 1.0
+    np.testing.assert_allclose(single, q, rtol=0, atol=1e-5)
+    [warning] = [r for r in caplog.records if r.name == "uav_harvest.core.model"]  # once, at loading
+    assert "deciding in fp32" in warning.getMessage() and model.cpu_features().describe() in warning.getMessage()
+    with pytest.raises(ValueError, match="grid_map"):
+        DqnPolicy(network, ObservationBuilder(grid_map, OBSERVATION), precision="int8")

@@ -100,6 +100,8 @@ def test_dqn_node_answers_like_the_core_policy_from_a_policy_file(tmp_path, peer
     # The node runs one agent per forward pass without oneDNN: the same network, float rounding apart.
     np.testing.assert_allclose(request.q_values, expected_q, rtol=1e-5, atol=1e-6)
     assert "policy version 0" in policy.output()
+    # The precision checked at loading, as the core policy's (the same weights, probe and CPU).
+    assert f"policy version 0 decides in {core.small_batch.summary()}" in policy.output()
 
 
 def test_dqn_node_waits_for_the_learner_and_swaps_versions_between_decisions(peer):

@@ -13,6 +13,12 @@ meets the caches as in a node. ``<precision>_action_agreement`` is the share of 
 missions whose greedy action is the eager float32 network's. The weights are the map's shipped
 policy (or ``--policy``), random weights where none is shipped: latency does not depend on them,
 agreement does.
+
+``--precision`` is loaded as a policy node loads it (:class:`~uav_harvest.core.policies.DqnPolicy`):
+checked on its probe decisions, fp32 where it fails the check on this CPU. The report names the CPU's
+ISA (``cpu_avx2`` / ``cpu_avx512`` / ``cpu_vnni``, ``cpu_features``), whether int8 weights take 7 bits
+here (``int8_reduce_range``), the precision in use (``precision_in_use``, whose timings are the
+headline) and its check (``probe_agreement``, ``probe_decisions``, ``min_action_agreement``).
 """
 from __future__ import annotations
 
@@ -48,7 +54,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--policy", help="policy file or training folder whose weights to use (default: the map's "
                                          "shipped policy, random weights if none is shipped)")
     parser.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
-                        help="precision of the headline p50/p99 (default: %(default)s, as the policy node)")
+                        help="precision loaded as the policy node loads it (fp32 where it fails its agreement "
+                             "check on this CPU), whose p50/p99 are the headline (default: %(default)s)")
     parser.add_argument("--iterations", type=int, default=3000, help="timed decisions (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed decisions first (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mission state and weights (default: %(default)s)")
@@ -167,24 +174,32 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from uav_harvest.core.maps import load_map
+    from uav_harvest.core.model import cpu_features
     from uav_harvest.core.observation import ObservationBuilder, active_agents
+    from uav_harvest.core.policies import DqnPolicy
     from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
 
     torch.set_num_threads(args.threads)
     grid_map = load_map(args.map)
     builder = ObservationBuilder(grid_map)
     network, weights = _network(args, grid_map, builder)
+    loaded = DqnPolicy(network, builder, precision=args.precision, grid_map=grid_map).small_batch  # as a node
     state = batch_from_scenarios([sample_scenario(grid_map, ScenarioSpec(num_uavs=3), args.seed)])
     agent = active_agents(state)[:1]
     policies, timings, observation_ns = time_decisions(network, builder, state, agent, iterations=args.iterations,
-                                                       warmup=args.warmup, headline=args.precision,
+                                                       warmup=args.warmup, headline=loaded.precision,
                                                        progress=not args.json, threads=args.threads)
-    headline = timings[args.precision]
+    headline = timings[loaded.precision]
     total_ns = [a + b for a, b in zip(observation_ns, headline)]
 
+    features = cpu_features()
     report = {"map": grid_map.name, "weights": weights, "iterations": args.iterations,
               "torch_threads": torch.get_num_threads(), "threads": args.threads, "runtime": "onnxruntime",
-              "precision": args.precision, "target_p99_ms": TARGET_P99_MS}
+              "precision": args.precision, "target_p99_ms": TARGET_P99_MS,
+              "cpu_features": features.describe(), "cpu_avx2": features.avx2, "cpu_avx512": features.avx512,
+              "cpu_vnni": features.vnni, "int8_reduce_range": loaded.reduce_range,
+              "precision_in_use": loaded.precision, "probe_agreement": loaded.agreement,
+              "probe_decisions": loaded.probe_size, "min_action_agreement": loaded.min_agreement}
     report.update(percentiles(headline))
     for name in timings:
         report.update({f"{name}_{k}": v for k, v in percentiles(timings[name]).items()})
@@ -206,16 +221,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"policy decision on {grid_map.name} (CPU, {args.threads} thread(s), {args.iterations} runs; "
               f"weights: {weights})")
+        print(f"  CPU: {features.describe()}; int8 weights in {7 if loaded.reduce_range else 8} bits here")
+        print(f"  loaded as a policy node: {loaded.summary()}")
         for label, prefix in (("decision, fp32 (ONNX Runtime)", "fp32_"),
                               ("decision, int8 dense (ONNX Runtime)", "int8_"),
                               ("decision, int8 first dense (ONNX Runtime)", "int8_first_"),
                               ("decision, eager torch module", "eager_"), ("observation build", "observation_"),
-                              (f"observation + {args.precision} decision", "total_")):
+                              (f"observation + {loaded.precision} decision", "total_")):
             print(f"  {label:<42} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
         for precision in policies:
             print(f"  {precision}: {report[f'{precision}_speedup_vs_eager_p50']:.2f}x faster than eager (p50), "
                   f"{report[f'{precision}_speedup_vs_eager_p99']:.2f}x (p99); the eager float32 network's greedy "
                   f"action for {100 * report[f'{precision}_action_agreement']:.2f} % of agents on greedy missions")
         verdict = "meets" if report["meets_target"] else "misses"
-        print(f"  decision p99 ({args.precision}) {verdict} the target of {TARGET_P99_MS} ms")
+        print(f"  decision p99 ({loaded.precision}) {verdict} the target of {TARGET_P99_MS} ms")
     return 0

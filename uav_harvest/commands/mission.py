@@ -83,7 +83,7 @@ def parse_telemetry(value: str) -> tuple[str, Path | None]:
         path = value[len("bag:"):]
         if not path:
             raise UserInputError("--telemetry bag:PATH needs the path of a recorded mission bag, e.g. "
-                                 "bag:bags/sample/manhattan32-3-34be1da7")
+                                 "bag:bags/sample/manhattan32-3-fb5af7ba")
         return "bag", Path(path)
     raise UserInputError(f"--telemetry must be sim, fake or bag:PATH, got {value!r}")
 

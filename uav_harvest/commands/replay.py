@@ -2,9 +2,11 @@
 
 Without ``--resim`` / ``--plot`` / ``--json`` the bag is republished on DDS (recorded timing and QoS,
 see :mod:`uav_harvest.bags.replayer`). With them nothing is published: ``--resim`` re-runs the physics
-from the bag's scenario, seed and executed actions and reports ``identical`` or the first divergence
-(exit code 1 then), ``--plot`` draws the trajectory figure from the bag alone, and ``--json`` alone
-prints the mission metrics recomputed from the bag beside the recorded ones.
+from the bag's scenario, seed and executed actions and reports ``identical`` (bitwise), ``equivalent``
+(discrete fields exact, continuous ones within :data:`uav_harvest.bags.resim.TOLERANCE`, as a bag
+recorded on another x86-64 CPU re-simulates) or the first divergence (exit code 1 then; with
+``--exact`` any bitwise difference), ``--plot`` draws the trajectory figure from the bag alone, and
+``--json`` alone prints the mission metrics recomputed from the bag beside the recorded ones.
 """
 from __future__ import annotations
 
@@ -12,8 +14,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from uav_harvest.errors import UserInputError
+
+if TYPE_CHECKING:
+    from uav_harvest.bags.resim import ResimResult
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,8 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "if live. With --start-paused the replay waits for Enter or a call of the /replay/resume service "
             "(std_srvs/srv/Trigger: `ros2 service call /replay/resume std_srvs/srv/Trigger`); /replay/pause pauses. "
             "--resim, --plot and --json analyse the bag instead of publishing it. Exit codes: 0 ok, 1 the "
-            "re-simulation diverged (or recomputed metrics differ), 2 bad input (missing, truncated, corrupt or "
-            "foreign bag, older message definitions)."),
+            "re-simulation diverged (beyond the tolerance; with --exact: not bitwise identical) or recomputed "
+            "metrics differ, 2 bad input (missing, truncated, corrupt or foreign bag, older message definitions)."),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
@@ -38,8 +44,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="seconds to keep publishing endpoints up after the last message (late joiners)")
     parser.add_argument("--mission", default=None, help="mission id (for bags of several missions; default the last)")
     parser.add_argument("--resim", action="store_true",
-                        help="re-simulate from the scenario and executed actions; report identical or the first "
-                             "diverging step and field")
+                        help="re-simulate from the scenario and executed actions; report identical (bitwise), "
+                             "equivalent (discrete fields exact, continuous ones within a relative and absolute "
+                             "tolerance that absorbs another CPU's last-bit SIMD rounding; printed with the result) "
+                             "or the first diverging step and field")
+    parser.add_argument("--exact", action="store_true",
+                        help="with --resim: demand bitwise identity (exit 1 on any difference), as holds on the "
+                             "recording CPU")
     parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png",
                         help="draw the trajectory figure (paper Fig. 5 style) from the bag")
     parser.add_argument("--json", action="store_true",
@@ -48,6 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _validate(args: argparse.Namespace) -> None:
+    if args.exact and not args.resim:
+        raise UserInputError("--exact applies to --resim only")
     if not args.rate > 0:
         raise UserInputError(f"--rate must be > 0, got {args.rate}")
     if args.linger < 0:
@@ -80,10 +93,8 @@ def analyse(args: argparse.Namespace) -> int:
     if args.resim:
         result = resimulate(bag, args.mission)
         output.update(result.as_dict())
-        if result.identical:
-            say(f"mission {result.mission_id}: re-simulation identical over {result.steps_checked} steps")
-        else:
-            say(f"mission {result.mission_id}: re-simulation DIVERGES: {result.first_divergence.describe()}")
+        say(f"mission {result.mission_id}: {resim_summary(result, args.exact)}")
+        if not result.equivalent or (args.exact and not result.identical):
             code = 1
     if args.plot is not None:
         output["plot"] = str(plot(bag, args.plot, args.mission))
@@ -105,6 +116,20 @@ def analyse(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(output))
     return code
+
+
+def resim_summary(result: ResimResult, exact: bool = False) -> str:
+    """One line: identical, equivalent within tolerance (max deviation), or where it diverges."""
+    if result.identical:
+        return f"re-simulation identical over {result.steps_checked} steps"
+    if not result.equivalent:
+        return f"re-simulation DIVERGES: {result.first_divergence.describe()}"
+    equivalent = (f"re-simulation equivalent within tolerance (rel {result.tolerance.rel:g}, abs "
+                  f"{result.tolerance.abs:g}) over {result.steps_checked} steps (max deviation "
+                  f"{result.max_abs_deviation:.3g})")
+    if exact:
+        return f"{equivalent} but NOT identical (--exact): first difference {result.first_difference.describe()}"
+    return equivalent
 
 
 def plot(bag, out: Path, mission_id: str | None) -> Path:

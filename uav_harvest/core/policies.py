@@ -47,6 +47,14 @@ RUN_FOLDER_POLICIES = ("policy_best.safetensors", "checkpoint_best.pt", "policy_
 MAX_AGENTS_PER_FORWARD = 1024
 #: Up to this many agents, a DqnPolicy with a ``precision`` decides through its CpuPolicy (ONNX Runtime).
 SMALL_BATCH_AGENTS = 16
+#: The probe a reduced precision is checked on (:func:`probe_inputs`): the observations of every flying
+#: UAV at each of the first ``PROBE_STEPS`` steps of ``PROBE_MISSIONS`` scenarios of the map (seeds from
+#: ``PROBE_SEED``) flown by the float32 network's greedy actions. Some 650-700 agents on manhattan32, so
+#: that 99.5 % leaves room for 3 flipped near ties; flown in some 0.3 s, checked in 0.2 s more (one agent
+#: per ONNX Runtime call, as in a node), twice that on a loaded 2-core machine.
+PROBE_MISSIONS = 8
+PROBE_STEPS = 40
+PROBE_SEED = 19_000
 
 
 @runtime_checkable
@@ -82,17 +90,21 @@ class DqnPolicy:
     an :class:`~uav_harvest.core.observation.ObservationBuilder` (maps) or a
     :class:`~uav_harvest.core.observation.ScalarObservationBuilder` with its network.
 
-    With a ``precision`` (``fp32`` or ``int8``, CPU only) batches of up to ``SMALL_BATCH_AGENTS``
-    agents (a policy node's one UAV) go through a :class:`~uav_harvest.core.model.CpuPolicy` (the
-    network exported to ONNX Runtime), a copy of the weights made here: give one only for weights
-    that no longer change (new weights, new DqnPolicy). Larger batches, and every batch without a
-    precision, call the network as is (e.g. the learner's live online network).
+    With a ``precision`` (one of ``uav_harvest.core.model.PRECISIONS``, CPU only) batches of up to
+    ``SMALL_BATCH_AGENTS`` agents (a policy node's one UAV) go through a
+    :class:`~uav_harvest.core.model.CpuPolicy` (the network exported to ONNX Runtime), a copy of the
+    weights made here: give one only for weights that no longer change (new weights, new DqnPolicy).
+    Larger batches, and every batch without a precision, call the network as is (e.g. the learner's
+    live online network). A reduced precision (int8, int8_first) is checked on :func:`probe_inputs` of
+    ``grid_map`` and falls back to fp32 where it takes the float32 network's greedy action too rarely
+    on this CPU: ``precision_in_use`` and ``agreement`` say what came of it.
     """
 
     name = "dqn"
 
     def __init__(self, network, builder, description: str = "DDQN policy", device: str = "cpu",
-                 precision: str | None = None, return_reserve: int | None = None, info=None) -> None:
+                 precision: str | None = None, return_reserve: int | None = None, info=None,
+                 grid_map: GridMap | None = None) -> None:
         self.network = network
         self.builder = builder
         self.return_reserve = return_reserve  # the low-battery return it was trained with (None: none)
@@ -107,7 +119,23 @@ class DqnPolicy:
         if precision is not None and str(device) == "cpu":
             from uav_harvest.core.model import CpuPolicy
 
-            self.small_batch = CpuPolicy(network, precision=precision)
+            probe = None
+            if precision != "fp32":
+                if grid_map is None:
+                    raise ValueError(f"precision {precision} is checked on decisions on its map: give grid_map")
+                probe = probe_inputs(network, builder, grid_map)
+            self.small_batch = CpuPolicy(network, precision=precision, probe=probe)
+
+    @property
+    def precision_in_use(self) -> str | None:
+        """The precision small batches are decided in (fp32 where a reduced one failed its check), or None."""
+        return None if self.small_batch is None else self.small_batch.precision
+
+    @property
+    def agreement(self) -> float | None:
+        """Share of probe decisions in which the reduced precision took the float32 network's greedy action
+        (None: no reduced precision)."""
+        return None if self.small_batch is None else self.small_batch.agreement
 
     def q_values_of(self, state: MissionBatch, agents: np.ndarray) -> np.ndarray:
         """Q-values float32 [A, 6] of ``agents`` (int [A, 2] of (mission, uav)), in chunks."""
@@ -136,6 +164,33 @@ class DqnPolicy:
 
     def act(self, state: MissionBatch) -> np.ndarray:
         return self.act_with_q_values(state)[0]
+
+
+def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISSIONS,
+                 steps: int = PROBE_STEPS) -> tuple[np.ndarray, ...]:
+    """The network's inputs (float32 arrays [P, ...]) of every flying UAV at each of the first ``steps``
+    steps of ``missions`` seeded scenarios of ``grid_map`` flown by ``network``'s greedy actions (on the
+    CPU, as built by ``builder``): the same arrays for the same weights."""
+    import torch
+
+    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.core.world import World
+
+    world = World(grid_map)
+    state = world.reset([sample_scenario(grid_map, ScenarioSpec(), PROBE_SEED + k) for k in range(missions)])
+    parts: list[tuple[np.ndarray, ...]] = []
+    for _ in range(steps):
+        agents = np.argwhere(state.uav_active)
+        if not len(agents):
+            break
+        observation = builder.build(state, agents)
+        with torch.inference_mode():
+            q = network(*observation.to_torch("cpu")).float().numpy()
+        parts.append(tuple(observation.to_numpy()))
+        actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+        actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
+        state = world.step(actions).state
+    return tuple(np.concatenate(arrays).astype(np.float32, copy=False) for arrays in zip(*parts, strict=True))
 
 
 #: ``--return-reserve`` / ``return_reserve`` value that switches the low-battery return off.
@@ -208,7 +263,8 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
         what = "DDQN policy file" if info.kind == "maps" else "scalar-input DDQN policy file"
         averaged = averaged_description(info.averaged_from)
         description = f"{what} {path}" + (f", {averaged}" if averaged else "")
-        return DqnPolicy(network.to(device), builder, description, device, precision, info.return_reserve, info)
+        return DqnPolicy(network.to(device), builder, description, device, precision, info.return_reserve, info,
+                         grid_map=grid_map)
 
     from uav_harvest.core.checkpoint import load_checkpoint
 
@@ -224,7 +280,7 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
     network.eval()
     what = "DDQN checkpoint" if observation.kind == "maps" else "scalar-input DDQN checkpoint"
     return DqnPolicy(network.to(device), builder, f"{what} {path} (step {checkpoint.step})", device, precision,
-                     checkpoint.config.return_reserve)
+                     checkpoint.config.return_reserve, grid_map=grid_map)
 
 
 #: Largest policy file the package ships (issue bar).

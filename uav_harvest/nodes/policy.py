@@ -169,6 +169,8 @@ class DqnBackend:
             # updates -1: not any learner version, so the learner's version 0 still replaces it.
             self.current = _LoadedNetwork(policy, 0, -1)
             self.logger.info(f"policy version 0: {policy.description}")
+            # Checked on probe decisions of its map at loading: fp32 where the quantized one is not right here.
+            self.logger.info(f"policy version 0 decides in {policy.small_batch.summary()}")
             if policy.return_reserve is not None:
                 # It never learned to turn back: without the return most of its UAVs run dry.
                 self.logger.warning(f"this policy was trained with the low-battery return: run the "
