@@ -20,7 +20,7 @@ setup(
         (f"share/{PACKAGE}/config/recipes", glob("config/recipes/*.yaml")),
         (f"share/{PACKAGE}/maps", glob("maps/*.txt") + glob("maps/*.yaml")),
     ],
-    package_data={PACKAGE: ["policies/*"]},
+    package_data={f"{PACKAGE}.policy": ["shipped/*"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="uav_harvest developers",

@@ -38,7 +38,7 @@ observation:
 
 def write_small_map(directory: Path):
     """Write the 10 x 10 test map (YAML + layout) into ``directory`` and load it."""
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.sim.maps import load_map
 
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "small10.txt").write_text(SMALL_MAP_TEXT)
@@ -47,7 +47,7 @@ def write_small_map(directory: Path):
 
 
 def greedy_decider(grid_map):
-    from uav_harvest.core.baselines import GreedyBaseline
+    from uav_harvest.planners.greedy import GreedyBaseline
 
     return GreedyBaseline(grid_map).act
 
@@ -63,7 +63,7 @@ def random_decider(seed: int = 0):
 def other_rounding_world(grid_map, seed: int = 0):
     """A core World whose slot rates are one ulp off in a random 70 % of the entries: what numpy's
     float64 log2/power give on a CPU with another SIMD path (AVX-512 against AVX2), made on any CPU."""
-    from uav_harvest.core.world import World
+    from uav_harvest.sim.world import World
 
     world = World(grid_map)
     rng = np.random.default_rng(seed)

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from uav_harvest.core.types import Action
-from uav_harvest.core.world import World
+from uav_harvest.sim.types import Action
+from uav_harvest.sim.world import World
 
 
 def fly_in_process(grid_map, scenario, decide, world_config=None):

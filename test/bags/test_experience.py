@@ -8,9 +8,9 @@ from flight_support import fly_in_process
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.experience import add_bag_experience, bag_experience, directory_experience, find_bags
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.core.world import World
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.sim.world import World
 from uav_harvest.errors import UserInputError
 
 MANHATTAN = load_map("manhattan32")
@@ -81,11 +81,11 @@ def test_training_only_from_bags_of_greedy_missions_beats_random(tmp_path):
     """
     import torch
 
-    from uav_harvest.core.baselines import RandomBaseline
-    from uav_harvest.core.evaluation import evaluate_policy
-    from uav_harvest.core.learning_config import DemonstrationConfig, LearningConfig, ObservationConfig
-    from uav_harvest.core.policies import BaselinePolicy
-    from uav_harvest.core.training import Trainer
+    from uav_harvest.planners.greedy import RandomBaseline
+    from uav_harvest.evaluation.montecarlo import evaluate_policy
+    from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, ObservationConfig
+    from uav_harvest.policy import BaselinePolicy
+    from uav_harvest.training.trainer import Trainer
 
     torch.set_num_threads(1)
     small = write_small_map(tmp_path / "maps")

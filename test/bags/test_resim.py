@@ -15,8 +15,8 @@ from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import read_mission_bag
 from uav_harvest.bags.resim import RESIM_TYPES, TOLERANCE, Comparison, resimulate
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 from uav_harvest.errors import UserInputError
 
 MAP = load_map("manhattan32")
@@ -244,9 +244,9 @@ def test_the_recorded_metrics_are_compared_with_the_re_simulated_mission(greedy_
 RECORD = """
 import sys
 from uav_harvest.bags.simulated import write_simulated_mission
-from uav_harvest.core.baselines import GreedyBaseline
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 
 grid_map = load_map("manhattan32")
 scenario = sample_scenario(grid_map, ScenarioSpec(num_uavs=3, num_devices=8, flight_time=100, device_data=15.0), 5)

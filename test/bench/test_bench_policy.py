@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 
 from uav_harvest.cli import main
-from uav_harvest.core.model import MIN_ACTION_AGREEMENT, PRECISIONS, cpu_features, int8_reduce_range
+from uav_harvest.policy.onnx_runtime import MIN_ACTION_AGREEMENT, PRECISIONS, cpu_features, int8_reduce_range
 
 
 def test_policy_bench_json_keys(capsys):

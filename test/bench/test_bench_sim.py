@@ -15,7 +15,7 @@ def test_bench_sim_json_reports_throughput(capsys):
     # 4 missions x 3 UAVs are all still flying in the first 5 steps unless some landed by chance.
     assert 0 < report["uav_steps"] <= 4 * 3 * 5
     assert report["uav_steps_per_s"] > 0
-    if importlib.util.find_spec("uav_harvest.core.observation") is not None:
+    if importlib.util.find_spec("uav_harvest.learning.observation") is not None:
         assert report["uav_steps_per_s_with_obs"] > 0
 
 

@@ -42,8 +42,8 @@ def test_set_fixes_parameters_and_text_output(capsys):
 
 
 def test_without_policy_uses_the_shipped_one_or_greedy_and_says_so(capsys):
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.policies import shipped_policy_path
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.policy import shipped_policy_path
 
     shipped = shipped_policy_path(load_map("manhattan32"))
     code, out, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--episodes", "4", "--json")
@@ -55,10 +55,10 @@ def test_without_policy_uses_the_shipped_one_or_greedy_and_says_so(capsys):
 
 
 def test_policy_file_from_a_path(capsys, tmp_path):
-    from uav_harvest.core.checkpoint import save_policy
-    from uav_harvest.core.learning_config import ObservationConfig
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.model import q_network_for_map
+    from uav_harvest.learning.checkpoint import save_policy
+    from uav_harvest.learning.config import ObservationConfig
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.learning.model import q_network_for_map
 
     grid_map = load_map("manhattan32")
     torch.manual_seed(0)
@@ -94,7 +94,7 @@ def test_sweep_option_errors(capsys):
 
 
 def test_help_texts_match_the_core():
-    from uav_harvest.core.evaluation import DEFAULT_SWEEP_VALUES, SCENARIO_PARAMETERS
+    from uav_harvest.evaluation.montecarlo import DEFAULT_SWEEP_VALUES, SCENARIO_PARAMETERS
 
     for name, (_, _, _) in SCENARIO_PARAMETERS.items():
         assert name in PARAMETER_HELP and name in SWEEP_HELP

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from uav_harvest.cli import main
-from uav_harvest.core.maps import load_map
+from uav_harvest.sim.maps import load_map
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -105,7 +105,7 @@ def test_render_unwritable_output(capsys, tmp_path):
 def test_draw_map_is_north_up_and_composable():
     from matplotlib.figure import Figure
 
-    from uav_harvest.core.map_render import LAYER_COLORS, draw_map
+    from uav_harvest.report.map_render import LAYER_COLORS, draw_map
 
     grid_map = load_map("manhattan32")
     figure = Figure()

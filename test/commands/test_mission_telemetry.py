@@ -100,8 +100,8 @@ def test_a_recorded_bag_fed_as_telemetry_reproduces_its_mission(sim_mission, tmp
 
 
 def test_noise_and_dropouts_end_landed_or_unhealthy_never_in_z_or_colliding(tmp_path):
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.types import UavStatus
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.types import UavStatus
 
     # Real detection times here (stale after 2 s), but no policy timeouts.
     config = patient_config(tmp_path, **{

@@ -46,8 +46,8 @@ def test_ship_copies_the_policy_with_its_evaluation(tiny_run, capsys):
 def test_mean_weights_ship_with_the_files_they_are_the_mean_of(tiny_run, capsys):
     """An averaged file in a run folder is not that run's best checkpoint: its metadata and the shipped
     file say what it is the mean of."""
-    from uav_harvest.core.checkpoint import load_policy
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_policy
+    from uav_harvest.sim.maps import load_map
 
     run, tiny_map = tiny_run / "run", str(tiny_run / "tiny8.yaml")
     mean = run / "mean.safetensors"
@@ -109,9 +109,9 @@ def test_a_policy_trained_with_the_low_battery_return_ships_and_flies_with_it(tm
 
 def test_a_policy_file_that_does_not_record_its_return_ships_with_its_runs(tmp_path, capsys):
     """Policy files written before they recorded the return: the run's checkpoint config says it."""
-    from uav_harvest.core.checkpoint import load_policy, save_policy
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.policies import load_policy_spec
+    from uav_harvest.learning.checkpoint import load_policy, save_policy
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.policy import load_policy_spec
 
     tiny_map = train_with_the_return(tmp_path, capsys, 2)
     grid_map = load_map(tiny_map)

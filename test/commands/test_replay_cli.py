@@ -53,8 +53,8 @@ def other_cpu_bag(tmp_path_factory) -> Path:
     """A greedy mission flown by a World whose slot rates round one ulp differently (another SIMD path)."""
     from bag_support import greedy_decider, other_rounding_world, simulated_bag
 
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 
     grid_map = load_map("manhattan32")
     scenario = sample_scenario(grid_map, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=60), 21)

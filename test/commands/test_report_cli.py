@@ -96,7 +96,7 @@ def linked_figures(markdown: str, folder) -> list:
 
 
 def test_scalar_agent_trains_and_evaluates_from_the_command_line(capsys, runs):
-    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.learning.checkpoint import load_checkpoint
 
     assert load_checkpoint(runs / "scalar" / "checkpoint_last.pt").config.observation.kind == "scalar"
     code = main(["evaluate", "--map", str(runs / "tiny10.yaml"), "--policy", str(runs / "scalar"), "--episodes", "3",
@@ -173,9 +173,9 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
 
 
 def test_a_policy_trained_with_the_low_battery_return_is_reported_flying_with_it(capsys, runs):
-    from uav_harvest.core.checkpoint import save_policy
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.policies import load_policy_spec
+    from uav_harvest.learning.checkpoint import save_policy
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.policy import load_policy_spec
 
     grid_map = load_map(str(runs / "tiny10.yaml"))
     trained = load_policy_spec(str(runs / "maps"), grid_map)

@@ -91,8 +91,8 @@ def test_tiny_run_then_resume(capsys, files):
 
 
 def test_return_reserve_trains_with_the_low_battery_return_and_its_files_record_it(capsys, files):
-    from uav_harvest.core.checkpoint import load_checkpoint, load_policy
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_checkpoint, load_policy
+    from uav_harvest.sim.maps import load_map
 
     code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0",
                          "--return-reserve", "2")
@@ -109,8 +109,8 @@ def test_return_reserve_trains_with_the_low_battery_return_and_its_files_record_
 
 
 def test_learning_rate_starts_a_run_and_changes_a_resumed_one(capsys, files):
-    from uav_harvest.core.checkpoint import load_checkpoint
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_checkpoint
+    from uav_harvest.sim.maps import load_map
 
     code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0",
                          "--learning-rate", "2e-3")
@@ -158,8 +158,8 @@ def test_uav_counts_can_be_balanced_when_resuming_and_the_run_keeps_them(capsys,
 
 
 def test_kept_policy_snapshots_average_into_a_policy_that_flies(capsys, files):
-    from uav_harvest.core.checkpoint import load_policy
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_policy
+    from uav_harvest.sim.maps import load_map
 
     code, _, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--eval-every", "0",
                          "--checkpoint-every", "4", "--return-reserve", "1")
@@ -229,8 +229,8 @@ def test_train_from_bags_pools_the_sample_bag_and_trains_offline(tmp_path, capsy
     import shutil
 
     from uav_harvest.cli import main
-    from uav_harvest.core.checkpoint import load_checkpoint
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_checkpoint
+    from uav_harvest.sim.maps import load_map
     from uav_harvest.resources import share_path
 
     bags = tmp_path / "bags"
@@ -274,8 +274,8 @@ def test_demonstrations_and_init_from(capsys, files):
                  "--eval-every", "0"])
     assert code == 0
     capsys.readouterr()
-    from uav_harvest.core.checkpoint import load_checkpoint
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_checkpoint
+    from uav_harvest.sim.maps import load_map
 
     checkpoint = load_checkpoint(files / "warm" / "checkpoint_last.pt", load_map(str(files / "tiny8.yaml")))
     assert checkpoint.extra["trainer"]["initialized_from"] == str(policy)
@@ -296,8 +296,8 @@ def test_observation_scalar_trains_the_scalar_input_agent_with_any_config(capsys
     code, out, err = train(capsys, files, "--steps", "6", "--config", str(files / "learning.yaml"), "--json",
                            "--observation", "scalar", "--eval-every", "0")
     assert code == 0, err
-    from uav_harvest.core.checkpoint import load_checkpoint
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.learning.checkpoint import load_checkpoint
+    from uav_harvest.sim.maps import load_map
 
     checkpoint = load_checkpoint(files / "run" / "checkpoint_last.pt", load_map(str(files / "tiny8.yaml")))
     assert checkpoint.config.observation.kind == "scalar"

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from uav_harvest.cli import main
-from uav_harvest.core.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
+from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
 from uav_harvest.errors import UserInputError
 
 from test_train_cli import LAYOUT, MAP_YAML

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from uav_harvest.core.maps import GridMap
-from uav_harvest.core.state import MissionBatch
-from uav_harvest.core.types import UavStatus
+from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.state import MissionBatch
+from uav_harvest.sim.types import UavStatus
 
 
 def random_grid_map(rng: np.random.Generator, width: int = 16, height: int = 16, name: str = "random",

@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 from learning_helpers import random_batch, random_grid_map
 
-from uav_harvest.core.baselines import (
+from uav_harvest.planners.greedy import (
     UNREACHABLE,
     GreedyBaseline,
     LosGreedyBaseline,
     RandomBaseline,
     flyable_distances,
 )
-from uav_harvest.core.maps import GridMap, load_map
-from uav_harvest.core.safety import SafetyReason
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenarios
-from uav_harvest.core.shadowing import los_table
-from uav_harvest.core.types import Action, UavStatus
-from uav_harvest.core.world import World
+from uav_harvest.sim.maps import GridMap, load_map
+from uav_harvest.sim.safety import SafetyReason
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenarios
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.types import Action, UavStatus
+from uav_harvest.sim.world import World
 
 
 def bfs(flyable, source):
@@ -157,7 +157,7 @@ def test_one_uavs_greedy_action_is_its_action_in_the_team_plan(manhattan):
 def test_greedy_reports_both_streets_to_a_diagonal_goal_as_equally_good():
     # One UAV at (0, 0) on an open 6 x 6 map, one device at (3, 2): east and north are equally short.
     # With a building east of the UAV, north is the only shortest move.
-    from uav_harvest.core.scenario import Scenario, batch_from_scenarios
+    from uav_harvest.sim.scenario import Scenario, batch_from_scenarios
 
     def plan(buildings):
         empty = np.zeros((6, 6), dtype=bool)

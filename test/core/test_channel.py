@@ -6,15 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from uav_harvest.core import fading
-from uav_harvest.core.channel import (
+from uav_harvest.sim import fading
+from uav_harvest.sim.channel import (
     ChannelConfig,
     ChannelTables,
     rate_from_snr_db,
     reference_distance_m,
     snr_constant_db,
 )
-from uav_harvest.core.maps import GridMap
+from uav_harvest.sim.maps import GridMap
 
 
 def open_map(width: int, height: int, cell_edge_snr_db: float) -> GridMap:

@@ -9,18 +9,18 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
-from uav_harvest.core.checkpoint import (
+from uav_harvest.learning.checkpoint import (
     load_checkpoint,
     load_policy,
     restore_rng_states,
     save_checkpoint,
     save_policy,
 )
-from uav_harvest.core.ddqn import DDQNAgent, TrainingBatch
-from uav_harvest.core.learning_config import LearningConfig
-from uav_harvest.core.model import QNetwork
-from uav_harvest.core.observation import ObservationBuilder
-from uav_harvest.core.replay import ReplayMemory
+from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch
+from uav_harvest.learning.config import LearningConfig
+from uav_harvest.learning.model import QNetwork
+from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.learning.replay import ReplayMemory
 from uav_harvest.errors import UserInputError
 
 CONFIG = LearningConfig(learning_rate=1e-3, batch_size=16)

@@ -6,11 +6,11 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
-from uav_harvest.core.ddqn import DDQNAgent, TrainingBatch, adam_optimizer, sample_categorical, softmax_policy
-from uav_harvest.core.learning_config import LearningConfig
-from uav_harvest.core.model import QNetwork
-from uav_harvest.core.observation import ObservationBuilder
-from uav_harvest.core.replay import ReplayMemory
+from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch, adam_optimizer, sample_categorical, softmax_policy
+from uav_harvest.learning.config import LearningConfig
+from uav_harvest.learning.model import QNetwork
+from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.learning.replay import ReplayMemory
 
 
 def small_setup(seed=0, config=None, transitions_rounds=4):
@@ -111,7 +111,7 @@ def test_act_greedy_is_argmax_and_softmax_is_reproducible():
 
 def test_the_margin_loss_on_demonstrations_is_dqfds():
     """J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E) on the demonstrated rows only, weighted by lambda."""
-    from uav_harvest.core.learning_config import DemonstrationConfig
+    from uav_harvest.learning.config import DemonstrationConfig
 
     config = LearningConfig(demonstrations=DemonstrationConfig(margin=0.5, margin_weight=2.0))
     agent, builder, memory, rng = small_setup(config=config)
@@ -133,7 +133,7 @@ def test_the_margin_loss_on_demonstrations_is_dqfds():
 
 
 def test_the_margin_loss_makes_the_demonstrated_action_greedy():
-    from uav_harvest.core.learning_config import DemonstrationConfig
+    from uav_harvest.learning.config import DemonstrationConfig
 
     config = LearningConfig(learning_rate=1e-3, demonstrations=DemonstrationConfig(margin_weight=10.0))
     agent, builder, memory, rng = small_setup(config=config)
@@ -148,7 +148,7 @@ def test_the_margin_loss_makes_the_demonstrated_action_greedy():
 def test_the_margin_loss_accepts_any_action_shown_as_equally_good():
     """With E the demonstrated action and those shown as equally good: J_E = max_a [Q + l] - max_E Q,
     l = 0 on E; for E = {a_E} it is DQfD's, and a larger E never raises it."""
-    from uav_harvest.core.learning_config import DemonstrationConfig
+    from uav_harvest.learning.config import DemonstrationConfig
 
     config = LearningConfig(demonstrations=DemonstrationConfig(margin=0.5))
     agent, builder, memory, rng = small_setup(config=config)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from uav_harvest.core.evaluation import (
+from uav_harvest.evaluation.montecarlo import (
     DEFAULT_SWEEP_VALUES,
     METRICS,
     SCENARIO_PARAMETERS,
@@ -18,9 +18,9 @@ from uav_harvest.core.evaluation import (
     sweep,
     wilson_interval,
 )
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.policies import load_policy_spec
-from uav_harvest.core.shadowing import los_table
+from uav_harvest.sim.maps import load_map
+from uav_harvest.policy import load_policy_spec
+from uav_harvest.sim.shadowing import los_table
 from uav_harvest.errors import UserInputError
 
 

@@ -6,12 +6,12 @@ import pytest
 import torch
 from learning_helpers import random_grid_map
 
-from uav_harvest.core.evaluation import evaluate_policy, sweep
-from uav_harvest.core.evaluation_cache import EvaluationCache, policy_fingerprint
-from uav_harvest.core.learning_config import ObservationConfig
-from uav_harvest.core.model import QNetwork
-from uav_harvest.core.policies import baseline_policy, dqn_policy_from_network
-from uav_harvest.core.world import WorldConfig
+from uav_harvest.evaluation.montecarlo import evaluate_policy, sweep
+from uav_harvest.evaluation.cache import EvaluationCache, policy_fingerprint
+from uav_harvest.learning.config import ObservationConfig
+from uav_harvest.learning.model import QNetwork
+from uav_harvest.policy import baseline_policy, dqn_policy_from_network
+from uav_harvest.sim.world import WorldConfig
 
 EPISODES = 6
 
@@ -72,3 +72,17 @@ def test_sweeps_use_the_cache_point_by_point(grid_map, tmp_path):
     assert cache.hits == 2 and cache.misses == 3
     assert all(same(a.result, b.result) for a, b in zip(first, second))
     assert [point.result.info["uavs"] for point in second] == [1, 2, 3]
+
+
+def test_the_code_key_names_modules_that_exist_and_refuses_a_missing_one(monkeypatch):
+    import importlib.util
+
+    from uav_harvest.evaluation import cache
+
+    assert all(importlib.util.find_spec(module) is not None for module in cache.OUTCOME_MODULES)
+    monkeypatch.setattr(cache, "_code_hash", None)
+    assert len(cache.outcome_code_hash()) == 64
+    monkeypatch.setattr(cache, "_code_hash", None)
+    monkeypatch.setattr(cache, "OUTCOME_MODULES", (*cache.OUTCOME_MODULES, "uav_harvest.sim.no_such_module"))
+    with pytest.raises(RuntimeError, match="no_such_module not found"):
+        cache.outcome_code_hash()

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from uav_harvest.core.fake_vehicle import (
+from uav_harvest.vehicle.fake_vehicle import (
     OFF_MAP_POSITION,
     FakeVehicle,
     RecordedTrack,

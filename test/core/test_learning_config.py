@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from uav_harvest.core.learning_config import (
+from uav_harvest.learning.config import (
     LearningConfig,
     ObservationConfig,
     learning_config_from_dict,

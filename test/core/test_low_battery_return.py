@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_harvest.core.evaluation import evaluate_policy
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.safety import ReturnPlanner, SafetyReason, low_battery_overrides
-from uav_harvest.core.rewards import RewardConfig
-from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
-from uav_harvest.core.types import Action, UavStatus
-from uav_harvest.core.world import World, WorldConfig
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.safety import ReturnPlanner, SafetyReason, low_battery_overrides
+from uav_harvest.sim.rewards import RewardConfig
+from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.types import Action, UavStatus
+from uav_harvest.sim.world import World, WorldConfig
 
 MAP = load_map("manhattan32")
 PLANNER = ReturnPlanner(MAP)

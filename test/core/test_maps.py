@@ -8,14 +8,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from uav_harvest.core.maps import (
+from uav_harvest.sim.statistics import map_statistics
+from uav_harvest.sim.maps import (
     GridMap,
     ScenarioRanges,
     bundled_map_names,
     check_capacity,
     default_global_pool,
     load_map,
-    map_statistics,
     parse_map_text,
     save_map_png,
     save_map_text,

@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_harvest.core.baselines import GreedyBaseline
-from uav_harvest.core.evaluation import evaluate_policy
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.mission_diagnostics import diagnose
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.core.types import Action
-from uav_harvest.core.world import World, WorldConfig
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.sim.maps import load_map
+from uav_harvest.evaluation.diagnostics import diagnose
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.sim.types import Action
+from uav_harvest.sim.world import World, WorldConfig
 
 MAP = load_map("manhattan32")
 SPEC = ScenarioSpec(num_uavs=1, flight_time=60)

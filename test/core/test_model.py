@@ -9,25 +9,11 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch
 
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.model import (
-    MIN_ACTION_AGREEMENT,
-    CpuFeatures,
-    CpuPolicy,
-    QNetwork,
-    ScalarQNetwork,
-    SingleMapQNetwork,
-    count_parameters,
-    cpu_features,
-    global_map_shape,
-    inference_flops,
-    int8_reduce_range,
-    q_network_for_map,
-    read_cpu_features,
-    table2_variants,
-)
-from uav_harvest.core.observation import ObservationBuilder
-from uav_harvest.core.policies import probe_inputs
+from uav_harvest.sim.maps import load_map
+from uav_harvest.policy.onnx_runtime import MIN_ACTION_AGREEMENT, CpuFeatures, CpuPolicy, cpu_features, int8_reduce_range, read_cpu_features
+from uav_harvest.learning.model import QNetwork, ScalarQNetwork, SingleMapQNetwork, count_parameters, global_map_shape, inference_flops, q_network_for_map, table2_variants
+from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.policy import probe_inputs
 
 
 @pytest.mark.parametrize(("name", "expected"), [("manhattan32", 1_175_302), ("urban50", 978_694)])
@@ -193,7 +179,7 @@ def test_cpu_features_come_from_the_cpuinfo_flags_and_pick_the_int8_weights(tmp_
 def test_int8_quantizes_the_dense_layers_only():
     import onnx
 
-    from uav_harvest.core.model import export_onnx, quantize_dense_layers
+    from uav_harvest.policy.onnx_runtime import export_onnx, quantize_dense_layers
 
     network = q_network_for_map((32, 32), 3)
     float_ops = [node.op_type for node in onnx.load_from_string(export_onnx(network)).graph.node]
@@ -205,7 +191,7 @@ def test_int8_quantizes_the_dense_layers_only():
 def test_int8_first_quantizes_the_first_dense_layer_only():
     import onnx
 
-    from uav_harvest.core.model import export_onnx, quantize_dense_layers
+    from uav_harvest.policy.onnx_runtime import export_onnx, quantize_dense_layers
 
     network = q_network_for_map((32, 32), 3)
     ops = [node.op_type for node in onnx.load_from_string(quantize_dense_layers(export_onnx(network), first_only=True)).graph.node]
@@ -264,7 +250,7 @@ def test_int8_first_cpu_policy_stays_close_to_float32_for_any_batch():
 
 
 def test_a_dqn_policy_with_a_precision_decides_small_batches_through_its_cpu_policy():
-    from uav_harvest.core.policies import DqnPolicy
+    from uav_harvest.policy import DqnPolicy
 
     grid_map = load_map("manhattan32")
     builder = ObservationBuilder(grid_map)
@@ -307,7 +293,7 @@ def test_a_precision_that_fails_its_check_falls_back_to_fp32_and_says_so_once(ca
     torch.manual_seed(2)
     network = QNetwork(builder.global_shape, builder.local_size).eval()
     probe = probe_inputs(network, builder, grid_map)
-    with caplog.at_level(logging.WARNING, logger="uav_harvest.core.model"):
+    with caplog.at_level(logging.WARNING, logger="uav_harvest.learning.model"):
         policy = CpuPolicy(network, precision="int8_first", probe=probe, min_agreement=1.01)  # unreachable
         for index in range(5):
             policy(*(x[index:index + 1] for x in probe))
@@ -316,7 +302,7 @@ def test_a_precision_that_fails_its_check_falls_back_to_fp32_and_says_so_once(ca
     with torch.inference_mode():
         expected = network(*(torch.from_numpy(x) for x in probe)).numpy()
     np.testing.assert_allclose(policy.q_values(*probe), expected, rtol=1e-4, atol=1e-5)  # float32 now
-    [record] = [r for r in caplog.records if r.name == "uav_harvest.core.model"]
+    [record] = [r for r in caplog.records if r.name == "uav_harvest.learning.model"]
     message = record.getMessage()
     assert record.levelno == logging.WARNING and "deciding in fp32" in message
     assert cpu_features().describe() in message and f"{100 * policy.agreement:.2f} %" in message

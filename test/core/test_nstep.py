@@ -6,8 +6,8 @@ import pytest
 import torch
 from learning_helpers import random_batch, random_grid_map
 
-from uav_harvest.core.nstep import NStepReturns
-from uav_harvest.core.replay import ReplayMemory
+from uav_harvest.learning.nstep import NStepReturns
+from uav_harvest.learning.replay import ReplayMemory
 
 GAMMA = 0.9
 
@@ -84,8 +84,8 @@ def test_an_overwritten_transition_is_never_extended(grid_map):
 
 
 def test_the_td_target_bootstraps_k_step_rows_with_gamma_to_the_k():
-    from uav_harvest.core.ddqn import DDQNAgent, TrainingBatch
-    from uav_harvest.core.learning_config import LearningConfig
+    from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch
+    from uav_harvest.learning.config import LearningConfig
 
     network = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(4, 6))
     agent = DDQNAgent(network, LearningConfig(discount=GAMMA))

@@ -9,16 +9,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from learning_helpers import all_agents, random_batch, random_grid_map
 
-from uav_harvest.core.learning_config import ObservationConfig
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.observation import (
+from uav_harvest.learning.config import ObservationConfig
+from uav_harvest.sim.maps import load_map
+from uav_harvest.learning.observation import (
     CHANNELS,
     ObservationBuilder,
     active_agents,
     build_scalar_observations,
     scalar_observation_size,
 )
-from uav_harvest.core.types import UavStatus
+from uav_harvest.sim.types import UavStatus
 
 
 def slow_observation(grid_map, batch, mission, uav, local_size, pool, config):

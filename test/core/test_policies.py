@@ -8,21 +8,15 @@ import pytest
 import torch
 from learning_helpers import random_batch, random_grid_map
 
-from uav_harvest.core import model
-from uav_harvest.core.checkpoint import save_checkpoint, save_policy
-from uav_harvest.core.ddqn import DDQNAgent
-from uav_harvest.core.learning_config import LearningConfig, ObservationConfig
-from uav_harvest.core.model import MIN_ACTION_AGREEMENT, QNetwork
-from uav_harvest.core.observation import ObservationBuilder
-from uav_harvest.core.policies import (
-    BASELINE_POLICIES,
-    DqnPolicy,
-    Policy,
-    flown_return_reserve,
-    load_policy_spec,
-    shipped_policy_path,
-)
-from uav_harvest.core.types import Action
+from uav_harvest.learning import model
+from uav_harvest.learning.checkpoint import save_checkpoint, save_policy
+from uav_harvest.learning.ddqn import DDQNAgent
+from uav_harvest.learning.config import LearningConfig, ObservationConfig
+from uav_harvest.policy.onnx_runtime import MIN_ACTION_AGREEMENT
+from uav_harvest.learning.model import QNetwork
+from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.policy import BASELINE_POLICIES, DqnPolicy, Policy, flown_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.sim.types import Action
 from uav_harvest.errors import UserInputError
 
 OBSERVATION = ObservationConfig(local_size=9, global_pool=3)
@@ -165,14 +159,14 @@ def test_a_policy_file_whose_precision_fails_its_check_decides_in_fp32(grid_map,
     network = make_network(seed=3)
     save_policy(tmp_path / "policy.safetensors", network, grid_map, OBSERVATION)
     monkeypatch.setattr(model, "MIN_ACTION_AGREEMENT", 1.01)  # no precision can agree that much
-    with caplog.at_level(logging.WARNING, logger="uav_harvest.core.model"):
+    with caplog.at_level(logging.WARNING, logger="uav_harvest.learning.model"):
         policy = load_policy_spec(str(tmp_path / "policy.safetensors"), grid_map, precision="int8_first")
         state = random_batch(np.random.default_rng(6), grid_map, num_missions=12)
         expected, q, agents = reference_actions(network, grid_map, state)
         single = np.concatenate([policy.q_values_of(state, agents[a : a + 1]) for a in range(len(agents))])
     assert policy.precision_in_use == "fp32" and policy.precision == "int8_first" and policy.agreement <= 1.0
     np.testing.assert_allclose(single, q, rtol=0, atol=1e-5)
-    [warning] = [r for r in caplog.records if r.name == "uav_harvest.core.model"]  # once, at loading
+    [warning] = [r for r in caplog.records if r.name == "uav_harvest.learning.model"]  # once, at loading
     assert "deciding in fp32" in warning.getMessage() and model.cpu_features().describe() in warning.getMessage()
     with pytest.raises(ValueError, match="grid_map"):
         DqnPolicy(network, ObservationBuilder(grid_map, OBSERVATION), precision="int8")

@@ -4,11 +4,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from uav_harvest.core.checkpoint import load_policy, save_policy
-from uav_harvest.core.learning_config import ObservationConfig
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.observation import observation_encoder
-from uav_harvest.core.policy_averaging import average_policies, averaged_description, expand_policy_sources
+from uav_harvest.learning.checkpoint import load_policy, save_policy
+from uav_harvest.learning.config import ObservationConfig
+from uav_harvest.sim.maps import load_map
+from uav_harvest.learning.observation import observation_encoder
+from uav_harvest.learning.averaging import average_policies, averaged_description, expand_policy_sources
 from uav_harvest.errors import UserInputError
 
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
-from uav_harvest.core.observation import ObservationBuilder
-from uav_harvest.core.replay import ReplayMemory
+from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.learning.replay import ReplayMemory
 from uav_harvest.errors import UserInputError
 
 

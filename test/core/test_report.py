@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from uav_harvest.core.report import LearningCurve, _curve_section, _Figures
+from uav_harvest.report.writer import LearningCurve, _curve_section, _Figures
 
 
 def curve(label: str, run: str, updates: list[int]) -> LearningCurve:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_harvest.core.rewards import RewardConfig, step_rewards
+from uav_harvest.sim.rewards import RewardConfig, step_rewards
 
 
 def test_defaults_are_the_reference_values():

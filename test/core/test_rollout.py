@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_harvest.core.baselines import GreedyBaseline
-from uav_harvest.core.channel import ChannelConfig
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.rollout import GreedyRollout, RolloutConfig
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenarios
-from uav_harvest.core.shadowing import los_table
-from uav_harvest.core.world import World, WorldConfig, mission_metrics
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.sim.channel import ChannelConfig
+from uav_harvest.sim.maps import load_map
+from uav_harvest.planners.rollout import GreedyRollout, RolloutConfig
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenarios
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.world import World, WorldConfig, mission_metrics
 
 MAP = load_map("manhattan32")
 EXACT = WorldConfig(channel=ChannelConfig(fading=False))  # the copies then know the real outcome

@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uav_harvest.core.maps import GridMap
-from uav_harvest.core.safety import SafetyReason, arbitrate, rejected_by_rules
-from uav_harvest.core.types import ACTION_DELTAS, Action
+from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.safety import SafetyReason, arbitrate, rejected_by_rules
+from uav_harvest.sim.types import ACTION_DELTAS, Action
 
 A = Action
 R = SafetyReason

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.safety import ReturnPlanner, SafetyReason, arbitrate, health_overrides
-from uav_harvest.core.types import ACTION_DELTAS, Action
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.safety import ReturnPlanner, SafetyReason, arbitrate, health_overrides
+from uav_harvest.sim.types import ACTION_DELTAS, Action
 
 MAP = load_map("manhattan32")
 

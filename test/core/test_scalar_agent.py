@@ -7,19 +7,19 @@ import pytest
 import torch
 from test_training import SMALL_OBSERVATION, resume_map, small_map
 
-from uav_harvest.core.checkpoint import load_policy, save_policy
-from uav_harvest.core.evaluation import evaluate_policy
-from uav_harvest.core.learning_config import LearningConfig, ObservationConfig, load_learning_config
-from uav_harvest.core.model import QNetwork, ScalarQNetwork
-from uav_harvest.core.observation import (
+from uav_harvest.learning.checkpoint import load_policy, save_policy
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.learning.config import LearningConfig, ObservationConfig, load_learning_config
+from uav_harvest.learning.model import QNetwork, ScalarQNetwork
+from uav_harvest.learning.observation import (
     ObservationBuilder,
     ScalarObservationBuilder,
     build_scalar_observations,
     observation_encoder,
     scalar_observation_size,
 )
-from uav_harvest.core.policies import load_policy_spec
-from uav_harvest.core.training import CHECKPOINT_LAST, HELD_EVAL_SEED, POLICY_LAST, Trainer
+from uav_harvest.policy import load_policy_spec
+from uav_harvest.training.trainer import CHECKPOINT_LAST, HELD_EVAL_SEED, POLICY_LAST, Trainer
 from uav_harvest.errors import UserInputError
 
 SCALAR = ObservationConfig(kind="scalar")
@@ -133,7 +133,7 @@ def test_policies_of_the_other_kind_are_refused_with_a_clear_message(tmp_path):
 def test_scalar_observations_refuse_more_uavs_than_their_slots():
     grid_map = resume_map()
     trainer = Trainer(grid_map, SCALAR_CONFIG, seed=0, progress=False, tensorboard=False)
-    from uav_harvest.core.evaluation import scenario_spec, sweep
+    from uav_harvest.evaluation.montecarlo import scenario_spec, sweep
 
     assert scenario_spec(grid_map, {"uavs": 2})  # in range: fine
     with pytest.raises(UserInputError, match="scalar observation holds 2 UAVs"):

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_harvest.core.maps import GridMap, ScenarioRanges
-from uav_harvest.core.scenario import (
+from uav_harvest.sim.maps import GridMap, ScenarioRanges
+from uav_harvest.sim.scenario import (
     Scenario,
     ScenarioSpec,
     batch_from_scenarios,
@@ -13,7 +13,7 @@ from uav_harvest.core.scenario import (
     sample_scenarios,
     validate_scenario,
 )
-from uav_harvest.core.types import UavStatus
+from uav_harvest.sim.types import UavStatus
 from uav_harvest.errors import UserInputError
 
 RANGES = ScenarioRanges(uavs=(1, 3), devices=(2, 6), data=(5.0, 20.0), flight_time=(10, 30))

@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from uav_harvest.core import shadowing
-from uav_harvest.core.maps import GridMap, load_map
-from uav_harvest.core.shadowing import (
+from uav_harvest.sim import shadowing
+from uav_harvest.sim.maps import GridMap, load_map
+from uav_harvest.sim.shadowing import (
     cache_path,
     clear_memory_cache,
     compute_los_table,

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from uav_harvest.core.evaluation import evaluate_policy
-from uav_harvest.core.learning_config import DemonstrationConfig, LearningConfig, ObservationConfig
-from uav_harvest.core.maps import GridMap, ScenarioRanges
-from uav_harvest.core.policies import load_policy_spec
-from uav_harvest.core.training import (
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, ObservationConfig
+from uav_harvest.sim.maps import GridMap, ScenarioRanges
+from uav_harvest.policy import load_policy_spec
+from uav_harvest.training.trainer import (
     CHECKPOINT_BEST,
     CHECKPOINT_LAST,
     EVALUATION_LOG,
@@ -27,7 +27,7 @@ from uav_harvest.core.training import (
     Trainer,
     balanced_uav_count,
 )
-from uav_harvest.core.types import ACTION_DELTAS, Action, UavStatus
+from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
 from uav_harvest.errors import UserInputError
 
 #: The smallest observation the network takes: two valid 5 x 5 convolutions need 9 cells.
@@ -166,7 +166,7 @@ def test_run_log_records_every_session_for_the_training_cost(tmp_path):
 
 
 def test_a_resumed_run_can_lower_its_learning_rate_and_keeps_replay_and_moments(tmp_path):
-    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.learning.checkpoint import load_checkpoint
 
     grid_map = resume_map()
     first = Trainer(grid_map, RESUME_CONFIG, seed=1, out_dir=tmp_path, progress=False, tensorboard=False)
@@ -354,7 +354,7 @@ def test_ctrl_c_during_pre_training_checkpoints_and_resumes_there(tmp_path):
 
 def test_demonstrations_are_the_planners_own_missions():
     """The demonstration memory holds greedy's transitions: each stored action is what greedy does in that state."""
-    from uav_harvest.core.baselines import GreedyBaseline
+    from uav_harvest.planners.greedy import GreedyBaseline
 
     grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
     trainer = Trainer(grid_map, DEMONSTRATION_CONFIG, seed=2, progress=False)
@@ -370,7 +370,7 @@ def test_demonstrations_are_the_planners_own_missions():
 
 
 def test_demonstrations_keep_the_planners_equally_good_moves_when_asked():
-    from uav_harvest.core.baselines import GreedyBaseline
+    from uav_harvest.planners.greedy import GreedyBaseline
 
     grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
     config = DEMONSTRATION_CONFIG.replace(
@@ -418,7 +418,7 @@ def test_balanced_margin_weights_give_every_demonstrated_action_the_same_total_w
     rarest = min(np.flatnonzero(counts), key=lambda action: counts[action])
     assert weights[rarest] == weights.max() > 1.0  # the rarest demonstrated action weighs most
     sample, demonstrated = trainer._minibatch(demonstrations_only=True)
-    from uav_harvest.core.ddqn import TrainingBatch
+    from uav_harvest.learning.ddqn import TrainingBatch
 
     batch = TrainingBatch.from_sample(sample, trainer.builder, demonstrations=demonstrated, action_weights=weights)
     np.testing.assert_allclose(batch.demonstration.numpy(), weights[sample.action.astype(np.int64)], rtol=1e-6)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.core.trajectory_plot import plot_mission, served_device, trace_from_steps
-from uav_harvest.core.world import World, mission_metrics
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.report.trajectory_plot import plot_mission, served_device, trace_from_steps
+from uav_harvest.sim.world import World, mission_metrics
 
 
 def fly_random_mission(seed: int = 3):

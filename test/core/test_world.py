@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uav_harvest.core.channel import ChannelConfig
-from uav_harvest.core.maps import GridMap, ScenarioRanges, load_map
-from uav_harvest.core.safety import SafetyReason, arbitrate
-from uav_harvest.core.scenario import Scenario, ScenarioSpec, sample_scenario, sample_scenarios
-from uav_harvest.core.shadowing import los_table
-from uav_harvest.core.types import Action, UavStatus
-from uav_harvest.core.world import UnsafeActionError, World, WorldConfig, mission_metrics
+from uav_harvest.sim.channel import ChannelConfig
+from uav_harvest.sim.maps import GridMap, ScenarioRanges, load_map
+from uav_harvest.sim.safety import SafetyReason, arbitrate
+from uav_harvest.sim.scenario import Scenario, ScenarioSpec, sample_scenario, sample_scenarios
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.types import Action, UavStatus
+from uav_harvest.sim.world import UnsafeActionError, World, WorldConfig, mission_metrics
 
 A = Action
 NO_FADING = WorldConfig(channel=ChannelConfig(fading=False))

@@ -55,7 +55,7 @@ def test_action_and_reason_constants_are_named_in_the_messages():
 
 
 def test_message_action_numbers_match_the_core():
-    from uav_harvest.core.types import Action, UavStatus
+    from uav_harvest.sim.types import Action, UavStatus
 
     for action in Action:
         assert getattr(msgs.ActionRequest, action.name) == action.value

@@ -12,14 +12,14 @@ import pytest
 
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.core.checkpoint import load_checkpoint  # noqa: E402
-from uav_harvest.core.maps import load_map  # noqa: E402
-from uav_harvest.core.policies import DqnPolicy, load_policy_spec  # noqa: E402
-from uav_harvest.core.replay import ReplayMemory  # noqa: E402
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario  # noqa: E402
-from uav_harvest.core.safety import SafetyReason  # noqa: E402
-from uav_harvest.core.training import taken_actions  # noqa: E402
-from uav_harvest.core.world import World, WorldConfig  # noqa: E402
+from uav_harvest.learning.checkpoint import load_checkpoint  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.policy import DqnPolicy, load_policy_spec  # noqa: E402
+from uav_harvest.learning.replay import ReplayMemory  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
+from uav_harvest.sim.safety import SafetyReason  # noqa: E402
+from uav_harvest.training.trainer import taken_actions  # noqa: E402
+from uav_harvest.sim.world import World, WorldConfig  # noqa: E402
 from uav_harvest.nodes.learner import STATS_FILE, replay_rows  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402

@@ -16,13 +16,13 @@ import pytest
 from flight_support import fly_in_process  # noqa: E402
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.core.baselines import GreedyBaseline  # noqa: E402
-from uav_harvest.core.maps import load_map  # noqa: E402
-from uav_harvest.core.safety import SafetyReason, arbitrate  # noqa: E402
-from uav_harvest.core.scenario import Scenario, ScenarioSpec, sample_scenario  # noqa: E402
-from uav_harvest.core.types import Action, UavStatus  # noqa: E402
+from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.safety import SafetyReason, arbitrate  # noqa: E402
+from uav_harvest.sim.scenario import Scenario, ScenarioSpec, sample_scenario  # noqa: E402
+from uav_harvest.sim.types import Action, UavStatus  # noqa: E402
 from uav_harvest.nodes.policy import random_action  # noqa: E402
-from uav_harvest.nodes.recorder import METADATA_NAME  # noqa: E402
+from uav_harvest.bags.metadata import METADATA_NAME  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
@@ -187,7 +187,7 @@ def test_lockstep_greedy_mission_equals_the_core_world(tmp_path):
 
 def test_the_safety_controllers_low_battery_return_equals_the_core_worlds(tmp_path):
     """With return_reserve the safety controller flies UAVs home that the random policy would crash."""
-    from uav_harvest.core.world import WorldConfig
+    from uav_harvest.sim.world import WorldConfig
 
     world_params = {"seed": 6, "uavs": 2, "devices": 4, "flight_time": 30, "publish_viewer": False}
     scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=30), 6)
@@ -304,7 +304,7 @@ def test_safety_controller_holds_unhealthy_uavs_and_applies_the_core_rules(peer)
 
 
 def sample_world_state(scenario: Scenario, cells):
-    from uav_harvest.core.scenario import batch_from_scenarios
+    from uav_harvest.sim.scenario import batch_from_scenarios
 
     batch = batch_from_scenarios([scenario])
     batch.uav_cell[0] = np.asarray(cells)

@@ -5,9 +5,9 @@ import pytest
 
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.core.maps import load_map
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.core.world import World
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.sim.world import World
 
 pytestmark = pytest.mark.ros
 

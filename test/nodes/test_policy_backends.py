@@ -8,10 +8,10 @@ import pytest
 
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.core.baselines import GreedyBaseline  # noqa: E402
-from uav_harvest.core.maps import load_map  # noqa: E402
-from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
-from uav_harvest.core.types import NUM_ACTIONS  # noqa: E402
+from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
+from uav_harvest.sim.types import NUM_ACTIONS  # noqa: E402
 from uav_harvest.errors import UserInputError  # noqa: E402
 from uav_harvest.nodes.policy import BACKENDS, random_action, uav_id_from_namespace  # noqa: E402
 from uav_harvest.ros import convert  # noqa: E402

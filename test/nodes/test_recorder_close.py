@@ -21,8 +21,8 @@ START_TIMEOUT_S = 30.0
 def test_messages_after_the_metrics_go_into_the_bag_until_the_mission_is_quiet(tmp_path):
     from rosbags.highlevel import AnyReader
 
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
     from uav_harvest.ros import convert, topics
 
     grid_map = load_map("manhattan32")

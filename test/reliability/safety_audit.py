@@ -9,10 +9,10 @@ from collections import Counter
 
 import numpy as np
 
-from uav_harvest.core.maps import GridMap
-from uav_harvest.core.safety import RULE_REJECTIONS
-from uav_harvest.core.state import MissionBatch
-from uav_harvest.core.types import UavStatus
+from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.safety import RULE_REJECTIONS
+from uav_harvest.sim.state import MissionBatch
+from uav_harvest.sim.types import UavStatus
 
 VIOLATIONS = ("entries_into_z", "off_grid", "collisions", "swaps", "landings_outside_l")
 

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from uav_harvest.cli import main
-from uav_harvest.core.maps import load_map
+from uav_harvest.sim.maps import load_map
 
 BAD_MAP = "L..\n.X.\n"
 MAP = load_map("manhattan32")
@@ -46,9 +46,9 @@ def files(tmp_path):
     torch.save({"format": "uav_harvest.checkpoint", "payload": Evil(marker)}, tmp_path / "evil.pt")
     (tmp_path / "bags").mkdir()
     (tmp_path / "bags" / "broken.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)
-    from uav_harvest.core.checkpoint import save_policy
-    from uav_harvest.core.learning_config import LearningConfig
-    from uav_harvest.core.model import q_network_for_map
+    from uav_harvest.learning.checkpoint import save_policy
+    from uav_harvest.learning.config import LearningConfig
+    from uav_harvest.learning.model import q_network_for_map
 
     urban = load_map("urban50")
     save_policy(tmp_path / "urban.safetensors", q_network_for_map((50, 50), urban.global_pool, 17), urban,
@@ -192,10 +192,10 @@ def test_malformed_and_unsafe_messages_are_rejected_in_the_log_and_the_nodes_kee
     """world_sim refuses safety decisions that lack a UAV or would break a rule (World.apply re-checks them),
     the safety controller refuses impossible actions, the learner refuses a transition whose arrays do not fit."""
     pytest.importorskip("rclpy")
-    from uav_harvest.core.safety import SafetyReason, arbitrate
-    from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
-    from uav_harvest.core.types import Action
-    from uav_harvest.core.world import World
+    from uav_harvest.sim.safety import SafetyReason, arbitrate
+    from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+    from uav_harvest.sim.types import Action
+    from uav_harvest.sim.world import World
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import config_path
     from uav_harvest.ros.processes import ProcessGroup

@@ -27,9 +27,9 @@ from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.info import bag_info  # noqa: E402
 from uav_harvest.bags.reader import read_mission_bag  # noqa: E402
-from uav_harvest.core.maps import load_map  # noqa: E402
-from uav_harvest.core.scenario import ScenarioSpec, sample_scenario  # noqa: E402
-from uav_harvest.core.types import Action  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
+from uav_harvest.sim.types import Action  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
@@ -156,7 +156,7 @@ def simulated_transitions(count: int, mission_prefix: str) -> list:
 
 
 def test_a_killed_learner_keeps_policies_flying_and_resumes_saying_what_it_lost(tmp_path, peer):
-    from uav_harvest.core.checkpoint import load_checkpoint
+    from uav_harvest.learning.checkpoint import load_checkpoint
     from uav_harvest.nodes.learner import JOURNAL_FILE
 
     config = tmp_path / "tiny.yaml"

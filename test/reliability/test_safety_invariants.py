@@ -1,7 +1,7 @@
-"""Safety invariants of the core: 10,000 random and adversarial missions through core/safety.py + core/world.py.
+"""Safety invariants of the core: 10,000 random and adversarial missions through sim/safety.py + sim/world.py.
 
 Every mission is flown to its end by a policy that asks for unsafe actions on purpose
-(uav_harvest.core.adversarial), and after every step the states are audited: no UAV in Z, none off the
+(uav_harvest.planners.adversarial), and after every step the states are audited: no UAV in Z, none off the
 grid, no two flying UAVs in one cell, no two swapping cells, no landing outside L. A plain seeded loop
 flies 8,960 missions on the two benchmark maps (seven strategies), hypothesis flies at least 1,040 more
 on random small maps; each test asserts the counts are zero and that the rules really were challenged
@@ -18,12 +18,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from safety_audit import VIOLATIONS, audit_step, count_rejections
-from uav_harvest.core.adversarial import STRATEGIES, AdversarialPolicy
-from uav_harvest.core.maps import GridMap, load_map
-from uav_harvest.core.scenario import Scenario, ScenarioSpec, sample_scenario
-from uav_harvest.core.shadowing import los_table
-from uav_harvest.core.types import Action
-from uav_harvest.core.world import World
+from uav_harvest.planners.adversarial import STRATEGIES, AdversarialPolicy
+from uav_harvest.sim.maps import GridMap, load_map
+from uav_harvest.sim.scenario import Scenario, ScenarioSpec, sample_scenario
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.types import Action
+from uav_harvest.sim.world import World
 
 #: Missions per (map, strategy) of the seeded loop: 2 maps x 7 strategies x 640 = 8,960.
 LOOP_MISSIONS = 640
@@ -159,8 +159,8 @@ def test_hypothesis_flew_its_share_of_the_ten_thousand():
 
 def test_the_audit_sees_every_kind_of_violation():
     """The audit is not blind: states that break each rule are counted."""
-    from uav_harvest.core.scenario import batch_from_scenarios
-    from uav_harvest.core.types import UavStatus
+    from uav_harvest.sim.scenario import batch_from_scenarios
+    from uav_harvest.sim.types import UavStatus
 
     grid_map = load_map("manhattan32")
     landing = np.argwhere(grid_map.landing)
@@ -199,7 +199,7 @@ def test_adversarial_policies_through_the_real_graph_never_break_a_safety_rule()
     pytest.importorskip("rclpy", reason="ROS 2 Jazzy wheels not installed (run `make setup`)")
     from ros_support import Peer
 
-    from uav_harvest.core.safety import RULE_REJECTIONS
+    from uav_harvest.sim.safety import RULE_REJECTIONS
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import config_path
     from uav_harvest.ros.processes import ProcessGroup
@@ -267,7 +267,7 @@ def test_the_policy_node_backend_is_the_core_adversary_keyed_like_the_random_pol
     scenario = sample_scenario(grid_map, ScenarioSpec(num_uavs=3), 9)
     backend = BACKENDS["adversarial"](seed=4)
     backend.start_mission(convert.mission_description_to_msg(grid_map, "adversarial-test", scenario))
-    from uav_harvest.core.scenario import batch_from_scenarios
+    from uav_harvest.sim.scenario import batch_from_scenarios
 
     state = batch_from_scenarios([scenario])
     state.step[:] = 7

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_harvest.core.state import MissionBatch
+from uav_harvest.sim.state import MissionBatch
 from uav_harvest.errors import UserInputError
 
 TRANSITION = "uav_harvest_msgs/msg/Transition"
@@ -54,7 +54,7 @@ def find_bags(directory: str | Path) -> list[Path]:
 
 
 def _flying(message) -> np.ndarray:
-    from uav_harvest.core.types import UavStatus
+    from uav_harvest.sim.types import UavStatus
 
     return np.array([int(u.status) == UavStatus.FLYING for u in message.uavs], dtype=bool)
 

@@ -25,6 +25,7 @@ from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
+from uav_harvest.files import atomic_write
 from uav_harvest.bags.schema import full_definition, ros_type_name, type_hash
 
 #: Default bytes of message data per chunk. Small chunks bound what a crash loses; zstd still
@@ -280,11 +281,7 @@ def write_metadata_yaml(directory: Path, information: dict[str, Any]) -> None:
 
     text = yaml.dump({"rosbag2_bagfile_information": information}, Dumper=_yaml_dumper(), sort_keys=False,
                      default_flow_style=False, allow_unicode=True, width=100_000)
-    temporary = directory / f".{METADATA_FILE}.tmp"
-    with open(temporary, "w") as stream:
-        stream.write(text)
-        stream.flush()
-    os.replace(temporary, directory / METADATA_FILE)
+    atomic_write(directory / METADATA_FILE, text)
 
 
 def storage_file_name(directory: Path) -> str:

@@ -26,8 +26,8 @@ SAFETY_DECISIONS = "uav_harvest_msgs/msg/SafetyDecisions"
 
 def recompute_metrics(bag: MissionBag, mission_id: str | None = None) -> dict[str, Any]:
     """collection_ratio, all_landed, cral, steps, data_initial/collected, data_per_uav, safety_replacements."""
-    from uav_harvest.core.safety import RULE_REJECTIONS, SafetyReason
-    from uav_harvest.core.types import UavStatus
+    from uav_harvest.sim.safety import RULE_REJECTIONS, SafetyReason
+    from uav_harvest.sim.types import UavStatus
 
     mission_id = select_mission(bag, mission_id)
     states = {int(m.step): m for _, m in bag.of_type(WORLD_STATE) if m.mission_id == mission_id}

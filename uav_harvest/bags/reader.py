@@ -150,8 +150,8 @@ def mission_metrics_message(bag: MissionBag, mission_id: str) -> Any | None:
 
 
 def trace_from_bag(bag: MissionBag, mission_id: str | None = None):
-    """The :class:`~uav_harvest.core.trajectory_plot.MissionTrace` of one recorded mission (the last by default)."""
-    from uav_harvest.core.trajectory_plot import MissionTrace
+    """The :class:`~uav_harvest.report.trajectory_plot.MissionTrace` of one recorded mission (the last by default)."""
+    from uav_harvest.report.trajectory_plot import MissionTrace
 
     mission_id = select_mission(bag, mission_id)
     states = _of_mission(bag, WORLD_STATE, mission_id)

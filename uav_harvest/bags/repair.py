@@ -19,6 +19,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metad
 from mcap.stream_reader import breakup_chunk
 from mcap.data_stream import ReadDataStream
 
+from uav_harvest.files import atomic_write
 from uav_harvest.errors import UserInputError
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -228,18 +229,14 @@ def repair_bag(source: str | Path, output: str | Path | None = None) -> RepairRe
         else:
             target = file
         custom = _old_custom_data(layout.directory) or dict(scan.metadata.get("uav_harvest", {}))
-        temporary = target.with_name(f".{target.name}.repairing")
-        write_scan(scan, temporary, skip_metadata=("rosbag2",))
-        os.replace(temporary, target)
+        atomic_write(target, lambda temporary: write_scan(scan, temporary, skip_metadata=("rosbag2",)))
         write_metadata_yaml(directory, _rosbag2_information(scan, target.name, custom))
         result_path, kind = directory, "rosbag2"
     else:
         target = file if output is None else Path(output)
         if output is not None and target.exists():
             raise UserInputError(f"-o {target}: already exists; give a new file name")
-        temporary = target.with_name(f".{target.name}.repairing")
-        write_scan(scan, temporary, skip_metadata=("rosbag2",))
-        os.replace(temporary, target)
+        atomic_write(target, lambda temporary: write_scan(scan, temporary, skip_metadata=("rosbag2",)))
         result_path, kind = target, "mcap"
     times = [m.log_time for m in scan.messages]
     return RepairReport(source=str(source), output=str(result_path), layout=kind, was_complete=scan.complete,

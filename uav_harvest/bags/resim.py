@@ -1,8 +1,8 @@
 """Re-simulate a recorded mission from its bag and compare it, step by step, field by field.
 
 A mission is fully determined by its map, its scenario and the executed actions: the shadow fading
-is a counter-based hash of the mission seed (:mod:`uav_harvest.core.fading`), so the core
-:class:`~uav_harvest.core.world.World` run again with the bag's scenario, seed and executed actions
+is a counter-based hash of the mission seed (:mod:`uav_harvest.sim.fading`), so the core
+:class:`~uav_harvest.sim.world.World` run again with the bag's scenario, seed and executed actions
 must reproduce every recorded state, reward and collected amount. The map is rebuilt from the
 MissionDescription's cell codes and checked against its content hash; the safety reasons (they set the
 penalty) come from the recorded SafetyDecisions, or from the core safety rules where those are absent.
@@ -220,7 +220,7 @@ def _acting(values: Any, acted: np.ndarray, fill: float) -> np.ndarray:
 def _reasons_for_step(decisions: dict[int, Any], step: int, world, requested: np.ndarray,
                       executed: np.ndarray) -> np.ndarray:
     """SafetyReason [1, I]: the recorded decisions, else the core safety rules applied to the requests."""
-    from uav_harvest.core.safety import SafetyReason, arbitrate
+    from uav_harvest.sim.safety import SafetyReason, arbitrate
 
     num_uavs = requested.shape[1]
     message = decisions.get(step)
@@ -239,9 +239,9 @@ def _reasons_for_step(decisions: dict[int, Any], step: int, world, requested: np
 def resimulate(bag: MissionBag, mission_id: str | None = None, los_table: np.ndarray | None = None,
                tolerance: Tolerance = TOLERANCE) -> ResimResult:
     """Re-run the recorded mission ``mission_id`` (the bag's last by default); see the module docstring."""
-    from uav_harvest.core.safety import rejected_by_rules
-    from uav_harvest.core.trajectory_plot import served_device
-    from uav_harvest.core.world import UnsafeActionError, World
+    from uav_harvest.sim.safety import rejected_by_rules
+    from uav_harvest.report.trajectory_plot import served_device
+    from uav_harvest.sim.world import UnsafeActionError, World
     from uav_harvest.ros.convert import grid_map_from_description, metrics_to_msg, scenario_from_msg
 
     mission_id = select_mission(bag, mission_id)

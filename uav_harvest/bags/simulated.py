@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_harvest.core.maps import GridMap
-from uav_harvest.core.scenario import Scenario
-from uav_harvest.core.state import MissionBatch
+from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.scenario import Scenario
+from uav_harvest.sim.state import MissionBatch
 
 
 def write_simulated_mission(path: str | Path, grid_map: GridMap, scenario: Scenario,
@@ -28,10 +28,10 @@ def write_simulated_mission(path: str | Path, grid_map: GridMap, scenario: Scena
     """
     import uav_harvest
     from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter
-    from uav_harvest.core.safety import rejected_by_rules
-    from uav_harvest.core.types import Action
-    from uav_harvest.core.world import World
-    from uav_harvest.nodes.recorder import METADATA_NAME, mission_metadata
+    from uav_harvest.sim.safety import rejected_by_rules
+    from uav_harvest.sim.types import Action
+    from uav_harvest.sim.world import World
+    from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
     from uav_harvest.ros import convert, topics
 
     mission_id = mission_id or f"{grid_map.name}-{scenario.seed}-simulated"

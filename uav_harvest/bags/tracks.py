@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from uav_harvest.bags.reader import DESCRIPTION, WORLD_STATE, mission_description, read_mission_bag, select_mission
-from uav_harvest.core.fake_vehicle import RecordedTrack
-from uav_harvest.core.scenario import Scenario
-from uav_harvest.core.types import UavStatus
+from uav_harvest.vehicle.fake_vehicle import RecordedTrack
+from uav_harvest.sim.scenario import Scenario
+from uav_harvest.sim.types import UavStatus
 from uav_harvest.errors import UserInputError
 
 

@@ -113,7 +113,7 @@ def _summary(steps: list[float], first_steps: list[float], walls: list[float],
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_harvest.core.maps import check_capacity, load_map
+    from uav_harvest.sim.maps import check_capacity, load_map
     from uav_harvest.nodes.runtime import EXECUTOR_ENV
     from uav_harvest.ros.graph import GraphConfig, MissionGraph
     from uav_harvest.ros.params import bundled_config_path

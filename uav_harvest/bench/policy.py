@@ -1,7 +1,7 @@
 """``uav-harvest bench policy``: latency of one decision of the learned policy on the CPU.
 
 One decision = one agent's observation arrays -> Q-values -> greedy action on one thread (what a
-UAV's policy node does per step), through :class:`~uav_harvest.core.model.CpuPolicy` (the network
+UAV's policy node does per step), through :class:`~uav_harvest.policy.onnx_runtime.CpuPolicy` (the network
 exported to ONNX Runtime) in every precision: ``fp32``, ``int8`` (every dense layer's weights
 quantized) and ``int8_first`` (the first dense layer's only); the plain eager torch module
 (``torch.inference_mode``) is timed too (``eager_*``), in the same run, for the ratios
@@ -14,7 +14,7 @@ missions whose greedy action is the eager float32 network's. The weights are the
 policy (or ``--policy``), random weights where none is shipped: latency does not depend on them,
 agreement does.
 
-``--precision`` is loaded as a policy node loads it (:class:`~uav_harvest.core.policies.DqnPolicy`):
+``--precision`` is loaded as a policy node loads it (:class:`~uav_harvest.policy.DqnPolicy`):
 checked on its probe decisions, fp32 where it fails the check on this CPU. The report names the CPU's
 ISA (``cpu_avx2`` / ``cpu_avx512`` / ``cpu_vnni``, ``cpu_features``), whether int8 weights take 7 bits
 here (``int8_reduce_range``), the precision in use (``precision_in_use``, whose timings are the
@@ -24,19 +24,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.policy.latency import percentiles, time_decisions
 
 TARGET_P99_MS = 0.5
 #: Agents (of greedy missions) on which the precisions' greedy actions are compared.
 AGREEMENT_MISSIONS = 40
-#: Timed decisions of one decider before the next one takes its turn.
-ROUND_DECISIONS = 100
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from uav_harvest.core.model import DEFAULT_PRECISION, PRECISIONS
+    from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION, PRECISIONS
 
     parser = subparsers.add_parser(
         "policy",
@@ -66,67 +64,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def percentiles(nanoseconds: list[int]) -> dict[str, float]:
-    """p50, p99 and mean in milliseconds of per-call durations in nanoseconds."""
-    import numpy as np
-
-    values = np.asarray(nanoseconds, dtype=np.float64) / 1e6
-    return {"p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
-            "mean_ms": float(values.mean())}
-
-
-def time_decisions(network, builder, state, agent, *, iterations: int, warmup: int, headline: str,
-                   progress: bool = False, threads: int = 1) -> tuple[dict, dict[str, list[int]], list[int]]:
-    """Time single decisions of ``network`` on ``agent`` (int [1, 2]) of ``state``:
-    :class:`~uav_harvest.core.model.CpuPolicy` in every precision and the eager module.
-
-    Returns the CpuPolicy per precision, the nanoseconds of every timed decision per decider
-    (each precision and ``eager``) and the nanoseconds of building the observation, measured in
-    the runs of ``headline``. Also what ``uav-harvest report`` states as inference latency.
-    """
-    import torch
-    from tqdm import tqdm
-
-    from uav_harvest.core.model import PRECISIONS, CpuPolicy
-
-    policies = {precision: CpuPolicy(network, precision=precision, threads=threads) for precision in PRECISIONS}
-
-    def decide_eager(observation) -> int:
-        with torch.inference_mode():
-            return int(network(*observation.to_torch()).argmax(dim=1)[0])
-
-    clock = time.perf_counter_ns
-    observation_ns: list[int] = []
-    timings: dict[str, list[int]] = {}
-    deciders = {**{precision: (lambda p: lambda observation: int(p(*observation.to_numpy())[0]))(policy)
-                   for precision, policy in policies.items()}, "eager": decide_eager}
-    for name, decide in deciders.items():
-        for _ in range(warmup):
-            decide(builder.build(state, agent))
-        timings[name] = []
-    bar = tqdm(total=iterations * len(deciders), desc="decisions", disable=not progress, leave=False)
-    while len(timings["eager"]) < iterations:
-        for name, decide in deciders.items():
-            turn = min(ROUND_DECISIONS, iterations - len(timings[name]))
-            for _ in range(turn):
-                start = clock()
-                observation = builder.build(state, agent)
-                built = clock()
-                decide(observation)
-                timings[name].append(clock() - built)
-                if name == headline:
-                    observation_ns.append(built - start)
-            bar.update(turn)
-    bar.close()
-    return policies, timings, observation_ns
-
-
 def _network(args: argparse.Namespace, grid_map, builder):
     """(network, description): --policy, else the shipped policy, else random weights."""
     import torch
 
-    from uav_harvest.core.model import QNetwork
-    from uav_harvest.core.policies import DqnPolicy, load_policy_spec, shipped_policy_path
+    from uav_harvest.learning.model import QNetwork
+    from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
 
     source = args.policy or shipped_policy_path(grid_map)
     if source is None:
@@ -144,9 +87,9 @@ def _agreement(grid_map, builder, network, policies: dict) -> dict[str, float]:
     import numpy as np
     import torch
 
-    from uav_harvest.core.baselines import GreedyBaseline
-    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.core.world import World
+    from uav_harvest.planners.greedy import GreedyBaseline
+    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.sim.world import World
 
     world = World(grid_map)
     world.reset([sample_scenario(grid_map, ScenarioSpec(), 7_000 + k) for k in range(AGREEMENT_MISSIONS)])
@@ -173,11 +116,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--iterations must be >= 1 and --warmup >= 0, got {args.iterations} and {args.warmup}")
     import torch
 
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.model import cpu_features
-    from uav_harvest.core.observation import ObservationBuilder, active_agents
-    from uav_harvest.core.policies import DqnPolicy
-    from uav_harvest.core.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.policy.onnx_runtime import cpu_features
+    from uav_harvest.learning.observation import ObservationBuilder, active_agents
+    from uav_harvest.policy import DqnPolicy
+    from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
 
     torch.set_num_threads(args.threads)
     grid_map = load_map(args.map)

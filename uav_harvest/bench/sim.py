@@ -3,7 +3,7 @@
 Random actions on a batch of missions (3 UAVs, 10 devices by default, the rest sampled from the
 map's ranges); finished missions are restarted with fresh scenarios, as in training. A UAV-step is one
 active UAV advancing one mission step (arbitration, motion, communication, rewards). When
-``uav_harvest.core.observation`` is available the run is repeated with the agents' observations built
+``uav_harvest.learning.observation`` is available the run is repeated with the agents' observations built
 every step (``uav_steps_per_s_with_obs``). Finally the learner's view: the cost of one step of a single
 mission with its observations, beside one batch-128 gradient update of the map's Q-network measured
 in the same run (``learner_step_ms``, ``update_ms``, ``learner_step_to_update``).
@@ -42,7 +42,7 @@ def _measure(world: Any, grid_map: Any, spec: Any, args: argparse.Namespace, obs
     import numpy as np
     from tqdm import tqdm
 
-    from uav_harvest.core.scenario import sample_scenario, sample_scenarios
+    from uav_harvest.sim.scenario import sample_scenario, sample_scenarios
 
     rng = np.random.default_rng(args.seed)
     next_seed = args.seed * 1_000_003
@@ -70,7 +70,7 @@ def _update_ms(grid_map: Any, builder: Any, repeats: int = 5) -> float:
     import numpy as np
     import torch
 
-    from uav_harvest.core.model import q_network_for_map
+    from uav_harvest.learning.model import q_network_for_map
 
     network = q_network_for_map((grid_map.width, grid_map.height), builder.global_pool, builder.local_size)
     optimizer = torch.optim.Adam(network.parameters(), lr=3e-5, amsgrad=True)
@@ -93,11 +93,11 @@ def run(args: argparse.Namespace) -> int:
     for name in ("missions", "steps", "uavs", "devices"):
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
-    from uav_harvest.core.channel import ChannelConfig
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.scenario import ScenarioSpec
-    from uav_harvest.core.shadowing import los_table
-    from uav_harvest.core.world import World, WorldConfig
+    from uav_harvest.sim.channel import ChannelConfig
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.scenario import ScenarioSpec
+    from uav_harvest.sim.shadowing import los_table
+    from uav_harvest.sim.world import World, WorldConfig
 
     grid_map = load_map(args.map)
     started = time.perf_counter()
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     }
     plain = _measure(world, grid_map, spec, args, None, "sim")
     report.update(plain)
-    from uav_harvest.core.observation import ObservationBuilder
+    from uav_harvest.learning.observation import ObservationBuilder
 
     builder = ObservationBuilder(grid_map)
     with_obs = _measure(world, grid_map, spec, args, builder.build_active, "sim+obs")

@@ -2,7 +2,7 @@
 
 * pure update rate: ``DDQNAgent.update`` on minibatches already turned into network inputs
   (forward of online and target on o', forward and backward on o, Adam, soft target update);
-* loop rate: :meth:`~uav_harvest.core.training.Trainer.train_step` as ``uav-harvest train`` runs
+* loop rate: :meth:`~uav_harvest.training.trainer.Trainer.train_step` as ``uav-harvest train`` runs
   it: observations and softmax actions of the flying UAVs, a simulator step, the replay insert, and
   per mission step one minibatch drawn from the replay memory, its observations rebuilt, and one
   update.
@@ -63,10 +63,10 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from uav_harvest.core.ddqn import TrainingBatch
-    from uav_harvest.core.learning_config import LearningConfig
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.training import Trainer
+    from uav_harvest.learning.ddqn import TrainingBatch
+    from uav_harvest.learning.config import LearningConfig
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.training.trainer import Trainer
 
     torch.set_num_threads(args.threads)
     grid_map = load_map(args.map)
@@ -154,7 +154,7 @@ def _adam_step_times(network, config, iterations: int) -> dict:
     import numpy as np
     import torch
 
-    from uav_harvest.core.ddqn import adam_optimizer
+    from uav_harvest.learning.ddqn import adam_optimizer
 
     optimizers = {}
     for fused in (True, False):

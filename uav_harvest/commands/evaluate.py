@@ -16,7 +16,7 @@ DEFAULT_AGREEMENT_EPISODES = 60  # --agreement-with: some 7,000 decisions on man
 
 
 #: Kept here (not imported from the core) so that ``--help`` does not load numpy and the simulator;
-#: test_evaluate_cli checks that they match ``uav_harvest.core.evaluation``.
+#: test_evaluate_cli checks that they match ``uav_harvest.evaluation.montecarlo``.
 PARAMETER_HELP = ("uavs (number of UAVs I), devices (number of IoT devices K), data (initial data per device "
                   "D_k,init), flight_time (maximum flying time b0, steps)")
 SWEEP_HELP = ("uavs 1, 2, 3, 4; devices 3, 4, 6, 8, 10, 12, 14; data 5, 7.5, ..., 25; "
@@ -77,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
     """The policy to evaluate and, when the default was used, a note saying which one."""
-    from uav_harvest.core.policies import load_policy_spec, shipped_policy_path
+    from uav_harvest.policy import load_policy_spec, shipped_policy_path
 
     if spec is not None:
         return load_policy_spec(spec, grid_map, los_table=los_table, seed=seed), None
@@ -85,12 +85,12 @@ def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
     if shipped is not None:
         return load_policy_spec(str(shipped), grid_map), f"no --policy: using the policy shipped for {grid_map.name} ({shipped})"
     return (load_policy_spec("greedy", grid_map),
-            f"no --policy and no policy shipped for {grid_map.name} (uav_harvest/policies/{grid_map.name}.safetensors): "
+            f"no --policy and no policy shipped for {grid_map.name} (uav_harvest/policy/shipped/{grid_map.name}.safetensors): "
             "evaluating the greedy baseline")
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_harvest.core.evaluation import SCENARIO_PARAMETERS, parse_settings, scenario_spec
+    from uav_harvest.evaluation.montecarlo import SCENARIO_PARAMETERS, parse_settings, scenario_spec
 
     # Cheap checks first, before the map and the policy are loaded.
     settings = parse_settings(args.set)
@@ -106,16 +106,16 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--missions-per-batch must be at least 1, got {args.missions_per_batch}")
     if args.seed < 0:
         raise UserInputError(f"--seed must be >= 0, got {args.seed}")
-    from uav_harvest.core.policies import check_return_reserve
+    from uav_harvest.policy import check_return_reserve
 
     check_return_reserve(args.return_reserve)
     import torch
 
-    from uav_harvest.core.evaluation import evaluate_policy, plot_sweep, sweep
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.policies import flown_return_reserve
-    from uav_harvest.core.shadowing import los_table
-    from uav_harvest.core.world import World, WorldConfig
+    from uav_harvest.evaluation.montecarlo import evaluate_policy, plot_sweep, sweep
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.policy import flown_return_reserve
+    from uav_harvest.sim.shadowing import los_table
+    from uav_harvest.sim.world import World, WorldConfig
 
     if args.threads is not None:
         if args.threads < 1:
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     if args.agreement_with is not None:
         if args.sweep is not None:
             raise UserInputError("--agreement-with and --sweep: one or the other")
-        from uav_harvest.core.evaluation import action_agreement
+        from uav_harvest.evaluation.montecarlo import action_agreement
 
         reference = resolve_policy(args.agreement_with, grid_map, table, args.seed)[0]
         episodes = args.episodes or DEFAULT_AGREEMENT_EPISODES
@@ -155,9 +155,9 @@ def run(args: argparse.Namespace) -> int:
         if args.diagnose:
             from dataclasses import asdict
 
-            from uav_harvest.core.evaluation import evaluation_seeds
-            from uav_harvest.core.mission_diagnostics import diagnose
-            from uav_harvest.core.scenario import sample_scenario
+            from uav_harvest.evaluation.montecarlo import evaluation_seeds
+            from uav_harvest.evaluation.diagnostics import diagnose
+            from uav_harvest.sim.scenario import sample_scenario
 
             scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in evaluation_seeds(args.seed, episodes)]
             summary["diagnostics"] = asdict(diagnose(world, policy, scenarios, progress=progress,

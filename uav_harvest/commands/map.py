@@ -77,7 +77,8 @@ def format_info(stats: dict) -> str:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from uav_harvest.core.maps import load_map, map_statistics
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.statistics import map_statistics
 
     stats = map_statistics(load_map(args.map))
     if args.json:
@@ -88,7 +89,8 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from uav_harvest.core.maps import atomic_write_bytes, load_map
+    from uav_harvest.files import atomic_write
+    from uav_harvest.sim.maps import load_map
 
     out: Path = args.out
     suffix = out.suffix.lower()
@@ -106,7 +108,7 @@ def run_render(args: argparse.Namespace) -> int:
 
     from matplotlib.figure import Figure  # a bare Figure renders with Agg, no global backend switch
 
-    from uav_harvest.core.map_render import draw_map
+    from uav_harvest.report.map_render import draw_map
 
     figure = Figure(figsize=(8.5, 6.5))
     ax = figure.add_subplot()
@@ -114,6 +116,6 @@ def run_render(args: argparse.Namespace) -> int:
     ax.set_title(f"{grid_map.name}: {grid_map.width} x {grid_map.height} cells of {grid_map.cell_size:g} m")
     buffer = io.BytesIO()
     figure.savefig(buffer, format=suffix[1:], dpi=args.dpi, bbox_inches="tight")  # keeps the outside legend
-    atomic_write_bytes(out, buffer.getvalue())
+    atomic_write(out, buffer.getvalue())
     print(f"wrote {out}")
     return 0

@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int | None]:
     """(policy for the graph, a note for the user, the low-battery return it was trained with)."""
-    from uav_harvest.core.policies import load_policy_spec, shipped_policy_path
+    from uav_harvest.policy import load_policy_spec, shipped_policy_path
 
     if requested is None:
         shipped = shipped_policy_path(grid_map)
@@ -100,9 +100,9 @@ def apply_recorded_scenario(args: argparse.Namespace, bag: Path) -> Any:
 
 
 def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
-    from uav_harvest.core.maps import check_capacity, load_map
-    from uav_harvest.core.policies import check_return_reserve
-    from uav_harvest.core.scenario import ScenarioSpec, sample_scenario
+    from uav_harvest.sim.maps import check_capacity, load_map
+    from uav_harvest.policy import check_return_reserve
+    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
     from uav_harvest.ros.params import bundled_config_path, load_params_file
 
     for name in ("uavs", "devices"):
@@ -115,7 +115,7 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     grid_map = load_map(args.map)
     check_capacity(grid_map, args.uavs, args.devices)
     if getattr(args, "recorded", None) is not None:
-        from uav_harvest.core.scenario import validate_scenario
+        from uav_harvest.sim.scenario import validate_scenario
 
         if args.recorded.map_name != grid_map.name:
             raise UserInputError(f"--telemetry bag: the bag's mission flew map '{args.recorded.map_name}', "
@@ -196,7 +196,7 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
 
 def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes: list, wall_s: float) -> dict:
     from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, trace_from_bag
-    from uav_harvest.core.trajectory_plot import plot_mission
+    from uav_harvest.report.trajectory_plot import plot_mission
 
     bag = read_mission_bag(outcome.bag)
     trace = trace_from_bag(bag, outcome.mission_id)

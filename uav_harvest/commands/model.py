@@ -7,7 +7,7 @@ import argparse
 import json
 
 from uav_harvest.commands.arguments import positive
-from uav_harvest.core.model_facts import FLOP_NOTE, VARIANT_LABELS, model_info
+from uav_harvest.learning.facts import FLOP_NOTE, VARIANT_LABELS, model_info
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 
@@ -36,11 +36,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     ship = model_subparsers.add_parser(
         "ship",
-        help="make a trained policy the default of its map (uav_harvest/policies/<map>.safetensors + .json)",
+        help="make a trained policy the default of its map (uav_harvest/policy/shipped/<map>.safetensors + .json)",
         description=(
             "Evaluate the policy of a training run (its policy_best.safetensors, or a given policy file) and "
             "the greedy baseline on the same --episodes seeded scenarios, then copy the policy to "
-            "uav_harvest/policies/<map>.safetensors with a <map>.json beside it: map hash, training steps and "
+            "uav_harvest/policy/shipped/<map>.safetensors with a <map>.json beside it: map hash, training steps and "
             "updates, learning config, both evaluations, file size, command. `uav-harvest mission`, "
             "`uav-harvest evaluate` and the policy node then fly it by default. A policy trained with the "
             "low-battery return (its file, else its run's learning config, says so) is shipped with that "
@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ship.add_argument("--map", required=True, help=MAP_HELP)
     ship.add_argument("--episodes", type=int, default=1000, help="evaluation scenarios (default: %(default)s)")
     ship.add_argument("--seed", type=int, default=0, help="first scenario seed (default: %(default)s)")
-    ship.add_argument("--dest", help="folder to ship into (default: the package's uav_harvest/policies)")
+    ship.add_argument("--dest", help="folder to ship into (default: the package's uav_harvest/policy/shipped)")
     ship.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
     ship.set_defaults(func=run_ship)
 
@@ -106,7 +106,7 @@ def run_info(args: argparse.Namespace) -> int:
 def run_ship(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from uav_harvest.core.policies import ship_policy
+    from uav_harvest.evaluation.shipping import ship_policy
     from uav_harvest.errors import UserInputError
 
     if args.episodes < 1:
@@ -132,9 +132,9 @@ def run_ship(args: argparse.Namespace) -> int:
 def run_average(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from uav_harvest.core.checkpoint import save_policy
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.policy_averaging import average_policies, expand_policy_sources
+    from uav_harvest.learning.checkpoint import save_policy
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.learning.averaging import average_policies, expand_policy_sources
     from uav_harvest.errors import UserInputError
 
     grid_map = load_map(args.map)

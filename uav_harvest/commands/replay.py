@@ -134,7 +134,7 @@ def resim_summary(result: ResimResult, exact: bool = False) -> str:
 
 def plot(bag, out: Path, mission_id: str | None) -> Path:
     from uav_harvest.bags.reader import mission_description, select_mission, trace_from_bag
-    from uav_harvest.core.trajectory_plot import plot_mission
+    from uav_harvest.report.trajectory_plot import plot_mission
     from uav_harvest.ros.convert import grid_map_from_description
 
     mission_id = select_mission(bag, mission_id)

@@ -1,4 +1,4 @@
-"""``uav-harvest report``: regenerate EVALUATION.md and its figures (:mod:`uav_harvest.core.report`)."""
+"""``uav-harvest report``: regenerate EVALUATION.md and its figures (:mod:`uav_harvest.report.writer`)."""
 from __future__ import annotations
 
 import argparse
@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="comma-separated maps: bundled names or map files (default: %(default)s)")
     parser.add_argument("--policy", action="append", default=[], metavar="MAP=PATH",
                         help="the learned policy of a map (policy file, checkpoint or run folder; repeatable); "
-                             "default: the policy shipped for the map (uav_harvest/policies/<map>.safetensors), "
+                             "default: the policy shipped for the map (uav_harvest/policy/shipped/<map>.safetensors), "
                              "and where none is, the map's sections show greedy and random only")
     parser.add_argument("--episodes", type=positive, help="scenarios per Table 3 evaluation (default: 1000; "
                                                                    "--quick: 20)")
@@ -112,8 +112,8 @@ def command_line(args: argparse.Namespace, maps: list[str], episodes: int, sweep
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_harvest.core import report
-    from uav_harvest.core.evaluation_cache import evaluation_cache_dir
+    from uav_harvest.report import writer as report
+    from uav_harvest.evaluation.cache import evaluation_cache_dir
 
     if args.cache is not None and args.no_cache:
         raise UserInputError("--cache and --no-cache: one or the other")

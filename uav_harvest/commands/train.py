@@ -1,4 +1,4 @@
-"""``uav-harvest train``: train the shared DDQN policy of a map (ROS-free, :class:`~uav_harvest.core.training.Trainer`)."""
+"""``uav-harvest train``: train the shared DDQN policy of a map (ROS-free, :class:`~uav_harvest.training.trainer.Trainer`)."""
 from __future__ import annotations
 
 import argparse
@@ -106,7 +106,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="a bundled recipe (shipped) or a recipe YAML; only --map, --out, --resume, --seed, "
                              "--threads, --device, --ship-dest, --no-tensorboard, --quiet and --json go with it")
     recipe.add_argument("--ship-dest", type=Path, metavar="DIR",
-                        help="with --recipe: ship the final policy into DIR, e.g. uav_harvest/policies to make it the "
+                        help="with --recipe: ship the final policy into DIR, e.g. uav_harvest/policy/shipped to make it the "
                              "package's default (default: OUT/ship)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
@@ -156,7 +156,7 @@ def _run_overrides(args: argparse.Namespace) -> dict:
 
 def _return_reserve(args: argparse.Namespace) -> int | None:
     """--return-reserve as the learning config's return_reserve (-1: None, off)."""
-    from uav_harvest.core.policies import flown_return_reserve
+    from uav_harvest.policy import flown_return_reserve
 
     return flown_return_reserve(None, args.return_reserve)
 
@@ -201,10 +201,10 @@ _OPTION_DEFAULTS = {"offline_updates": 0, "sims": 1, "uavs": 0, "publish_every":
 
 
 def run_recipe(args: argparse.Namespace) -> int:
-    """``train --recipe``: every phase, the averaging and the shipping (:mod:`uav_harvest.core.recipe`)."""
+    """``train --recipe``: every phase, the averaging and the shipping (:mod:`uav_harvest.training.recipe`)."""
     import torch
 
-    from uav_harvest.core.recipe import RecipeRun, load_recipe
+    from uav_harvest.training.recipe import RecipeRun, load_recipe
 
     given = sorted(f"--{key.replace('_', '-')}" for key, value in vars(args).items()
                    if key not in _RECIPE_OPTIONS and value not in (None, False, _OPTION_DEFAULTS.get(key)))
@@ -219,7 +219,7 @@ def run_recipe(args: argparse.Namespace) -> int:
         raise UserInputError(f"--device {args.device!r}: {error}") from None
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserInputError(f"--device {args.device}: CUDA is not available on this machine")
-    from uav_harvest.core.maps import load_map
+    from uav_harvest.sim.maps import load_map
 
     grid_map = load_map(args.map)
     recipe = load_recipe(args.recipe, grid_map.name)
@@ -264,9 +264,9 @@ def run(args: argparse.Namespace) -> int:
         return run_ros(args)
     import torch
 
-    from uav_harvest.core.learning_config import load_learning_config
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.training import CHECKPOINT_LAST, RUN_ONLY_KEYS, Trainer
+    from uav_harvest.learning.config import load_learning_config
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.training.trainer import CHECKPOINT_LAST, RUN_ONLY_KEYS, Trainer
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -407,7 +407,7 @@ def sim_scenario_seed(run_seed: int, sim: int) -> int:
     """world_sim's seed of simulator ``sim`` (1..MAX_SEED; its repeats derive their seeds from it)."""
     import numpy as np
 
-    from uav_harvest.core.scenario import MAX_SEED
+    from uav_harvest.sim.scenario import MAX_SEED
 
     return int(np.random.SeedSequence([int(run_seed), int(sim)]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
 
@@ -425,8 +425,8 @@ def _wait_up(process, pattern: str, timeout: float) -> None:
 
 def _stored_return_reserve(out: Path, grid_map) -> int | None:
     """The low-battery return of the run in ``out``, as its last policy file records it."""
-    from uav_harvest.core.checkpoint import load_policy
-    from uav_harvest.core.training import POLICY_LAST
+    from uav_harvest.learning.checkpoint import load_policy
+    from uav_harvest.training.trainer import POLICY_LAST
 
     if not (out / POLICY_LAST).is_file():
         raise UserInputError(f"{out}: no {POLICY_LAST} (the learner writes it with every checkpoint)")
@@ -436,10 +436,10 @@ def _stored_return_reserve(out: Path, grid_map) -> int | None:
 def run_ros(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from uav_harvest.core.learning_config import load_learning_config
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.policies import RETURN_OFF
-    from uav_harvest.core.training import CHECKPOINT_LAST
+    from uav_harvest.learning.config import load_learning_config
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.policy import RETURN_OFF
+    from uav_harvest.training.trainer import CHECKPOINT_LAST
     from uav_harvest.nodes.learner import STATS_FILE
     from uav_harvest.ros.params import bundled_config_path
     from uav_harvest.ros.processes import ProcessGroup, start_node

@@ -1,7 +1,7 @@
 """`ros2 run uav_harvest fake_vehicle`: A simulated multicopter behind a flight-controller bridge, for the telemetry_bridge.
 
 One process per UAV (namespace ``/uav<i>``). It follows the position setpoints and land requests of
-the telemetry_bridge with the dynamics of :mod:`uav_harvest.core.fake_vehicle` (speed, first-order
+the telemetry_bridge with the dynamics of :mod:`uav_harvest.vehicle.fake_vehicle` (speed, first-order
 lag, descent, battery drain) and publishes what a PX4/MAVROS bridge would: a PoseStamped (ENU, frame
 ``map``), a BatteryState and a landed Bool, at ``rate_hz``, with optional position noise and
 scheduled telemetry faults (dropout, nan, freeze, jump, off_map) for tests. With ``replay_bag`` it
@@ -24,7 +24,7 @@ def make_node():
     from sensor_msgs.msg import BatteryState
     from std_msgs.msg import Bool, Empty
 
-    from uav_harvest.core.fake_vehicle import FakeVehicle, VehicleConfig, parse_faults
+    from uav_harvest.vehicle.fake_vehicle import FakeVehicle, VehicleConfig, parse_faults
     from uav_harvest.errors import UserInputError
     from uav_harvest.nodes.policy import uav_id_from_namespace
     from uav_harvest.ros import topics

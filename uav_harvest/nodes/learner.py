@@ -1,6 +1,6 @@
 """`ros2 run uav_harvest learner`: Pools the transitions of all UAVs and simulators and trains the one shared Q-network.
 
-The learning itself is the core's :class:`~uav_harvest.core.training.Trainer` (its replay memory,
+The learning itself is the core's :class:`~uav_harvest.training.trainer.Trainer` (its replay memory,
 DDQN agent, pre-fill and checkpoints); this node only feeds it from DDS and publishes its network:
 
 * it subscribes to ``<sim>/transition`` of every simulator graph in ``sims`` (and, with
@@ -34,7 +34,6 @@ pooling the others and waits for it.
 from __future__ import annotations
 
 import json
-import os
 import re
 import threading
 import time
@@ -46,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_harvest.files import atomic_write
 from uav_harvest.nodes.runtime import run_node
 
 DESCRIPTION = "Pools the transitions of all UAVs and simulators and trains the one shared Q-network."
@@ -88,12 +88,8 @@ class ReplayJournal:
 
     def start(self, updates: int, step: int, checkpointed: Sequence[tuple[str, int]], last_version: int) -> None:
         self.close()
-        temporary = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        with open(temporary, "w") as stream:
-            stream.write(f"checkpoint\t{updates}\t{step}\n")
-            stream.write(f"published\t{last_version}\n")
-            stream.writelines(f"in_checkpoint\t{mission}\t{mission_step}\n" for mission, mission_step in checkpointed)
-        os.replace(temporary, self.path)
+        atomic_write(self.path, f"checkpoint\t{updates}\t{step}\npublished\t{last_version}\n" + "".join(
+            f"in_checkpoint\t{mission}\t{mission_step}\n" for mission, mission_step in checkpointed))
         self.stream = open(self.path, "a", buffering=1)
 
     def stored(self, sim: str, mission_id: str, step: int) -> None:
@@ -194,9 +190,9 @@ def parse_sims(text: str, pattern: str) -> list[str]:
 def make_node():
     from rclpy.node import Node
 
-    from uav_harvest.core.learning_config import load_learning_config
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.training import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
+    from uav_harvest.learning.config import load_learning_config
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
     from uav_harvest.errors import UserInputError
     from uav_harvest.ros import topics
     from uav_harvest.ros.params import declare_node_parameters
@@ -590,10 +586,7 @@ def make_node():
         def _write_stats(self) -> None:
             if self.out is None:
                 return
-            self.out.mkdir(parents=True, exist_ok=True)
-            temporary = self.out / f".{STATS_FILE}.{os.getpid()}.tmp"
-            temporary.write_text(json.dumps(self.stats(), indent=2) + "\n")
-            os.replace(temporary, self.out / STATS_FILE)
+            atomic_write(self.out / STATS_FILE, json.dumps(self.stats(), indent=2) + "\n", parents=True)
 
         def _counts_text(self) -> str:
             with self.lock:

@@ -8,7 +8,7 @@ The decision itself is a pluggable :class:`PolicyBackend` chosen by ``kind`` (se
 
 * ``random``: uniform over the six actions, a pure function of (seed, mission seed, UAV id, step), so a
   mission is reproducible whatever the message timing and can be replayed in-process;
-* ``greedy``: :class:`uav_harvest.core.baselines.GreedyBaseline` (every node plans the whole team the
+* ``greedy``: :class:`uav_harvest.planners.greedy.GreedyBaseline` (every node plans the whole team the
   same way and sends its own UAV's action);
 * ``adversarial``: :class:`AdversarialBackend`, requests built to break the safety rules (tests);
 * ``dqn``: :class:`DqnBackend`, the shared Q-network on the UAV's centered global/local observation
@@ -51,7 +51,7 @@ class PolicyBackend(Protocol):
 
 def random_action(seed: int, mission_seed: int, uav_id: int, step: int) -> int:
     """The random policy's action: uniform over the six actions, keyed by all four numbers."""
-    from uav_harvest.core.types import NUM_ACTIONS
+    from uav_harvest.sim.types import NUM_ACTIONS
 
     rng = np.random.default_rng([int(seed), int(mission_seed), int(uav_id), int(step)])
     return int(rng.integers(0, NUM_ACTIONS))
@@ -81,7 +81,7 @@ class GreedyPolicy:
         self.planner = None
 
     def start_mission(self, description: Any) -> None:
-        from uav_harvest.core.baselines import GreedyBaseline
+        from uav_harvest.planners.greedy import GreedyBaseline
         from uav_harvest.ros.convert import grid_map_from_description
 
         if description.map_hash not in self._planners:
@@ -129,12 +129,12 @@ class DqnBackend:
                  **_: Any) -> None:
         import torch
 
-        from uav_harvest.core.maps import load_map
-        from uav_harvest.core.policies import DqnPolicy, load_policy_spec, shipped_policy_path
+        from uav_harvest.sim.maps import load_map
+        from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
         from uav_harvest.errors import UserInputError
 
         # One UAV, one agent per forward pass: a single thread and PyTorch's plain convolutions are
-        # the fastest for these tiny batches (core.training does the same around small batches), and
+        # the fastest for these tiny batches (training.trainer does the same around small batches), and
         # several policy processes share the cores.
         torch.set_num_threads(1)
         torch.backends.mkldnn.enabled = False
@@ -159,7 +159,7 @@ class DqnBackend:
             source = str(shipped)
         if source:
             # A fixed network: ONNX Runtime for batch-1 decisions, in the default precision (bench policy).
-            from uav_harvest.core.model import DEFAULT_PRECISION
+            from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION
 
             precision = str(precision or DEFAULT_PRECISION)
             policy = load_policy_spec(source, self.grid_map, precision=precision)  # refuses another map's file
@@ -200,7 +200,7 @@ class DqnBackend:
 
     def on_weights(self, message) -> None:
         """A PolicyWeights message: build the new network completely, then swap it in."""
-        from uav_harvest.core.policies import DqnPolicy
+        from uav_harvest.policy import DqnPolicy
         from uav_harvest.errors import UserInputError
         from uav_harvest.ros.weights import weights_from_msg
 
@@ -227,7 +227,7 @@ class DqnBackend:
 
     def _builder(self, info):
         """The observation encoder of a received network (maps or scalar, kept per config)."""
-        from uav_harvest.core.observation import observation_encoder
+        from uav_harvest.learning.observation import observation_encoder
 
         key = repr((info.observation, info.max_uavs, info.max_devices))
         if key not in self._builders:
@@ -250,7 +250,7 @@ class DqnBackend:
             return int(q_values.argmax()), q_values
         import torch
 
-        from uav_harvest.core.ddqn import sample_categorical, softmax_policy
+        from uav_harvest.learning.ddqn import sample_categorical, softmax_policy
 
         # Keyed like the random policy: the same mission and weights explore the same way.
         rng = np.random.default_rng([self.seed, self.mission_seed, int(uav_id), int(state.step[0])])
@@ -259,7 +259,7 @@ class DqnBackend:
 
 
 class AdversarialBackend:
-    """Kind ``adversarial``: :class:`uav_harvest.core.adversarial.AdversarialPolicy` (strategy ``mixed``),
+    """Kind ``adversarial``: :class:`uav_harvest.planners.adversarial.AdversarialPolicy` (strategy ``mixed``),
     deliberately unsafe requests for safety tests; keyed like the random policy, so reproducible."""
 
     kind = "adversarial"
@@ -272,7 +272,7 @@ class AdversarialBackend:
         self.policy = None
 
     def start_mission(self, description: Any) -> None:
-        from uav_harvest.core.adversarial import AdversarialPolicy
+        from uav_harvest.planners.adversarial import AdversarialPolicy
         from uav_harvest.ros.convert import grid_map_from_description
 
         if description.map_hash not in self._policies:
@@ -302,7 +302,7 @@ def uav_id_from_namespace(namespace: str) -> int | None:
 def make_node():
     from rclpy.node import Node
 
-    from uav_harvest.core.types import UavStatus
+    from uav_harvest.sim.types import UavStatus
     from uav_harvest.errors import UserInputError
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import declare_node_parameters

@@ -2,14 +2,14 @@
 
 The only path from the policies to the world. For the WorldState of step t it collects the
 ActionRequest of every active UAV from ``/uav<i>/action_request``, waits at most ``timeout_s`` (a UAV
-without a request hovers, reason ``timeout``), runs the core's :func:`uav_harvest.core.safety.arbitrate`
+without a request hovers, reason ``timeout``), runs the core's :func:`uav_harvest.sim.safety.arbitrate`
 on the map rebuilt from the MissionDescription (so it always matches world_sim's) and publishes the
 SafetyDecisions of step t. A UAV whose telemetry is unhealthy (UavState.healthy false, set by the
 telemetry_bridge) is held (hover, reason ``unhealthy``); once it is healthy again it flies home on a
-shortest path and lands, whatever its policy asks (:func:`uav_harvest.core.safety.health_overrides`,
+shortest path and lands, whatever its policy asks (:func:`uav_harvest.sim.safety.health_overrides`,
 reason ``unhealthy``; the way home still obeys every rule). With ``return_reserve`` >= 0, a UAV whose
 flight time left is at most its way home + 1 + return_reserve steps is flown home the same way (reason
-``low_battery``, :func:`uav_harvest.core.safety.low_battery_overrides`); off (-1) by default, as in the paper.
+``low_battery``, :func:`uav_harvest.sim.safety.low_battery_overrides`); off (-1) by default, as in the paper.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ class Round:
 def make_node():
     from rclpy.node import Node
 
-    from uav_harvest.core.safety import (
+    from uav_harvest.sim.safety import (
         ReturnPlanner,
         SafetyReason,
         arbitrate,
@@ -58,7 +58,7 @@ def make_node():
         label_overrides,
         low_battery_overrides,
     )
-    from uav_harvest.core.types import NUM_ACTIONS, Action
+    from uav_harvest.sim.types import NUM_ACTIONS, Action
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import declare_node_parameters
     from uav_harvest.ros.watch import PublisherWatch

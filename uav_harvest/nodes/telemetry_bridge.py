@@ -6,7 +6,7 @@ policy, safety_controller, learner and recorder run unchanged. Per UAV (``uav<i>
 are parameters) it reads a PoseStamped (ENU, map frame), a BatteryState and optionally a landed Bool,
 and writes position setpoints (the target cell's centre at the flying altitude) and land requests;
 per device it reads an optional DeviceReport. The logic is the core's
-:mod:`uav_harvest.core.telemetry`:
+:mod:`uav_harvest.vehicle.telemetry`:
 
 * start: once every UAV has a valid pose (or after ``start_timeout_s``) the mission starts with the
   UAVs' observed cells as start cells;
@@ -30,32 +30,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.sim.scenario import load_scenario_file
 
 DESCRIPTION = ("Flies the mission with real (or fake) vehicles in place of world_sim: poses and batteries in, "
                "setpoints and land requests out, the same world state and mission topics.")
 TICK_S = 0.05
-
-
-def load_scenario_file(path: str, grid_map):
-    """The Scenario of a JSON/YAML file (Scenario.to_dict layout), validated on ``grid_map``."""
-    from pathlib import Path
-
-    import yaml
-
-    from uav_harvest.core.scenario import Scenario, validate_scenario
-    from uav_harvest.errors import UserInputError
-
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as error:
-        raise UserInputError(f"scenario_file {path}: cannot read: {error.strerror or error}") from None
-    except yaml.YAMLError as error:
-        raise UserInputError(f"scenario_file {path}: invalid JSON/YAML: {error}") from None
-    if not isinstance(data, dict):
-        raise UserInputError(f"scenario_file {path}: expected a mapping with start_cells, flight_time, ...")
-    scenario = Scenario.from_dict(data, where=f"scenario_file {path}")
-    validate_scenario(grid_map, scenario, where=f"scenario_file {path}")
-    return scenario
 
 
 def make_node():
@@ -64,10 +43,10 @@ def make_node():
     from std_msgs.msg import Empty
 
     import uav_harvest
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.safety import rejected_by_rules
-    from uav_harvest.core.scenario import Scenario, sample_scenario
-    from uav_harvest.core.telemetry import (
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.safety import rejected_by_rules
+    from uav_harvest.sim.scenario import Scenario, sample_scenario
+    from uav_harvest.vehicle.telemetry import (
         BatteryConversion,
         PoseMonitor,
         PoseSample,
@@ -80,7 +59,7 @@ def make_node():
         snap_cell,
         step_complete,
     )
-    from uav_harvest.core.types import ACTION_DELTAS, Action
+    from uav_harvest.sim.types import ACTION_DELTAS, Action
     from uav_harvest.errors import UserInputError
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.mission_output import MissionOutput, mission_summary

@@ -1,6 +1,6 @@
 """`ros2 run uav_harvest world_sim`: Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions.
 
-A thin adapter over :class:`uav_harvest.core.world.World` (one mission, N = 1). Per step it publishes
+A thin adapter over :class:`uav_harvest.sim.world.World` (one mission, N = 1). Per step it publishes
 the WorldState, waits for the safety controller's SafetyDecisions of exactly that mission and step,
 executes them with ``World.apply`` (which re-checks them against the safety rules) and publishes the
 Transition; it never executes an action that did not come through the safety controller. Stepping:
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from uav_harvest.core.scenario import MAX_SEED
+from uav_harvest.sim.scenario import MAX_SEED
 from uav_harvest.nodes.runtime import run_node
 
 DESCRIPTION = "Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions."
@@ -31,10 +31,10 @@ def make_node():
     from rclpy.node import Node
 
     import uav_harvest
-    from uav_harvest.core.maps import load_map
-    from uav_harvest.core.safety import rejected_by_rules
-    from uav_harvest.core.scenario import sample_scenario
-    from uav_harvest.core.world import UnsafeActionError, World
+    from uav_harvest.sim.maps import load_map
+    from uav_harvest.sim.safety import rejected_by_rules
+    from uav_harvest.sim.scenario import sample_scenario
+    from uav_harvest.sim.world import UnsafeActionError, World
     from uav_harvest.errors import UserInputError
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.mission_output import MissionOutput, mission_summary

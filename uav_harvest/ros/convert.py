@@ -12,13 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uav_harvest.core.maps import GridMap, ScenarioRanges
-from uav_harvest.core.safety import SafetyReason
-from uav_harvest.core.scenario import MAX_SEED, Scenario, ScenarioSpec
-from uav_harvest.core.state import MissionBatch
-from uav_harvest.core.types import NUM_ACTIONS, UavStatus
-from uav_harvest.core.trajectory_plot import served_device
-from uav_harvest.core.world import StepResult, mission_metrics
+from uav_harvest.sim.maps import GridMap, ScenarioRanges
+from uav_harvest.sim.safety import SafetyReason
+from uav_harvest.sim.scenario import MAX_SEED, Scenario, ScenarioSpec
+from uav_harvest.sim.state import MissionBatch
+from uav_harvest.sim.types import NUM_ACTIONS, UavStatus
+from uav_harvest.report.trajectory_plot import served_device
+from uav_harvest.sim.world import StepResult, mission_metrics
 from uav_harvest.errors import UserInputError
 from uav_harvest.ros.topics import FRAME_ID
 
@@ -339,7 +339,7 @@ def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
     low-battery return flew a UAV home, the move it made (core ``taken_actions``). A message without
     ``reasons`` (a bag recorded before the field) gives the requested ones; ValueError if the executed
     actions do not match the requested ones in number."""
-    from uav_harvest.core.training import taken_actions
+    from uav_harvest.training.trainer import taken_actions
 
     requested = np.asarray(message.requested_actions, dtype=np.int8)
     reasons = np.asarray(getattr(message, "reasons", ()), dtype=np.int8)

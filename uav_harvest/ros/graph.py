@@ -89,9 +89,9 @@ class GraphConfig:
 
     def flown_scenario(self) -> tuple[Any, Any]:
         """(GridMap, Scenario) the telemetry_bridge will fly: the scenario file's, else sampled as world_sim does."""
-        from uav_harvest.core.maps import load_map
-        from uav_harvest.core.scenario import sample_scenario
-        from uav_harvest.nodes.telemetry_bridge import load_scenario_file
+        from uav_harvest.sim.maps import load_map
+        from uav_harvest.sim.scenario import sample_scenario
+        from uav_harvest.sim.scenario import load_scenario_file
         from uav_harvest.ros import convert
 
         grid_map = load_map(self.map)

@@ -16,8 +16,8 @@ from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from uav_harvest.core.maps import GridMap
-from uav_harvest.core.types import UavStatus
+from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.types import UavStatus
 from uav_harvest.ros.topics import FRAME_ID
 
 #: OccupancyGrid values of the layers (0..100; RViz's "map" scheme draws higher values darker).

@@ -1,6 +1,6 @@
 """PolicyWeights messages <-> Q-networks (the learner publishes them, dqn policy nodes load them).
 
-The payload is a complete policy file, exactly what :func:`uav_harvest.core.checkpoint.save_policy`
+The payload is a complete policy file, exactly what :func:`uav_harvest.learning.checkpoint.save_policy`
 writes (safetensors: the network's tensors plus, in its metadata, the map hash, the observation
 config and the low-battery return it is trained with), so a message can be saved as a
 ``.safetensors`` file and a policy node rebuilds the network and its observations from the message
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uav_harvest.core.maps import GridMap
+from uav_harvest.sim.maps import GridMap
 from uav_harvest.errors import UserInputError
 
 #: ``PolicyWeights.format`` of a safetensors policy file payload (the only one there is).
@@ -36,9 +36,9 @@ def _scratch_folder():
 
 
 def policy_file_bytes(network, grid_map: GridMap, observation, return_reserve: int | None = None) -> bytes:
-    """The bytes of the policy file :func:`~uav_harvest.core.checkpoint.save_policy` writes for ``network``
+    """The bytes of the policy file :func:`~uav_harvest.learning.checkpoint.save_policy` writes for ``network``
     (``return_reserve``: the low-battery return it is trained with, recorded in the file)."""
-    from uav_harvest.core.checkpoint import save_policy
+    from uav_harvest.learning.checkpoint import save_policy
 
     with _scratch_folder() as folder:
         path = Path(folder) / "policy.safetensors"
@@ -70,12 +70,12 @@ class ReceivedWeights:
     version: int
     updates: int
     network: Any  # QNetwork
-    info: Any  # uav_harvest.core.checkpoint.PolicyInfo
+    info: Any  # uav_harvest.learning.checkpoint.PolicyInfo
 
 
 def weights_from_msg(message, grid_map: GridMap) -> ReceivedWeights:
     """Rebuild the network of a PolicyWeights message; UserInputError if it is for another map or broken."""
-    from uav_harvest.core.checkpoint import load_policy
+    from uav_harvest.learning.checkpoint import load_policy
 
     where = f"PolicyWeights version {message.version}"
     if message.format != PAYLOAD_FORMAT:

@@ -1,0 +1,1 @@
+"""Environment wrappers for other RL tooling (PettingZoo)."""

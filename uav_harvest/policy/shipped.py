@@ -1,0 +1,29 @@
+"""The policies the package ships: ``uav_harvest/policy/shipped/<map>.safetensors`` and the ``<map>.json``
+beside it (what it is, how it was made and its evaluated numbers).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from uav_harvest.sim.maps import GridMap
+
+
+#: Largest policy file the package ships (issue bar).
+MAX_SHIPPED_BYTES = 10 * 1024 * 1024
+
+
+def shipped_policies_folder() -> Path:
+    return Path(__file__).resolve().parent / "shipped"
+
+
+def shipped_policy_path(grid_map: GridMap) -> Path | None:
+    """The policy shipped for a bundled map (``uav_harvest/policy/shipped/<map>.safetensors``), if there is one."""
+    path = shipped_policies_folder() / f"{grid_map.name}.safetensors"
+    return path if path.is_file() else None
+
+
+def shipped_policy_metadata(grid_map: GridMap) -> dict | None:
+    """The ``<map>.json`` written beside a shipped policy by :func:`ship_policy`, if there is one."""
+    import json
+
+    path = shipped_policies_folder() / f"{grid_map.name}.json"
+    return json.loads(path.read_text()) if path.is_file() else None

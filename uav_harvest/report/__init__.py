@@ -1,0 +1,1 @@
+"""The generated evaluation report (EVALUATION.md) and its figures (trajectories, maps)."""

@@ -1,0 +1,587 @@
+"""Grid city maps: layers, loading and validation.
+
+CONTRACT (other modules rely on it; extend, do not break):
+    GridMap fields ``name``, ``cell_size`` (m), ``cell_edge_snr_db``, boolean layers ``nfz``, ``tall``,
+    ``small``, ``landing`` of shape (width, height) indexed [x, y] (see ``uav_harvest.sim.types``),
+    derived ``obstacles`` (Z = tall | nfz), ``blocking`` (B = tall | small), ``device_cells`` mask,
+    ``flyable`` mask, ``width``, ``height``, ``content_hash``; ``load_map(name_or_path)``.
+    Added: ``scenario_ranges`` (:class:`ScenarioRanges`), ``global_pool``, ``local_size``, ``source``.
+
+Map files
+---------
+``load_map`` accepts
+
+* a bundled name (``manhattan32``, ``urban50``: ``<share>/maps/<name>.yaml``);
+* a ``.yaml``/``.yml`` file: metadata plus ``layout:`` naming a ``.txt`` or ``.png`` beside it::
+
+      name: manhattan32
+      cell_size: 10.0            # m
+      cell_edge_snr_db: -25.0
+      layout: manhattan32.txt
+      scenario:                  # inclusive ranges, sampled anew per episode
+        uavs: [1, 3]
+        devices: [3, 10]
+        data: [5.0, 20.0]        # data units per device
+        flight_time: [50, 150]   # steps, drawn per UAV
+      observation:
+        global_pool: 3           # average-pooling factor of the global map
+        local_size: 17           # side of the local crop
+
+* a ``.txt`` layout, one character per cell, first grid row = northern edge, lines starting with ``#``
+  are comments: ``.`` free, ``L`` start/landing zone, ``N`` no-fly zone, ``T`` tall building,
+  ``b`` small building;
+* a ``.png`` layout, one pixel per cell, top row = north, in the reference implementation's channel
+  code: red = may not be entered (Z), green = blocks radio links (B), blue = start/landing zone. So
+  red = NFZ, yellow (red + green) = tall building, green = small building, blue = landing. Black is
+  free; white is free too (deviation from the reference, where white would set all three layers:
+  image editors start from white canvases). Pixels with alpha < 128 are free. Cyan and magenta have no
+  meaning and are rejected. A channel counts as set at >= 128.
+
+A ``.txt`` or ``.png`` given directly gets defaults (documented in :func:`default_scenario_ranges`
+and :func:`default_global_pool`): cell 10 m, cell-edge SNR -25 dB, manhattan32's scenario ranges with
+the flight time scaled by the map side, ``global_pool`` such that ``(2M - 1) // global_pool`` stays
+near 21 (3 for M = 32, 5 for M = 50, as in the paper), ``local_size`` 17.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uav_harvest.errors import UserInputError
+from uav_harvest.files import atomic_write
+
+LEGEND = {".": "free", "L": "landing", "N": "nfz", "T": "tall", "b": "small"}
+LEGEND_DESCRIPTION = "'.' free, 'L' start/landing zone, 'N' no-fly zone, 'T' tall building, 'b' small building"
+
+#: Largest supported side in cells: the LoS table grows with the fourth power of the side.
+MAX_MAP_SIDE = 128
+
+DEFAULT_CELL_SIZE = 10.0
+DEFAULT_CELL_EDGE_SNR_DB = -25.0
+DEFAULT_LOCAL_SIZE = 17
+#: The paper's global maps are about 21 cells wide after pooling (63 // 3 = 21; 99 // 5 = 19).
+TARGET_GLOBAL_SIDE = 21
+
+MAP_SUFFIXES = (".yaml", ".yml", ".txt", ".png")
+
+
+@dataclass(frozen=True)
+class ScenarioRanges:
+    """Inclusive ranges from which each episode's scenario is drawn (FACTS.md, scenario ranges)."""
+
+    uavs: tuple[int, int]
+    devices: tuple[int, int]
+    data: tuple[float, float]  # initial data per device, uniform
+    flight_time: tuple[int, int]  # steps, drawn per UAV
+
+    def __post_init__(self) -> None:
+        for name, low_bound in (("uavs", 1), ("devices", 1), ("flight_time", 1)):
+            low, high = getattr(self, name)
+            if not (isinstance(low, (int, np.integer)) and isinstance(high, (int, np.integer))):
+                raise ValueError(f"ScenarioRanges.{name} must hold integers, got {(low, high)}")
+            if not low_bound <= low <= high:
+                raise ValueError(f"ScenarioRanges.{name} must satisfy {low_bound} <= min <= max, got {(low, high)}")
+            object.__setattr__(self, name, (int(low), int(high)))
+        low, high = self.data
+        if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low <= high):
+            raise ValueError(f"ScenarioRanges.data must satisfy 0 < min <= max, got {(low, high)}")
+        object.__setattr__(self, "data", (float(low), float(high)))
+
+    def as_dict(self) -> dict[str, list]:
+        return {"uavs": list(self.uavs), "devices": list(self.devices), "data": list(self.data),
+                "flight_time": list(self.flight_time)}
+
+
+def default_scenario_ranges(width: int, height: int, num_landing: int, num_device_cells: int) -> ScenarioRanges:
+    """manhattan32's ranges, fitted to a map without metadata.
+
+    UAVs 1..3 and devices 3..10 (capped by the landing and device-eligible cells), data 5..20, flight
+    time 50..150 steps scaled by side / 32 (a UAV needs about as many steps to cross a bigger map).
+    """
+    side = max(width, height)
+    max_uavs = max(1, min(3, num_landing))
+    max_devices = max(1, min(10, num_device_cells))
+    scale = side / 32.0
+    flight_low = max(1, round(50 * scale))
+    flight_high = max(flight_low, round(150 * scale))
+    return ScenarioRanges(uavs=(1, max_uavs), devices=(min(3, max_devices), max_devices), data=(5.0, 20.0),
+                          flight_time=(flight_low, flight_high))
+
+
+def default_global_pool(width: int, height: int) -> int:
+    """Pooling factor g whose global map side (2M - 1) // g is closest to 21 (ties: the smaller g).
+
+    3 for M = 32 (21 x 21) and 5 for M = 50 (19 x 19), as in the paper.
+    """
+    centered_side = 2 * max(width, height) - 1
+    return min(range(1, centered_side + 1), key=lambda pool: (abs(centered_side // pool - TARGET_GLOBAL_SIDE), pool))
+
+
+def default_local_size(width: int, height: int) -> int:
+    """17 (the paper), shrunk to the centered map's side for maps smaller than 9 cells."""
+    return min(DEFAULT_LOCAL_SIZE, 2 * max(width, height) - 1)
+
+
+@dataclass(frozen=True, eq=False)
+class GridMap:
+    name: str
+    cell_size: float
+    cell_edge_snr_db: float
+    nfz: np.ndarray
+    tall: np.ndarray
+    small: np.ndarray
+    landing: np.ndarray
+    metadata: dict = field(default_factory=dict)
+    #: None: filled by :func:`default_scenario_ranges`.
+    scenario_ranges: ScenarioRanges | None = None
+    #: 0: filled by :func:`default_global_pool`.
+    global_pool: int = 0
+    #: 0: filled by :func:`default_local_size`.
+    local_size: int = 0
+    #: The file the map was read from (the YAML for a bundled map), None if built in memory.
+    source: Path | None = None
+
+    def __post_init__(self) -> None:
+        layers = {}
+        for name in ("nfz", "tall", "small", "landing"):
+            layer = np.array(getattr(self, name), dtype=bool)  # a private copy: the hash caches its content
+            if layer.ndim != 2:
+                raise ValueError(f"GridMap.{name} must be 2-D [x, y], got shape {layer.shape}")
+            layer.setflags(write=False)
+            layers[name] = layer
+            object.__setattr__(self, name, layer)
+        shapes = {layer.shape for layer in layers.values()}
+        if len(shapes) != 1:
+            raise ValueError(f"GridMap layers differ in shape: {sorted(shapes)}")
+        if self.scenario_ranges is None:
+            object.__setattr__(self, "scenario_ranges", default_scenario_ranges(
+                self.width, self.height, int(self.landing.sum()), int(self.device_cells.sum())))
+        if not self.global_pool:
+            object.__setattr__(self, "global_pool", default_global_pool(self.width, self.height))
+        if not self.local_size:
+            object.__setattr__(self, "local_size", default_local_size(self.width, self.height))
+
+    @property
+    def width(self) -> int:
+        return int(self.nfz.shape[0])
+
+    @property
+    def height(self) -> int:
+        return int(self.nfz.shape[1])
+
+    @cached_property
+    def obstacles(self) -> np.ndarray:
+        """Z: cells a UAV may not enter (tall buildings and no-fly zones)."""
+        return self.tall | self.nfz
+
+    @cached_property
+    def blocking(self) -> np.ndarray:
+        """B: cells that block radio links (all buildings)."""
+        return self.tall | self.small
+
+    @cached_property
+    def device_cells(self) -> np.ndarray:
+        """Cells where a device may be placed: not a building, not landing (NFZ allowed)."""
+        return ~(self.blocking | self.landing)
+
+    @cached_property
+    def flyable(self) -> np.ndarray:
+        """Cells a UAV may occupy: everything outside Z."""
+        return ~self.obstacles
+
+    @cached_property
+    def free(self) -> np.ndarray:
+        """Cells with no feature at all ('.')."""
+        return ~(self.nfz | self.tall | self.small | self.landing)
+
+    @cached_property
+    def content_hash(self) -> str:
+        """sha256 of the layers and the physical parameters: names a map's content, not its file."""
+        digest = hashlib.sha256()
+        digest.update(f"{self.width}x{self.height}:{self.cell_size}:{self.cell_edge_snr_db}".encode())
+        for layer in (self.nfz, self.tall, self.small, self.landing):
+            digest.update(np.ascontiguousarray(layer, dtype=np.uint8).tobytes())
+        return digest.hexdigest()
+
+    def text_rows(self) -> list[str]:
+        """The layout in the text format, northern row first (raises ValueError on overlapping layers)."""
+        overlap = (self.nfz.astype(int) + self.tall + self.small + self.landing) > 1
+        if overlap.any():
+            x, y = (int(v) for v in np.argwhere(overlap)[0])
+            raise ValueError(f"cell ({x}, {y}) of map '{self.name}' is in several layers; the text format holds one")
+        chars = np.full((self.width, self.height), ".", dtype="<U1")
+        chars[self.landing] = "L"
+        chars[self.nfz] = "N"
+        chars[self.tall] = "T"
+        chars[self.small] = "b"
+        return ["".join(chars[:, y]) for y in range(self.height - 1, -1, -1)]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Loading
+
+
+def bundled_maps_dir() -> Path:
+    from uav_harvest.resources import share_path
+
+    return share_path("maps")
+
+
+def bundled_map_names() -> list[str]:
+    directory = bundled_maps_dir()
+    if not directory.is_dir():
+        return []
+    return sorted(path.stem for path in directory.glob("*.yaml"))
+
+
+def load_map(name_or_path: str | Path) -> GridMap:
+    """A bundled map by name, or a ``.yaml``, ``.txt`` or ``.png`` map file (see the module docstring)."""
+    path = Path(name_or_path)
+    if isinstance(name_or_path, str) and not path.suffix and len(path.parts) == 1:
+        names = bundled_map_names()
+        if name_or_path not in names:
+            listing = ", ".join(names) if names else "(none found)"
+            raise UserInputError(
+                f"unknown map '{name_or_path}': bundled maps are {listing}; "
+                "or give a path to a .yaml, .txt or .png map file")
+        return _load_yaml_map(bundled_maps_dir() / f"{name_or_path}.yaml")
+    suffix = path.suffix.lower()
+    if path.is_dir():
+        raise UserInputError(f"{path}: is a directory, not a map file (.yaml, .txt or .png)")
+    if suffix not in MAP_SUFFIXES:
+        raise UserInputError(f"{path}: unsupported map file type '{path.suffix}' (use .yaml, .txt or .png)")
+    _require_file(path)
+    if suffix in (".yaml", ".yml"):
+        return _load_yaml_map(path)
+    nfz, tall, small, landing = _read_layout(path)
+    return _build_map(path.stem, DEFAULT_CELL_SIZE, DEFAULT_CELL_EDGE_SNR_DB, (nfz, tall, small, landing),
+                      source=path)
+
+
+def _require_file(path: Path) -> None:
+    if not path.exists():
+        raise UserInputError(f"map file not found: {path}")
+    if not path.is_file():
+        raise UserInputError(f"{path}: not a regular file")
+
+
+def _read_bytes(path: Path) -> bytes:
+    _require_file(path)
+    try:
+        return path.read_bytes()
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read: {error.strerror or error}") from None
+
+
+def _read_layout(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    if path.suffix.lower() == ".png":
+        return parse_map_png(path)
+    return parse_map_text(_read_bytes(path), str(path))
+
+
+def _position(data: bytes, offset: int) -> tuple[int, int]:
+    """1-based (row, column) of a byte offset; the column counts characters of the valid prefix."""
+    row = data.count(b"\n", 0, offset) + 1
+    line_start = data.rfind(b"\n", 0, offset) + 1
+    column = len(data[line_start:offset].decode("utf-8", errors="replace")) + 1
+    return row, column
+
+
+def parse_map_text(data: bytes | str, label: str = "<map>") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(nfz, tall, small, landing) [x, y] from the text format; ``label`` names the file in errors."""
+    if isinstance(data, bytes):
+        nul = data.find(b"\x00")
+        if nul >= 0:
+            row, column = _position(data, nul)
+            raise UserInputError(f"{label}: row {row}, column {column}: NUL byte, this is not a text map (binary file?)")
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as error:
+            row, column = _position(data, error.start)
+            raise UserInputError(f"{label}: row {row}, column {column}: not UTF-8 text (binary file?)") from None
+    else:
+        text = data
+    if text.startswith("\ufeff"):  # a byte-order mark left by some editors
+        text = text[1:]
+    # (1-based line number, row text); trailing blanks are editor noise, not cells
+    candidates = [(number, line.rstrip()) for number, line in enumerate(text.split("\n"), start=1)
+                  if not line.startswith("#")]
+    filled = [index for index, (_, line) in enumerate(candidates) if line]
+    grid_rows = candidates[filled[0]:filled[-1] + 1] if filled else []
+    for number, line in grid_rows:
+        if not line:
+            raise UserInputError(f"{label}: row {number}, column 1: empty line inside the grid")
+    if not grid_rows:
+        raise UserInputError(f"{label}: no grid rows (the file is empty or holds only comments)")
+    first_number, first_row = grid_rows[0]
+    width = len(first_row)
+    height = len(grid_rows)
+    _check_side(label, width, height)
+    for number, line in grid_rows:
+        for column, char in enumerate(line, start=1):
+            if char not in LEGEND:
+                raise UserInputError(
+                    f"{label}: row {number}, column {column}: unknown character {char!r}; "
+                    f"the legend is {LEGEND_DESCRIPTION}")
+        if len(line) != width:
+            raise UserInputError(
+                f"{label}: row {number}, column {min(len(line), width) + 1}: ragged rows, this row has "
+                f"{len(line)} cells but row {first_number} has {width}")
+    chars = np.array([list(line) for _, line in grid_rows], dtype="<U1")  # [text row, column]
+    cells = chars[::-1, :].T  # [x, y]: text row r is y = height - 1 - r
+    return cells == "N", cells == "T", cells == "b", cells == "L"
+
+
+def _check_side(label: str, width: int, height: int) -> None:
+    if max(width, height) > MAX_MAP_SIDE:
+        raise UserInputError(
+            f"{label}: {width} x {height} cells is larger than the supported {MAX_MAP_SIDE} x {MAX_MAP_SIDE} "
+            "(the LoS table grows with the fourth power of the side)")
+
+
+def parse_map_png(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(nfz, tall, small, landing) [x, y] from a PNG in the reference colour code (module docstring)."""
+    from PIL import Image, UnidentifiedImageError
+
+    _require_file(path)
+    try:
+        with Image.open(path) as image:
+            image.load()
+            rgba = np.asarray(image.convert("RGBA"))
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as error:
+        reason = (str(error).splitlines() or [type(error).__name__])[0]
+        raise UserInputError(f"{path}: not a readable PNG image ({reason})") from None
+    height, width = rgba.shape[:2]
+    _check_side(str(path), width, height)
+    opaque = rgba[:, :, 3] >= 128
+    red, green, blue = ((rgba[:, :, channel] >= 128) & opaque for channel in range(3))
+    white = red & green & blue
+    red, green, blue = red & ~white, green & ~white, blue & ~white
+    meaningless = blue & (red | green)
+    if meaningless.any():
+        row, column = (int(v) + 1 for v in np.argwhere(meaningless)[0])
+        rgb = tuple(int(v) for v in rgba[row - 1, column - 1, :3])
+        raise UserInputError(
+            f"{path}: row {row}, column {column}: colour {rgb} has no meaning; use black/white free, red NFZ, "
+            "yellow tall building, green small building, blue landing")
+    to_cells = lambda image_layer: image_layer[::-1, :].T  # noqa: E731  [row, col] -> [x, y], top row north
+    nfz = red & ~green
+    tall = red & green
+    small = green & ~red
+    return to_cells(nfz), to_cells(tall), to_cells(small), to_cells(blue)
+
+
+# YAML ----------------------------------------------------------------------------------------------
+
+_YAML_KEYS = {"name", "description", "cell_size", "cell_edge_snr_db", "layout", "scenario", "observation"}
+_SCENARIO_KEYS = ("uavs", "devices", "data", "flight_time")
+_OBSERVATION_KEYS = ("global_pool", "local_size")
+
+
+class _YamlContext:
+    """Error messages naming the file, the dotted key and its line in the YAML."""
+
+    def __init__(self, path: Path, text: str):
+        import yaml
+
+        self.path = path
+        self.lines: dict[str, int] = {}
+        try:
+            root = yaml.compose(text, Loader=yaml.SafeLoader)
+        except yaml.YAMLError:
+            root = None
+        self._index(root, "")
+
+    def _index(self, node: Any, prefix: str) -> None:
+        import yaml
+
+        if isinstance(node, yaml.MappingNode):
+            for key_node, value_node in node.value:
+                key = f"{prefix}{key_node.value}"
+                self.lines.setdefault(key, key_node.start_mark.line + 1)
+                self._index(value_node, f"{key}.")
+
+    def error(self, key: str, message: str) -> UserInputError:
+        line = self.lines.get(key)
+        where = f"line {line}, " if line else ""
+        return UserInputError(f"{self.path}: {where}key '{key}': {message}")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _range(context: _YamlContext, key: str, value: Any, integer: bool, minimum: float, strict: bool = False):
+    kind = "integers" if integer else "numbers"
+    bound = f"{minimum} < min" if strict else f"{minimum} <= min"
+    expectation = f"expected [min, max] {kind} with {bound} <= max"
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
+        raise context.error(key, f"{expectation}, got {value!r}")
+    if integer and not all(isinstance(v, int) for v in value):
+        raise context.error(key, f"{expectation}, got {value!r}")
+    low, high = value
+    if low > high or low < minimum or (strict and low <= minimum):
+        raise context.error(key, f"{expectation}, got {value!r}")
+    return (int(low), int(high)) if integer else (float(low), float(high))
+
+
+def _load_yaml_map(path: Path) -> GridMap:
+    import yaml
+
+    data = _read_bytes(path)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        row, column = _position(data, error.start)
+        raise UserInputError(f"{path}: row {row}, column {column}: not UTF-8 text") from None
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"row {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        raise UserInputError(f"{path}: {where}invalid YAML: {problem}") from None
+    context = _YamlContext(path, text)
+    if not isinstance(document, dict):
+        raise UserInputError(f"{path}: expected a mapping of map metadata (name, layout, ...), got {type(document).__name__}")
+    for key in document:
+        if key not in _YAML_KEYS:
+            raise context.error(str(key), f"unknown key; allowed: {', '.join(sorted(_YAML_KEYS))}")
+
+    name = document.get("name", path.stem)
+    if not (isinstance(name, str) and name.strip()):
+        raise context.error("name", f"expected a non-empty string, got {name!r}")
+    cell_size = document.get("cell_size", DEFAULT_CELL_SIZE)
+    if not (_is_number(cell_size) and cell_size > 0):
+        raise context.error("cell_size", f"expected a positive number of metres, got {cell_size!r}")
+    snr = document.get("cell_edge_snr_db", DEFAULT_CELL_EDGE_SNR_DB)
+    if not _is_number(snr):
+        raise context.error("cell_edge_snr_db", f"expected a number (dB), got {snr!r}")
+    description = document.get("description", "")
+    if not isinstance(description, str):
+        raise context.error("description", f"expected a string, got {description!r}")
+
+    if "layout" not in document:
+        raise UserInputError(f"{path}: missing key 'layout' (the .txt or .png file with the cells)")
+    layout = document["layout"]
+    if not (isinstance(layout, str) and Path(layout).suffix.lower() in (".txt", ".png")):
+        raise context.error("layout", f"expected the name of a .txt or .png file, got {layout!r}")
+    layout_path = path.parent / layout
+    if not layout_path.exists():
+        raise context.error("layout", f"layout file not found: {layout_path}")
+    layers = _read_layout(layout_path)
+
+    scenario = document.get("scenario", {})
+    if not isinstance(scenario, dict):
+        raise context.error("scenario", f"expected a mapping with {', '.join(_SCENARIO_KEYS)}, got {scenario!r}")
+    for key in scenario:
+        if key not in _SCENARIO_KEYS:
+            raise context.error(f"scenario.{key}", f"unknown key; allowed: {', '.join(_SCENARIO_KEYS)}")
+    observation = document.get("observation", {})
+    if not isinstance(observation, dict):
+        raise context.error("observation", f"expected a mapping with {', '.join(_OBSERVATION_KEYS)}, got {observation!r}")
+    for key in observation:
+        if key not in _OBSERVATION_KEYS:
+            raise context.error(f"observation.{key}", f"unknown key; allowed: {', '.join(_OBSERVATION_KEYS)}")
+
+    width, height = layers[0].shape
+    nfz, tall, small, landing = layers
+    num_landing = int(landing.sum())
+    num_device_cells = int((~(tall | small | landing)).sum())
+    defaults = default_scenario_ranges(width, height, max(num_landing, 1), max(num_device_cells, 1))
+    ranges = {}
+    for key, integer, minimum, strict in (("uavs", True, 1, False), ("devices", True, 1, False),
+                                          ("data", False, 0.0, True), ("flight_time", True, 1, False)):
+        value = scenario.get(key)
+        ranges[key] = getattr(defaults, key) if value is None else _range(context, f"scenario.{key}", value,
+                                                                            integer, minimum, strict)
+    if num_landing and ranges["uavs"][1] > num_landing:
+        raise context.error("scenario.uavs", f"up to {ranges['uavs'][1]} UAVs but the layout has only "
+                                             f"{num_landing} landing cells")
+    if num_device_cells and ranges["devices"][1] > num_device_cells:
+        raise context.error("scenario.devices", f"up to {ranges['devices'][1]} devices but the layout has only "
+                                                f"{num_device_cells} device-eligible cells")
+
+    centered_side = 2 * max(width, height) - 1
+    global_pool = observation.get("global_pool", default_global_pool(width, height))
+    if not (isinstance(global_pool, int) and not isinstance(global_pool, bool) and 1 <= global_pool <= centered_side):
+        raise context.error("observation.global_pool",
+                            f"expected an integer from 1 to {centered_side} (the centered map's side), got {global_pool!r}")
+    local_size = observation.get("local_size", default_local_size(width, height))
+    if not (isinstance(local_size, int) and not isinstance(local_size, bool) and local_size % 2 == 1
+            and 1 <= local_size <= centered_side):
+        raise context.error("observation.local_size",
+                            f"expected an odd integer from 1 to {centered_side} (the centered map's side), got {local_size!r}")
+
+    metadata = {"description": description} if description else {}
+    return _build_map(name, float(cell_size), float(snr), layers, source=path, metadata=metadata,
+                      scenario_ranges=ScenarioRanges(**ranges), global_pool=global_pool, local_size=local_size)
+
+
+def _build_map(name: str, cell_size: float, snr: float, layers, source: Path, **extra) -> GridMap:
+    nfz, tall, small, landing = layers
+    label = str(source)
+    if not landing.any():
+        raise UserInputError(f"{label}: no landing cell ('L', or blue in a PNG): a map needs at least one "
+                             "start/landing cell")
+    if not (~(tall | small | landing)).any():
+        raise UserInputError(f"{label}: no cell where a device may be placed (free or no-fly zone)")
+    return GridMap(name=name, cell_size=cell_size, cell_edge_snr_db=snr, nfz=nfz, tall=tall, small=small,
+                   landing=landing, source=source, **extra)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Saving, checks, statistics
+
+
+def save_map_text(grid_map: GridMap, path: str | Path) -> None:
+    """Write the layout in the text format (``load_map`` reads it back to the same layers)."""
+    try:
+        rows = grid_map.text_rows()
+    except ValueError as error:
+        raise UserInputError(str(error)) from None
+    header = [
+        f"# {grid_map.name}: {grid_map.width} x {grid_map.height} cells of {grid_map.cell_size:g} m.",
+        "# One character per cell; the first grid row is the map's top (north) edge.",
+        "#   .  free cell          L  start/landing zone",
+        "#   N  no-fly zone (may not be entered; does not block radio links)",
+        "#   T  tall building (may not be entered; blocks radio links)",
+        "#   b  small building (may be flown over; blocks radio links)",
+    ]
+    atomic_write(path, ("\n".join(header + rows) + "\n").encode())
+
+
+def save_map_png(grid_map: GridMap, path: str | Path) -> None:
+    """Write the layout as a PNG in the colour code :func:`parse_map_png` reads (one pixel per cell)."""
+    import io
+
+    from PIL import Image
+
+    grid_map.text_rows()  # raises on overlapping layers, which a pixel cannot hold either
+    to_image = lambda layer: layer.T[::-1, :]  # noqa: E731  [x, y] -> [row, col], north on top
+    red = to_image(grid_map.nfz | grid_map.tall)
+    green = to_image(grid_map.blocking)
+    blue = to_image(grid_map.landing)
+    rgb = (np.stack([red, green, blue], axis=-1) * 255).astype(np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(rgb, mode="RGB").save(buffer, format="PNG")
+    atomic_write(path, buffer.getvalue())
+
+
+def check_capacity(grid_map: GridMap, num_uavs: int, num_devices: int) -> None:
+    """UserInputError if the map cannot hold ``num_uavs`` distinct start cells and ``num_devices`` devices."""
+    landing = int(grid_map.landing.sum())
+    device_cells = int(grid_map.device_cells.sum())
+    if num_uavs > landing:
+        raise UserInputError(f"map '{grid_map.name}' has {landing} landing cells, fewer than the {num_uavs} UAVs asked")
+    if num_devices > device_cells:
+        raise UserInputError(f"map '{grid_map.name}' has {device_cells} device-eligible cells, fewer than the "
+                             f"{num_devices} devices asked")
+
+

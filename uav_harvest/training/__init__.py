@@ -1,0 +1,1 @@
+"""Training: the in-process DDQN trainer and the recipes that chain its phases into a shipped policy."""

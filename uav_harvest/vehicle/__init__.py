@@ -1,0 +1,1 @@
+"""Vehicles: telemetry conversion between real (or fake) vehicles and the mission, and fake-vehicle physics."""
