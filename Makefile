@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check -q
 # DDS discovery stays on loopback for everything make starts (the network is an explicit opt-in:
-# UAV_HARVEST_NETWORK=1, see README).
+# UAV_HARVEST_NETWORK=1, see docs/install.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 PYTEST_ARGS ?=
 
@@ -60,7 +60,7 @@ test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # The same numbers on another CPU's code path: float64 log2/power/exp differ in the last bit between
-# numpy's AVX-512 and AVX2 kernels, so results must hold within tolerance on either (README, Bags).
+# numpy's AVX-512 and AVX2 kernels, so results must hold within tolerance on either (docs/bags.md).
 test-simd: setup
 	@features="$$($(PY) scripts/npy_other_simd.py)"; \
 	if [ -z "$$features" ]; then echo "test-simd: numpy runs its baseline path only here; nothing to switch"; \

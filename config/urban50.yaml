@@ -44,8 +44,8 @@
     fsync: false            # true: also fsync after each flush (power loss)
 
 # --telemetry fake / bag:PATH: telemetry_bridge replaces world_sim. These values suit the fast fake
-# vehicles below (the node defaults suit real drones: max_speed_mps 15, min_step_s 2.0, ...; README,
-# "Real drones: telemetry bridge").
+# vehicles below (the node defaults suit real drones: max_speed_mps 15, min_step_s 2.0, ...;
+# docs/real-drones.md).
 /**/telemetry_bridge:
   ros__parameters:
     max_speed_mps: 60.0     # faster apparent motion between two poses is a jump (unhealthy)

@@ -16,7 +16,7 @@ def share_dirs() -> list[Path]:
     """Candidate roots, most specific first: the repository, this prefix's share/, the ament index."""
     candidates = [_REPO_ROOT, Path(sys.prefix) / "share" / PACKAGE_NAME]
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory  # deferred: ament_index_python
 
         candidates.append(Path(get_package_share_directory(PACKAGE_NAME)))
     except Exception:  # ament_index_python absent or package not indexed: the first two suffice

@@ -257,7 +257,7 @@ def test_replay_republishes_the_mission_as_it_was_recorded(peer):
 def test_start_paused_waits_for_the_resume_service(peer):
     from std_srvs.srv import Trigger
 
-    from uav_harvest.bags.replayer import RESUME_SERVICE
+    from uav_harvest.nodes.bag_player import RESUME_SERVICE
     from uav_harvest.ros.processes import NodeProcess
 
     recorded = bag_transitions(sample_bag())

@@ -2,7 +2,9 @@
 
 ``mcap_writer`` writes them crash-safely (the recorder node uses it), ``layout`` finds a bag's files
 and refuses broken ones, ``reader`` reads them with rosbags, ``repair`` recovers a bag whose recorder
-died, ``info`` describes a bag, ``resim`` re-simulates a recorded mission bit for bit, ``metrics``
-recomputes its metrics, ``replayer`` republishes it on DDS, ``experience`` feeds it to the learner's
-replay memory, ``simulated`` writes the bag of a mission flown in-process. See bags/README.md.
+died, ``info`` describes a bag, ``resim`` re-simulates a recorded mission (exactly in its discrete state,
+within a stated tolerance in its continuous values), ``metrics`` recomputes its metrics, ``experience``
+feeds it to the learner's replay memory, ``simulated`` writes the bag of a mission flown in-process,
+``metadata`` is the project's metadata record. Republishing a bag on DDS is a node's work
+(:mod:`uav_harvest.nodes.bag_player`). No rclpy here. See docs/bags.md.
 """

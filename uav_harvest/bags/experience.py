@@ -17,8 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_harvest.sim.state import MissionBatch
+from uav_harvest.bags.reader import read_mission_bag
 from uav_harvest.errors import UserInputError
+from uav_harvest.sim.state import MissionBatch
+from uav_harvest.sim.types import UavStatus
 
 TRANSITION = "uav_harvest_msgs/msg/Transition"
 DESCRIPTION = "uav_harvest_msgs/msg/MissionDescription"
@@ -54,14 +56,12 @@ def find_bags(directory: str | Path) -> list[Path]:
 
 
 def _flying(message) -> np.ndarray:
-    from uav_harvest.sim.types import UavStatus
-
     return np.array([int(u.status) == UavStatus.FLYING for u in message.uavs], dtype=bool)
 
 
 def transition_experience(message) -> Experience:
     """The replay tuple of one Transition message (rclpy or rosbags object)."""
-    from uav_harvest.ros.convert import transition_actions, world_state_from_msg
+    from uav_harvest.ros.convert import transition_actions, world_state_from_msg  # deferred: uav_harvest_msgs
 
     state = world_state_from_msg(message.state)
     next_state = world_state_from_msg(message.next_state)
@@ -74,8 +74,6 @@ def transition_experience(message) -> Experience:
 
 
 def _recorded_transitions(path: str | Path, map_hash: str | None) -> list:
-    from uav_harvest.bags.reader import read_mission_bag
-
     bag = read_mission_bag(path, types={TRANSITION, DESCRIPTION})
     if map_hash is not None:
         hashes = {d.map_hash for _, d in bag.of_type(DESCRIPTION)} or {bag.mission_metadata.get("map_hash", "")}

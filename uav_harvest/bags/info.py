@@ -18,7 +18,7 @@ METRICS = "uav_harvest_msgs/msg/MissionMetrics"
 
 
 def _decode_all(scan: McapScan, type_name: str) -> list[Any]:
-    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.decoder import DecoderFactory  # deferred: mcap_ros2
 
     factory = DecoderFactory()
     decoded = []

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from uav_harvest.errors import UserInputError
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -54,8 +56,6 @@ def file_state(path: Path) -> str:
 
 
 def _read_information(directory: Path) -> dict[str, Any]:
-    import yaml
-
     path = directory / "metadata.yaml"
     try:
         document = yaml.safe_load(path.read_text())

@@ -23,10 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import yaml
 from mcap.writer import CompressionType, Writer
 
-from uav_harvest.files import atomic_write
 from uav_harvest.bags.schema import full_definition, ros_type_name, type_hash
+from uav_harvest.files import atomic_write
 
 #: Default bytes of message data per chunk. Small chunks bound what a crash loses; zstd still
 #: compresses the repetitive mission messages about 5x at this size.
@@ -136,11 +137,11 @@ class McapBagWriter:
 
     def write(self, topic: str, message: Any, log_time_ns: int, qos_profiles: str = "") -> None:
         """Serialize an rclpy message and write it (the topic is registered on first use)."""
-        from rclpy.serialization import serialize_message
+        from uav_harvest.ros.convert import serialize  # deferred: uav_harvest_msgs
 
         if topic not in self.stats.per_topic:
             self.add_topic(topic, ros_type_name(type(message)), qos_profiles)
-        self.write_serialized(topic, serialize_message(message), log_time_ns)
+        self.write_serialized(topic, serialize(message), log_time_ns)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """An MCAP metadata record ``name`` with string values, on disk at once (it survives a crash)."""
@@ -221,7 +222,6 @@ def _qos_list(qos_profiles: str) -> list[dict[str, Any]]:
 def _parsed_qos_list(qos_profiles: str) -> list[dict[str, Any]]:
     # Parsed once per distinct text: metadata.yaml is rewritten on every flush (the recorder flushes
     # during the mission), and parsing every channel's QoS each time cost as much as the dump itself.
-    import yaml
 
     if not qos_profiles.strip():
         return []
@@ -231,7 +231,6 @@ def _parsed_qos_list(qos_profiles: str) -> list[dict[str, Any]]:
 
 def _yaml_dumper():
     """libyaml's emitter where PyYAML has it (same text, about 4x faster), else the pure-Python one."""
-    import yaml
 
     return getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
@@ -277,7 +276,6 @@ def rosbag2_metadata(file_name: str, topics: list[TopicCount], first_ns: int | N
 
 def write_metadata_yaml(directory: Path, information: dict[str, Any]) -> None:
     """Write ``<directory>/metadata.yaml`` atomically (a crash leaves the old or the new one)."""
-    import yaml
 
     text = yaml.dump({"rosbag2_bagfile_information": information}, Dumper=_yaml_dumper(), sort_keys=False,
                      default_flow_style=False, allow_unicode=True, width=100_000)
@@ -317,8 +315,6 @@ class Rosbag2BagWriter(McapBagWriter):
         self._write_metadata_yaml()
 
     def _before_finish(self) -> None:
-        import yaml
-
         # rosbag2's MCAP plugin keeps the bag's metadata in the file too (record "rosbag2").
         self._writer.add_metadata(name="rosbag2", data={
             "serialized_metadata": yaml.safe_dump(self.information(flushed_only=False), sort_keys=False),

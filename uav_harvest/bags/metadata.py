@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 
+import uav_harvest
+from uav_harvest.bags.schema import type_hash
+from uav_harvest.ros import topics
 
 METADATA_NAME = "uav_harvest"
 
@@ -15,10 +18,7 @@ BAG_FORMAT = "2"
 
 def mission_metadata(description, sim_namespace: str = "") -> dict[str, str]:
     """The ``uav_harvest`` metadata of a MissionDescription (all values strings)."""
-    import uav_harvest
-    from uav_harvest.bags.schema import type_hash
-    from uav_harvest.ros import topics
-    from uav_harvest.ros.convert import scenario_from_msg
+    from uav_harvest.ros.convert import scenario_from_msg  # deferred: uav_harvest_msgs
 
     scenario = scenario_from_msg(description.scenario)
     started = description.started.sec * 1_000_000_000 + description.started.nanosec

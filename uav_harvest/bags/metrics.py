@@ -18,6 +18,8 @@ from uav_harvest.bags.reader import (
     select_mission,
 )
 from uav_harvest.errors import UserInputError
+from uav_harvest.sim.safety import RULE_REJECTIONS, SafetyReason
+from uav_harvest.sim.types import UavStatus
 
 #: Relative tolerance of sums of float32 step values against float64 totals.
 FLOAT_TOLERANCE = 1e-5
@@ -26,8 +28,6 @@ SAFETY_DECISIONS = "uav_harvest_msgs/msg/SafetyDecisions"
 
 def recompute_metrics(bag: MissionBag, mission_id: str | None = None) -> dict[str, Any]:
     """collection_ratio, all_landed, cral, steps, data_initial/collected, data_per_uav, safety_replacements."""
-    from uav_harvest.sim.safety import RULE_REJECTIONS, SafetyReason
-    from uav_harvest.sim.types import UavStatus
 
     mission_id = select_mission(bag, mission_id)
     states = {int(m.step): m for _, m in bag.of_type(WORLD_STATE) if m.mission_id == mission_id}

@@ -12,7 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from uav_harvest.bags.layout import locate_bag
+from uav_harvest.bags.schema import schema_difference
 from uav_harvest.errors import UserInputError
+from uav_harvest.report.trajectory_plot import MissionTrace
 
 APPLICATION_SCHEMA_PREFIX = "uav_harvest_msgs/"
 
@@ -41,13 +44,11 @@ class MissionBag:
 
 
 def _mcap_files(path: Path) -> list[Path]:
-    from uav_harvest.bags.layout import locate_bag
-
     return locate_bag(path).files
 
 
 def read_metadata(files: list[Path]) -> dict[str, dict[str, str]]:
-    from mcap.reader import make_reader
+    from mcap.reader import make_reader  # deferred: mcap
 
     records: dict[str, dict[str, str]] = {}
     for file in files:
@@ -68,9 +69,7 @@ def read_mission_bag(path: str | Path, topics: set[str] | None = None, types: se
     ``require_current_schemas`` a bag whose uav_harvest_msgs definitions differ from the installed
     ones is refused (:func:`check_current_schemas`) before any message is decoded.
     """
-    from rosbags.highlevel import AnyReader
-
-    from uav_harvest.bags.layout import locate_bag
+    from rosbags.highlevel import AnyReader  # deferred: rosbags
 
     path = Path(path)
     layout = locate_bag(path)
@@ -151,7 +150,6 @@ def mission_metrics_message(bag: MissionBag, mission_id: str) -> Any | None:
 
 def trace_from_bag(bag: MissionBag, mission_id: str | None = None):
     """The :class:`~uav_harvest.report.trajectory_plot.MissionTrace` of one recorded mission (the last by default)."""
-    from uav_harvest.report.trajectory_plot import MissionTrace
 
     mission_id = select_mission(bag, mission_id)
     states = _of_mission(bag, WORLD_STATE, mission_id)
@@ -188,7 +186,6 @@ def check_current_schemas(bag: MissionBag) -> None:
     The raw bytes of such a bag do not decode with today's messages (replay on DDS) and its fields
     are not what today's code expects (re-simulation), so it is refused with what differs.
     """
-    from uav_harvest.bags.schema import schema_difference
 
     recorder_version = bag.mission_metadata.get("recorder_package_version", "unknown")
     for type_name, text in sorted(bag.schemas.items()):

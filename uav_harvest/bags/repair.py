@@ -15,12 +15,14 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
-from mcap.data_stream import ReadDataStream
 
-from uav_harvest.files import atomic_write
+from uav_harvest.bags.layout import locate_bag
 from uav_harvest.errors import UserInputError
+from uav_harvest.files import atomic_write
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -156,7 +158,7 @@ class RepairReport:
 
 def write_scan(scan: McapScan, path: Path, chunk_size: int = 1024 * 1024, skip_metadata: tuple[str, ...] = ()) -> None:
     """Write the scanned content to ``path`` as a complete MCAP (same schemas, channels, records)."""
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import CompressionType, Writer  # deferred: mcap
 
     with open(path, "wb") as stream:
         writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
@@ -182,7 +184,7 @@ def write_scan(scan: McapScan, path: Path, chunk_size: int = 1024 * 1024, skip_m
 
 
 def _rosbag2_information(scan: McapScan, file_name: str, custom_data: dict[str, str]) -> dict:
-    from uav_harvest.bags.mcap_writer import TopicCount, rosbag2_metadata
+    from uav_harvest.bags.mcap_writer import TopicCount, rosbag2_metadata  # deferred: mcap
 
     counts = scan.topic_counts()
     topics = []
@@ -195,8 +197,6 @@ def _rosbag2_information(scan: McapScan, file_name: str, custom_data: dict[str, 
 
 
 def _old_custom_data(directory: Path) -> dict[str, str]:
-    import yaml
-
     try:
         document = yaml.safe_load((directory / "metadata.yaml").read_text())
         custom = document["rosbag2_bagfile_information"].get("custom_data") or {}
@@ -207,8 +207,7 @@ def _old_custom_data(directory: Path) -> dict[str, str]:
 
 def repair_bag(source: str | Path, output: str | Path | None = None) -> RepairReport:
     """Rewrite the bag at ``source`` (rosbag2 directory or bare .mcap) completely; in place without ``output``."""
-    from uav_harvest.bags.layout import locate_bag
-    from uav_harvest.bags.mcap_writer import storage_file_name, write_metadata_yaml
+    from uav_harvest.bags.mcap_writer import storage_file_name, write_metadata_yaml  # deferred: mcap
 
     layout = locate_bag(source, allow_incomplete=True)
     if len(layout.files) != 1:

@@ -34,6 +34,9 @@ from uav_harvest.bags.reader import (
     select_mission,
 )
 from uav_harvest.errors import UserInputError
+from uav_harvest.report.trajectory_plot import served_device
+from uav_harvest.sim.safety import SafetyReason, arbitrate, rejected_by_rules
+from uav_harvest.sim.world import UnsafeActionError, World
 
 SAFETY_DECISIONS = "uav_harvest_msgs/msg/SafetyDecisions"
 #: What re-simulation reads from a bag (nothing of the viewer topics).
@@ -220,7 +223,6 @@ def _acting(values: Any, acted: np.ndarray, fill: float) -> np.ndarray:
 def _reasons_for_step(decisions: dict[int, Any], step: int, world, requested: np.ndarray,
                       executed: np.ndarray) -> np.ndarray:
     """SafetyReason [1, I]: the recorded decisions, else the core safety rules applied to the requests."""
-    from uav_harvest.sim.safety import SafetyReason, arbitrate
 
     num_uavs = requested.shape[1]
     message = decisions.get(step)
@@ -239,10 +241,11 @@ def _reasons_for_step(decisions: dict[int, Any], step: int, world, requested: np
 def resimulate(bag: MissionBag, mission_id: str | None = None, los_table: np.ndarray | None = None,
                tolerance: Tolerance = TOLERANCE) -> ResimResult:
     """Re-run the recorded mission ``mission_id`` (the bag's last by default); see the module docstring."""
-    from uav_harvest.sim.safety import rejected_by_rules
-    from uav_harvest.report.trajectory_plot import served_device
-    from uav_harvest.sim.world import UnsafeActionError, World
-    from uav_harvest.ros.convert import grid_map_from_description, metrics_to_msg, scenario_from_msg
+    from uav_harvest.ros.convert import (  # deferred: uav_harvest_msgs
+        grid_map_from_description,
+        metrics_to_msg,
+        scenario_from_msg,
+    )
 
     mission_id = select_mission(bag, mission_id)
     description = mission_description(bag, mission_id)

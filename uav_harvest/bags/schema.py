@@ -7,6 +7,7 @@ exactly the messages the code publishes.
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import sys
@@ -89,7 +90,6 @@ def type_hash(type_name: str) -> str:
     rosbag2 (Jazzy) stores it per topic (``type_description_hash``); an empty string is what it
     writes when the hash is unknown, so a missing file is not an error.
     """
-    import json
 
     package, _, name = type_name.replace("/msg/", "/").partition("/")
     full_name = f"{package}/msg/{name}"

@@ -12,9 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+import uav_harvest
+from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
 from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.safety import rejected_by_rules
 from uav_harvest.sim.scenario import Scenario
 from uav_harvest.sim.state import MissionBatch
+from uav_harvest.sim.types import Action
+from uav_harvest.sim.world import World
 
 
 def write_simulated_mission(path: str | Path, grid_map: GridMap, scenario: Scenario,
@@ -26,13 +31,8 @@ def write_simulated_mission(path: str | Path, grid_map: GridMap, scenario: Scena
 
     ``path`` becomes a rosbag2 bag directory (``directory_layout``) or a bare .mcap file. Returns it.
     """
-    import uav_harvest
-    from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter
-    from uav_harvest.sim.safety import rejected_by_rules
-    from uav_harvest.sim.types import Action
-    from uav_harvest.sim.world import World
-    from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
-    from uav_harvest.ros import convert, topics
+    from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter  # deferred: mcap
+    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
 
     mission_id = mission_id or f"{grid_map.name}-{scenario.seed}-simulated"
     if world is None:
@@ -41,7 +41,7 @@ def write_simulated_mission(path: str | Path, grid_map: GridMap, scenario: Scena
     altitude = world.config.channel.uav_altitude_m
 
     def stamp(ns: int):
-        from builtin_interfaces.msg import Time
+        from builtin_interfaces.msg import Time  # deferred: builtin_interfaces
 
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from uav_harvest.bags.reader import DESCRIPTION, WORLD_STATE, mission_description, read_mission_bag, select_mission
-from uav_harvest.vehicle.fake_vehicle import RecordedTrack
+from uav_harvest.errors import UserInputError
 from uav_harvest.sim.scenario import Scenario
 from uav_harvest.sim.types import UavStatus
-from uav_harvest.errors import UserInputError
+from uav_harvest.vehicle.fake_vehicle import RecordedTrack
 
 
 @dataclass
@@ -27,7 +27,7 @@ class RecordedMission:
 
 def recorded_mission(path: str | Path, mission_id: str | None = None) -> RecordedMission:
     """The scenario and the per-UAV tracks of one mission of a bag (the last one by default)."""
-    from uav_harvest.ros.convert import scenario_from_msg
+    from uav_harvest.ros.convert import scenario_from_msg  # deferred: uav_harvest_msgs
 
     bag = read_mission_bag(path, types={WORLD_STATE, DESCRIPTION})
     mission_id = select_mission(bag, mission_id)

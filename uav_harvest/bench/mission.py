@@ -22,7 +22,14 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from uav_harvest.bags.reader import WORLD_STATE, read_mission_bag
 from uav_harvest.errors import UserInputError
+from uav_harvest.nodes.runtime import EXECUTOR_ENV, EXECUTORS
+from uav_harvest.ros.graph import GraphConfig, MissionGraph
+from uav_harvest.ros.params import bundled_config_path
+from uav_harvest.sim.maps import check_capacity, load_map
 
 TARGET_P99_MS = {3: 5.0, 8: 10.0}
 
@@ -60,7 +67,6 @@ def _stamp_ns(message) -> int:
 def step_latencies_ms(bag_path: Path, mission_id: str) -> tuple[list[float], dict[str, list[float]]]:
     """Gaps between consecutive WorldState stamps of one mission (ms), in step order, and each step's
     :data:`HOPS` (ms) where all its messages were recorded."""
-    from uav_harvest.bags.reader import WORLD_STATE, read_mission_bag
 
     bag = read_mission_bag(bag_path)
     stamps: dict[int, int] = {}
@@ -86,8 +92,6 @@ def step_latencies_ms(bag_path: Path, mission_id: str) -> tuple[list[float], dic
 
 
 def _executors(text: str) -> list[str]:
-    from uav_harvest.nodes.runtime import EXECUTORS
-
     names = [{"single": "classic"}.get(name.strip(), name.strip()) for name in text.split(",") if name.strip()]
     if not names or len(set(names)) != len(names) or not set(names) <= set(EXECUTORS):
         raise UserInputError(f"--executors: give each of events, classic at most once, got {text!r}")
@@ -96,8 +100,6 @@ def _executors(text: str) -> list[str]:
 
 def _summary(steps: list[float], first_steps: list[float], walls: list[float],
              hops: dict[str, list[float]], target: float | None) -> dict:
-    import numpy as np
-
     values = np.asarray(steps)
     p99 = float(np.percentile(values, 99))
     return {
@@ -113,11 +115,6 @@ def _summary(steps: list[float], first_steps: list[float], walls: list[float],
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_harvest.sim.maps import check_capacity, load_map
-    from uav_harvest.nodes.runtime import EXECUTOR_ENV
-    from uav_harvest.ros.graph import GraphConfig, MissionGraph
-    from uav_harvest.ros.params import bundled_config_path
-
     if args.uavs < 1 or args.missions < 1:
         raise UserInputError("--uavs and --missions must be at least 1")
     executors = _executors(args.executors)

@@ -25,8 +25,17 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 from uav_harvest.errors import UserInputError
+from uav_harvest.learning.observation import ObservationBuilder, active_agents
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
 from uav_harvest.policy.latency import percentiles, time_decisions
+from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION, PRECISIONS, cpu_features
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.world import World
 
 TARGET_P99_MS = 0.5
 #: Agents (of greedy missions) on which the precisions' greedy actions are compared.
@@ -34,8 +43,6 @@ AGREEMENT_MISSIONS = 40
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION, PRECISIONS
-
     parser = subparsers.add_parser(
         "policy",
         help="single-decision latency of the Q-network policy (p50/p99, CPU, 1 thread by default)",
@@ -66,10 +73,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _network(args: argparse.Namespace, grid_map, builder):
     """(network, description): --policy, else the shipped policy, else random weights."""
-    import torch
+    import torch  # deferred: torch
 
-    from uav_harvest.learning.model import QNetwork
-    from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
+    from uav_harvest.learning.model import QNetwork  # deferred: torch
 
     source = args.policy or shipped_policy_path(grid_map)
     if source is None:
@@ -84,12 +90,7 @@ def _network(args: argparse.Namespace, grid_map, builder):
 def _agreement(grid_map, builder, network, policies: dict) -> dict[str, float]:
     """Per precision, the share of agents of greedy missions whose greedy action is the one of the
     eager float32 ``network`` (the reference)."""
-    import numpy as np
-    import torch
-
-    from uav_harvest.planners.greedy import GreedyBaseline
-    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.sim.world import World
+    import torch  # deferred: torch
 
     world = World(grid_map)
     world.reset([sample_scenario(grid_map, ScenarioSpec(), 7_000 + k) for k in range(AGREEMENT_MISSIONS)])
@@ -114,13 +115,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--threads must be >= 1, got {args.threads}")
     if args.iterations < 1 or args.warmup < 0:
         raise UserInputError(f"--iterations must be >= 1 and --warmup >= 0, got {args.iterations} and {args.warmup}")
-    import torch
-
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.policy.onnx_runtime import cpu_features
-    from uav_harvest.learning.observation import ObservationBuilder, active_agents
-    from uav_harvest.policy import DqnPolicy
-    from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+    import torch  # deferred: torch
 
     torch.set_num_threads(args.threads)
     grid_map = load_map(args.map)

@@ -15,7 +15,16 @@ import json
 import time
 from typing import Any
 
+import numpy as np
+from tqdm import tqdm
+
 from uav_harvest.errors import UserInputError
+from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.sim.channel import ChannelConfig
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, sample_scenarios
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.world import World, WorldConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,11 +48,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _measure(world: Any, grid_map: Any, spec: Any, args: argparse.Namespace, observe: Any, label: str) -> dict:
-    import numpy as np
-    from tqdm import tqdm
-
-    from uav_harvest.sim.scenario import sample_scenario, sample_scenarios
-
     rng = np.random.default_rng(args.seed)
     next_seed = args.seed * 1_000_003
     world.reset(sample_scenarios(grid_map, spec, range(next_seed, next_seed + args.missions)))
@@ -67,10 +71,9 @@ def _measure(world: Any, grid_map: Any, spec: Any, args: argparse.Namespace, obs
 
 def _update_ms(grid_map: Any, builder: Any, repeats: int = 5) -> float:
     """Median wall time of one DDQN update (batch 128) of the map's network, on random inputs."""
-    import numpy as np
-    import torch
+    import torch  # deferred: torch
 
-    from uav_harvest.learning.model import q_network_for_map
+    from uav_harvest.learning.model import q_network_for_map  # deferred: torch
 
     network = q_network_for_map((grid_map.width, grid_map.height), builder.global_pool, builder.local_size)
     optimizer = torch.optim.Adam(network.parameters(), lr=3e-5, amsgrad=True)
@@ -93,11 +96,6 @@ def run(args: argparse.Namespace) -> int:
     for name in ("missions", "steps", "uavs", "devices"):
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
-    from uav_harvest.sim.channel import ChannelConfig
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.scenario import ScenarioSpec
-    from uav_harvest.sim.shadowing import los_table
-    from uav_harvest.sim.world import World, WorldConfig
 
     grid_map = load_map(args.map)
     started = time.perf_counter()
@@ -117,7 +115,6 @@ def run(args: argparse.Namespace) -> int:
     }
     plain = _measure(world, grid_map, spec, args, None, "sim")
     report.update(plain)
-    from uav_harvest.learning.observation import ObservationBuilder
 
     builder = ObservationBuilder(grid_map)
     with_obs = _measure(world, grid_map, spec, args, builder.build_active, "sim+obs")

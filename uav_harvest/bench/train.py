@@ -19,10 +19,17 @@ same gradients (``adam_speedup``).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 
+import numpy as np
+from tqdm import tqdm
+
 from uav_harvest.errors import UserInputError
+from uav_harvest.learning.config import LearningConfig
+from uav_harvest.sim.maps import load_map
+from uav_harvest.training.trainer import Trainer
 
 TARGET_LOOP_RATIO = 0.85
 
@@ -59,14 +66,9 @@ def run(args: argparse.Namespace) -> int:
             raise UserInputError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.warmup < 0:
         raise UserInputError(f"--warmup must be >= 0, got {args.warmup}")
-    import numpy as np
-    import torch
-    from tqdm import tqdm
+    import torch  # deferred: torch
 
-    from uav_harvest.learning.ddqn import TrainingBatch
-    from uav_harvest.learning.config import LearningConfig
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.training.trainer import Trainer
+    from uav_harvest.learning.ddqn import TrainingBatch  # deferred: torch
 
     torch.set_num_threads(args.threads)
     grid_map = load_map(args.map)
@@ -149,12 +151,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _adam_step_times(network, config, iterations: int) -> dict:
     """Median ms of one Adam step, fused vs per-tensor loop, alternating on copies of ``network``."""
-    import copy
 
-    import numpy as np
-    import torch
+    import torch  # deferred: torch
 
-    from uav_harvest.learning.ddqn import adam_optimizer
+    from uav_harvest.learning.ddqn import adam_optimizer  # deferred: torch
 
     optimizers = {}
     for fused in (True, False):

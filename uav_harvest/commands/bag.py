@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 from pathlib import Path
 
@@ -42,13 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _time_text(ns: int | None) -> str:
     if ns is None:
         return "-"
-    import datetime
 
     return datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc).isoformat(timespec="milliseconds")
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from uav_harvest.bags.info import bag_info
+    from uav_harvest.bags.info import bag_info  # deferred: mcap
 
     info = bag_info(args.bag)
     if args.json:
@@ -81,7 +81,7 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_repair(args: argparse.Namespace) -> int:
-    from uav_harvest.bags.repair import repair_bag
+    from uav_harvest.bags.repair import repair_bag  # deferred: mcap
 
     report = repair_bag(args.bag, args.output)
     if args.json:

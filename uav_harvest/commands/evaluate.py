@@ -4,10 +4,27 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from uav_harvest.commands.arguments import RETURN_RESERVE_DEFAULT, RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.diagnostics import diagnose
+from uav_harvest.evaluation.montecarlo import (
+    SCENARIO_PARAMETERS,
+    action_agreement,
+    evaluate_policy,
+    evaluation_seeds,
+    parse_settings,
+    plot_sweep,
+    scenario_spec,
+    sweep,
+)
+from uav_harvest.policy import check_return_reserve, flown_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import sample_scenario
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.world import World, WorldConfig
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 DEFAULT_EPISODES = 1000  # the paper's Table 3
@@ -77,7 +94,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
     """The policy to evaluate and, when the default was used, a note saying which one."""
-    from uav_harvest.policy import load_policy_spec, shipped_policy_path
 
     if spec is not None:
         return load_policy_spec(spec, grid_map, los_table=los_table, seed=seed), None
@@ -90,8 +106,6 @@ def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_harvest.evaluation.montecarlo import SCENARIO_PARAMETERS, parse_settings, scenario_spec
-
     # Cheap checks first, before the map and the policy are loaded.
     settings = parse_settings(args.set)
     if args.sweep is not None and args.sweep not in SCENARIO_PARAMETERS:
@@ -106,16 +120,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--missions-per-batch must be at least 1, got {args.missions_per_batch}")
     if args.seed < 0:
         raise UserInputError(f"--seed must be >= 0, got {args.seed}")
-    from uav_harvest.policy import check_return_reserve
 
     check_return_reserve(args.return_reserve)
-    import torch
-
-    from uav_harvest.evaluation.montecarlo import evaluate_policy, plot_sweep, sweep
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.policy import flown_return_reserve
-    from uav_harvest.sim.shadowing import los_table
-    from uav_harvest.sim.world import World, WorldConfig
+    import torch  # deferred: torch
 
     if args.threads is not None:
         if args.threads < 1:
@@ -134,7 +141,6 @@ def run(args: argparse.Namespace) -> int:
     if args.agreement_with is not None:
         if args.sweep is not None:
             raise UserInputError("--agreement-with and --sweep: one or the other")
-        from uav_harvest.evaluation.montecarlo import action_agreement
 
         reference = resolve_policy(args.agreement_with, grid_map, table, args.seed)[0]
         episodes = args.episodes or DEFAULT_AGREEMENT_EPISODES
@@ -153,12 +159,6 @@ def run(args: argparse.Namespace) -> int:
         summary = {**result.summary(), "policy": policy.name, "policy_description": policy.description,
                    "settings": settings, "return_reserve": return_reserve}
         if args.diagnose:
-            from dataclasses import asdict
-
-            from uav_harvest.evaluation.montecarlo import evaluation_seeds
-            from uav_harvest.evaluation.diagnostics import diagnose
-            from uav_harvest.sim.scenario import sample_scenario
-
             scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in evaluation_seeds(args.seed, episodes)]
             summary["diagnostics"] = asdict(diagnose(world, policy, scenarios, progress=progress,
                                                      missions_per_batch=args.missions_per_batch))

@@ -2,10 +2,15 @@
 from __future__ import annotations
 
 import argparse
+import io
 import json
 from pathlib import Path
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.files import atomic_write
+from uav_harvest.report.map_render import draw_map
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.statistics import map_statistics
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 RENDER_SUFFIXES = (".png", ".pdf", ".svg")
@@ -77,9 +82,6 @@ def format_info(stats: dict) -> str:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.statistics import map_statistics
-
     stats = map_statistics(load_map(args.map))
     if args.json:
         print(json.dumps(stats, sort_keys=True))
@@ -89,9 +91,6 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from uav_harvest.files import atomic_write
-    from uav_harvest.sim.maps import load_map
-
     out: Path = args.out
     suffix = out.suffix.lower()
     if suffix not in RENDER_SUFFIXES:
@@ -104,11 +103,9 @@ def run_render(args: argparse.Namespace) -> int:
         raise UserInputError(f"--dpi {args.dpi}: expected 10 to 1200")
     grid_map = load_map(args.map)
 
-    import io
-
-    from matplotlib.figure import Figure  # a bare Figure renders with Agg, no global backend switch
-
-    from uav_harvest.report.map_render import draw_map
+    from matplotlib.figure import (  # deferred: matplotlib
+        Figure,  # deferred: matplotlib; a bare Figure renders with Agg, no global backend switch
+    )
 
     figure = Figure(figsize=(8.5, 6.5))
     ax = figure.add_subplot()

@@ -14,12 +14,22 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+from uav_harvest.bags.destination import check_destination
+from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, trace_from_bag
+from uav_harvest.bags.tracks import recorded_mission
 from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
+from uav_harvest.policy import check_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.report.trajectory_plot import plot_mission
+from uav_harvest.ros.graph import GraphConfig, MissionGraph
+from uav_harvest.ros.params import bundled_config_path, load_params_file
+from uav_harvest.sim.maps import check_capacity, load_map
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, validate_scenario
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,7 +69,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int | None]:
     """(policy for the graph, a note for the user, the low-battery return it was trained with)."""
-    from uav_harvest.policy import load_policy_spec, shipped_policy_path
 
     if requested is None:
         shipped = shipped_policy_path(grid_map)
@@ -90,7 +99,6 @@ def parse_telemetry(value: str) -> tuple[str, Path | None]:
 
 def apply_recorded_scenario(args: argparse.Namespace, bag: Path) -> Any:
     """``--telemetry bag:PATH``: the recorded mission (its scenario replaces --uavs, --devices, ...)."""
-    from uav_harvest.bags.tracks import recorded_mission
 
     recorded = recorded_mission(bag)
     scenario = recorded.scenario
@@ -100,11 +108,6 @@ def apply_recorded_scenario(args: argparse.Namespace, bag: Path) -> Any:
 
 
 def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
-    from uav_harvest.sim.maps import check_capacity, load_map
-    from uav_harvest.policy import check_return_reserve
-    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.ros.params import bundled_config_path, load_params_file
-
     for name in ("uavs", "devices"):
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
@@ -115,8 +118,6 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     grid_map = load_map(args.map)
     check_capacity(grid_map, args.uavs, args.devices)
     if getattr(args, "recorded", None) is not None:
-        from uav_harvest.sim.scenario import validate_scenario
-
         if args.recorded.map_name != grid_map.name:
             raise UserInputError(f"--telemetry bag: the bag's mission flew map '{args.recorded.map_name}', "
                                  f"not --map {grid_map.name}")
@@ -137,8 +138,6 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import tempfile
-
     telemetry, replay_bag = parse_telemetry(args.telemetry)
     args.recorded = apply_recorded_scenario(args, replay_bag) if replay_bag is not None else None
     with tempfile.TemporaryDirectory(prefix="uav_harvest_mission_") as scratch:
@@ -150,10 +149,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scenario_file: Path | None) -> int:
-    from uav_harvest.ros.graph import GraphConfig, MissionGraph
-
     grid_map, params_file, policy, note = validate(args)
-    from uav_harvest.bags.destination import check_destination
 
     check_destination(args.bag, min_free_mb=64.0, what="--bag")  # the recorder's own check, before start
     config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
@@ -195,9 +191,6 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
 
 
 def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes: list, wall_s: float) -> dict:
-    from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, trace_from_bag
-    from uav_harvest.report.trajectory_plot import plot_mission
-
     bag = read_mission_bag(outcome.bag)
     trace = trace_from_bag(bag, outcome.mission_id)
     metrics = mission_metrics_message(bag, outcome.mission_id)

@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
 from uav_harvest.commands.arguments import positive
+from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.shipping import ship_policy
 from uav_harvest.learning.facts import FLOP_NOTE, VARIANT_LABELS, model_info
+from uav_harvest.sim.maps import load_map
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 
@@ -104,14 +109,8 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_ship(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from uav_harvest.evaluation.shipping import ship_policy
-    from uav_harvest.errors import UserInputError
-
     if args.episodes < 1:
         raise UserInputError(f"--episodes must be >= 1, got {args.episodes}")
-    import sys
 
     metadata = ship_policy(args.source, args.map, episodes=args.episodes, seed=args.seed,
                            dest=Path(args.dest) if args.dest else None, progress=not args.json,
@@ -130,12 +129,8 @@ def run_ship(args: argparse.Namespace) -> int:
 
 
 def run_average(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from uav_harvest.learning.checkpoint import save_policy
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.learning.averaging import average_policies, expand_policy_sources
-    from uav_harvest.errors import UserInputError
+    from uav_harvest.learning.averaging import average_policies, expand_policy_sources  # deferred: torch
+    from uav_harvest.learning.checkpoint import save_policy  # deferred: torch
 
     grid_map = load_map(args.map)
     paths = expand_policy_sources(args.sources)

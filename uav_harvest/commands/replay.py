@@ -1,7 +1,7 @@
 """``uav-harvest replay BAG``: a recorded mission on DDS again, or re-simulated, plotted and measured.
 
 Without ``--resim`` / ``--plot`` / ``--json`` the bag is republished on DDS (recorded timing and QoS,
-see :mod:`uav_harvest.bags.replayer`). With them nothing is published: ``--resim`` re-runs the physics
+see :mod:`uav_harvest.nodes.bag_player`). With them nothing is published: ``--resim`` re-runs the physics
 from the bag's scenario, seed and executed actions and reports ``identical`` (bitwise), ``equivalent``
 (discrete fields exact, continuous ones within :data:`uav_harvest.bags.resim.TOLERANCE`, as a bag
 recorded on another x86-64 CPU re-simulates) or the first divergence (exit code 1 then; with
@@ -16,7 +16,12 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from uav_harvest.bags.metrics import metrics_report
+from uav_harvest.bags.reader import mission_description, read_mission_bag, select_mission, trace_from_bag
+from uav_harvest.nodes.bag_player import BagReplayer, ReplayOptions
+from uav_harvest.bags.resim import RESIM_TYPES, resimulate
 from uav_harvest.errors import UserInputError
+from uav_harvest.report.trajectory_plot import plot_mission
 
 if TYPE_CHECKING:
     from uav_harvest.bags.resim import ResimResult
@@ -75,15 +80,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _load(args: argparse.Namespace, types: set[str] | None = None):
-    from uav_harvest.bags.reader import read_mission_bag
-
     return read_mission_bag(args.bag, types=types, require_current_schemas=True)
 
 
 def analyse(args: argparse.Namespace) -> int:
-    from uav_harvest.bags.metrics import metrics_report
-    from uav_harvest.bags.resim import RESIM_TYPES, resimulate
-
     if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise UserInputError(f"--plot {args.plot}: give a .png, .pdf or .svg file")
     bag = _load(args, RESIM_TYPES)  # the viewer topics are not needed (and the bulk of a bag)
@@ -133,9 +133,7 @@ def resim_summary(result: ResimResult, exact: bool = False) -> str:
 
 
 def plot(bag, out: Path, mission_id: str | None) -> Path:
-    from uav_harvest.bags.reader import mission_description, select_mission, trace_from_bag
-    from uav_harvest.report.trajectory_plot import plot_mission
-    from uav_harvest.ros.convert import grid_map_from_description
+    from uav_harvest.ros.convert import grid_map_from_description  # deferred: uav_harvest_msgs
 
     mission_id = select_mission(bag, mission_id)
     description = mission_description(bag, mission_id)
@@ -149,8 +147,6 @@ def plot(bag, out: Path, mission_id: str | None) -> Path:
 
 
 def publish(args: argparse.Namespace) -> int:
-    from uav_harvest.bags.replayer import BagReplayer, ReplayOptions
-
     # Refuse foreign bags and older message definitions before anything goes on the wire.
     _load(args, {"uav_harvest_msgs/msg/MissionDescription"})
     options = ReplayOptions(rate=args.rate, loop=args.loop, topics=args.topics, start_paused=args.start_paused,

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, whole_number
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.cache import evaluation_cache_dir
+from uav_harvest.report import writer as report
 
 DEFAULT_MAPS = "manhattan32,urban50"
 
@@ -112,9 +114,6 @@ def command_line(args: argparse.Namespace, maps: list[str], episodes: int, sweep
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_harvest.report import writer as report
-    from uav_harvest.evaluation.cache import evaluation_cache_dir
-
     if args.cache is not None and args.no_cache:
         raise UserInputError("--cache and --no-cache: one or the other")
     maps = [entry.strip() for entry in args.maps.split(",") if entry.strip()]

@@ -5,12 +5,27 @@ import argparse
 import dataclasses
 import json
 import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
+from tqdm import tqdm
+
+from uav_harvest.bags.experience import add_bag_experience
 from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, positive_number
 from uav_harvest.errors import UserInputError
+from uav_harvest.learning.config import load_learning_config
+from uav_harvest.nodes.learner import STATS_FILE
+from uav_harvest.policy import RETURN_OFF, flown_return_reserve
+from uav_harvest.ros.params import bundled_config_path
+from uav_harvest.ros.processes import ProcessGroup, start_node
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import MAX_SEED
+from uav_harvest.training.recipe import RecipeRun, load_recipe
+from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
 INTERRUPTED_EXIT_CODE = 130
@@ -156,7 +171,6 @@ def _run_overrides(args: argparse.Namespace) -> dict:
 
 def _return_reserve(args: argparse.Namespace) -> int | None:
     """--return-reserve as the learning config's return_reserve (-1: None, off)."""
-    from uav_harvest.policy import flown_return_reserve
 
     return flown_return_reserve(None, args.return_reserve)
 
@@ -164,9 +178,6 @@ def _return_reserve(args: argparse.Namespace) -> int | None:
 def learn_from_bags(trainer, args: argparse.Namespace) -> None:
     """Pool the bags' transitions into the replay (or, with ``--demonstrations``, the demonstration memory),
     then ``--offline-updates`` updates on them alone."""
-    from tqdm import tqdm
-
-    from uav_harvest.bags.experience import add_bag_experience
 
     if args.offline_updates < 0:
         raise UserInputError(f"--offline-updates must not be negative, got {args.offline_updates}")
@@ -202,9 +213,7 @@ _OPTION_DEFAULTS = {"offline_updates": 0, "sims": 1, "uavs": 0, "publish_every":
 
 def run_recipe(args: argparse.Namespace) -> int:
     """``train --recipe``: every phase, the averaging and the shipping (:mod:`uav_harvest.training.recipe`)."""
-    import torch
-
-    from uav_harvest.training.recipe import RecipeRun, load_recipe
+    import torch  # deferred: torch
 
     given = sorted(f"--{key.replace('_', '-')}" for key, value in vars(args).items()
                    if key not in _RECIPE_OPTIONS and value not in (None, False, _OPTION_DEFAULTS.get(key)))
@@ -219,7 +228,6 @@ def run_recipe(args: argparse.Namespace) -> int:
         raise UserInputError(f"--device {args.device!r}: {error}") from None
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserInputError(f"--device {args.device}: CUDA is not available on this machine")
-    from uav_harvest.sim.maps import load_map
 
     grid_map = load_map(args.map)
     recipe = load_recipe(args.recipe, grid_map.name)
@@ -262,11 +270,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserInputError("--return-reserve: with --ros set return_reserve in --config (the learner node "
                                  "reads it, and train gives it to every simulator's safety_controller)")
         return run_ros(args)
-    import torch
-
-    from uav_harvest.learning.config import load_learning_config
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.training.trainer import CHECKPOINT_LAST, RUN_ONLY_KEYS, Trainer
+    import torch  # deferred: torch
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -405,9 +409,6 @@ _FINISHED = re.compile(r"reached max_updates")
 
 def sim_scenario_seed(run_seed: int, sim: int) -> int:
     """world_sim's seed of simulator ``sim`` (1..MAX_SEED; its repeats derive their seeds from it)."""
-    import numpy as np
-
-    from uav_harvest.sim.scenario import MAX_SEED
 
     return int(np.random.SeedSequence([int(run_seed), int(sim)]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
 
@@ -425,8 +426,7 @@ def _wait_up(process, pattern: str, timeout: float) -> None:
 
 def _stored_return_reserve(out: Path, grid_map) -> int | None:
     """The low-battery return of the run in ``out``, as its last policy file records it."""
-    from uav_harvest.learning.checkpoint import load_policy
-    from uav_harvest.training.trainer import POLICY_LAST
+    from uav_harvest.learning.checkpoint import load_policy  # deferred: torch
 
     if not (out / POLICY_LAST).is_file():
         raise UserInputError(f"{out}: no {POLICY_LAST} (the learner writes it with every checkpoint)")
@@ -434,16 +434,6 @@ def _stored_return_reserve(out: Path, grid_map) -> int | None:
 
 
 def run_ros(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from uav_harvest.learning.config import load_learning_config
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.policy import RETURN_OFF
-    from uav_harvest.training.trainer import CHECKPOINT_LAST
-    from uav_harvest.nodes.learner import STATS_FILE
-    from uav_harvest.ros.params import bundled_config_path
-    from uav_harvest.ros.processes import ProcessGroup, start_node
-
     not_here = [option for option, value in (("--parallel-missions", args.parallel_missions),
                                              ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes))
                 if value is not None]
@@ -587,9 +577,6 @@ def run_ros(args: argparse.Namespace) -> int:
 
 
 def _sigterm_as_interrupt():
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         return None
 
@@ -600,8 +587,6 @@ def _sigterm_as_interrupt():
 
 
 def _restore_sigterm(previous) -> None:
-    import signal
-
     if previous is not None:
         signal.signal(signal.SIGTERM, previous)
 

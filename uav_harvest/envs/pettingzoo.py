@@ -15,6 +15,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from uav_harvest.learning.observation import NUM_CHANNELS
+from uav_harvest.learning.observation import ObservationBuilder as MapObservationBuilder
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 from uav_harvest.sim.state import MissionBatch
@@ -73,9 +75,7 @@ class MapObservation:
     ``global_map`` [6, Gx, Gy], ``local_map`` [6, l, l], ``flight_time`` [1], all float32."""
 
     def __init__(self, grid_map: GridMap, config: Any = None) -> None:
-        from uav_harvest.learning.observation import NUM_CHANNELS, ObservationBuilder
-
-        self.builder = ObservationBuilder(grid_map, config)
+        self.builder = MapObservationBuilder(grid_map, config)
         local = self.builder.local_size
         self.space = spaces.Dict(
             {

@@ -22,6 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.montecarlo import EvaluationResult
+from uav_harvest.files import atomic_write
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.policy import BaselinePolicy, DqnPolicy
+from uav_harvest.sim.shadowing import cache_dir
+
 CACHE_VERSION = 2  # 2: modules keyed by import name (the layered packages)
 #: Modules whose code decides an evaluation's outcome, by import name (a renamed or moved module is
 #: refused at once, not silently left out of the key).
@@ -39,7 +46,6 @@ _code_hash: str | None = None
 
 def evaluation_cache_dir() -> Path:
     """``evaluations`` beside the LoS-table cache (``$UAV_HARVEST_CACHE``, else ``~/.cache/uav_harvest``)."""
-    from uav_harvest.sim.shadowing import cache_dir
 
     return cache_dir().parent / "evaluations"
 
@@ -60,8 +66,6 @@ def outcome_code_hash() -> str:
 
 def policy_fingerprint(policy) -> str | None:
     """A hash of what decides the policy's actions, or None when they are not a function of the state."""
-    from uav_harvest.planners.greedy import GreedyBaseline
-    from uav_harvest.policy import BaselinePolicy, DqnPolicy
 
     digest = hashlib.sha256()
     if isinstance(policy, DqnPolicy):
@@ -98,7 +102,6 @@ class EvaluationCache:
 
     def load(self, key: str | None):
         """The stored result, or None (no key, no entry, or an unreadable one)."""
-        from uav_harvest.evaluation.montecarlo import EvaluationResult
 
         if key is None:
             return None
@@ -115,8 +118,6 @@ class EvaluationCache:
 
     def store(self, key: str | None, result) -> None:
         """Write ``result`` under ``key`` (nothing without a key; a cache that cannot be written is skipped)."""
-        from uav_harvest.files import atomic_write
-        from uav_harvest.errors import UserInputError
 
         if key is None:
             return

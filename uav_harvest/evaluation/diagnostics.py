@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 from uav_harvest.sim.safety import ReturnPlanner, SafetyReason
 from uav_harvest.sim.scenario import Scenario
@@ -55,7 +56,6 @@ def diagnose(world: World, policy, scenarios: Sequence[Scenario], *, discounts: 
     """Fly ``scenarios`` with ``policy`` in ``world`` (``missions_per_batch`` at a time) and count what the
     module doc lists. A step counts as idle when the UAV collects less data than the movement penalty
     of ``world``'s rewards is worth, i.e. the step's own reward is negative."""
-    from tqdm import tqdm
 
     if not scenarios:
         raise ValueError("diagnose: no scenarios")

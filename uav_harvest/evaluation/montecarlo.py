@@ -20,6 +20,7 @@ ranges (or fixed by the caller); every point uses the same seeds.
 """
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -27,12 +28,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from tqdm import tqdm
 
-from uav_harvest.sim.maps import GridMap
-from uav_harvest.sim.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
-from uav_harvest.sim.world import World, WorldConfig, mission_metrics
-from uav_harvest.sim.types import Action
 from uav_harvest.errors import UserInputError
+from uav_harvest.files import atomic_write
+from uav_harvest.sim.maps import GridMap, check_capacity
+from uav_harvest.sim.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.types import Action
+from uav_harvest.sim.world import World, WorldConfig, mission_metrics
 
 if TYPE_CHECKING:
     from uav_harvest.evaluation.cache import EvaluationCache
@@ -162,7 +165,6 @@ def parse_settings(assignments: Sequence[str] | None) -> dict[str, float | int]:
 
 def scenario_spec(grid_map: GridMap, settings: dict[str, float | int] | None = None) -> ScenarioSpec:
     """A ScenarioSpec fixing ``settings`` (uavs, devices, data, flight_time); the rest from the map's ranges."""
-    from uav_harvest.sim.maps import check_capacity
 
     settings = dict(settings or {})
     fields = {}
@@ -203,7 +205,6 @@ def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, 
     (:class:`~uav_harvest.evaluation.cache.EvaluationCache`) a stored identical evaluation is
     returned instead of flown, and a flown one is stored.
     """
-    from tqdm import tqdm
 
     spec = spec if spec is not None else ScenarioSpec()
     seeds = evaluation_seeds(int(seed), int(episodes))
@@ -358,14 +359,12 @@ def plot_sweeps(grid_map: GridMap, parameter: str, series: dict[str, Sequence[Sw
     """Paper Fig. 8 for several policies on one axis: per policy (label -> its sweep points) the cral
     with its 95 % band, solid between points inside the training range, dashed where a segment
     leaves it, filled markers inside and open markers outside."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    from uav_harvest.files import atomic_write
+    import matplotlib.pyplot as plt  # deferred: matplotlib
+    from matplotlib.lines import Line2D  # deferred: matplotlib
+    from matplotlib.patches import Patch  # deferred: matplotlib
 
     figure, axes = plt.subplots(figsize=(5.0, 3.6), dpi=150)
     episodes = 0
@@ -396,13 +395,12 @@ def plot_sweeps(grid_map: GridMap, parameter: str, series: dict[str, Sequence[Sw
     axes.set_title(f"{heading}\n{episodes} episodes per point, training range {low:g}..{high:g}",
                    fontsize=8, wrap=True)
     if SCENARIO_PARAMETERS[parameter][1]:
-        from matplotlib.ticker import MaxNLocator
+        from matplotlib.ticker import MaxNLocator  # deferred: matplotlib
 
         axes.xaxis.set_major_locator(MaxNLocator(integer=True))
     axes.grid(alpha=0.3)
     axes.legend(handles=handles, fontsize=7, loc="best")
     figure.tight_layout()
-    import io
 
     buffer = io.BytesIO()
     suffix = Path(path).suffix.lower().lstrip(".") or "png"

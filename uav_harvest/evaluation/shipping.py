@@ -2,8 +2,14 @@
 """
 from __future__ import annotations
 
+import datetime
+import json
 from pathlib import Path
+
+import uav_harvest
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.files import atomic_write
 from uav_harvest.policy import (
     MAX_SHIPPED_BYTES,
     DqnPolicy,
@@ -12,6 +18,8 @@ from uav_harvest.policy import (
     load_policy_spec,
     shipped_policies_folder,
 )
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.world import WorldConfig
 
 
 def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed: int = 0, dest: Path | None = None,
@@ -21,15 +29,8 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
 
     A policy trained with the low-battery return (its file, else its run's checkpoint, says so) is shipped
     with that reserve recorded and evaluated flying with it; greedy flies as in the paper's Table 3."""
-    import datetime
-    import json
 
-    import uav_harvest
-    from uav_harvest.files import atomic_write
-    from uav_harvest.learning.checkpoint import load_checkpoint, save_policy
-    from uav_harvest.evaluation.montecarlo import evaluate_policy
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.world import WorldConfig
+    from uav_harvest.learning.checkpoint import load_checkpoint, save_policy  # deferred: torch
 
     grid_map = load_map(map_name)
     source = Path(source)

@@ -12,9 +12,9 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.checkpoint import PolicyInfo, load_policy
 from uav_harvest.sim.maps import GridMap
-from uav_harvest.errors import UserInputError
 
 #: What ``train --keep-policies`` names its snapshots (``policies/policy_<step>.safetensors``).
 SNAPSHOT_NAME = re.compile(r"policy_(\d+)\.safetensors")
@@ -55,7 +55,7 @@ def expand_policy_sources(sources: Sequence[str | Path]) -> list[Path]:
 
 def average_policies(paths: Sequence[str | Path], grid_map: GridMap):
     """``(network, PolicyInfo)`` of the element-wise mean of the policies' weights (computed in float64)."""
-    import torch
+    import torch  # deferred: torch
 
     if len(paths) < 2:
         raise UserInputError(f"averaging needs at least two policy files, got {len(paths)}")

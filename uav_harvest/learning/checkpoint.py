@@ -22,17 +22,18 @@ import json
 import random
 import re
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from uav_harvest.learning.config import LearningConfig, ObservationConfig, learning_config_from_dict
-from uav_harvest.sim.maps import GridMap
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
+from uav_harvest.learning.config import LearningConfig, ObservationConfig, learning_config_from_dict
+from uav_harvest.learning.observation import map_global_pool, scalar_observation_size
+from uav_harvest.sim.maps import GridMap
 
 CHECKPOINT_FORMAT = "uav_harvest.checkpoint"
 POLICY_FORMAT = "uav_harvest.policy"
@@ -153,12 +154,10 @@ def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, o
     :class:`~uav_harvest.learning.model.ScalarQNetwork` (slots of the map's largest scenario) for scalar.
     ``return_reserve``: the low-battery return the network was trained with (recorded so that whoever
     flies it turns the same return on); ``averaged_from``: the policy files it is the mean of."""
-    from dataclasses import asdict
 
-    from safetensors.torch import save_file
+    from safetensors.torch import save_file  # deferred: safetensors
 
-    from uav_harvest.learning.model import ScalarQNetwork
-    from uav_harvest.learning.observation import map_global_pool, scalar_observation_size
+    from uav_harvest.learning.model import ScalarQNetwork  # deferred: torch
 
     observation_dict = asdict(observation)
     metadata = {
@@ -199,16 +198,16 @@ def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, o
 def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | None = None):
     """Rebuild the Q-network of a policy file: ``(network, PolicyInfo)``; checks the map when given
     and, with ``kind`` (maps / scalar), that the file holds a policy of that observation kind."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
+    from safetensors import SafetensorError  # deferred: safetensors
+    from safetensors.torch import load_file  # deferred: safetensors
 
-    from uav_harvest.learning.model import QNetwork, ScalarQNetwork
+    from uav_harvest.learning.model import QNetwork, ScalarQNetwork  # deferred: torch
 
     path = Path(path)
     if not path.is_file():
         raise UserInputError(f"{path}: no such policy file")
     try:
-        from safetensors import safe_open
+        from safetensors import safe_open  # deferred: safetensors
 
         with safe_open(str(path), framework="pt") as handle:
             metadata = handle.metadata() or {}

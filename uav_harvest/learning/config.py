@@ -14,7 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import yaml
+
 from uav_harvest.errors import UserInputError
+from uav_harvest.resources import share_path
 
 #: Training length of the paper (Table "DDQN Hyperparameters"), used when ``training_steps`` is null.
 PAPER_TRAINING_STEPS = {"manhattan32": 3_000_000, "urban50": 4_000_000}
@@ -193,8 +196,6 @@ def _require(ok: bool, key: str, expected: str, value: Any) -> None:
 
 
 def default_config_path() -> Path:
-    from uav_harvest.resources import share_path
-
     return share_path("config", "learning.yaml")
 
 
@@ -204,7 +205,6 @@ def load_learning_config(path: str | Path | None = None, overrides: dict[str, An
     Keys missing from the file keep their defaults. ``overrides`` uses the same nesting as the file
     (e.g. ``{"observation": {"data_divisor": 1}}``).
     """
-    import yaml
 
     path = Path(path) if path is not None else default_config_path()
     try:

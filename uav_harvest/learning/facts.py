@@ -2,6 +2,8 @@
 variants (``uav-harvest model info`` and the evaluation report)."""
 from __future__ import annotations
 
+from uav_harvest.sim.maps import load_map
+
 VARIANT_LABELS = {
     "none": "no map processing (M x M map)",
     "centered": "centering only ((2M-1) x (2M-1) map)",
@@ -17,10 +19,14 @@ FLOP_NOTE = (
 
 def model_info(map_name_or_path: str) -> dict:
     """Parameters and MFLOPs of the Table 2 variants for a map (see :data:`FLOP_NOTE`)."""
-    import torch
+    import torch  # deferred: torch
 
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.learning.model import PAPER_MFLOPS, count_parameters, inference_flops, table2_variants
+    from uav_harvest.learning.model import (  # deferred: torch
+        PAPER_MFLOPS,
+        count_parameters,
+        inference_flops,
+        table2_variants,
+    )
 
     grid_map = load_map(map_name_or_path)
     torch.set_num_threads(1)

@@ -124,7 +124,7 @@ def inference_flops(module: nn.Module, inputs: Sequence[torch.Tensor]) -> int:
     It counts 2 FLOPs per multiply-add of convolutions and matrix products and nothing for bias,
     ReLU or pooling (the paper's Table 2 numbers match this 2-per-MAC convention).
     """
-    from torch.utils.flop_counter import FlopCounterMode
+    from torch.utils.flop_counter import FlopCounterMode  # deferred: torch
 
     counter = FlopCounterMode(display=False)
     with torch.inference_mode(), counter:

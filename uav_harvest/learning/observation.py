@@ -32,10 +32,10 @@ from typing import Protocol
 
 import numpy as np
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import ObservationConfig
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
-from uav_harvest.errors import UserInputError
 
 CHANNELS = ("obstacles", "blocking", "landing", "active_uavs", "device_data", "flight_time")
 NUM_CHANNELS = len(CHANNELS)
@@ -68,7 +68,7 @@ class Observation:
 
     def to_torch(self, device: str | None = None):
         """``(global_map, local_map, flight_time[:, None])`` as float32 tensors (the network's inputs)."""
-        import torch
+        import torch  # deferred: torch
 
         return (
             torch.as_tensor(self.global_map, device=device),
@@ -229,7 +229,7 @@ class ObservationBuilder:
 
     def network(self):
         """A new Q-network taking these observations (:class:`~uav_harvest.learning.model.QNetwork`)."""
-        from uav_harvest.learning.model import QNetwork
+        from uav_harvest.learning.model import QNetwork  # deferred: torch
 
         return QNetwork(self.global_shape, self.local_size)
 
@@ -341,7 +341,7 @@ class ScalarObservation:
 
     def to_torch(self, device: str | None = None):
         """``(values,)`` as a float32 tensor (the scalar network's one input)."""
-        import torch
+        import torch  # deferred: torch
 
         return (torch.as_tensor(self.values, device=device),)
 
@@ -374,6 +374,6 @@ class ScalarObservationBuilder:
 
     def network(self):
         """A new :class:`~uav_harvest.learning.model.ScalarQNetwork` of the config's hidden sizes."""
-        from uav_harvest.learning.model import ScalarQNetwork
+        from uav_harvest.learning.model import ScalarQNetwork  # deferred: torch
 
         return ScalarQNetwork(self.input_size, self.config.scalar_hidden, self.config.scalar_hidden_layers)

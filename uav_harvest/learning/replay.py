@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.observation import ObservationEncoder
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import action_bits
-from uav_harvest.errors import UserInputError
 
 FORMAT_VERSION = 1
 
@@ -238,7 +238,7 @@ class ReplayMemory:
 
     def state_dict(self) -> dict:
         """Everything needed to continue bit-identically; tensors and ints only (``weights_only`` safe)."""
-        import torch
+        import torch  # deferred: torch
 
         filled = slice(0, self.size)
         return {
@@ -275,7 +275,7 @@ class ReplayMemory:
         """Checkpoints from before multi-step transitions: every transition is 1-step, and the serial
         of a slot follows from the ring's position (the newest slot holds ``added - 1``). From before
         equally good actions: only the action taken."""
-        import torch
+        import torch  # deferred: torch
 
         if "steps" not in arrays:
             arrays["steps"] = torch.ones(size, dtype=torch.int8)

@@ -12,23 +12,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from uav_harvest.bags.tracks import recorded_mission
+from uav_harvest.errors import UserInputError
+from uav_harvest.nodes.policy import uav_id_from_namespace
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros import topics
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.vehicle.fake_vehicle import FakeVehicle, VehicleConfig, parse_faults
 
 DESCRIPTION = ("A simulated multicopter for the telemetry_bridge: follows setpoints (speed, lag, noise, battery "
                "drain), publishes pose, battery and landed state, injects telemetry faults.")
 
 
 def make_node():
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.node import Node
-    from sensor_msgs.msg import BatteryState
-    from std_msgs.msg import Bool, Empty
-
-    from uav_harvest.vehicle.fake_vehicle import FakeVehicle, VehicleConfig, parse_faults
-    from uav_harvest.errors import UserInputError
-    from uav_harvest.nodes.policy import uav_id_from_namespace
-    from uav_harvest.ros import topics
-    from uav_harvest.ros.params import declare_node_parameters
+    from geometry_msgs.msg import PoseStamped  # deferred: geometry_msgs
+    from rclpy.node import Node  # deferred: rclpy
+    from sensor_msgs.msg import BatteryState  # deferred: sensor_msgs
+    from std_msgs.msg import Bool, Empty  # deferred: std_msgs
 
     class FakeVehicleNode(Node):
         def __init__(self) -> None:
@@ -52,8 +52,6 @@ def make_node():
                 raise UserInputError(f"fake_vehicle parameters: {error}") from None
             self.track = None
             if params["replay_bag"]:
-                from uav_harvest.bags.tracks import recorded_mission
-
                 recorded = recorded_mission(str(params["replay_bag"]))
                 if uav_id >= len(recorded.tracks):
                     raise UserInputError(f"fake_vehicle: {params['replay_bag']} holds {len(recorded.tracks)} UAVs, "
@@ -139,7 +137,7 @@ def make_node():
 
         @staticmethod
         def _stamp(seconds: float):
-            from builtin_interfaces.msg import Time
+            from builtin_interfaces.msg import Time  # deferred: builtin_interfaces
 
             whole = int(seconds)
             return Time(sec=whole, nanosec=int(round((seconds - whole) * 1e9)) % 1_000_000_000)

@@ -45,8 +45,16 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
+from uav_harvest.learning.config import load_learning_config
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros import topics
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.watch import PublisherWatch
+from uav_harvest.ros.weights import weights_to_msg
+from uav_harvest.sim.maps import load_map
+from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
 
 DESCRIPTION = "Pools the transitions of all UAVs and simulators and trains the one shared Q-network."
 
@@ -150,7 +158,7 @@ class ReplayRows:
 
 def replay_rows(message) -> ReplayRows:
     """The replay rows of a Transition message; ValueError if its arrays do not fit its UAVs."""
-    from uav_harvest.ros import convert
+    from uav_harvest.ros import convert  # deferred: uav_harvest_msgs
 
     state = convert.world_state_from_msg(message.state)
     next_state = convert.world_state_from_msg(message.next_state)
@@ -172,7 +180,6 @@ def replay_rows(message) -> ReplayRows:
 
 def parse_sims(text: str, pattern: str) -> list[str]:
     """``sims`` as namespaces (``''`` = root); UserInputError naming a malformed one."""
-    from uav_harvest.errors import UserInputError
 
     names = [part.strip() for part in re.split(r"[,\s]+", text) if part.strip()]
     if not names:
@@ -188,22 +195,13 @@ def parse_sims(text: str, pattern: str) -> list[str]:
 
 
 def make_node():
-    from rclpy.node import Node
-
-    from uav_harvest.learning.config import load_learning_config
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
-    from uav_harvest.errors import UserInputError
-    from uav_harvest.ros import topics
-    from uav_harvest.ros.params import declare_node_parameters
-    from uav_harvest.ros.watch import PublisherWatch
-    from uav_harvest.ros.weights import weights_to_msg
+    from rclpy.node import Node  # deferred: rclpy
 
     class Learner(Node):
         def __init__(self) -> None:
             super().__init__("learner")
             self.params = p = declare_node_parameters(self, "learner")
-            import torch
+            import torch  # deferred: torch
 
             if p["threads"] > 0:
                 torch.set_num_threads(int(p["threads"]))

@@ -26,7 +26,19 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from uav_harvest.errors import UserInputError
+from uav_harvest.learning.observation import observation_encoder
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.planners.adversarial import AdversarialPolicy
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
+from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION
+from uav_harvest.ros import topics
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.watch import PublisherWatch
+from uav_harvest.ros.weights import weights_from_msg
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.types import NUM_ACTIONS, UavStatus
 
 DESCRIPTION = "Runs one UAV's Double-DQN (or greedy/random) policy on maps centred on its UAV and publishes action requests."
 
@@ -51,7 +63,6 @@ class PolicyBackend(Protocol):
 
 def random_action(seed: int, mission_seed: int, uav_id: int, step: int) -> int:
     """The random policy's action: uniform over the six actions, keyed by all four numbers."""
-    from uav_harvest.sim.types import NUM_ACTIONS
 
     rng = np.random.default_rng([int(seed), int(mission_seed), int(uav_id), int(step)])
     return int(rng.integers(0, NUM_ACTIONS))
@@ -81,8 +92,7 @@ class GreedyPolicy:
         self.planner = None
 
     def start_mission(self, description: Any) -> None:
-        from uav_harvest.planners.greedy import GreedyBaseline
-        from uav_harvest.ros.convert import grid_map_from_description
+        from uav_harvest.ros.convert import grid_map_from_description  # deferred: uav_harvest_msgs
 
         if description.map_hash not in self._planners:
             self._planners[description.map_hash] = GreedyBaseline(grid_map_from_description(description))
@@ -127,11 +137,7 @@ class DqnBackend:
     def __init__(self, *, checkpoint: str = "", map: str = "manhattan32", wait_for_weights: bool = False,
                  softmax_temperature: float = 0.0, seed: int = 0, precision: str | None = None, logger=None,
                  **_: Any) -> None:
-        import torch
-
-        from uav_harvest.sim.maps import load_map
-        from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
-        from uav_harvest.errors import UserInputError
+        import torch  # deferred: torch
 
         # One UAV, one agent per forward pass: a single thread and PyTorch's plain convolutions are
         # the fastest for these tiny batches (training.trainer does the same around small batches), and
@@ -159,7 +165,6 @@ class DqnBackend:
             source = str(shipped)
         if source:
             # A fixed network: ONNX Runtime for batch-1 decisions, in the default precision (bench policy).
-            from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION
 
             precision = str(precision or DEFAULT_PRECISION)
             policy = load_policy_spec(source, self.grid_map, precision=precision)  # refuses another map's file
@@ -190,7 +195,6 @@ class DqnBackend:
         """Subscribe ``node`` to the learner's weights (with ``wait_for_weights``); ``on_ready`` after the first."""
         if not self.wait_for_weights:
             return
-        from uav_harvest.ros import topics
 
         self._on_ready = on_ready
         node.create_subscription(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(), self.on_weights,
@@ -200,9 +204,6 @@ class DqnBackend:
 
     def on_weights(self, message) -> None:
         """A PolicyWeights message: build the new network completely, then swap it in."""
-        from uav_harvest.policy import DqnPolicy
-        from uav_harvest.errors import UserInputError
-        from uav_harvest.ros.weights import weights_from_msg
 
         key = (int(message.version), int(message.updates))
         current = self.current
@@ -227,7 +228,6 @@ class DqnBackend:
 
     def _builder(self, info):
         """The observation encoder of a received network (maps or scalar, kept per config)."""
-        from uav_harvest.learning.observation import observation_encoder
 
         key = repr((info.observation, info.max_uavs, info.max_devices))
         if key not in self._builders:
@@ -235,8 +235,6 @@ class DqnBackend:
         return self._builders[key]
 
     def start_mission(self, description: Any) -> None:
-        from uav_harvest.errors import UserInputError
-
         if description.map_hash != self.grid_map.content_hash:
             raise UserInputError(f"the mission is on map '{description.map_name}' (hash {description.map_hash[:12]}), "
                                  f"this dqn policy flies map '{self.grid_map.name}' "
@@ -248,9 +246,9 @@ class DqnBackend:
         q_values = current.policy.q_values_of(state, np.array([[0, uav_id]]))[0].astype(np.float32)
         if self.temperature <= 0.0:
             return int(q_values.argmax()), q_values
-        import torch
+        import torch  # deferred: torch
 
-        from uav_harvest.learning.ddqn import sample_categorical, softmax_policy
+        from uav_harvest.learning.ddqn import sample_categorical, softmax_policy  # deferred: torch
 
         # Keyed like the random policy: the same mission and weights explore the same way.
         rng = np.random.default_rng([self.seed, self.mission_seed, int(uav_id), int(state.step[0])])
@@ -272,8 +270,7 @@ class AdversarialBackend:
         self.policy = None
 
     def start_mission(self, description: Any) -> None:
-        from uav_harvest.planners.adversarial import AdversarialPolicy
-        from uav_harvest.ros.convert import grid_map_from_description
+        from uav_harvest.ros.convert import grid_map_from_description  # deferred: uav_harvest_msgs
 
         if description.map_hash not in self._policies:
             self._policies[description.map_hash] = AdversarialPolicy(grid_map_from_description(description))
@@ -300,14 +297,10 @@ def uav_id_from_namespace(namespace: str) -> int | None:
 
 
 def make_node():
-    from rclpy.node import Node
+    from rclpy.node import Node  # deferred: rclpy
 
-    from uav_harvest.sim.types import UavStatus
-    from uav_harvest.errors import UserInputError
-    from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.params import declare_node_parameters
-    from uav_harvest.ros.watch import PublisherWatch
-    from uav_harvest_msgs.msg import ActionRequest
+    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
+    from uav_harvest_msgs.msg import ActionRequest  # deferred: uav_harvest_msgs
 
     class Policy(Node):
         def __init__(self) -> None:

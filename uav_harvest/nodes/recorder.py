@@ -30,8 +30,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from uav_harvest.bags.destination import check_destination, free_megabytes, fresh_bag_path, safe_bag_name
 from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros import topics
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.watch import PublisherWatch
 
 DESCRIPTION = "Records every mission topic to a crash-safe rosbag2 (MCAP) bag, one per mission."
 
@@ -47,13 +51,9 @@ CLOSE_WAIT_MAX_S = 5.0
 
 
 def make_node():
-    from rclpy.node import Node
+    from rclpy.node import Node  # deferred: rclpy
 
-    from uav_harvest.bags.destination import check_destination, free_megabytes, fresh_bag_path, safe_bag_name
-    from uav_harvest.bags.mcap_writer import Rosbag2BagWriter
-    from uav_harvest.ros import topics
-    from uav_harvest.ros.params import declare_node_parameters
-    from uav_harvest.ros.watch import PublisherWatch
+    from uav_harvest.bags.mcap_writer import Rosbag2BagWriter  # deferred: mcap
 
     class Recorder(Node):
         def __init__(self) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import gc
+import os
 import signal
 import sys
 import textwrap
@@ -15,8 +16,11 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import yaml
+
 import uav_harvest  # noqa: F401  (network defaults before rclpy)
 from uav_harvest.errors import UserInputError
+from uav_harvest.ros.params import help_text
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -27,7 +31,6 @@ def parse_cli(executable: str, description: str, argv: Sequence[str] | None) -> 
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     own_args = argv[: len(argv) - len(ros_args)]
-    from uav_harvest.ros.params import help_text
 
     parser = argparse.ArgumentParser(
         prog=f"ros2 run uav_harvest {executable}",
@@ -49,7 +52,6 @@ def params_file_problem(ros_args: Sequence[str]) -> str | None:
     rcl's own refusal is two lines without the position; parameter names and values are checked later,
     when the node declares its parameters.
     """
-    import yaml
 
     files = [ros_args[i + 1] for i, arg in enumerate(ros_args[:-1]) if arg == "--params-file"]
     for name in files:
@@ -77,7 +79,6 @@ def executor_kind(environ: Mapping[str, str] | None = None) -> str:
 
     UserInputError for another value.
     """
-    import os
 
     value = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "").strip().lower() or "events"
     value = "classic" if value == "single" else value
@@ -91,11 +92,11 @@ def make_executor(kind: str | None = None):
     rebuilds its wait set in Python on every spin (``uav-harvest bench mission`` compares the two).
     ``UAV_HARVEST_EXECUTOR=classic`` selects the classic SingleThreadedExecutor; so does an rclpy
     without the events executor."""
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor  # deferred: rclpy
 
     if (kind or executor_kind()) == "events":
         try:
-            from rclpy.experimental import EventsExecutor
+            from rclpy.experimental import EventsExecutor  # deferred: rclpy
         except ImportError:
             return SingleThreadedExecutor()
         return EventsExecutor()
@@ -138,9 +139,9 @@ def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
         print(f"{executable}: error: {problem}", file=sys.stderr)
         return UserInputError.exit_code
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
+    import rclpy  # deferred: rclpy
+    from rclpy.executors import ExternalShutdownException  # deferred: rclpy
+    from rclpy.signals import SignalHandlerOptions  # deferred: rclpy
 
     # Ctrl-C and SIGTERM (what `uav-harvest mission` and launch send) only ask this thread to stop;
     # it then tears down in order. rclpy's own handlers shut the context down from another thread at

@@ -20,6 +20,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.watch import PublisherWatch
+from uav_harvest.sim.safety import (
+    ReturnPlanner,
+    SafetyReason,
+    arbitrate,
+    health_overrides,
+    label_overrides,
+    low_battery_overrides,
+)
+from uav_harvest.sim.types import NUM_ACTIONS, Action
 
 #: Requests kept while their state has not arrived (bounded: a stale publisher cannot grow it).
 MAX_EARLY_REQUESTS = 1000
@@ -48,20 +59,9 @@ class Round:
 
 
 def make_node():
-    from rclpy.node import Node
+    from rclpy.node import Node  # deferred: rclpy
 
-    from uav_harvest.sim.safety import (
-        ReturnPlanner,
-        SafetyReason,
-        arbitrate,
-        health_overrides,
-        label_overrides,
-        low_battery_overrides,
-    )
-    from uav_harvest.sim.types import NUM_ACTIONS, Action
-    from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.params import declare_node_parameters
-    from uav_harvest.ros.watch import PublisherWatch
+    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
 
     class SafetyController(Node):
         def __init__(self) -> None:

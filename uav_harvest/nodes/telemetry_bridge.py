@@ -29,8 +29,27 @@ from collections.abc import Sequence
 
 import numpy as np
 
+import uav_harvest
+from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import run_node
-from uav_harvest.sim.scenario import load_scenario_file
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.safety import rejected_by_rules
+from uav_harvest.sim.scenario import Scenario, load_scenario_file, sample_scenario
+from uav_harvest.sim.types import ACTION_DELTAS, Action
+from uav_harvest.vehicle.telemetry import (
+    BatteryConversion,
+    PoseMonitor,
+    PoseSample,
+    TelemetryConfig,
+    TelemetryMission,
+    arrived,
+    battery_fraction,
+    cell_centre,
+    nearest_cell,
+    snap_cell,
+    step_complete,
+)
 
 DESCRIPTION = ("Flies the mission with real (or fake) vehicles in place of world_sim: poses and batteries in, "
                "setpoints and land requests out, the same world state and mission topics.")
@@ -38,32 +57,15 @@ TICK_S = 0.05
 
 
 def make_node():
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.node import Node
-    from std_msgs.msg import Empty
+    from geometry_msgs.msg import PoseStamped  # deferred: geometry_msgs
+    from rclpy.node import Node  # deferred: rclpy
+    from std_msgs.msg import Empty  # deferred: std_msgs
 
-    import uav_harvest
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.safety import rejected_by_rules
-    from uav_harvest.sim.scenario import Scenario, sample_scenario
-    from uav_harvest.vehicle.telemetry import (
-        BatteryConversion,
-        PoseMonitor,
-        PoseSample,
-        TelemetryConfig,
-        TelemetryMission,
-        arrived,
-        battery_fraction,
-        cell_centre,
-        nearest_cell,
-        snap_cell,
-        step_complete,
+    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
+    from uav_harvest.ros.mission_output import (  # deferred: builtin_interfaces, geometry_msgs, nav_msgs, std_msgs, uav_harvest_msgs, visualization_msgs
+        MissionOutput,
+        mission_summary,
     )
-    from uav_harvest.sim.types import ACTION_DELTAS, Action
-    from uav_harvest.errors import UserInputError
-    from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.mission_output import MissionOutput, mission_summary
-    from uav_harvest.ros.params import declare_node_parameters
 
     class TelemetryBridge(Node):
         def __init__(self) -> None:

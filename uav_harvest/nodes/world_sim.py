@@ -21,25 +21,27 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from uav_harvest.sim.scenario import MAX_SEED
+import uav_harvest
+from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.watch import PublisherWatch
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.safety import rejected_by_rules
+from uav_harvest.sim.scenario import MAX_SEED, sample_scenario
+from uav_harvest.sim.world import UnsafeActionError, World
 
 DESCRIPTION = "Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions."
 
 
 def make_node():
-    from rclpy.node import Node
+    from rclpy.node import Node  # deferred: rclpy
 
-    import uav_harvest
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.safety import rejected_by_rules
-    from uav_harvest.sim.scenario import sample_scenario
-    from uav_harvest.sim.world import UnsafeActionError, World
-    from uav_harvest.errors import UserInputError
-    from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.mission_output import MissionOutput, mission_summary
-    from uav_harvest.ros.params import declare_node_parameters
-    from uav_harvest.ros.watch import PublisherWatch
+    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
+    from uav_harvest.ros.mission_output import (  # deferred: builtin_interfaces, geometry_msgs, nav_msgs, std_msgs, uav_harvest_msgs, visualization_msgs
+        MissionOutput,
+        mission_summary,
+    )
 
     class WorldSim(Node):
         def __init__(self) -> None:

@@ -42,6 +42,7 @@ import numpy as np
 
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.paths import UNREACHABLE, flyable_distances
+from uav_harvest.sim.shadowing import los_table as compute_los_table
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import ACTION_DELTAS, Action, action_bits
 
@@ -238,8 +239,6 @@ class LosGreedyBaseline(GreedyBaseline):
     def __init__(self, grid_map: GridMap, los_table: np.ndarray | None = None, margin: int = 2,
                  min_data: float = 1e-3) -> None:
         if los_table is None:
-            from uav_harvest.sim.shadowing import los_table as compute_los_table
-
             los_table = compute_los_table(grid_map)
         super().__init__(grid_map, margin, min_data)
         self.los = np.asarray(los_table, dtype=bool)

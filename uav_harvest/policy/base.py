@@ -7,12 +7,15 @@ low-battery return a mission flies a policy with.
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
+
 import numpy as np
+
+from uav_harvest.errors import UserInputError
+from uav_harvest.planners.greedy import GreedyBaseline, LosGreedyBaseline, RandomBaseline
+from uav_harvest.planners.rollout import GreedyRollout
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import action_bits
-from uav_harvest.errors import UserInputError
-
 
 #: Names :func:`load_policy_spec` accepts besides paths, with what they are.
 BASELINE_POLICIES = {
@@ -72,15 +75,12 @@ def flown_return_reserve(policy, requested: int | None) -> int | None:
 
 def baseline_policy(name: str, grid_map: GridMap, los_table: np.ndarray | None = None, seed: int = 0) -> BaselinePolicy:
     """``greedy``, ``greedy-los``, ``greedy-rollout`` or ``random`` (seeded) as a :class:`Policy`."""
-    from uav_harvest.planners.greedy import GreedyBaseline, LosGreedyBaseline, RandomBaseline
 
     if name == "greedy":
         baseline = GreedyBaseline(grid_map)
     elif name == "greedy-los":
         baseline = LosGreedyBaseline(grid_map, los_table)
     elif name == "greedy-rollout":
-        from uav_harvest.planners.rollout import GreedyRollout
-
         baseline = GreedyRollout(grid_map, los_table)
     elif name == "random":
         baseline = RandomBaseline(seed)

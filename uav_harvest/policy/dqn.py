@@ -4,12 +4,17 @@ for one UAV through ONNX Runtime, and loading one from a policy file or a traini
 from __future__ import annotations
 
 from pathlib import Path
+
 import numpy as np
+
+from uav_harvest.errors import UserInputError
+from uav_harvest.learning.observation import observation_encoder
+from uav_harvest.policy.onnx_runtime import CpuPolicy
 from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, Action
-from uav_harvest.errors import UserInputError
-
+from uav_harvest.sim.world import World
 
 #: Agents per forward pass when acting for many missions at once (bounds the memory).
 MAX_AGENTS_PER_FORWARD = 1024
@@ -65,8 +70,6 @@ class DqnPolicy:
         self.precision = precision
         self.small_batch = None
         if precision is not None and str(device) == "cpu":
-            from uav_harvest.policy.onnx_runtime import CpuPolicy
-
             probe = None
             if precision != "fp32":
                 if grid_map is None:
@@ -87,7 +90,7 @@ class DqnPolicy:
 
     def q_values_of(self, state: MissionBatch, agents: np.ndarray) -> np.ndarray:
         """Q-values float32 [A, 6] of ``agents`` (int [A, 2] of (mission, uav)), in chunks."""
-        import torch
+        import torch  # deferred: torch
 
         if self.small_batch is not None and 0 < len(agents) <= SMALL_BATCH_AGENTS:
             observation = self.builder.build(state, agents)
@@ -119,10 +122,7 @@ def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISS
     """The network's inputs (float32 arrays [P, ...]) of every flying UAV at each of the first ``steps``
     steps of ``missions`` seeded scenarios of ``grid_map`` flown by ``network``'s greedy actions (on the
     CPU, as built by ``builder``): the same arrays for the same weights."""
-    import torch
-
-    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.sim.world import World
+    import torch  # deferred: torch
 
     world = World(grid_map)
     state = world.reset([sample_scenario(grid_map, ScenarioSpec(), PROBE_SEED + k) for k in range(missions)])
@@ -145,7 +145,6 @@ def dqn_policy_from_network(network, grid_map: GridMap, observation_config, desc
                             device: str = "cpu") -> DqnPolicy:
     """Wrap a Q-network (e.g. the learner's online network, shared, not copied) as a policy; its
     observations are of ``observation_config.kind`` (maps or scalar)."""
-    from uav_harvest.learning.observation import observation_encoder
 
     return DqnPolicy(network, observation_encoder(grid_map, observation_config), description, device)
 
@@ -155,12 +154,11 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
     """A safetensors policy file or a training checkpoint as a :class:`DqnPolicy` (map checked);
     ``precision`` as in :class:`DqnPolicy`; ``kind`` (maps / scalar) refuses a policy of the other
     observation kind."""
-    from uav_harvest.learning.checkpoint import check_kind
-    from uav_harvest.learning.observation import observation_encoder
+    from uav_harvest.learning.checkpoint import check_kind  # deferred: torch
 
     path = Path(path)
     if path.suffix == ".safetensors":
-        from uav_harvest.learning.checkpoint import load_policy
+        from uav_harvest.learning.checkpoint import load_policy  # deferred: torch
 
         network, info = load_policy(path, grid_map, kind=kind)
         builder = observation_encoder(grid_map, info.observation, info.max_uavs, info.max_devices)
@@ -168,7 +166,7 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
                                     or builder.local_size != info.local_size):
             raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
                                  f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
-        from uav_harvest.learning.averaging import averaged_description
+        from uav_harvest.learning.averaging import averaged_description  # deferred: torch
 
         what = "DDQN policy file" if info.kind == "maps" else "scalar-input DDQN policy file"
         averaged = averaged_description(info.averaged_from)
@@ -176,7 +174,7 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
         return DqnPolicy(network.to(device), builder, description, device, precision, info.return_reserve, info,
                          grid_map=grid_map)
 
-    from uav_harvest.learning.checkpoint import load_checkpoint
+    from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
 
     checkpoint = load_checkpoint(path, grid_map)
     observation = checkpoint.config.observation

@@ -6,6 +6,10 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+from tqdm import tqdm
+
+from uav_harvest.policy.onnx_runtime import PRECISIONS, CpuPolicy
 
 #: Timed decisions of one decider before the next one takes its turn.
 ROUND_DECISIONS = 100
@@ -13,7 +17,6 @@ ROUND_DECISIONS = 100
 
 def percentiles(nanoseconds: list[int]) -> dict[str, float]:
     """p50, p99 and mean in milliseconds of per-call durations in nanoseconds."""
-    import numpy as np
 
     values = np.asarray(nanoseconds, dtype=np.float64) / 1e6
     return {"p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
@@ -29,10 +32,7 @@ def time_decisions(network, builder, state, agent, *, iterations: int, warmup: i
     (each precision and ``eager``) and the nanoseconds of building the observation, measured in
     the runs of ``headline``. Also what ``uav-harvest report`` states as inference latency.
     """
-    import torch
-    from tqdm import tqdm
-
-    from uav_harvest.policy.onnx_runtime import PRECISIONS, CpuPolicy
+    import torch  # deferred: torch
 
     policies = {precision: CpuPolicy(network, precision=precision, threads=threads) for precision in PRECISIONS}
 

@@ -4,7 +4,9 @@ layers by dynamic quantization, each checked against the float32 network's greed
 from __future__ import annotations
 
 import copy
+import io
 import logging
+import tempfile
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -160,7 +162,7 @@ class CpuPolicy:
             self._open(model)
 
     def _open(self, model: bytes) -> None:
-        import onnxruntime
+        import onnxruntime  # deferred: onnxruntime
 
         options = onnxruntime.SessionOptions()
         # One UAV per process and several processes per computer: by default one thread, no pool to wake.
@@ -219,8 +221,6 @@ def export_onnx(network: nn.Module) -> bytes:
     """``network`` (with ``example_inputs``) as a serialized ONNX model, float32, any batch size."""
     import torch  # deferred: torch
 
-    import io
-
     # A copy: eval() and cpu() act in place, and the network may be a learner's live one.
     network = copy.deepcopy(network).cpu().eval()
     inputs = network.example_inputs(1)
@@ -240,12 +240,11 @@ def quantize_dense_layers(model: bytes, first_only: bool = False, reduce_range: 
     """An ONNX model with the weights of its dense layers quantized to int8: per tensor in every one,
     or with ``first_only`` per output channel in the first one (the others stay float32); with
     ``reduce_range`` in 7 bits, [-64, 64] (:func:`int8_reduce_range`)."""
-    import tempfile
 
-    import onnx
-    from onnxruntime.quantization import QuantType, quantize_dynamic
-    from onnxruntime.quantization.onnx_model import ONNXModel
-    from onnxruntime.quantization.quant_utils import add_pre_process_metadata
+    import onnx  # deferred: onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic  # deferred: onnxruntime
+    from onnxruntime.quantization.onnx_model import ONNXModel  # deferred: onnxruntime
+    from onnxruntime.quantization.quant_utils import add_pre_process_metadata  # deferred: onnxruntime
 
     graph = ONNXModel(onnx.load_from_string(model))
     # The tool does this rewrite itself, under names of its own; done here, the MatMul names are known.

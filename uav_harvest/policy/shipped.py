@@ -3,9 +3,10 @@ beside it (what it is, how it was made and its evaluated numbers).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
-from uav_harvest.sim.maps import GridMap
 
+from uav_harvest.sim.maps import GridMap
 
 #: Largest policy file the package ships (issue bar).
 MAX_SHIPPED_BYTES = 10 * 1024 * 1024
@@ -23,7 +24,6 @@ def shipped_policy_path(grid_map: GridMap) -> Path | None:
 
 def shipped_policy_metadata(grid_map: GridMap) -> dict | None:
     """The ``<map>.json`` written beside a shipped policy by :func:`ship_policy`, if there is one."""
-    import json
 
     path = shipped_policies_folder() / f"{grid_map.name}.json"
     return json.loads(path.read_text()) if path.is_file() else None

@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_harvest.sim.maps import GridMap
 from uav_harvest.errors import UserInputError
 from uav_harvest.policy.base import BASELINE_POLICIES, Policy, baseline_policy
 from uav_harvest.policy.dqn import load_policy_file
+from uav_harvest.sim.maps import GridMap
 
 #: Files a training run writes into its output folder (``uav_harvest.training.trainer``), in the order
 #: a folder given as a policy is searched.

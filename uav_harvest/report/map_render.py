@@ -78,7 +78,7 @@ def shadow_image(grid_map: GridMap, device_cells: np.ndarray | None = None) -> n
 
 def legend_handles(shadow: bool = False) -> list[Any]:
     """Patches for the map layers (and the shadow overlay); callers may append their own entries."""
-    from matplotlib.patches import Patch
+    from matplotlib.patches import Patch  # deferred: matplotlib
 
     handles = [Patch(facecolor=LAYER_COLORS[name], edgecolor="0.3", label=label) for name, label in LAYER_LABELS.items()]
     if shadow:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_harvest.report.map_render import draw_map
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import UavStatus
@@ -77,7 +78,7 @@ def trace_from_steps(initial: MissionBatch, results: Sequence, mission: int = 0)
 
 
 def device_colors(count: int) -> list[tuple[float, float, float, float]]:
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # deferred: matplotlib
 
     palette = colormaps["tab10" if count <= 10 else "tab20"]
     return [palette(i % palette.N) for i in range(count)]
@@ -86,13 +87,11 @@ def device_colors(count: int) -> list[tuple[float, float, float, float]]:
 def plot_mission(grid_map: GridMap, trace: MissionTrace, path: str | Path, title: str | None = None,
                  dpi: int = 120) -> Path:
     """Draw ``trace`` on ``grid_map`` and save it (PNG, PDF or SVG by suffix); returns the path."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-
-    from uav_harvest.report.map_render import draw_map
+    import matplotlib.pyplot as plt  # deferred: matplotlib
+    from matplotlib.lines import Line2D  # deferred: matplotlib
 
     path = Path(path)
     figure, ax = plt.subplots(figsize=(9.5, 6.5))

@@ -23,8 +23,10 @@ Figures go to ``figures`` as PNG and are linked relative to the Markdown file.
 from __future__ import annotations
 
 import datetime
+import io
 import json
 import os
+import platform
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,9 +34,33 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
-from uav_harvest.evaluation.montecarlo import METRICS, SCENARIO_PARAMETERS
+import uav_harvest
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.cache import EvaluationCache
+from uav_harvest.evaluation.diagnostics import DISCOUNTS, EARLY_MARGIN_STEPS, IDLE_STEPS, diagnose
+from uav_harvest.evaluation.montecarlo import (
+    METRICS,
+    SCENARIO_PARAMETERS,
+    evaluate_policy,
+    evaluation_seeds,
+    plot_sweeps,
+    scenario_spec,
+    sweep,
+    training_range,
+)
+from uav_harvest.files import atomic_write
+from uav_harvest.learning.facts import FLOP_NOTE, VARIANT_LABELS, model_info
+from uav_harvest.learning.observation import ObservationBuilder, active_agents, observation_encoder
+from uav_harvest.policy import DqnPolicy, baseline_policy, flown_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.policy.latency import percentiles, time_decisions
+from uav_harvest.report.trajectory_plot import plot_mission, trace_from_steps
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import Scenario, ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.shadowing import los_table
+from uav_harvest.sim.world import World, WorldConfig
+from uav_harvest.training.trainer import EVALUATION_LOG, RUN_LOG, TENSORBOARD_DIR
 
 #: The paper's Table 3 (FACTS.md, "Evaluation"): 1000 Monte Carlo scenarios, greedy DDQN.
 PAPER_TABLE3 = {
@@ -78,8 +104,6 @@ class ReportSettings:
     latency_warmup: int = LATENCY_WARMUP
 
     def __post_init__(self) -> None:
-        from uav_harvest.evaluation.cache import EvaluationCache
-
         self.evaluation_cache = EvaluationCache(self.cache) if self.cache is not None else None
 
 
@@ -151,7 +175,7 @@ class RunFacts:
 
 def run_facts(run: Path) -> RunFacts | None:
     """The stored config and counters of a run (checkpoint_last.pt, else checkpoint_best.pt); None without one."""
-    from uav_harvest.learning.checkpoint import load_checkpoint
+    from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
 
     for name in ("checkpoint_last.pt", "checkpoint_best.pt"):
         if (run / name).is_file():
@@ -178,7 +202,6 @@ class LearningCurve:
 
 def read_learning_curve(run: Path, label: str) -> tuple[LearningCurve | None, str | None]:
     """The held evaluations of a run (``evaluations.jsonl``) over updates, or None and why not."""
-    from uav_harvest.training.trainer import EVALUATION_LOG
 
     if not run.is_dir():
         return None, f"run folder `{run}` does not exist"
@@ -210,12 +233,10 @@ def read_learning_curve(run: Path, label: str) -> tuple[LearningCurve | None, st
 
 
 def _plot_learning_curves(curves: list[LearningCurve], budget: int, path: Path, title: str) -> None:
-    import matplotlib
+    import matplotlib  # deferred: matplotlib
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    from uav_harvest.files import atomic_write
+    import matplotlib.pyplot as plt  # deferred: matplotlib
 
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(6.0, 6.0), dpi=130, sharex=True)
     for number, curve in enumerate(curves):
@@ -231,7 +252,6 @@ def _plot_learning_curves(curves: list[LearningCurve], budget: int, path: Path, 
         axes.legend(fontsize=7, loc="best")
     top.set_title(title, fontsize=9)
     figure.tight_layout()
-    import io
 
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
@@ -307,7 +327,6 @@ def _curve_section(heading: str, runs: dict[str, Path], compared: tuple[list[Lea
 def training_cost(run: Path) -> dict[str, Any]:
     """Steps, updates, wall and CPU time of a run folder: its ``run_log.jsonl`` sessions, or else the
     wall time spanned by its TensorBoard event files (CPU time then unknown)."""
-    from uav_harvest.training.trainer import RUN_LOG, TENSORBOARD_DIR
 
     if not run.is_dir():
         raise UserInputError(f"--training-cost {run}: no such run folder")
@@ -335,7 +354,7 @@ def training_cost(run: Path) -> dict[str, Any]:
         return cost
     events = sorted((run / TENSORBOARD_DIR).glob("events.out.tfevents.*")) if (run / TENSORBOARD_DIR).is_dir() else []
     if events:
-        from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+        from tensorboard.backend.event_processing.event_file_loader import EventFileLoader  # deferred: tensorboard
 
         wall = 0.0
         for path in events:
@@ -369,8 +388,7 @@ class _MapContext:
 
 def _learned_policy(entry: str, grid_map, policies: dict[str, str]):
     """(policy or None, source, note) for a map: --policy MAP=PATH, else the shipped policy."""
-    from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
-    from uav_harvest.learning.averaging import averaged_description
+    from uav_harvest.learning.averaging import averaged_description  # deferred: torch
 
     spec = policies.get(entry, policies.get(grid_map.name))
     if spec is not None:
@@ -404,11 +422,6 @@ def _package_relative(path: Path) -> str:
 
 
 def _map_context(entry: str, settings: ReportSettings) -> _MapContext:
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.policy import baseline_policy
-    from uav_harvest.sim.shadowing import los_table
-    from uav_harvest.sim.world import World, WorldConfig
-
     grid_map = load_map(entry)
     table = los_table(grid_map)
     learned, source, note = _learned_policy(entry, grid_map, settings.policies)
@@ -432,7 +445,6 @@ def _return_label(reserve: int | None) -> str:
 def _other_return(context: _MapContext, settings: ReportSettings) -> tuple[bool, int | None]:
     """(whether Table 3 also flies ours with ``--return-reserve``, that reserve): only when it differs
     from the return the policy flies with anyway."""
-    from uav_harvest.policy import flown_return_reserve
 
     learned = context.policies.get("ours")
     if learned is None or settings.return_reserve is None:
@@ -442,8 +454,6 @@ def _other_return(context: _MapContext, settings: ReportSettings) -> tuple[bool,
 
 
 def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) -> list[str]:
-    from uav_harvest.evaluation.montecarlo import evaluate_policy
-
     lines = ["## Monte Carlo performance (paper Table 3)", "",
              f"{settings.episodes:,} scenarios per map, sampled from the map's ranges with scenario seeds "
              f"{settings.seed}..{settings.seed + settings.episodes - 1} (the same scenarios and fading for every "
@@ -462,8 +472,6 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
             bar.update(1)
         guarded, other_reserve = _other_return(context, settings)
         if guarded:
-            from uav_harvest.sim.world import World, WorldConfig
-
             world = World(context.grid_map, WorldConfig(return_reserve=other_reserve), context.los_table)
             results["ours_return"] = evaluate_policy(context.grid_map, context.policies["ours"], settings.episodes,
                                                      seed=settings.seed, world=world, progress=settings.progress,
@@ -503,8 +511,6 @@ def _table3_section(contexts: list[_MapContext], settings: ReportSettings, bar) 
 
 
 def _sweep_section(contexts: list[_MapContext], settings: ReportSettings, figures: _Figures, bar) -> list[str]:
-    from uav_harvest.evaluation.montecarlo import plot_sweeps, sweep, training_range
-
     lines = ["## Generalization sweeps (paper Fig. 8)", "",
              f"One scenario parameter at a time takes the paper's values; the others are sampled from the map's "
              f"ranges. {settings.sweep_episodes:,} scenarios per point (seeds {settings.seed}.."
@@ -549,7 +555,6 @@ def _sweep_section(contexts: list[_MapContext], settings: ReportSettings, figure
 def fig5_scenarios(grid_map, seed: int = FIG5_SEED):
     """The paper's Fig. 5 scenario for I = 1, 2, 3: one seeded scenario of 3 UAVs and K = 10 devices with
     D = 15 each and b0 = 60, and the same devices with its first I start cells for each I."""
-    from uav_harvest.sim.scenario import Scenario, ScenarioSpec, sample_scenario
 
     base = sample_scenario(grid_map, ScenarioSpec(num_uavs=max(FIG5_UAVS), num_devices=FIG5_DEVICES,
                                                   device_data=FIG5_DATA, flight_time=FIG5_FLIGHT_TIME), seed)
@@ -560,7 +565,6 @@ def fig5_scenarios(grid_map, seed: int = FIG5_SEED):
 
 def fly_trace(world, policy, scenario):
     """Fly one scenario with ``policy`` and return its :class:`~uav_harvest.report.trajectory_plot.MissionTrace`."""
-    from uav_harvest.report.trajectory_plot import trace_from_steps
 
     initial = world.reset([scenario])
     results = []
@@ -570,8 +574,6 @@ def fly_trace(world, policy, scenario):
 
 
 def _fig5_section(contexts: list[_MapContext], figures: _Figures, bar) -> list[str]:
-    from uav_harvest.report.trajectory_plot import plot_mission
-
     lines = ["## Example trajectories (paper Fig. 5)", "",
              f"The paper's scenario: K = {FIG5_DEVICES} devices with D = {FIG5_DATA:g} data units each, "
              f"b0 = {FIG5_FLIGHT_TIME} steps of flight time, I = 1, 2, 3 UAVs. Device cells and start cells come "
@@ -623,9 +625,6 @@ def _relative_gap(ours, greedy, discount: float) -> str:
 def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, bar) -> list[str]:
     """Per-UAV behaviour of the learned policy and greedy (evaluation.diagnostics), on one-UAV missions
     (where the sweeps show the largest gap) and on Table 3's scenario distribution."""
-    from uav_harvest.evaluation.montecarlo import evaluation_seeds, scenario_spec
-    from uav_harvest.evaluation.diagnostics import DISCOUNTS, EARLY_MARGIN_STEPS, IDLE_STEPS, diagnose
-    from uav_harvest.sim.scenario import sample_scenario
 
     count = settings.sweep_episodes
     seeds = evaluation_seeds(settings.seed, count)
@@ -698,13 +697,9 @@ def _training_cost_section(runs: list[Path]) -> list[str]:
 
 
 def _inference_section(contexts: list[_MapContext], settings: ReportSettings, scalar_run: Path | None, bar) -> list[str]:
-    import torch
+    import torch  # deferred: torch
 
-    from uav_harvest.policy.latency import percentiles, time_decisions
-    from uav_harvest.learning.facts import FLOP_NOTE, VARIANT_LABELS, model_info
-    from uav_harvest.learning.model import inference_flops
-    from uav_harvest.learning.observation import ObservationBuilder, active_agents
-    from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+    from uav_harvest.learning.model import inference_flops  # deferred: torch
 
     threads = torch.get_num_threads()
     lines = ["## Inference cost (paper Table 2) and decision latency", "", FLOP_NOTE, ""]
@@ -725,8 +720,7 @@ def _inference_section(contexts: list[_MapContext], settings: ReportSettings, sc
         facts = run_facts(scalar_run)
         maps = {context.grid_map.name: context.grid_map for context in contexts}
         if facts is not None and facts.config.observation.kind == "scalar" and facts.map_name in maps:
-            from uav_harvest.learning.model import count_parameters
-            from uav_harvest.learning.observation import observation_encoder
+            from uav_harvest.learning.model import count_parameters  # deferred: torch
 
             network = observation_encoder(maps[facts.map_name], facts.config.observation).network()
             rows.append([facts.map_name, "scalar input (Fig. 4 run)", f"{count_parameters(network):,}",
@@ -788,12 +782,8 @@ def _load_average() -> float | None:
 
 def generate_report(settings: ReportSettings) -> ReportOutcome:
     """Run every evaluation of the report and write ``settings.out`` with its figures."""
-    import platform
 
-    import torch
-    from tqdm import tqdm
-
-    import uav_harvest
+    import torch  # deferred: torch
 
     if settings.episodes < 1 or settings.sweep_episodes < 1:
         raise UserInputError(f"--episodes and --sweep-episodes must be >= 1, got {settings.episodes} and "
@@ -861,7 +851,6 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     finished = datetime.datetime.now(datetime.timezone.utc)
     lines += [f"Report run time: {_duration((finished - started).total_seconds())}.", ""]
     markdown = "\n".join(lines)
-    from uav_harvest.files import atomic_write
 
     settings.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(settings.out, markdown.encode())

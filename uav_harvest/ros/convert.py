@@ -7,21 +7,22 @@ row-major with index ``y * width + x`` as ``MissionDescription.CELL_*`` codes.
 """
 from __future__ import annotations
 
+import secrets
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from uav_harvest.errors import UserInputError
+from uav_harvest.report.trajectory_plot import served_device
+from uav_harvest.ros.topics import FRAME_ID
 from uav_harvest.sim.maps import GridMap, ScenarioRanges
 from uav_harvest.sim.safety import SafetyReason
 from uav_harvest.sim.scenario import MAX_SEED, Scenario, ScenarioSpec
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, UavStatus
-from uav_harvest.report.trajectory_plot import served_device
 from uav_harvest.sim.world import StepResult, mission_metrics
-from uav_harvest.errors import UserInputError
-from uav_harvest.ros.topics import FRAME_ID
-
+from uav_harvest.training.trainer import taken_actions
 from uav_harvest_msgs.msg import (  # noqa: E402  (ROS side only)
     DeviceState,
     MissionDescription,
@@ -290,7 +291,6 @@ def scenario_spec_from_request(request: MissionRequest, grid_map: GridMap) -> Sc
 
 def fresh_seed() -> int:
     """A random scenario seed in 1..MAX_SEED (for requests with seed 0)."""
-    import secrets
 
     return secrets.randbelow(MAX_SEED) + 1
 
@@ -339,7 +339,6 @@ def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
     low-battery return flew a UAV home, the move it made (core ``taken_actions``). A message without
     ``reasons`` (a bag recorded before the field) gives the requested ones; ValueError if the executed
     actions do not match the requested ones in number."""
-    from uav_harvest.training.trainer import taken_actions
 
     requested = np.asarray(message.requested_actions, dtype=np.int8)
     reasons = np.asarray(getattr(message, "reasons", ()), dtype=np.int8)
@@ -388,3 +387,10 @@ def metrics_to_msg(state: MissionBatch, mission: int, mission_id: str, data_per_
     )
     _stamp_into(message.header, stamp)
     return message
+
+
+def serialize(message) -> bytes:
+    """CDR bytes of an rclpy message, as a recorder writes them (no ROS context needed)."""
+    from rclpy.serialization import serialize_message  # deferred: rclpy (a C extension; CLI --help stays light)
+
+    return serialize_message(message)

@@ -19,6 +19,8 @@ from typing import Any
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.ros.processes import NodeProcess, ProcessGroup
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import load_scenario_file, sample_scenario
 
 BASELINE_POLICIES = ("greedy", "random")
 TELEMETRY_SOURCES = ("sim", "fake", "bag")
@@ -89,10 +91,7 @@ class GraphConfig:
 
     def flown_scenario(self) -> tuple[Any, Any]:
         """(GridMap, Scenario) the telemetry_bridge will fly: the scenario file's, else sampled as world_sim does."""
-        from uav_harvest.sim.maps import load_map
-        from uav_harvest.sim.scenario import sample_scenario
-        from uav_harvest.sim.scenario import load_scenario_file
-        from uav_harvest.ros import convert
+        from uav_harvest.ros import convert  # deferred: uav_harvest_msgs
 
         grid_map = load_map(self.map)
         if self.scenario_file:
@@ -141,7 +140,7 @@ class MissionGraph:
         if config.telemetry not in TELEMETRY_SOURCES:
             raise UserInputError(f"telemetry must be one of {', '.join(TELEMETRY_SOURCES)}, got {config.telemetry!r}")
         if config.telemetry != "sim" and config.seed == 0 and not config.scenario_file:
-            from uav_harvest.ros.convert import fresh_seed
+            from uav_harvest.ros.convert import fresh_seed  # deferred: uav_harvest_msgs
 
             config.seed = fresh_seed()  # the vehicles must start where the bridge's scenario says
         ready = []

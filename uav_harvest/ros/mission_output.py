@@ -14,7 +14,6 @@ from typing import Any
 
 from uav_harvest.ros import convert, topics, viewer
 
-
 #: Default most /markers messages per second (wall clock): a lockstep mission steps a few hundred times a
 #: second, far more than a viewer draws, and each MarkerArray (with every trajectory) costs the world
 #: node's time on the mission's critical path.

@@ -15,11 +15,15 @@ from __future__ import annotations
 
 import math
 import re
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import yaml
+
 from uav_harvest.errors import UserInputError
+from uav_harvest.resources import share_path
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -257,7 +261,7 @@ def unknown_parameter_error(node: str, unknown: list[str], where: str = "") -> U
 
 def declare_node_parameters(node: "Node", node_type: str) -> dict[str, ParamValue]:
     """Declare the parameters of ``node_type`` on ``node`` and return their checked values."""
-    from rcl_interfaces.msg import ParameterDescriptor
+    from rcl_interfaces.msg import ParameterDescriptor  # deferred: rcl_interfaces
 
     specs = NODE_PARAMETERS[node_type]
     # rclpy keeps the params-file and -p values of this node here until they are declared; there is
@@ -277,7 +281,6 @@ def declare_node_parameters(node: "Node", node_type: str) -> dict[str, ParamValu
 
 def help_text(node: str, description: str) -> str:
     """``--help`` description of a node: what it does, then its parameters with defaults."""
-    import textwrap
 
     text = textwrap.fill(description, width=100)
     specs = NODE_PARAMETERS.get(node, ())
@@ -316,7 +319,6 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     Every section must address a known node (or ``/**``, then only parameters every node has), and
     every parameter must be one of that node's, with a valid value.
     """
-    import yaml
 
     path = Path(path)
     if not path.is_file():
@@ -376,7 +378,6 @@ def bundled_config_path(map_name: str) -> Path | None:
 
 def config_path(map_name: str) -> Path:
     """The bundled params file ``config/<map_name>.yaml``."""
-    from uav_harvest.resources import share_path
 
     path = share_path("config", f"{map_name}.yaml")
     if not path.is_file():

@@ -11,6 +11,7 @@ outlives its launcher.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import os
 import re
 import signal
@@ -21,6 +22,8 @@ import time
 import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+
+import yaml
 
 from uav_harvest.errors import UserInputError
 
@@ -78,8 +81,6 @@ def _param_text(value: bool | int | float | str) -> str:
 
 
 def _yaml_is_not_string(text: str) -> bool:
-    import yaml
-
     try:
         return not isinstance(yaml.safe_load(text), str)
     except yaml.YAMLError:
@@ -103,8 +104,6 @@ def _load_prctl():
     if not sys.platform.startswith("linux"):
         return None
     try:
-        import ctypes
-
         return ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
         return None

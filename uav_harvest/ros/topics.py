@@ -28,6 +28,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from uav_harvest.errors import UserInputError
+
 _INFINITE_DURATION = "\n    sec: 9223372036\n    nsec: 854775807"
 
 
@@ -42,7 +44,7 @@ class QosSpec:
 
     def profile(self, depth: int | None = None):
         """The rclpy ``QoSProfile``; ``depth`` overrides the history depth (readers pick their own)."""
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # deferred: rclpy
 
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
@@ -241,7 +243,6 @@ def vehicle_topic(name: str, uav_id: int) -> str:
 def topic_parameter_error(node: str, error: Exception):
     """The UserInputError for a malformed topic parameter (rclpy's Invalid*NameException, a bad
     ``{placeholder}``), or None if ``error`` is something else."""
-    from uav_harvest.errors import UserInputError
 
     if "Invalid" not in type(error).__name__ and not isinstance(error, (KeyError, ValueError, IndexError)):
         return None

@@ -16,9 +16,9 @@ from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from uav_harvest.ros.topics import FRAME_ID
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.types import UavStatus
-from uav_harvest.ros.topics import FRAME_ID
 
 #: OccupancyGrid values of the layers (0..100; RViz's "map" scheme draws higher values darker).
 GRID_FREE, GRID_LANDING, GRID_SMALL, GRID_NFZ, GRID_TALL = 0, 10, 50, 70, 100

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uav_harvest.sim.maps import GridMap
 from uav_harvest.errors import UserInputError
+from uav_harvest.ros.topics import FRAME_ID
+from uav_harvest.sim.maps import GridMap
 
 #: ``PolicyWeights.format`` of a safetensors policy file payload (the only one there is).
 PAYLOAD_FORMAT = "safetensors"
@@ -38,7 +39,7 @@ def _scratch_folder():
 def policy_file_bytes(network, grid_map: GridMap, observation, return_reserve: int | None = None) -> bytes:
     """The bytes of the policy file :func:`~uav_harvest.learning.checkpoint.save_policy` writes for ``network``
     (``return_reserve``: the low-battery return it is trained with, recorded in the file)."""
-    from uav_harvest.learning.checkpoint import save_policy
+    from uav_harvest.learning.checkpoint import save_policy  # deferred: torch
 
     with _scratch_folder() as folder:
         path = Path(folder) / "policy.safetensors"
@@ -50,8 +51,7 @@ def weights_to_msg(network, grid_map: GridMap, observation, *, version: int, upd
                    return_reserve: int | None = None):
     """A PolicyWeights message holding ``network`` (a QNetwork trained on ``grid_map``, with the
     low-battery return of ``return_reserve`` spare steps, None: without)."""
-    from uav_harvest.ros.topics import FRAME_ID
-    from uav_harvest_msgs.msg import PolicyWeights
+    from uav_harvest_msgs.msg import PolicyWeights  # deferred: uav_harvest_msgs
 
     message = PolicyWeights(version=int(version), updates=int(updates), map_hash=grid_map.content_hash,
                             format=PAYLOAD_FORMAT)
@@ -75,7 +75,7 @@ class ReceivedWeights:
 
 def weights_from_msg(message, grid_map: GridMap) -> ReceivedWeights:
     """Rebuild the network of a PolicyWeights message; UserInputError if it is for another map or broken."""
-    from uav_harvest.learning.checkpoint import load_policy
+    from uav_harvest.learning.checkpoint import load_policy  # deferred: torch
 
     where = f"PolicyWeights version {message.version}"
     if message.format != PAYLOAD_FORMAT:

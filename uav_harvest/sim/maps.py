@@ -45,6 +45,7 @@ near 21 (3 for M = 32, 5 for M = 50, as in the paper), ``local_size`` 17.
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -52,9 +53,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
+from uav_harvest.resources import share_path
 
 LEGEND = {".": "free", "L": "landing", "N": "nfz", "T": "tall", "b": "small"}
 LEGEND_DESCRIPTION = "'.' free, 'L' start/landing zone, 'N' no-fly zone, 'T' tall building, 'b' small building"
@@ -228,8 +231,6 @@ class GridMap:
 
 
 def bundled_maps_dir() -> Path:
-    from uav_harvest.resources import share_path
-
     return share_path("maps")
 
 
@@ -347,7 +348,7 @@ def _check_side(label: str, width: int, height: int) -> None:
 
 def parse_map_png(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(nfz, tall, small, landing) [x, y] from a PNG in the reference colour code (module docstring)."""
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image, UnidentifiedImageError  # deferred: PIL
 
     _require_file(path)
     try:
@@ -388,8 +389,6 @@ class _YamlContext:
     """Error messages naming the file, the dotted key and its line in the YAML."""
 
     def __init__(self, path: Path, text: str):
-        import yaml
-
         self.path = path
         self.lines: dict[str, int] = {}
         try:
@@ -399,8 +398,6 @@ class _YamlContext:
         self._index(root, "")
 
     def _index(self, node: Any, prefix: str) -> None:
-        import yaml
-
         if isinstance(node, yaml.MappingNode):
             for key_node, value_node in node.value:
                 key = f"{prefix}{key_node.value}"
@@ -432,8 +429,6 @@ def _range(context: _YamlContext, key: str, value: Any, integer: bool, minimum: 
 
 
 def _load_yaml_map(path: Path) -> GridMap:
-    import yaml
-
     data = _read_bytes(path)
     try:
         text = data.decode("utf-8")
@@ -559,9 +554,8 @@ def save_map_text(grid_map: GridMap, path: str | Path) -> None:
 
 def save_map_png(grid_map: GridMap, path: str | Path) -> None:
     """Write the layout as a PNG in the colour code :func:`parse_map_png` reads (one pixel per cell)."""
-    import io
 
-    from PIL import Image
+    from PIL import Image  # deferred: PIL
 
     grid_map.text_rows()  # raises on overlapping layers, which a pixel cannot hold either
     to_image = lambda layer: layer.T[::-1, :]  # noqa: E731  [x, y] -> [row, col], north on top

@@ -16,6 +16,7 @@ from enum import IntEnum
 import numpy as np
 
 from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.paths import flyable_distances
 from uav_harvest.sim.types import ACTION_DELTAS, NUM_ACTIONS, Action
 
 
@@ -147,8 +148,6 @@ class ReturnPlanner:
     def landing_distance(self) -> np.ndarray:
         """Steps from every cell to the nearest landing cell, int [W, H] (UNREACHABLE where none)."""
         if self._landing_distance is None:
-            from uav_harvest.sim.paths import flyable_distances
-
             distance = flyable_distances(self.grid_map.flyable)
             landing = np.flatnonzero(self.grid_map.landing.reshape(-1))
             self._landing_distance = distance[landing].min(axis=0).reshape(self.grid_map.width, self.grid_map.height)

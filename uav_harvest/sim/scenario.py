@@ -9,14 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import UavStatus
-from uav_harvest.errors import UserInputError
 
 MAX_SEED = 2**63 - 1
 
@@ -268,11 +270,6 @@ def batch_from_scenarios(
 
 def load_scenario_file(path: str, grid_map):
     """The Scenario of a JSON/YAML file (Scenario.to_dict layout), validated on ``grid_map``."""
-    from pathlib import Path
-
-    import yaml
-
-    from uav_harvest.errors import UserInputError
 
     try:
         data = yaml.safe_load(Path(path).read_text())

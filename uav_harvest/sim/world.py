@@ -33,6 +33,7 @@ from uav_harvest.sim.safety import (
     rejected_by_rules,
 )
 from uav_harvest.sim.scenario import Scenario, batch_from_scenarios
+from uav_harvest.sim.shadowing import los_table as compute_los_table
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
 
@@ -123,8 +124,6 @@ class World:
         self.grid_map = grid_map
         self.config = config or WorldConfig()
         if los_table is None:
-            from uav_harvest.sim.shadowing import los_table as compute_los_table
-
             los_table = compute_los_table(grid_map)
         self.channel = ChannelTables(grid_map, np.asarray(los_table, dtype=bool), self.config.channel)
         self._state: MissionBatch | None = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -22,8 +23,15 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
+import yaml
+
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.shipping import ship_policy
 from uav_harvest.files import atomic_write
+from uav_harvest.learning.config import load_learning_config
+from uav_harvest.resources import share_path
+from uav_harvest.sim.maps import load_map
+from uav_harvest.training.trainer import CHECKPOINT_LAST, RUN_LOG, Trainer
 
 #: Files a recipe writes into OUT.
 RECIPE_STATE = "recipe.json"
@@ -77,7 +85,6 @@ class Recipe:
 
 def recipe_path(spec: str | Path) -> Path:
     """A bundled recipe name (``shipped``) or a YAML file."""
-    from uav_harvest.resources import share_path
 
     path = Path(spec)
     if path.suffix in (".yaml", ".yml") or path.exists():
@@ -91,7 +98,6 @@ def recipe_path(spec: str | Path) -> Path:
 
 def load_recipe(spec: str | Path, map_name: str) -> Recipe:
     """Read and check a recipe, with every ``by_map`` entry of ``map_name`` applied."""
-    import yaml
 
     path = recipe_path(spec)
     try:
@@ -201,8 +207,6 @@ class RecipeRun:
     def __init__(self, recipe: Recipe, map_spec: str, out: Path, *, seed: int = 0, device: str = "cpu",
                  progress: bool = True, tensorboard: bool = True, ship_dest: Path | None = None,
                  say: Callable[[str], None] | None = None) -> None:
-        from uav_harvest.sim.maps import load_map
-
         self.recipe = recipe
         self.map_spec = map_spec
         self.grid_map = load_map(map_spec)
@@ -290,7 +294,7 @@ class RecipeRun:
 
     def run(self, threads: int | None = None) -> RecipeOutcome:
         """Every unfinished phase, then averaging and shipping; stops cleanly on Ctrl-C / SIGTERM."""
-        import torch
+        import torch  # deferred: torch
 
         if threads is not None:
             torch.set_num_threads(threads)
@@ -325,9 +329,6 @@ class RecipeRun:
                  + (f" ({settings})" if settings else "") + eta)
 
     def _trainer(self, phase: RecipePhase):
-        from uav_harvest.learning.config import load_learning_config
-        from uav_harvest.training.trainer import CHECKPOINT_LAST, Trainer
-
         run_dir = self.out / phase.run
         options = dict(device=self.device, progress=self.progress, tensorboard=self.tensorboard)
         overrides: dict[str, Any] = {"keep_policies": phase.keep_policies, "balance_uav_counts": phase.balance_uav_counts}
@@ -371,8 +372,8 @@ class RecipeRun:
         return report
 
     def _average(self) -> str:
-        from uav_harvest.learning.checkpoint import save_policy
-        from uav_harvest.learning.averaging import average_policies, snapshot_files
+        from uav_harvest.learning.averaging import average_policies, snapshot_files  # deferred: torch
+        from uav_harvest.learning.checkpoint import save_policy  # deferred: torch
 
         if self.state.get("averaged") and Path(self.state["averaged"]).is_file():
             return self.state["averaged"]
@@ -387,7 +388,6 @@ class RecipeRun:
             self.say(f"averaged {len(chosen)} snapshots of run {self.recipe.average_run} "
                      f"({chosen[0].name} ... {chosen[-1].name}) -> {target}")
         else:  # fewer than two snapshots (a short recipe): its last policy ships as it is
-            import shutil
 
             shutil.copyfile(self.out / self.recipe.average_run / "policy_last.safetensors", target)
             self.say(f"run {self.recipe.average_run} kept {len(chosen)} snapshot(s): its last policy -> {target}")
@@ -397,8 +397,6 @@ class RecipeRun:
         return str(target)
 
     def _ship(self, averaged: str) -> dict:
-        from uav_harvest.evaluation.shipping import ship_policy
-
         wall, cpu = time.monotonic(), time.process_time()
         self.say(f"shipping: {self.recipe.ship_episodes} scenarios (seed {self.recipe.ship_seed}) of the policy and of "
                  f"greedy -> {self.ship_dest}")
@@ -429,7 +427,6 @@ class RecipeRun:
 
 def _run_steps(run_dir: Path) -> int:
     """Mission steps a run folder has reached, from the last line of its own run log (0: none)."""
-    from uav_harvest.training.trainer import RUN_LOG
 
     try:
         lines = (run_dir / RUN_LOG).read_text().splitlines()
@@ -439,6 +436,6 @@ def _run_steps(run_dir: Path) -> int:
 
 
 def _torch_threads() -> int:
-    import torch
+    import torch  # deferred: torch
 
     return torch.get_num_threads()

@@ -57,16 +57,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.learning.config import LearningConfig
-from uav_harvest.sim.maps import GridMap
 from uav_harvest.learning.nstep import NStepReturns
-from uav_harvest.sim.scenario import MAX_SEED, Scenario, ScenarioSpec, batch_from_scenarios, sample_scenario
-from uav_harvest.sim.state import MissionBatch
+from uav_harvest.learning.observation import map_global_pool, map_local_size, observation_encoder
+from uav_harvest.learning.replay import ReplayMemory, ReplaySample
+from uav_harvest.policy import DqnPolicy, baseline_policy, dqn_policy_from_network, load_policy_spec
+from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.safety import SafetyReason
+from uav_harvest.sim.scenario import MAX_SEED, Scenario, ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.shadowing import los_table as compute_los_table
+from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, Action, action_bits
 from uav_harvest.sim.world import World, WorldConfig, mission_metrics
-from uav_harvest.errors import UserInputError
 
 CHECKPOINT_LAST = "checkpoint_last.pt"
 CHECKPOINT_BEST = "checkpoint_best.pt"
@@ -182,7 +188,7 @@ def _small_batch_convolutions(enabled: bool):
     if not enabled:
         yield
         return
-    import torch
+    import torch  # deferred: torch
 
     previous = torch.backends.mkldnn.enabled
     torch.backends.mkldnn.enabled = False
@@ -221,11 +227,9 @@ class Trainer:
                  out_dir: str | Path | None = None, los_table: np.ndarray | None = None,
                  world_config: WorldConfig | None = None, device: str = "cpu", progress: bool = True,
                  tensorboard: bool = True) -> None:
-        import torch
+        import torch  # deferred: torch
 
-        from uav_harvest.learning.ddqn import DDQNAgent
-        from uav_harvest.learning.observation import observation_encoder
-        from uav_harvest.learning.replay import ReplayMemory
+        from uav_harvest.learning.ddqn import DDQNAgent  # deferred: torch
 
         if not 0 <= int(seed) <= MAX_SEED:
             raise UserInputError(f"seed must be in 0..{MAX_SEED}, got {seed}")
@@ -237,8 +241,6 @@ class Trainer:
         self.progress = progress
         self.tensorboard = tensorboard and self.out_dir is not None
         if los_table is None:
-            from uav_harvest.sim.shadowing import los_table as compute_los_table
-
             los_table = compute_los_table(grid_map)
         self.los_table = los_table
         self.world_config = world_config or WorldConfig(return_reserve=self.config.return_reserve)
@@ -303,12 +305,10 @@ class Trainer:
         """Start from the weights of a policy (file, checkpoint or run folder of this map) instead of
         random ones: online and target network both, e.g. to continue a shipped policy in a new run.
         The optimizer, replay memory and counters stay fresh; the observation config must match."""
-        from uav_harvest.policy import DqnPolicy, load_policy_spec
 
         policy = load_policy_spec(str(source), self.grid_map, kind=self.config.observation.kind)
         if not isinstance(policy, DqnPolicy):
             raise UserInputError(f"--init-from {source}: a baseline has no weights to start from")
-        from uav_harvest.learning.observation import map_global_pool, map_local_size
 
         def resolved(config):  # null sizes are the map's own; policy files store them resolved
             return replace(config, local_size=map_local_size(self.grid_map, config),
@@ -351,7 +351,7 @@ class Trainer:
     def learn(self, updates: int = 1, demonstrations_only: bool = False) -> list[dict[str, float]]:
         """``updates`` gradient updates on minibatches from the replay memory (also for the learner node)
         mixed with demonstrations when there are any; ``demonstrations_only`` for pre-training."""
-        from uav_harvest.learning.ddqn import TrainingBatch
+        from uav_harvest.learning.ddqn import TrainingBatch  # deferred: torch
 
         reports = []
         clock = time.perf_counter
@@ -375,7 +375,6 @@ class Trainer:
         replay memory; all rows from the demonstrations with ``demonstrations_only`` or while the
         replay memory is empty.
         """
-        from uav_harvest.learning.replay import ReplaySample
 
         size = self.config.batch_size
         fraction = self.config.demonstrations.batch_fraction
@@ -419,7 +418,6 @@ class Trainer:
         target = settings.transitions
         if settings.policy == "none" or len(self.demonstrations) >= target:
             return
-        from uav_harvest.policy import baseline_policy
 
         planner = baseline_policy(settings.policy, self.grid_map, los_table=self.los_table)
         self._fly_into(self.demonstrations, target, _DEMONSTRATION_STREAM,
@@ -568,14 +566,12 @@ class Trainer:
 
     def greedy_policy(self):
         """The online network as a greedy :class:`~uav_harvest.policy.DqnPolicy` (shared weights)."""
-        from uav_harvest.policy import dqn_policy_from_network
 
         return dqn_policy_from_network(self.agent.online, self.grid_map, self.config.observation,
                                        f"DDQN at step {self.step}", self.device)
 
     def evaluate(self, episodes: int | None = None, progress: bool = False):
         """Greedy Monte Carlo evaluation on the held seeds (:class:`~uav_harvest.evaluation.montecarlo.EvaluationResult`)."""
-        from uav_harvest.evaluation.montecarlo import evaluate_policy
 
         if self._eval_world is None:
             self._eval_world = World(self.grid_map, self.world_config, self.los_table)
@@ -609,12 +605,12 @@ class Trainer:
     # --- files ------------------------------------------------------------------------------------
 
     def export_policy(self, path: str | Path) -> None:
-        from uav_harvest.learning.checkpoint import save_policy
+        from uav_harvest.learning.checkpoint import save_policy  # deferred: torch
 
         save_policy(path, self.agent.online, self.grid_map, self.config.observation, self.config.return_reserve)
 
     def _trainer_state(self) -> dict:
-        import torch
+        import torch  # deferred: torch
 
         state = self.world.state
         return {
@@ -641,7 +637,7 @@ class Trainer:
 
     def save_checkpoint(self, path: str | Path | None = None, with_replay: bool = True) -> Path:
         """Write a checkpoint atomically (default ``<out_dir>/checkpoint_last.pt``)."""
-        from uav_harvest.learning.checkpoint import save_checkpoint
+        from uav_harvest.learning.checkpoint import save_checkpoint  # deferred: torch
 
         if path is None:
             if self.out_dir is None:
@@ -666,7 +662,7 @@ class Trainer:
         A changed ``learning_rate`` applies from the next update on and is stored in the checkpoints
         (``run_log.jsonl`` records the rate of every session).
         """
-        from uav_harvest.learning.checkpoint import load_checkpoint, restore_rng_states
+        from uav_harvest.learning.checkpoint import load_checkpoint, restore_rng_states  # deferred: torch
 
         out_dir = Path(out_dir)
         path = out_dir / CHECKPOINT_LAST
@@ -718,13 +714,11 @@ class Trainer:
     # --- the loop ---------------------------------------------------------------------------------
 
     def _bar(self, **kwargs):
-        from tqdm import tqdm
-
         return tqdm(disable=not self.progress, dynamic_ncols=True, leave=False, **kwargs)
 
     def _open_writer(self) -> None:
         if self.tensorboard and self._writer is None:
-            from torch.utils.tensorboard import SummaryWriter
+            from torch.utils.tensorboard import SummaryWriter  # deferred: torch
 
             # purge_step drops events an interrupted run logged after its last checkpoint.
             self._writer = SummaryWriter(log_dir=str(self.out_dir / TENSORBOARD_DIR), purge_step=self.step or None)
@@ -755,7 +749,7 @@ class Trainer:
         """Append one line to ``run_log.jsonl``: what this :meth:`train` call cost (training cost of the report)."""
         if self.out_dir is None:
             return
-        import torch
+        import torch  # deferred: torch
 
         line = {
             "started": session["started"],

@@ -10,6 +10,7 @@ last message; ``start_paused`` waits for Enter on stdin or a call of the ``/repl
 """
 from __future__ import annotations
 
+import importlib
 import sys
 import threading
 import time
@@ -19,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from uav_harvest.bags.layout import locate_bag
+from uav_harvest.bags.schema import is_installed
 from uav_harvest.errors import UserInputError
 
 RESUME_SERVICE = "/replay/resume"
@@ -63,10 +66,7 @@ class ReplayReport:
 
 def load_bag_messages(path: str | Path, topics: list[str] | None) -> tuple[dict[str, RecordedTopic], list[tuple[int, str, bytes]]]:
     """Recorded topics and every (log time, topic, CDR bytes) in log-time order."""
-    from rosbags.highlevel import AnyReader
-
-    from uav_harvest.bags.layout import locate_bag
-    from uav_harvest.bags.schema import is_installed
+    from rosbags.highlevel import AnyReader  # deferred: rosbags
 
     layout = locate_bag(path)
     recorded: dict[str, RecordedTopic] = {}
@@ -103,7 +103,7 @@ def load_bag_messages(path: str | Path, topics: list[str] | None) -> tuple[dict[
 
 def qos_profile(recorded_qos: Any):
     """The rclpy QoSProfile of a recorded (rosbags) QoS; reliable, volatile, depth 10 if none was recorded."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # deferred: rclpy
 
     if recorded_qos is None:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -118,8 +118,6 @@ def qos_profile(recorded_qos: Any):
 
 
 def message_class(type_name: str) -> type:
-    import importlib
-
     package, _, name = type_name.split("/")
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
@@ -161,10 +159,10 @@ class BagReplayer:
             self._resume.set()
 
     def run(self) -> ReplayReport:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from std_srvs.srv import Trigger
+        import rclpy  # deferred: rclpy
+        from rclpy.context import Context  # deferred: rclpy
+        from rclpy.executors import SingleThreadedExecutor  # deferred: rclpy
+        from std_srvs.srv import Trigger  # deferred: std_srvs
 
         context = Context()
         rclpy.init(context=context)
