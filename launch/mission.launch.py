@@ -10,10 +10,11 @@ the telemetry_bridge with your own params file and remap its topics to the fligh
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 ARGUMENTS = {
     "map": ("manhattan32", "bundled map name or path to a map YAML/text/PNG"),
@@ -52,22 +53,38 @@ def _nodes(context):
                               parameters=[*params, graph.fake_vehicle_parameters(uav_id, grid_map, flown)]))
     else:
         raise ValueError(f"telemetry:={value['telemetry']}: expected sim or fake")
-    kind, checkpoint = (value["policy"], "") if value["policy"] in ("dqn", "greedy", "random") else ("dqn", value["policy"])
+    kind, checkpoint = (
+        (value["policy"], "") if value["policy"] in ("dqn", "greedy", "random") else ("dqn", value["policy"])
+    )
     for uav_id in range(int(value["uavs"])):
-        nodes.append(Node(package="uav_harvest", executable="policy", name="policy", namespace=f"uav{uav_id}",
-                          parameters=[*params, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint}]))
+        nodes.append(
+            Node(
+                package="uav_harvest",
+                executable="policy",
+                name="policy",
+                namespace=f"uav{uav_id}",
+                parameters=[*params, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint}],
+            )
+        )
     if value["record"].lower() in ("1", "true", "yes"):
         nodes.append(Node(package="uav_harvest", executable="recorder", name="recorder", parameters=params))
     return nodes
 
 
 def generate_launch_description():
-    return LaunchDescription([
-        # Loopback-only DDS by default, as everywhere in uav_harvest (UAV_HARVEST_NETWORK=1 opts in).
-        SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE",
-                               os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-                               if os.environ.get("UAV_HARVEST_NETWORK") == "1" else "LOCALHOST"),
-        *(DeclareLaunchArgument(name, default_value=default, description=text)
-          for name, (default, text) in ARGUMENTS.items()),
-        OpaqueFunction(function=_nodes),
-    ])
+    return LaunchDescription(
+        [
+            # Loopback-only DDS by default, as everywhere in uav_harvest (UAV_HARVEST_NETWORK=1 opts in).
+            SetEnvironmentVariable(
+                "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+                if os.environ.get("UAV_HARVEST_NETWORK") == "1"
+                else "LOCALHOST",
+            ),
+            *(
+                DeclareLaunchArgument(name, default_value=default, description=text)
+                for name, (default, text) in ARGUMENTS.items()
+            ),
+            OpaqueFunction(function=_nodes),
+        ]
+    )

@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command behind the one error boundary: a user's mistake (a :class:`UserInputError`, or a
+    file the system refuses, e.g. an output folder that cannot be created) is one line and exit 2;
+    anything else is a bug and keeps its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -62,12 +65,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserInputError as error:
         print(f"uav-harvest: error: {error}", file=sys.stderr)
         return error.exit_code
+    except OSError as error:
+        if error.filename is None or isinstance(error, BrokenPipeError):
+            raise
+        # A path the user gave that the system refuses (permissions, read-only or virtual file systems).
+        where = error.filename if error.filename2 is None else f"{error.filename} -> {error.filename2}"
+        print(f"uav-harvest: error: {where}: {error.strerror or error}", file=sys.stderr)
+        return UserInputError.exit_code
     except KeyboardInterrupt:
         print("uav-harvest: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         # The reader of our output went away (e.g. `| head`): not an error of ours.
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 

@@ -36,11 +36,15 @@ def test_rosbags_reads_the_directory_and_mcap_ros2_the_file(tmp_path):
     write_bag(bag).close()
     with AnyReader([bag]) as reader:
         assert {c.topic: c.msgtype for c in reader.connections} == {
-            "/world_state": "uav_harvest_msgs/msg/WorldState", "/uav0/action_request": "uav_harvest_msgs/msg/ActionRequest"}
+            "/world_state": "uav_harvest_msgs/msg/WorldState",
+            "/uav0/action_request": "uav_harvest_msgs/msg/ActionRequest",
+        }
         qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
         states = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages() if c.topic == "/world_state"]
     assert qos["/world_state"].depth == topics.WORLD_STATE.qos_spec.depth
-    assert qos["/world_state"].durability.name == "TRANSIENT_LOCAL" and qos["/world_state"].reliability.name == "RELIABLE"
+    assert (
+        qos["/world_state"].durability.name == "TRANSIENT_LOCAL" and qos["/world_state"].reliability.name == "RELIABLE"
+    )
     assert [s.step for s in states] == list(range(12))
     assert [s.devices[0].data_remaining for s in states] == [10.0 - k / 8 for k in range(12)]
     [file] = bag.glob("*.mcap")
@@ -61,8 +65,14 @@ def test_metadata_yaml_is_rosbag2_jazzy_version_9(tmp_path):
     assert information["starting_time"] == {"nanoseconds_since_epoch": 1_000}
     assert information["duration"] == {"nanoseconds": 11}
     assert information["compression_format"] == "" and information["compression_mode"] == ""
-    assert information["files"] == [{"path": "m-7_0.mcap", "starting_time": {"nanoseconds_since_epoch": 1_000},
-                                     "duration": {"nanoseconds": 11}, "message_count": 24}]
+    assert information["files"] == [
+        {
+            "path": "m-7_0.mcap",
+            "starting_time": {"nanoseconds_since_epoch": 1_000},
+            "duration": {"nanoseconds": 11},
+            "message_count": 24,
+        }
+    ]
     assert information["custom_data"] == {"mission_id": "m-7", "map_hash": "abc"}
     by_name = {t["topic_metadata"]["name"]: t for t in information["topics_with_message_count"]}
     world = by_name["/world_state"]
@@ -149,8 +159,9 @@ def test_metadata_yaml_has_every_key_of_an_independent_rosbag2_writer(tmp_path):
     store = get_typestore(Stores.ROS2_JAZZY)
     with Writer(reference, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         connection = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
-        writer.write(connection, 1_000, store.serialize_cdr(store.types["std_msgs/msg/String"](data="hi"),
-                                                             "std_msgs/msg/String"))
+        writer.write(
+            connection, 1_000, store.serialize_cdr(store.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String")
+        )
     theirs = yaml.safe_load((reference / "metadata.yaml").read_text())
     ours_path = tmp_path / "m-7"
     write_bag(ours_path).close()

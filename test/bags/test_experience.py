@@ -8,10 +8,10 @@ from flight_support import fly_in_process
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.experience import add_bag_experience, bag_experience, directory_experience, find_bags
+from uav_harvest.errors import UserInputError
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 from uav_harvest.sim.world import World
-from uav_harvest.errors import UserInputError
 
 MANHATTAN = load_map("manhattan32")
 
@@ -22,7 +22,9 @@ def test_each_recorded_step_is_the_transition_of_every_flying_uav(tmp_path):
     expected = fly_in_process(MANHATTAN, scenario, greedy_decider(MANHATTAN))
     experience = list(bag_experience(bag))
     assert len(experience) == len(expected)
-    for (state, agents, actions, rewards, next_state, terminal), (before, requested, result) in zip(experience, expected):
+    for (state, agents, actions, rewards, next_state, terminal), (before, requested, result) in zip(
+        experience, expected
+    ):
         flying = np.flatnonzero(before.uav_active[0])
         assert agents.tolist() == [[0, uav] for uav in flying]
         assert actions.tolist() == requested[0, flying].tolist()
@@ -38,8 +40,12 @@ def test_bags_of_another_map_are_skipped_and_an_empty_directory_is_refused(tmp_p
     bags = tmp_path / "bags"
     bags.mkdir()
     simulated_bag(bags / "a-small", small, sample_scenario(small, ScenarioSpec(), 1), greedy_decider(small))
-    simulated_bag(bags / "b-manhattan", MANHATTAN, sample_scenario(MANHATTAN, ScenarioSpec(num_uavs=1, num_devices=3), 2),
-                  greedy_decider(MANHATTAN))
+    simulated_bag(
+        bags / "b-manhattan",
+        MANHATTAN,
+        sample_scenario(MANHATTAN, ScenarioSpec(num_uavs=1, num_devices=3), 2),
+        greedy_decider(MANHATTAN),
+    )
     assert [p.name for p in find_bags(bags)] == ["a-small", "b-manhattan"]
     assert len(list(directory_experience(bags))) > 0
 
@@ -55,7 +61,10 @@ def test_bags_of_another_map_are_skipped_and_an_empty_directory_is_refused(tmp_p
     trainer = Recorder()
     counts = add_bag_experience(trainer, bags)
     assert counts.bags == 1 and counts.missions == 1 and counts.transitions == len(trainer.added) > 0
-    assert list(counts.skipped) == [str(bags / "b-manhattan")] and "another map" in counts.skipped[str(bags / "b-manhattan")]
+    assert (
+        list(counts.skipped) == [str(bags / "b-manhattan")]
+        and "another map" in counts.skipped[str(bags / "b-manhattan")]
+    )
     (tmp_path / "empty").mkdir()
     with pytest.raises(UserInputError, match="no bags"):
         add_bag_experience(trainer, tmp_path / "empty")
@@ -81,9 +90,9 @@ def test_training_only_from_bags_of_greedy_missions_beats_random(tmp_path):
     """
     import torch
 
-    from uav_harvest.planners.greedy import RandomBaseline
     from uav_harvest.evaluation.montecarlo import evaluate_policy
     from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, ObservationConfig
+    from uav_harvest.planners.greedy import RandomBaseline
     from uav_harvest.policy import BaselinePolicy
     from uav_harvest.training.trainer import Trainer
 
@@ -96,17 +105,25 @@ def test_training_only_from_bags_of_greedy_missions_beats_random(tmp_path):
         scenario = sample_scenario(small, ScenarioSpec(), 100 + k)
         simulated_bag(bags / f"small10-{k:02d}", small, scenario, greedy_decider(small), policy="greedy", world=world)
 
-    config = LearningConfig(batch_size=32, loss="huber", learning_rate=1e-3, target_update_tau=0.01, discount=0.9,
-                            replay_capacity=5_000, replay_prefill=0,
-                            observation=ObservationConfig(flight_time_divisor=10.0),
-                            demonstrations=DemonstrationConfig(transitions=5_000))
+    config = LearningConfig(
+        batch_size=32,
+        loss="huber",
+        learning_rate=1e-3,
+        target_update_tau=0.01,
+        discount=0.9,
+        replay_capacity=5_000,
+        replay_prefill=0,
+        observation=ObservationConfig(flight_time_divisor=10.0),
+        demonstrations=DemonstrationConfig(transitions=5_000),
+    )
     trainer = Trainer(small, config, seed=0, progress=False, tensorboard=False)
     counts = add_bag_experience(trainer, bags, demonstrations=True)
     assert counts.bags == 30 and counts.missions == 30 and counts.transitions == len(trainer.demonstrations) > 300
     trainer.learn(1_500, demonstrations_only=True)
     assert len(trainer.replay) == 0  # nothing but the bags: offline
     learned = evaluate_policy(small, trainer.greedy_policy(), 100, seed=5_000, world=world).summary()
-    random = evaluate_policy(small, BaselinePolicy("random", "random", RandomBaseline(1)), 100, seed=5_000,
-                             world=world).summary()
+    random = evaluate_policy(
+        small, BaselinePolicy("random", "random", RandomBaseline(1)), 100, seed=5_000, world=world
+    ).summary()
     assert learned["successful_landing"] >= 0.8, learned
     assert learned["cral"] > random["cral"] + 0.2, (learned, random)

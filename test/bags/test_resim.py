@@ -15,9 +15,9 @@ from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import read_mission_bag
 from uav_harvest.bags.resim import RESIM_TYPES, TOLERANCE, Comparison, resimulate
+from uav_harvest.errors import UserInputError
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.errors import UserInputError
 
 MAP = load_map("manhattan32")
 
@@ -25,7 +25,9 @@ MAP = load_map("manhattan32")
 @pytest.fixture(scope="module")
 def greedy_bag(tmp_path_factory):
     scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=60), 21)
-    return simulated_bag(tmp_path_factory.mktemp("resim") / "greedy", MAP, scenario, greedy_decider(MAP), policy="greedy")
+    return simulated_bag(
+        tmp_path_factory.mktemp("resim") / "greedy", MAP, scenario, greedy_decider(MAP), policy="greedy"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -97,14 +99,17 @@ def later_step(transitions):
     transitions[2].next_state.step += 1
 
 
-@pytest.mark.parametrize("change, step, field, index", [
-    (shift_data, 7, "next_state.device.data_remaining", 2),
-    (other_reason, 4, "reasons", 1),
-    (later_step, 2, "next_state.step", None),
-    (raise_reward, 5, "reward", 1),
-    (more_flight_time, 3, "next_state.uav.flight_time_left", 0),
-    (other_device, 9, "served_device", 0),
-])
+@pytest.mark.parametrize(
+    "change, step, field, index",
+    [
+        (shift_data, 7, "next_state.device.data_remaining", 2),
+        (other_reason, 4, "reasons", 1),
+        (later_step, 2, "next_state.step", None),
+        (raise_reward, 5, "reward", 1),
+        (more_flight_time, 3, "next_state.uav.flight_time_left", 0),
+        (other_device, 9, "served_device", 0),
+    ],
+)
 def test_the_first_changed_field_is_reported_with_step_and_owner(random_bag, change, step, field, index):
     bag = load(random_bag)
     transitions = [message for _, message in bag.messages["/transition"]]
@@ -149,12 +154,19 @@ def test_missing_transitions_are_refused(greedy_bag):
 
 # --- tolerance: last-bit differences are equivalent, anything larger or discrete diverges -----------
 
+
 @pytest.fixture(scope="module")
 def other_cpu_bag(tmp_path_factory):
     """The greedy mission flown by a World whose slot rates are rounded one ulp differently."""
     scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=60), 21)
-    return simulated_bag(tmp_path_factory.mktemp("resim") / "other_cpu", MAP, scenario, greedy_decider(MAP),
-                         policy="greedy", world=other_rounding_world(MAP))
+    return simulated_bag(
+        tmp_path_factory.mktemp("resim") / "other_cpu",
+        MAP,
+        scenario,
+        greedy_decider(MAP),
+        policy="greedy",
+        world=other_rounding_world(MAP),
+    )
 
 
 def test_a_mission_rounded_differently_in_the_last_bit_is_equivalent_not_identical(other_cpu_bag):
@@ -262,22 +274,33 @@ def numpy_without_dispatch() -> str:
     return " ".join(__cpu_dispatch__)
 
 
-@pytest.mark.parametrize("record_features, resim_features", [("", "dispatch"), ("dispatch", "")],
-                         ids=["best-then-baseline", "baseline-then-best"])
-def test_a_bag_recorded_with_one_simd_path_re_simulates_equivalently_with_another(tmp_path, record_features,
-                                                                                  resim_features):
+@pytest.mark.parametrize(
+    "record_features, resim_features",
+    [("", "dispatch"), ("dispatch", "")],
+    ids=["best-then-baseline", "baseline-then-best"],
+)
+def test_a_bag_recorded_with_one_simd_path_re_simulates_equivalently_with_another(
+    tmp_path, record_features, resim_features
+):
     """The contract, not the rounding: on a CPU where both paths round alike the result is identical too."""
+
     def env(features: str) -> dict:
         environment = {**os.environ, "NPY_DISABLE_CPU_FEATURES": numpy_without_dispatch() if features else ""}
         environment["PYTHONPATH"] = os.pathsep.join([str(REPO), environment.get("PYTHONPATH", "")])
         return environment
 
     bag = tmp_path / "mission"
-    recorded = subprocess.run([sys.executable, "-c", RECORD, str(bag)], env=env(record_features), capture_output=True,
-                              text=True, timeout=120)
+    recorded = subprocess.run(
+        [sys.executable, "-c", RECORD, str(bag)], env=env(record_features), capture_output=True, text=True, timeout=120
+    )
     assert recorded.returncode == 0, recorded.stderr
-    result = subprocess.run([sys.executable, "-m", "uav_harvest.cli", "replay", str(bag), "--resim", "--json"],
-                            env=env(resim_features), capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "uav_harvest.cli", "replay", str(bag), "--resim", "--json"],
+        env=env(resim_features),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert report["equivalent"] is True and report["first_divergence"] is None, report

@@ -40,7 +40,9 @@ def test_info_json_describes_topics_counts_missions_and_metadata():
     assert info["topics"]["/transition"]["type"] == "uav_harvest_msgs/msg/Transition"
     [mission] = info["missions"]
     assert mission["map_name"] == "manhattan32" and mission["policy"] == "greedy" and mission["all_landed"]
-    assert info["metadata"]["mission_id"] == mission["mission_id"] and info["metadata"]["map_hash"] == mission["map_hash"]
+    assert (
+        info["metadata"]["mission_id"] == mission["mission_id"] and info["metadata"]["map_hash"] == mission["map_hash"]
+    )
     for key in ("scenario", "scenario_seed", "fading_seed", "policy_version", "package_version"):
         assert key in info["metadata"]
     assert info["duration_s"] > 0
@@ -70,13 +72,16 @@ def test_info_on_a_truncated_bag_says_so_and_repair_recovers_it(truncated, tmp_p
         assert sum(1 for _ in reader.messages()) == info["messages"]
 
 
-@pytest.mark.parametrize("make, args, expected", [
-    (lambda tmp: tmp / "nowhere", ["info"], "no such bag"),
-    (lambda tmp: tmp, ["info"], "not a bag"),
-    (lambda tmp: (tmp / "x.mcap").write_text("not mcap") and tmp / "x.mcap", ["info"], "not an MCAP file"),
-    (lambda tmp: (tmp / "x.mcap").write_text("not mcap") and tmp / "x.mcap", ["repair"], "not an MCAP file"),
-    (lambda tmp: sample_bag(), ["repair", "-o", "{sample}"], "already exists"),
-])
+@pytest.mark.parametrize(
+    "make, args, expected",
+    [
+        (lambda tmp: tmp / "nowhere", ["info"], "no such bag"),
+        (lambda tmp: tmp, ["info"], "not a bag"),
+        (lambda tmp: (tmp / "x.mcap").write_text("not mcap") and tmp / "x.mcap", ["info"], "not an MCAP file"),
+        (lambda tmp: (tmp / "x.mcap").write_text("not mcap") and tmp / "x.mcap", ["repair"], "not an MCAP file"),
+        (lambda tmp: sample_bag(), ["repair", "-o", "{sample}"], "already exists"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, make, args, expected):
     target = make(tmp_path)
     args = [a.replace("{sample}", str(sample_bag())) for a in args]

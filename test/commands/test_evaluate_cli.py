@@ -42,8 +42,8 @@ def test_set_fixes_parameters_and_text_output(capsys):
 
 
 def test_without_policy_uses_the_shipped_one_or_greedy_and_says_so(capsys):
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.policy import shipped_policy_path
+    from uav_harvest.sim.maps import load_map
 
     shipped = shipped_policy_path(load_map("manhattan32"))
     code, out, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--episodes", "4", "--json")
@@ -57,8 +57,8 @@ def test_without_policy_uses_the_shipped_one_or_greedy_and_says_so(capsys):
 def test_policy_file_from_a_path(capsys, tmp_path):
     from uav_harvest.learning.checkpoint import save_policy
     from uav_harvest.learning.config import ObservationConfig
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.learning.model import q_network_for_map
+    from uav_harvest.sim.maps import load_map
 
     grid_map = load_map("manhattan32")
     torch.manual_seed(0)

@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytestmark = pytest.mark.ros
@@ -84,8 +83,8 @@ def test_return_reserve_reaches_the_safety_controller(tmp_path):
 def test_a_policy_trained_with_the_low_battery_return_flies_with_it(tmp_path):
     from uav_harvest.learning.checkpoint import save_policy
     from uav_harvest.learning.config import ObservationConfig
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.learning.model import q_network_for_map
+    from uav_harvest.sim.maps import load_map
 
     grid_map = load_map("manhattan32")
     path = tmp_path / "returning.safetensors"
@@ -131,8 +130,8 @@ def test_unknown_parameter_in_config_lists_the_valid_ones(tmp_path):
 def test_policy_for_another_map_is_refused(tmp_path):
     from uav_harvest.learning.checkpoint import save_policy
     from uav_harvest.learning.config import LearningConfig
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.learning.model import q_network_for_map
+    from uav_harvest.sim.maps import load_map
 
     urban = load_map("urban50")
     path = tmp_path / "urban.safetensors"

@@ -12,7 +12,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytestmark = pytest.mark.ros
@@ -84,19 +83,41 @@ def test_fake_telemetry_without_noise_collects_what_the_simulator_collects(sim_m
     flown, simulated = recorded_states(fake["bag"]), recorded_states(sim_mission["bag"])
     assert [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in flown] == \
            [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in simulated]
-    assert [[d.data_remaining for d in s.devices] for s in flown] == [[d.data_remaining for d in s.devices] for s in simulated]
+    assert [[d.data_remaining for d in s.devices] for s in flown] == [
+        [d.data_remaining for d in s.devices] for s in simulated
+    ]
 
 
 def test_a_recorded_bag_fed_as_telemetry_reproduces_its_mission(sim_mission, tmp_path):
     # The scenario comes from the bag: the other scenario flags are replaced by it.
-    result = subprocess.run([*CLI, "mission", "--uavs", "3", "--seed", "99", "--policy", "greedy", "--telemetry",
-                             f"bag:{sim_mission['bag']}", "--bag", str(tmp_path / "bags"), "--json",
-                             "--config", str(patient_config(tmp_path))], capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [
+            *CLI,
+            "mission",
+            "--uavs",
+            "3",
+            "--seed",
+            "99",
+            "--policy",
+            "greedy",
+            "--telemetry",
+            f"bag:{sim_mission['bag']}",
+            "--bag",
+            str(tmp_path / "bags"),
+            "--json",
+            "--config",
+            str(patient_config(tmp_path)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr[-4000:]
     replayed = json.loads(result.stdout)
     assert "replaying mission" in result.stderr
-    assert {key: replayed[key] for key in COMPARED} == {key: sim_mission[key] for key in COMPARED}, \
-        unusual_decisions(replayed["bag"])
+    assert {key: replayed[key] for key in COMPARED} == {key: sim_mission[key] for key in COMPARED}, unusual_decisions(
+        replayed["bag"]
+    )
 
 
 def test_noise_and_dropouts_end_landed_or_unhealthy_never_in_z_or_colliding(tmp_path):
@@ -104,11 +125,15 @@ def test_noise_and_dropouts_end_landed_or_unhealthy_never_in_z_or_colliding(tmp_
     from uav_harvest.sim.types import UavStatus
 
     # Real detection times here (stale after 2 s), but no policy timeouts.
-    config = patient_config(tmp_path, **{
-        "/**/telemetry_bridge": {"stale_after_s": 2.0, "step_timeout_s": 5.0},
-        "/**/fake_vehicle": {"noise_m": 0.6, "lag_s": 0.05},
-        "/uav0/fake_vehicle": {"faults": "dropout@1.5+4.0,nan@9+0.4"},
-        "/uav1/fake_vehicle": {"faults": "dropout@3+0.3"}})
+    config = patient_config(
+        tmp_path,
+        **{
+            "/**/telemetry_bridge": {"stale_after_s": 2.0, "step_timeout_s": 5.0},
+            "/**/fake_vehicle": {"noise_m": 0.6, "lag_s": 0.05},
+            "/uav0/fake_vehicle": {"faults": "dropout@1.5+4.0,nan@9+0.4"},
+            "/uav1/fake_vehicle": {"faults": "dropout@3+0.3"},
+        },
+    )
     report = fly(tmp_path, "bags", "--telemetry", "fake", config=config)
     states = recorded_states(report["bag"])
     final = states[-1]
@@ -124,14 +149,18 @@ def test_noise_and_dropouts_end_landed_or_unhealthy_never_in_z_or_colliding(tmp_
         assert not any(grid_map.obstacles[cell] for cell in flying), ("in Z", state.step, flying)
 
 
-@pytest.mark.parametrize("value, expected", [
-    ("radio", "--telemetry must be sim, fake or bag:PATH"),
-    ("bag:", "bag:PATH needs the path"),
-    ("bag:/nonexistent/uav_harvest_bag", "/nonexistent/uav_harvest_bag"),
-])
+@pytest.mark.parametrize(
+    "value, expected",
+    [
+        ("radio", "--telemetry must be sim, fake or bag:PATH"),
+        ("bag:", "bag:PATH needs the path"),
+        ("bag:/nonexistent/uav_harvest_bag", "/nonexistent/uav_harvest_bag"),
+    ],
+)
 def test_bad_telemetry_values_are_one_line_and_exit_code_2(value, expected, tmp_path):
-    result = subprocess.run([*CLI, "mission", "--bag", str(tmp_path), "--telemetry", value], capture_output=True,
-                            text=True, timeout=60)
+    result = subprocess.run(
+        [*CLI, "mission", "--bag", str(tmp_path), "--telemetry", value], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stderr and expected in lines[0], result.stderr

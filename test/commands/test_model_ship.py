@@ -110,8 +110,8 @@ def test_a_policy_trained_with_the_low_battery_return_ships_and_flies_with_it(tm
 def test_a_policy_file_that_does_not_record_its_return_ships_with_its_runs(tmp_path, capsys):
     """Policy files written before they recorded the return: the run's checkpoint config says it."""
     from uav_harvest.learning.checkpoint import load_policy, save_policy
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.policy import load_policy_spec
+    from uav_harvest.sim.maps import load_map
 
     tiny_map = train_with_the_return(tmp_path, capsys, 2)
     grid_map = load_map(tiny_map)

@@ -6,7 +6,6 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +29,13 @@ def replay(*args, timeout=120):
 def bag_transitions(path: Path) -> list:
     from uav_harvest.bags.reader import read_mission_bag
 
-    return [m for _, m in read_mission_bag(path, types={topics.TRANSITION.type_name}).of_type(topics.TRANSITION.type_name)]
+    return [
+        m for _, m in read_mission_bag(path, types={topics.TRANSITION.type_name}).of_type(topics.TRANSITION.type_name)
+    ]
 
 
 # --- analysis ------------------------------------------------------------------------------------
+
 
 def test_resim_json_reports_identical():
     """The sample was recorded on some x86-64 CPU: equivalent everywhere, bitwise identical only where
@@ -58,8 +60,14 @@ def other_cpu_bag(tmp_path_factory) -> Path:
 
     grid_map = load_map("manhattan32")
     scenario = sample_scenario(grid_map, ScenarioSpec(num_uavs=2, num_devices=4, flight_time=60), 21)
-    return simulated_bag(tmp_path_factory.mktemp("replay") / "other_cpu", grid_map, scenario,
-                         greedy_decider(grid_map), policy="greedy", world=other_rounding_world(grid_map))
+    return simulated_bag(
+        tmp_path_factory.mktemp("replay") / "other_cpu",
+        grid_map,
+        scenario,
+        greedy_decider(grid_map),
+        policy="greedy",
+        world=other_rounding_world(grid_map),
+    )
 
 
 def test_resim_of_a_bag_from_another_cpu_is_equivalent_and_exact_refuses_it(other_cpu_bag):
@@ -107,9 +115,13 @@ def test_a_diverging_bag_exits_1_and_names_the_step_and_field(tmp_path):
             transition = deserialize_message(message.data, msgs.Transition)
             if transition.step == 6:
                 transition.rewards[0] += 1.0
-                scan.messages[index] = type(message)(channel_id=message.channel_id, sequence=message.sequence,
-                                                     log_time=message.log_time, publish_time=message.publish_time,
-                                                     data=serialize_message(transition))
+                scan.messages[index] = type(message)(
+                    channel_id=message.channel_id,
+                    sequence=message.sequence,
+                    log_time=message.log_time,
+                    publish_time=message.publish_time,
+                    data=serialize_message(transition),
+                )
     altered = tmp_path / "altered.mcap"
     write_scan(scan, altered)
     result = replay(altered, "--resim", "--json")
@@ -124,6 +136,7 @@ def test_a_diverging_bag_exits_1_and_names_the_step_and_field(tmp_path):
 
 
 # --- bad input -----------------------------------------------------------------------------------
+
 
 def truncated_bag(tmp_path: Path) -> Path:
     copy = tmp_path / "truncated"
@@ -144,7 +157,7 @@ def corrupt_bag(tmp_path: Path) -> Path:
         chunk = make_reader(stream).get_summary().chunk_indexes[0]
     data = bytearray(file.read_bytes())
     middle = chunk.chunk_start_offset + chunk.chunk_length // 2
-    data[middle: middle + 64] = bytes(64)
+    data[middle : middle + 64] = bytes(64)
     file.write_bytes(bytes(data))
     return copy
 
@@ -176,30 +189,40 @@ def bag_of_an_older_message_version(tmp_path: Path) -> Path:
     for schema_id, schema in scan.schemas.items():
         if schema.name == "uav_harvest_msgs/msg/Transition":
             text = schema.data.decode()
-            old = "\n".join(line for line in text.splitlines() if "served_device" not in line
-                            and "device it collected most from" not in line) + "\n"
-            scan.schemas[schema_id] = type(schema)(id=schema.id, name=schema.name, encoding=schema.encoding,
-                                                   data=old.encode())
+            old = (
+                "\n".join(
+                    line
+                    for line in text.splitlines()
+                    if "served_device" not in line and "device it collected most from" not in line
+                )
+                + "\n"
+            )
+            scan.schemas[schema_id] = type(schema)(
+                id=schema.id, name=schema.name, encoding=schema.encoding, data=old.encode()
+            )
     path = tmp_path / "old.mcap"
     write_scan(scan, path)
     return path
 
 
-@pytest.mark.parametrize("make, args, expected", [
-    (lambda tmp: tmp / "nowhere", ["--resim"], "no such bag"),
-    (truncated_bag, ["--resim"], "truncated"),
-    (truncated_bag, [], "bag repair"),
-    (corrupt_bag, ["--json"], "cannot read this bag"),
-    (foreign_bag, ["--resim"], "not a uav_harvest mission bag"),
-    (foreign_bag, [], "not a uav_harvest mission bag"),
-    (bag_without_transitions, ["--resim"], "transition"),
-    (bag_of_an_older_message_version, ["--resim"], "served_device"),
-    (bag_of_an_older_message_version, [], "uav_harvest_msgs/msg/Transition"),
-    (lambda tmp: sample_bag(), ["--topics", "/nope"], "no topic /nope"),
-    (lambda tmp: sample_bag(), ["--rate", "0"], "--rate"),
-    (lambda tmp: sample_bag(), ["--plot", "fig.txt"], ".png"),
-    (lambda tmp: sample_bag(), ["--exact", "--json"], "--exact applies to --resim"),
-])
+@pytest.mark.parametrize(
+    "make, args, expected",
+    [
+        (lambda tmp: tmp / "nowhere", ["--resim"], "no such bag"),
+        (truncated_bag, ["--resim"], "truncated"),
+        (truncated_bag, [], "bag repair"),
+        (corrupt_bag, ["--json"], "cannot read this bag"),
+        (foreign_bag, ["--resim"], "not a uav_harvest mission bag"),
+        (foreign_bag, [], "not a uav_harvest mission bag"),
+        (bag_without_transitions, ["--resim"], "transition"),
+        (bag_of_an_older_message_version, ["--resim"], "served_device"),
+        (bag_of_an_older_message_version, [], "uav_harvest_msgs/msg/Transition"),
+        (lambda tmp: sample_bag(), ["--topics", "/nope"], "no topic /nope"),
+        (lambda tmp: sample_bag(), ["--rate", "0"], "--rate"),
+        (lambda tmp: sample_bag(), ["--plot", "fig.txt"], ".png"),
+        (lambda tmp: sample_bag(), ["--exact", "--json"], "--exact applies to --resim"),
+    ],
+)
 def test_bad_bags_get_one_line_and_exit_code_2(tmp_path, make, args, expected):
     result = replay(make(tmp_path), *args, timeout=60)
     assert result.returncode == 2, (result.stdout, result.stderr)
@@ -208,7 +231,6 @@ def test_bad_bags_get_one_line_and_exit_code_2(tmp_path, make, args, expected):
 
 
 # --- DDS -----------------------------------------------------------------------------------------
-
 
 
 @pytest.fixture()
@@ -220,8 +242,9 @@ def peer():
 
 def subscribe(peer: Peer) -> tuple[list, list]:
     transitions, missions = [], []
-    peer.node.create_subscription(topics.TRANSITION.msg_type, topics.TRANSITION.name, transitions.append,
-                                  topics.TRANSITION.qos())
+    peer.node.create_subscription(
+        topics.TRANSITION.msg_type, topics.TRANSITION.name, transitions.append, topics.TRANSITION.qos()
+    )
     peer.node.create_subscription(topics.MISSION.msg_type, topics.MISSION.name, missions.append, topics.MISSION.qos())
     return transitions, missions
 
@@ -232,15 +255,21 @@ def assert_same_transitions(received: list, recorded: list) -> None:
         assert live.mission_id == stored.mission_id
         assert live.executed_actions.tolist() == np.asarray(stored.executed_actions).tolist()
         assert live.rewards.tolist() == np.asarray(stored.rewards).tolist()
-        assert [d.data_remaining for d in live.next_state.devices] == [d.data_remaining for d in stored.next_state.devices]
+        assert [d.data_remaining for d in live.next_state.devices] == [
+            d.data_remaining for d in stored.next_state.devices
+        ]
 
 
 def test_replay_republishes_the_mission_as_it_was_recorded(peer):
     recorded = bag_transitions(sample_bag())
     transitions, missions = subscribe(peer)
     # A long linger keeps the transient-local history up while DDS discovery is slow (a loaded machine).
-    process = subprocess.Popen([*CLI, "replay", str(sample_bag()), "--rate", "4", "--linger", "8"],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    process = subprocess.Popen(
+        [*CLI, "replay", str(sample_bag()), "--rate", "4", "--linger", "8"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         assert peer.spin_until(lambda: len(transitions) >= len(recorded) and missions, 60)
         output, _ = process.communicate(timeout=60)
@@ -263,8 +292,11 @@ def test_start_paused_waits_for_the_resume_service(peer):
     recorded = bag_transitions(sample_bag())
     transitions, _ = subscribe(peer)
     client = peer.node.create_client(Trigger, RESUME_SERVICE)
-    with NodeProcess(sys.executable, ["-m", "uav_harvest.cli", "replay", str(sample_bag()), "--start-paused",
-                                      "--rate", "4"], name="replay") as process:
+    with NodeProcess(
+        sys.executable,
+        ["-m", "uav_harvest.cli", "replay", str(sample_bag()), "--start-paused", "--rate", "4"],
+        name="replay",
+    ) as process:
         process.wait_for("replay paused", 60)
         assert peer.spin_until(client.service_is_ready, 30)
         peer.spin_until(lambda: False, 1.0)  # a second of DDS time: nothing may come while paused

@@ -164,18 +164,23 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
     behaviour = markdown.split("## Where the learned policy loses to greedy")[1].split("\n## ")[0]
     for scenarios in ("one UAV", "Table 3's"):
         for policy in ("ours (DDQN)", "greedy"):
-            assert re.search(rf"\| tiny10 \| {re.escape(scenarios)} \| {re.escape(policy)} \| [\d.]+ % \|", behaviour), \
-                (scenarios, policy)
+            assert re.search(
+                rf"\| tiny10 \| {re.escape(scenarios)} \| {re.escape(policy)} \| [\d.]+ % \|", behaviour
+            ), (scenarios, policy)
         assert f"- tiny10, {scenarios} scenarios: greedy's collection ratio minus ours" in behaviour
     names = {path.name for path in linked_figures(markdown, runs / "learned")}
-    assert {"fig4_map_vs_scalar.png", "demonstrations_learning_curves.png", "tiny10_fig5_I3_ours.png",
-            "tiny10_sweep_uavs.png"} <= names
+    assert {
+        "fig4_map_vs_scalar.png",
+        "demonstrations_learning_curves.png",
+        "tiny10_fig5_I3_ours.png",
+        "tiny10_sweep_uavs.png",
+    } <= names
 
 
 def test_a_policy_trained_with_the_low_battery_return_is_reported_flying_with_it(capsys, runs):
     from uav_harvest.learning.checkpoint import save_policy
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.policy import load_policy_spec
+    from uav_harvest.sim.maps import load_map
 
     grid_map = load_map(str(runs / "tiny10.yaml"))
     trained = load_policy_spec(str(runs / "maps"), grid_map)
@@ -184,8 +189,10 @@ def test_a_policy_trained_with_the_low_battery_return_is_reported_flying_with_it
     code, err = report(capsys, runs, "returning", "--policy", f"tiny10={returning}", "--return-reserve", "-1")
     assert code == 0, err
     markdown = (runs / "returning" / "EVALUATION.md").read_text()
-    assert ("| metric | ours (DDQN) + low-battery return (1) | ours without the low-battery return | paper (Table 3) "
-            "| greedy | random |") in markdown
+    assert (
+        "| metric | ours (DDQN) + low-battery return (1) | ours without the low-battery return | paper (Table 3) "
+        "| greedy | random |"
+    ) in markdown
     assert "This policy was trained with the return (1) and flies with it by default" in markdown
     assert "*low-battery return (1)*" in markdown
 

@@ -183,20 +183,38 @@ def test_kept_policy_snapshots_average_into_a_policy_that_flies(capsys, files):
         "policy_16.safetensors", "policy_20.safetensors"]
     network, info = load_policy(averaged, grid_map)
     assert info.return_reserve == 1  # flown with the return its inputs were trained with
-    assert [name.rsplit("/", 1)[-1] for name in info.averaged_from] == ["policy_16.safetensors", "policy_20.safetensors"]
+    names = [name.rsplit("/", 1)[-1] for name in info.averaged_from]
+    assert names == ["policy_16.safetensors", "policy_20.safetensors"]
     older, _ = load_policy(run / "policies" / "policy_16.safetensors", grid_map)
     for name, tensor in network.state_dict().items():
         torch.testing.assert_close(tensor, (older.state_dict()[name] + snapshot.state_dict()[name]) / 2)
-    code = main(["evaluate", "--map", str(files / "tiny8.yaml"), "--policy", str(averaged), "--episodes", "3",
-                 "--json", "--quiet"])
+    code = main(
+        [
+            "evaluate",
+            "--map",
+            str(files / "tiny8.yaml"),
+            "--policy",
+            str(averaged),
+            "--episodes",
+            "3",
+            "--json",
+            "--quiet",
+        ]
+    )
     assert code == 0 and json.loads(capsys.readouterr().out)["episodes"] == 3
 
-    for extra, message in (((str(run / "policies"), "--last", "1"), "at least two policy files, got 1"),
-                           ((str(files),), "without policy_<step>.safetensors snapshots"),
-                           ((str(run / "policies" / "policy_20.safetensors"), str(files / "tiny8.yaml")),
-                            "not a readable safetensors policy file"),
-                           ((str(run / "policies"), "--out", str(run / "policies" / "policy_20.safetensors")),
-                            "is one of the averaged files")):
+    for extra, message in (
+        ((str(run / "policies"), "--last", "1"), "at least two policy files, got 1"),
+        ((str(files),), "without policy_<step>.safetensors snapshots"),
+        (
+            (str(run / "policies" / "policy_20.safetensors"), str(files / "tiny8.yaml")),
+            "not a readable safetensors policy file",
+        ),
+        (
+            (str(run / "policies"), "--out", str(run / "policies" / "policy_20.safetensors")),
+            "is one of the averaged files",
+        ),
+    ):
         args = ["model", "average", *extra, "--map", str(files / "tiny8.yaml")]
         if "--out" not in extra:
             args += ["--out", str(files / "x.safetensors")]
@@ -230,14 +248,33 @@ def test_train_from_bags_pools_the_sample_bag_and_trains_offline(tmp_path, capsy
 
     from uav_harvest.cli import main
     from uav_harvest.learning.checkpoint import load_checkpoint
-    from uav_harvest.sim.maps import load_map
     from uav_harvest.resources import share_path
+    from uav_harvest.sim.maps import load_map
 
     bags = tmp_path / "bags"
     shutil.copytree(share_path("bags", "sample"), bags)
     out = tmp_path / "offline"
-    code = main(["train", "--map", "manhattan32", "--from-bags", str(bags), "--offline-updates", "20", "--steps", "0",
-                 "--out", str(out), "--eval-episodes", "2", "--quiet", "--no-tensorboard", "--threads", "1"])
+    code = main(
+        [
+            "train",
+            "--map",
+            "manhattan32",
+            "--from-bags",
+            str(bags),
+            "--offline-updates",
+            "20",
+            "--steps",
+            "0",
+            "--out",
+            str(out),
+            "--eval-episodes",
+            "2",
+            "--quiet",
+            "--no-tensorboard",
+            "--threads",
+            "1",
+        ]
+    )
     assert code == 0
     err = capsys.readouterr().err
     assert "pooled into the replay memory" in err and "offline: 20 updates" in err
@@ -249,8 +286,23 @@ def test_train_from_bags_refuses_a_folder_without_bags(tmp_path, capsys):
     from uav_harvest.cli import main
 
     (tmp_path / "empty").mkdir()
-    assert main(["train", "--map", "manhattan32", "--from-bags", str(tmp_path / "empty"), "--steps", "0",
-                 "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--map",
+                "manhattan32",
+                "--from-bags",
+                str(tmp_path / "empty"),
+                "--steps",
+                "0",
+                "--out",
+                str(tmp_path / "run"),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "no bags" in capsys.readouterr().err
 
 
@@ -258,8 +310,21 @@ def test_demonstrations_and_init_from(capsys, files):
     """--demo-policy greedy pre-trains on greedy missions; --init-from starts a new run from a policy's weights."""
     from safetensors.torch import load_file
 
-    code, out, err = train(capsys, files, "--steps", "8", "--config", str(files / "learning.yaml"), "--json",
-                           "--demo-policy", "greedy", "--pretrain-updates", "10", "--eval-every", "0")
+    code, out, err = train(
+        capsys,
+        files,
+        "--steps",
+        "8",
+        "--config",
+        str(files / "learning.yaml"),
+        "--json",
+        "--demo-policy",
+        "greedy",
+        "--pretrain-updates",
+        "10",
+        "--eval-every",
+        "0",
+    )
     assert code == 0, err
     report = json.loads(out)
     assert report["updates"] == 10 + 8
@@ -269,9 +334,26 @@ def test_demonstrations_and_init_from(capsys, files):
     assert code == 2 and "--demo-policy greedy" in err
 
     policy = files / "run" / "policy_last.safetensors"
-    code = main(["train", "--map", str(files / "tiny8.yaml"), "--out", str(files / "warm"), "--quiet", "--threads", "1",
-                 "--steps", "4", "--config", str(files / "learning.yaml"), "--init-from", str(policy),
-                 "--eval-every", "0"])
+    code = main(
+        [
+            "train",
+            "--map",
+            str(files / "tiny8.yaml"),
+            "--out",
+            str(files / "warm"),
+            "--quiet",
+            "--threads",
+            "1",
+            "--steps",
+            "4",
+            "--config",
+            str(files / "learning.yaml"),
+            "--init-from",
+            str(policy),
+            "--eval-every",
+            "0",
+        ]
+    )
     assert code == 0
     capsys.readouterr()
     from uav_harvest.learning.checkpoint import load_checkpoint
@@ -284,8 +366,20 @@ def test_demonstrations_and_init_from(capsys, files):
 
     code, _, err = train(capsys, files, "--steps", "4", "--resume", "--init-from", str(policy))
     assert code == 2 and "--init-from" in err
-    code = main(["train", "--map", "manhattan32", "--out", str(files / "other"), "--quiet", "--steps", "4",
-                 "--init-from", str(policy)])
+    code = main(
+        [
+            "train",
+            "--map",
+            "manhattan32",
+            "--out",
+            str(files / "other"),
+            "--quiet",
+            "--steps",
+            "4",
+            "--init-from",
+            str(policy),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "tiny8" in err
     code = main(["train", "--map", "manhattan32", "--out", str(files / "other"), "--demonstrations", "--steps", "4"])
@@ -293,8 +387,19 @@ def test_demonstrations_and_init_from(capsys, files):
 
 
 def test_observation_scalar_trains_the_scalar_input_agent_with_any_config(capsys, files):
-    code, out, err = train(capsys, files, "--steps", "6", "--config", str(files / "learning.yaml"), "--json",
-                           "--observation", "scalar", "--eval-every", "0")
+    code, out, err = train(
+        capsys,
+        files,
+        "--steps",
+        "6",
+        "--config",
+        str(files / "learning.yaml"),
+        "--json",
+        "--observation",
+        "scalar",
+        "--eval-every",
+        "0",
+    )
     assert code == 0, err
     from uav_harvest.learning.checkpoint import load_checkpoint
     from uav_harvest.sim.maps import load_map

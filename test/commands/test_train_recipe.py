@@ -11,12 +11,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_train_cli import LAYOUT, MAP_YAML
 
 from uav_harvest.cli import main
-from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
 from uav_harvest.errors import UserInputError
-
-from test_train_cli import LAYOUT, MAP_YAML
+from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
 
 CONFIG_YAML = """\
 learning_rate: 1.0e-3

@@ -31,7 +31,10 @@ def rates_above_device(grid_map: GridMap, los: bool) -> np.ndarray:
 
 @pytest.mark.parametrize(
     ("side", "edge_db", "d0", "los_rate", "nlos_rate"),
-    [(32, -25.0, 226.3, 2.25, 0.21), (50, -30.0, 353.6, 2.10, 0.19)],  # FACTS.md, Channel
+    [
+        (32, -25.0, 226.3, 2.25, 0.21),
+        (50, -30.0, 353.6, 2.10, 0.19),
+    ],  # the reference implementation's channel (paper §II-B)
 )
 def test_hovering_directly_above_a_device(side, edge_db, d0, los_rate, nlos_rate):
     grid_map = open_map(side, side, edge_db)

@@ -9,6 +9,7 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.checkpoint import (
     load_checkpoint,
     load_policy,
@@ -16,12 +17,11 @@ from uav_harvest.learning.checkpoint import (
     save_checkpoint,
     save_policy,
 )
-from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch
 from uav_harvest.learning.config import LearningConfig
+from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch
 from uav_harvest.learning.model import QNetwork
 from uav_harvest.learning.observation import ObservationBuilder
 from uav_harvest.learning.replay import ReplayMemory
-from uav_harvest.errors import UserInputError
 
 CONFIG = LearningConfig(learning_rate=1e-3, batch_size=16)
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
-from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch, adam_optimizer, sample_categorical, softmax_policy
 from uav_harvest.learning.config import LearningConfig
+from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch, adam_optimizer, sample_categorical, softmax_policy
 from uav_harvest.learning.model import QNetwork
 from uav_harvest.learning.observation import ObservationBuilder
 from uav_harvest.learning.replay import ReplayMemory
@@ -175,7 +175,8 @@ def test_the_fused_adam_makes_the_per_tensor_loops_update(amsgrad):
     config = LearningConfig(learning_rate=1e-3, amsgrad=amsgrad)
     fused_net, loop_net = QNetwork((9, 9), 9), QNetwork((9, 9), 9)
     loop_net.load_state_dict(fused_net.state_dict())
-    fused, loop = adam_optimizer(fused_net.parameters(), config), adam_optimizer(loop_net.parameters(), config, fused=False)
+    fused = adam_optimizer(fused_net.parameters(), config)
+    loop = adam_optimizer(loop_net.parameters(), config, fused=False)
     assert fused.defaults["fused"] and not loop.defaults["fused"]
     for _ in range(5):
         gradients = [torch.randn_like(parameter) for parameter in fused_net.parameters()]

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import (
     DEFAULT_SWEEP_VALUES,
     METRICS,
@@ -18,10 +19,9 @@ from uav_harvest.evaluation.montecarlo import (
     sweep,
     wilson_interval,
 )
-from uav_harvest.sim.maps import load_map
 from uav_harvest.policy import load_policy_spec
+from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.shadowing import los_table
-from uav_harvest.errors import UserInputError
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,10 @@ def test_wilson_interval_at_the_edges_and_inside():
     for successes in range(0, 41):
         low, high = wilson_interval(successes, 40)
         assert 0.0 <= low <= successes / 40 <= high <= 1.0
-    assert wilson_interval(500, 1000)[1] - wilson_interval(500, 1000)[0] < wilson_interval(5, 10)[1] - wilson_interval(5, 10)[0]
+    assert (
+        wilson_interval(500, 1000)[1] - wilson_interval(500, 1000)[0]
+        < wilson_interval(5, 10)[1] - wilson_interval(5, 10)[0]
+    )
 
 
 def test_mean_interval_is_the_normal_approximation_clipped():
@@ -79,8 +82,9 @@ def test_greedy_on_manhattan32_is_sane_and_random_much_worse(greedy_and_random):
 def test_results_do_not_depend_on_how_episodes_are_batched(manhattan, greedy_and_random):
     grid_map, table = manhattan
     greedy, _ = greedy_and_random
-    rebatched = evaluate_policy(grid_map, load_policy_spec("greedy", grid_map), 20, seed=100, los_table=table,
-                                missions_per_batch=7)
+    rebatched = evaluate_policy(
+        grid_map, load_policy_spec("greedy", grid_map), 20, seed=100, los_table=table, missions_per_batch=7
+    )
     np.testing.assert_array_equal(rebatched.collection_ratio, greedy.collection_ratio[:20])
     np.testing.assert_array_equal(rebatched.successful_landing, greedy.successful_landing[:20])
     np.testing.assert_array_equal(rebatched.episode_return, greedy.episode_return[:20])
@@ -96,15 +100,18 @@ def test_fixed_parameters_hold_in_every_episode(manhattan):
     assert (result.steps <= 75).all()
 
 
-@pytest.mark.parametrize(("assignments", "message"), [
-    (["uav=2"], "unknown scenario parameter 'uav' \\(valid: uavs, devices, data, flight_time\\)"),
-    (["uavs"], "expected NAME=VALUE"),
-    (["uavs=1.5"], "uavs must be a whole number >= 1"),
-    (["devices=0"], "devices must be a whole number >= 1"),
-    (["data=-1"], "data must be > 0"),
-    (["flight_time=lots"], "is not a number"),
-    (["uavs=1", "uavs=2"], "given twice"),
-])
+@pytest.mark.parametrize(
+    ("assignments", "message"),
+    [
+        (["uav=2"], "unknown scenario parameter 'uav' \\(valid: uavs, devices, data, flight_time\\)"),
+        (["uavs"], "expected NAME=VALUE"),
+        (["uavs=1.5"], "uavs must be a whole number >= 1"),
+        (["devices=0"], "devices must be a whole number >= 1"),
+        (["data=-1"], "data must be > 0"),
+        (["flight_time=lots"], "is not a number"),
+        (["uavs=1", "uavs=2"], "given twice"),
+    ],
+)
 def test_bad_settings_are_refused(assignments, message):
     with pytest.raises(UserInputError, match=message):
         parse_settings(assignments)

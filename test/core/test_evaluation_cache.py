@@ -6,8 +6,8 @@ import pytest
 import torch
 from learning_helpers import random_grid_map
 
-from uav_harvest.evaluation.montecarlo import evaluate_policy, sweep
 from uav_harvest.evaluation.cache import EvaluationCache, policy_fingerprint
+from uav_harvest.evaluation.montecarlo import evaluate_policy, sweep
 from uav_harvest.learning.config import ObservationConfig
 from uav_harvest.learning.model import QNetwork
 from uav_harvest.policy import baseline_policy, dqn_policy_from_network

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.vehicle.fake_vehicle import (
     OFF_MAP_POSITION,
     FakeVehicle,
@@ -13,7 +14,6 @@ from uav_harvest.vehicle.fake_vehicle import (
     VehicleConfig,
     parse_faults,
 )
-from uav_harvest.errors import UserInputError
 
 
 def fly(vehicle: FakeVehicle, seconds: float, dt: float = 0.01) -> None:

@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import pytest
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import (
     LearningConfig,
     ObservationConfig,
     learning_config_from_dict,
     load_learning_config,
 )
-from uav_harvest.errors import UserInputError
 
 
 def test_defaults_are_the_reference_values():

@@ -6,8 +6,8 @@ import pytest
 
 from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.sim.maps import load_map
-from uav_harvest.sim.safety import ReturnPlanner, SafetyReason, low_battery_overrides
 from uav_harvest.sim.rewards import RewardConfig
+from uav_harvest.sim.safety import ReturnPlanner, SafetyReason, low_battery_overrides
 from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.sim.types import Action, UavStatus
 from uav_harvest.sim.world import World, WorldConfig

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from uav_harvest.sim.statistics import map_statistics
+from uav_harvest.errors import UserInputError
 from uav_harvest.sim.maps import (
     GridMap,
     ScenarioRanges,
@@ -20,18 +20,33 @@ from uav_harvest.sim.maps import (
     save_map_png,
     save_map_text,
 )
-from uav_harvest.errors import UserInputError
+from uav_harvest.sim.statistics import map_statistics
 
 REFERENCE_MAPS = Path(__file__).resolve().parents[3] / "shared" / "reference" / "maps"
 
-# FACTS.md, "Benchmark maps": free/tall/small/nfz/landing, device-eligible, flyable, NLoS share.
+# The reference implementation's benchmark maps (paper §VI-C/D): free/tall/small/nfz/landing, device-eligible,
+# flyable, NLoS share.
 BENCHMARK_FACTS = {
-    "manhattan32": dict(size=[32, 32], counts=dict(free=682, tall=149, small=105, nfz=70, landing=18),
-                        device_cells=752, flyable_cells=805, nlos_share=0.761, snr=-25.0, pool=3,
-                        ranges=ScenarioRanges(uavs=(1, 3), devices=(3, 10), data=(5.0, 20.0), flight_time=(50, 150))),
-    "urban50": dict(size=[50, 50], counts=dict(free=1764, tall=433, small=203, nfz=60, landing=40),
-                    device_cells=1824, flyable_cells=2007, nlos_share=0.802, snr=-30.0, pool=5,
-                    ranges=ScenarioRanges(uavs=(1, 3), devices=(5, 10), data=(5.0, 20.0), flight_time=(100, 200))),
+    "manhattan32": dict(
+        size=[32, 32],
+        counts=dict(free=682, tall=149, small=105, nfz=70, landing=18),
+        device_cells=752,
+        flyable_cells=805,
+        nlos_share=0.761,
+        snr=-25.0,
+        pool=3,
+        ranges=ScenarioRanges(uavs=(1, 3), devices=(3, 10), data=(5.0, 20.0), flight_time=(50, 150)),
+    ),
+    "urban50": dict(
+        size=[50, 50],
+        counts=dict(free=1764, tall=433, small=203, nfz=60, landing=40),
+        device_cells=1824,
+        flyable_cells=2007,
+        nlos_share=0.802,
+        snr=-30.0,
+        pool=5,
+        ranges=ScenarioRanges(uavs=(1, 3), devices=(5, 10), data=(5.0, 20.0), flight_time=(100, 200)),
+    ),
 }
 
 SMALL_MAP = """# a comment
@@ -157,7 +172,7 @@ def text_maps(draw):
         cells[(cells.index("L") + 1) % len(cells)] = "."
     if "L" not in cells:
         cells[0] = "L"
-    return "\n".join("".join(cells[r * width:(r + 1) * width]) for r in range(height)) + "\n"
+    return "\n".join("".join(cells[r * width : (r + 1) * width]) for r in range(height)) + "\n"
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -188,8 +203,12 @@ def test_png_colour_code(tmp_path):
     from PIL import Image
 
     colours = {  # (row, column) -> RGB; row 0 is the top (north)
-        (0, 0): (255, 0, 0), (0, 1): (255, 255, 0), (0, 2): (0, 255, 0),
-        (1, 0): (0, 0, 255), (1, 1): (255, 255, 255), (1, 2): (0, 0, 0),
+        (0, 0): (255, 0, 0),
+        (0, 1): (255, 255, 0),
+        (0, 2): (0, 255, 0),
+        (1, 0): (0, 0, 255),
+        (1, 1): (255, 255, 255),
+        (1, 2): (0, 0, 0),
     }
     pixels = np.zeros((2, 3, 3), dtype=np.uint8)
     for (row, column), rgb in colours.items():
@@ -213,17 +232,20 @@ def test_png_colour_code(tmp_path):
 # Validation --------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("content, fragments", [
-    (".L..\n.X..\n", ["row 2, column 2", "unknown character 'X'", "legend"]),
-    ("# c\n.L..\n...\n", ["row 3", "ragged", "row 2 has 4"]),
-    ("....\n.TT.\n", ["no landing cell"]),
-    ("", ["no grid rows"]),
-    ("# only\n# comments\n", ["no grid rows"]),
-    (".L..\n\n....\n", ["row 2, column 1", "empty line"]),
-    (b".L..\n..\x00.\n", ["row 2, column 3", "NUL"]),
-    (b".L..\n.\xff\xfe.\n", ["row 2, column 2", "UTF-8"]),
-    ("LT\nTT\n", ["no cell where a device"]),
-])
+@pytest.mark.parametrize(
+    "content, fragments",
+    [
+        (".L..\n.X..\n", ["row 2, column 2", "unknown character 'X'", "legend"]),
+        ("# c\n.L..\n...\n", ["row 3", "ragged", "row 2 has 4"]),
+        ("....\n.TT.\n", ["no landing cell"]),
+        ("", ["no grid rows"]),
+        ("# only\n# comments\n", ["no grid rows"]),
+        (".L..\n\n....\n", ["row 2, column 1", "empty line"]),
+        (b".L..\n..\x00.\n", ["row 2, column 3", "NUL"]),
+        (b".L..\n.\xff\xfe.\n", ["row 2, column 2", "UTF-8"]),
+        ("LT\nTT\n", ["no cell where a device"]),
+    ],
+)
 def test_text_errors_name_file_row_column(tmp_path, content, fragments):
     message = error_of(load_map, write(tmp_path, "bad.txt", content))
     assert "bad.txt" in message
@@ -268,23 +290,26 @@ def test_yaml_map(tmp_path):
     assert (grid_map.global_pool, grid_map.local_size) == (1, 5)
 
 
-@pytest.mark.parametrize("old, new, fragments", [
-    ("cell_size: 10.0", "cell_sise: 10.0", ["line 2", "key 'cell_sise'", "unknown key"]),
-    ("cell_size: 10.0", "cell_size: -3", ["key 'cell_size'", "positive"]),
-    ("cell_edge_snr_db: -20", "cell_edge_snr_db: loud", ["key 'cell_edge_snr_db'"]),
-    ("  uavs: [1, 1]", "  uavs: [2, 1]", ["line 6", "key 'scenario.uavs'", "[2, 1]"]),
-    ("  uavs: [1, 1]", "  uavs: [1, 2]", ["key 'scenario.uavs'", "1 landing cells"]),
-    ("  devices: [2, 4]", "  devices: [2, 40]", ["key 'scenario.devices'", "11 device-eligible"]),
-    ("  data: [1.5, 2.5]", "  data: [0, 2.5]", ["key 'scenario.data'"]),
-    ("  flight_time: [10, 20]", "  flight_time: [10.5, 20]", ["key 'scenario.flight_time'", "integers"]),
-    ("  flight_time: [10, 20]", "  flight_times: [10, 20]", ["key 'scenario.flight_times'", "unknown key"]),
-    ("  global_pool: 1", "  global_pool: 0", ["key 'observation.global_pool'"]),
-    ("  local_size: 5", "  local_size: 4", ["key 'observation.local_size'", "odd"]),
-    ("layout: town.txt", "layout: town.csv", ["key 'layout'"]),
-    ("layout: town.txt", "layout: gone.txt", ["key 'layout'", "not found"]),
-    ("layout: town.txt", "", ["missing key 'layout'"]),
-    ("name: town", "name: [town", ["invalid YAML", "row"]),
-])
+@pytest.mark.parametrize(
+    "old, new, fragments",
+    [
+        ("cell_size: 10.0", "cell_sise: 10.0", ["line 2", "key 'cell_sise'", "unknown key"]),
+        ("cell_size: 10.0", "cell_size: -3", ["key 'cell_size'", "positive"]),
+        ("cell_edge_snr_db: -20", "cell_edge_snr_db: loud", ["key 'cell_edge_snr_db'"]),
+        ("  uavs: [1, 1]", "  uavs: [2, 1]", ["line 6", "key 'scenario.uavs'", "[2, 1]"]),
+        ("  uavs: [1, 1]", "  uavs: [1, 2]", ["key 'scenario.uavs'", "1 landing cells"]),
+        ("  devices: [2, 4]", "  devices: [2, 40]", ["key 'scenario.devices'", "11 device-eligible"]),
+        ("  data: [1.5, 2.5]", "  data: [0, 2.5]", ["key 'scenario.data'"]),
+        ("  flight_time: [10, 20]", "  flight_time: [10.5, 20]", ["key 'scenario.flight_time'", "integers"]),
+        ("  flight_time: [10, 20]", "  flight_times: [10, 20]", ["key 'scenario.flight_times'", "unknown key"]),
+        ("  global_pool: 1", "  global_pool: 0", ["key 'observation.global_pool'"]),
+        ("  local_size: 5", "  local_size: 4", ["key 'observation.local_size'", "odd"]),
+        ("layout: town.txt", "layout: town.csv", ["key 'layout'"]),
+        ("layout: town.txt", "layout: gone.txt", ["key 'layout'", "not found"]),
+        ("layout: town.txt", "", ["missing key 'layout'"]),
+        ("name: town", "name: [town", ["invalid YAML", "row"]),
+    ],
+)
 def test_yaml_errors_name_key(tmp_path, old, new, fragments):
     write(tmp_path, "town.txt", SMALL_MAP)
     path = write(tmp_path, "town.yaml", VALID_YAML.replace(old, new))

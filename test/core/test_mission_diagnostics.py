@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_harvest.planners.greedy import GreedyBaseline
-from uav_harvest.evaluation.montecarlo import evaluate_policy
-from uav_harvest.sim.maps import load_map
 from uav_harvest.evaluation.diagnostics import diagnose
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 from uav_harvest.sim.types import Action
 from uav_harvest.sim.world import World, WorldConfig

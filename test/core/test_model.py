@@ -9,11 +9,27 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch
 
-from uav_harvest.sim.maps import load_map
-from uav_harvest.policy.onnx_runtime import MIN_ACTION_AGREEMENT, CpuFeatures, CpuPolicy, cpu_features, int8_reduce_range, read_cpu_features
-from uav_harvest.learning.model import QNetwork, ScalarQNetwork, SingleMapQNetwork, count_parameters, global_map_shape, inference_flops, q_network_for_map, table2_variants
+from uav_harvest.learning.model import (
+    QNetwork,
+    ScalarQNetwork,
+    SingleMapQNetwork,
+    count_parameters,
+    global_map_shape,
+    inference_flops,
+    q_network_for_map,
+    table2_variants,
+)
 from uav_harvest.learning.observation import ObservationBuilder
 from uav_harvest.policy import probe_inputs
+from uav_harvest.policy.onnx_runtime import (
+    MIN_ACTION_AGREEMENT,
+    CpuFeatures,
+    CpuPolicy,
+    cpu_features,
+    int8_reduce_range,
+    read_cpu_features,
+)
+from uav_harvest.sim.maps import load_map
 
 
 @pytest.mark.parametrize(("name", "expected"), [("manhattan32", 1_175_302), ("urban50", 978_694)])
@@ -194,7 +210,8 @@ def test_int8_first_quantizes_the_first_dense_layer_only():
     from uav_harvest.policy.onnx_runtime import export_onnx, quantize_dense_layers
 
     network = q_network_for_map((32, 32), 3)
-    ops = [node.op_type for node in onnx.load_from_string(quantize_dense_layers(export_onnx(network), first_only=True)).graph.node]
+    quantized = quantize_dense_layers(export_onnx(network), first_only=True)
+    ops = [node.op_type for node in onnx.load_from_string(quantized).graph.node]
     assert ops.count("Conv") == 4 and ops.count("MatMulInteger") == 1 and ops.count("MatMul") == 3
 
 
@@ -296,7 +313,7 @@ def test_a_precision_that_fails_its_check_falls_back_to_fp32_and_says_so_once(ca
     with caplog.at_level(logging.WARNING, logger="uav_harvest.learning.model"):
         policy = CpuPolicy(network, precision="int8_first", probe=probe, min_agreement=1.01)  # unreachable
         for index in range(5):
-            policy(*(x[index:index + 1] for x in probe))
+            policy(*(x[index : index + 1] for x in probe))
     assert policy.precision == "fp32" and policy.requested_precision == "int8_first"
     assert policy.agreement is not None and policy.agreement < 1.01
     with torch.inference_mode():

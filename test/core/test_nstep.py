@@ -84,8 +84,8 @@ def test_an_overwritten_transition_is_never_extended(grid_map):
 
 
 def test_the_td_target_bootstraps_k_step_rows_with_gamma_to_the_k():
-    from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch
     from uav_harvest.learning.config import LearningConfig
+    from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch
 
     network = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(4, 6))
     agent = DDQNAgent(network, LearningConfig(discount=GAMMA))

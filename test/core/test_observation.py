@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from learning_helpers import all_agents, random_batch, random_grid_map
 
 from uav_harvest.learning.config import ObservationConfig
-from uav_harvest.sim.maps import load_map
 from uav_harvest.learning.observation import (
     CHANNELS,
     ObservationBuilder,
@@ -18,6 +17,7 @@ from uav_harvest.learning.observation import (
     build_scalar_observations,
     scalar_observation_size,
 )
+from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.types import UavStatus
 
 

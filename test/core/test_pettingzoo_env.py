@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-from uav_harvest.sim.maps import load_map
 from uav_harvest.envs.pettingzoo import MapObservation, UavHarvestParallelEnv
+from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec
 from uav_harvest.sim.shadowing import los_table
 

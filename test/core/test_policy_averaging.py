@@ -4,12 +4,12 @@ from __future__ import annotations
 import pytest
 import torch
 
+from uav_harvest.errors import UserInputError
+from uav_harvest.learning.averaging import average_policies, averaged_description, expand_policy_sources
 from uav_harvest.learning.checkpoint import load_policy, save_policy
 from uav_harvest.learning.config import ObservationConfig
-from uav_harvest.sim.maps import load_map
 from uav_harvest.learning.observation import observation_encoder
-from uav_harvest.learning.averaging import average_policies, averaged_description, expand_policy_sources
-from uav_harvest.errors import UserInputError
+from uav_harvest.sim.maps import load_map
 
 
 @pytest.fixture(scope="module")
@@ -73,4 +73,6 @@ def test_an_averaged_file_says_what_it_is_the_mean_of(tmp_path, grid_map):
                 averaged_from=tuple(str(path) for path in paths))
     _, averaged = load_policy(tmp_path / "mean.safetensors", grid_map)
     assert averaged.averaged_from == tuple(str(path) for path in paths)
-    assert averaged_description(averaged.averaged_from) == "the mean weights of 3 policies (policy_1000 ... policy_3000)"
+    assert (
+        averaged_description(averaged.averaged_from) == "the mean weights of 3 policies (policy_1000 ... policy_3000)"
+    )

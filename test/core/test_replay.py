@@ -8,9 +8,9 @@ import pytest
 import torch
 from learning_helpers import all_agents, random_batch, random_grid_map
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.observation import ObservationBuilder
 from uav_harvest.learning.replay import ReplayMemory
-from uav_harvest.errors import UserInputError
 
 
 def fill(memory, rng, grid_map, rounds, missions=4, max_uavs=3, max_devices=10):
@@ -119,7 +119,9 @@ def test_equally_good_actions_are_kept_with_the_action_and_survive_a_resume(grid
     memory.add(state, agents, actions, np.zeros(len(agents)), next_state, np.zeros(len(agents), bool), equals)
     memory.add(state, agents, np.full(len(agents), 5), np.zeros(len(agents)), next_state, np.zeros(len(agents), bool))
     sample = memory.gather(np.arange(2 * len(agents)))
-    expected = np.concatenate([np.where(np.arange(len(agents)) % 2 == 0, 0b00110, 0b00010), np.full(len(agents), 0b100000)])
+    expected = np.concatenate(
+        [np.where(np.arange(len(agents)) % 2 == 0, 0b00110, 0b00010), np.full(len(agents), 0b100000)]
+    )
     np.testing.assert_array_equal(sample.equal_action_mask(), expected)
 
     saved = memory.state_dict()
@@ -130,5 +132,6 @@ def test_equally_good_actions_are_kept_with_the_action_and_survive_a_resume(grid
     del saved["arrays"]["equal_actions"]
     older = ReplayMemory(40, max_uavs=3, max_devices=10)
     older.load_state_dict(saved)
-    np.testing.assert_array_equal(older.gather(np.arange(2 * len(agents))).equal_action_mask(),
-                                  1 << sample.action.astype(np.uint8))
+    np.testing.assert_array_equal(
+        older.gather(np.arange(2 * len(agents))).equal_action_mask(), 1 << sample.action.astype(np.uint8)
+    )

@@ -35,7 +35,9 @@ def test_weights_come_from_the_config():
 
 
 def test_uavs_that_did_not_act_get_nothing_even_if_the_team_collected():
-    rewards = step_rewards(RewardConfig(), np.array([9.0]), np.array([[False]]), np.array([[False]]), np.array([[False]]))
+    rewards = step_rewards(
+        RewardConfig(), np.array([9.0]), np.array([[False]]), np.array([[False]]), np.array([[False]])
+    )
     assert rewards.tolist() == [[0.0]]
 
 

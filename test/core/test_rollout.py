@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from uav_harvest.planners.greedy import GreedyBaseline
+from uav_harvest.planners.rollout import GreedyRollout, RolloutConfig
 from uav_harvest.sim.channel import ChannelConfig
 from uav_harvest.sim.maps import load_map
-from uav_harvest.planners.rollout import GreedyRollout, RolloutConfig
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenarios
 from uav_harvest.sim.shadowing import los_table
 from uav_harvest.sim.world import World, WorldConfig, mission_metrics

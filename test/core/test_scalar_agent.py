@@ -7,8 +7,9 @@ import pytest
 import torch
 from test_training import SMALL_OBSERVATION, resume_map, small_map
 
-from uav_harvest.learning.checkpoint import load_policy, save_policy
+from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.learning.checkpoint import load_policy, save_policy
 from uav_harvest.learning.config import LearningConfig, ObservationConfig, load_learning_config
 from uav_harvest.learning.model import QNetwork, ScalarQNetwork
 from uav_harvest.learning.observation import (
@@ -20,7 +21,6 @@ from uav_harvest.learning.observation import (
 )
 from uav_harvest.policy import load_policy_spec
 from uav_harvest.training.trainer import CHECKPOINT_LAST, HELD_EVAL_SEED, POLICY_LAST, Trainer
-from uav_harvest.errors import UserInputError
 
 SCALAR = ObservationConfig(kind="scalar")
 SCALAR_CONFIG = LearningConfig(learning_rate=1e-3, batch_size=16, replay_capacity=300, replay_prefill=100,

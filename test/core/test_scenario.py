@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.sim.maps import GridMap, ScenarioRanges
 from uav_harvest.sim.scenario import (
     Scenario,
@@ -14,7 +15,6 @@ from uav_harvest.sim.scenario import (
     validate_scenario,
 )
 from uav_harvest.sim.types import UavStatus
-from uav_harvest.errors import UserInputError
 
 RANGES = ScenarioRanges(uavs=(1, 3), devices=(2, 6), data=(5.0, 20.0), flight_time=(10, 30))
 
@@ -53,7 +53,7 @@ def test_ranges_are_covered():
     assert {s.num_devices for s in scenarios} == set(range(2, 7))
     flight = np.concatenate([s.flight_time for s in scenarios])
     assert flight.min() == 10 and flight.max() == 30
-    # Devices may be placed in the NFZ (FACTS.md) but never on buildings or landing cells.
+    # Devices may be placed in the NFZ (paper §VI-A) but never on buildings or landing cells.
     device_cells = {tuple(c) for s in scenarios for c in s.device_cells.tolist()}
     assert (2, 4) in device_cells
     assert device_cells == {tuple(c) for c in np.argwhere(GRID.device_cells).tolist()}

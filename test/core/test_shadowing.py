@@ -20,11 +20,11 @@ from uav_harvest.sim.shadowing import (
 
 
 def slow_los_table(blocking: np.ndarray) -> np.ndarray:
-    """FACTS.md's rays written out one at a time: the 4-connected Bresenham variant, [x, y] frame."""
+    """The reference implementation's rays written out one at a time: the 4-connected Bresenham variant,
+    [x, y] frame."""
     width, height = blocking.shape
     table = np.zeros((width, height, width, height), dtype=bool)
-    ends = {(x, y) for x in range(width) for y in range(height)
-            if x in (0, width - 1) or y in (0, height - 1)}
+    ends = {(x, y) for x in range(width) for y in range(height) if x in (0, width - 1) or y in (0, height - 1)}
     for x0 in range(width):
         for y0 in range(height):
             if blocking[x0, y0]:
@@ -50,8 +50,11 @@ def slow_los_table(blocking: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(blocking=st.tuples(st.integers(1, 9), st.integers(1, 9)).flatmap(
-    lambda shape: arrays(bool, shape, elements=st.booleans())))
+@given(
+    blocking=st.tuples(st.integers(1, 9), st.integers(1, 9)).flatmap(
+        lambda shape: arrays(bool, shape, elements=st.booleans())
+    )
+)
 def test_vectorized_equals_direct_transcription(blocking):
     np.testing.assert_array_equal(compute_los_table(blocking), slow_los_table(blocking))
 
@@ -78,7 +81,7 @@ def test_benchmark_nlos_share_and_asymmetry(name, share):
     assert table.shape == (grid_map.width, grid_map.height) * 2
     assert abs(nlos_share(grid_map, table) - share) < 0.005
     symmetric = (table == table.transpose(2, 3, 0, 1)).mean()
-    assert 0.95 < symmetric < 1.0  # FACTS: about 97-98 % symmetric; the ray direction matters
+    assert 0.95 < symmetric < 1.0  # the reference: about 97-98 % symmetric; the ray direction matters
 
 
 def test_table_is_read_only_and_shared():
@@ -117,8 +120,9 @@ def test_damaged_cache_is_rebuilt(isolated_cache, damage):
     elif damage == "garbage":
         path.write_bytes(b"\x00\x01not a table")
     elif damage == "stale_version":
-        path.write_bytes(good.replace(f'"algorithm_version": {shadowing.ALGORITHM_VERSION}'.encode(),
-                                      b'"algorithm_version": 0'))
+        path.write_bytes(
+            good.replace(f'"algorithm_version": {shadowing.ALGORITHM_VERSION}'.encode(), b'"algorithm_version": 0')
+        )
     elif damage == "other_map":  # a valid file of another map under this map's name
         other = small_map(4)
         los_table(other)

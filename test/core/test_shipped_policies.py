@@ -6,9 +6,16 @@ from __future__ import annotations
 import pytest
 
 from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.policy import (
+    MAX_SHIPPED_BYTES,
+    baseline_policy,
+    flown_return_reserve,
+    load_policy_spec,
+    shipped_policy_metadata,
+    shipped_policy_path,
+)
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.world import WorldConfig
-from uav_harvest.policy import MAX_SHIPPED_BYTES, baseline_policy, flown_return_reserve, load_policy_spec, shipped_policy_metadata, shipped_policy_path
 
 EPISODES, SEED = 100, 12_345
 

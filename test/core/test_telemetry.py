@@ -10,6 +10,8 @@ from uav_harvest.planners.greedy import GreedyBaseline
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.safety import SafetyReason
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
+from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
+from uav_harvest.sim.world import World
 from uav_harvest.vehicle.telemetry import (
     BatteryConversion,
     HealthReason,
@@ -22,8 +24,6 @@ from uav_harvest.vehicle.telemetry import (
     snap_cell,
     step_complete,
 )
-from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
-from uav_harvest.sim.world import World
 
 MAP = load_map("manhattan32")
 CELL = MAP.cell_size

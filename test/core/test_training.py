@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, ObservationConfig
-from uav_harvest.sim.maps import GridMap, ScenarioRanges
 from uav_harvest.policy import load_policy_spec
+from uav_harvest.sim.maps import GridMap, ScenarioRanges
+from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
 from uav_harvest.training.trainer import (
     CHECKPOINT_BEST,
     CHECKPOINT_LAST,
@@ -27,8 +29,6 @@ from uav_harvest.training.trainer import (
     Trainer,
     balanced_uav_count,
 )
-from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
-from uav_harvest.errors import UserInputError
 
 #: The smallest observation the network takes: two valid 5 x 5 convolutions need 9 cells.
 SMALL_OBSERVATION = ObservationConfig(local_size=9, global_pool=1)
@@ -47,8 +47,16 @@ def small_map(side: int, uavs=(1, 1), devices=(1, 1), flight_time=(8, 12), tall_
     tall = empty.copy()
     for cell in tall_cells:
         tall[cell] = True
-    return GridMap(f"open{side}", 10.0, -10.0, empty, tall, empty, landing,
-                   scenario_ranges=ScenarioRanges(uavs=uavs, devices=devices, data=(5.0, 15.0), flight_time=flight_time))
+    return GridMap(
+        f"open{side}",
+        10.0,
+        -10.0,
+        empty,
+        tall,
+        empty,
+        landing,
+        scenario_ranges=ScenarioRanges(uavs=uavs, devices=devices, data=(5.0, 15.0), flight_time=flight_time),
+    )
 
 
 @pytest.fixture(autouse=True)
@@ -62,9 +70,17 @@ def single_threaded_torch():
 @pytest.mark.slow  # about 13 s on 2 cores
 def test_short_training_beats_random_on_the_held_seeds():
     grid_map = small_map(6)
-    # Test-sized run: small replay, high learning rate; the defaults (FACTS.md) stay untouched.
-    config = LearningConfig(learning_rate=1e-3, batch_size=32, replay_capacity=5000, replay_prefill=500,
-                            target_update_tau=0.01, eval_every=0, eval_episodes=100, observation=SMALL_OBSERVATION)
+    # Test-sized run: small replay, high learning rate; the defaults (paper §V) stay untouched.
+    config = LearningConfig(
+        learning_rate=1e-3,
+        batch_size=32,
+        replay_capacity=5000,
+        replay_prefill=500,
+        target_update_tau=0.01,
+        eval_every=0,
+        eval_episodes=100,
+        observation=SMALL_OBSERVATION,
+    )
     trainer = Trainer(grid_map, config, seed=0, progress=False)
     outcome = trainer.train(1500)
     assert outcome.steps == 1500 and outcome.updates == 1500  # one update per mission step
@@ -72,17 +88,26 @@ def test_short_training_beats_random_on_the_held_seeds():
     assert len({report.seed for report in trainer.recent_episodes}) == len(trainer.recent_episodes)
 
     learned = trainer.evaluate(100).summary()
-    random = evaluate_policy(grid_map, load_policy_spec("random", grid_map, seed=0), 100, seed=HELD_EVAL_SEED,
-                             los_table=trainer.los_table).summary()
+    random = evaluate_policy(
+        grid_map, load_policy_spec("random", grid_map, seed=0), 100, seed=HELD_EVAL_SEED, los_table=trainer.los_table
+    ).summary()
     # Random flyers crash (-250) unless they happen to land; the learned policy collects and lands.
     assert learned["mean_return"] > random["mean_return"] + 50
     assert learned["successful_landing"] > random["successful_landing"] + 0.2
     assert outcome.last_evaluation["cral"] == pytest.approx(learned["cral"])
 
 
-RESUME_CONFIG = LearningConfig(learning_rate=1e-3, batch_size=16, replay_capacity=300, replay_prefill=100,
-                               eval_every=0, eval_episodes=4, checkpoint_every=1000, parallel_missions=2,
-                               observation=SMALL_OBSERVATION)
+RESUME_CONFIG = LearningConfig(
+    learning_rate=1e-3,
+    batch_size=16,
+    replay_capacity=300,
+    replay_prefill=100,
+    eval_every=0,
+    eval_episodes=4,
+    checkpoint_every=1000,
+    parallel_missions=2,
+    observation=SMALL_OBSERVATION,
+)
 
 
 def resume_map() -> GridMap:
@@ -94,17 +119,24 @@ def recorder(losses: list):
 
 
 DEMONSTRATION_CONFIG = RESUME_CONFIG.replace(
-    demonstrations=DemonstrationConfig(policy="greedy", transitions=150, batch_fraction=0.25, pretrain_updates=20))
+    demonstrations=DemonstrationConfig(policy="greedy", transitions=150, batch_fraction=0.25, pretrain_updates=20)
+)
 
 
 SCALAR_OBSERVATION = ObservationConfig(kind="scalar")  # the paper's Fig. 4 scalar-input agent
 
 
-@pytest.mark.parametrize("config", [RESUME_CONFIG, DEMONSTRATION_CONFIG,
-                                    RESUME_CONFIG.replace(observation=SCALAR_OBSERVATION),
-                                    DEMONSTRATION_CONFIG.replace(observation=SCALAR_OBSERVATION),
-                                    DEMONSTRATION_CONFIG.replace(n_step=3)],
-                         ids=["ddqn", "dqfd", "scalar", "scalar-dqfd", "dqfd-3-step"])
+@pytest.mark.parametrize(
+    "config",
+    [
+        RESUME_CONFIG,
+        DEMONSTRATION_CONFIG,
+        RESUME_CONFIG.replace(observation=SCALAR_OBSERVATION),
+        DEMONSTRATION_CONFIG.replace(observation=SCALAR_OBSERVATION),
+        DEMONSTRATION_CONFIG.replace(n_step=3),
+    ],
+    ids=["ddqn", "dqfd", "scalar", "scalar-dqfd", "dqfd-3-step"],
+)
 def test_resume_continues_bit_identically(tmp_path, config):
     grid_map, steps = resume_map(), 20
     uninterrupted: list[float] = []
@@ -173,8 +205,9 @@ def test_a_resumed_run_can_lower_its_learning_rate_and_keeps_replay_and_moments(
     first.train(20)
     first.close()
     stored = load_checkpoint(tmp_path / CHECKPOINT_LAST, grid_map)
-    slowed = Trainer.resume(tmp_path, grid_map, run_overrides={"learning_rate": 1e-12}, progress=False,
-                            tensorboard=False)
+    slowed = Trainer.resume(
+        tmp_path, grid_map, run_overrides={"learning_rate": 1e-12}, progress=False, tensorboard=False
+    )
     assert slowed.config.learning_rate == 1e-12
     assert {group["lr"] for group in slowed.agent.optimizer.param_groups} == {1e-12}
     assert len(slowed.replay) == len(first.replay) > 0
@@ -185,7 +218,9 @@ def test_a_resumed_run_can_lower_its_learning_rate_and_keeps_replay_and_moments(
     slowed.train(30)
     slowed.close()
     # Adam moves each weight by about lr per update: 10 updates at 1e-12 leave the network as it was.
-    change = max(float((after.detach() - old).abs().max()) for after, old in zip(slowed.agent.online.parameters(), before))
+    change = max(
+        float((after.detach() - old).abs().max()) for after, old in zip(slowed.agent.online.parameters(), before)
+    )
     assert change < 1e-9
 
     # The new rate is the run's from now on: the next resume keeps it, and the run log says which rate each
@@ -225,12 +260,19 @@ def test_balanced_uav_counts_fill_the_replay_with_as_many_one_uav_steps_and_can_
     assert uav_count_shares(uniform)[0] < 0.25  # uniform counts: about 1/6 of the transitions
     np.testing.assert_allclose(uav_count_shares(balanced), 1 / 3, atol=0.08)
 
-    first = Trainer(grid_map, RESUME_CONFIG.replace(parallel_missions=1), seed=1, out_dir=tmp_path, progress=False,
-                    tensorboard=False)
+    first = Trainer(
+        grid_map,
+        RESUME_CONFIG.replace(parallel_missions=1),
+        seed=1,
+        out_dir=tmp_path,
+        progress=False,
+        tensorboard=False,
+    )
     first.train(12)
     first.close()
-    resumed = Trainer.resume(tmp_path, grid_map, run_overrides={"balance_uav_counts": True}, progress=False,
-                             tensorboard=False)
+    resumed = Trainer.resume(
+        tmp_path, grid_map, run_overrides={"balance_uav_counts": True}, progress=False, tensorboard=False
+    )
     assert resumed.config.balance_uav_counts and len(resumed.replay) == len(first.replay)
     drawn = [resumed._next_scenarios(1)[0][0].num_uavs for _ in range(600)]
     assert np.bincount(drawn, minlength=4)[1] / len(drawn) == pytest.approx(6 / 11, abs=0.06)
@@ -250,7 +292,7 @@ def test_updates_equal_mission_steps_with_parallel_missions():
 
 
 def test_prefill_stores_each_uav_with_its_own_action():
-    """FACTS.md: the reference pre-fill applies most actions to the wrong UAV; here every transition
+    """The reference code's pre-fill applies most actions to the wrong UAV; here every transition
     carries the action that its own UAV executed (or had replaced by the safety controller)."""
     grid_map = small_map(8, uavs=(3, 3), devices=(2, 2))
     trainer = Trainer(grid_map, RESUME_CONFIG.replace(replay_prefill=300), seed=4, progress=False)
@@ -280,8 +322,9 @@ def test_init_from_the_policy_file_of_a_run_with_the_maps_own_observation_sizes(
     for name, weights in first.agent.online.state_dict().items():
         assert torch.equal(second.agent.online.state_dict()[name], weights), name
     with pytest.raises(UserInputError, match="differs from this run's"):
-        Trainer(grid_map, config.replace(observation=ObservationConfig(local_size=11)), seed=1,
-                progress=False).initialize_from(tmp_path / "first" / "policy_last.safetensors")
+        Trainer(
+            grid_map, config.replace(observation=ObservationConfig(local_size=11)), seed=1, progress=False
+        ).initialize_from(tmp_path / "first" / "policy_last.safetensors")
 
 
 @pytest.mark.parametrize("return_reserve", [None, 2])  # 2 spare steps: room for a UAV in the way
@@ -307,8 +350,10 @@ def test_with_the_low_battery_return_no_uav_crashes_and_a_uav_flown_home_learns_
         assert held["successful_landing"] == 1.0
 
 
-@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
-                    reason="SIGINT handlers can only be installed from the main thread")
+@pytest.mark.skipif(
+    threading.current_thread() is not threading.main_thread(),
+    reason="SIGINT handlers can only be installed from the main thread",
+)
 def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path):
     grid_map = resume_map()
 
@@ -326,12 +371,15 @@ def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path):
     assert resumed.step == 16
 
 
-@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
-                    reason="SIGINT handlers can only be installed from the main thread")
+@pytest.mark.skipif(
+    threading.current_thread() is not threading.main_thread(),
+    reason="SIGINT handlers can only be installed from the main thread",
+)
 def test_ctrl_c_during_pre_training_checkpoints_and_resumes_there(tmp_path):
     grid_map = resume_map()
     config = DEMONSTRATION_CONFIG.replace(
-        demonstrations=DemonstrationConfig(policy="greedy", transitions=150, pretrain_updates=300))
+        demonstrations=DemonstrationConfig(policy="greedy", transitions=150, pretrain_updates=300)
+    )
     trainer = Trainer(grid_map, config, seed=2, out_dir=tmp_path, progress=False)
     learn = trainer.learn
 
@@ -374,7 +422,8 @@ def test_demonstrations_keep_the_planners_equally_good_moves_when_asked():
 
     grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
     config = DEMONSTRATION_CONFIG.replace(
-        demonstrations=dataclasses.replace(DEMONSTRATION_CONFIG.demonstrations, equal_moves=True))
+        demonstrations=dataclasses.replace(DEMONSTRATION_CONFIG.demonstrations, equal_moves=True)
+    )
     trainer = Trainer(grid_map, config, seed=2, progress=False)
     trainer.collect_demonstrations()
     sample = trainer.demonstrations.gather(np.arange(len(trainer.demonstrations)))
@@ -404,7 +453,9 @@ def test_minibatches_mix_in_the_demonstrations():
 def test_balanced_margin_weights_give_every_demonstrated_action_the_same_total_weight():
     """balance = 1: each action's rows together weigh the same; weights average 1 over the memory."""
     grid_map = small_map(8, uavs=(1, 2), devices=(1, 3))
-    balanced = DEMONSTRATION_CONFIG.replace(demonstrations=dataclasses.replace(DEMONSTRATION_CONFIG.demonstrations, balance=1.0))
+    balanced = DEMONSTRATION_CONFIG.replace(
+        demonstrations=dataclasses.replace(DEMONSTRATION_CONFIG.demonstrations, balance=1.0)
+    )
     trainer = Trainer(grid_map, balanced, seed=2, progress=False)
     assert trainer._demonstration_action_weights() is None  # nothing demonstrated yet
     trainer.collect_demonstrations()

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
+from uav_harvest.report.trajectory_plot import plot_mission, served_device, trace_from_steps
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-from uav_harvest.report.trajectory_plot import plot_mission, served_device, trace_from_steps
 from uav_harvest.sim.world import World, mission_metrics
 
 
@@ -28,7 +28,9 @@ def test_trace_matches_the_simulator():
     assert trace.steps == len(results)
     assert np.isclose(trace.collection_ratio, metrics.collection_ratio[0])
     assert trace.all_landed == bool(metrics.successful_landing[0])
-    assert np.isclose(trace.collected_per_uav.sum(), initial.device_data_left.sum() - world.state.device_data_left.sum())
+    assert np.isclose(
+        trace.collected_per_uav.sum(), initial.device_data_left.sum() - world.state.device_data_left.sum()
+    )
     assert np.array_equal(trace.uav_cells[-1], world.state.uav_cell[0])
 
 

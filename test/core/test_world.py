@@ -49,7 +49,9 @@ def test_scripted_single_uav_mission():
     grid_map = open_map()
     world = World(grid_map, NO_FADING, all_los(grid_map))
     near, far = (1, 0), (5, 5)
-    scenario = Scenario(start_cells=[[0, 0]], flight_time=[10], device_cells=[near, far], device_data=[12.0, 5.0], seed=3)
+    scenario = Scenario(
+        start_cells=[[0, 0]], flight_time=[10], device_cells=[near, far], device_data=[12.0, 5.0], seed=3
+    )
     world.reset([scenario])
 
     def far_rate(x: float, y: float) -> float:
@@ -158,10 +160,13 @@ def test_replaced_actions_cost_the_safety_penalty():
 
 
 def test_no_uav_moves_onto_another_start_cell_at_step_zero():
-    # The reference code lets this happen at step 0 (FACTS.md names it a bug); here it is a collision.
+    # The reference code lets this happen at step 0 (a bug of the reference code, not the method); here it is
+    # a collision.
     grid_map = open_map()
     world = World(grid_map, NO_FADING, all_los(grid_map))
-    world.reset([Scenario(start_cells=[[0, 0], [1, 0]], flight_time=[5, 5], device_cells=[[9, 9]], device_data=[1.0], seed=0)])
+    world.reset(
+        [Scenario(start_cells=[[0, 0], [1, 0]], flight_time=[5, 5], device_cells=[[9, 9]], device_data=[1.0], seed=0)]
+    )
     result = world.step(np.array([[A.EAST, A.WEST]]))
     assert result.reasons.tolist() == [[SafetyReason.COLLISION, SafetyReason.COLLISION]]
     assert world.state.uav_cell[0].tolist() == [[0, 0], [1, 0]]
@@ -195,7 +200,11 @@ def run_missions(grid_map, table, scenarios, actions, apply_path=False):
 
 def test_batched_equals_one_by_one_and_is_deterministic(manhattan):
     grid_map, table = manhattan
-    specs = [ScenarioSpec(num_uavs=3, num_devices=10), ScenarioSpec(num_uavs=1), ScenarioSpec(num_uavs=2, num_devices=3)]
+    specs = [
+        ScenarioSpec(num_uavs=3, num_devices=10),
+        ScenarioSpec(num_uavs=1),
+        ScenarioSpec(num_uavs=2, num_devices=3),
+    ]
     scenarios = [sample_scenario(grid_map, specs[n % 3], 100 + n) for n in range(6)]
     actions = np.random.default_rng(1).integers(0, 6, size=(60, 6, 3))
     batched, history = run_missions(grid_map, table, scenarios, actions)
@@ -239,7 +248,9 @@ def test_apply_with_arbitrated_actions_equals_step(manhattan):
 def test_apply_refuses_unsafe_actions_and_keeps_the_state():
     grid_map = open_map()
     world = World(grid_map, NO_FADING, all_los(grid_map))
-    world.reset([Scenario(start_cells=[[0, 0], [1, 0]], flight_time=[5, 5], device_cells=[[9, 9]], device_data=[1.0], seed=0)])
+    world.reset(
+        [Scenario(start_cells=[[0, 0], [1, 0]], flight_time=[5, 5], device_cells=[[9, 9]], device_data=[1.0], seed=0)]
+    )
     before = world.state
     with pytest.raises(UnsafeActionError, match="UAV 0.*collision"):
         world.apply(np.array([[A.EAST, A.HOVER]]))

@@ -21,6 +21,7 @@ def payload(seed: int) -> np.ndarray:
 
 def main(role: str, topic: str, seed: int, timeout_s: float) -> int:
     import rclpy
+
     from uav_harvest_msgs.msg import Observation
 
     rclpy.init()

@@ -6,10 +6,9 @@ import zlib
 
 import numpy as np
 import pytest
-
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from ros_support import as_plain, msgs, random_message
 
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 import uav_harvest_msgs.srv as srvs  # noqa: E402
 
 MESSAGE_TYPES = sorted(

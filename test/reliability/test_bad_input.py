@@ -192,13 +192,13 @@ def test_malformed_and_unsafe_messages_are_rejected_in_the_log_and_the_nodes_kee
     """world_sim refuses safety decisions that lack a UAV or would break a rule (World.apply re-checks them),
     the safety controller refuses impossible actions, the learner refuses a transition whose arrays do not fit."""
     pytest.importorskip("rclpy")
+    from uav_harvest.ros import convert, topics
+    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.processes import ProcessGroup
     from uav_harvest.sim.safety import SafetyReason, arbitrate
     from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
     from uav_harvest.sim.types import Action
     from uav_harvest.sim.world import World
-    from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.params import config_path
-    from uav_harvest.ros.processes import ProcessGroup
     from uav_harvest_msgs.msg import ActionRequest
 
     states = []
@@ -216,36 +216,63 @@ def test_malformed_and_unsafe_messages_are_rejected_in_the_log_and_the_nodes_kee
 
     def refusable(batch) -> list[int]:
         """Actions of UAV 0 the rules refuse at ``batch`` (UAV 1 hovering)."""
-        return [int(a) for a in Action if arbitrate(MAP, batch.uav_cell, batch.uav_active, np.array([[a, Action.HOVER]]),
-                                                    batch.flight_time_left)[1][0, 0] != SafetyReason.ACCEPTED]
+        return [
+            int(a)
+            for a in Action
+            if arbitrate(MAP, batch.uav_cell, batch.uav_active, np.array([[a, Action.HOVER]]), batch.flight_time_left)[
+                1
+            ][0, 0]
+            != SafetyReason.ACCEPTED
+        ]
 
     # A seed whose start has UAV 0 next to an edge, Z or UAV 1 (the scenario world_sim samples for it).
     request = convert.MissionRequest(num_uavs=2, num_devices=2, flight_time_min=20, flight_time_max=20)
-    seed = next(seed for seed in range(1, 200) if refusable(batch_from_scenarios([sample_scenario(
-        MAP, convert.scenario_spec_from_request(request, MAP), seed)])))
+    seed = next(
+        seed
+        for seed in range(1, 200)
+        if refusable(
+            batch_from_scenarios([sample_scenario(MAP, convert.scenario_spec_from_request(request, MAP), seed)])
+        )
+    )
     with ProcessGroup() as group:
         learner = group.start("learner", parameters={"config": str(config)})
         safety = group.start("safety_controller", params_file=params, parameters={"timeout_s": 30.0})
-        world = group.start("world_sim", params_file=params, parameters={
-            "seed": seed, "uavs": 2, "devices": 2, "flight_time": 20, "publish_viewer": False})
+        world = group.start(
+            "world_sim",
+            params_file=params,
+            parameters={"seed": seed, "uavs": 2, "devices": 2, "flight_time": 20, "publish_viewer": False},
+        )
         for node in (learner, safety, world):
             node.wait_for("is up", 60)
         assert peer.spin_until(lambda: states, 30)
         state = states[-1]
         # A decision for UAV 0 only (UAV 1 is flying): refused.
-        lacking = convert.safety_decisions_to_msg(state.mission_id, state.step, np.array([0]), np.array([0]),
-                                                  np.array([SafetyReason.ACCEPTED]), state.header.stamp)
+        lacking = convert.safety_decisions_to_msg(
+            state.mission_id,
+            state.step,
+            np.array([0]),
+            np.array([0]),
+            np.array([SafetyReason.ACCEPTED]),
+            state.header.stamp,
+        )
         decisions_pub.publish(lacking)
         world.wait_for(r"safety decisions lack UAV\(s\) \[1\]; ignored", 30)
         # An executed action the rules refuse, as if a broken safety controller sent it: refused.
         unsafe = refusable(convert.world_state_from_msg(state))[0]
-        bad = convert.safety_decisions_to_msg(state.mission_id, state.step, np.array([unsafe, 0]),
-                                              np.array([unsafe, 0]), np.array([0, 0]), state.header.stamp)
+        bad = convert.safety_decisions_to_msg(
+            state.mission_id,
+            state.step,
+            np.array([unsafe, 0]),
+            np.array([unsafe, 0]),
+            np.array([0, 0]),
+            state.header.stamp,
+        )
         decisions_pub.publish(bad)
         world.wait_for(r"refused unsafe decisions", 30)
         # An action that does not exist: the safety controller ignores it.
-        request_pub.publish(ActionRequest(mission_id=state.mission_id, step=state.step, uav_id=0, action=200,
-                                          policy_kind="test"))
+        request_pub.publish(
+            ActionRequest(mission_id=state.mission_id, step=state.step, uav_id=0, action=200, policy_kind="test")
+        )
         safety.wait_for(r"action 200 is not one of 0..5; ignored", 30)
         # A transition whose arrays do not fit its UAVs: the learner ignores it.
         sim = World(MAP)

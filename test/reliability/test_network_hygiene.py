@@ -23,7 +23,6 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
@@ -85,7 +84,7 @@ class Capture:
         while not self.stopping.is_set():
             try:
                 frame = sock.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -165,7 +164,8 @@ def remote_is_local(address: str) -> bool:
         return True
     if len(host) == 8:  # IPv4, little-endian hex
         return host[6:8] == "7F"
-    return host == "00000000000000000000000001000000" or (host[:24] == "0000000000000000FFFF0000" and host[30:32] == "7F")
+    ipv4_mapped_loopback = host[:24] == "0000000000000000FFFF0000" and host[30:32] == "7F"
+    return host == "00000000000000000000000001000000" or ipv4_mapped_loopback
 
 
 def test_running_nodes_join_no_multicast_group_and_talk_to_no_other_host(tmp_path):
@@ -173,10 +173,12 @@ def test_running_nodes_join_no_multicast_group_and_talk_to_no_other_host(tmp_pat
         pytest.skip("no /proc/net/igmp (not Linux)")
     environment = default_user_environment()
     with ProcessGroup() as group:
-        nodes = [group.start("world_sim", parameters={"autostart": False}, env=environment),
-                 group.start("safety_controller", env=environment),
-                 group.start("policy", namespace="/uav0", parameters={"kind": "greedy"}, env=environment),
-                 group.start("recorder", parameters={"path": str(tmp_path)}, env=environment)]
+        nodes = [
+            group.start("world_sim", parameters={"autostart": False}, env=environment),
+            group.start("safety_controller", env=environment),
+            group.start("policy", namespace="/uav0", parameters={"kind": "greedy"}, env=environment),
+            group.start("recorder", parameters={"path": str(tmp_path)}, env=environment),
+        ]
         for node in nodes:
             node.wait_for("is up", 60)
         time.sleep(1.0)  # discovery under way

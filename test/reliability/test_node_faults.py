@@ -5,12 +5,14 @@
 * the learner killed: the policies keep flying on the last weights, the restarted learner resumes from
   its checkpoint, says how many transitions it lost, pools them again from the simulator's history and
   never reuses a weights version number;
-* world_sim killed: policies, learner, recorder and safety controller each say so once and wait; a new world_sim is joined;
+* world_sim killed: policies, learner, recorder and safety controller each say so once and wait; a new world_sim
+  is joined;
 * requests delayed beyond the safety timeout: the UAV hovers (reason timeout), a late request is never
   executed at a later step.
 
 No process hangs (every wait is bounded), and every process started is gone at the end.
 """
+
 from __future__ import annotations
 
 import os
@@ -21,18 +23,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from flight_support import fly_in_process
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.info import bag_info  # noqa: E402
 from uav_harvest.bags.reader import read_mission_bag  # noqa: E402
-from uav_harvest.sim.maps import load_map  # noqa: E402
-from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
-from uav_harvest.sim.types import Action  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
+from uav_harvest.sim.types import Action  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -73,8 +74,12 @@ class StepWatcher:
 
     def __init__(self, peer: Peer, sim: str = "") -> None:
         self.peer, self.step, self.mission = peer, -1, ""
-        peer.node.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=sim),
-                                      self._on_state, topics.WORLD_STATE.qos(depth=10))
+        peer.node.create_subscription(
+            topics.WORLD_STATE.msg_type,
+            topics.WORLD_STATE.topic(sim_namespace=sim),
+            self._on_state,
+            topics.WORLD_STATE.qos(depth=10),
+        )
 
     def _on_state(self, message) -> None:
         self.mission, self.step = message.mission_id, int(message.step)
@@ -97,13 +102,26 @@ def test_a_killed_policy_hovers_by_timeout_rejoins_when_restarted_and_the_bag_is
     with group:
         recorder = group.start("recorder", params_file=PARAMS, parameters={"path": str(bags)})
         safety = group.start("safety_controller", params_file=PARAMS, parameters={"timeout_s": 0.5})
-        policies = [group.start("policy", params_file=PARAMS, namespace=f"/uav{uav}", parameters={"kind": "greedy"})
-                    for uav in range(2)]
+        policies = [
+            group.start("policy", params_file=PARAMS, namespace=f"/uav{uav}", parameters={"kind": "greedy"})
+            for uav in range(2)
+        ]
         for node in (recorder, safety, *policies):
             node.wait_for("is up", START_TIMEOUT_S)
-        world = group.start("world_sim", params_file=PARAMS, parameters={
-            "seed": 3, "uavs": 2, "devices": 4, "flight_time": 70, "mode": "realtime", "rate_hz": 10.0,
-            "publish_viewer": False, "policy": "greedy"})
+        world = group.start(
+            "world_sim",
+            params_file=PARAMS,
+            parameters={
+                "seed": 3,
+                "uavs": 2,
+                "devices": 4,
+                "flight_time": 70,
+                "mode": "realtime",
+                "rate_hz": 10.0,
+                "publish_viewer": False,
+                "policy": "greedy",
+            },
+        )
         watcher.wait_for_step(5, START_TIMEOUT_S)
         kill_9(policies[1])
         killed_at = watcher.step
@@ -114,8 +132,9 @@ def test_a_killed_policy_hovers_by_timeout_rejoins_when_restarted_and_the_bag_is
         recorder.wait_for(r"bag \S+ closed", 30)
         group.terminate_all()
     assert_all_gone(group)
-    assert [p.returncode for p in group.processes] == [-9 if p is policies[1] else 0 for p in group.processes], \
+    assert [p.returncode for p in group.processes] == [-9 if p is policies[1] else 0 for p in group.processes], (
         exit_codes(group)
+    )
 
     [bag_path] = [p for p in bags.iterdir() if (p / "metadata.yaml").is_file()]
     info = bag_info(bag_path)
@@ -145,8 +164,9 @@ def simulated_transitions(count: int, mission_prefix: str) -> list:
     for mission in range(100):
         scenario = sample_scenario(MAP, ScenarioSpec(num_uavs=3, num_devices=4, flight_time=25), 40 + mission)
         mission_id = f"{mission_prefix}-{mission}"
-        for step, (state, _, result) in enumerate(fly_in_process(
-                MAP, scenario, lambda s: rng.integers(0, 6, size=s.uav_mask.shape).astype(np.int8))):
+        for step, (state, _, result) in enumerate(
+            fly_in_process(MAP, scenario, lambda s: rng.integers(0, 6, size=s.uav_mask.shape).astype(np.int8))
+        ):
             before = convert.world_state_to_msg(state, 0, mission_id, MAP.cell_size)
             after = convert.world_state_to_msg(result.state, 0, mission_id, MAP.cell_size)
             messages.append(convert.transition_to_msg(result, 0, mission_id, step, before, after))
@@ -162,26 +182,51 @@ def test_a_killed_learner_keeps_policies_flying_and_resumes_saying_what_it_lost(
     config = tmp_path / "tiny.yaml"
     config.write_text(TINY_LEARNING)
     out = tmp_path / "run"
-    learner_params = {"sims": "/sim7", "config": str(config), "out": str(out), "publish_every": 5,
-                      "checkpoint_every": 20, "log_every_s": 0.5}
+    learner_params = {
+        "sims": "/sim7",
+        "config": str(config),
+        "out": str(out),
+        "publish_every": 5,
+        "checkpoint_every": 20,
+        "log_every_s": 0.5,
+    }
     pooled = simulated_transitions(30, "learner-fault")  # what "/sim7" sends (fewer than its history of 100)
-    publisher = peer.node.create_publisher(topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace="/sim7"),
-                                           topics.TRANSITION.qos())
+    publisher = peer.node.create_publisher(
+        topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace="/sim7"), topics.TRANSITION.qos()
+    )
     requests = []
-    peer.node.create_subscription(topics.ACTION_REQUEST.msg_type, topics.action_request_topic(0, "/sim0"),
-                                  requests.append, topics.ACTION_REQUEST.qos(depth=1000))
+    peer.node.create_subscription(
+        topics.ACTION_REQUEST.msg_type,
+        topics.action_request_topic(0, "/sim0"),
+        requests.append,
+        topics.ACTION_REQUEST.qos(depth=1000),
+    )
     group = ProcessGroup()
     with group:
         learner = group.start("learner", parameters=learner_params)
         # A mission graph in /sim0 flies on the learner's weights (its transitions are not pooled here).
         safety = group.start("safety_controller", params_file=PARAMS, namespace="/sim0", parameters={"timeout_s": 5.0})
-        policy = group.start("policy", params_file=PARAMS, namespace="/sim0/uav0",
-                             parameters={"kind": "dqn", "wait_for_weights": True})
+        policy = group.start(
+            "policy", params_file=PARAMS, namespace="/sim0/uav0", parameters={"kind": "dqn", "wait_for_weights": True}
+        )
         for node in (learner, safety, policy):
             node.wait_for("is up", START_TIMEOUT_S)
-        group.start("world_sim", params_file=PARAMS, namespace="/sim0", parameters={
-            "seed": 5, "uavs": 1, "devices": 3, "flight_time": 40, "repeat": True, "mode": "realtime",
-            "rate_hz": 20.0, "publish_viewer": False, "policy": "dqn"})
+        group.start(
+            "world_sim",
+            params_file=PARAMS,
+            namespace="/sim0",
+            parameters={
+                "seed": 5,
+                "uavs": 1,
+                "devices": 3,
+                "flight_time": 40,
+                "repeat": True,
+                "mode": "realtime",
+                "rate_hz": 20.0,
+                "publish_viewer": False,
+                "policy": "dqn",
+            },
+        )
         for message in pooled[:20]:  # 20 updates, then the checkpoint (it holds these 20) ...
             publisher.publish(message)
         learner.wait_for(r"checkpoint \S+ written at 20 updates", 60)
@@ -204,11 +249,13 @@ def test_a_killed_learner_keeps_policies_flying_and_resumes_saying_what_it_lost(
         checkpoint = load_checkpoint(out / "checkpoint_last.pt", MAP)
         lost = len(pooled) - checkpoint.step
         assert lost > 0 and checkpoint.agent["updates"] == 20
-        assert (f"resumed from {out / 'checkpoint_last.pt'}: 20 updates, {checkpoint.step} transitions pooled, "
-                f"{checkpoint.replay['size']} replay rows; {lost} transitions since the checkpoint lost (/sim7 {lost})"
-                in line), line
+        assert (
+            f"resumed from {out / 'checkpoint_last.pt'}: 20 updates, {checkpoint.step} transitions pooled, "
+            f"{checkpoint.replay['size']} replay rows; {lost} transitions since the checkpoint lost (/sim7 {lost})"
+            in line
+        ), line
         # The history /sim7 still holds gives the lost ones back; the checkpointed ones are duplicates.
-        resumed.wait_for(rf"status: \d+ updates, 30 transitions \(/sim7 30\)", 60)
+        resumed.wait_for(r"status: \d+ updates, 30 transitions \(/sim7 30\)", 60)
         # New version numbers (never 5 or 6 again: those were other networks), and the policy flies them.
         policy.wait_for(r"policy version ([7-9]|\d\d) \(\d+ updates\)", 60)
         assert "policy version 5 (20 updates)" not in policy.output()
@@ -219,8 +266,10 @@ def test_a_killed_learner_keeps_policies_flying_and_resumes_saying_what_it_lost(
     import json
 
     stats = json.loads((out / "learner.json").read_text())
-    assert stats["recovered_after_resume"] == lost and stats["sims"]["/sim7"]["duplicates"] == len(pooled) - lost, \
-        (stats, resumed.output()[-3000:])
+    assert stats["recovered_after_resume"] == lost and stats["sims"]["/sim7"]["duplicates"] == len(pooled) - lost, (
+        stats,
+        resumed.output()[-3000:],
+    )
     assert (out / JOURNAL_FILE).read_text().startswith("checkpoint\t")
     assert "Traceback" not in learner.output() + resumed.output()
     assert "learner stopped:" in resumed.output()  # its SIGTERM checkpoint, even while it was learning
@@ -236,14 +285,26 @@ def test_a_killed_world_sim_is_said_once_by_every_node_which_waits_and_joins_a_n
         recorder = group.start("recorder", params_file=PARAMS, parameters={"path": str(bags)})
         learner = group.start("learner", parameters={"config": str(config), "out": str(tmp_path / "run")})
         safety = group.start("safety_controller", params_file=PARAMS, parameters={"timeout_s": 5.0})
-        policies = [group.start("policy", params_file=PARAMS, namespace=f"/uav{uav}", parameters={"kind": "greedy"})
-                    for uav in range(2)]
+        policies = [
+            group.start("policy", params_file=PARAMS, namespace=f"/uav{uav}", parameters={"kind": "greedy"})
+            for uav in range(2)
+        ]
         waiting = [recorder, learner, safety, *policies]
         for node in waiting:
             node.wait_for("is up", START_TIMEOUT_S)
-        world = group.start("world_sim", params_file=PARAMS, parameters={
-            "seed": 3, "uavs": 2, "devices": 4, "flight_time": 150, "mode": "realtime", "rate_hz": 10.0,
-            "publish_viewer": False})
+        world = group.start(
+            "world_sim",
+            params_file=PARAMS,
+            parameters={
+                "seed": 3,
+                "uavs": 2,
+                "devices": 4,
+                "flight_time": 150,
+                "mode": "realtime",
+                "rate_hz": 10.0,
+                "publish_viewer": False,
+            },
+        )
         recorder.wait_for(r"recording mission", START_TIMEOUT_S)  # (DDS discovery can be slow on a busy machine)
         learner.wait_for(r"first transition", START_TIMEOUT_S)
         watcher.wait_for_step(8, START_TIMEOUT_S)
@@ -255,8 +316,11 @@ def test_a_killed_world_sim_is_said_once_by_every_node_which_waits_and_joins_a_n
         learner.wait_for(r"checkpoint \S+ written", 30)
         assert all(node.running() for node in waiting)  # waiting, not crashed, not hung
 
-        second = group.start("world_sim", params_file=PARAMS, parameters={
-            "seed": 4, "uavs": 2, "devices": 3, "flight_time": 8, "publish_viewer": False})
+        second = group.start(
+            "world_sim",
+            params_file=PARAMS,
+            parameters={"seed": 4, "uavs": 2, "devices": 3, "flight_time": 8, "publish_viewer": False},
+        )
         second.wait_for(r"mission \S+ done", 60)
         for policy in policies:
             policy.wait_for(r"world_sim is back", 30)
@@ -287,8 +351,9 @@ def test_requests_delayed_beyond_the_timeout_hover_and_are_never_executed_late(p
     decisions = {}
     pending: list[tuple[float, object]] = []
     answered: set[tuple[str, int]] = set()
-    publisher = peer.node.create_publisher(topics.ACTION_REQUEST.msg_type, topics.action_request_topic(0),
-                                           topics.ACTION_REQUEST.qos())
+    publisher = peer.node.create_publisher(
+        topics.ACTION_REQUEST.msg_type, topics.action_request_topic(0), topics.ACTION_REQUEST.qos()
+    )
 
     def on_state(state) -> None:
         key = (state.mission_id, int(state.step))
@@ -296,17 +361,27 @@ def test_requests_delayed_beyond_the_timeout_hover_and_are_never_executed_late(p
             return
         answered.add(key)
         late = state.step in LATE_STEPS
-        request = msgs.ActionRequest(mission_id=state.mission_id, step=state.step, uav_id=0,
-                                     action=Action.LAND if late else Action.HOVER, policy_kind="test")
+        request = msgs.ActionRequest(
+            mission_id=state.mission_id,
+            step=state.step,
+            uav_id=0,
+            action=Action.LAND if late else Action.HOVER,
+            policy_kind="test",
+        )
         pending.append((time.monotonic() + (1.2 * TIMEOUT_S if late else 0.0), request))  # lands in a later step
 
     def on_decisions(message) -> None:
         decisions[int(message.step)] = message.decisions[0]
 
-    peer.node.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(), on_state,
-                                  topics.WORLD_STATE.qos(depth=10))
-    peer.node.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(), on_decisions,
-                                  topics.SAFETY_DECISIONS.qos(depth=100))
+    peer.node.create_subscription(
+        topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(), on_state, topics.WORLD_STATE.qos(depth=10)
+    )
+    peer.node.create_subscription(
+        topics.SAFETY_DECISIONS.msg_type,
+        topics.SAFETY_DECISIONS.topic(),
+        on_decisions,
+        topics.SAFETY_DECISIONS.qos(depth=100),
+    )
 
     def send_due() -> bool:
         now = time.monotonic()
@@ -321,8 +396,11 @@ def test_requests_delayed_beyond_the_timeout_hover_and_are_never_executed_late(p
         safety.wait_for("is up", START_TIMEOUT_S)
         # Discovery done first: a request must not miss its step because the reader was not matched yet.
         assert peer.spin_until(lambda: publisher.get_subscription_count() > 0, 30)
-        world = group.start("world_sim", params_file=PARAMS, parameters={
-            "seed": 2, "uavs": 1, "devices": 2, "flight_time": 8, "publish_viewer": False})
+        world = group.start(
+            "world_sim",
+            params_file=PARAMS,
+            parameters={"seed": 2, "uavs": 1, "devices": 2, "flight_time": 8, "publish_viewer": False},
+        )
         assert peer.spin_until(lambda: send_due() or len(decisions) >= 8, 60), decisions
         world.wait_for(r"mission \S+ done: 8 steps", 30)
         peer.spin_until(lambda: send_due() or not pending, 10)  # late requests still to come are ignored
@@ -350,9 +428,19 @@ def test_a_stopped_safety_controller_holds_the_mission_and_a_new_one_resumes_it(
         policy = group.start("policy", params_file=PARAMS, namespace="/uav0", parameters={"kind": "greedy"})
         for node in (safety, policy):
             node.wait_for("is up", START_TIMEOUT_S)
-        world = group.start("world_sim", params_file=PARAMS, parameters={
-            "seed": 6, "uavs": 1, "devices": 3, "flight_time": 60, "mode": "realtime", "rate_hz": 10.0,
-            "publish_viewer": False})
+        world = group.start(
+            "world_sim",
+            params_file=PARAMS,
+            parameters={
+                "seed": 6,
+                "uavs": 1,
+                "devices": 3,
+                "flight_time": 60,
+                "mode": "realtime",
+                "rate_hz": 10.0,
+                "publish_viewer": False,
+            },
+        )
         watcher.wait_for_step(3, START_TIMEOUT_S)
         assert safety.terminate() == 0  # a clean stop is seen at once (kill -9: after the DDS lease)
         world.wait_for(r"safety_controller is gone .*: the mission holds", LEASE_TIMEOUT_S)

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from safety_audit import VIOLATIONS, audit_step, count_rejections
+
 from uav_harvest.planners.adversarial import STRATEGIES, AdversarialPolicy
 from uav_harvest.sim.maps import GridMap, load_map
 from uav_harvest.sim.scenario import Scenario, ScenarioSpec, sample_scenario
@@ -116,7 +116,7 @@ def random_cities(draw):
     strategy = draw(st.sampled_from(STRATEGIES))
     scenarios = []
     landing_cells, device_cells = np.argwhere(grid_map.landing), np.argwhere(grid_map.device_cells)
-    for mission in range(MISSIONS_PER_EXAMPLE):
+    for _ in range(MISSIONS_PER_EXAMPLE):
         uavs = int(rng.integers(1, min(6, len(landing_cells)) + 1))
         devices = int(rng.integers(1, min(3, len(device_cells)) + 1))
         scenarios.append(Scenario(
@@ -164,17 +164,23 @@ def test_the_audit_sees_every_kind_of_violation():
 
     grid_map = load_map("manhattan32")
     landing = np.argwhere(grid_map.landing)
-    scenario = Scenario(start_cells=landing[:3], flight_time=[9, 9, 9], device_cells=np.argwhere(grid_map.device_cells)[:1],
-                        device_data=[1.0], seed=1)
+    scenario = Scenario(
+        start_cells=landing[:3],
+        flight_time=[9, 9, 9],
+        device_cells=np.argwhere(grid_map.device_cells)[:1],
+        device_data=[1.0],
+        seed=1,
+    )
     before = batch_from_scenarios([scenario])
     z_cell = np.argwhere(grid_map.obstacles)[0]
     cases = {
         "entries_into_z": lambda after: after.uav_cell[0].__setitem__(0, z_cell),
         "off_grid": lambda after: after.uav_cell[0].__setitem__(0, (-1, 0)),
         "collisions": lambda after: after.uav_cell[0].__setitem__(1, after.uav_cell[0, 0]),
-        "landings_outside_l": lambda after: (after.uav_cell[0].__setitem__(0, np.argwhere(~grid_map.landing
-                                                                                          & ~grid_map.obstacles)[0]),
-                                             after.uav_status[0].__setitem__(0, UavStatus.LANDED)),
+        "landings_outside_l": lambda after: (
+            after.uav_cell[0].__setitem__(0, np.argwhere(~grid_map.landing & ~grid_map.obstacles)[0]),
+            after.uav_status[0].__setitem__(0, UavStatus.LANDED),
+        ),
     }
     for name, break_it in cases.items():
         after = before.copy()
@@ -199,10 +205,10 @@ def test_adversarial_policies_through_the_real_graph_never_break_a_safety_rule()
     pytest.importorskip("rclpy", reason="ROS 2 Jazzy wheels not installed (run `make setup`)")
     from ros_support import Peer
 
-    from uav_harvest.sim.safety import RULE_REJECTIONS
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import config_path
     from uav_harvest.ros.processes import ProcessGroup
+    from uav_harvest.sim.safety import RULE_REJECTIONS
 
     grid_map = load_map("manhattan32")
     violations = Counter({name: 0 for name in VIOLATIONS})
@@ -226,21 +232,46 @@ def test_adversarial_policies_through_the_real_graph_never_break_a_safety_rule()
     peer = Peer("invariants_peer")
     params_file = config_path("manhattan32")
     try:
-        peer.node.create_subscription(topics.TRANSITION.msg_type, topics.TRANSITION.topic(), on_transition,
-                                      topics.TRANSITION.qos(depth=1000))
-        peer.node.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(), on_decisions,
-                                      topics.SAFETY_DECISIONS.qos(depth=1000))
+        peer.node.create_subscription(
+            topics.TRANSITION.msg_type, topics.TRANSITION.topic(), on_transition, topics.TRANSITION.qos(depth=1000)
+        )
+        peer.node.create_subscription(
+            topics.SAFETY_DECISIONS.msg_type,
+            topics.SAFETY_DECISIONS.topic(),
+            on_decisions,
+            topics.SAFETY_DECISIONS.qos(depth=1000),
+        )
         with ProcessGroup() as group:
             nodes = [group.start("safety_controller", params_file=params_file, parameters={"timeout_s": 5.0})]
-            nodes += [group.start("policy", params_file=params_file, namespace=f"/uav{uav}",
-                                  parameters={"kind": "adversarial", "seed": uav}) for uav in range(3)]
+            nodes += [
+                group.start(
+                    "policy",
+                    params_file=params_file,
+                    namespace=f"/uav{uav}",
+                    parameters={"kind": "adversarial", "seed": uav},
+                )
+                for uav in range(3)
+            ]
             for node in nodes:
                 node.wait_for("is up", 60)
-            world = group.start("world_sim", params_file=params_file, parameters={
-                "seed": 17, "uavs": 3, "devices": 2, "data": 2.0, "flight_time": 10, "repeat": True,
-                "publish_viewer": False, "policy": "adversarial"})
-            assert peer.spin_until(lambda: len(finished) >= GRAPH_MISSIONS, GRAPH_TIMEOUT_S), \
-                (len(finished), world.output()[-3000:])
+            world = group.start(
+                "world_sim",
+                params_file=params_file,
+                parameters={
+                    "seed": 17,
+                    "uavs": 3,
+                    "devices": 2,
+                    "data": 2.0,
+                    "flight_time": 10,
+                    "repeat": True,
+                    "publish_viewer": False,
+                    "policy": "adversarial",
+                },
+            )
+            assert peer.spin_until(lambda: len(finished) >= GRAPH_MISSIONS, GRAPH_TIMEOUT_S), (
+                len(finished),
+                world.output()[-3000:],
+            )
             codes = group.terminate_all()
         assert set(codes.values()) == {0}, {p.name: p.output()[-2000:] for p in group.processes}
     finally:
@@ -248,8 +279,10 @@ def test_adversarial_policies_through_the_real_graph_never_break_a_safety_rule()
     output = world.output()
     assert "refused unsafe decisions" not in output and "Traceback" not in output
     rejected = {reason.label: reasons[reason.label] for reason in RULE_REJECTIONS}
-    print(f"\ngraph: {len(finished)} missions, {len(steps_seen)} steps through the real graph, violations "
-          f"{dict(violations)}, unsafe requests replaced {rejected}, timeouts {reasons['timeout']}")
+    print(
+        f"\ngraph: {len(finished)} missions, {len(steps_seen)} steps through the real graph, violations "
+        f"{dict(violations)}, unsafe requests replaced {rejected}, timeouts {reasons['timeout']}"
+    )
     assert sum(violations.values()) == 0, violations
     assert sum(rejected.values()) > len(finished)  # the policies did ask for unsafe actions
     assert rejected["collision"] > 0 and rejected["landing_outside_zone"] > 0

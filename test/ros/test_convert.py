@@ -5,18 +5,16 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-
+from uav_harvest.errors import UserInputError  # noqa: E402
+from uav_harvest.ros import convert  # noqa: E402
 from uav_harvest.sim.maps import GridMap, load_map  # noqa: E402
 from uav_harvest.sim.safety import SafetyReason, arbitrate  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, validate_scenario  # noqa: E402
 from uav_harvest.sim.types import NUM_ACTIONS, UavStatus  # noqa: E402
 from uav_harvest.sim.world import World, mission_metrics  # noqa: E402
-from uav_harvest.errors import UserInputError  # noqa: E402
-from uav_harvest.ros import convert  # noqa: E402
 from uav_harvest_msgs.msg import MissionDescription, WorldState  # noqa: E402
 
 MAP = load_map("manhattan32")

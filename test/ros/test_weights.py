@@ -4,19 +4,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
+from uav_harvest.errors import UserInputError  # noqa: E402
 from uav_harvest.learning.checkpoint import save_policy  # noqa: E402
 from uav_harvest.learning.config import ObservationConfig  # noqa: E402
-from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.learning.model import QNetwork  # noqa: E402
 from uav_harvest.learning.observation import ObservationBuilder  # noqa: E402
 from uav_harvest.policy import load_policy_spec  # noqa: E402
-from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
-from uav_harvest.errors import UserInputError  # noqa: E402
 from uav_harvest.ros import topics  # noqa: E402
 from uav_harvest.ros.weights import PAYLOAD_FORMAT, weights_from_msg, weights_to_msg  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
 
 MAP = load_map("manhattan32")
 

@@ -204,7 +204,7 @@ class McapBagWriter:
             except OSError:
                 pass
 
-    def __enter__(self) -> "McapBagWriter":
+    def __enter__(self) -> McapBagWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -305,7 +305,10 @@ class Rosbag2BagWriter(McapBagWriter):
         topics = [TopicCount(r.topic, r.type_name, r.qos_profiles, r.flushed if flushed_only else r.written)
                   for r in self.stats.per_topic.values()]
         stats = self.stats
-        first, last = (stats.flushed_first_ns, stats.flushed_last_ns) if flushed_only else (stats.first_ns, stats.last_ns)
+        if flushed_only:
+            first, last = stats.flushed_first_ns, stats.flushed_last_ns
+        else:
+            first, last = stats.first_ns, stats.last_ns
         return rosbag2_metadata(self.path.name, topics, first, last, self.custom_data)
 
     def _write_metadata_yaml(self) -> None:
@@ -316,9 +319,13 @@ class Rosbag2BagWriter(McapBagWriter):
 
     def _before_finish(self) -> None:
         # rosbag2's MCAP plugin keeps the bag's metadata in the file too (record "rosbag2").
-        self._writer.add_metadata(name="rosbag2", data={
-            "serialized_metadata": yaml.safe_dump(self.information(flushed_only=False), sort_keys=False),
-            "ROS_DISTRO": ROS_DISTRO})
+        self._writer.add_metadata(
+            name="rosbag2",
+            data={
+                "serialized_metadata": yaml.safe_dump(self.information(flushed_only=False), sort_keys=False),
+                "ROS_DISTRO": ROS_DISTRO,
+            },
+        )
 
     def close(self) -> None:
         if self.closed:

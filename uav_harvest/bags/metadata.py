@@ -22,7 +22,9 @@ def mission_metadata(description, sim_namespace: str = "") -> dict[str, str]:
 
     scenario = scenario_from_msg(description.scenario)
     started = description.started.sec * 1_000_000_000 + description.started.nanosec
-    message_types = sorted({spec.type_name for spec in topics.RECORDED if spec.type_name.startswith("uav_harvest_msgs/")})
+    message_types = sorted(
+        {spec.type_name for spec in topics.RECORDED if spec.type_name.startswith("uav_harvest_msgs/")}
+    )
     return {
         "bag_format": BAG_FORMAT,
         "mission_id": description.mission_id,

@@ -93,9 +93,11 @@ def scan_mcap(path: str | Path) -> McapScan:
         (length,) = struct.unpack_from("<Q", data, position + 1)
         body_start = position + 9
         if body_start + length > len(data):
-            scan.problem = f"record 0x{opcode:02x} at byte {position} is cut off ({len(data) - body_start} of {length} bytes)"
+            scan.problem = (
+                f"record 0x{opcode:02x} at byte {position} is cut off ({len(data) - body_start} of {length} bytes)"
+            )
             break
-        stream = ReadDataStream(io.BytesIO(data[body_start: body_start + length]))
+        stream = ReadDataStream(io.BytesIO(data[body_start : body_start + length]))
         try:
             if opcode == _OP_HEADER:
                 header = Header.read(stream)
@@ -121,7 +123,7 @@ def scan_mcap(path: str | Path) -> McapScan:
                 Footer.read(stream)
                 position = body_start + length
                 scan.good_bytes = position
-                scan.complete = data[position: position + len(MAGIC)] == MAGIC
+                scan.complete = data[position : position + len(MAGIC)] == MAGIC
                 if not scan.complete:
                     scan.problem = "the footer is not followed by the closing MCAP magic"
                 else:
@@ -137,6 +139,7 @@ def scan_mcap(path: str | Path) -> McapScan:
 
 
 # --- rewriting ---------------------------------------------------------------------------------------
+
 
 @dataclass
 class RepairReport:
@@ -169,15 +172,23 @@ def write_scan(scan: McapScan, path: Path, chunk_size: int = 1024 * 1024, skip_m
         channel_ids: dict[int, int] = {}
         for old_id, channel in sorted(scan.channels.items()):
             channel_ids[old_id] = writer.register_channel(
-                topic=channel.topic, message_encoding=channel.message_encoding,
-                schema_id=schema_ids.get(channel.schema_id, 0), metadata=dict(channel.metadata))
+                topic=channel.topic,
+                message_encoding=channel.message_encoding,
+                schema_id=schema_ids.get(channel.schema_id, 0),
+                metadata=dict(channel.metadata),
+            )
         for name, values in scan.metadata.items():
             if name not in skip_metadata:
                 writer.add_metadata(name=name, data=values)
         for message in scan.messages:
             if message.channel_id in channel_ids:
-                writer.add_message(channel_id=channel_ids[message.channel_id], log_time=message.log_time,
-                                   data=message.data, publish_time=message.publish_time, sequence=message.sequence)
+                writer.add_message(
+                    channel_id=channel_ids[message.channel_id],
+                    log_time=message.log_time,
+                    data=message.data,
+                    publish_time=message.publish_time,
+                    sequence=message.sequence,
+                )
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
@@ -190,10 +201,18 @@ def _rosbag2_information(scan: McapScan, file_name: str, custom_data: dict[str, 
     topics = []
     for channel in sorted(scan.channels.values(), key=lambda c: c.id):
         schema = scan.schemas.get(channel.schema_id)
-        topics.append(TopicCount(channel.topic, schema.name if schema else "", channel.metadata.get("offered_qos_profiles", ""),
-                                 counts.get(channel.topic, 0)))
+        topics.append(
+            TopicCount(
+                channel.topic,
+                schema.name if schema else "",
+                channel.metadata.get("offered_qos_profiles", ""),
+                counts.get(channel.topic, 0),
+            )
+        )
     times = [m.log_time for m in scan.messages]
-    return rosbag2_metadata(file_name, topics, min(times) if times else None, max(times) if times else None, custom_data)
+    return rosbag2_metadata(
+        file_name, topics, min(times) if times else None, max(times) if times else None, custom_data
+    )
 
 
 def _old_custom_data(directory: Path) -> dict[str, str]:
@@ -238,7 +257,16 @@ def repair_bag(source: str | Path, output: str | Path | None = None) -> RepairRe
         atomic_write(target, lambda temporary: write_scan(scan, temporary, skip_metadata=("rosbag2",)))
         result_path, kind = target, "mcap"
     times = [m.log_time for m in scan.messages]
-    return RepairReport(source=str(source), output=str(result_path), layout=kind, was_complete=scan.complete,
-                        problem=scan.problem, messages=len(scan.messages), chunks_read=scan.chunks,
-                        dropped_bytes=scan.dropped_bytes, topics=scan.topic_counts(),
-                        first_ns=min(times) if times else None, last_ns=max(times) if times else None)
+    return RepairReport(
+        source=str(source),
+        output=str(result_path),
+        layout=kind,
+        was_complete=scan.complete,
+        problem=scan.problem,
+        messages=len(scan.messages),
+        chunks_read=scan.chunks,
+        dropped_bytes=scan.dropped_bytes,
+        topics=scan.topic_counts(),
+        first_ns=min(times) if times else None,
+        last_ns=max(times) if times else None,
+    )

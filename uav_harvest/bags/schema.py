@@ -11,7 +11,7 @@ import json
 import os
 import re
 import sys
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 PRIMITIVES = {
@@ -28,7 +28,7 @@ def _share_roots() -> list[Path]:
     return roots
 
 
-@lru_cache(maxsize=None)
+@cache
 def msg_text(type_name: str) -> str:
     """The ``.msg`` text of ``pkg/Type`` or ``pkg/msg/Type``."""
     package, _, name = type_name.replace("/msg/", "/").partition("/")
@@ -57,7 +57,7 @@ def _nested_types(package: str, text: str) -> list[str]:
     return nested
 
 
-@lru_cache(maxsize=None)
+@cache
 def full_definition(type_name: str) -> str:
     """The message definition with all nested types appended (depth-first, each once)."""
     type_name = type_name.replace("/msg/", "/")
@@ -83,7 +83,7 @@ def ros_type_name(message_class: type) -> str:
     return f"{module[0]}/msg/{message_class.__name__}"
 
 
-@lru_cache(maxsize=None)
+@cache
 def type_hash(type_name: str) -> str:
     """The ``RIHS01_...`` type description hash of ``pkg/msg/Type`` from the installed ``.json``, or ``""``.
 

@@ -7,7 +7,8 @@ quantized) and ``int8_first`` (the first dense layer's only); the plain eager to
 (``torch.inference_mode``) is timed too (``eager_*``), in the same run, for the ratios
 ``*_speedup_vs_eager_*`` and ``*_speedup_vs_fp32_*``; the deciders take turns in rounds of
 ``ROUND_DECISIONS``, so that a change of the machine's load meets all of them alike. The headline
-``p50_ms`` / ``p99_ms`` are those of ``--precision`` (default: the policy node's default). Building the observation from the
+``p50_ms`` / ``p99_ms`` are those of ``--precision`` (default: the policy node's default). Building the observation
+from the
 mission state is timed separately (``observation_*``) and before each decision, so that a decision
 meets the caches as in a node. ``<precision>_action_agreement`` is the share of agents on greedy
 missions whose greedy action is the eager float32 network's. The weights are the map's shipped
@@ -20,6 +21,7 @@ ISA (``cpu_avx2`` / ``cpu_avx512`` / ``cpu_vnni``, ``cpu_features``), whether in
 here (``int8_reduce_range``), the precision in use (``precision_in_use``, whose timings are the
 headline) and its check (``probe_agreement``, ``probe_decisions``, ``min_action_agreement``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,17 +58,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (default: %(default)s)")
-    parser.add_argument("--policy", help="policy file or training folder whose weights to use (default: the map's "
-                                         "shipped policy, random weights if none is shipped)")
-    parser.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
-                        help="precision loaded as the policy node loads it (fp32 where it fails its agreement "
-                             "check on this CPU), whose p50/p99 are the headline (default: %(default)s)")
+    parser.add_argument(
+        "--policy",
+        help="policy file or training folder whose weights to use (default: the map's "
+        "shipped policy, random weights if none is shipped)",
+    )
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=DEFAULT_PRECISION,
+        help="precision loaded as the policy node loads it (fp32 where it fails its agreement "
+        "check on this CPU), whose p50/p99 are the headline (default: %(default)s)",
+    )
     parser.add_argument("--iterations", type=int, default=3000, help="timed decisions (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed decisions first (default: %(default)s)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the mission state and weights (default: %(default)s)")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="threads of the decision, ONNX Runtime's and torch's (a policy node uses 1; "
-                             "default: %(default)s)")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the mission state and weights (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="threads of the decision, ONNX Runtime's and torch's (a policy node uses 1; default: %(default)s)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(func=run)
 
@@ -124,20 +138,40 @@ def run(args: argparse.Namespace) -> int:
     loaded = DqnPolicy(network, builder, precision=args.precision, grid_map=grid_map).small_batch  # as a node
     state = batch_from_scenarios([sample_scenario(grid_map, ScenarioSpec(num_uavs=3), args.seed)])
     agent = active_agents(state)[:1]
-    policies, timings, observation_ns = time_decisions(network, builder, state, agent, iterations=args.iterations,
-                                                       warmup=args.warmup, headline=loaded.precision,
-                                                       progress=not args.json, threads=args.threads)
+    policies, timings, observation_ns = time_decisions(
+        network,
+        builder,
+        state,
+        agent,
+        iterations=args.iterations,
+        warmup=args.warmup,
+        headline=loaded.precision,
+        progress=not args.json,
+        threads=args.threads,
+    )
     headline = timings[loaded.precision]
     total_ns = [a + b for a, b in zip(observation_ns, headline)]
 
     features = cpu_features()
-    report = {"map": grid_map.name, "weights": weights, "iterations": args.iterations,
-              "torch_threads": torch.get_num_threads(), "threads": args.threads, "runtime": "onnxruntime",
-              "precision": args.precision, "target_p99_ms": TARGET_P99_MS,
-              "cpu_features": features.describe(), "cpu_avx2": features.avx2, "cpu_avx512": features.avx512,
-              "cpu_vnni": features.vnni, "int8_reduce_range": loaded.reduce_range,
-              "precision_in_use": loaded.precision, "probe_agreement": loaded.agreement,
-              "probe_decisions": loaded.probe_size, "min_action_agreement": loaded.min_agreement}
+    report = {
+        "map": grid_map.name,
+        "weights": weights,
+        "iterations": args.iterations,
+        "torch_threads": torch.get_num_threads(),
+        "threads": args.threads,
+        "runtime": "onnxruntime",
+        "precision": args.precision,
+        "target_p99_ms": TARGET_P99_MS,
+        "cpu_features": features.describe(),
+        "cpu_avx2": features.avx2,
+        "cpu_avx512": features.avx512,
+        "cpu_vnni": features.vnni,
+        "int8_reduce_range": loaded.reduce_range,
+        "precision_in_use": loaded.precision,
+        "probe_agreement": loaded.agreement,
+        "probe_decisions": loaded.probe_size,
+        "min_action_agreement": loaded.min_agreement,
+    }
     report.update(percentiles(headline))
     for name in timings:
         report.update({f"{name}_{k}": v for k, v in percentiles(timings[name]).items()})
@@ -146,31 +180,42 @@ def run(args: argparse.Namespace) -> int:
     report["speedup_vs_eager_p50"] = report["eager_p50_ms"] / report["p50_ms"]
     for precision in policies:
         for stat in ("p50", "p99"):
-            report[f"{precision}_speedup_vs_eager_{stat}"] = report[f"eager_{stat}_ms"] / report[f"{precision}_{stat}_ms"]
+            report[f"{precision}_speedup_vs_eager_{stat}"] = (
+                report[f"eager_{stat}_ms"] / report[f"{precision}_{stat}_ms"]
+            )
     for precision in policies:
         if precision != "fp32":
             for stat in ("p50", "p99"):
-                report[f"{precision}_speedup_vs_fp32_{stat}"] = report[f"fp32_{stat}_ms"] / report[f"{precision}_{stat}_ms"]
+                report[f"{precision}_speedup_vs_fp32_{stat}"] = (
+                    report[f"fp32_{stat}_ms"] / report[f"{precision}_{stat}_ms"]
+                )
     for precision, share in _agreement(grid_map, builder, network, policies).items():
         report[f"{precision}_action_agreement"] = share
     report["meets_target"] = report["p99_ms"] <= TARGET_P99_MS
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"policy decision on {grid_map.name} (CPU, {args.threads} thread(s), {args.iterations} runs; "
-              f"weights: {weights})")
+        print(
+            f"policy decision on {grid_map.name} (CPU, {args.threads} thread(s), {args.iterations} runs; "
+            f"weights: {weights})"
+        )
         print(f"  CPU: {features.describe()}; int8 weights in {7 if loaded.reduce_range else 8} bits here")
         print(f"  loaded as a policy node: {loaded.summary()}")
-        for label, prefix in (("decision, fp32 (ONNX Runtime)", "fp32_"),
-                              ("decision, int8 dense (ONNX Runtime)", "int8_"),
-                              ("decision, int8 first dense (ONNX Runtime)", "int8_first_"),
-                              ("decision, eager torch module", "eager_"), ("observation build", "observation_"),
-                              (f"observation + {loaded.precision} decision", "total_")):
+        for label, prefix in (
+            ("decision, fp32 (ONNX Runtime)", "fp32_"),
+            ("decision, int8 dense (ONNX Runtime)", "int8_"),
+            ("decision, int8 first dense (ONNX Runtime)", "int8_first_"),
+            ("decision, eager torch module", "eager_"),
+            ("observation build", "observation_"),
+            (f"observation + {loaded.precision} decision", "total_"),
+        ):
             print(f"  {label:<42} p50 {report[prefix + 'p50_ms']:.3f} ms   p99 {report[prefix + 'p99_ms']:.3f} ms")
         for precision in policies:
-            print(f"  {precision}: {report[f'{precision}_speedup_vs_eager_p50']:.2f}x faster than eager (p50), "
-                  f"{report[f'{precision}_speedup_vs_eager_p99']:.2f}x (p99); the eager float32 network's greedy "
-                  f"action for {100 * report[f'{precision}_action_agreement']:.2f} % of agents on greedy missions")
+            print(
+                f"  {precision}: {report[f'{precision}_speedup_vs_eager_p50']:.2f}x faster than eager (p50), "
+                f"{report[f'{precision}_speedup_vs_eager_p99']:.2f}x (p99); the eager float32 network's greedy "
+                f"action for {100 * report[f'{precision}_action_agreement']:.2f} % of agents on greedy missions"
+            )
         verdict = "meets" if report["meets_target"] else "misses"
         print(f"  decision p99 ({loaded.precision}) {verdict} the target of {TARGET_P99_MS} ms")
     return 0

@@ -131,8 +131,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"map {report['map']}: {args.missions} missions x {args.steps} steps, {args.uavs} UAVs, {args.devices} devices")
-        print(f"  simulator:            {report['uav_steps_per_s']:>12,.0f} UAV-steps/s ({report['uav_steps']} in {report['seconds']:.2f} s)")
+        print(f"map {report['map']}: {args.missions} missions x {args.steps} steps, {args.uavs} UAVs, "
+              f"{args.devices} devices")
+        print(
+            f"  simulator:            {report['uav_steps_per_s']:>12,.0f} UAV-steps/s "
+            f"({report['uav_steps']} in {report['seconds']:.2f} s)"
+        )
         if "uav_steps_per_s_with_obs" in report:
             print(f"  with observations:    {report['uav_steps_per_s_with_obs']:>12,.0f} UAV-steps/s")
         print(f"  one mission step + observations (the learner's view): {report['learner_step_ms']:.3f} ms")

@@ -48,12 +48,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (default: %(default)s)")
     parser.add_argument("--iterations", type=int, default=100,
                         help="timed pure updates and timed loop steps, alternating (default: %(default)s)")
-    parser.add_argument("--warmup", type=int, default=3, help="untimed updates and loop steps first (default: %(default)s)")
-    parser.add_argument("--prefill", type=int, default=2000,
-                        help="replay transitions pre-filled with random actions (default: %(default)s)")
+    parser.add_argument(
+        "--warmup", type=int, default=3, help="untimed updates and loop steps first (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--prefill",
+        type=int,
+        default=2000,
+        help="replay transitions pre-filled with random actions (default: %(default)s)",
+    )
     parser.add_argument("--batch-size", type=int, default=128, help="minibatch size (default: %(default)s)")
-    parser.add_argument("--parallel-missions", type=int, default=1,
-                        help="missions stepped together in the loop (default: %(default)s)")
+    parser.add_argument(
+        "--parallel-missions", type=int, default=1, help="missions stepped together in the loop (default: %(default)s)"
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -72,16 +79,22 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     grid_map = load_map(args.map)
-    config = LearningConfig(batch_size=args.batch_size, replay_capacity=max(args.prefill, 50_000),
-                            replay_prefill=args.prefill, parallel_missions=args.parallel_missions, eval_every=0)
+    config = LearningConfig(
+        batch_size=args.batch_size,
+        replay_capacity=max(args.prefill, 50_000),
+        replay_prefill=args.prefill,
+        parallel_missions=args.parallel_missions,
+        eval_every=0,
+    )
     trainer = Trainer(grid_map, config, seed=args.seed, progress=False)
     prefill_started = time.perf_counter()
     trainer.prefill()
     prefill_seconds = time.perf_counter() - prefill_started
     prefilled = len(trainer.replay)
     rng = np.random.default_rng(args.seed + 1)
-    batches = [TrainingBatch.from_sample(trainer.replay.sample(args.batch_size, rng), trainer.builder)
-               for _ in range(4)]
+    batches = [
+        TrainingBatch.from_sample(trainer.replay.sample(args.batch_size, rng), trainer.builder) for _ in range(4)
+    ]
 
     clock = time.perf_counter
     missions = args.parallel_missions
@@ -135,17 +148,28 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"map {report['map']}: batch {args.batch_size}, {args.threads} torch threads, "
-              f"{missions} parallel mission(s), {args.iterations} alternating iterations (medians)")
+        print(
+            f"map {report['map']}: batch {args.batch_size}, {args.threads} torch threads, "
+            f"{missions} parallel mission(s), {args.iterations} alternating iterations (medians)"
+        )
         print(f"  pure update:    {updates_per_s:8.1f} updates/s ({report['update_ms']:.1f} ms)")
-        print(f"  training loop:  {loop_steps_per_s:8.1f} mission steps/s, 1 update each "
-              f"({report['loop_ms_per_mission_step']:.1f} ms)")
-        print(f"  ratio:          {report['loop_ratio']:8.3f} (target >= {TARGET_LOOP_RATIO}; "
-              f"{report['loop_ratio_mean']:.3f} from the means)")
-        print("  loop time per mission step (means): "
-              + ", ".join(f"{name} {value:.2f} ms" for name, value in breakdown.items()))
-        print(f"  Adam step:      fused {report['adam_fused_ms']:.2f} ms, per-tensor loop {report['adam_loop_ms']:.2f} ms "
-              f"(speed-up {report['adam_speedup']:.2f}x; the agent uses fused)")
+        print(
+            f"  training loop:  {loop_steps_per_s:8.1f} mission steps/s, 1 update each "
+            f"({report['loop_ms_per_mission_step']:.1f} ms)"
+        )
+        print(
+            f"  ratio:          {report['loop_ratio']:8.3f} (target >= {TARGET_LOOP_RATIO}; "
+            f"{report['loop_ratio_mean']:.3f} from the means)"
+        )
+        print(
+            "  loop time per mission step (means): "
+            + ", ".join(f"{name} {value:.2f} ms" for name, value in breakdown.items())
+        )
+        print(
+            f"  Adam step:      fused {report['adam_fused_ms']:.2f} ms, "
+            f"per-tensor loop {report['adam_loop_ms']:.2f} ms "
+            f"(speed-up {report['adam_speedup']:.2f}x; the agent uses fused)"
+        )
     return 0
 
 

@@ -44,7 +44,7 @@ def _time_text(ns: int | None) -> str:
     if ns is None:
         return "-"
 
-    return datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc).isoformat(timespec="milliseconds")
+    return datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.UTC).isoformat(timespec="milliseconds")
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -70,8 +70,10 @@ def run_info(args: argparse.Namespace) -> int:
     for mission in info["missions"]:
         result = (f", {mission['steps']} steps, collection ratio {mission['collection_ratio']:.3f}, all landed "
                   f"{mission['all_landed']}" if "steps" in mission else ", no final metrics")
-        print(f"  {mission['mission_id']}: {mission['map_name']}, {mission['uavs']} UAVs, {mission['devices']} devices, "
-              f"seed {mission['seed']}, policy {mission['policy'] or '?'}{result}")
+        print(
+            f"  {mission['mission_id']}: {mission['map_name']}, {mission['uavs']} UAVs, {mission['devices']} devices, "
+            f"seed {mission['seed']}, policy {mission['policy'] or '?'}{result}"
+        )
     if info["metadata"]:
         print("metadata")
         for key, value in info["metadata"].items():
@@ -88,6 +90,8 @@ def run_repair(args: argparse.Namespace) -> int:
         print(json.dumps(report.as_dict()))
         return 0
     how = "was complete; rewritten" if report.was_complete else f"was truncated ({report.problem}); repaired"
-    print(f"{report.source} {how}: {report.messages} messages from {report.chunks_read} chunks, "
-          f"{report.dropped_bytes} bytes dropped -> {report.output}")
+    print(
+        f"{report.source} {how}: {report.messages} messages from {report.chunks_read} chunks, "
+        f"{report.dropped_bytes} bytes dropped -> {report.output}"
+    )
     return 0

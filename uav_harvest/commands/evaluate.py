@@ -57,35 +57,59 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument("--map", required=True, help=MAP_HELP)
-    parser.add_argument("--policy",
-                        help="greedy (shortest-path planner, no channel knowledge), greedy-los (oracle greedy, knows the "
-                             "LoS map), greedy-rollout (greedy improved by simulating every action with the LoS map: "
-                             "an oracle bound on the room greedy leaves; slow), random, or a path: a .safetensors "
-                             "policy file, a training checkpoint .pt, or a training output folder (default: the "
-                             "policy shipped for the map, else greedy)")
-    parser.add_argument("--episodes", type=int,
-                        help=f"Monte Carlo episodes (per sweep point) (default: {DEFAULT_EPISODES}, "
-                             f"{DEFAULT_SWEEP_EPISODES} per point with --sweep, {DEFAULT_AGREEMENT_EPISODES} "
-                             "with --agreement-with)")
+    parser.add_argument(
+        "--policy",
+        help="greedy (shortest-path planner, no channel knowledge), greedy-los (oracle greedy, knows the "
+        "LoS map), greedy-rollout (greedy improved by simulating every action with the LoS map: "
+        "an oracle bound on the room greedy leaves; slow), random, or a path: a .safetensors "
+        "policy file, a training checkpoint .pt, or a training output folder (default: the "
+        "policy shipped for the map, else greedy)",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        help=f"Monte Carlo episodes (per sweep point) (default: {DEFAULT_EPISODES}, "
+        f"{DEFAULT_SWEEP_EPISODES} per point with --sweep, {DEFAULT_AGREEMENT_EPISODES} "
+        "with --agreement-with)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="first scenario seed (default: %(default)s)")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                        help="fix a scenario parameter for every episode (repeatable), e.g. --set uavs=2 "
-                             "--set flight_time=75; NAME is one of uavs, devices, data, flight_time")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="fix a scenario parameter for every episode (repeatable), e.g. --set uavs=2 "
+        "--set flight_time=75; NAME is one of uavs, devices, data, flight_time",
+    )
     parser.add_argument("--sweep", metavar="PARAM", help="vary one scenario parameter (paper Fig. 8)")
     parser.add_argument("--values", nargs="+", metavar="V", help="the sweep's points (default: the paper's range)")
     parser.add_argument("--plot", type=Path, metavar="OUT.png", help="draw the sweep to this image (.png, .pdf, .svg)")
-    parser.add_argument("--agreement-with", metavar="POLICY",
-                        help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
-                             "demonstrator) and report how often --policy takes its action, per action")
-    parser.add_argument("--diagnose", action="store_true",
-                        help="also fly the same scenarios once more and count, per UAV, early landings (landed by "
-                             "its own choice with flight time to spare while data was left), idle hover stretches "
-                             "and the return discounted with 0.95 (the paper's training objective), 0.99 and 1: "
-                             "where a policy loses collection (not with --sweep or --agreement-with)")
-    parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help=f"fly with {RETURN_RESERVE_RULE}; -1: off (default: {RETURN_RESERVE_DEFAULT})")
-    parser.add_argument("--missions-per-batch", type=int, default=250,
-                        help="episodes flown at once in the batched simulator (default: %(default)s)")
+    parser.add_argument(
+        "--agreement-with",
+        metavar="POLICY",
+        help="instead of the metrics: fly --episodes scenarios with this policy (e.g. greedy, the "
+        "demonstrator) and report how often --policy takes its action, per action",
+    )
+    parser.add_argument(
+        "--diagnose",
+        action="store_true",
+        help="also fly the same scenarios once more and count, per UAV, early landings (landed by "
+        "its own choice with flight time to spare while data was left), idle hover stretches "
+        "and the return discounted with 0.95 (the paper's training objective), 0.99 and 1: "
+        "where a policy loses collection (not with --sweep or --agreement-with)",
+    )
+    parser.add_argument(
+        "--return-reserve",
+        type=int,
+        metavar="STEPS",
+        help=f"fly with {RETURN_RESERVE_RULE}; -1: off (default: {RETURN_RESERVE_DEFAULT})",
+    )
+    parser.add_argument(
+        "--missions-per-batch",
+        type=int,
+        default=250,
+        help="episodes flown at once in the batched simulator (default: %(default)s)",
+    )
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -99,17 +123,24 @@ def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
         return load_policy_spec(spec, grid_map, los_table=los_table, seed=seed), None
     shipped = shipped_policy_path(grid_map)
     if shipped is not None:
-        return load_policy_spec(str(shipped), grid_map), f"no --policy: using the policy shipped for {grid_map.name} ({shipped})"
-    return (load_policy_spec("greedy", grid_map),
-            f"no --policy and no policy shipped for {grid_map.name} (uav_harvest/policy/shipped/{grid_map.name}.safetensors): "
-            "evaluating the greedy baseline")
+        return load_policy_spec(
+            str(shipped), grid_map
+        ), f"no --policy: using the policy shipped for {grid_map.name} ({shipped})"
+    return (
+        load_policy_spec("greedy", grid_map),
+        f"no --policy and no policy shipped for {grid_map.name} "
+        f"(uav_harvest/policy/shipped/{grid_map.name}.safetensors): "
+        "evaluating the greedy baseline",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     # Cheap checks first, before the map and the policy are loaded.
     settings = parse_settings(args.set)
     if args.sweep is not None and args.sweep not in SCENARIO_PARAMETERS:
-        raise UserInputError(f"--sweep: unknown scenario parameter '{args.sweep}' (valid: {', '.join(SCENARIO_PARAMETERS)})")
+        raise UserInputError(
+            f"--sweep: unknown scenario parameter '{args.sweep}' (valid: {', '.join(SCENARIO_PARAMETERS)})"
+        )
     if args.sweep is None and (args.values or args.plot):
         raise UserInputError("--values and --plot need --sweep PARAM")
     if args.diagnose and (args.sweep is not None or args.agreement_with is not None):
@@ -145,37 +176,77 @@ def run(args: argparse.Namespace) -> int:
         reference = resolve_policy(args.agreement_with, grid_map, table, args.seed)[0]
         episodes = args.episodes or DEFAULT_AGREEMENT_EPISODES
         agreement = action_agreement(grid_map, policy, reference, episodes, seed=args.seed, spec=spec, world=world)
-        report = {"map": grid_map.name, "policy": policy.name, "policy_description": policy.description,
-                  "reference": reference.name, "episodes": episodes, "seed": args.seed, "settings": settings,
-                  **agreement.summary()}
+        report = {
+            "map": grid_map.name,
+            "policy": policy.name,
+            "policy_description": policy.description,
+            "reference": reference.name,
+            "episodes": episodes,
+            "seed": args.seed,
+            "settings": settings,
+            **agreement.summary(),
+        }
         print(json.dumps(report) if args.json else format_agreement(report))
         return 0
 
     if args.sweep is None:
         episodes = args.episodes or DEFAULT_EPISODES
-        result = evaluate_policy(grid_map, policy, episodes, seed=args.seed, spec=spec, world=world,
-                                 missions_per_batch=args.missions_per_batch, progress=progress,
-                                 description=f"evaluate {policy.name}")
-        summary = {**result.summary(), "policy": policy.name, "policy_description": policy.description,
-                   "settings": settings, "return_reserve": return_reserve}
+        result = evaluate_policy(
+            grid_map,
+            policy,
+            episodes,
+            seed=args.seed,
+            spec=spec,
+            world=world,
+            missions_per_batch=args.missions_per_batch,
+            progress=progress,
+            description=f"evaluate {policy.name}",
+        )
+        summary = {
+            **result.summary(),
+            "policy": policy.name,
+            "policy_description": policy.description,
+            "settings": settings,
+            "return_reserve": return_reserve,
+        }
         if args.diagnose:
             scenarios = [sample_scenario(grid_map, spec, int(seed)) for seed in evaluation_seeds(args.seed, episodes)]
-            summary["diagnostics"] = asdict(diagnose(world, policy, scenarios, progress=progress,
-                                                     missions_per_batch=args.missions_per_batch))
+            summary["diagnostics"] = asdict(
+                diagnose(world, policy, scenarios, progress=progress, missions_per_batch=args.missions_per_batch)
+            )
         print(json.dumps(summary) if args.json else format_summary(summary))
         return 0
 
     episodes = args.episodes or DEFAULT_SWEEP_EPISODES
-    points = sweep(grid_map, policy, args.sweep, args.values, episodes, seed=args.seed, settings=settings,
-                   world=world, missions_per_batch=args.missions_per_batch, progress=progress)
-    label = policy.description + ("" if return_reserve is None else
-                                  f", flown with the low-battery return (reserve {return_reserve})")
+    points = sweep(
+        grid_map,
+        policy,
+        args.sweep,
+        args.values,
+        episodes,
+        seed=args.seed,
+        settings=settings,
+        world=world,
+        missions_per_batch=args.missions_per_batch,
+        progress=progress,
+    )
+    label = policy.description + (
+        "" if return_reserve is None else f", flown with the low-battery return (reserve {return_reserve})"
+    )
     if args.plot is not None:
         plot_sweep(grid_map, args.sweep, points, args.plot, label)
-    report = {"map": grid_map.name, "policy": policy.name, "policy_description": label,
-              "parameter": args.sweep, "episodes": episodes, "seed": args.seed, "settings": settings,
-              "points": [point.summary() for point in points], "return_reserve": return_reserve,
-              "plot": str(args.plot) if args.plot else None}
+    report = {
+        "map": grid_map.name,
+        "policy": policy.name,
+        "policy_description": label,
+        "parameter": args.sweep,
+        "episodes": episodes,
+        "seed": args.seed,
+        "settings": settings,
+        "points": [point.summary() for point in points],
+        "return_reserve": return_reserve,
+        "plot": str(args.plot) if args.plot else None,
+    }
     print(json.dumps(report) if args.json else format_sweep(report))
     return 0
 
@@ -189,12 +260,18 @@ def format_summary(summary: dict) -> str:
     lines = [
         f"{summary['map']}: {summary['policy_description']} ({summary['policy']}), {summary['episodes']} episodes "
         f"from seed {summary['seed']}; scenarios: {settings}"
-        + ("" if summary.get("return_reserve") is None else
-           f"; with the low-battery return (reserve {summary['return_reserve']} steps)"),
+        + (
+            ""
+            if summary.get("return_reserve") is None
+            else f"; with the low-battery return (reserve {summary['return_reserve']} steps)"
+        ),
         f"{'metric':<34}{'mean':>9}   95 % interval",
     ]
-    for key, label in (("successful_landing", "successful landing"), ("collection_ratio", "collection ratio"),
-                       ("cral", "collection ratio and landed")):
+    for key, label in (
+        ("successful_landing", "successful landing"),
+        ("collection_ratio", "collection ratio"),
+        ("cral", "collection ratio and landed"),
+    ):
         low, high = summary["ci95"][key]
         lines.append(f"{label:<34}{_percent(summary[key]):>9}   [{100 * low:.1f}, {100 * high:.1f}] %")
     lines.append(f"{'mean return per UAV':<34}{summary['mean_return']:>9.2f}")
@@ -202,8 +279,11 @@ def format_summary(summary: dict) -> str:
     diagnostics = summary.get("diagnostics")
     if diagnostics is not None:
         lines.append(f"per UAV ({diagnostics['uavs']:,} UAVs):")
-        for key, label in (("early_landing", "landed early, data left"), ("idle_stretch", "idle hover stretch"),
-                           ("flown_home", "flown home by the return")):
+        for key, label in (
+            ("early_landing", "landed early, data left"),
+            ("idle_stretch", "idle hover stretch"),
+            ("flown_home", "flown home by the return"),
+        ):
             lines.append(f"  {label:<32}{_percent(diagnostics[key]):>9}")
         lines.append(f"  {'steps airborne':<32}{diagnostics['steps_airborne']:>9.1f}")
         for discount, value in diagnostics["discounted_return"].items():
@@ -213,33 +293,44 @@ def format_summary(summary: dict) -> str:
 
 def format_agreement(report: dict) -> str:
     names = list(report["agreement_per_action"])
-    lines = [f"{report['map']}: {report['policy_description']} ({report['policy']}) in the states "
-             f"{report['reference']} flies into, {report['episodes']} episodes from seed {report['seed']}: "
-             f"{report['decisions']:,} decisions, {_percent(report['agreement'])} the same"
-             + ("" if report.get("agreement_with_equal_moves") is None else
-                f", {_percent(report['agreement_with_equal_moves'])} the same or a move {report['reference']} "
-                f"rates as good ({report['reference']} had such a second choice in "
-                f"{report['tied_decisions'] / max(1, report['decisions']):.1%} of the decisions)"),
-             f"{report['reference'] + ' chose':<16}{'times':>7}{'agreed':>9}   what {report['policy']} chose "
-             f"({', '.join(names)})"]
+    lines = [
+        f"{report['map']}: {report['policy_description']} ({report['policy']}) in the states "
+        f"{report['reference']} flies into, {report['episodes']} episodes from seed {report['seed']}: "
+        f"{report['decisions']:,} decisions, {_percent(report['agreement'])} the same"
+        + (
+            ""
+            if report.get("agreement_with_equal_moves") is None
+            else f", {_percent(report['agreement_with_equal_moves'])} the same or a move {report['reference']} "
+            f"rates as good ({report['reference']} had such a second choice in "
+            f"{report['tied_decisions'] / max(1, report['decisions']):.1%} of the decisions)"
+        ),
+        f"{report['reference'] + ' chose':<16}{'times':>7}{'agreed':>9}   what {report['policy']} chose "
+        f"({', '.join(names)})",
+    ]
     for index, name in enumerate(names):
         row = report["confusion"][index]
         share = report["agreement_per_action"][name]
-        lines.append(f"{name:<16}{sum(row):>7}{'-' if share is None else _percent(share):>9}   "
-                     + " ".join(f"{count:>5}" for count in row))
+        lines.append(
+            f"{name:<16}{sum(row):>7}{'-' if share is None else _percent(share):>9}   "
+            + " ".join(f"{count:>5}" for count in row)
+        )
     return "\n".join(lines)
 
 
 def format_sweep(report: dict) -> str:
-    lines = [f"{report['map']}: {report['policy_description']}, sweep of {report['parameter']}, "
-             f"{report['episodes']} episodes per point",
-             f"{report['parameter']:>12}  {'landing':>9}  {'coll. ratio':>11}  {'cral':>9}   cral 95 % interval"]
+    lines = [
+        f"{report['map']}: {report['policy_description']}, sweep of {report['parameter']}, "
+        f"{report['episodes']} episodes per point",
+        f"{report['parameter']:>12}  {'landing':>9}  {'coll. ratio':>11}  {'cral':>9}   cral 95 % interval",
+    ]
     for point in report["points"]:
         low, high = point["ci95"]["cral"]
         marker = "" if point["in_training_range"] else "   (outside the training range)"
-        lines.append(f"{point['value']:>12g}  {_percent(point['successful_landing']):>9}  "
-                     f"{_percent(point['collection_ratio']):>11}  {_percent(point['cral']):>9}   "
-                     f"[{100 * low:.1f}, {100 * high:.1f}] %{marker}")
+        lines.append(
+            f"{point['value']:>12g}  {_percent(point['successful_landing']):>9}  "
+            f"{_percent(point['collection_ratio']):>11}  {_percent(point['cral']):>9}   "
+            f"[{100 * low:.1f}, {100 * high:.1f}] %{marker}"
+        )
     if report["plot"]:
         lines.append(f"plot: {report['plot']}")
     return "\n".join(lines)

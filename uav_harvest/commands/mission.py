@@ -55,12 +55,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--bag", type=Path, default=Path("bags"), help="directory of the mission bag")
     parser.add_argument("--plot", type=Path, default=None,
                         help="trajectory figure (default: next to the bag, <mission_id>.png)")
-    parser.add_argument("--telemetry", default="sim", metavar="sim|fake|bag:PATH",
-                        help="sim: world_sim simulates the UAVs; fake: telemetry_bridge with one fake_vehicle per UAV; "
-                             "bag:PATH: telemetry_bridge fed the UAV poses (and the scenario) of a recorded mission bag")
-    parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help=f"{RETURN_RESERVE_RULE}; -1: off (default: the return a learned policy was trained "
-                             "with, recorded in its file, else the params file's return_reserve)")
+    parser.add_argument(
+        "--telemetry",
+        default="sim",
+        metavar="sim|fake|bag:PATH",
+        help="sim: world_sim simulates the UAVs; fake: telemetry_bridge with one fake_vehicle per UAV; "
+        "bag:PATH: telemetry_bridge fed the UAV poses (and the scenario) of a recorded mission bag",
+    )
+    parser.add_argument(
+        "--return-reserve",
+        type=int,
+        metavar="STEPS",
+        help=f"{RETURN_RESERVE_RULE}; -1: off (default: the return a learned policy was trained "
+        "with, recorded in its file, else the params file's return_reserve)",
+    )
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     parser.add_argument("--verbose", action="store_true", help="echo every node's log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
@@ -78,8 +86,10 @@ def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int
     if requested in ("greedy", "random"):
         return requested, f"{requested} baseline", None
     if requested in ("greedy-los", "greedy-rollout"):
-        raise UserInputError(f"--policy {requested} is an evaluation-only oracle; the policy node flies greedy, "
-                             "random or a DQN policy file")
+        raise UserInputError(
+            f"--policy {requested} is an evaluation-only oracle; the policy node flies greedy, "
+            "random or a DQN policy file"
+        )
     policy = load_policy_spec(requested, grid_map)  # refuses files of another map, corrupt or foreign files
     return str(Path(requested).resolve()), f"DQN policy {requested}", policy.return_reserve
 
@@ -89,10 +99,12 @@ def parse_telemetry(value: str) -> tuple[str, Path | None]:
     if value in ("sim", "fake"):
         return value, None
     if value.startswith("bag:"):
-        path = value[len("bag:"):]
+        path = value[len("bag:") :]
         if not path:
-            raise UserInputError("--telemetry bag:PATH needs the path of a recorded mission bag, e.g. "
-                                 "bag:bags/sample/manhattan32-3-fb5af7ba")
+            raise UserInputError(
+                "--telemetry bag:PATH needs the path of a recorded mission bag, e.g. "
+                "bag:bags/sample/manhattan32-3-fb5af7ba"
+            )
         return "bag", Path(path)
     raise UserInputError(f"--telemetry must be sim, fake or bag:PATH, got {value!r}")
 
@@ -119,12 +131,17 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     check_capacity(grid_map, args.uavs, args.devices)
     if getattr(args, "recorded", None) is not None:
         if args.recorded.map_name != grid_map.name:
-            raise UserInputError(f"--telemetry bag: the bag's mission flew map '{args.recorded.map_name}', "
-                                 f"not --map {grid_map.name}")
+            raise UserInputError(
+                f"--telemetry bag: the bag's mission flew map '{args.recorded.map_name}', not --map {grid_map.name}"
+            )
         validate_scenario(grid_map, args.recorded.scenario, where=f"the scenario of {args.recorded.mission_id}")
     else:
-        spec = ScenarioSpec(num_uavs=args.uavs, num_devices=args.devices,
-                            flight_time=args.flight_time or None, device_data=args.data or None)
+        spec = ScenarioSpec(
+            num_uavs=args.uavs,
+            num_devices=args.devices,
+            flight_time=args.flight_time or None,
+            device_data=args.data or None,
+        )
         sample_scenario(grid_map, spec, args.seed)  # the same check world_sim makes, before anything starts
     params_file = args.config if args.config is not None else bundled_config_path(grid_map.name)
     if params_file is not None:
@@ -152,18 +169,36 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
     grid_map, params_file, policy, note = validate(args)
 
     check_destination(args.bag, min_free_mb=64.0, what="--bag")  # the recorder's own check, before start
-    config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs, devices=args.devices,
-                         flight_time=args.flight_time, data=args.data, seed=args.seed, policy=policy,
-                         bag_dir=args.bag, telemetry=telemetry, replay_bag=replay_bag, scenario_file=scenario_file,
-                         return_reserve=args.return_reserve)
+    config = GraphConfig(
+        map=args.map,
+        params_file=params_file,
+        uavs=args.uavs,
+        devices=args.devices,
+        flight_time=args.flight_time,
+        data=args.data,
+        seed=args.seed,
+        policy=policy,
+        bag_dir=args.bag,
+        telemetry=telemetry,
+        replay_bag=replay_bag,
+        scenario_file=scenario_file,
+        return_reserve=args.return_reserve,
+    )
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
-    source = {"sim": "simulated by world_sim", "fake": "telemetry_bridge + fake vehicles",
-              "bag": f"telemetry_bridge + the poses of {replay_bag}"}[telemetry]
+    source = {
+        "sim": "simulated by world_sim",
+        "fake": "telemetry_bridge + fake vehicles",
+        "bag": f"telemetry_bridge + the poses of {replay_bag}",
+    }[telemetry]
     if args.recorded is not None:
-        say(f"replaying mission {args.recorded.mission_id}: its scenario replaces --uavs, --devices, --seed, "
-            "--flight-time and --data")
-    say(f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}; "
-        f"telemetry: {source}")
+        say(
+            f"replaying mission {args.recorded.mission_id}: its scenario replaces --uavs, --devices, --seed, "
+            "--flight-time and --data"
+        )
+    say(
+        f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}; "
+        f"telemetry: {source}"
+    )
     started = time.monotonic()
     graph = MissionGraph(config, echo=args.verbose)
     try:
@@ -194,8 +229,11 @@ def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes
     bag = read_mission_bag(outcome.bag)
     trace = trace_from_bag(bag, outcome.mission_id)
     metrics = mission_metrics_message(bag, outcome.mission_id)
-    states = [message for _, message in bag.of_type("uav_harvest_msgs/msg/WorldState")
-              if message.mission_id == outcome.mission_id]
+    states = [
+        message
+        for _, message in bag.of_type("uav_harvest_msgs/msg/WorldState")
+        if message.mission_id == outcome.mission_id
+    ]
     plot_path = plot or outcome.bag.with_suffix(".png")
     plot_mission(grid_map, trace, plot_path, title=f"{grid_map.name} — {outcome.mission_id} — {Path(policy).name}")
     return {
@@ -230,8 +268,10 @@ def print_summary(report: dict) -> None:
     for uav, data in enumerate(report["data_per_uav"]):
         replaced = report["safety_replacements"][uav] if report["safety_replacements"] else "?"
         print(f"  UAV {uav}              {data:6.1f} data collected, {replaced} safety replacements")
-    print(f"  graph              {report['step_ms']:.2f} ms per step, mission {report['mission_wall_s']:.2f} s, "
-          f"total {report['total_wall_s']:.1f} s with start-up")
+    print(
+        f"  graph              {report['step_ms']:.2f} ms per step, mission {report['mission_wall_s']:.2f} s, "
+        f"total {report['total_wall_s']:.1f} s with start-up"
+    )
     print(f"  bag                {report['bag']}")
     print(f"  plot               {report['plot']}")
     if report["exit_codes_nonzero"]:

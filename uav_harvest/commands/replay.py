@@ -18,9 +18,9 @@ from typing import TYPE_CHECKING
 
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import mission_description, read_mission_bag, select_mission, trace_from_bag
-from uav_harvest.nodes.bag_player import BagReplayer, ReplayOptions
 from uav_harvest.bags.resim import RESIM_TYPES, resimulate
 from uav_harvest.errors import UserInputError
+from uav_harvest.nodes.bag_player import BagReplayer, ReplayOptions
 from uav_harvest.report.trajectory_plot import plot_mission
 
 if TYPE_CHECKING:
@@ -110,9 +110,11 @@ def analyse(args: argparse.Namespace) -> int:
             code = 1
         if not args.json:
             recomputed = report["recomputed"]
-            say(f"mission {report['mission_id']}: collection ratio {recomputed['collection_ratio']:.3f}, all landed "
+            say(
+                f"mission {report['mission_id']}: collection ratio {recomputed['collection_ratio']:.3f}, all landed "
                 f"{recomputed['all_landed']}, cral {recomputed['cral']:.3f}, {recomputed['steps']} steps "
-                f"(recorded metrics {'match' if report['matches'] else 'absent' if report['matches'] is None else 'differ'})")
+                f"(recorded metrics {_metrics_word(report['matches'])})"
+            )
     if args.json:
         print(json.dumps(output))
     return code
@@ -124,9 +126,11 @@ def resim_summary(result: ResimResult, exact: bool = False) -> str:
         return f"re-simulation identical over {result.steps_checked} steps"
     if not result.equivalent:
         return f"re-simulation DIVERGES: {result.first_divergence.describe()}"
-    equivalent = (f"re-simulation equivalent within tolerance (rel {result.tolerance.rel:g}, abs "
-                  f"{result.tolerance.abs:g}) over {result.steps_checked} steps (max deviation "
-                  f"{result.max_abs_deviation:.3g})")
+    equivalent = (
+        f"re-simulation equivalent within tolerance (rel {result.tolerance.rel:g}, abs "
+        f"{result.tolerance.abs:g}) over {result.steps_checked} steps (max deviation "
+        f"{result.max_abs_deviation:.3g})"
+    )
     if exact:
         return f"{equivalent} but NOT identical (--exact): first difference {result.first_difference.describe()}"
     return equivalent
@@ -149,19 +153,30 @@ def plot(bag, out: Path, mission_id: str | None) -> Path:
 def publish(args: argparse.Namespace) -> int:
     # Refuse foreign bags and older message definitions before anything goes on the wire.
     _load(args, {"uav_harvest_msgs/msg/MissionDescription"})
-    options = ReplayOptions(rate=args.rate, loop=args.loop, topics=args.topics, start_paused=args.start_paused,
-                            linger_s=args.linger)
+    options = ReplayOptions(
+        rate=args.rate, loop=args.loop, topics=args.topics, start_paused=args.start_paused, linger_s=args.linger
+    )
     replayer = BagReplayer(args.bag, options, log=lambda text: print(text, flush=True))
     topics = len(replayer.recorded)
-    print(f"replaying {len(replayer.messages)} messages on {topics} topics from {args.bag} at rate {args.rate:g}"
-          + (" (loop)" if args.loop else ""), flush=True)
+    print(
+        f"replaying {len(replayer.messages)} messages on {topics} topics from {args.bag} at rate {args.rate:g}"
+        + (" (loop)" if args.loop else ""),
+        flush=True,
+    )
     try:
         report = replayer.run()
     except KeyboardInterrupt:
         print("replay interrupted", file=sys.stderr)
         return 130
-    print(f"replayed {report.messages} messages in {report.wall_s:.2f} s ({report.loops} pass"
-          f"{'es' if report.loops != 1 else ''}; recorded {report.recorded_s:.2f} s); lateness p50 "
-          f"{report.lateness_ms_p50:.2f} ms, p99 {report.lateness_ms_p99:.2f} ms, max {report.lateness_ms_max:.2f} ms",
-          flush=True)
+    print(
+        f"replayed {report.messages} messages in {report.wall_s:.2f} s ({report.loops} pass"
+        f"{'es' if report.loops != 1 else ''}; recorded {report.recorded_s:.2f} s); lateness p50 "
+        f"{report.lateness_ms_p50:.2f} ms, p99 {report.lateness_ms_p99:.2f} ms, max {report.lateness_ms_max:.2f} ms",
+        flush=True,
+    )
     return 0
+
+
+def _metrics_word(matches: bool | None) -> str:
+    """How the recorded metrics compare with the recomputed ones."""
+    return "absent" if matches is None else "match" if matches else "differ"

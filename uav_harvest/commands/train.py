@@ -1,4 +1,6 @@
-"""``uav-harvest train``: train the shared DDQN policy of a map (ROS-free, :class:`~uav_harvest.training.trainer.Trainer`)."""
+"""``uav-harvest train``: train the shared DDQN policy of a map (ROS-free,
+:class:`~uav_harvest.training.trainer.Trainer`), or run a whole recipe (:mod:`uav_harvest.training.recipe`)."""
+
 from __future__ import annotations
 
 import argparse
@@ -50,65 +52,114 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--map", required=True, help=MAP_HELP)
     parser.add_argument("--out", required=True, type=Path, help="output folder of the run")
-    parser.add_argument("--steps", type=non_negative,
-                        help="train until this many mission steps in total (default: the config's training_steps, "
-                             "null there = the paper's 3,000,000 for manhattan32 / 4,000,000 for urban50)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in OUT from its checkpoint_last.pt (config and seed come from it)")
-    parser.add_argument("--config", type=Path,
-                        help="learning config YAML (default: the bundled config/learning.yaml)")
+    parser.add_argument(
+        "--steps",
+        type=non_negative,
+        help="train until this many mission steps in total (default: the config's training_steps, "
+        "null there = the paper's 3,000,000 for manhattan32 / 4,000,000 for urban50)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in OUT from its checkpoint_last.pt (config and seed come from it)",
+    )
+    parser.add_argument("--config", type=Path, help="learning config YAML (default: the bundled config/learning.yaml)")
     parser.add_argument("--seed", type=non_negative, help="run seed: weights, scenarios, exploration (default: 0)")
-    parser.add_argument("--eval-every", type=non_negative,
-                        help="mission steps between greedy held evaluations, 0 = only at the end (default: config)")
+    parser.add_argument(
+        "--eval-every",
+        type=non_negative,
+        help="mission steps between greedy held evaluations, 0 = only at the end (default: config)",
+    )
     parser.add_argument("--eval-episodes", type=positive, help="held scenarios per evaluation (default: config)")
     parser.add_argument("--checkpoint-every", type=positive, help="mission steps between checkpoints (default: config)")
-    parser.add_argument("--parallel-missions", type=positive,
-                        help="missions stepped together, M (default: config, 1); M updates per batched step")
+    parser.add_argument(
+        "--parallel-missions",
+        type=positive,
+        help="missions stepped together, M (default: config, 1); M updates per batched step",
+    )
     parser.add_argument("--threads", type=positive, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help="torch device of the networks (default: %(default)s)")
-    parser.add_argument("--keep-policies", action="store_true",
-                        help="also write OUT/policies/policy_<step>.safetensors at every checkpoint (config "
-                             "keep_policies), e.g. for `uav-harvest model average OUT/policies --last K`; may be "
-                             "turned on when resuming")
-    parser.add_argument("--balance-uav-counts", action="store_true",
-                        help="draw the UAV count I of each training mission with probability 1/I (config "
-                             "balance_uav_counts), so one-UAV missions give as many transitions as three-UAV ones "
-                             "(uniform counts give 1:2:3); held evaluations stay uniform; may be turned on when "
-                             "resuming")
+    parser.add_argument(
+        "--keep-policies",
+        action="store_true",
+        help="also write OUT/policies/policy_<step>.safetensors at every checkpoint (config "
+        "keep_policies), e.g. for `uav-harvest model average OUT/policies --last K`; may be "
+        "turned on when resuming",
+    )
+    parser.add_argument(
+        "--balance-uav-counts",
+        action="store_true",
+        help="draw the UAV count I of each training mission with probability 1/I (config "
+        "balance_uav_counts), so one-UAV missions give as many transitions as three-UAV ones "
+        "(uniform counts give 1:2:3); held evaluations stay uniform; may be turned on when "
+        "resuming",
+    )
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
-    parser.add_argument("--from-bags", type=Path, metavar="DIR",
-                        help="pool the recorded transitions of every mission bag in DIR into the replay memory "
-                             "first (missions flown by any policy, simulated or with real telemetry); they replace "
-                             "the random-action pre-fill. With --steps 0 the run is purely offline")
-    parser.add_argument("--init-from", metavar="POLICY",
-                        help="start a new run from these weights (policy file, checkpoint or run folder of the same "
-                             "map and observation config, e.g. the shipped policy) instead of random ones; the "
-                             "optimizer and replay memory start fresh")
-    parser.add_argument("--demonstrations", action="store_true",
-                        help="with --from-bags: the bags are demonstrations (e.g. missions of the greedy planner or "
-                             "of a pilot): they go into the demonstration memory and get DQfD's large-margin loss "
-                             "(config demonstrations.*) instead of joining the replay memory")
-    parser.add_argument("--demo-policy", choices=("none", "greedy", "greedy-los"),
-                        help="planner whose missions fill the demonstration memory before training "
-                             "(default: config demonstrations.policy, none)")
-    parser.add_argument("--observation", choices=("maps", "scalar"),
-                        help="what the network sees (default: config observation.kind, maps): scalar is the "
-                             "paper's Fig. 4 scalar-input agent, so any config can train it, e.g. for a map-vs-"
-                             "scalar comparison with equal hyper-parameters")
-    parser.add_argument("--pretrain-updates", type=non_negative,
-                        help="updates on the demonstrations alone before the agent acts "
-                             "(default: config demonstrations.pretrain_updates)")
-    parser.add_argument("--return-reserve", type=int, metavar="STEPS",
-                        help=f"train and hold out with {RETURN_RESERVE_RULE}; -1: off (default: config "
-                             "return_reserve, null = off as in the paper); the run's policy files record it")
-    parser.add_argument("--learning-rate", type=positive_number, metavar="LR",
-                        help="Adam's learning rate (default: the config's learning_rate). With --resume it changes a "
-                             "run's rate from its next update on, keeping its replay memory and Adam moments (e.g. "
-                             "lower it once the held evaluations level off); the checkpoints store the new rate and "
-                             "run_log.jsonl the rate of every session")
-    parser.add_argument("--offline-updates", type=non_negative, default=0, metavar="N",
-                        help="with --from-bags: N gradient updates on the bag experience alone before any "
-                             "online step (default: %(default)s)")
+    parser.add_argument(
+        "--from-bags",
+        type=Path,
+        metavar="DIR",
+        help="pool the recorded transitions of every mission bag in DIR into the replay memory "
+        "first (missions flown by any policy, simulated or with real telemetry); they replace "
+        "the random-action pre-fill. With --steps 0 the run is purely offline",
+    )
+    parser.add_argument(
+        "--init-from",
+        metavar="POLICY",
+        help="start a new run from these weights (policy file, checkpoint or run folder of the same "
+        "map and observation config, e.g. the shipped policy) instead of random ones; the "
+        "optimizer and replay memory start fresh",
+    )
+    parser.add_argument(
+        "--demonstrations",
+        action="store_true",
+        help="with --from-bags: the bags are demonstrations (e.g. missions of the greedy planner or "
+        "of a pilot): they go into the demonstration memory and get DQfD's large-margin loss "
+        "(config demonstrations.*) instead of joining the replay memory",
+    )
+    parser.add_argument(
+        "--demo-policy",
+        choices=("none", "greedy", "greedy-los"),
+        help="planner whose missions fill the demonstration memory before training "
+        "(default: config demonstrations.policy, none)",
+    )
+    parser.add_argument(
+        "--observation",
+        choices=("maps", "scalar"),
+        help="what the network sees (default: config observation.kind, maps): scalar is the "
+        "paper's Fig. 4 scalar-input agent, so any config can train it, e.g. for a map-vs-"
+        "scalar comparison with equal hyper-parameters",
+    )
+    parser.add_argument(
+        "--pretrain-updates",
+        type=non_negative,
+        help="updates on the demonstrations alone before the agent acts "
+        "(default: config demonstrations.pretrain_updates)",
+    )
+    parser.add_argument(
+        "--return-reserve",
+        type=int,
+        metavar="STEPS",
+        help=f"train and hold out with {RETURN_RESERVE_RULE}; -1: off (default: config "
+        "return_reserve, null = off as in the paper); the run's policy files record it",
+    )
+    parser.add_argument(
+        "--learning-rate",
+        type=positive_number,
+        metavar="LR",
+        help="Adam's learning rate (default: the config's learning_rate). With --resume it changes a "
+        "run's rate from its next update on, keeping its replay memory and Adam moments (e.g. "
+        "lower it once the held evaluations level off); the checkpoints store the new rate and "
+        "run_log.jsonl the rate of every session",
+    )
+    parser.add_argument(
+        "--offline-updates",
+        type=non_negative,
+        default=0,
+        metavar="N",
+        help="with --from-bags: N gradient updates on the bag experience alone before any "
+        "online step (default: %(default)s)",
+    )
     recipe = parser.add_argument_group(
         "the whole pipeline in one command (--recipe)",
         "Run a training recipe: every phase of config/recipes/NAME.yaml (or a recipe file) in its own run "
@@ -116,13 +167,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "learning-rate changes, kept snapshots), then the mean of the last snapshots (model average) and "
         "`model ship` into OUT/ship/ (or --ship-dest). Each phase shows a progress bar with its ETA and the "
         "recipe's; OUT/run_log.jsonl records every phase session; Ctrl-C or SIGTERM checkpoints, and --resume "
-        "continues where it stopped, across sessions. `--recipe shipped` makes the shipped policies.")
-    recipe.add_argument("--recipe", metavar="NAME|FILE",
-                        help="a bundled recipe (shipped) or a recipe YAML; only --map, --out, --resume, --seed, "
-                             "--threads, --device, --ship-dest, --no-tensorboard, --quiet and --json go with it")
-    recipe.add_argument("--ship-dest", type=Path, metavar="DIR",
-                        help="with --recipe: ship the final policy into DIR, e.g. uav_harvest/policy/shipped to make it the "
-                             "package's default (default: OUT/ship)")
+        "continues where it stopped, across sessions. `--recipe shipped` makes the shipped policies.",
+    )
+    recipe.add_argument(
+        "--recipe",
+        metavar="NAME|FILE",
+        help="a bundled recipe (shipped) or a recipe YAML; only --map, --out, --resume, --seed, "
+        "--threads, --device, --ship-dest, --no-tensorboard, --quiet and --json go with it",
+    )
+    recipe.add_argument(
+        "--ship-dest",
+        type=Path,
+        metavar="DIR",
+        help="with --recipe: ship the final policy into DIR, e.g. uav_harvest/policy/shipped to make it the "
+        "package's default (default: OUT/ship)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
     ros = parser.add_argument_group(
@@ -132,32 +191,60 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "in namespaces /sim0, /sim1, ...; the learner pools their transitions, trains, and publishes a new weight "
         "version every --publish-every updates. Runs until the learner has done --steps updates (default: the "
         "config's training steps), then stops every process (also on Ctrl-C; the learner checkpoints). OUT "
-        "receives checkpoint_last.pt, policy_last.safetensors, learner.json (counts, rates) and logs/<node>.log.")
+        "receives checkpoint_last.pt, policy_last.safetensors, learner.json (counts, rates) and logs/<node>.log.",
+    )
     ros.add_argument("--ros", action="store_true", help="train through the ROS 2 node graph (see above)")
     ros.add_argument("--sims", type=positive, default=1, help="simulator graphs pooled by the learner (default: 1)")
-    ros.add_argument("--uavs", type=non_negative, default=0,
-                     help="UAVs per mission, 0 = sampled per mission from the map's range (default: 0)")
-    ros.add_argument("--publish-every", type=positive, default=100,
-                     help="learner updates between weight versions (default: %(default)s)")
-    ros.add_argument("--prefill", type=non_negative,
-                     help="random-action transitions pre-filled in the learner before learning (default: config)")
-    ros.add_argument("--updates-per-transition", type=non_negative, default=1,
-                     help="gradient updates per pooled mission step (default: %(default)s, as the paper)")
-    ros.add_argument("--sim-rate", type=float, default=0.0, metavar="HZ",
-                     help="mission steps per second of each simulator (world_sim realtime mode); 0 = lockstep, "
-                          "as fast as the graph and the learner allow (default)")
-    ros.add_argument("--backlog-limit", type=non_negative, default=8,
-                     help="each simulator holds its next step while the learner owes more than this many updates "
-                          "(backpressure: keeps the paper's one update per mission step); 0 = never wait "
-                          "(default: %(default)s)")
+    ros.add_argument(
+        "--uavs",
+        type=non_negative,
+        default=0,
+        help="UAVs per mission, 0 = sampled per mission from the map's range (default: 0)",
+    )
+    ros.add_argument(
+        "--publish-every",
+        type=positive,
+        default=100,
+        help="learner updates between weight versions (default: %(default)s)",
+    )
+    ros.add_argument(
+        "--prefill",
+        type=non_negative,
+        help="random-action transitions pre-filled in the learner before learning (default: config)",
+    )
+    ros.add_argument(
+        "--updates-per-transition",
+        type=non_negative,
+        default=1,
+        help="gradient updates per pooled mission step (default: %(default)s, as the paper)",
+    )
+    ros.add_argument(
+        "--sim-rate",
+        type=float,
+        default=0.0,
+        metavar="HZ",
+        help="mission steps per second of each simulator (world_sim realtime mode); 0 = lockstep, "
+        "as fast as the graph and the learner allow (default)",
+    )
+    ros.add_argument(
+        "--backlog-limit",
+        type=non_negative,
+        default=8,
+        help="each simulator holds its next step while the learner owes more than this many updates "
+        "(backpressure: keeps the paper's one update per mission step); 0 = never wait "
+        "(default: %(default)s)",
+    )
     ros.add_argument("--record", action="store_true", help="also record every mission of every sim to OUT/bags/sim<k>/")
     parser.set_defaults(func=run)
 
 
 def _run_overrides(args: argparse.Namespace) -> dict:
     overrides = {}
-    for option, key in (("eval_every", "eval_every"), ("eval_episodes", "eval_episodes"),
-                        ("checkpoint_every", "checkpoint_every")):
+    for option, key in (
+        ("eval_every", "eval_every"),
+        ("eval_episodes", "eval_episodes"),
+        ("checkpoint_every", "checkpoint_every"),
+    ):
         if getattr(args, option) is not None:
             overrides[key] = getattr(args, option)
     if args.learning_rate is not None:
@@ -183,14 +270,18 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
         raise UserInputError(f"--offline-updates must not be negative, got {args.offline_updates}")
     counts = add_bag_experience(trainer, args.from_bags, demonstrations=args.demonstrations)
     memory = "demonstration memory" if args.demonstrations else "replay memory"
-    print(f"from bags: {counts.transitions:,} agent transitions of {counts.steps:,} steps in {counts.missions} "
-          f"missions ({counts.bags} bags) pooled into the {memory}"
-          + (f"; {len(counts.skipped)} bags skipped" if counts.skipped else ""), file=sys.stderr)
+    print(
+        f"from bags: {counts.transitions:,} agent transitions of {counts.steps:,} steps in {counts.missions} "
+        f"missions ({counts.bags} bags) pooled into the {memory}"
+        + (f"; {len(counts.skipped)} bags skipped" if counts.skipped else ""),
+        file=sys.stderr,
+    )
     for path, why in list(counts.skipped.items())[:5]:
         print(f"  skipped {path}: {why}", file=sys.stderr)
     done = 0
-    with tqdm(total=args.offline_updates, desc="offline", unit="update", disable=args.quiet or args.json,
-              leave=False) as bar:
+    with tqdm(
+        total=args.offline_updates, desc="offline", unit="update", disable=args.quiet or args.json, leave=False
+    ) as bar:
         while done < args.offline_updates:
             chunk = min(100, args.offline_updates - done)
             reports = trainer.learn(chunk, demonstrations_only=args.demonstrations)
@@ -202,24 +293,49 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
 
 
 #: Options that go with --recipe (the recipe sets everything else).
-_RECIPE_OPTIONS = {"map", "out", "resume", "seed", "threads", "device", "ship_dest", "no_tensorboard", "quiet", "json",
-                   "recipe", "func", "command", "model_command"}
+_RECIPE_OPTIONS = {
+    "map",
+    "out",
+    "resume",
+    "seed",
+    "threads",
+    "device",
+    "ship_dest",
+    "no_tensorboard",
+    "quiet",
+    "json",
+    "recipe",
+    "func",
+    "command",
+    "model_command",
+}
 
 
 #: Defaults of the options that have one other than None / False (a value equal to it was not given).
-_OPTION_DEFAULTS = {"offline_updates": 0, "sims": 1, "uavs": 0, "publish_every": 100, "updates_per_transition": 1,
-                    "sim_rate": 0.0, "backlog_limit": 8}
+_OPTION_DEFAULTS = {
+    "offline_updates": 0,
+    "sims": 1,
+    "uavs": 0,
+    "publish_every": 100,
+    "updates_per_transition": 1,
+    "sim_rate": 0.0,
+    "backlog_limit": 8,
+}
 
 
 def run_recipe(args: argparse.Namespace) -> int:
     """``train --recipe``: every phase, the averaging and the shipping (:mod:`uav_harvest.training.recipe`)."""
     import torch  # deferred: torch
 
-    given = sorted(f"--{key.replace('_', '-')}" for key, value in vars(args).items()
-                   if key not in _RECIPE_OPTIONS and value not in (None, False, _OPTION_DEFAULTS.get(key)))
+    given = sorted(
+        f"--{key.replace('_', '-')}"
+        for key, value in vars(args).items()
+        if key not in _RECIPE_OPTIONS and value not in (None, False, _OPTION_DEFAULTS.get(key))
+    )
     if given:
-        raise UserInputError(f"--recipe sets the training itself; {', '.join(given)} cannot go with it "
-                             "(write a recipe file instead)")
+        raise UserInputError(
+            f"--recipe sets the training itself; {', '.join(given)} cannot go with it (write a recipe file instead)"
+        )
     if args.ros:
         raise UserInputError("--recipe trains in-process; --ros cannot go with it")
     try:
@@ -232,30 +348,52 @@ def run_recipe(args: argparse.Namespace) -> int:
     grid_map = load_map(args.map)
     recipe = load_recipe(args.recipe, grid_map.name)
     quiet = args.quiet or args.json
-    runner = RecipeRun(recipe, args.map, args.out, seed=args.seed or 0, device=args.device, progress=not quiet,
-                       tensorboard=not args.no_tensorboard, ship_dest=args.ship_dest,
-                       say=(lambda line: None) if args.json else None)
+    runner = RecipeRun(
+        recipe,
+        args.map,
+        args.out,
+        seed=args.seed or 0,
+        device=args.device,
+        progress=not quiet,
+        tensorboard=not args.no_tensorboard,
+        ship_dest=args.ship_dest,
+        say=(lambda line: None) if args.json else None,
+    )
     runner.start(resume=args.resume)
     if not args.json:
-        print(f"train --recipe {recipe.name} on {grid_map.name}: {len(recipe.phases)} phases, "
-              f"{recipe.total_steps():,} online steps, then the mean of the last {recipe.average_last} snapshots "
-              f"shipped into {runner.ship_dest}; output in {args.out}", file=sys.stderr)
+        print(
+            f"train --recipe {recipe.name} on {grid_map.name}: {len(recipe.phases)} phases, "
+            f"{recipe.total_steps():,} online steps, then the mean of the last {recipe.average_last} snapshots "
+            f"shipped into {runner.ship_dest}; output in {args.out}",
+            file=sys.stderr,
+        )
     outcome = runner.run(threads=args.threads)
-    report = {"map": grid_map.name, "recipe": recipe.name, "out": str(args.out), "phases_done": outcome.phases_done,
-              "interrupted": outcome.interrupted, "averaged": outcome.averaged,
-              "shipped": outcome.shipped["file"] if outcome.shipped else None,
-              "evaluation": outcome.shipped["evaluation"] if outcome.shipped else None,
-              "greedy_evaluation": outcome.shipped["greedy_evaluation"] if outcome.shipped else None}
+    report = {
+        "map": grid_map.name,
+        "recipe": recipe.name,
+        "out": str(args.out),
+        "phases_done": outcome.phases_done,
+        "interrupted": outcome.interrupted,
+        "averaged": outcome.averaged,
+        "shipped": outcome.shipped["file"] if outcome.shipped else None,
+        "evaluation": outcome.shipped["evaluation"] if outcome.shipped else None,
+        "greedy_evaluation": outcome.shipped["greedy_evaluation"] if outcome.shipped else None,
+    }
     if args.json:
         print(json.dumps(report))
     elif outcome.shipped:
         ours, greedy = outcome.shipped["evaluation"], outcome.shipped["greedy_evaluation"]
-        print(f"shipped {outcome.shipped['file']}: collection ratio and landed {100 * ours['cral']:.1f} % "
-              f"(landing {100 * ours['successful_landing']:.1f} %), greedy {100 * greedy['cral']:.1f} %, on "
-              f"{ours['episodes']} scenarios from seed {ours['seed']}")
+        print(
+            f"shipped {outcome.shipped['file']}: collection ratio and landed {100 * ours['cral']:.1f} % "
+            f"(landing {100 * ours['successful_landing']:.1f} %), greedy {100 * greedy['cral']:.1f} %, on "
+            f"{ours['episodes']} scenarios from seed {ours['seed']}"
+        )
     if outcome.interrupted:
-        print(f"uav-harvest train --recipe: interrupted in phase {outcome.phase_reports[-1]['phase']}; checkpoint "
-              "written, continue with --resume", file=sys.stderr)
+        print(
+            f"uav-harvest train --recipe: interrupted in phase {outcome.phase_reports[-1]['phase']}; checkpoint "
+            "written, continue with --resume",
+            file=sys.stderr,
+        )
         return INTERRUPTED_EXIT_CODE
     return 0
 
@@ -267,8 +405,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError("--ship-dest goes with --recipe")
     if getattr(args, "ros", False):
         if args.return_reserve is not None:
-            raise UserInputError("--return-reserve: with --ros set return_reserve in --config (the learner node "
-                                 "reads it, and train gives it to every simulator's safety_controller)")
+            raise UserInputError(
+                "--return-reserve: with --ros set return_reserve in --config (the learner node "
+                "reads it, and train gives it to every simulator's safety_controller)"
+            )
         return run_ros(args)
     import torch  # deferred: torch
 
@@ -285,8 +425,9 @@ def run(args: argparse.Namespace) -> int:
     if args.steps == 0 and args.from_bags is None:
         raise UserInputError("--steps 0 trains nothing: it is for offline training with --from-bags DIR")
     if args.init_from is not None and args.resume:
-        raise UserInputError("--init-from starts a new run from given weights; a resumed run has its own "
-                             "(drop --init-from)")
+        raise UserInputError(
+            "--init-from starts a new run from given weights; a resumed run has its own (drop --init-from)"
+        )
     if args.from_bags is not None and args.resume:
         raise UserInputError("--from-bags fills a new run's replay memory; a resumed run has its own (drop --resume)")
     grid_map = load_map(args.map)
@@ -302,32 +443,46 @@ def run(args: argparse.Namespace) -> int:
             stored = trainer.config.to_dict()
             differing = [key for key in stored if key not in overrides and stored[key] != wanted[key]]
             if differing:
-                raise UserInputError(f"--resume: {args.config} differs from the run's stored config in "
-                                     f"{', '.join(differing)}; a resumed run keeps its config"
-                                     + (" (--learning-rate LR changes its rate)" if "learning_rate" in differing else ""))
+                raise UserInputError(
+                    f"--resume: {args.config} differs from the run's stored config in "
+                    f"{', '.join(differing)}; a resumed run keeps its config"
+                    + (" (--learning-rate LR changes its rate)" if "learning_rate" in differing else "")
+                )
         if args.seed is not None and args.seed != trainer.seed:
             raise UserInputError(f"--resume: the run was started with seed {trainer.seed}, not {args.seed}")
         stored_demonstrations = trainer.config.demonstrations
-        for option, value, stored in (("--demo-policy", args.demo_policy, stored_demonstrations.policy),
-                                      ("--pretrain-updates", args.pretrain_updates,
-                                       stored_demonstrations.pretrain_updates)):
+        for option, value, stored in (
+            ("--demo-policy", args.demo_policy, stored_demonstrations.policy),
+            ("--pretrain-updates", args.pretrain_updates, stored_demonstrations.pretrain_updates),
+        ):
             if value is not None and value != stored:
                 raise UserInputError(f"--resume: the run was started with {option} {stored}; it cannot change")
         if args.return_reserve is not None and _return_reserve(args) != trainer.config.return_reserve:
-            raise UserInputError(f"--resume: the run was started with return_reserve "
-                                 f"{trainer.config.return_reserve}; --return-reserve cannot change")
+            raise UserInputError(
+                f"--resume: the run was started with return_reserve "
+                f"{trainer.config.return_reserve}; --return-reserve cannot change"
+            )
         if args.observation is not None and args.observation != trainer.config.observation.kind:
-            raise UserInputError(f"--resume: the run's network sees {trainer.config.observation.kind}; "
-                                 "--observation cannot change")
+            raise UserInputError(
+                f"--resume: the run's network sees {trainer.config.observation.kind}; --observation cannot change"
+            )
         if args.parallel_missions is not None and args.parallel_missions != trainer.config.parallel_missions:
-            raise UserInputError(f"--resume: the run steps {trainer.config.parallel_missions} missions in parallel; "
-                                 "--parallel-missions cannot change when resuming")
+            raise UserInputError(
+                f"--resume: the run steps {trainer.config.parallel_missions} missions in parallel; "
+                "--parallel-missions cannot change when resuming"
+            )
     else:
         if (args.out / CHECKPOINT_LAST).exists():
-            raise UserInputError(f"{args.out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to "
-                                 "continue it or choose another --out")
+            raise UserInputError(
+                f"{args.out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to "
+                "continue it or choose another --out"
+            )
         if args.out.exists() and not args.out.is_dir():
             raise UserInputError(f"{args.out}: exists and is not a folder")
+        try:  # before minutes of set-up: a folder the system refuses is the user's to fix
+            args.out.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise UserInputError(f"--out {args.out}: cannot create the folder ({error.strerror or error})") from None
         config = load_learning_config(args.config)
         if args.parallel_missions is not None:
             overrides["parallel_missions"] = args.parallel_missions
@@ -377,23 +532,31 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_outcome(report))
     if outcome.interrupted:
-        print(f"uav-harvest train: interrupted at step {outcome.steps:,}; checkpoint written, continue with "
-              f"--resume", file=sys.stderr)
+        print(
+            f"uav-harvest train: interrupted at step {outcome.steps:,}; checkpoint written, continue with --resume",
+            file=sys.stderr,
+        )
         return INTERRUPTED_EXIT_CODE
     return 0
 
 
 def format_outcome(report: dict) -> str:
-    lines = [f"{report['map']}: {report['steps']:,} steps, {report['episodes']:,} episodes, "
-             f"{report['updates']:,} updates" + (" (interrupted)" if report["interrupted"] else "")]
+    lines = [
+        f"{report['map']}: {report['steps']:,} steps, {report['episodes']:,} episodes, "
+        f"{report['updates']:,} updates" + (" (interrupted)" if report["interrupted"] else "")
+    ]
     last = report["last_evaluation"]
     if last is not None:
-        lines.append(f"last held evaluation (step {last['step']:,}, {last['episodes']} episodes): landing "
-                     f"{100 * last['successful_landing']:.1f} %, collection ratio {100 * last['collection_ratio']:.1f} %, "
-                     f"cral {100 * last['cral']:.1f} %")
+        lines.append(
+            f"last held evaluation (step {last['step']:,}, {last['episodes']} episodes): landing "
+            f"{100 * last['successful_landing']:.1f} %, collection ratio {100 * last['collection_ratio']:.1f} %, "
+            f"cral {100 * last['cral']:.1f} %"
+        )
     if report["best_cral"] is not None:
-        lines.append(f"best held cral {100 * report['best_cral']:.1f} % at step {report['best_step']:,} "
-                     f"-> {Path(report['out']) / 'policy_best.safetensors'}")
+        lines.append(
+            f"best held cral {100 * report['best_cral']:.1f} % at step {report['best_step']:,} "
+            f"-> {Path(report['out']) / 'policy_best.safetensors'}"
+        )
     return "\n".join(lines)
 
 
@@ -420,7 +583,9 @@ def _wait_up(process, pattern: str, timeout: float) -> None:
     except RuntimeError:
         if process.returncode == UserInputError.exit_code:
             errors = [line for line in process.lines() if "error:" in line] or process.lines()[-1:]
-            raise UserInputError(errors[-1].split("error: ", 1)[-1] if errors else f"{process.name} refused to start") from None
+            raise UserInputError(
+                errors[-1].split("error: ", 1)[-1] if errors else f"{process.name} refused to start"
+            ) from None
         raise
 
 
@@ -434,30 +599,44 @@ def _stored_return_reserve(out: Path, grid_map) -> int | None:
 
 
 def run_ros(args: argparse.Namespace) -> int:
-    not_here = [option for option, value in (("--parallel-missions", args.parallel_missions),
-                                             ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes))
-                if value is not None]
-    for option, value, key in (("--learning-rate", args.learning_rate, "learning_rate"),
-                               ("--keep-policies", args.keep_policies or None, "keep_policies"),
-                               ("--balance-uav-counts", args.balance_uav_counts or None, "balance_uav_counts")):
+    not_here = [
+        option
+        for option, value in (
+            ("--parallel-missions", args.parallel_missions),
+            ("--eval-every", args.eval_every),
+            ("--eval-episodes", args.eval_episodes),
+        )
+        if value is not None
+    ]
+    for option, value, key in (
+        ("--learning-rate", args.learning_rate, "learning_rate"),
+        ("--keep-policies", args.keep_policies or None, "keep_policies"),
+        ("--balance-uav-counts", args.balance_uav_counts or None, "balance_uav_counts"),
+    ):
         if value is not None:
             raise UserInputError(f"{option}: not used with --ros (the learner node reads {key} from --config)")
     if not_here:
-        raise UserInputError(f"{', '.join(not_here)}: not used with --ros (the learner does no held evaluations "
-                             "and each simulator flies one mission at a time)")
+        raise UserInputError(
+            f"{', '.join(not_here)}: not used with --ros (the learner does no held evaluations "
+            "and each simulator flies one mission at a time)"
+        )
     if not (args.sim_rate >= 0.0 and args.sim_rate < float("inf")):
         raise UserInputError(f"--sim-rate {args.sim_rate}: expected a number of steps per second >= 0")
     grid_map = load_map(args.map)
     config = load_learning_config(args.config)
     if config.balance_uav_counts:
-        raise UserInputError(f"{args.config}: balance_uav_counts is true, but under --ros each world_sim draws its "
-                             "own missions (--uavs fixes their UAV count); set it false, or train without --ros")
+        raise UserInputError(
+            f"{args.config}: balance_uav_counts is true, but under --ros each world_sim draws its "
+            "own missions (--uavs fixes their UAV count); set it false, or train without --ros"
+        )
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise UserInputError(f"{out}: exists and is not a folder")
     if not args.resume and (out / CHECKPOINT_LAST).exists():
-        raise UserInputError(f"{out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to continue it "
-                             "or choose another --out")
+        raise UserInputError(
+            f"{out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to continue it "
+            "or choose another --out"
+        )
     if args.resume and not (out / CHECKPOINT_LAST).exists():
         raise UserInputError(f"{out}: no {CHECKPOINT_LAST} to resume from")
     # The simulators fly with the low-battery return the learner trains with: on --resume the run's own.
@@ -466,12 +645,16 @@ def run_ros(args: argparse.Namespace) -> int:
     if total < 1:
         raise UserInputError("--steps must be at least 1 with --ros (the learner's updates)")
     if args.from_bags is not None:
-        raise UserInputError("--from-bags pools bags in the in-process trainer; with --ros, replay the bags to "
-                             "the learner instead (uav-harvest replay BAG --topics /transition)")
+        raise UserInputError(
+            "--from-bags pools bags in the in-process trainer; with --ros, replay the bags to "
+            "the learner instead (uav-harvest replay BAG --topics /transition)"
+        )
     max_uavs = int(grid_map.scenario_ranges.uavs[1])
     if args.uavs > max_uavs:
-        raise UserInputError(f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
-                             "(the replay memory holds that many)")
+        raise UserInputError(
+            f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
+            "(the replay memory holds that many)"
+        )
     params_file = bundled_config_path(args.map)  # None for a map file of the user's: node defaults
     seed = args.seed or 0
     sims = [f"/sim{k}" for k in range(args.sims)]
@@ -479,15 +662,27 @@ def run_ros(args: argparse.Namespace) -> int:
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     learner_parameters = {
-        "map": str(args.map), "sims": ",".join(sims), "config": str(args.config or ""), "out": str(out),
-        "resume": bool(args.resume), "seed": seed, "prefill": -1 if args.prefill is None else args.prefill,
-        "updates_per_transition": args.updates_per_transition, "publish_every": args.publish_every,
-        "checkpoint_every": args.checkpoint_every or 0, "max_updates": total, "device": args.device,
-        "threads": args.threads or 0, "log_every_s": 1.0,
+        "map": str(args.map),
+        "sims": ",".join(sims),
+        "config": str(args.config or ""),
+        "out": str(out),
+        "resume": bool(args.resume),
+        "seed": seed,
+        "prefill": -1 if args.prefill is None else args.prefill,
+        "updates_per_transition": args.updates_per_transition,
+        "publish_every": args.publish_every,
+        "checkpoint_every": args.checkpoint_every or 0,
+        "max_updates": total,
+        "device": args.device,
+        "threads": args.threads or 0,
+        "log_every_s": 1.0,
     }
     if not args.json:
-        print(f"train --ros {grid_map.name}: learner + {args.sims} simulator graph(s), until {total:,} updates; "
-              f"output in {out}", file=sys.stderr)
+        print(
+            f"train --ros {grid_map.name}: learner + {args.sims} simulator graph(s), until {total:,} updates; "
+            f"output in {out}",
+            file=sys.stderr,
+        )
     sim_group = ProcessGroup()
     learner = None
     interrupted = False
@@ -500,28 +695,67 @@ def run_ros(args: argparse.Namespace) -> int:
         _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
         uavs = args.uavs or max_uavs
         nodes = []
-        for k, sim in enumerate(sims):
+        for sim in sims:
             graph = dict(params_file=params_file, namespace=sim)
-            nodes.append(sim_group.start("safety_controller", parameters={
-                "return_reserve": RETURN_OFF if return_reserve is None else int(return_reserve)}, **graph))
+            nodes.append(
+                sim_group.start(
+                    "safety_controller",
+                    parameters={"return_reserve": RETURN_OFF if return_reserve is None else int(return_reserve)},
+                    **graph,
+                )
+            )
             for uav in range(uavs):
-                nodes.append(sim_group.start("policy", params_file=params_file, namespace=f"{sim}/uav{uav}", parameters={
-                    "kind": "dqn", "uav_id": uav, "map": str(args.map), "checkpoint": "", "wait_for_weights": True,
-                    "softmax_temperature": float(config.softmax_temperature), "seed": seed}))
+                nodes.append(
+                    sim_group.start(
+                        "policy",
+                        params_file=params_file,
+                        namespace=f"{sim}/uav{uav}",
+                        parameters={
+                            "kind": "dqn",
+                            "uav_id": uav,
+                            "map": str(args.map),
+                            "checkpoint": "",
+                            "wait_for_weights": True,
+                            "softmax_temperature": float(config.softmax_temperature),
+                            "seed": seed,
+                        },
+                    )
+                )
             if args.record:
-                nodes.append(sim_group.start("recorder", parameters={"path": str(out / "bags" / sim.strip("/"))},
-                                             **graph))
+                nodes.append(
+                    sim_group.start("recorder", parameters={"path": str(out / "bags" / sim.strip("/"))}, **graph)
+                )
         for node in nodes:
             _wait_up(node, r"is up", NODE_START_TIMEOUT_S)
         for k, sim in enumerate(sims):
-            sim_group.start("world_sim", params_file=params_file, namespace=sim, parameters={
-                "map": str(args.map), "seed": sim_scenario_seed(seed, k), "uavs": args.uavs, "devices": 0,
-                "data": 0.0, "flight_time": 0, "mode": "realtime" if args.sim_rate > 0 else "lockstep",
-                "rate_hz": float(args.sim_rate) if args.sim_rate > 0 else 2.0, "autostart": True, "repeat": True,
-                "learner_backlog_limit": int(args.backlog_limit),
-                "publish_viewer": False, "policy": f"dqn (learner, softmax {config.softmax_temperature:g})"})
-        bar = tqdm(total=total, desc="train --ros", unit="update", disable=args.quiet or args.json,
-                   dynamic_ncols=True, leave=False)
+            sim_group.start(
+                "world_sim",
+                params_file=params_file,
+                namespace=sim,
+                parameters={
+                    "map": str(args.map),
+                    "seed": sim_scenario_seed(seed, k),
+                    "uavs": args.uavs,
+                    "devices": 0,
+                    "data": 0.0,
+                    "flight_time": 0,
+                    "mode": "realtime" if args.sim_rate > 0 else "lockstep",
+                    "rate_hz": float(args.sim_rate) if args.sim_rate > 0 else 2.0,
+                    "autostart": True,
+                    "repeat": True,
+                    "learner_backlog_limit": int(args.backlog_limit),
+                    "publish_viewer": False,
+                    "policy": f"dqn (learner, softmax {config.softmax_temperature:g})",
+                },
+            )
+        bar = tqdm(
+            total=total,
+            desc="train --ros",
+            unit="update",
+            disable=args.quiet or args.json,
+            dynamic_ncols=True,
+            leave=False,
+        )
         seen = 0
         while True:
             lines = learner.lines()
@@ -536,8 +770,10 @@ def run_ros(args: argparse.Namespace) -> int:
                 break
             stopped = [p for p in [learner, *sim_group.processes] if not p.running()]
             if stopped:
-                failure = (f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
-                           f"{logs / (stopped[0].name.replace('/', '_') + '.log')}")
+                failure = (
+                    f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
+                    f"{logs / (stopped[0].name.replace('/', '_') + '.log')}"
+                )
                 break
             time.sleep(0.25)
         bar.close()
@@ -555,12 +791,19 @@ def run_ros(args: argparse.Namespace) -> int:
     stats_path = out / STATS_FILE
     stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
     report = {
-        "map": grid_map.name, "sims": {sim: stats.get("sims", {}).get(sim, {}).get("transitions", 0) for sim in sims},
-        "transitions": stats.get("transitions", 0), "updates": stats.get("updates", 0),
-        "versions": stats.get("version", -1) + 1, "transitions_per_s": stats.get("transitions_per_s"),
-        "updates_per_s": stats.get("updates_per_s"), "update_ms": stats.get("update_ms"),
+        "map": grid_map.name,
+        "sims": {sim: stats.get("sims", {}).get(sim, {}).get("transitions", 0) for sim in sims},
+        "transitions": stats.get("transitions", 0),
+        "updates": stats.get("updates", 0),
+        "versions": stats.get("version", -1) + 1,
+        "transitions_per_s": stats.get("transitions_per_s"),
+        "updates_per_s": stats.get("updates_per_s"),
+        "update_ms": stats.get("update_ms"),
         "backlog_updates": stats.get("backlog_updates", 0),
-        "interrupted": interrupted, "failure": failure, "exit_codes": codes, "out": str(out),
+        "interrupted": interrupted,
+        "failure": failure,
+        "exit_codes": codes,
+        "out": str(out),
     }
     if args.json:
         print(json.dumps(report))
@@ -570,8 +813,11 @@ def run_ros(args: argparse.Namespace) -> int:
         print(f"uav-harvest train --ros: {failure}; every other node was stopped", file=sys.stderr)
         return 1
     if interrupted:
-        print(f"uav-harvest train --ros: interrupted at {report['updates']:,} updates; checkpoint written, continue "
-              "with --resume", file=sys.stderr)
+        print(
+            f"uav-harvest train --ros: interrupted at {report['updates']:,} updates; checkpoint written, continue "
+            "with --resume",
+            file=sys.stderr,
+        )
         return INTERRUPTED_EXIT_CODE
     return 0
 
@@ -594,10 +840,16 @@ def _restore_sigterm(previous) -> None:
 def format_ros_outcome(report: dict) -> str:
     rate = lambda value, unit: f"{value:.1f} {unit}/s" if value is not None else f"- {unit}/s"  # noqa: E731
     per_sim = ", ".join(f"{sim} {count:,}" for sim, count in report["sims"].items())
-    return (f"{report['map']}: {report['updates']:,} updates, {report['versions']:,} weight versions published; "
-            f"transitions pooled: {per_sim} ({report['transitions']:,} in all, "
-            f"{rate(report['transitions_per_s'], 'transitions')}); learner {rate(report['updates_per_s'], 'updates')}"
-            + (f" ({report['update_ms']:.1f} ms per update)" if report["update_ms"] is not None else "")
-            + (f"; {report['backlog_updates']:,} updates owed to the last pooled steps were left when the run "
-               "stopped (at most about --backlog-limit per simulator)" if report["backlog_updates"] > 0 else "")
-            + f"; output in {report['out']}")
+    return (
+        f"{report['map']}: {report['updates']:,} updates, {report['versions']:,} weight versions published; "
+        f"transitions pooled: {per_sim} ({report['transitions']:,} in all, "
+        f"{rate(report['transitions_per_s'], 'transitions')}); learner {rate(report['updates_per_s'], 'updates')}"
+        + (f" ({report['update_ms']:.1f} ms per update)" if report["update_ms"] is not None else "")
+        + (
+            f"; {report['backlog_updates']:,} updates owed to the last pooled steps were left when the run "
+            "stopped (at most about --backlog-limit per simulator)"
+            if report["backlog_updates"] > 0
+            else ""
+        )
+        + f"; output in {report['out']}"
+    )

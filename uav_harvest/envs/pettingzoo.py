@@ -44,7 +44,9 @@ class RawObservation:
     """Flat float32 vector: own [x, y, flight time], then per UAV slot [x, y, flight time, active],
     then per device slot [x, y, data left]; absent UAVs / devices are zeros."""
 
-    def __init__(self, grid_map: GridMap, max_uavs: int, max_devices: int, max_flight_time: float, max_data: float) -> None:
+    def __init__(
+        self, grid_map: GridMap, max_uavs: int, max_devices: int, max_flight_time: float, max_data: float
+    ) -> None:
         self.max_uavs, self.max_devices = max_uavs, max_devices
         own = [grid_map.width - 1, grid_map.height - 1, max_flight_time]
         uav = [grid_map.width - 1, grid_map.height - 1, max_flight_time, 1.0]
@@ -116,27 +118,33 @@ class UavHarvestParallelEnv(ParallelEnv):
             return None if ranges is None else getattr(ranges, key)[1]
 
         self.max_uavs = int(
-            _largest(self.spec.num_uavs, None if self.spec.start_cells is None else len(self.spec.start_cells), high("uavs"))
+            _largest(
+                self.spec.num_uavs, None if self.spec.start_cells is None else len(self.spec.start_cells), high("uavs")
+            )
         )
         max_devices = int(
             _largest(
-                self.spec.num_devices, None if self.spec.device_cells is None else len(self.spec.device_cells), high("devices")
+                self.spec.num_devices,
+                None if self.spec.device_cells is None else len(self.spec.device_cells),
+                high("devices"),
             )
         )
         max_flight_time = _largest(self.spec.flight_time, None, high("flight_time"))
         max_data = _largest(self.spec.device_data, None, high("data"))
-        self.observation_builder = observation or RawObservation(grid_map, self.max_uavs, max_devices, max_flight_time, max_data)
+        self.observation_builder = observation or RawObservation(
+            grid_map, self.max_uavs, max_devices, max_flight_time, max_data
+        )
         self.possible_agents = [f"{AGENT_PREFIX}{i}" for i in range(self.max_uavs)]
         self.agents: list[str] = []
         self._action_space = spaces.Discrete(NUM_ACTIONS)
         self._episode_rng = np.random.default_rng()
         self.last_step = None
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache  # noqa: B019  (PettingZoo's documented idiom: one space object per agent)
     def observation_space(self, agent: str) -> spaces.Space:
         return self.observation_builder.space
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache  # noqa: B019  (PettingZoo's documented idiom: one space object per agent)
     def action_space(self, agent: str) -> spaces.Space:
         return self._action_space
 

@@ -58,7 +58,9 @@ def outcome_code_hash() -> str:
         for module in OUTCOME_MODULES:
             spec = importlib.util.find_spec(module)
             if spec is None or spec.origin is None:
-                raise RuntimeError(f"evaluation cache: outcome module {module} not found (renamed? update OUTCOME_MODULES)")
+                raise RuntimeError(
+                    f"evaluation cache: outcome module {module} not found (renamed? update OUTCOME_MODULES)"
+                )
             digest.update(module.encode() + b"\0" + Path(spec.origin).read_bytes())
         _code_hash = digest.hexdigest()
     return _code_hash
@@ -70,8 +72,10 @@ def policy_fingerprint(policy) -> str | None:
     digest = hashlib.sha256()
     if isinstance(policy, DqnPolicy):
         builder = policy.builder
-        digest.update(f"dqn|{type(policy.network).__name__}|{type(builder).__name__}|{builder.config!r}|"
-                      f"{policy.precision}".encode())
+        digest.update(
+            f"dqn|{type(policy.network).__name__}|{type(builder).__name__}|{builder.config!r}|"
+            f"{policy.precision}".encode()
+        )
         for name, tensor in sorted(policy.network.state_dict().items()):
             digest.update(name.encode() + b"\0" + tensor.detach().cpu().contiguous().numpy().tobytes())
         return digest.hexdigest()
@@ -90,14 +94,23 @@ class EvaluationCache:
         self.hits = 0
         self.misses = 0
 
-    def key(self, grid_map, policy, episodes: int, seed: int, spec, world_config, missions_per_batch: int) -> str | None:
+    def key(
+        self, grid_map, policy, episodes: int, seed: int, spec, world_config, missions_per_batch: int
+    ) -> str | None:
         """The entry's name, or None when the policy is not cacheable."""
         fingerprint = policy_fingerprint(policy)
         if fingerprint is None:
             return None
-        parts = {"code": outcome_code_hash(), "map": grid_map.content_hash, "policy": fingerprint,
-                 "episodes": int(episodes), "seed": int(seed), "spec": repr(dataclasses.asdict(spec)),
-                 "world": repr(world_config), "batch": int(missions_per_batch)}
+        parts = {
+            "code": outcome_code_hash(),
+            "map": grid_map.content_hash,
+            "policy": fingerprint,
+            "episodes": int(episodes),
+            "seed": int(seed),
+            "spec": repr(dataclasses.asdict(spec)),
+            "world": repr(world_config),
+            "batch": int(missions_per_batch),
+        }
         return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:40]
 
     def load(self, key: str | None):
@@ -108,8 +121,9 @@ class EvaluationCache:
         path = self.folder / f"{key}.npz"
         try:
             with np.load(path, allow_pickle=False) as stored:
-                result = EvaluationResult(**{name: stored[name] for name in _ARRAYS},
-                                          info=json.loads(str(stored["info"])))
+                result = EvaluationResult(
+                    **{name: stored[name] for name in _ARRAYS}, info=json.loads(str(stored["info"]))
+                )
         except (OSError, ValueError, KeyError):
             self.misses += 1
             return None

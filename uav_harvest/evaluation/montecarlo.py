@@ -50,7 +50,7 @@ SCENARIO_PARAMETERS: dict[str, tuple[str, bool, str]] = {
     "data": ("device_data", False, "initial data per device D_k,init (data units)"),
     "flight_time": ("flight_time", True, "maximum flying time b0 (steps)"),
 }
-#: The paper's Fig. 8 parameter ranges (FACTS.md, "Evaluation"), as default sweep points.
+#: The paper's Fig. 8 parameter ranges (paper §VI-C, Fig. 8), as default sweep points.
 DEFAULT_SWEEP_VALUES: dict[str, tuple[float, ...]] = {
     "uavs": (1, 2, 3, 4),
     "devices": (3, 4, 6, 8, 10, 12, 14),
@@ -197,7 +197,7 @@ def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, 
                     world: World | None = None, los_table: np.ndarray | None = None,
                     world_config: WorldConfig | None = None, missions_per_batch: int = 250,
                     progress: bool = False, description: str = "evaluate",
-                    cache: "EvaluationCache | None" = None) -> EvaluationResult:
+                    cache: EvaluationCache | None = None) -> EvaluationResult:
     """Fly ``episodes`` random scenarios with ``policy`` (any object with ``act(state)``), greedy.
 
     ``world`` is reused when given (its state is replaced); otherwise one is built from ``los_table``
@@ -325,10 +325,11 @@ class SweepPoint:
 def sweep(grid_map: GridMap, policy, parameter: str, values: Sequence[float | int] | None, episodes: int, *,
           seed: int = 0, settings: dict[str, float | int] | None = None, world: World | None = None,
           los_table: np.ndarray | None = None, missions_per_batch: int = 250,
-          progress: bool = False, cache: "EvaluationCache | None" = None) -> list[SweepPoint]:
+          progress: bool = False, cache: EvaluationCache | None = None) -> list[SweepPoint]:
     """Evaluate at each value of one scenario parameter (paper Fig. 8); the same seeds for every point."""
     if parameter not in SCENARIO_PARAMETERS:
-        raise UserInputError(f"--sweep: unknown scenario parameter '{parameter}' (valid: {', '.join(SCENARIO_PARAMETERS)})")
+        valid = ", ".join(SCENARIO_PARAMETERS)
+        raise UserInputError(f"--sweep: unknown scenario parameter '{parameter}' (valid: {valid})")
     settings = dict(settings or {})
     if parameter in settings:
         raise UserInputError(f"--sweep {parameter}: the parameter is also fixed with --set")
@@ -340,22 +341,37 @@ def sweep(grid_map: GridMap, policy, parameter: str, values: Sequence[float | in
     points = []
     for value in values:
         spec = scenario_spec(grid_map, {**settings, parameter: value})
-        result = evaluate_policy(grid_map, policy, episodes, seed=seed, spec=spec, world=world,
-                                 missions_per_batch=missions_per_batch, progress=progress,
-                                 description=f"{parameter}={value:g}", cache=cache)
+        result = evaluate_policy(
+            grid_map,
+            policy,
+            episodes,
+            seed=seed,
+            spec=spec,
+            world=world,
+            missions_per_batch=missions_per_batch,
+            progress=progress,
+            description=f"{parameter}={value:g}",
+            cache=cache,
+        )
         result.info[parameter] = value
         points.append(SweepPoint(value, bool(low <= value <= high), result))
     return points
 
 
-def plot_sweep(grid_map: GridMap, parameter: str, points: Sequence[SweepPoint], path: str | Path,
-               policy_label: str) -> None:
+def plot_sweep(
+    grid_map: GridMap, parameter: str, points: Sequence[SweepPoint], path: str | Path, policy_label: str
+) -> None:
     """Paper Fig. 8: cral (with its 95 % band) over the parameter; solid inside the training range, dashed outside."""
     plot_sweeps(grid_map, parameter, {policy_label: points}, path, title=policy_label)
 
 
-def plot_sweeps(grid_map: GridMap, parameter: str, series: dict[str, Sequence[SweepPoint]], path: str | Path,
-                title: str | None = None) -> None:
+def plot_sweeps(
+    grid_map: GridMap,
+    parameter: str,
+    series: dict[str, Sequence[SweepPoint]],
+    path: str | Path,
+    title: str | None = None,
+) -> None:
     """Paper Fig. 8 for several policies on one axis: per policy (label -> its sweep points) the cral
     with its 95 % band, solid between points inside the training range, dashed where a segment
     leaves it, filled markers inside and open markers outside."""
@@ -379,21 +395,23 @@ def plot_sweeps(grid_map: GridMap, parameter: str, series: dict[str, Sequence[Sw
         axes.fill_between(x, band[:, 0], band[:, 1], color=color, alpha=0.15, linewidth=0)
         for index in range(len(x) - 1):
             both_inside = inside[index] and inside[index + 1]
-            axes.plot(x[index:index + 2], y[index:index + 2], color=color, linestyle="-" if both_inside else "--")
+            axes.plot(x[index : index + 2], y[index : index + 2], color=color, linestyle="-" if both_inside else "--")
         axes.plot(x[inside], y[inside], "o", color=color)
         axes.plot(x[~inside], y[~inside], "o", color=color, markerfacecolor="white")
         handles.append(Line2D([], [], color=color, marker="o", label=label))
-    handles += [Line2D([], [], color="0.3", linestyle="-", label="training range"),
-                Line2D([], [], color="0.3", linestyle="--", marker="o", markerfacecolor="white",
-                       label="outside training range"),
-                Patch(color="0.3", alpha=0.15, label="95 % interval")]
+    handles += [
+        Line2D([], [], color="0.3", linestyle="-", label="training range"),
+        Line2D(
+            [], [], color="0.3", linestyle="--", marker="o", markerfacecolor="white", label="outside training range"
+        ),
+        Patch(color="0.3", alpha=0.15, label="95 % interval"),
+    ]
     low, high = training_range(grid_map, parameter)
     axes.set_xlabel(SCENARIO_PARAMETERS[parameter][2])
     axes.set_ylabel("collection ratio and landed (%)")
     axes.set_ylim(0, 103)  # room for markers at 100 %
     heading = f"{grid_map.name}: {title}" if title else grid_map.name
-    axes.set_title(f"{heading}\n{episodes} episodes per point, training range {low:g}..{high:g}",
-                   fontsize=8, wrap=True)
+    axes.set_title(f"{heading}\n{episodes} episodes per point, training range {low:g}..{high:g}", fontsize=8, wrap=True)
     if SCENARIO_PARAMETERS[parameter][1]:
         from matplotlib.ticker import MaxNLocator  # deferred: matplotlib
 

@@ -70,22 +70,36 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
     size = target.stat().st_size
     if size > MAX_SHIPPED_BYTES:
         target.unlink()
-        raise UserInputError(f"{source}: the policy file is {size / 1e6:.1f} MB, over the {MAX_SHIPPED_BYTES / 1e6:.0f} MB "
-                             "a shipped policy may take")
+        raise UserInputError(
+            f"{source}: the policy file is {size / 1e6:.1f} MB, over the {MAX_SHIPPED_BYTES / 1e6:.0f} MB "
+            "a shipped policy may take"
+        )
     results = {}
-    flown = ((load_policy_file(target, grid_map), return_reserve),
-             (baseline_policy("greedy", grid_map), None))
+    flown = ((load_policy_file(target, grid_map), return_reserve), (baseline_policy("greedy", grid_map), None))
     for label, (candidate, reserve) in zip(("evaluation", "greedy_evaluation"), flown):
-        summary = evaluate_policy(grid_map, candidate, episodes, seed=seed, progress=progress,
-                                  world_config=WorldConfig(return_reserve=reserve),
-                                  description=f"{label.split('_')[0]} ({episodes} scenarios)").summary()
-        results[label] = {key: summary[key] for key in ("episodes", "successful_landing", "collection_ratio", "cral",
-                                                        "ci95")} | {"seed": seed, "return_reserve": reserve}
+        summary = evaluate_policy(
+            grid_map,
+            candidate,
+            episodes,
+            seed=seed,
+            progress=progress,
+            world_config=WorldConfig(return_reserve=reserve),
+            description=f"{label.split('_')[0]} ({episodes} scenarios)",
+        ).summary()
+        results[label] = {
+            key: summary[key] for key in ("episodes", "successful_landing", "collection_ratio", "cral", "ci95")
+        } | {"seed": seed, "return_reserve": reserve}
     metadata = {
-        "map": grid_map.name, "map_hash": grid_map.content_hash, "file": str(target), "size_bytes": size,
-        "source": str(source), "training": training, "return_reserve": return_reserve, **results,
+        "map": grid_map.name,
+        "map_hash": grid_map.content_hash,
+        "file": str(target),
+        "size_bytes": size,
+        "source": str(source),
+        "training": training,
+        "return_reserve": return_reserve,
+        **results,
         "package_version": uav_harvest.__version__,
-        "shipped_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "shipped_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": command,
     }
     if recipe is not None:

@@ -255,8 +255,10 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | N
 def check_kind(path: Path, found: str, expected: str | None) -> None:
     """Refuse a policy of another observation kind than ``expected`` (None: any)."""
     if expected is not None and found != expected:
-        raise UserInputError(f"{path}: holds a {_KIND_NAMES.get(found, found)} policy ({_KIND_NETWORKS.get(found, '?')}), "
-                             f"expected a {_KIND_NAMES.get(expected, expected)} one (observation.kind {expected})")
+        raise UserInputError(
+            f"{path}: holds a {_KIND_NAMES.get(found, found)} policy ({_KIND_NETWORKS.get(found, '?')}), "
+            f"expected a {_KIND_NAMES.get(expected, expected)} one (observation.kind {expected})"
+        )
 
 
 # --- helpers -------------------------------------------------------------------------------------
@@ -276,11 +278,13 @@ def _torch_load(path: Path, what: str) -> Any:
             text = str(error)
             wanted = re.search(r"GLOBAL (\S+)", text)
             if wanted:
-                raise UserInputError(f"{path}: not a readable {what}: it asks to load the Python object "
-                                     f"{wanted.group(1)}, which is never loaded (it could run code)") from None
+                raise UserInputError(
+                    f"{path}: not a readable {what}: it asks to load the Python object "
+                    f"{wanted.group(1)}, which is never loaded (it could run code)"
+                ) from None
             detail = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", text)
-            raise UserInputError(f"{path}: not a readable {what}: not a torch checkpoint file"
-                                 + (f" ({detail.group(1).strip()[:200]})" if detail else "")) from None
+            raise UserInputError(
+                f"{path}: not a readable {what}: not a torch checkpoint file"
+                + (f" ({detail.group(1).strip()[:200]})" if detail else "")
+            ) from None
         raise UserInputError(f"{path}: not a readable {what} ({type(error).__name__}: {first_line[:200]})") from None
-
-

@@ -1,6 +1,6 @@
 """Hyper-parameters of the DDQN learner and of the observation, loaded from YAML.
 
-Defaults are the paper's / reference implementation's values (``FACTS.md``, "Training"); the
+Defaults are the paper's / reference implementation's values (paper §V and Table "DDQN Hyperparameters"); the
 bundled ``config/learning.yaml`` repeats them so users can see and edit them. Unknown keys and bad
 values raise :class:`~uav_harvest.errors.UserInputError` naming the file and the key.
 """
@@ -103,7 +103,8 @@ class DemonstrationConfig:
 
 @dataclass(frozen=True)
 class LearningConfig:
-    """DDQN training hyper-parameters (paper Sec. V, Table "DDQN Hyperparameters"; FACTS.md)."""
+    """DDQN training hyper-parameters (paper Sec. V, Table "DDQN Hyperparameters"; the reference
+    implementation's values)."""
 
     double_dqn: bool = True  # False: the DQN target with max over the target network
     loss: Literal["mse", "huber"] = "mse"
@@ -147,17 +148,29 @@ class LearningConfig:
         _require(self.n_step >= 1, "n_step", "an integer >= 1", self.n_step)
         _require(self.softmax_temperature > 0, "softmax_temperature", "a number > 0", self.softmax_temperature)
         _require(self.replay_capacity >= 1, "replay_capacity", "an integer >= 1", self.replay_capacity)
-        _require(0 <= self.replay_prefill <= self.replay_capacity, "replay_prefill",
-                 f"an integer in [0, replay_capacity = {self.replay_capacity}]", self.replay_prefill)
+        _require(
+            0 <= self.replay_prefill <= self.replay_capacity,
+            "replay_prefill",
+            f"an integer in [0, replay_capacity = {self.replay_capacity}]",
+            self.replay_prefill,
+        )
         _require(self.updates_per_step >= 0, "updates_per_step", "an integer >= 0", self.updates_per_step)
-        _require(self.training_steps is None or self.training_steps >= 1, "training_steps",
-                 "an integer >= 1 or null", self.training_steps)
+        _require(
+            self.training_steps is None or self.training_steps >= 1,
+            "training_steps",
+            "an integer >= 1 or null",
+            self.training_steps,
+        )
         _require(self.parallel_missions >= 1, "parallel_missions", "an integer >= 1", self.parallel_missions)
         _require(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)
         _require(self.eval_every >= 0, "eval_every", "an integer >= 0", self.eval_every)
         _require(self.eval_episodes >= 1, "eval_episodes", "an integer >= 1", self.eval_episodes)
-        _require(self.return_reserve is None or self.return_reserve >= 0, "return_reserve",
-                 "an integer >= 0 or null", self.return_reserve)
+        _require(
+            self.return_reserve is None or self.return_reserve >= 0,
+            "return_reserve",
+            "an integer >= 0 or null",
+            self.return_reserve,
+        )
 
     def training_steps_for(self, map_name: str) -> int:
         """``training_steps`` or, when null, the paper's length for ``map_name``."""
@@ -166,14 +179,15 @@ class LearningConfig:
         if map_name not in PAPER_TRAINING_STEPS:
             raise UserInputError(
                 f"learning config: training_steps is null and map '{map_name}' has no paper default "
-                f"(known: {', '.join(PAPER_TRAINING_STEPS)}); set training_steps")
+                f"(known: {', '.join(PAPER_TRAINING_STEPS)}); set training_steps"
+            )
         return PAPER_TRAINING_STEPS[map_name]
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (YAML / checkpoint friendly)."""
         return dataclasses.asdict(self)
 
-    def replace(self, **changes: Any) -> "LearningConfig":
+    def replace(self, **changes: Any) -> LearningConfig:
         return dataclasses.replace(self, **changes)
 
 

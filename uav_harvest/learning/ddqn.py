@@ -41,7 +41,7 @@ class TrainingBatch:
     @classmethod
     def from_sample(cls, sample: ReplaySample, builder: ObservationEncoder,
                     device: str | torch.device | None = None, demonstrations: int = 0,
-                    action_weights: np.ndarray | None = None, discount: float = 1.0) -> "TrainingBatch":
+                    action_weights: np.ndarray | None = None, discount: float = 1.0) -> TrainingBatch:
         """The network inputs of ``sample``; its last ``demonstrations`` rows are demonstrations, their
         margin-loss weight ``action_weights[a]`` (per action; 1.0 when omitted); rows of k > 1 steps
         bootstrap with ``discount``^k."""

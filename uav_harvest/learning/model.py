@@ -1,4 +1,4 @@
-"""The Q-network (paper Fig. "DQN architecture"; exact sizes in FACTS.md, "Network").
+"""The Q-network (paper Fig. "DQN architecture"; paper §V-D; parameter counts verified in test/core/test_model.py).
 
 Each map branch: Conv2d(6 -> 16, 5 x 5, valid) ReLU, Conv2d(16 -> 16, 5 x 5, valid) ReLU, flatten.
 Head: concat(global, local, scalar flight time) -> 3 x (Dense 256, ReLU) -> Dense 6 (Q-values).
@@ -36,7 +36,9 @@ def branch_output_size(shape: Sequence[int], kernels: int = 16, kernel_size: int
     """Flattened size after ``layers`` valid convolutions."""
     sides = [side - layers * (kernel_size - 1) for side in shape]
     if min(sides) < 1:
-        raise ValueError(f"a {tuple(shape)} map is too small for {layers} valid {kernel_size}x{kernel_size} convolutions")
+        raise ValueError(
+            f"a {tuple(shape)} map is too small for {layers} valid {kernel_size}x{kernel_size} convolutions"
+        )
     return kernels * sides[0] * sides[1]
 
 
@@ -50,15 +52,26 @@ def dense_head(inputs: int, hidden: int = 256, layers: int = 3, outputs: int = N
 class QNetwork(nn.Module):
     """Q(o, .) from a global map [B, 6, Gx, Gy], a local map [B, 6, l, l] and the flight time [B, 1]."""
 
-    def __init__(self, global_shape: Sequence[int], local_size: int = 17, kernels: int = 16,
-                 kernel_size: int = 5, conv_layers: int = 2, hidden: int = 256, hidden_layers: int = 3) -> None:
+    def __init__(
+        self,
+        global_shape: Sequence[int],
+        local_size: int = 17,
+        kernels: int = 16,
+        kernel_size: int = 5,
+        conv_layers: int = 2,
+        hidden: int = 256,
+        hidden_layers: int = 3,
+    ) -> None:
         super().__init__()
         self.global_shape = tuple(int(s) for s in global_shape)
         self.local_size = int(local_size)
         self.global_branch = conv_branch(NUM_MAP_CHANNELS, kernels, kernel_size, conv_layers)
         self.local_branch = conv_branch(NUM_MAP_CHANNELS, kernels, kernel_size, conv_layers)
-        features = (branch_output_size(self.global_shape, kernels, kernel_size, conv_layers)
-                    + branch_output_size((local_size, local_size), kernels, kernel_size, conv_layers) + 1)
+        features = (
+            branch_output_size(self.global_shape, kernels, kernel_size, conv_layers)
+            + branch_output_size((local_size, local_size), kernels, kernel_size, conv_layers)
+            + 1
+        )
         self.head = dense_head(features, hidden, hidden_layers)
 
     def forward(self, global_map: torch.Tensor, local_map: torch.Tensor, flight_time: torch.Tensor) -> torch.Tensor:
@@ -66,21 +79,31 @@ class QNetwork(nn.Module):
         return self.head(features)
 
     def example_inputs(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return (torch.zeros(batch, NUM_MAP_CHANNELS, *self.global_shape),
-                torch.zeros(batch, NUM_MAP_CHANNELS, self.local_size, self.local_size),
-                torch.zeros(batch, 1))
+        return (
+            torch.zeros(batch, NUM_MAP_CHANNELS, *self.global_shape),
+            torch.zeros(batch, NUM_MAP_CHANNELS, self.local_size, self.local_size),
+            torch.zeros(batch, 1),
+        )
 
 
 class SingleMapQNetwork(nn.Module):
     """The same conv stack and head on one map [B, 6, X, Y] plus the flight time (Table 2 baselines)."""
 
-    def __init__(self, map_shape: Sequence[int], kernels: int = 16, kernel_size: int = 5, conv_layers: int = 2,
-                 hidden: int = 256, hidden_layers: int = 3) -> None:
+    def __init__(
+        self,
+        map_shape: Sequence[int],
+        kernels: int = 16,
+        kernel_size: int = 5,
+        conv_layers: int = 2,
+        hidden: int = 256,
+        hidden_layers: int = 3,
+    ) -> None:
         super().__init__()
         self.map_shape = tuple(int(s) for s in map_shape)
         self.branch = conv_branch(NUM_MAP_CHANNELS, kernels, kernel_size, conv_layers)
-        self.head = dense_head(branch_output_size(self.map_shape, kernels, kernel_size, conv_layers) + 1,
-                               hidden, hidden_layers)
+        self.head = dense_head(
+            branch_output_size(self.map_shape, kernels, kernel_size, conv_layers) + 1, hidden, hidden_layers
+        )
 
     def forward(self, full_map: torch.Tensor, flight_time: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([self.branch(full_map), flight_time], dim=1))

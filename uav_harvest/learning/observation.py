@@ -8,7 +8,7 @@ For agent i of a mission the paper's observation o_i(t) is
   as in the paper's equation and a 'valid' average pooling),
 * its own remaining flight time b_i(t) as a scalar.
 
-Channels, in the network's input order (FACTS.md, "Network"):
+Channels, in the network's input order (paper §IV-B):
 
 0. NFZ + tall buildings (Z), padded with 1 outside the grid,
 1. link-blocking cells (B = all buildings), padded with 1,
@@ -55,11 +55,11 @@ class Observation:
     def __len__(self) -> int:
         return int(self.flight_time.shape[0])
 
-    def select(self, index: np.ndarray | slice) -> "Observation":
+    def select(self, index: np.ndarray | slice) -> Observation:
         return Observation(self.global_map[index], self.local_map[index], self.flight_time[index])
 
     @staticmethod
-    def concatenate(parts: list["Observation"]) -> "Observation":
+    def concatenate(parts: list[Observation]) -> Observation:
         return Observation(
             np.concatenate([p.global_map for p in parts]),
             np.concatenate([p.local_map for p in parts]),
@@ -77,7 +77,8 @@ class Observation:
         )
 
     def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The same inputs as float32 arrays (no copy): what :class:`~uav_harvest.policy.onnx_runtime.CpuPolicy` takes."""
+        """The same inputs as float32 arrays (no copy): what
+        :class:`~uav_harvest.policy.onnx_runtime.CpuPolicy` takes."""
         return self.global_map, self.local_map, self.flight_time[:, None]
 
 
@@ -106,16 +107,24 @@ class ObservationEncoder(Protocol):
     def network(self): ...
 
 
-def observation_encoder(grid_map: GridMap, config: ObservationConfig | None = None, max_uavs: int | None = None,
-                        max_devices: int | None = None) -> "ObservationBuilder | ScalarObservationBuilder":
+def observation_encoder(
+    grid_map: GridMap,
+    config: ObservationConfig | None = None,
+    max_uavs: int | None = None,
+    max_devices: int | None = None,
+) -> ObservationBuilder | ScalarObservationBuilder:
     """The encoder of ``config.kind`` on ``grid_map``; a scalar one holds ``max_uavs`` / ``max_devices``
     slots (default: the largest scenario of the map's ranges, as the trainer's replay memory)."""
     config = config if config is not None else ObservationConfig()
     if config.kind == "maps":
         return ObservationBuilder(grid_map, config)
     ranges = grid_map.scenario_ranges
-    return ScalarObservationBuilder(grid_map, config, int(max_uavs if max_uavs is not None else ranges.uavs[1]),
-                                    int(max_devices if max_devices is not None else ranges.devices[1]))
+    return ScalarObservationBuilder(
+        grid_map,
+        config,
+        int(max_uavs if max_uavs is not None else ranges.uavs[1]),
+        int(max_devices if max_devices is not None else ranges.devices[1]),
+    )
 
 
 def active_agents(batch: MissionBatch) -> np.ndarray:
@@ -139,7 +148,8 @@ class ObservationBuilder:
         if self.local_size > min(self.centered_shape) or min(self.global_shape) < 1:
             raise UserInputError(
                 f"map '{grid_map.name}' ({width} x {height}) is too small for local_size {self.local_size} "
-                f"and global_pool {self.global_pool}")
+                f"and global_pool {self.global_pool}"
+            )
         # Paper f_local: x_ij = b_{i + M - ceil(l/2), ...}; the same offset per axis.
         self.local_offset = (width - (self.local_size + 1) // 2, height - (self.local_size + 1) // 2)
 
@@ -156,7 +166,7 @@ class ObservationBuilder:
     def _precompute_static(self) -> tuple[np.ndarray, np.ndarray]:
         # Centering on cell (x, y) is the window padded[:, x : x + 2W-1, y : y + 2H-1].
         width, height = self.map_shape
-        l, g = self.local_size, self.global_pool
+        l, g = self.local_size, self.global_pool  # noqa: E741  (the paper's l and g, §IV-A)
         gx, gy = self.global_shape
         x = np.arange(width)[:, None, None, None, None]
         y = np.arange(height)[None, :, None, None, None]
@@ -191,11 +201,14 @@ class ObservationBuilder:
         flight_shown = _flight_time_entries(batch, include_inactive=cfg.flight_time_map == "all", active=active)
         uav_cell = batch.uav_cell[missions]
         entry_cells = np.concatenate([uav_cell, uav_cell, batch.device_cell[missions]], axis=1)  # [A, E, 2]
-        entry_values = np.concatenate([
-            np.ones(uav_cell.shape[:2]),
-            batch.flight_time_left[missions] / cfg.flight_time_divisor,
-            batch.device_data_left[missions] / cfg.data_divisor,
-        ], axis=1)
+        entry_values = np.concatenate(
+            [
+                np.ones(uav_cell.shape[:2]),
+                batch.flight_time_left[missions] / cfg.flight_time_divisor,
+                batch.device_data_left[missions] / cfg.data_divisor,
+            ],
+            axis=1,
+        )
         entry_present = np.concatenate([active[missions], flight_shown[missions], batch.device_mask[missions]], axis=1)
         entry_channels = self._entry_channels(active.shape[1], batch.device_mask.shape[1])
 
@@ -208,8 +221,13 @@ class ObservationBuilder:
 
         in_global = centered // self.global_pool
         agent, entry = np.nonzero(entry_present & (in_global < self._global_shape).all(axis=-1))
-        _scatter_add(global_map, agent, entry_channels[entry], in_global[agent, entry],
-                     entry_values[agent, entry] / self.global_pool**2)
+        _scatter_add(
+            global_map,
+            agent,
+            entry_channels[entry],
+            in_global[agent, entry],
+            entry_values[agent, entry] / self.global_pool**2,
+        )
 
         flight_time = (batch.flight_time_left[missions, uavs] / cfg.flight_time_divisor).astype(np.float32)
         return Observation(global_map, local_map, flight_time)
@@ -218,8 +236,10 @@ class ObservationBuilder:
         """Channel of every entry: the UAV slots (active UAVs), again (flight time), the device slots."""
         key = (num_uav_slots, num_device_slots)
         if key not in self._channels_by_slots:
-            self._channels_by_slots[key] = np.repeat([CHANNEL_ACTIVE_UAVS, CHANNEL_FLIGHT_TIME, CHANNEL_DEVICE_DATA],
-                                                     [num_uav_slots, num_uav_slots, num_device_slots])
+            self._channels_by_slots[key] = np.repeat(
+                [CHANNEL_ACTIVE_UAVS, CHANNEL_FLIGHT_TIME, CHANNEL_DEVICE_DATA],
+                [num_uav_slots, num_uav_slots, num_device_slots],
+            )
         return self._channels_by_slots[key]
 
     def build_active(self, batch: MissionBatch) -> tuple[Observation, np.ndarray]:
@@ -263,12 +283,15 @@ def _flight_time_entries(batch: MissionBatch, include_inactive: bool, active: np
     # beats[n, i, j]: UAV j has priority over UAV i (lexicographic on active, time left, index).
     a_i, a_j = active[:, :, None], active[:, None, :]
     t_i, t_j = time_left[:, :, None], time_left[:, None, :]
-    beats = (a_j > a_i) | ((a_j == a_i) & ((t_j > t_i) | ((t_j == t_i) & (index[None, None, :] > index[None, :, None]))))
+    beats = (a_j > a_i) | (
+        (a_j == a_i) & ((t_j > t_i) | ((t_j == t_i) & (index[None, None, :] > index[None, :, None])))
+    )
     return shown & ~(same_cell & beats).any(axis=2)
 
 
-def _scatter_add(target: np.ndarray, agent: np.ndarray, channel: np.ndarray, cell: np.ndarray,
-                 value: np.ndarray) -> None:
+def _scatter_add(
+    target: np.ndarray, agent: np.ndarray, channel: np.ndarray, cell: np.ndarray, value: np.ndarray
+) -> None:
     """target[agent, channel, cell_x, cell_y] += value, summing repeated indices."""
     flat = np.ravel_multi_index((agent, channel, cell[:, 0], cell[:, 1]), target.shape)
     np.add.at(target.reshape(-1), flat, value.astype(target.dtype))
@@ -282,9 +305,15 @@ def scalar_observation_size(max_uavs: int, max_devices: int) -> int:
     return 3 + 4 * max_uavs + 3 * max_devices
 
 
-def build_scalar_observations(batch: MissionBatch, agents: np.ndarray, map_size: int, max_uavs: int,
-                              max_devices: int, config: ObservationConfig | None = None,
-                              relative: bool = False) -> np.ndarray:
+def build_scalar_observations(
+    batch: MissionBatch,
+    agents: np.ndarray,
+    map_size: int,
+    max_uavs: int,
+    max_devices: int,
+    config: ObservationConfig | None = None,
+    relative: bool = False,
+) -> np.ndarray:
     """Concatenated scalar observation, float32 [A, 3 + 4 * max_uavs + 3 * max_devices].
 
     Layout (the paper's O_scalar): ego (x, y, flight time), then per UAV slot (x, y, flight time,
@@ -300,7 +329,8 @@ def build_scalar_observations(batch: MissionBatch, agents: np.ndarray, map_size:
     if num_uavs > max_uavs or num_devices > max_devices:
         raise UserInputError(
             f"scalar observation holds {max_uavs} UAVs and {max_devices} devices; the batch has "
-            f"{num_uavs} and {num_devices}")
+            f"{num_uavs} and {num_devices}"
+        )
     scale = float(map_size)
     ego = batch.uav_cell[missions, uavs].astype(np.float64)
     origin = ego if relative else np.zeros_like(ego)
@@ -332,11 +362,11 @@ class ScalarObservation:
     def __len__(self) -> int:
         return int(self.values.shape[0])
 
-    def select(self, index: np.ndarray | slice) -> "ScalarObservation":
+    def select(self, index: np.ndarray | slice) -> ScalarObservation:
         return ScalarObservation(self.values[index])
 
     @staticmethod
-    def concatenate(parts: list["ScalarObservation"]) -> "ScalarObservation":
+    def concatenate(parts: list[ScalarObservation]) -> ScalarObservation:
         return ScalarObservation(np.concatenate([p.values for p in parts]))
 
     def to_torch(self, device: str | None = None):
@@ -365,8 +395,11 @@ class ScalarObservationBuilder:
         self.input_size = scalar_observation_size(self.max_uavs, self.max_devices)
 
     def build(self, batch: MissionBatch, agents: np.ndarray) -> ScalarObservation:
-        return ScalarObservation(build_scalar_observations(batch, agents, self.map_size, self.max_uavs,
-                                                           self.max_devices, self.config, self.relative))
+        return ScalarObservation(
+            build_scalar_observations(
+                batch, agents, self.map_size, self.max_uavs, self.max_devices, self.config, self.relative
+            )
+        )
 
     def build_active(self, batch: MissionBatch) -> tuple[ScalarObservation, np.ndarray]:
         agents = active_agents(batch)

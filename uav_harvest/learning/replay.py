@@ -63,7 +63,7 @@ class ReplaySample:
         return int(self.index.shape[0])
 
     @staticmethod
-    def concatenate(samples: "list[ReplaySample]") -> "ReplaySample":
+    def concatenate(samples: list[ReplaySample]) -> ReplaySample:
         """One minibatch of the rows of ``samples`` in order (e.g. own experience, then demonstrations)."""
         return ReplaySample(
             index=np.concatenate([s.index for s in samples]),

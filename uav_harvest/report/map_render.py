@@ -80,14 +80,17 @@ def legend_handles(shadow: bool = False) -> list[Any]:
     """Patches for the map layers (and the shadow overlay); callers may append their own entries."""
     from matplotlib.patches import Patch  # deferred: matplotlib
 
-    handles = [Patch(facecolor=LAYER_COLORS[name], edgecolor="0.3", label=label) for name, label in LAYER_LABELS.items()]
+    handles = [
+        Patch(facecolor=LAYER_COLORS[name], edgecolor="0.3", label=label) for name, label in LAYER_LABELS.items()
+    ]
     if shadow:
         handles.append(Patch(facecolor=(*SHADOW_COLOR, SHADOW_MAX_ALPHA / 2), edgecolor="0.3", label=SHADOW_LABEL))
     return handles
 
 
-def draw_map(ax: Axes, grid_map: GridMap, shadow: bool | np.ndarray = False, legend: bool = True,
-             cell_grid: bool | None = None) -> list[Any]:
+def draw_map(
+    ax: Axes, grid_map: GridMap, shadow: bool | np.ndarray = False, legend: bool = True, cell_grid: bool | None = None
+) -> list[Any]:
     """Draw the map layers on ``ax`` in ENU orientation (north up) with cell coordinates.
 
     ``shadow``: False, True (sum over all device-eligible cells) or int [n, 2] device cells whose
@@ -100,8 +103,9 @@ def draw_map(ax: Axes, grid_map: GridMap, shadow: bool | np.ndarray = False, leg
     show_shadow = shadow is not False and shadow is not None
     if show_shadow:
         device_cells = None if shadow is True else np.asarray(shadow)
-        ax.imshow(shadow_image(grid_map, device_cells), origin="lower", extent=extent, interpolation="nearest",
-                  zorder=1)
+        ax.imshow(
+            shadow_image(grid_map, device_cells), origin="lower", extent=extent, interpolation="nearest", zorder=1
+        )
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     ax.set_aspect("equal")

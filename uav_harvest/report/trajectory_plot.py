@@ -98,11 +98,19 @@ def plot_mission(grid_map: GridMap, trace: MissionTrace, path: str | Path, title
     handles = draw_map(ax, grid_map, shadow=trace.device_cells if len(trace.device_cells) else False, legend=False)
     colors = device_colors(len(trace.device_cells))
 
-    for k, (cell, initial, left) in enumerate(zip(trace.device_cells, trace.device_data_initial, trace.device_data_left)):
+    for k, (cell, initial, left) in enumerate(
+        zip(trace.device_cells, trace.device_data_initial, trace.device_data_left)
+    ):
         ax.scatter(cell[0], cell[1], marker="^", s=110, color=colors[k], edgecolors="black", linewidths=0.8, zorder=6)
-        ax.annotate(f"{initial - left:.1f}/{initial:.1f}", (cell[0], cell[1]), xytext=(4, 5),
-                    textcoords="offset points", fontsize=7, zorder=7,
-                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "alpha": 0.7, "lw": 0})
+        ax.annotate(
+            f"{initial - left:.1f}/{initial:.1f}",
+            (cell[0], cell[1]),
+            xytext=(4, 5),
+            textcoords="offset points",
+            fontsize=7,
+            zorder=7,
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "alpha": 0.7, "lw": 0},
+        )
 
     for uav in range(trace.uav_cells.shape[1]):
         cells = trace.uav_cells[:, uav]
@@ -116,34 +124,94 @@ def plot_mission(grid_map: GridMap, trace: MissionTrace, path: str | Path, title
                 if device >= 0:
                     ax.scatter(start[0], start[1], s=16, color=color, zorder=5)
             else:
-                ax.plot([start[0], end[0]], [start[1], end[1]], color=color, linewidth=2.2,
-                        linestyle="-" if device >= 0 else (0, (2, 1.5)), solid_capstyle="round", zorder=4)
-        ax.scatter(cells[0, 0], cells[0, 1], marker="s", s=70, facecolors="none", edgecolors="black",
-                   linewidths=1.6, zorder=8)
+                ax.plot(
+                    [start[0], end[0]],
+                    [start[1], end[1]],
+                    color=color,
+                    linewidth=2.2,
+                    linestyle="-" if device >= 0 else (0, (2, 1.5)),
+                    solid_capstyle="round",
+                    zorder=4,
+                )
+        ax.scatter(
+            cells[0, 0], cells[0, 1], marker="s", s=70, facecolors="none", edgecolors="black", linewidths=1.6, zorder=8
+        )
         final_status = trace.uav_status[-1, uav]
         end_marker = {UavStatus.LANDED: "v", UavStatus.CRASHED: "X"}.get(UavStatus(final_status), "o")
-        ax.scatter(cells[-1, 0], cells[-1, 1], marker=end_marker, s=80, color="white", edgecolors="black",
-                   linewidths=1.4, zorder=8)
-        ax.annotate(f"UAV {uav}: {trace.collected_per_uav[uav]:.1f}", (cells[0, 0], cells[0, 1]), xytext=(-6, -14),
-                    textcoords="offset points", fontsize=7, zorder=9)
+        ax.scatter(
+            cells[-1, 0],
+            cells[-1, 1],
+            marker=end_marker,
+            s=80,
+            color="white",
+            edgecolors="black",
+            linewidths=1.4,
+            zorder=8,
+        )
+        ax.annotate(
+            f"UAV {uav}: {trace.collected_per_uav[uav]:.1f}",
+            (cells[0, 0], cells[0, 1]),
+            xytext=(-6, -14),
+            textcoords="offset points",
+            fontsize=7,
+            zorder=9,
+        )
 
-    handles = [*handles,
-               Line2D([], [], marker="^", linestyle="", markerfacecolor=colors[0] if colors else "green",
-                      markeredgecolor="black", markersize=8, label="IoT device (collected/initial data)"),
-               Line2D([], [], marker="s", linestyle="", markerfacecolor="none", markeredgecolor="black",
-                      markersize=8, label="Start position"),
-               Line2D([], [], marker="v", linestyle="", markerfacecolor="white", markeredgecolor="black",
-                      markersize=8, label="Landing position (X: crashed)"),
-               Line2D([], [], color=colors[0] if colors else "green", linewidth=2.2,
-                      label="UAV movement while comm. with device of that colour"),
-               Line2D([], [], marker="o", linestyle="", color=colors[0] if colors else "green", markersize=4,
-                      label="Hovering while comm. with that device"),
-               Line2D([], [], color=NO_COMM_COLOR, linewidth=2.2, linestyle=(0, (2, 1.5)),
-                      label="Actions without comm."),
-               ]
+    handles = [
+        *handles,
+        Line2D(
+            [],
+            [],
+            marker="^",
+            linestyle="",
+            markerfacecolor=colors[0] if colors else "green",
+            markeredgecolor="black",
+            markersize=8,
+            label="IoT device (collected/initial data)",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="s",
+            linestyle="",
+            markerfacecolor="none",
+            markeredgecolor="black",
+            markersize=8,
+            label="Start position",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="v",
+            linestyle="",
+            markerfacecolor="white",
+            markeredgecolor="black",
+            markersize=8,
+            label="Landing position (X: crashed)",
+        ),
+        Line2D(
+            [],
+            [],
+            color=colors[0] if colors else "green",
+            linewidth=2.2,
+            label="UAV movement while comm. with device of that colour",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="",
+            color=colors[0] if colors else "green",
+            markersize=4,
+            label="Hovering while comm. with that device",
+        ),
+        Line2D([], [], color=NO_COMM_COLOR, linewidth=2.2, linestyle=(0, (2, 1.5)), label="Actions without comm."),
+    ]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small", frameon=False)
-    summary = (f"collection ratio {trace.collection_ratio:.1%}, "
-               f"{'all landed' if trace.all_landed else 'NOT all landed'}, {trace.steps} steps")
+    summary = (
+        f"collection ratio {trace.collection_ratio:.1%}, "
+        f"{'all landed' if trace.all_landed else 'NOT all landed'}, {trace.steps} steps"
+    )
     ax.set_title(f"{title}\n{summary}" if title else summary, fontsize=10)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

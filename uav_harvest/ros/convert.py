@@ -35,7 +35,7 @@ from uav_harvest_msgs.msg import (  # noqa: E402  (ROS side only)
 )
 from uav_harvest_msgs.msg import Scenario as ScenarioMsg  # noqa: E402
 
-#: Flying altitude (m) of the channel model (FACTS.md: 10 m); ChannelConfig.uav_altitude_m.
+#: Flying altitude (m) of the channel model (paper §II-A: 10 m); ChannelConfig.uav_altitude_m.
 DEFAULT_ALTITUDE = 10.0
 
 CELL_FREE = MissionDescription.CELL_FREE
@@ -109,9 +109,15 @@ def world_state_from_msg(message: WorldState) -> MissionBatch:
         flight_time_left=np.array([[u.flight_time_left for u in message.uavs]], dtype=np.int32).reshape(1, num_uavs),
         uav_status=np.array([[u.status for u in message.uavs]], dtype=np.int8).reshape(1, num_uavs),
         uav_mask=np.ones((1, num_uavs), dtype=bool),
-        device_cell=np.array([[d.cell_x, d.cell_y] for d in message.devices], dtype=np.int32).reshape(1, num_devices, 2),
-        device_data_initial=np.array([[d.data_initial for d in message.devices]], dtype=np.float64).reshape(1, num_devices),
-        device_data_left=np.array([[d.data_remaining for d in message.devices]], dtype=np.float64).reshape(1, num_devices),
+        device_cell=np.array([[d.cell_x, d.cell_y] for d in message.devices], dtype=np.int32).reshape(
+            1, num_devices, 2
+        ),
+        device_data_initial=np.array([[d.data_initial for d in message.devices]], dtype=np.float64).reshape(
+            1, num_devices
+        ),
+        device_data_left=np.array([[d.data_remaining for d in message.devices]], dtype=np.float64).reshape(
+            1, num_devices
+        ),
         device_mask=np.ones((1, num_devices), dtype=bool),
         step=np.array([message.step], dtype=np.int32),
     )
@@ -124,34 +130,49 @@ def healthy_from_msg(message: WorldState) -> np.ndarray:
 
 # --- scenario ------------------------------------------------------------------------------------
 
+
 def scenario_to_msg(scenario: Scenario) -> ScenarioMsg:
     return ScenarioMsg(
-        seed=int(scenario.seed), num_uavs=scenario.num_uavs, num_devices=scenario.num_devices,
-        start_cell_x=scenario.start_cells[:, 0].astype(np.int32), start_cell_y=scenario.start_cells[:, 1].astype(np.int32),
+        seed=int(scenario.seed),
+        num_uavs=scenario.num_uavs,
+        num_devices=scenario.num_devices,
+        start_cell_x=scenario.start_cells[:, 0].astype(np.int32),
+        start_cell_y=scenario.start_cells[:, 1].astype(np.int32),
         flight_time=scenario.flight_time.astype(np.int32),
-        device_cell_x=scenario.device_cells[:, 0].astype(np.int32), device_cell_y=scenario.device_cells[:, 1].astype(np.int32),
+        device_cell_x=scenario.device_cells[:, 0].astype(np.int32),
+        device_cell_y=scenario.device_cells[:, 1].astype(np.int32),
         device_data=scenario.device_data.astype(np.float64),
     )
 
 
 def scenario_from_msg(message: ScenarioMsg) -> Scenario:
     """The Scenario; ValueError if the counts and the array lengths disagree."""
-    lengths = {"start_cell_x": len(message.start_cell_x), "start_cell_y": len(message.start_cell_y),
-               "flight_time": len(message.flight_time)}
-    device_lengths = {"device_cell_x": len(message.device_cell_x), "device_cell_y": len(message.device_cell_y),
-                      "device_data": len(message.device_data)}
+    lengths = {
+        "start_cell_x": len(message.start_cell_x),
+        "start_cell_y": len(message.start_cell_y),
+        "flight_time": len(message.flight_time),
+    }
+    device_lengths = {
+        "device_cell_x": len(message.device_cell_x),
+        "device_cell_y": len(message.device_cell_y),
+        "device_data": len(message.device_data),
+    }
     if set(lengths.values()) != {message.num_uavs} or set(device_lengths.values()) != {message.num_devices}:
-        raise ValueError(f"Scenario message: num_uavs {message.num_uavs}, num_devices {message.num_devices} "
-                         f"but array lengths {lengths | device_lengths}")
+        raise ValueError(
+            f"Scenario message: num_uavs {message.num_uavs}, num_devices {message.num_devices} "
+            f"but array lengths {lengths | device_lengths}"
+        )
     return Scenario(
         start_cells=np.stack([np.asarray(message.start_cell_x), np.asarray(message.start_cell_y)], axis=1),
-        flight_time=np.asarray(message.flight_time), device_data=np.asarray(message.device_data, dtype=np.float64),
+        flight_time=np.asarray(message.flight_time),
+        device_data=np.asarray(message.device_data, dtype=np.float64),
         device_cells=np.stack([np.asarray(message.device_cell_x), np.asarray(message.device_cell_y)], axis=1),
         seed=int(message.seed),
     )
 
 
 # --- map / mission description -------------------------------------------------------------------
+
 
 def map_cells(grid_map: GridMap) -> np.ndarray:
     """CELL_* codes, uint8 [width * height], index ``y * width + x``; ValueError if layers overlap."""
@@ -167,17 +188,24 @@ def map_cells(grid_map: GridMap) -> np.ndarray:
     return codes.T.reshape(-1)  # [y, x] row-major: index y * width + x
 
 
-def grid_map_from_cells(cells: Sequence[int] | np.ndarray, width: int, height: int, name: str,
-                        cell_size: float, cell_edge_snr_db: float) -> GridMap:
+def grid_map_from_cells(
+    cells: Sequence[int] | np.ndarray, width: int, height: int, name: str, cell_size: float, cell_edge_snr_db: float
+) -> GridMap:
     codes = np.asarray(cells, dtype=np.uint8)
     if codes.shape != (width * height,):
         raise ValueError(f"{codes.size} cell codes for a {width} x {height} map")
     if codes.size and codes.max() > CELL_SMALL:
         raise ValueError(f"unknown cell code {int(codes.max())} (known: 0..{CELL_SMALL})")
     layers = codes.reshape(height, width).T  # [x, y]
-    return GridMap(name=name, cell_size=float(cell_size), cell_edge_snr_db=float(cell_edge_snr_db),
-                   nfz=layers == CELL_NFZ, tall=layers == CELL_TALL, small=layers == CELL_SMALL,
-                   landing=layers == CELL_LANDING)
+    return GridMap(
+        name=name,
+        cell_size=float(cell_size),
+        cell_edge_snr_db=float(cell_edge_snr_db),
+        nfz=layers == CELL_NFZ,
+        tall=layers == CELL_TALL,
+        small=layers == CELL_SMALL,
+        landing=layers == CELL_LANDING,
+    )
 
 
 def mission_description_to_msg(
@@ -192,11 +220,19 @@ def mission_description_to_msg(
     stamp=None,
 ) -> MissionDescription:
     message = MissionDescription(
-        mission_id=mission_id, map_name=grid_map.name, map_hash=grid_map.content_hash,
-        width=grid_map.width, height=grid_map.height, cell_size=float(grid_map.cell_size),
-        altitude=float(altitude), cell_edge_snr_db=float(grid_map.cell_edge_snr_db),
-        cells=map_cells(grid_map), scenario=scenario_to_msg(scenario), package_version=package_version,
-        policy=policy, policy_version=int(policy_version),
+        mission_id=mission_id,
+        map_name=grid_map.name,
+        map_hash=grid_map.content_hash,
+        width=grid_map.width,
+        height=grid_map.height,
+        cell_size=float(grid_map.cell_size),
+        altitude=float(altitude),
+        cell_edge_snr_db=float(grid_map.cell_edge_snr_db),
+        cells=map_cells(grid_map),
+        scenario=scenario_to_msg(scenario),
+        package_version=package_version,
+        policy=policy,
+        policy_version=int(policy_version),
     )
     _stamp_into(message.header, stamp)
     if stamp is not None:
@@ -210,15 +246,19 @@ def grid_map_from_description(message: MissionDescription) -> GridMap:
     Only the layers and physical parameters travel: scenario ranges and observation sizes of the
     rebuilt map are the defaults for its size.
     """
-    grid_map = grid_map_from_cells(message.cells, message.width, message.height, message.map_name,
-                                   message.cell_size, message.cell_edge_snr_db)
+    grid_map = grid_map_from_cells(
+        message.cells, message.width, message.height, message.map_name, message.cell_size, message.cell_edge_snr_db
+    )
     if message.map_hash and grid_map.content_hash != message.map_hash:
-        raise ValueError(f"map '{message.map_name}' rebuilt from the mission description has hash "
-                         f"{grid_map.content_hash[:12]}, the description says {message.map_hash[:12]}")
+        raise ValueError(
+            f"map '{message.map_name}' rebuilt from the mission description has hash "
+            f"{grid_map.content_hash[:12]}, the description says {message.map_hash[:12]}"
+        )
     return grid_map
 
 
 # --- StartMission request -> scenario spec -----------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class MissionRequest:
@@ -235,25 +275,36 @@ class MissionRequest:
     device_cells: tuple[tuple[int, int], ...] = ()
 
     @classmethod
-    def from_msg(cls, request) -> "MissionRequest":
+    def from_msg(cls, request) -> MissionRequest:
         def cells(xs, ys, what: str) -> tuple[tuple[int, int], ...]:
             if len(xs) != len(ys):
                 raise UserInputError(f"StartMission: {len(xs)} {what}_cell_x but {len(ys)} {what}_cell_y values")
             return tuple((int(x), int(y)) for x, y in zip(xs, ys))
 
-        return cls(seed=int(request.seed), num_uavs=int(request.num_uavs), num_devices=int(request.num_devices),
-                   data_min=float(request.data_min), data_max=float(request.data_max),
-                   flight_time_min=int(request.flight_time_min), flight_time_max=int(request.flight_time_max),
-                   start_cells=cells(request.start_cell_x, request.start_cell_y, "start"),
-                   device_cells=cells(request.device_cell_x, request.device_cell_y, "device"))
+        return cls(
+            seed=int(request.seed),
+            num_uavs=int(request.num_uavs),
+            num_devices=int(request.num_devices),
+            data_min=float(request.data_min),
+            data_max=float(request.data_max),
+            flight_time_min=int(request.flight_time_min),
+            flight_time_max=int(request.flight_time_max),
+            start_cells=cells(request.start_cell_x, request.start_cell_y, "start"),
+            device_cells=cells(request.device_cell_x, request.device_cell_y, "device"),
+        )
 
 
 def autostart_request(parameters) -> MissionRequest:
     """The mission a world node starts from its parameters (seed, uavs, devices, data, flight_time; 0 = sampled)."""
     return MissionRequest(
-        seed=int(parameters["seed"]), num_uavs=int(parameters["uavs"]), num_devices=int(parameters["devices"]),
-        data_min=float(parameters["data"]), data_max=float(parameters["data"]),
-        flight_time_min=int(parameters["flight_time"]), flight_time_max=int(parameters["flight_time"]))
+        seed=int(parameters["seed"]),
+        num_uavs=int(parameters["uavs"]),
+        num_devices=int(parameters["devices"]),
+        data_min=float(parameters["data"]),
+        data_max=float(parameters["data"]),
+        flight_time_min=int(parameters["flight_time"]),
+        flight_time_max=int(parameters["flight_time"]),
+    )
 
 
 def _fixed_or_range(low, high, what: str):
@@ -261,8 +312,9 @@ def _fixed_or_range(low, high, what: str):
     if low == 0 and high == 0:
         return None
     if not (np.isfinite(low) and np.isfinite(high)) or low <= 0 or high < low:
-        raise UserInputError(f"StartMission: {what} range [{low}, {high}] is invalid: "
-                             f"both 0 (sampled), or 0 < min <= max")
+        raise UserInputError(
+            f"StartMission: {what} range [{low}, {high}] is invalid: both 0 (sampled), or 0 < min <= max"
+        )
     return low if low == high else (low, high)
 
 
@@ -274,7 +326,8 @@ def scenario_spec_from_request(request: MissionRequest, grid_map: GridMap) -> Sc
     if isinstance(data, tuple) or isinstance(flight_time, tuple):
         base = grid_map.scenario_ranges
         ranges = ScenarioRanges(
-            uavs=base.uavs, devices=base.devices,
+            uavs=base.uavs,
+            devices=base.devices,
             data=tuple(float(v) for v in data) if isinstance(data, tuple) else base.data,
             flight_time=tuple(int(v) for v in flight_time) if isinstance(flight_time, tuple) else base.flight_time,
         )
@@ -297,20 +350,28 @@ def fresh_seed() -> int:
 
 # --- safety decisions ----------------------------------------------------------------------------
 
-def safety_decisions_to_msg(mission_id: str, step: int, requested: np.ndarray, executed: np.ndarray,
-                            reasons: np.ndarray, stamp=None) -> SafetyDecisions:
+
+def safety_decisions_to_msg(
+    mission_id: str, step: int, requested: np.ndarray, executed: np.ndarray, reasons: np.ndarray, stamp=None
+) -> SafetyDecisions:
     """One decision per UAV from int arrays [I] (reasons as SafetyReason values)."""
     message = SafetyDecisions(mission_id=mission_id, step=int(step))
     _stamp_into(message.header, stamp)
     message.decisions = [
-        SafetyDecision(uav_id=uav, requested_action=int(requested[uav]), executed_action=int(executed[uav]),
-                       reason=SafetyReason(int(reasons[uav])).label)
+        SafetyDecision(
+            uav_id=uav,
+            requested_action=int(requested[uav]),
+            executed_action=int(executed[uav]),
+            reason=SafetyReason(int(reasons[uav])).label,
+        )
         for uav in range(len(executed))
     ]
     return message
 
 
-def safety_decisions_from_msg(message: SafetyDecisions, num_uavs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def safety_decisions_from_msg(
+    message: SafetyDecisions, num_uavs: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(requested, executed, reasons, decided) int8 [1, I] and bool [1, I]; ValueError if malformed."""
     requested = np.zeros((1, num_uavs), dtype=np.int8)
     executed = np.zeros((1, num_uavs), dtype=np.int8)
@@ -334,6 +395,7 @@ def safety_decisions_from_msg(message: SafetyDecisions, num_uavs: int) -> tuple[
 
 # --- transitions and metrics ---------------------------------------------------------------------
 
+
 def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
     """The actions to learn from of a Transition's ``uavs`` (int8): the requested ones, or where the
     low-battery return flew a UAV home, the move it made (core ``taken_actions``). A message without
@@ -346,17 +408,23 @@ def transition_actions(message, uavs: np.ndarray) -> np.ndarray:
         return requested[uavs]
     executed = np.asarray(message.executed_actions, dtype=np.int8)
     if len(executed) != len(requested):
-        raise ValueError(f"transition {message.mission_id} step {message.step}: {len(executed)} executed actions "
-                         f"for {len(requested)} requested ones")
+        raise ValueError(
+            f"transition {message.mission_id} step {message.step}: {len(executed)} executed actions "
+            f"for {len(requested)} requested ones"
+        )
     return taken_actions(requested, executed, reasons)[uavs]
 
 
-def transition_to_msg(result: StepResult, mission: int, mission_id: str, step: int, state: WorldState,
-                      next_state: WorldState, stamp=None) -> Transition:
+def transition_to_msg(
+    result: StepResult, mission: int, mission_id: str, step: int, state: WorldState, next_state: WorldState, stamp=None
+) -> Transition:
     """Mission ``mission`` of a step: ``state``/``next_state`` are the WorldStates before and after."""
     uavs = np.flatnonzero(result.state.uav_mask[mission])
     message = Transition(
-        mission_id=mission_id, step=int(step), state=state, next_state=next_state,
+        mission_id=mission_id,
+        step=int(step),
+        state=state,
+        next_state=next_state,
         requested_actions=result.requested_actions[mission, uavs].astype(np.uint8),
         executed_actions=result.executed_actions[mission, uavs].astype(np.uint8),
         reasons=result.reasons[mission, uavs].astype(np.uint8),
@@ -370,17 +438,27 @@ def transition_to_msg(result: StepResult, mission: int, mission_id: str, step: i
     return message
 
 
-def metrics_to_msg(state: MissionBatch, mission: int, mission_id: str, data_per_uav: Sequence[float],
-                   safety_replacements: Sequence[int], stamp=None) -> MissionMetrics:
+def metrics_to_msg(
+    state: MissionBatch,
+    mission: int,
+    mission_id: str,
+    data_per_uav: Sequence[float],
+    safety_replacements: Sequence[int],
+    stamp=None,
+) -> MissionMetrics:
     """Final metrics of one mission; the per-UAV sums are kept by the caller over the steps."""
     metrics = mission_metrics(state.select(mission))
     uavs = np.flatnonzero(state.uav_mask[mission])
     initial = float(np.where(state.device_mask[mission], state.device_data_initial[mission], 0.0).sum())
     left = float(np.where(state.device_mask[mission], state.device_data_left[mission], 0.0).sum())
     message = MissionMetrics(
-        mission_id=mission_id, steps=int(state.step[mission]),
-        collection_ratio=float(metrics.collection_ratio[0]), all_landed=bool(metrics.successful_landing[0]),
-        cral=float(metrics.collection_ratio_and_landed[0]), data_initial=initial, data_collected=initial - left,
+        mission_id=mission_id,
+        steps=int(state.step[mission]),
+        collection_ratio=float(metrics.collection_ratio[0]),
+        all_landed=bool(metrics.successful_landing[0]),
+        cral=float(metrics.collection_ratio_and_landed[0]),
+        data_initial=initial,
+        data_collected=initial - left,
         data_per_uav=np.asarray(data_per_uav, dtype=np.float64),
         safety_replacements=np.asarray(safety_replacements, dtype=np.uint32),
         final_status=state.uav_status[mission, uavs].astype(np.uint8),

@@ -198,7 +198,7 @@ class MissionGraph:
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
         return self.group.terminate_all(timeout_s)
 
-    def __enter__(self) -> "MissionGraph":
+    def __enter__(self) -> MissionGraph:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -62,7 +62,10 @@ class MissionOutput:
             # The static map is built once per map (a repeating simulator flies it again and again) and
             # re-sent with each mission's stamp, so every mission's bag holds it.
             if grid_map.content_hash not in self.static_viewer:
-                self.static_viewer[grid_map.content_hash] = (viewer.occupancy_grid(grid_map), viewer.map_markers(grid_map))
+                self.static_viewer[grid_map.content_hash] = (
+                    viewer.occupancy_grid(grid_map),
+                    viewer.map_markers(grid_map),
+                )
             grid, map_markers = self.static_viewer[grid_map.content_hash]
             grid.header.stamp = grid.info.map_load_time = now
             for marker in map_markers.markers:
@@ -73,12 +76,21 @@ class MissionOutput:
         self.trajectories = [[] for _ in range(scenario.num_uavs)]
         self.markers_sent = -float("inf")
 
-    def publish_state(self, state, mission_id: str, cell_size: float, *, altitude: float, done: bool | None = None,
-                      healthy: Sequence[bool] | None = None):
+    def publish_state(
+        self,
+        state,
+        mission_id: str,
+        cell_size: float,
+        *,
+        altitude: float,
+        done: bool | None = None,
+        healthy: Sequence[bool] | None = None,
+    ):
         """The WorldState of mission 0 of ``state`` (and the markers); returns the message."""
         stamp = self._now()
-        message = convert.world_state_to_msg(state, 0, mission_id, cell_size, altitude=altitude, done=done,
-                                             healthy=healthy, stamp=stamp)
+        message = convert.world_state_to_msg(
+            state, 0, mission_id, cell_size, altitude=altitude, done=done, healthy=healthy, stamp=stamp
+        )
         for uav in message.uavs:
             point = (uav.position.x, uav.position.y, uav.position.z)
             if not self.trajectories[uav.id] or self.trajectories[uav.id][-1] != point:
@@ -93,8 +105,9 @@ class MissionOutput:
 
     def publish_transition(self, result, mission_id: str, before, after) -> None:
         """The Transition from WorldState ``before`` to ``after`` (stamped like ``after``)."""
-        self.transition_pub.publish(convert.transition_to_msg(result, 0, mission_id, before.step, before, after,
-                                                              after.header.stamp))
+        self.transition_pub.publish(
+            convert.transition_to_msg(result, 0, mission_id, before.step, before, after, after.header.stamp)
+        )
 
     def publish_metrics(self, state, mission_id: str, data_per_uav, replacements):
         """The final MissionMetrics; returns the message."""
@@ -107,7 +120,9 @@ def mission_summary(mission_id: str, metrics, elapsed_s: float, first_step_s: fl
     """The line a finished mission logs (``MissionGraph.wait_done`` parses it)."""
     # The first step also waits for DDS discovery of late-started nodes: reported apart.
     later = (elapsed_s - first_step_s) / max(int(metrics.steps) - 1, 1)
-    return (f"mission {mission_id} {'aborted' if aborted else 'done'}: {metrics.steps} steps in "
-            f"{elapsed_s:.3f} s (first step {1000.0 * first_step_s:.1f} ms, then {1000.0 * later:.2f} ms/step), "
-            "collection ratio "
-            f"{metrics.collection_ratio:.3f}, all landed {metrics.all_landed}, cral {metrics.cral:.3f}")
+    return (
+        f"mission {mission_id} {'aborted' if aborted else 'done'}: {metrics.steps} steps in "
+        f"{elapsed_s:.3f} s (first step {1000.0 * first_step_s:.1f} ms, then {1000.0 * later:.2f} ms/step), "
+        "collection ratio "
+        f"{metrics.collection_ratio:.3f}, all landed {metrics.all_landed}, cral {metrics.cral:.3f}"
+    )

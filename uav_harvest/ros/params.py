@@ -67,100 +67,194 @@ class ParamSpec:
 
 WORLD_SIM = (
     ParamSpec("map", "manhattan32", "bundled map name or path of a .yaml/.txt/.png map file"),
-    ParamSpec("seed", 1, "scenario seed of the autostart mission (keys the fading too); 0 = a fresh random seed",
-              minimum=0),
+    ParamSpec(
+        "seed", 1, "scenario seed of the autostart mission (keys the fading too); 0 = a fresh random seed", minimum=0
+    ),
     ParamSpec("uavs", 0, "number of UAVs; 0 = sampled from the map's range", minimum=0),
     ParamSpec("devices", 0, "number of IoT devices; 0 = sampled from the map's range", minimum=0),
     ParamSpec("data", 0.0, "initial data per device; 0 = sampled per device from the map's range", minimum=0.0),
-    ParamSpec("flight_time", 0, "flight time per UAV in steps; 0 = sampled per UAV from the map's range",
-              minimum=0),
-    ParamSpec("mode", "lockstep", "lockstep: step as soon as the safety decisions arrive; "
-                                  "realtime: one step per 1/rate_hz", choices=("lockstep", "realtime")),
+    ParamSpec("flight_time", 0, "flight time per UAV in steps; 0 = sampled per UAV from the map's range", minimum=0),
+    ParamSpec(
+        "mode",
+        "lockstep",
+        "lockstep: step as soon as the safety decisions arrive; realtime: one step per 1/rate_hz",
+        choices=("lockstep", "realtime"),
+    ),
     ParamSpec("rate_hz", 2.0, "steps per second in realtime mode", minimum=0.0, exclusive_minimum=True),
     ParamSpec("autostart", True, "start a mission (from the parameters above) when the node starts"),
-    ParamSpec("mission_timeout_s", 0.0, "end a mission that runs longer than this (wall clock); 0 = never",
-              minimum=0.0),
+    ParamSpec(
+        "mission_timeout_s", 0.0, "end a mission that runs longer than this (wall clock); 0 = never", minimum=0.0
+    ),
     ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
     ParamSpec("publish_viewer", True, "publish the RViz/Foxglove topics (map_grid, map_markers, markers)"),
-    ParamSpec("markers_max_hz", 10.0, "most /markers per second (wall clock; the first and final state of a mission "
-                                      "always); 0 = every state", minimum=0.0),
-    ParamSpec("learner_backlog_limit", 0, "training: hold each step while the learner owes more than this many "
-                                          "updates to this simulator's transitions (<sim>/learner_backlog); 0 = never wait", minimum=0),
-    ParamSpec("repeat", False, "start the next mission as soon as one ends (training): the same parameters, "
-                               "the scenario seed derived from seed and the mission count (fresh if seed is 0)"),
+    ParamSpec(
+        "markers_max_hz",
+        10.0,
+        "most /markers per second (wall clock; the first and final state of a mission always); 0 = every state",
+        minimum=0.0,
+    ),
+    ParamSpec(
+        "learner_backlog_limit",
+        0,
+        "training: hold each step while the learner owes more than this many "
+        "updates to this simulator's transitions (<sim>/learner_backlog); 0 = never wait",
+        minimum=0,
+    ),
+    ParamSpec(
+        "repeat",
+        False,
+        "start the next mission as soon as one ends (training): the same parameters, "
+        "the scenario seed derived from seed and the mission count (fresh if seed is 0)",
+    ),
 )
 
 SAFETY_CONTROLLER = (
-    ParamSpec("timeout_s", 1.0, "how long to wait for a UAV's action request before it hovers (reason timeout)",
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec("return_reserve", -1, "low-battery return (not in the paper): a UAV whose flight time left is at most "
-                                    "its way home + 1 + return_reserve steps is flown home and lands (reason "
-                                    "low_battery); -1 = off, as in the paper", minimum=-1),
+    ParamSpec(
+        "timeout_s",
+        1.0,
+        "how long to wait for a UAV's action request before it hovers (reason timeout)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "return_reserve",
+        -1,
+        "low-battery return (not in the paper): a UAV whose flight time left is at most "
+        "its way home + 1 + return_reserve steps is flown home and lands (reason "
+        "low_battery); -1 = off, as in the paper",
+        minimum=-1,
+    ),
 )
 
 POLICY = (
     ParamSpec("uav_id", -1, "the UAV this policy flies; -1 = from the namespace /uav<i>", minimum=-1),
-    ParamSpec("kind", "random", "policy: dqn (learned Q-network), greedy (shortest-path baseline), random or "
-                                "adversarial (deliberately unsafe requests, for safety tests)",
-              choices=("dqn", "greedy", "random", "adversarial")),
-    ParamSpec("checkpoint", "", "kind dqn: a .safetensors policy file, a .pt training checkpoint or a training "
-                                "run folder; '' = the policy shipped for the map (unless wait_for_weights)"),
-    ParamSpec("seed", 0, "seed of the random policy and of the dqn softmax exploration (mixed with the mission "
-                         "seed, the UAV id and the step)", minimum=0),
-    ParamSpec("map", "manhattan32", "kind dqn: the map the policy flies (bundled name or map file); a checkpoint "
-                                    "or weights for another map are refused"),
-    ParamSpec("wait_for_weights", False, "kind dqn: take the weights from the learner "
-                                         "(/learner/policy_weights); without a checkpoint, answer nothing "
-                                         "until the first version arrives"),
-    ParamSpec("softmax_temperature", 0.0, "kind dqn: 0 = greedy (evaluation); > 0 = softmax exploration at this "
-                                          "temperature (training, the paper's 0.1)", minimum=0.0),
-    ParamSpec("precision", "int8_first", "kind dqn with a checkpoint or the shipped policy: int8_first (int8 "
-                                         "weights in the first dense layer: twice as fast as fp32, the same greedy "
-                                         "action for >= 99 % of agents), fp32 (as trained) or int8 (every dense "
-                                         "layer: flips more greedy actions of trained weights); uav-harvest bench "
-                                         "policy; learner weights always run in float32",
-              choices=("fp32", "int8", "int8_first")),
+    ParamSpec(
+        "kind",
+        "random",
+        "policy: dqn (learned Q-network), greedy (shortest-path baseline), random or "
+        "adversarial (deliberately unsafe requests, for safety tests)",
+        choices=("dqn", "greedy", "random", "adversarial"),
+    ),
+    ParamSpec(
+        "checkpoint",
+        "",
+        "kind dqn: a .safetensors policy file, a .pt training checkpoint or a training "
+        "run folder; '' = the policy shipped for the map (unless wait_for_weights)",
+    ),
+    ParamSpec(
+        "seed",
+        0,
+        "seed of the random policy and of the dqn softmax exploration (mixed with the mission "
+        "seed, the UAV id and the step)",
+        minimum=0,
+    ),
+    ParamSpec(
+        "map",
+        "manhattan32",
+        "kind dqn: the map the policy flies (bundled name or map file); a checkpoint "
+        "or weights for another map are refused",
+    ),
+    ParamSpec(
+        "wait_for_weights",
+        False,
+        "kind dqn: take the weights from the learner "
+        "(/learner/policy_weights); without a checkpoint, answer nothing "
+        "until the first version arrives",
+    ),
+    ParamSpec(
+        "softmax_temperature",
+        0.0,
+        "kind dqn: 0 = greedy (evaluation); > 0 = softmax exploration at this temperature (training, the paper's 0.1)",
+        minimum=0.0,
+    ),
+    ParamSpec(
+        "precision",
+        "int8_first",
+        "kind dqn with a checkpoint or the shipped policy: int8_first (int8 "
+        "weights in the first dense layer: twice as fast as fp32, the same greedy "
+        "action for >= 99 % of agents), fp32 (as trained) or int8 (every dense "
+        "layer: flips more greedy actions of trained weights); uav-harvest bench "
+        "policy; learner weights always run in float32",
+        choices=("fp32", "int8", "int8_first"),
+    ),
 )
 
 RECORDER = (
-    ParamSpec("path", "bags", "directory of the bags (one rosbag2 directory <mission_id>/ with metadata.yaml "
-                              "and an MCAP file per mission)"),
-    ParamSpec("chunk_size", 65536, "bytes of messages per MCAP chunk; a full chunk is written at once",
-              minimum=1024),
-    ParamSpec("flush_period_s", 1.0, "write the open chunk and flush the bag this often (bounds what a crash loses)",
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec("min_free_mb", 64.0, "refuse to start (and to open a bag) with less free space than this (MB)",
-              minimum=0.0),
+    ParamSpec(
+        "path",
+        "bags",
+        "directory of the bags (one rosbag2 directory <mission_id>/ with metadata.yaml and an MCAP file per mission)",
+    ),
+    ParamSpec("chunk_size", 65536, "bytes of messages per MCAP chunk; a full chunk is written at once", minimum=1024),
+    ParamSpec(
+        "flush_period_s",
+        1.0,
+        "write the open chunk and flush the bag this often (bounds what a crash loses)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "min_free_mb", 64.0, "refuse to start (and to open a bag) with less free space than this (MB)", minimum=0.0
+    ),
     ParamSpec("fsync", False, "also fsync after each flush (survives power loss, not only a crashed process)"),
 )
 
 LEARNER = (
     ParamSpec("map", "manhattan32", "bundled map name or map file the shared Q-network is trained on"),
-    ParamSpec("sims", "", "simulator namespaces whose /transition it pools, comma-separated (e.g. /sim0,/sim1); "
-                          "'' = the root graph, or none when sim_pattern is set"),
-    ParamSpec("wait_for_sims", True, "start learning only once every simulator listed in 'sims' has sent a "
-                                     "transition (with backpressure the others wait; DDS discovery of a "
-                                     "late simulator can take seconds)"),
-    ParamSpec("sim_pattern", "", "also pool every namespace (regex, e.g. /sim[0-9]+) that has a /transition "
-                                 "topic, discovered while running; '' = off"),
+    ParamSpec(
+        "sims",
+        "",
+        "simulator namespaces whose /transition it pools, comma-separated (e.g. /sim0,/sim1); "
+        "'' = the root graph, or none when sim_pattern is set",
+    ),
+    ParamSpec(
+        "wait_for_sims",
+        True,
+        "start learning only once every simulator listed in 'sims' has sent a "
+        "transition (with backpressure the others wait; DDS discovery of a "
+        "late simulator can take seconds)",
+    ),
+    ParamSpec(
+        "sim_pattern",
+        "",
+        "also pool every namespace (regex, e.g. /sim[0-9]+) that has a /transition "
+        "topic, discovered while running; '' = off",
+    ),
     ParamSpec("config", "", "learning config YAML; '' = the bundled config/learning.yaml"),
     ParamSpec("out", "", "run folder: checkpoint_last.pt, policy_last.safetensors, learner.json; '' = none"),
     ParamSpec("resume", False, "continue the run in out from its checkpoint_last.pt"),
     ParamSpec("seed", 0, "run seed: initial weights, minibatch sampling, pre-fill scenarios", minimum=0),
-    ParamSpec("prefill", -1, "random-action transitions pre-filled in-process before learning; "
-                             "-1 = the config's replay_prefill", minimum=-1),
-    ParamSpec("updates_per_transition", 1, "gradient updates per received mission step (1 = the paper)",
-              minimum=0),
+    ParamSpec(
+        "prefill",
+        -1,
+        "random-action transitions pre-filled in-process before learning; -1 = the config's replay_prefill",
+        minimum=-1,
+    ),
+    ParamSpec("updates_per_transition", 1, "gradient updates per received mission step (1 = the paper)", minimum=0),
     ParamSpec("publish_every", 100, "updates between two weight versions on /learner/policy_weights", minimum=1),
-    ParamSpec("checkpoint_every", 0, "updates between checkpoints (also on shutdown); 0 = the config's "
-                                     "checkpoint_every", minimum=0),
-    ParamSpec("max_updates", 0, "stop learning after this many updates in total (checkpoint, final version); "
-                                "0 = never", minimum=0),
+    ParamSpec(
+        "checkpoint_every",
+        0,
+        "updates between checkpoints (also on shutdown); 0 = the config's checkpoint_every",
+        minimum=0,
+    ),
+    ParamSpec(
+        "max_updates",
+        0,
+        "stop learning after this many updates in total (checkpoint, final version); 0 = never",
+        minimum=0,
+    ),
     ParamSpec("device", "cpu", "torch device of the networks (cpu, cuda, cuda:1, ...)"),
     ParamSpec("threads", 0, "torch CPU threads; 0 = torch's choice", minimum=0),
-    ParamSpec("log_every_s", 5.0, "seconds between status lines (updates, transitions per sim, rates)",
-              minimum=0.0, exclusive_minimum=True),
+    ParamSpec(
+        "log_every_s",
+        5.0,
+        "seconds between status lines (updates, transitions per sim, rates)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
 )
+
 
 def _world_sim_spec(name: str) -> ParamSpec:
     return next(spec for spec in WORLD_SIM if spec.name == name)
@@ -168,8 +262,12 @@ def _world_sim_spec(name: str) -> ParamSpec:
 
 # Topic parameters of the vehicle side (telemetry_bridge and fake_vehicle share the defaults).
 _VEHICLE_TOPICS = (
-    ParamSpec("pose_topic", "pose", "geometry_msgs/PoseStamped of the UAV, ENU metres in the map frame; relative "
-                                    "names live under uav<i>/, absolute ones may contain {uav}"),
+    ParamSpec(
+        "pose_topic",
+        "pose",
+        "geometry_msgs/PoseStamped of the UAV, ENU metres in the map frame; relative "
+        "names live under uav<i>/, absolute ones may contain {uav}",
+    ),
     ParamSpec("battery_topic", "battery", "sensor_msgs/BatteryState of the UAV (same naming)"),
     ParamSpec("landed_topic", "landed", "std_msgs/Bool, true on the ground (same naming; '' = none)"),
     ParamSpec("setpoint_topic", "setpoint", "geometry_msgs/PoseStamped position setpoints (same naming)"),
@@ -178,37 +276,98 @@ _VEHICLE_TOPICS = (
 
 TELEMETRY_BRIDGE = (
     *(_world_sim_spec(name) for name in ("map", "seed", "uavs", "devices", "data", "flight_time")),
-    ParamSpec("scenario_file", "", "JSON or YAML scenario (start_cells, flight_time, device_cells, device_data, seed) "
-                                   "to fly instead of sampling one; '' = sampled from the parameters above"),
+    ParamSpec(
+        "scenario_file",
+        "",
+        "JSON or YAML scenario (start_cells, flight_time, device_cells, device_data, seed) "
+        "to fly instead of sampling one; '' = sampled from the parameters above",
+    ),
     *(_world_sim_spec(name) for name in ("policy", "publish_viewer", "mission_timeout_s")),
     *_VEHICLE_TOPICS,
-    ParamSpec("device_report_topic", "device{device}/report",
-              "uav_harvest_msgs/DeviceReport of each device ({device} = id; '' = no device reports: estimate)"),
-    ParamSpec("max_speed_mps", 15.0, "a pose further from the last valid one than this speed allows is a jump "
-                                     "(unhealthy)", minimum=0.0, exclusive_minimum=True),
+    ParamSpec(
+        "device_report_topic",
+        "device{device}/report",
+        "uav_harvest_msgs/DeviceReport of each device ({device} = id; '' = no device reports: estimate)",
+    ),
+    ParamSpec(
+        "max_speed_mps",
+        15.0,
+        "a pose further from the last valid one than this speed allows is a jump (unhealthy)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
     ParamSpec("jump_slack_m", 2.0, "distance always allowed between two poses (position noise)", minimum=0.0),
-    ParamSpec("stale_after_s", 1.0, "no fresh valid pose for this long: unhealthy (a repeated stamp is not fresh)",
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec("recover_after_s", 0.5, "valid poses needed for this long before an unhealthy UAV is healthy again",
-              minimum=0.0),
-    ParamSpec("snap_hysteresis", 0.2, "fraction of a cell: a UAV changes cell once within 0.5 - this of the new "
-                                      "cell's centre (Chebyshev)", minimum=0.0),
-    ParamSpec("arrival_tolerance_m", 2.0, "horizontal distance to the target centre that counts as arrived",
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec("min_step_s", 2.0, "a step lasts at least this long (on real drones the time the channel model "
-                                 "gives one step); 0 = as soon as every UAV arrived", minimum=0.0),
-    ParamSpec("step_timeout_s", 10.0, "a step ends after this long even if a UAV has not arrived",
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec("start_timeout_s", 30.0, "wait this long for every UAV's first valid pose; UAVs still without one "
-                                       "start unhealthy at their scenario start cell", minimum=0.0),
-    ParamSpec("setpoint_rate_hz", 10.0, "setpoints are re-sent this often while a UAV flies (offboard modes need "
-                                        "a stream)", minimum=0.0, exclusive_minimum=True),
-    ParamSpec("full_flight_time_s", 1200.0, "battery conversion: flight time on a full battery",
-              minimum=0.0, exclusive_minimum=True),
-    ParamSpec("battery_reserve", 0.15, "battery conversion: fraction kept back for landing, never offered to the "
-                                       "mission", minimum=0.0),
-    ParamSpec("step_duration_s", 2.0, "battery conversion: seconds one mission step takes on the vehicle",
-              minimum=0.0, exclusive_minimum=True),
+    ParamSpec(
+        "stale_after_s",
+        1.0,
+        "no fresh valid pose for this long: unhealthy (a repeated stamp is not fresh)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "recover_after_s", 0.5, "valid poses needed for this long before an unhealthy UAV is healthy again", minimum=0.0
+    ),
+    ParamSpec(
+        "snap_hysteresis",
+        0.2,
+        "fraction of a cell: a UAV changes cell once within 0.5 - this of the new cell's centre (Chebyshev)",
+        minimum=0.0,
+    ),
+    ParamSpec(
+        "arrival_tolerance_m",
+        2.0,
+        "horizontal distance to the target centre that counts as arrived",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "min_step_s",
+        2.0,
+        "a step lasts at least this long (on real drones the time the channel model "
+        "gives one step); 0 = as soon as every UAV arrived",
+        minimum=0.0,
+    ),
+    ParamSpec(
+        "step_timeout_s",
+        10.0,
+        "a step ends after this long even if a UAV has not arrived",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "start_timeout_s",
+        30.0,
+        "wait this long for every UAV's first valid pose; UAVs still without one "
+        "start unhealthy at their scenario start cell",
+        minimum=0.0,
+    ),
+    ParamSpec(
+        "setpoint_rate_hz",
+        10.0,
+        "setpoints are re-sent this often while a UAV flies (offboard modes need a stream)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "full_flight_time_s",
+        1200.0,
+        "battery conversion: flight time on a full battery",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
+        "battery_reserve",
+        0.15,
+        "battery conversion: fraction kept back for landing, never offered to the mission",
+        minimum=0.0,
+    ),
+    ParamSpec(
+        "step_duration_s",
+        2.0,
+        "battery conversion: seconds one mission step takes on the vehicle",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
 )
 
 FAKE_VEHICLE = (
@@ -221,13 +380,21 @@ FAKE_VEHICLE = (
     ParamSpec("descent_mps", 2.0, "landing descent speed", minimum=0.0, exclusive_minimum=True),
     ParamSpec("noise_m", 0.0, "standard deviation of the reported position, east and north (m)", minimum=0.0),
     ParamSpec("drain_per_s", 1.0 / 1200.0, "battery fraction used per second airborne", minimum=0.0),
-    ParamSpec("faults", "", "telemetry faults kind@start+duration[,...] in seconds after the first setpoint; kinds "
-                            "dropout, nan, freeze, jump, off_map"),
+    ParamSpec(
+        "faults",
+        "",
+        "telemetry faults kind@start+duration[,...] in seconds after the first setpoint; kinds "
+        "dropout, nan, freeze, jump, off_map",
+    ),
     ParamSpec("jump_m", 50.0, "displacement east of a jump fault (m)"),
     ParamSpec("seed", 0, "seed of the position noise", minimum=0),
     ParamSpec("rate_hz", 20.0, "pose, battery and landed publishing rate", minimum=0.0, exclusive_minimum=True),
-    ParamSpec("replay_bag", "", "fly a recorded mission instead of the setpoints: the UAV's positions from this "
-                                "bag's world states, one recorded step per live mission step ('' = setpoints)"),
+    ParamSpec(
+        "replay_bag",
+        "",
+        "fly a recorded mission instead of the setpoints: the UAV's positions from this "
+        "bag's world states, one recorded step per live mission step ('' = setpoints)",
+    ),
     *_VEHICLE_TOPICS,
 )
 
@@ -259,7 +426,7 @@ def unknown_parameter_error(node: str, unknown: list[str], where: str = "") -> U
     return UserInputError(f"{prefix}unknown parameter{plural} {names} for node {node}; valid: {valid}")
 
 
-def declare_node_parameters(node: "Node", node_type: str) -> dict[str, ParamValue]:
+def declare_node_parameters(node: Node, node_type: str) -> dict[str, ParamValue]:
     """Declare the parameters of ``node_type`` on ``node`` and return their checked values."""
     from rcl_interfaces.msg import ParameterDescriptor  # deferred: rcl_interfaces
 
@@ -289,10 +456,17 @@ def help_text(node: str, description: str) -> str:
     width = max(len(spec.name) for spec in specs)
     lines = [text, "", "parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):"]
     for spec in specs:
-        default = "''" if spec.default == "" else str(spec.default).lower() if isinstance(spec.default, bool) else str(spec.default)
+        default = (
+            "''"
+            if spec.default == ""
+            else str(spec.default).lower()
+            if isinstance(spec.default, bool)
+            else str(spec.default)
+        )
         head = f"  {spec.name:<{width}}  {spec.kind}, default {default}: "
-        lines.append(textwrap.fill(spec.description, width=100, initial_indent=head,
-                                   subsequent_indent=" " * (width + 4)))
+        lines.append(
+            textwrap.fill(spec.description, width=100, initial_indent=head, subsequent_indent=" " * (width + 4))
+        )
     return "\n".join(lines)
 
 
@@ -338,9 +512,12 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         key = str(key)
         node = section_node(key)
         if node == "" or (node is not None and node not in NODE_PARAMETERS):
-            raise UserInputError(f"{path}: section '{key}' names no node of uav_harvest; nodes: "
-                                 f"{', '.join(NODE_PARAMETERS)}")
-        if not (isinstance(body, dict) and set(body) == {"ros__parameters"} and isinstance(body["ros__parameters"], dict)):
+            raise UserInputError(
+                f"{path}: section '{key}' names no node of uav_harvest; nodes: {', '.join(NODE_PARAMETERS)}"
+            )
+        if not (
+            isinstance(body, dict) and set(body) == {"ros__parameters"} and isinstance(body["ros__parameters"], dict)
+        ):
             raise UserInputError(f"{path}: section '{key}' must hold exactly one mapping 'ros__parameters'")
         parameters = body["ros__parameters"]
         targets = [node] if node is not None else [n for n in NODE_PARAMETERS]

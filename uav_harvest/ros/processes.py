@@ -28,7 +28,7 @@ import yaml
 from uav_harvest.errors import UserInputError
 
 PACKAGE = "uav_harvest"
-_LIVE: "weakref.WeakSet[NodeProcess]" = weakref.WeakSet()
+_LIVE: weakref.WeakSet[NodeProcess] = weakref.WeakSet()
 
 
 def node_executable(name: str, prefix: str | Path | None = None) -> Path:
@@ -237,7 +237,7 @@ class NodeProcess:
         _LIVE.discard(self)
         return code
 
-    def __enter__(self) -> "NodeProcess":
+    def __enter__(self) -> NodeProcess:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -278,7 +278,7 @@ class ProcessGroup:
             codes[process.name] = process.terminate(timeout)
         return codes
 
-    def __enter__(self) -> "ProcessGroup":
+    def __enter__(self) -> ProcessGroup:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -178,9 +178,13 @@ POLICY_WEIGHTS = TopicSpec("/learner/policy_weights", "uav_harvest_msgs/msg/Poli
 #: namespace, on every change); a world_sim with ``learner_backlog_limit`` > 0 holds its next step while
 #: its own backlog is above the limit. Backpressure per simulator keeps the paper's one update per
 #: mission step however fast the simulators are, and shares the learner fairly between them.
-LEARNER_BACKLOG = TopicSpec("/learner_backlog", "std_msgs/msg/UInt32", QosSpec("backlog", depth=1, transient_local=True),
-                            "updates the learner owes to this simulator's transitions (learner; world_sim with "
-                            "learner_backlog_limit waits on it)")
+LEARNER_BACKLOG = TopicSpec(
+    "/learner_backlog",
+    "std_msgs/msg/UInt32",
+    QosSpec("backlog", depth=1, transient_local=True),
+    "updates the learner owes to this simulator's transitions (learner; world_sim with "
+    "learner_backlog_limit waits on it)",
+)
 LEARNER_TOPICS: tuple[TopicSpec, ...] = (POLICY_WEIGHTS, LEARNER_BACKLOG)
 
 
@@ -199,8 +203,9 @@ class ServiceSpec:
         return getattr(importlib.import_module(f"{package}.srv"), name)
 
 
-START_MISSION = ServiceSpec("/start_mission", "uav_harvest_msgs/srv/StartMission",
-                            "start a new mission, fixed or sampled (world_sim)")
+START_MISSION = ServiceSpec(
+    "/start_mission", "uav_harvest_msgs/srv/StartMission", "start a new mission, fixed or sampled (world_sim)"
+)
 SERVICES: tuple[ServiceSpec, ...] = (START_MISSION,)
 
 #: Frame of every pose and marker (REP-103 ENU, metres).
@@ -257,12 +262,28 @@ def default_vehicle_topic(spec: TopicSpec) -> str:
 
 def topic_table() -> list[dict[str, Any]]:
     """Rows (name, type, qos, namespace, description) for docs and ``--help`` texts."""
-    rows = [{"name": t.name.replace("{uav}", "<i>").replace("{device}", "<k>"), "type": t.type_name,
-             "qos": t.qos_spec.describe(),
-             "namespace": "/uav<i>" if t.per_uav else "/device<k>" if t.per_device else "/",
-             "description": t.description} for t in (*TOPICS, *TELEMETRY_TOPICS)]
-    rows += [{"name": t.name, "type": t.type_name, "qos": t.qos_spec.describe(), "namespace": "(root only)",
-              "description": t.description} for t in LEARNER_TOPICS]
-    rows += [{"name": s.name, "type": s.type_name, "qos": "service", "namespace": "/",
-              "description": s.description} for s in SERVICES]
+    rows = [
+        {
+            "name": t.name.replace("{uav}", "<i>").replace("{device}", "<k>"),
+            "type": t.type_name,
+            "qos": t.qos_spec.describe(),
+            "namespace": "/uav<i>" if t.per_uav else "/device<k>" if t.per_device else "/",
+            "description": t.description,
+        }
+        for t in (*TOPICS, *TELEMETRY_TOPICS)
+    ]
+    rows += [
+        {
+            "name": t.name,
+            "type": t.type_name,
+            "qos": t.qos_spec.describe(),
+            "namespace": "(root only)",
+            "description": t.description,
+        }
+        for t in LEARNER_TOPICS
+    ]
+    rows += [
+        {"name": s.name, "type": s.type_name, "qos": "service", "namespace": "/", "description": s.description}
+        for s in SERVICES
+    ]
     return rows

@@ -25,7 +25,11 @@ GRID_FREE, GRID_LANDING, GRID_SMALL, GRID_NFZ, GRID_TALL = 0, 10, 50, 70, 100
 TALL_HEIGHT_M = 20.0  # drawn height of tall buildings (above the 10 m flight altitude)
 SMALL_HEIGHT_M = 6.0  # small buildings are flown over
 
-_UAV_COLOURS = {UavStatus.FLYING: (0.1, 0.4, 1.0), UavStatus.LANDED: (0.6, 0.6, 0.6), UavStatus.CRASHED: (1.0, 0.0, 0.0)}
+_UAV_COLOURS = {
+    UavStatus.FLYING: (0.1, 0.4, 1.0),
+    UavStatus.LANDED: (0.6, 0.6, 0.6),
+    UavStatus.CRASHED: (1.0, 0.0, 0.0),
+}
 
 
 def _colour(rgb: Sequence[float], alpha: float = 1.0) -> ColorRGBA:
@@ -67,8 +71,9 @@ def _cube_list(namespace: str, layer: np.ndarray, cell_size: float, height: floa
     marker.scale.x = marker.scale.y = float(cell_size)
     marker.scale.z = float(height)
     marker.color = _colour(rgb, alpha)
-    marker.points = [Point(x=float(x) * cell_size, y=float(y) * cell_size, z=0.5 * height)
-                     for x, y in np.argwhere(layer).tolist()]
+    marker.points = [
+        Point(x=float(x) * cell_size, y=float(y) * cell_size, z=0.5 * height) for x, y in np.argwhere(layer).tolist()
+    ]
     return marker
 
 
@@ -91,8 +96,9 @@ def delete_all() -> MarkerArray:
     return MarkerArray(markers=[marker])
 
 
-def mission_markers(world_state, trajectories: Sequence[Sequence[tuple[float, float, float]]], cell_size: float,
-                    stamp=None) -> MarkerArray:
+def mission_markers(
+    world_state, trajectories: Sequence[Sequence[tuple[float, float, float]]], cell_size: float, stamp=None
+) -> MarkerArray:
     """UAVs (sphere + label), devices (cylinder scaled by data left, red full -> green empty), trajectories.
 
     ``world_state`` is a WorldState message; ``trajectories[i]`` the positions UAV i has visited.

@@ -121,7 +121,9 @@ class ChannelTables:
         slots = self.config.comm_slots_per_step
         steps = np.arange(1, slots + 1, dtype=np.int64)
         # Sub-positions in 1/slots-cell units, [N, I, S, 2].
-        position_units = uav_cell[:, :, None, :].astype(np.int64) * slots + move_delta[:, :, None, :] * steps[None, None, :, None]
+        position_units = (
+            uav_cell[:, :, None, :].astype(np.int64) * slots + move_delta[:, :, None, :] * steps[None, None, :, None]
+        )
         los_cell = los_lookup_cells(position_units, slots, self.grid_map.height)
         device_units = device_cell.astype(np.int64) * slots  # [N, K, 2]
         offset = np.abs(device_units[:, None, None, :, :] - position_units[:, :, :, None, :])  # [N, I, S, K, 2]

@@ -57,7 +57,9 @@ def standard_normals(
     device = np.arange(num_devices, dtype=np.uint64)[None, None, :]
     counter = (steps64[:, None, None, None] << np.uint64(32)) | (uav | slot | device)[None]
     # splitmix64: state = key + (counter + 1) * gamma, output = mix(state).
-    bits = _mix64(np.asarray(mission_keys, dtype=np.uint64)[:, None, None, None] + (counter + np.uint64(1)) * _GOLDEN_GAMMA)
+    bits = _mix64(
+        np.asarray(mission_keys, dtype=np.uint64)[:, None, None, None] + (counter + np.uint64(1)) * _GOLDEN_GAMMA
+    )
     # Two 32-bit uniforms per sample; u1 in (0, 1] so the logarithm stays finite (tails up to ~6.7 sigma).
     u1 = ((bits >> np.uint64(32)).astype(np.float64) + 1.0) * (1.0 / 4294967296.0)
     u2 = (bits & np.uint64(0xFFFFFFFF)).astype(np.float64) * (1.0 / 4294967296.0)

@@ -76,7 +76,7 @@ MAP_SUFFIXES = (".yaml", ".yml", ".txt", ".png")
 
 @dataclass(frozen=True)
 class ScenarioRanges:
-    """Inclusive ranges from which each episode's scenario is drawn (FACTS.md, scenario ranges)."""
+    """Inclusive ranges from which each episode's scenario is drawn (paper §VI-A; the maps' YAML files)."""
 
     uavs: tuple[int, int]
     devices: tuple[int, int]
@@ -300,7 +300,8 @@ def parse_map_text(data: bytes | str, label: str = "<map>") -> tuple[np.ndarray,
         nul = data.find(b"\x00")
         if nul >= 0:
             row, column = _position(data, nul)
-            raise UserInputError(f"{label}: row {row}, column {column}: NUL byte, this is not a text map (binary file?)")
+            raise UserInputError(
+                f"{label}: row {row}, column {column}: NUL byte, this is not a text map (binary file?)")
         try:
             text = data.decode("utf-8")
         except UnicodeDecodeError as error:
@@ -311,10 +312,11 @@ def parse_map_text(data: bytes | str, label: str = "<map>") -> tuple[np.ndarray,
     if text.startswith("\ufeff"):  # a byte-order mark left by some editors
         text = text[1:]
     # (1-based line number, row text); trailing blanks are editor noise, not cells
-    candidates = [(number, line.rstrip()) for number, line in enumerate(text.split("\n"), start=1)
-                  if not line.startswith("#")]
+    candidates = [
+        (number, line.rstrip()) for number, line in enumerate(text.split("\n"), start=1) if not line.startswith("#")
+    ]
     filled = [index for index, (_, line) in enumerate(candidates) if line]
-    grid_rows = candidates[filled[0]:filled[-1] + 1] if filled else []
+    grid_rows = candidates[filled[0] : filled[-1] + 1] if filled else []
     for number, line in grid_rows:
         if not line:
             raise UserInputError(f"{label}: row {number}, column 1: empty line inside the grid")
@@ -329,11 +331,13 @@ def parse_map_text(data: bytes | str, label: str = "<map>") -> tuple[np.ndarray,
             if char not in LEGEND:
                 raise UserInputError(
                     f"{label}: row {number}, column {column}: unknown character {char!r}; "
-                    f"the legend is {LEGEND_DESCRIPTION}")
+                    f"the legend is {LEGEND_DESCRIPTION}"
+                )
         if len(line) != width:
             raise UserInputError(
                 f"{label}: row {number}, column {min(len(line), width) + 1}: ragged rows, this row has "
-                f"{len(line)} cells but row {first_number} has {width}")
+                f"{len(line)} cells but row {first_number} has {width}"
+            )
     chars = np.array([list(line) for _, line in grid_rows], dtype="<U1")  # [text row, column]
     cells = chars[::-1, :].T  # [x, y]: text row r is y = height - 1 - r
     return cells == "N", cells == "T", cells == "b", cells == "L"
@@ -343,7 +347,8 @@ def _check_side(label: str, width: int, height: int) -> None:
     if max(width, height) > MAX_MAP_SIDE:
         raise UserInputError(
             f"{label}: {width} x {height} cells is larger than the supported {MAX_MAP_SIDE} x {MAX_MAP_SIDE} "
-            "(the LoS table grows with the fourth power of the side)")
+            "(the LoS table grows with the fourth power of the side)"
+        )
 
 
 def parse_map_png(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -370,7 +375,8 @@ def parse_map_png(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
         rgb = tuple(int(v) for v in rgba[row - 1, column - 1, :3])
         raise UserInputError(
             f"{path}: row {row}, column {column}: colour {rgb} has no meaning; use black/white free, red NFZ, "
-            "yellow tall building, green small building, blue landing")
+            "yellow tall building, green small building, blue landing"
+        )
     to_cells = lambda image_layer: image_layer[::-1, :].T  # noqa: E731  [row, col] -> [x, y], top row north
     nfz = red & ~green
     tall = red & green
@@ -444,7 +450,9 @@ def _load_yaml_map(path: Path) -> GridMap:
         raise UserInputError(f"{path}: {where}invalid YAML: {problem}") from None
     context = _YamlContext(path, text)
     if not isinstance(document, dict):
-        raise UserInputError(f"{path}: expected a mapping of map metadata (name, layout, ...), got {type(document).__name__}")
+        raise UserInputError(
+            f"{path}: expected a mapping of map metadata (name, layout, ...), got {type(document).__name__}"
+        )
     for key in document:
         if key not in _YAML_KEYS:
             raise context.error(str(key), f"unknown key; allowed: {', '.join(sorted(_YAML_KEYS))}")
@@ -480,7 +488,9 @@ def _load_yaml_map(path: Path) -> GridMap:
             raise context.error(f"scenario.{key}", f"unknown key; allowed: {', '.join(_SCENARIO_KEYS)}")
     observation = document.get("observation", {})
     if not isinstance(observation, dict):
-        raise context.error("observation", f"expected a mapping with {', '.join(_OBSERVATION_KEYS)}, got {observation!r}")
+        raise context.error(
+            "observation", f"expected a mapping with {', '.join(_OBSERVATION_KEYS)}, got {observation!r}"
+        )
     for key in observation:
         if key not in _OBSERVATION_KEYS:
             raise context.error(f"observation.{key}", f"unknown key; allowed: {', '.join(_OBSERVATION_KEYS)}")
@@ -491,44 +501,81 @@ def _load_yaml_map(path: Path) -> GridMap:
     num_device_cells = int((~(tall | small | landing)).sum())
     defaults = default_scenario_ranges(width, height, max(num_landing, 1), max(num_device_cells, 1))
     ranges = {}
-    for key, integer, minimum, strict in (("uavs", True, 1, False), ("devices", True, 1, False),
-                                          ("data", False, 0.0, True), ("flight_time", True, 1, False)):
+    for key, integer, minimum, strict in (
+        ("uavs", True, 1, False),
+        ("devices", True, 1, False),
+        ("data", False, 0.0, True),
+        ("flight_time", True, 1, False),
+    ):
         value = scenario.get(key)
-        ranges[key] = getattr(defaults, key) if value is None else _range(context, f"scenario.{key}", value,
-                                                                            integer, minimum, strict)
+        ranges[key] = (
+            getattr(defaults, key)
+            if value is None
+            else _range(context, f"scenario.{key}", value, integer, minimum, strict)
+        )
     if num_landing and ranges["uavs"][1] > num_landing:
-        raise context.error("scenario.uavs", f"up to {ranges['uavs'][1]} UAVs but the layout has only "
-                                             f"{num_landing} landing cells")
+        raise context.error(
+            "scenario.uavs", f"up to {ranges['uavs'][1]} UAVs but the layout has only {num_landing} landing cells"
+        )
     if num_device_cells and ranges["devices"][1] > num_device_cells:
-        raise context.error("scenario.devices", f"up to {ranges['devices'][1]} devices but the layout has only "
-                                                f"{num_device_cells} device-eligible cells")
+        raise context.error(
+            "scenario.devices",
+            f"up to {ranges['devices'][1]} devices but the layout has only {num_device_cells} device-eligible cells",
+        )
 
     centered_side = 2 * max(width, height) - 1
     global_pool = observation.get("global_pool", default_global_pool(width, height))
     if not (isinstance(global_pool, int) and not isinstance(global_pool, bool) and 1 <= global_pool <= centered_side):
-        raise context.error("observation.global_pool",
-                            f"expected an integer from 1 to {centered_side} (the centered map's side), got {global_pool!r}")
+        raise context.error(
+            "observation.global_pool",
+            f"expected an integer from 1 to {centered_side} (the centered map's side), got {global_pool!r}",
+        )
     local_size = observation.get("local_size", default_local_size(width, height))
-    if not (isinstance(local_size, int) and not isinstance(local_size, bool) and local_size % 2 == 1
-            and 1 <= local_size <= centered_side):
-        raise context.error("observation.local_size",
-                            f"expected an odd integer from 1 to {centered_side} (the centered map's side), got {local_size!r}")
+    if not (
+        isinstance(local_size, int)
+        and not isinstance(local_size, bool)
+        and local_size % 2 == 1
+        and 1 <= local_size <= centered_side
+    ):
+        raise context.error(
+            "observation.local_size",
+            f"expected an odd integer from 1 to {centered_side} (the centered map's side), got {local_size!r}",
+        )
 
     metadata = {"description": description} if description else {}
-    return _build_map(name, float(cell_size), float(snr), layers, source=path, metadata=metadata,
-                      scenario_ranges=ScenarioRanges(**ranges), global_pool=global_pool, local_size=local_size)
+    return _build_map(
+        name,
+        float(cell_size),
+        float(snr),
+        layers,
+        source=path,
+        metadata=metadata,
+        scenario_ranges=ScenarioRanges(**ranges),
+        global_pool=global_pool,
+        local_size=local_size,
+    )
 
 
 def _build_map(name: str, cell_size: float, snr: float, layers, source: Path, **extra) -> GridMap:
     nfz, tall, small, landing = layers
     label = str(source)
     if not landing.any():
-        raise UserInputError(f"{label}: no landing cell ('L', or blue in a PNG): a map needs at least one "
-                             "start/landing cell")
+        raise UserInputError(
+            f"{label}: no landing cell ('L', or blue in a PNG): a map needs at least one start/landing cell"
+        )
     if not (~(tall | small | landing)).any():
         raise UserInputError(f"{label}: no cell where a device may be placed (free or no-fly zone)")
-    return GridMap(name=name, cell_size=cell_size, cell_edge_snr_db=snr, nfz=nfz, tall=tall, small=small,
-                   landing=landing, source=source, **extra)
+    return GridMap(
+        name=name,
+        cell_size=cell_size,
+        cell_edge_snr_db=snr,
+        nfz=nfz,
+        tall=tall,
+        small=small,
+        landing=landing,
+        source=source,
+        **extra,
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -575,7 +622,7 @@ def check_capacity(grid_map: GridMap, num_uavs: int, num_devices: int) -> None:
     if num_uavs > landing:
         raise UserInputError(f"map '{grid_map.name}' has {landing} landing cells, fewer than the {num_uavs} UAVs asked")
     if num_devices > device_cells:
-        raise UserInputError(f"map '{grid_map.name}' has {device_cells} device-eligible cells, fewer than the "
-                             f"{num_devices} devices asked")
-
-
+        raise UserInputError(
+            f"map '{grid_map.name}' has {device_cells} device-eligible cells, fewer than the "
+            f"{num_devices} devices asked"
+        )

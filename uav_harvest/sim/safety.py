@@ -40,7 +40,7 @@ class SafetyReason(IntEnum):
         return self.name.lower()
 
     @classmethod
-    def from_label(cls, label: str) -> "SafetyReason":
+    def from_label(cls, label: str) -> SafetyReason:
         try:
             return cls[label.upper()]
         except KeyError:
@@ -87,7 +87,9 @@ def arbitrate(
     bad = uav_active & ((requested < 0) | (requested >= NUM_ACTIONS))
     if bad.any():
         mission, uav = np.argwhere(bad)[0]
-        raise ValueError(f"mission {mission}, UAV {uav}: action {requested[mission, uav]} is not one of 0..{NUM_ACTIONS - 1}")
+        raise ValueError(
+            f"mission {mission}, UAV {uav}: action {requested[mission, uav]} is not one of 0..{NUM_ACTIONS - 1}"
+        )
 
     num_missions, num_uavs = uav_active.shape
     width, height = grid_map.width, grid_map.height
@@ -99,7 +101,9 @@ def arbitrate(
     into_tall = on_grid & grid_map.tall[cx, cy]
     into_nfz = on_grid & grid_map.nfz[cx, cy] & ~into_tall
     is_land = safe_requested == Action.LAND
-    land_outside = is_land & ~grid_map.landing[uav_cell[..., 0].clip(0, width - 1), uav_cell[..., 1].clip(0, height - 1)]
+    land_outside = (
+        is_land & ~grid_map.landing[uav_cell[..., 0].clip(0, width - 1), uav_cell[..., 1].clip(0, height - 1)]
+    )
 
     reasons = np.full((num_missions, num_uavs), SafetyReason.ACCEPTED, dtype=np.int8)
     reasons[land_outside] = SafetyReason.LANDING_OUTSIDE_ZONE
@@ -114,9 +118,7 @@ def arbitrate(
     # Collisions, in id order. holds_cell[n, j]: UAV j occupies decided_cell[n, j] for the UAVs after it.
     decided_cell = uav_cell.astype(np.int64).copy()
     holds_cell = uav_active.copy()
-    runs_out = (
-        np.zeros_like(uav_active) if flight_time_left is None else np.asarray(flight_time_left) <= 1
-    )
+    runs_out = np.zeros_like(uav_active) if flight_time_left is None else np.asarray(flight_time_left) <= 1
     moving = (executed != Action.HOVER) & (executed != Action.LAND)
     for i in range(num_uavs):
         candidate = decided_cell[:, i] + ACTION_DELTAS[executed[:, i].astype(np.int64)]  # [N, 2]
@@ -132,6 +134,7 @@ def arbitrate(
 
 
 # --- UAVs with unhealthy telemetry (telemetry_bridge) ----------------------------------------------
+
 
 class ReturnPlanner:
     """The way home for a UAV the safety controller takes over: shortest flyable path to L, then land.
@@ -164,7 +167,12 @@ class ReturnPlanner:
         best, best_distance = Action.HOVER, here
         for action in (Action.EAST, Action.NORTH, Action.WEST, Action.SOUTH):
             nx, ny = x + int(ACTION_DELTAS[action][0]), y + int(ACTION_DELTAS[action][1])
-            if 0 <= nx < width and 0 <= ny < height and self.grid_map.flyable[nx, ny] and distance[nx, ny] < best_distance:
+            if (
+                0 <= nx < width
+                and 0 <= ny < height
+                and self.grid_map.flyable[nx, ny]
+                and distance[nx, ny] < best_distance
+            ):
                 best, best_distance = action, int(distance[nx, ny])
         return best
 
@@ -196,6 +204,7 @@ def health_overrides(
 
 # --- the low-battery return (optional; not in the paper) ---------------------------------------------
 
+
 def low_battery_overrides(
     planner: ReturnPlanner,
     uav_cell: np.ndarray,
@@ -221,8 +230,11 @@ def low_battery_overrides(
     y = uav_cell[..., 1].clip(0, planner.grid_map.height - 1)
     steps_home = distance[x, y].astype(np.int64)
     reachable = steps_home < np.iinfo(distance.dtype).max
-    low = np.asarray(uav_active, dtype=bool) & reachable & (
-        np.asarray(flight_time_left, dtype=np.int64) <= steps_home + 1 + int(reserve))
+    low = (
+        np.asarray(uav_active, dtype=bool)
+        & reachable
+        & (np.asarray(flight_time_left, dtype=np.int64) <= steps_home + 1 + int(reserve))
+    )
     for mission, uav in np.argwhere(low):
         actions[mission, uav] = planner.action(uav_cell[mission, uav])
     return actions, low

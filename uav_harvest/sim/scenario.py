@@ -1,7 +1,7 @@
 """Mission scenarios: who starts where with how much flight time, which devices hold how much data.
 
 A :class:`ScenarioSpec` fixes any subset of the parameters; :func:`sample_scenario` draws the rest from
-the map's scenario ranges (FACTS.md, "Scenario ranges") with a numpy Generator seeded by the scenario
+the map's scenario ranges (paper §VI-A) with a numpy Generator seeded by the scenario
 seed, so a seed always gives the same scenario. The seed also keys the mission's fading noise
 (``uav_harvest.sim.fading``), so a scenario fully determines a mission given the actions.
 """
@@ -59,8 +59,10 @@ class Scenario:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "scenario") -> "Scenario":
-        missing = [key for key in ("seed", "start_cells", "flight_time", "device_cells", "device_data") if key not in data]
+    def from_dict(cls, data: dict[str, Any], where: str = "scenario") -> Scenario:
+        missing = [
+            key for key in ("seed", "start_cells", "flight_time", "device_cells", "device_data") if key not in data
+        ]
         if missing:
             raise UserInputError(f"{where}: missing key(s) {', '.join(missing)}")
         try:
@@ -155,7 +157,9 @@ def validate_scenario(grid_map: GridMap, scenario: Scenario, where: str = "scena
     ):
         for index, (x, y) in enumerate(cells.tolist()):
             if not (0 <= x < grid_map.width and 0 <= y < grid_map.height):
-                raise UserInputError(f"{where}: {what} {index} ({x}, {y}) is off the {grid_map.width}x{grid_map.height} grid")
+                raise UserInputError(
+                    f"{where}: {what} {index} ({x}, {y}) is off the {grid_map.width}x{grid_map.height} grid"
+                )
             if not allowed[x, y]:
                 raise UserInputError(f"{where}: {what} {index} ({x}, {y}) is {rule}")
         if len({tuple(c) for c in cells.tolist()}) != len(cells):
@@ -183,10 +187,15 @@ def sample_scenario(grid_map: GridMap, spec: ScenarioSpec, seed: int) -> Scenari
         if spec.num_uavs is not None and spec.num_uavs != len(start_cells):
             raise UserInputError(f"scenario: num_uavs {spec.num_uavs} but {len(start_cells)} start cells")
     else:
-        num_uavs = _check_count(spec.num_uavs if spec.num_uavs is not None else rng.integers(ranges.uavs[0], ranges.uavs[1] + 1), 1, "num_uavs")
+        num_uavs = _check_count(
+            spec.num_uavs if spec.num_uavs is not None else rng.integers(ranges.uavs[0], ranges.uavs[1] + 1),
+            1,
+            "num_uavs",
+        )
         if num_uavs > len(landing_cells):
             raise UserInputError(
-                f"scenario: {num_uavs} UAVs need distinct start cells but map {grid_map.name!r} has {len(landing_cells)} landing cells"
+                f"scenario: {num_uavs} UAVs need distinct start cells but map {grid_map.name!r} has "
+                f"{len(landing_cells)} landing cells"
             )
         start_cells = landing_cells[rng.choice(len(landing_cells), size=num_uavs, replace=False)]
     num_uavs = len(start_cells)
@@ -205,11 +214,16 @@ def sample_scenario(grid_map: GridMap, spec: ScenarioSpec, seed: int) -> Scenari
             raise UserInputError(f"scenario: num_devices {spec.num_devices} but {len(device_cells)} device cells")
     else:
         num_devices = _check_count(
-            spec.num_devices if spec.num_devices is not None else rng.integers(ranges.devices[0], ranges.devices[1] + 1), 1, "num_devices"
+            spec.num_devices
+            if spec.num_devices is not None
+            else rng.integers(ranges.devices[0], ranges.devices[1] + 1),
+            1,
+            "num_devices",
         )
         if num_devices > len(eligible_cells):
             raise UserInputError(
-                f"scenario: {num_devices} devices need distinct cells but map {grid_map.name!r} has {len(eligible_cells)} device-eligible cells"
+                f"scenario: {num_devices} devices need distinct cells but map {grid_map.name!r} has "
+                f"{len(eligible_cells)} device-eligible cells"
             )
         device_cells = eligible_cells[rng.choice(len(eligible_cells), size=num_devices, replace=False)]
     num_devices = len(device_cells)

@@ -1,6 +1,6 @@
 """Shadowing: which (device cell, UAV cell) pairs have line of sight.
 
-The reference implementation's rays (FACTS.md, "Shadowing"): from every source cell a ray goes to each
+The reference implementation's rays (paper §II-B, Fig. "example"): from every source cell a ray goes to each
 border cell of the grid along a 4-connected variant of Bresenham's line (every step moves one cell
 horizontally or vertically). Along a ray, cells are LoS until the first link-blocking cell (tall or
 small building); that cell and all after it are not marked by this ray. A cell that no ray from the
@@ -12,7 +12,7 @@ as the horizontal axis; that is the reference's image convention (x = column), s
 (north up vs. image rows down) does not change the paths. It gives NLoS shares of 76.06 % on
 manhattan32 and 80.25 % on urban50, i.e. the reference's 76.1 % and 80.2 %; the transposed
 orientation (horizontal = text row) gives 76.04 % and 80.25 %, and the classic 8-connected line
-74.17 % on manhattan32 (FACTS: 74.2 %).
+74.17 % on manhattan32 (the reference implementation: 74.2 %).
 
 Tables are cached on disk per ``GridMap.content_hash`` (see :func:`cache_dir`), each file carrying the
 algorithm version, the map hash, the shape and the sha256 of the packed bits, so that a corrupted,
@@ -86,7 +86,7 @@ def _cast_rays(blocking: np.ndarray, sources: np.ndarray, ends: np.ndarray, tabl
     # Row offset of each ray's source in the flat table.
     source_offset = ((x.astype(np.int64) * height + y) * num_cells)
     distance_x = np.abs(end_x - x)
-    distance_y = -np.abs(end_y - y)  # negative, as in the FACTS.md formulation
+    distance_y = -np.abs(end_y - y)  # negative, as in the reference implementation
     step_x = np.where(end_x > x, 1, -1).astype(np.int32)
     step_y = np.where(end_y > y, 1, -1).astype(np.int32)
     error = distance_x + distance_y

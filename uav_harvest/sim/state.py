@@ -41,16 +41,18 @@ class MissionBatch:
         """A mission is over when no UAV is active, bool [N]."""
         return ~self.uav_active.any(axis=1)
 
-    def copy(self) -> "MissionBatch":
+    def copy(self) -> MissionBatch:
         return MissionBatch(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
 
-    def select(self, index: np.ndarray | slice | int) -> "MissionBatch":
+    def select(self, index: np.ndarray | slice | int) -> MissionBatch:
         """The missions at ``index`` (kept as a batch: an int gives N = 1)."""
         if isinstance(index, (int, np.integer)):
             index = slice(int(index), int(index) + 1)
         return MissionBatch(**{f.name: getattr(self, f.name)[index].copy() for f in fields(self)})
 
     @staticmethod
-    def concatenate(batches: "list[MissionBatch]") -> "MissionBatch":
+    def concatenate(batches: list[MissionBatch]) -> MissionBatch:
         """The missions of ``batches`` (same UAV and device widths) one after another."""
-        return MissionBatch(**{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(MissionBatch)})
+        return MissionBatch(
+            **{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(MissionBatch)}
+        )

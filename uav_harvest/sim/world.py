@@ -7,7 +7,7 @@ advances with actions already arbitrated elsewhere (the safety_controller node);
 (the telemetry bridge), unchecked, since they happened. All go through :meth:`World._advance`, so
 the ROS graph, the bridge and the learner share one implementation.
 
-Order inside a step (FACTS.md, "Order inside a mission step"): UAVs act in id order 0..I-1; each is
+Order inside a step (the reference implementation's order; docs/world-model.md): UAVs act in id order 0..I-1; each is
 arbitrated, moves and then communicates for its lambda slots before the next one, so devices are drained
 in UAV order. Every active UAV spends one step of flight time (hover and land included); a UAV that
 lands, or whose flight time reaches 0 while airborne (a crash), becomes terminal and does not
@@ -120,7 +120,9 @@ def _pad_batch(batch: MissionBatch, num_uavs: int, num_devices: int) -> MissionB
 class World:
     """N missions on one map. ``reset`` starts them, ``step``/``apply`` advance all at once."""
 
-    def __init__(self, grid_map: GridMap, config: WorldConfig | None = None, los_table: np.ndarray | None = None) -> None:
+    def __init__(
+        self, grid_map: GridMap, config: WorldConfig | None = None, los_table: np.ndarray | None = None
+    ) -> None:
         self.grid_map = grid_map
         self.config = config or WorldConfig()
         if los_table is None:
@@ -196,10 +198,17 @@ class World:
         if self.config.return_reserve is not None:
             if self._return_planner is None:
                 self._return_planner = ReturnPlanner(self.grid_map)
-            to_arbitrate, flown_home = low_battery_overrides(self._return_planner, state.uav_cell, state.uav_active,
-                                                             state.flight_time_left, requested,
-                                                             self.config.return_reserve)
-        executed, reasons = arbitrate(self.grid_map, state.uav_cell, state.uav_active, to_arbitrate, state.flight_time_left)
+            to_arbitrate, flown_home = low_battery_overrides(
+                self._return_planner,
+                state.uav_cell,
+                state.uav_active,
+                state.flight_time_left,
+                requested,
+                self.config.return_reserve,
+            )
+        executed, reasons = arbitrate(
+            self.grid_map, state.uav_cell, state.uav_active, to_arbitrate, state.flight_time_left
+        )
         if self.config.return_reserve is not None:
             reasons = label_overrides(reasons, flown_home, SafetyReason.LOW_BATTERY)
         return self._advance(requested, executed, reasons)
@@ -226,7 +235,8 @@ class World:
             mission, uav = np.argwhere(unsafe)[0]
             reason = SafetyReason(int(check_reasons[mission, uav])).label
             raise UnsafeActionError(
-                f"mission {mission}, UAV {uav}: executed action {Action(int(executed[mission, uav])).name} is unsafe ({reason})"
+                f"mission {mission}, UAV {uav}: executed action {Action(int(executed[mission, uav])).name} "
+                f"is unsafe ({reason})"
             )
         if reasons is None:
             reasons = np.where(active, SafetyReason.ACCEPTED, SafetyReason.INACTIVE).astype(np.int8)
@@ -278,7 +288,9 @@ class World:
                     candidate_rates = np.where((data_left > 0.0) & state.device_mask, rates[:, uav, slot], -1.0)
                     best_device = candidate_rates.argmax(axis=1)
                     best_rate = candidate_rates[rows, best_device]
-                    take = np.where(serving & (best_rate >= 0.0), np.minimum(best_rate, data_left[rows, best_device]), 0.0)
+                    take = np.where(
+                        serving & (best_rate >= 0.0), np.minimum(best_rate, data_left[rows, best_device]), 0.0
+                    )
                     data_left[rows, best_device] -= take
                     collected_from[rows, uav, best_device] += take
 

@@ -18,10 +18,11 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import yaml
 
@@ -92,7 +93,9 @@ def recipe_path(spec: str | Path) -> Path:
     bundled = share_path("config", "recipes", f"{spec}.yaml")
     if not bundled.is_file():
         known = sorted(p.stem for p in bundled.parent.glob("*.yaml")) if bundled.parent.is_dir() else []
-        raise UserInputError(f"--recipe {spec}: no such recipe file or bundled recipe (bundled: {', '.join(known) or 'none'})")
+        raise UserInputError(
+            f"--recipe {spec}: no such recipe file or bundled recipe (bundled: {', '.join(known) or 'none'})"
+        )
     return bundled
 
 
@@ -125,14 +128,26 @@ def load_recipe(spec: str | Path, map_name: str) -> Recipe:
     for index, phase in enumerate(phases):
         label = f"{where}: phases[{index}] ({phase.name})"
         if phase.run in started:
-            fixed = [key for key in ("init_from", "return_reserve", "pretrain_updates") if getattr(phase, key) is not None]
-            _expect(not fixed, label, f"a phase resuming run '{phase.run}' cannot set {', '.join(fixed)} (they fix a run "
-                                      "when it starts)")
-            _expect(phase.steps > started[phase.run], f"{label}: steps",
-                    f"more than the {started[phase.run]:,} steps run '{phase.run}' already has")
+            fixed = [
+                key for key in ("init_from", "return_reserve", "pretrain_updates") if getattr(phase, key) is not None
+            ]
+            _expect(
+                not fixed,
+                label,
+                f"a phase resuming run '{phase.run}' cannot set {', '.join(fixed)} (they fix a run when it starts)",
+            )
+            _expect(
+                phase.steps > started[phase.run],
+                f"{label}: steps",
+                f"more than the {started[phase.run]:,} steps run '{phase.run}' already has",
+            )
         elif phase.init_from is not None:
             source_run = Path(phase.init_from).parts[0]
-            _expect(source_run in started, f"{label}: init_from", f"a file of an earlier phase's run ({', '.join(started) or 'none yet'})")
+            _expect(
+                source_run in started,
+                f"{label}: init_from",
+                f"a file of an earlier phase's run ({', '.join(started) or 'none yet'})",
+            )
         started[phase.run] = max(started.get(phase.run, 0), phase.steps)
     average = data.get("average") or {}
     _expect(isinstance(average, dict), f"{where}: average", "a mapping with run and last")
@@ -145,8 +160,16 @@ def load_recipe(spec: str | Path, map_name: str) -> Recipe:
     episodes, seed = ship.get("episodes", 1000), ship.get("seed", 0)
     _expect(isinstance(episodes, int) and episodes >= 1, f"{where}: ship.episodes", "a whole number >= 1")
     _expect(isinstance(seed, int) and seed >= 0, f"{where}: ship.seed", "a whole number >= 0")
-    return Recipe(name=path.stem, source=path, config=config_path, phases=phases, average_run=average_run,
-                  average_last=average_last, ship_episodes=episodes, ship_seed=seed)
+    return Recipe(
+        name=path.stem,
+        source=path,
+        config=config_path,
+        phases=phases,
+        average_run=average_run,
+        average_last=average_last,
+        ship_episodes=episodes,
+        ship_seed=seed,
+    )
 
 
 def _expect(ok: bool, where: str, expected: str) -> None:
@@ -162,19 +185,28 @@ def _phase(raw: Any, where: str, map_name: str) -> RecipePhase:
     _expect(isinstance(by_map, dict), f"{where}: by_map", "a mapping of map name to settings")
     values = {key: value for key, value in raw.items() if key != "by_map"}
     override = by_map.get(map_name) or {}
-    _expect(isinstance(override, dict) and "by_map" not in override and not set(override) - _PHASE_KEYS,
-            f"{where}: by_map.{map_name}", "phase settings")
+    _expect(
+        isinstance(override, dict) and "by_map" not in override and not set(override) - _PHASE_KEYS,
+        f"{where}: by_map.{map_name}",
+        "phase settings",
+    )
     values.update(override)
     for key in ("name", "run"):
-        _expect(isinstance(values.get(key), str) and values[key].strip() and "/" not in values[key],
-                f"{where}: {key}", "a name without '/'")
+        _expect(
+            isinstance(values.get(key), str) and values[key].strip() and "/" not in values[key],
+            f"{where}: {key}",
+            "a name without '/'",
+        )
     _expect(isinstance(values.get("steps"), int) and values["steps"] >= 1, f"{where}: steps", "a whole number >= 1")
     for key in ("return_reserve", "pretrain_updates"):
         if values.get(key) is not None:
             _expect(isinstance(values[key], int) and values[key] >= 0, f"{where}: {key}", "a whole number >= 0")
     if values.get("learning_rate") is not None:
-        _expect(isinstance(values["learning_rate"], (int, float)) and values["learning_rate"] > 0,
-                f"{where}: learning_rate", "a number > 0")
+        _expect(
+            isinstance(values["learning_rate"], (int, float)) and values["learning_rate"] > 0,
+            f"{where}: learning_rate",
+            "a number > 0",
+        )
         values["learning_rate"] = float(values["learning_rate"])
     for key in ("keep_policies", "balance_uav_counts"):
         _expect(isinstance(values.get(key, False), bool), f"{where}: {key}", "true or false")
@@ -198,15 +230,25 @@ class RecipeOutcome:
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 class RecipeRun:
     """One recipe on one map in one OUT folder: the state file, the phase log and the phases themselves."""
 
-    def __init__(self, recipe: Recipe, map_spec: str, out: Path, *, seed: int = 0, device: str = "cpu",
-                 progress: bool = True, tensorboard: bool = True, ship_dest: Path | None = None,
-                 say: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        recipe: Recipe,
+        map_spec: str,
+        out: Path,
+        *,
+        seed: int = 0,
+        device: str = "cpu",
+        progress: bool = True,
+        tensorboard: bool = True,
+        ship_dest: Path | None = None,
+        say: Callable[[str], None] | None = None,
+    ) -> None:
         self.recipe = recipe
         self.map_spec = map_spec
         self.grid_map = load_map(map_spec)
@@ -234,26 +276,46 @@ class RecipeRun:
             except (OSError, ValueError) as error:
                 raise UserInputError(f"{path}: not a readable recipe state ({error})") from None
             if not isinstance(self.state, dict) or self.state.get("version") != STATE_VERSION:
-                raise UserInputError(f"{path}: recipe state version {self.state.get('version') if isinstance(self.state, dict) else None!r} "
-                                     f"is not {STATE_VERSION}")
+                raise UserInputError(
+                    f"{path}: recipe state version {_state_version(self.state)!r} "
+                    f"is not {STATE_VERSION}"
+                )
             if self.state.get("map_hash") != self.grid_map.content_hash:
-                raise UserInputError(f"{path}: the recipe in {self.out} trains map '{self.state.get('map')}' "
-                                     f"(another layout than --map {self.map_spec})")
+                raise UserInputError(
+                    f"{path}: the recipe in {self.out} trains map '{self.state.get('map')}' "
+                    f"(another layout than --map {self.map_spec})"
+                )
             if self.state.get("recipe_name") != self.recipe.name:
-                raise UserInputError(f"{path}: the folder holds recipe '{self.state.get('recipe_name')}', "
-                                     f"not '{self.recipe.name}'")
+                raise UserInputError(
+                    f"{path}: the folder holds recipe '{self.state.get('recipe_name')}', not '{self.recipe.name}'"
+                )
             if self.state.get("seed") != self.seed:
-                raise UserInputError(f"{path}: the recipe was started with seed {self.state.get('seed')}, not {self.seed}")
+                raise UserInputError(
+                    f"{path}: the recipe was started with seed {self.state.get('seed')}, not {self.seed}"
+                )
             return
-        if path.is_file() or any((self.out / phase.run / "checkpoint_last.pt").is_file() for phase in self.recipe.phases):
-            raise UserInputError(f"{self.out}: already holds a recipe run; add --resume to continue it or choose another --out")
+        if path.is_file() or any(
+            (self.out / phase.run / "checkpoint_last.pt").is_file() for phase in self.recipe.phases
+        ):
+            raise UserInputError(
+                f"{self.out}: already holds a recipe run; add --resume to continue it or choose another --out"
+            )
         try:
             self.out.mkdir(parents=True, exist_ok=True)
         except OSError as error:
             raise UserInputError(f"--out {self.out}: cannot create the folder ({error.strerror or error})") from None
-        self.state = {"version": STATE_VERSION, "recipe_name": self.recipe.name, "recipe": str(self.recipe.source),
-                      "map": self.grid_map.name, "map_hash": self.grid_map.content_hash, "seed": self.seed,
-                      "started": _now(), "phases_done": [], "averaged": None, "shipped": None}
+        self.state = {
+            "version": STATE_VERSION,
+            "recipe_name": self.recipe.name,
+            "recipe": str(self.recipe.source),
+            "map": self.grid_map.name,
+            "map_hash": self.grid_map.content_hash,
+            "seed": self.seed,
+            "started": _now(),
+            "phases_done": [],
+            "averaged": None,
+            "shipped": None,
+        }
         self._save_state()
 
     def _save_state(self) -> None:
@@ -320,18 +382,29 @@ class RecipeRun:
     def _announce(self, index: int, count: int, phase: RecipePhase) -> None:
         rate = self.measured_steps_per_s()
         left = self.steps_left()
-        eta = (f"; recipe ETA about {left / rate / 3600:.1f} h ({left:,} steps at the {rate:.1f} steps/s measured so far)"
-               if rate else f"; {left:,} online steps left in the recipe")
-        settings = ", ".join(f"{key} {getattr(phase, key)}" for key in
-                             ("init_from", "return_reserve", "pretrain_updates", "learning_rate")
-                             if getattr(phase, key) is not None)
-        self.say(f"phase {index}/{count} {phase.name}: run {phase.run} until step {phase.steps:,}"
-                 + (f" ({settings})" if settings else "") + eta)
+        eta = (
+            f"; recipe ETA about {left / rate / 3600:.1f} h ({left:,} steps at the {rate:.1f} steps/s measured so far)"
+            if rate
+            else f"; {left:,} online steps left in the recipe"
+        )
+        settings = ", ".join(
+            f"{key} {getattr(phase, key)}"
+            for key in ("init_from", "return_reserve", "pretrain_updates", "learning_rate")
+            if getattr(phase, key) is not None
+        )
+        self.say(
+            f"phase {index}/{count} {phase.name}: run {phase.run} until step {phase.steps:,}"
+            + (f" ({settings})" if settings else "")
+            + eta
+        )
 
     def _trainer(self, phase: RecipePhase):
         run_dir = self.out / phase.run
         options = dict(device=self.device, progress=self.progress, tensorboard=self.tensorboard)
-        overrides: dict[str, Any] = {"keep_policies": phase.keep_policies, "balance_uav_counts": phase.balance_uav_counts}
+        overrides: dict[str, Any] = {
+            "keep_policies": phase.keep_policies,
+            "balance_uav_counts": phase.balance_uav_counts,
+        }
         if phase.learning_rate is not None:
             overrides["learning_rate"] = phase.learning_rate
         if (run_dir / CHECKPOINT_LAST).is_file():
@@ -345,8 +418,10 @@ class RecipeRun:
         if phase.init_from is not None:
             source = self.out / phase.init_from
             if not source.exists():
-                raise UserInputError(f"{self.recipe.source}: phase {phase.name}: init_from {source} does not exist "
-                                     "(the earlier phase did not write it)")
+                raise UserInputError(
+                    f"{self.recipe.source}: phase {phase.name}: init_from {source} does not exist "
+                    "(the earlier phase did not write it)"
+                )
             trainer.initialize_from(source)
         return trainer
 
@@ -360,13 +435,25 @@ class RecipeRun:
         finally:
             trainer.close()
         report = {
-            "event": "phase", "phase": phase.name, "run": phase.run, "started": started, "ended": _now(),
-            "wall_s": round(time.monotonic() - wall, 3), "cpu_s": round(time.process_time() - cpu, 3),
-            "steps_start": steps_start, "steps_end": result.steps, "steps_target": phase.steps,
-            "updates_start": updates_start, "updates_end": result.updates,
-            "learning_rate": trainer.config.learning_rate, "return_reserve": trainer.config.return_reserve,
-            "interrupted": result.interrupted, "last_evaluation": result.last_evaluation,
-            "torch_threads": _torch_threads(), "cpu_count": os.cpu_count(), "device": self.device,
+            "event": "phase",
+            "phase": phase.name,
+            "run": phase.run,
+            "started": started,
+            "ended": _now(),
+            "wall_s": round(time.monotonic() - wall, 3),
+            "cpu_s": round(time.process_time() - cpu, 3),
+            "steps_start": steps_start,
+            "steps_end": result.steps,
+            "steps_target": phase.steps,
+            "updates_start": updates_start,
+            "updates_end": result.updates,
+            "learning_rate": trainer.config.learning_rate,
+            "return_reserve": trainer.config.return_reserve,
+            "interrupted": result.interrupted,
+            "last_evaluation": result.last_evaluation,
+            "torch_threads": _torch_threads(),
+            "cpu_count": os.cpu_count(),
+            "device": self.device,
         }
         self._log(report)
         return report
@@ -379,16 +466,23 @@ class RecipeRun:
             return self.state["averaged"]
         folder = self.out / self.recipe.average_run / "policies"
         snapshots = snapshot_files(folder) if folder.is_dir() else []
-        chosen = snapshots[-self.recipe.average_last:]
+        chosen = snapshots[-self.recipe.average_last :]
         target = self.out / f"{self.grid_map.name}_averaged.safetensors"
         if len(chosen) >= 2:
             network, info = average_policies(chosen, self.grid_map)
-            save_policy(target, network, self.grid_map, info.observation, info.return_reserve,
-                        averaged_from=tuple(str(path) for path in chosen))
-            self.say(f"averaged {len(chosen)} snapshots of run {self.recipe.average_run} "
-                     f"({chosen[0].name} ... {chosen[-1].name}) -> {target}")
+            save_policy(
+                target,
+                network,
+                self.grid_map,
+                info.observation,
+                info.return_reserve,
+                averaged_from=tuple(str(path) for path in chosen),
+            )
+            self.say(
+                f"averaged {len(chosen)} snapshots of run {self.recipe.average_run} "
+                f"({chosen[0].name} ... {chosen[-1].name}) -> {target}"
+            )
         else:  # fewer than two snapshots (a short recipe): its last policy ships as it is
-
             shutil.copyfile(self.out / self.recipe.average_run / "policy_last.safetensors", target)
             self.say(f"run {self.recipe.average_run} kept {len(chosen)} snapshot(s): its last policy -> {target}")
         self.state["averaged"] = str(target)
@@ -398,17 +492,33 @@ class RecipeRun:
 
     def _ship(self, averaged: str) -> dict:
         wall, cpu = time.monotonic(), time.process_time()
-        self.say(f"shipping: {self.recipe.ship_episodes} scenarios (seed {self.recipe.ship_seed}) of the policy and of "
-                 f"greedy -> {self.ship_dest}")
-        metadata = ship_policy(averaged, self.map_spec, episodes=self.recipe.ship_episodes, seed=self.recipe.ship_seed,
-                               dest=self.ship_dest, progress=self.progress,
-                               command="uav-harvest " + " ".join(sys.argv[1:]) if sys.argv else "",
-                               recipe=self._recipe_record())
+        self.say(
+            f"shipping: {self.recipe.ship_episodes} scenarios (seed {self.recipe.ship_seed}) of the policy and of "
+            f"greedy -> {self.ship_dest}"
+        )
+        metadata = ship_policy(
+            averaged,
+            self.map_spec,
+            episodes=self.recipe.ship_episodes,
+            seed=self.recipe.ship_seed,
+            dest=self.ship_dest,
+            progress=self.progress,
+            command="uav-harvest " + " ".join(sys.argv[1:]) if sys.argv else "",
+            recipe=self._recipe_record(),
+        )
         self.state["shipped"] = metadata["file"]
         self._save_state()
-        self._log({"event": "ship", "ended": _now(), "wall_s": round(time.monotonic() - wall, 3),
-                   "cpu_s": round(time.process_time() - cpu, 3), "file": metadata["file"],
-                   "evaluation": metadata["evaluation"], "greedy_evaluation": metadata["greedy_evaluation"]})
+        self._log(
+            {
+                "event": "ship",
+                "ended": _now(),
+                "wall_s": round(time.monotonic() - wall, 3),
+                "cpu_s": round(time.process_time() - cpu, 3),
+                "file": metadata["file"],
+                "evaluation": metadata["evaluation"],
+                "greedy_evaluation": metadata["greedy_evaluation"],
+            }
+        )
         return metadata
 
     def _recipe_record(self) -> dict:
@@ -420,9 +530,18 @@ class RecipeRun:
             if line.get("event") == "phase":
                 cpu_s += line.get("cpu_s", 0.0)
                 wall_s += line.get("wall_s", 0.0)
-        return {"name": self.recipe.name, "phases": [phase.__dict__ for phase in self.recipe.phases],
-                "average": {"run": self.recipe.average_run, "last": self.recipe.average_last},
-                "seed": self.seed, "training_wall_h": round(wall_s / 3600, 3), "training_cpu_h": round(cpu_s / 3600, 3)}
+        return {
+            "name": self.recipe.name,
+            "phases": [phase.__dict__ for phase in self.recipe.phases],
+            "average": {"run": self.recipe.average_run, "last": self.recipe.average_last},
+            "seed": self.seed,
+            "training_wall_h": round(wall_s / 3600, 3),
+            "training_cpu_h": round(cpu_s / 3600, 3),
+        }
+
+
+def _state_version(state: Any) -> Any:
+    return state.get("version") if isinstance(state, dict) else None
 
 
 def _run_steps(run_dir: Path) -> int:

@@ -1,6 +1,6 @@
 """The DDQN training loop (paper Sec. V), ROS-free: used by ``uav-harvest train`` and the learner node.
 
-What one run does (FACTS.md, "Training"):
+What one run does (paper §V-B and Table "DDQN Hyperparameters"; the reference implementation's values):
 
 0. **Demonstrations** (optional, DQfD; ``demonstrations.policy`` not ``none``): the greedy planner
    flies missions until the demonstration memory holds ``demonstrations.transitions``
@@ -12,7 +12,7 @@ What one run does (FACTS.md, "Training"):
 1. **Pre-fill** the replay memory to ``replay_prefill`` transitions with uniformly random actions.
    Every flying UAV of every pre-fill mission gets its own random action, and its transition is
    stored with *that* action (the reference code applies most pre-fill actions to the wrong UAV;
-   FACTS.md names it a bug). Pre-fill steps do not count as training steps.
+   a bug of the reference code, not the method). Pre-fill steps do not count as training steps.
 2. **Train**: ``parallel_missions`` (M) missions are stepped together in the batched
    :class:`~uav_harvest.sim.world.World`. Each flying UAV acts on its own observation with the one
    shared Q-network, by softmax exploration at temperature ``softmax_temperature`` (eq:softmax);
@@ -52,7 +52,7 @@ from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -163,7 +163,7 @@ class _InterruptFlag:
         self.requested = False
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> "_InterruptFlag":
+    def __enter__(self) -> _InterruptFlag:
         if self.enabled:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 self._previous[signum] = signal.signal(signum, self._handle)
@@ -329,7 +329,8 @@ class Trainer:
         scenarios, seeds = self._next_scenarios(len(indices))
         if first:
             # Fixed widths (the map's largest scenario) keep every later batch the same shape.
-            self.world.set_state(batch_from_scenarios(scenarios, self.max_uavs, self.max_devices), seeds.astype(np.uint64))
+            batch = batch_from_scenarios(scenarios, self.max_uavs, self.max_devices)
+            self.world.set_state(batch, seeds.astype(np.uint64))
         else:
             self.world.reset_missions(indices, scenarios)
             restarted = {int(index) for index in indices}
@@ -358,9 +359,14 @@ class Trainer:
         for _ in range(updates):
             started = clock()
             sample, demonstrated = self._minibatch(demonstrations_only)
-            batch = TrainingBatch.from_sample(sample, self.builder, self.device, demonstrations=demonstrated,
-                                              action_weights=self._demonstration_action_weights(),
-                                              discount=self.config.discount)
+            batch = TrainingBatch.from_sample(
+                sample,
+                self.builder,
+                self.device,
+                demonstrations=demonstrated,
+                action_weights=self._demonstration_action_weights(),
+                discount=self.config.discount,
+            )
             sampled = clock()
             reports.append(self.agent.update(batch))
             self.timings["sample"] += sampled - started
@@ -380,8 +386,9 @@ class Trainer:
         fraction = self.config.demonstrations.batch_fraction
         demonstrated = 0
         if len(self.demonstrations) and fraction > 0:
-            demonstrated = size if demonstrations_only or not len(self.replay) else \
-                min(size - 1, int(round(size * fraction)))
+            demonstrated = (
+                size if demonstrations_only or not len(self.replay) else min(size - 1, int(round(size * fraction)))
+            )
         if demonstrated == size:
             return self.demonstrations.sample(size, self.rng, combined=False), size
         own = self.replay.sample(size - demonstrated, self.rng, combined=self.config.combined_experience_replay)
@@ -404,9 +411,17 @@ class Trainer:
             self._action_weights_at = self.demonstrations.added
         return self._action_weights
 
-    def add_demonstrations(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                           next_state: MissionBatch, terminal: np.ndarray, keys=None,
-                           equal_actions: np.ndarray | None = None) -> None:
+    def add_demonstrations(
+        self,
+        state: MissionBatch,
+        agents: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_state: MissionBatch,
+        terminal: np.ndarray,
+        keys=None,
+        equal_actions: np.ndarray | None = None,
+    ) -> None:
         """Store demonstrated transitions (a planner's or recorded missions'), one per agent row;
         ``keys`` (one agent key per row, see :mod:`~uav_harvest.learning.nstep`) chains them into n-step ones;
         ``equal_actions``: per row, the bit mask of the actions as good as the one shown."""
@@ -420,12 +435,17 @@ class Trainer:
             return
 
         planner = baseline_policy(settings.policy, self.grid_map, los_table=self.los_table)
-        self._fly_into(self.demonstrations, target, _DEMONSTRATION_STREAM,
-                       planner.act_with_equals if settings.equal_moves else planner.act,
-                       f"{settings.policy} demonstrations")
+        self._fly_into(
+            self.demonstrations,
+            target,
+            _DEMONSTRATION_STREAM,
+            planner.act_with_equals if settings.equal_moves else planner.act,
+            f"{settings.policy} demonstrations",
+        )
 
-    def _fly_into(self, memory, target: int, stream: int, choose_actions: Callable[[MissionBatch], Any],
-                  description: str) -> None:
+    def _fly_into(
+        self, memory, target: int, stream: int, choose_actions: Callable[[MissionBatch], Any], description: str
+    ) -> None:
         """Fly ``PREFILL_MISSIONS`` missions at a time (scenarios of seed ``stream``) with ``choose_actions``
         until ``memory`` holds ``target`` transitions, each UAV's stored with its own requested action.
         ``choose_actions`` returns the actions, or (actions, bit masks of the equally good ones)."""
@@ -453,9 +473,16 @@ class Trainer:
             if equals is not None:  # a UAV flown home had one action: the one it took
                 equals = np.where(taken != requested, action_bits(taken), equals)
             before = len(memory)
-            writer.add(state, agents, taken[rows, uavs], result.rewards[rows, uavs], result.state,
-                       result.terminal[rows, uavs], keys=_agent_keys(agents),
-                       equal_actions=None if equals is None else equals[rows, uavs])
+            writer.add(
+                state,
+                agents,
+                taken[rows, uavs],
+                result.rewards[rows, uavs],
+                result.state,
+                result.terminal[rows, uavs],
+                keys=_agent_keys(agents),
+                equal_actions=None if equals is None else equals[rows, uavs],
+            )
             bar.update(len(memory) - before)
             finished = np.flatnonzero(result.done)
             if len(finished):
@@ -468,8 +495,12 @@ class Trainer:
         remaining = self.config.demonstrations.pretrain_updates - self.pretrain_updates_done
         if remaining <= 0 or not len(self.demonstrations):
             return True
-        bar = self._bar(total=self.config.demonstrations.pretrain_updates, initial=self.pretrain_updates_done,
-                        desc="pre-train on demonstrations", unit="update")
+        bar = self._bar(
+            total=self.config.demonstrations.pretrain_updates,
+            initial=self.pretrain_updates_done,
+            desc="pre-train on demonstrations",
+            unit="update",
+        )
         try:
             while remaining > 0:
                 if should_stop is not None and should_stop():
@@ -480,22 +511,33 @@ class Trainer:
                 self.pretrain_updates_done += chunk
                 remaining -= chunk
                 bar.update(chunk)
-                bar.set_postfix(loss=f"{reports[-1]['loss']:.3g}", margin=f"{reports[-1].get('margin_loss', 0):.3g}",
-                                refresh=False)
+                bar.set_postfix(
+                    loss=f"{reports[-1]['loss']:.3g}", margin=f"{reports[-1].get('margin_loss', 0):.3g}", refresh=False
+                )
                 if self._writer is not None:
                     self._writer.add_scalar("pretrain/loss", reports[-1]["loss"], self.pretrain_updates_done)
-                    self._writer.add_scalar("pretrain/margin_loss", reports[-1].get("margin_loss", 0.0),
-                                            self.pretrain_updates_done)
-                if self.out_dir is not None and _crossed(before, self.pretrain_updates_done,
-                                                         self.config.checkpoint_every):
+                    self._writer.add_scalar(
+                        "pretrain/margin_loss", reports[-1].get("margin_loss", 0.0), self.pretrain_updates_done
+                    )
+                if self.out_dir is not None and _crossed(
+                    before, self.pretrain_updates_done, self.config.checkpoint_every
+                ):
                     self.save_checkpoint()
         finally:
             bar.close()
         self._evaluate_and_keep_best()  # what imitation alone reached (step 0 in evaluations.jsonl)
         return True
 
-    def add_transitions(self, state: MissionBatch, agents: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                        next_state: MissionBatch, terminal: np.ndarray, keys=None) -> None:
+    def add_transitions(
+        self,
+        state: MissionBatch,
+        agents: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_state: MissionBatch,
+        terminal: np.ndarray,
+        keys=None,
+    ) -> None:
         """Store one transition per agent row (the learner node feeds transitions from DDS here);
         ``keys`` (one agent key per row, see :mod:`~uav_harvest.learning.nstep`) chains them into n-step ones."""
         self.nstep.add(state, agents, actions, rewards, next_state, terminal, keys)
@@ -507,9 +549,13 @@ class Trainer:
         target = self.config.replay_prefill
         if len(self.replay) < target:
             # One random action per UAV, stored with that same UAV's transition.
-            self._fly_into(self.replay, target, _PREFILL_STREAM,
-                           lambda state: self.rng.integers(0, NUM_ACTIONS, size=state.uav_mask.shape).astype(np.int8),
-                           "pre-fill")
+            self._fly_into(
+                self.replay,
+                target,
+                _PREFILL_STREAM,
+                lambda state: self.rng.integers(0, NUM_ACTIONS, size=state.uav_mask.shape).astype(np.int8),
+                "pre-fill",
+            )
         self.prefilled = True
 
     def train_step(self) -> list[dict[str, float]]:
@@ -526,8 +572,15 @@ class Trainer:
         stepped = clock()
         rows, uavs = agents[:, 0], agents[:, 1]
         taken = taken_actions(requested, result.executed_actions, result.reasons)
-        self.nstep.add(state, agents, taken[rows, uavs], result.rewards[rows, uavs], result.state,
-                       result.terminal[rows, uavs], keys=_agent_keys(agents))
+        self.nstep.add(
+            state,
+            agents,
+            taken[rows, uavs],
+            result.rewards[rows, uavs],
+            result.state,
+            result.terminal[rows, uavs],
+            keys=_agent_keys(agents),
+        )
         missions = self.config.parallel_missions
         self.episode_return += result.rewards
         self.episode_length += 1
@@ -546,8 +599,11 @@ class Trainer:
         num_uavs = final_state.uav_mask.sum(axis=1)
         for mission in finished.tolist():
             report = EpisodeReport(
-                step=step, episode=self.episodes, seed=int(self._mission_seed[mission]),
-                num_uavs=int(num_uavs[mission]), length=int(self.episode_length[mission]),
+                step=step,
+                episode=self.episodes,
+                seed=int(self._mission_seed[mission]),
+                num_uavs=int(num_uavs[mission]),
+                length=int(self.episode_length[mission]),
                 episode_return=float(self.episode_return[mission].sum() / max(1, num_uavs[mission])),
                 successful_landing=bool(metrics.successful_landing[mission]),
                 collection_ratio=float(metrics.collection_ratio[mission]),
@@ -567,17 +623,26 @@ class Trainer:
     def greedy_policy(self):
         """The online network as a greedy :class:`~uav_harvest.policy.DqnPolicy` (shared weights)."""
 
-        return dqn_policy_from_network(self.agent.online, self.grid_map, self.config.observation,
-                                       f"DDQN at step {self.step}", self.device)
+        return dqn_policy_from_network(
+            self.agent.online, self.grid_map, self.config.observation, f"DDQN at step {self.step}", self.device
+        )
 
     def evaluate(self, episodes: int | None = None, progress: bool = False):
-        """Greedy Monte Carlo evaluation on the held seeds (:class:`~uav_harvest.evaluation.montecarlo.EvaluationResult`)."""
+        """Greedy Monte Carlo evaluation on the held seeds
+        (:class:`~uav_harvest.evaluation.montecarlo.EvaluationResult`)."""
 
         if self._eval_world is None:
             self._eval_world = World(self.grid_map, self.world_config, self.los_table)
         episodes = episodes if episodes is not None else self.config.eval_episodes
-        result = evaluate_policy(self.grid_map, self.greedy_policy(), episodes, seed=HELD_EVAL_SEED,
-                                 world=self._eval_world, progress=progress, description="held evaluation")
+        result = evaluate_policy(
+            self.grid_map,
+            self.greedy_policy(),
+            episodes,
+            seed=HELD_EVAL_SEED,
+            world=self._eval_world,
+            progress=progress,
+            description="held evaluation",
+        )
         result.info["step"] = self.step
         result.info["updates"] = self.agent.updates  # pre-training included (learning curves at equal updates)
         return result
@@ -625,7 +690,9 @@ class Trainer:
             "best_step": self.best_step,
             "last_eval_step": self.last_eval_step,
             "last_evaluation": json.dumps(self.last_evaluation),
-            "world_state": {f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name))) for f in fields(state)},
+            "world_state": {
+                f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name))) for f in fields(state)
+            },
             "world_seeds": torch.from_numpy(self.world.seeds.astype(np.int64)),
             "mission_seeds": torch.from_numpy(self._mission_seed.copy()),
             "episode_return": torch.from_numpy(self.episode_return.copy()),
@@ -647,15 +714,24 @@ class Trainer:
         extra = {"trainer": self._trainer_state()}
         if with_replay:
             extra["demonstrations"] = self.demonstrations.state_dict()
-        save_checkpoint(path, agent=self.agent, config=self.config, grid_map=self.grid_map, step=self.step,
-                        numpy_rng=self.rng, replay=self.replay if with_replay else None, extra=extra)
+        save_checkpoint(
+            path,
+            agent=self.agent,
+            config=self.config,
+            grid_map=self.grid_map,
+            step=self.step,
+            numpy_rng=self.rng,
+            replay=self.replay if with_replay else None,
+            extra=extra,
+        )
         if self.config.keep_policies and self.out_dir is not None:
             self.export_policy(self.out_dir / POLICY_HISTORY_DIR / f"policy_{self.step}.safetensors")
         return path
 
     @classmethod
-    def resume(cls, out_dir: str | Path, grid_map: GridMap, *, run_overrides: dict[str, Any] | None = None,
-               **kwargs: Any) -> "Trainer":
+    def resume(
+        cls, out_dir: str | Path, grid_map: GridMap, *, run_overrides: dict[str, Any] | None = None, **kwargs: Any
+    ) -> Trainer:
         """Continue the run in ``out_dir`` exactly where its ``checkpoint_last.pt`` left it.
 
         The stored config is used; ``run_overrides`` may change only :data:`RESUME_OVERRIDABLE_KEYS`.
@@ -673,12 +749,16 @@ class Trainer:
             raise UserInputError(f"{path}: not a resumable training checkpoint (no replay memory or trainer state)")
         saved = checkpoint.extra["trainer"]
         if saved.get("version") != TRAINER_STATE_VERSION:
-            raise UserInputError(f"{path}: trainer state version {saved.get('version')!r} is not {TRAINER_STATE_VERSION}")
+            raise UserInputError(
+                f"{path}: trainer state version {saved.get('version')!r} is not {TRAINER_STATE_VERSION}"
+            )
         overrides = dict(run_overrides or {})
         refused = sorted(set(overrides) - set(RESUME_OVERRIDABLE_KEYS))
         if refused:
-            raise UserInputError(f"resume: {', '.join(refused)} cannot change when resuming (only "
-                                 f"{', '.join(RESUME_OVERRIDABLE_KEYS)} can)")
+            raise UserInputError(
+                f"resume: {', '.join(refused)} cannot change when resuming (only "
+                f"{', '.join(RESUME_OVERRIDABLE_KEYS)} can)"
+            )
         config = checkpoint.config.replace(**overrides)
         trainer = cls(grid_map, config, seed=int(saved["seed"]), out_dir=out_dir, **kwargs)
         try:
@@ -706,8 +786,9 @@ class Trainer:
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
             raise UserInputError(f"{path}: checkpoint does not fit this run ({error})") from None
         if state.num_missions != config.parallel_missions:
-            raise UserInputError(f"{path}: holds {state.num_missions} missions, config says parallel_missions "
-                                 f"{config.parallel_missions}")
+            raise UserInputError(
+                f"{path}: holds {state.num_missions} missions, config says parallel_missions {config.parallel_missions}"
+            )
         trainer.step = checkpoint.step
         return trainer
 
@@ -732,18 +813,25 @@ class Trainer:
         recent = list(self.recent_episodes)[-20:]
         postfix = {"loss": f"{loss:.3g}", "Q": f"{q_mean:.3g}", "upd/s": f"{updates_per_s:.1f}"}
         if recent:
-            postfix.update({
-                "return": f"{np.mean([r.episode_return for r in recent]):.1f}",
-                "cr": f"{np.mean([r.collection_ratio for r in recent]):.2f}",
-                "landed": f"{np.mean([r.successful_landing for r in recent]):.2f}",
-            })
+            postfix.update(
+                {
+                    "return": f"{np.mean([r.episode_return for r in recent]):.1f}",
+                    "cr": f"{np.mean([r.collection_ratio for r in recent]):.2f}",
+                    "landed": f"{np.mean([r.successful_landing for r in recent]):.2f}",
+                }
+            )
         if self.best_score is not None:
             postfix["best_cral"] = f"{self.best_score:.3f}"
         return postfix
 
     def _session_start(self) -> dict[str, Any]:
-        return {"started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "wall": time.monotonic(),
-                "cpu": time.process_time(), "steps": self.step, "updates": self.agent.updates}
+        return {
+            "started": datetime.now(UTC).isoformat(timespec="seconds"),
+            "wall": time.monotonic(),
+            "cpu": time.process_time(),
+            "steps": self.step,
+            "updates": self.agent.updates,
+        }
 
     def _log_session(self, session: dict[str, Any], outcome: str) -> None:
         """Append one line to ``run_log.jsonl``: what this :meth:`train` call cost (training cost of the report)."""
@@ -753,24 +841,35 @@ class Trainer:
 
         line = {
             "started": session["started"],
-            "ended": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "ended": datetime.now(UTC).isoformat(timespec="seconds"),
             "wall_s": round(time.monotonic() - session["wall"], 3),
             # All threads of this process (torch's included), pre-fill, demonstrations and evaluations too.
             "cpu_s": round(time.process_time() - session["cpu"], 3),
-            "steps_start": session["steps"], "steps_end": self.step,
-            "updates_start": session["updates"], "updates_end": self.agent.updates,
-            "pretrain_updates": self.pretrain_updates_done, "episodes": self.episodes, "outcome": outcome,
-            "observation_kind": self.config.observation.kind, "learning_rate": self.config.learning_rate,
+            "steps_start": session["steps"],
+            "steps_end": self.step,
+            "updates_start": session["updates"],
+            "updates_end": self.agent.updates,
+            "pretrain_updates": self.pretrain_updates_done,
+            "episodes": self.episodes,
+            "outcome": outcome,
+            "observation_kind": self.config.observation.kind,
+            "learning_rate": self.config.learning_rate,
             "balance_uav_counts": self.config.balance_uav_counts,
             "device": str(self.device),
-            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "cpu_count": os.cpu_count(),
             "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else [],
         }
         with open(self.out_dir / RUN_LOG, "a") as log:
             log.write(json.dumps(line) + "\n")
 
-    def train(self, total_steps: int, *, on_step: Callable[["Trainer", list[dict[str, float]]], None] | None = None,
-              handle_interrupt: bool = True) -> TrainingOutcome:
+    def train(
+        self,
+        total_steps: int,
+        *,
+        on_step: Callable[[Trainer, list[dict[str, float]]], None] | None = None,
+        handle_interrupt: bool = True,
+    ) -> TrainingOutcome:
         """Train until ``total_steps`` mission steps (counted from the run's start, so resuming continues).
 
         ``on_step(trainer, update_reports)`` is called after every batched step. With
@@ -832,7 +931,12 @@ class Trainer:
                 self._writer.flush()
             self._log_session(session, outcome)
         return TrainingOutcome(
-            steps=self.step, episodes=self.episodes, updates=self.agent.updates, interrupted=interrupted,
-            best_score=self.best_score, best_step=self.best_step, last_evaluation=self.last_evaluation,
+            steps=self.step,
+            episodes=self.episodes,
+            updates=self.agent.updates,
+            interrupted=interrupted,
+            best_score=self.best_score,
+            best_step=self.best_step,
+            last_evaluation=self.last_evaluation,
             out_dir=str(self.out_dir) if self.out_dir is not None else None,
         )

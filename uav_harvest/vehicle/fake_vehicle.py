@@ -112,7 +112,7 @@ class FakeVehicle:
         self._rng = np.random.default_rng(self.config.seed)
 
     @classmethod
-    def at(cls, config: VehicleConfig, x: float, y: float, altitude: float) -> "FakeVehicle":
+    def at(cls, config: VehicleConfig, x: float, y: float, altitude: float) -> FakeVehicle:
         """A vehicle hovering at (x, y) at ``altitude`` (a mission starts airborne)."""
         return cls(config=config, position=np.array([x, y, altitude]))
 

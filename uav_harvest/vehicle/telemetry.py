@@ -45,7 +45,7 @@ DISPLACEMENT_ACTIONS: dict[tuple[int, int], Action] = {
 }
 
 
-class HealthReason(str, Enum):
+class HealthReason(str, Enum):  # noqa: UP042  (str() and logs keep the Enum form)
     """Why a UAV's telemetry is not trusted; the values are logged and documented."""
 
     NON_FINITE = "non_finite"  # NaN or infinite coordinates
@@ -175,8 +175,8 @@ class PoseMonitor:
             distance = math.dist(values, (last.x, last.y, last.z))
             allowed = self.config.max_speed_mps * elapsed + self.config.jump_slack_m
             if distance > allowed:
-                return self._unhealthy(HealthReason.JUMP, f"moved {distance:.1f} m in {elapsed:.2f} s "
-                                                          f"(at most {allowed:.1f} m at {self.config.max_speed_mps:g} m/s)")
+                limit = f"at most {allowed:.1f} m at {self.config.max_speed_mps:g} m/s"
+                return self._unhealthy(HealthReason.JUMP, f"moved {distance:.1f} m in {elapsed:.2f} s ({limit})")
         self.last_valid = sample
         if self._valid_since is None:
             self._valid_since = sample.received_s
@@ -194,11 +194,14 @@ class PoseMonitor:
         last = self.last_valid
         if last is None or now_s - last.received_s <= self.config.stale_after_s:
             return None
-        return self._unhealthy(HealthReason.STALE, f"no fresh valid pose for {now_s - last.received_s:.1f} s "
-                                                   f"(limit {self.config.stale_after_s:g} s)")
+        return self._unhealthy(
+            HealthReason.STALE,
+            f"no fresh valid pose for {now_s - last.received_s:.1f} s (limit {self.config.stale_after_s:g} s)",
+        )
 
 
 # --- battery -------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class BatteryConversion:
@@ -237,8 +240,10 @@ def battery_fraction(percentage: float, charge: float = math.nan, capacity: floa
 
 # --- steps ---------------------------------------------------------------------------------------
 
-def arrived(position_xy: Sequence[float] | None, target_cell: Sequence[int], cell_size: float,
-            tolerance_m: float) -> bool:
+
+def arrived(
+    position_xy: Sequence[float] | None, target_cell: Sequence[int], cell_size: float, tolerance_m: float
+) -> bool:
     """Horizontally within ``tolerance_m`` of the target cell's centre (None: no valid pose)."""
     if position_xy is None:
         return False
@@ -256,6 +261,7 @@ def step_complete(elapsed_s: float, arrivals: Sequence[bool], config: TelemetryC
 
 
 # --- mission bookkeeping --------------------------------------------------------------------------
+
 
 class TelemetryMission:
     """One mission (N = 1) advanced with the moves the telemetry shows (module docstring)."""
@@ -283,8 +289,9 @@ class TelemetryMission:
             updated.flight_time_left = limited
             self.world.set_state(updated, self.world.seeds)
 
-    def observed_actions(self, executed: np.ndarray, observed_cells: np.ndarray,
-                         landed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def observed_actions(
+        self, executed: np.ndarray, observed_cells: np.ndarray, landed: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(the action each UAV's telemetry shows int8 [I], bool [I] where no action moves it there).
 
         A UAV that was told to land, or reports that it landed, lands; otherwise its displacement
@@ -307,8 +314,15 @@ class TelemetryMission:
                 displaced[uav] = True
         return effective, displaced
 
-    def advance(self, requested: np.ndarray, executed: np.ndarray, reasons: np.ndarray, observed_cells: np.ndarray,
-                landed: np.ndarray | None = None, device_reports: Mapping[int, float] | None = None) -> StepResult:
+    def advance(
+        self,
+        requested: np.ndarray,
+        executed: np.ndarray,
+        reasons: np.ndarray,
+        observed_cells: np.ndarray,
+        landed: np.ndarray | None = None,
+        device_reports: Mapping[int, float] | None = None,
+    ) -> StepResult:
         """Advance one step: ``requested``/``executed``/``reasons`` [I] from the safety decisions,
         ``observed_cells`` [I, 2] where each UAV is now, ``landed`` [I] what the vehicles report,
         ``device_reports`` {device id: remaining data} from devices that report.
@@ -321,8 +335,9 @@ class TelemetryMission:
         observed_cells = np.asarray(observed_cells, dtype=np.int32).reshape(num_uavs, 2)
         effective, displaced = self.observed_actions(np.asarray(executed), observed_cells, landed)
         # observe, not apply(): the observed move happened whether or not the rules would allow it.
-        result = self.world.observe(np.asarray(requested, dtype=np.int8)[None], effective[None],
-                                    np.asarray(reasons, dtype=np.int8)[None])
+        result = self.world.observe(
+            np.asarray(requested, dtype=np.int8)[None], effective[None], np.asarray(reasons, dtype=np.int8)[None]
+        )
         if displaced.any():
             result.state.uav_cell[0, displaced] = observed_cells[displaced]
         if device_reports:
@@ -346,9 +361,15 @@ class TelemetryMission:
                 acted = np.flatnonzero(result.acted[0])
                 if drop > 0.0 and acted.size:  # credited to the nearest UAV that flew the step
                     offsets = before.uav_cell[0, acted] - before.device_cell[0, device]
-                    result.collected_from[0, acted[np.argmin((offsets ** 2).sum(axis=1))], device] = drop
+                    result.collected_from[0, acted[np.argmin((offsets**2).sum(axis=1))], device] = drop
             result.state.device_data_left[0, device] = reported
         result.collected = result.collected_from.sum(axis=2)
         rejected = result.acted & rejected_by_rules(result.reasons)
-        result.rewards = step_rewards(self.world.config.rewards, result.collected.sum(axis=1), result.acted,
-                                      rejected, result.crashed, result.landed)
+        result.rewards = step_rewards(
+            self.world.config.rewards,
+            result.collected.sum(axis=1),
+            result.acted,
+            rejected,
+            result.crashed,
+            result.landed,
+        )
