@@ -21,11 +21,28 @@ ARGUMENTS = {
     "uavs": ("3", "number of UAVs (one policy node each)"),
     "devices": ("10", "number of IoT devices (0 = sample from the map's range)"),
     "seed": ("0", "scenario seed"),
-    "policy": ("greedy", "dqn checkpoint path, 'dqn' (shipped policy), 'greedy' or 'random'"),
+    "policy": ("auto", "auto: the map's shipped policy if one ships, else greedy; 'dqn' (the shipped policy), "
+                       "'greedy', 'random' or a dqn checkpoint path"),
     "record": ("true", "record the mission to an MCAP bag under bags/"),
     "config": ("", "params file (default: config/<map>.yaml when the map is bundled)"),
     "telemetry": ("sim", "sim: world_sim simulates; fake: telemetry_bridge + one fake_vehicle per UAV"),
 }
+
+
+def _policy(requested: str, map_spec: str) -> tuple[str, str, int | None]:
+    """(policy kind, checkpoint, the safety controller's return_reserve or None) for policy:=..."""
+    from uav_harvest.policy.shipped import shipped_policy_metadata, shipped_policy_path
+    from uav_harvest.sim.maps import load_map
+
+    if requested in ("greedy", "random"):
+        return requested, "", None
+    shipped = shipped_policy_path(load_map(map_spec)) if requested in ("auto", "dqn") else None
+    if requested == "auto" and shipped is None:
+        return "greedy", "", None  # nothing ships for this map: the greedy baseline
+    if requested in ("auto", "dqn"):
+        metadata = shipped_policy_metadata(load_map(map_spec)) or {}
+        return "dqn", "", metadata.get("return_reserve")  # '' = the shipped policy
+    return "dqn", requested, None
 
 
 def _nodes(context):
@@ -35,7 +52,9 @@ def _nodes(context):
     params = [params_file] if os.path.isfile(params_file) else []
     scenario = {"map": value["map"], "seed": int(value["seed"]), "uavs": int(value["uavs"]),
                 "devices": int(value["devices"])}
-    nodes = [Node(package="uav_harvest", executable="safety_controller", name="safety_controller", parameters=params)]
+    kind, checkpoint, return_reserve = _policy(value["policy"], value["map"])
+    safety = [*params] + ([{"return_reserve": return_reserve}] if return_reserve is not None else [])
+    nodes = [Node(package="uav_harvest", executable="safety_controller", name="safety_controller", parameters=safety)]
     if value["telemetry"] == "sim":
         nodes.append(Node(package="uav_harvest", executable="world_sim", name="world_sim",
                           parameters=[*params, scenario]))
@@ -53,9 +72,6 @@ def _nodes(context):
                               parameters=[*params, graph.fake_vehicle_parameters(uav_id, grid_map, flown)]))
     else:
         raise ValueError(f"telemetry:={value['telemetry']}: expected sim or fake")
-    kind, checkpoint = (
-        (value["policy"], "") if value["policy"] in ("dqn", "greedy", "random") else ("dqn", value["policy"])
-    )
     for uav_id in range(int(value["uavs"])):
         nodes.append(
             Node(

@@ -83,3 +83,30 @@ def test_fake_telemetry_swaps_world_sim_for_the_bridge_and_fake_vehicles(launch_
                                                        for uav in range(2)]
     with pytest.raises(ValueError, match="telemetry"):
         _nodes(launch_module, telemetry="carrier-pigeon")
+
+
+def _kinds(nodes) -> tuple[set[str], set[str], list[dict]]:
+    policies = [node.kwargs["parameters"][-1] for node in nodes if node.kwargs["executable"] == "policy"]
+    [safety] = [node.kwargs for node in nodes if node.kwargs["executable"] == "safety_controller"]
+    return {p["kind"] for p in policies}, {p["checkpoint"] for p in policies}, safety["parameters"]
+
+
+def test_policy_auto_flies_the_shipped_policy_with_its_return_and_else_greedy(launch_module, monkeypatch, tmp_path):
+    import json
+
+    from uav_harvest.policy import shipped
+
+    monkeypatch.setattr(shipped, "shipped_policies_folder", lambda: tmp_path)
+    _, nodes = _nodes(launch_module, uavs="2", record="false")
+    kinds, _, safety = _kinds(nodes)
+    assert kinds == {"greedy"} and not any("return_reserve" in p for p in safety if isinstance(p, dict))
+    (tmp_path / "manhattan32.safetensors").write_bytes(b"weights")  # only its presence matters here
+    (tmp_path / "manhattan32.json").write_text(json.dumps({"return_reserve": 1}))
+    _, nodes = _nodes(launch_module, uavs="2", record="false")
+    kinds, checkpoints, safety = _kinds(nodes)
+    assert kinds == {"dqn"} and checkpoints == {""}  # '' = the shipped policy of the map
+    assert {"return_reserve": 1} in safety
+    _, nodes = _nodes(launch_module, uavs="2", record="false", policy="greedy")
+    assert _kinds(nodes)[0] == {"greedy"}
+    _, nodes = _nodes(launch_module, uavs="2", record="false", policy="/some/run/policy.safetensors")
+    assert _kinds(nodes)[:2] == ({"dqn"}, {"/some/run/policy.safetensors"})

@@ -30,6 +30,7 @@ import json
 import numpy as np
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.shipping import shipped_summary
 from uav_harvest.learning.observation import ObservationBuilder, active_agents
 from uav_harvest.planners.greedy import GreedyBaseline
 from uav_harvest.policy import DqnPolicy, load_policy_spec, shipped_policy_path
@@ -98,7 +99,7 @@ def _network(args: argparse.Namespace, grid_map, builder):
     policy = load_policy_spec(str(source), grid_map)
     if not isinstance(policy, DqnPolicy):
         raise UserInputError(f"--policy {args.policy}: a baseline has no Q-network to time")
-    return policy.network.eval(), str(source)
+    return policy.network.eval(), str(source) if args.policy else shipped_summary(grid_map)
 
 
 def _agreement(grid_map, builder, network, policies: dict) -> dict[str, float]:

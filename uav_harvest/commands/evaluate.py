@@ -20,6 +20,7 @@ from uav_harvest.evaluation.montecarlo import (
     scenario_spec,
     sweep,
 )
+from uav_harvest.evaluation.shipping import shipped_summary
 from uav_harvest.policy import check_return_reserve, flown_return_reserve, load_policy_spec, shipped_policy_path
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import sample_scenario
@@ -123,9 +124,7 @@ def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
         return load_policy_spec(spec, grid_map, los_table=los_table, seed=seed), None
     shipped = shipped_policy_path(grid_map)
     if shipped is not None:
-        return load_policy_spec(
-            str(shipped), grid_map
-        ), f"no --policy: using the policy shipped for {grid_map.name} ({shipped})"
+        return load_policy_spec(str(shipped), grid_map), f"no --policy: flying the {shipped_summary(grid_map)}"
     return (
         load_policy_spec("greedy", grid_map),
         f"no --policy and no policy shipped for {grid_map.name} "

@@ -24,6 +24,7 @@ from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, t
 from uav_harvest.bags.tracks import recorded_mission
 from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.shipping import shipped_summary
 from uav_harvest.policy import check_return_reserve, load_policy_spec, shipped_policy_path
 from uav_harvest.report.trajectory_plot import plot_mission
 from uav_harvest.ros.graph import GraphConfig, MissionGraph
@@ -82,7 +83,7 @@ def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int
         shipped = shipped_policy_path(grid_map)
         if shipped is None:
             return "greedy", f"no trained policy is shipped for {grid_map.name} yet: flying the greedy baseline", None
-        return str(shipped), f"shipped policy {shipped.name}", load_policy_spec(str(shipped), grid_map).return_reserve
+        return str(shipped), shipped_summary(grid_map), load_policy_spec(str(shipped), grid_map).return_reserve
     if requested in ("greedy", "random"):
         return requested, f"{requested} baseline", None
     if requested in ("greedy-los", "greedy-rollout"):

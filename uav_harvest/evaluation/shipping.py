@@ -17,6 +17,8 @@ from uav_harvest.policy import (
     load_policy_file,
     load_policy_spec,
     shipped_policies_folder,
+    shipped_policy_metadata,
+    shipped_policy_path,
 )
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.world import WorldConfig
@@ -107,3 +109,22 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
     text = json.dumps(metadata, indent=2, sort_keys=True) + "\n"
     atomic_write(dest / f"{grid_map.name}.json", text)
     return metadata
+
+
+def shipped_summary(grid_map) -> str | None:
+    """One line naming the map's shipped policy file and its evaluated numbers (from its ``<map>.json``),
+    e.g. for the output of ``mission`` and ``evaluate``; None when no policy ships for the map."""
+    path = shipped_policy_path(grid_map)
+    if path is None:
+        return None
+    metadata = shipped_policy_metadata(grid_map) or {}
+    ours, greedy = metadata.get("evaluation"), metadata.get("greedy_evaluation")
+    if not ours:
+        return f"shipped policy {path}"
+    line = (f"shipped policy {path}: collection ratio and landed {100 * ours['cral']:.1f} %, landing "
+            f"{100 * ours['successful_landing']:.1f} % on {ours['episodes']} scenarios from seed {ours['seed']}")
+    if ours.get("return_reserve") is not None:
+        line += f" with the low-battery return ({ours['return_reserve']})"
+    if greedy:
+        line += f"; greedy {100 * greedy['cral']:.1f} %"
+    return line

@@ -1,8 +1,10 @@
 """The policy protocol (paper eq. (greedy) for learned ones) and the baselines behind it.
 
 A :class:`Policy` maps a :class:`~uav_harvest.sim.state.MissionBatch` to requested actions int8 [N, I]
-(HOVER for UAVs that are not flying), ready for ``World.step``; :func:`flown_return_reserve` decides which
-low-battery return a mission flies a policy with.
+(HOVER for UAVs that are not flying), ready for ``World.step``; the adapters here and in
+:mod:`uav_harvest.policy.dqn` also answer for one UAV (``decide``: what a policy node asks, through
+:mod:`uav_harvest.policy.per_uav`). :func:`flown_return_reserve` decides which low-battery return a mission
+flies a policy with.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from uav_harvest.planners.greedy import GreedyBaseline, LosGreedyBaseline, Rando
 from uav_harvest.planners.rollout import GreedyRollout
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
-from uav_harvest.sim.types import action_bits
+from uav_harvest.sim.types import NUM_ACTIONS, action_bits
 
 #: Names :func:`load_policy_spec` accepts besides paths, with what they are.
 BASELINE_POLICIES = {
@@ -24,6 +26,9 @@ BASELINE_POLICIES = {
     "greedy-rollout": "rollout over greedy (simulates every action with the LoS map: an oracle reference)",
     "random": "uniformly random actions",
 }
+
+#: The Q-values of a decision by a policy that has none (a baseline): NaN float32 [6].
+NO_Q_VALUES = np.full(NUM_ACTIONS, np.nan, dtype=np.float32)
 
 
 @runtime_checkable
@@ -44,6 +49,13 @@ class BaselinePolicy:
 
     def act(self, state: MissionBatch) -> np.ndarray:
         return self.baseline.act(state)
+
+    def decide(self, state: MissionBatch, uav_id: int, mission: int = 0) -> tuple[int, np.ndarray]:
+        """(action of ``uav_id`` in ``mission``, :data:`NO_Q_VALUES`): the same as ``act(state)[mission, uav_id]``,
+        through the planner's one-UAV plan where it has one (greedy: the team up to that UAV)."""
+        if hasattr(self.baseline, "act_for"):
+            return int(self.baseline.act_for(state, uav_id, mission)), NO_Q_VALUES
+        return int(self.baseline.act(state)[mission, uav_id]), NO_Q_VALUES
 
     def act_with_equals(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
         """(actions, bit mask uint8 of the actions as good as each one): the planner's own ties

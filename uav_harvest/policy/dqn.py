@@ -116,6 +116,12 @@ class DqnPolicy:
     def act(self, state: MissionBatch) -> np.ndarray:
         return self.act_with_q_values(state)[0]
 
+    def decide(self, state: MissionBatch, uav_id: int, mission: int = 0) -> tuple[int, np.ndarray]:
+        """(greedy action, Q-values float32 [6]) of one UAV: one agent per forward pass (with a ``precision``,
+        through ONNX Runtime), what a policy node decides with."""
+        q_values = self.q_values_of(state, np.array([[mission, uav_id]]))[0].astype(np.float32)
+        return int(q_values.argmax()), q_values
+
 
 def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISSIONS,
                  steps: int = PROBE_STEPS) -> tuple[np.ndarray, ...]:
