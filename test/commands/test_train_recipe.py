@@ -181,3 +181,51 @@ def test_recipe_refusals(capsys, files):
     assert code == 2 and "bundled: shipped" in capsys.readouterr().err
     with pytest.raises(UserInputError, match="no such recipe"):
         load_recipe("no-such-recipe", "tiny8")
+
+
+def city40_layout() -> str:
+    """A 40 x 40 city in the benchmark maps' text legend: blocks of tall and small buildings between
+    streets, a no-fly zone in the middle, landing cells in two corners."""
+    rows = []
+    for row in range(40):
+        line = []
+        for column in range(40):
+            street = row % 8 in (0, 1) or column % 8 in (0, 1)
+            if (row >= 37 and column <= 2) or (row <= 2 and column >= 37):
+                line.append("L")
+            elif 17 <= row <= 22 and 17 <= column <= 22 and not street:
+                line.append("N")
+            elif street:
+                line.append(".")
+            else:
+                line.append("T" if (row // 8 + column // 8) % 2 else "b")
+        rows.append("".join(line))
+    return "\n".join(rows) + "\n"
+
+
+CITY40_YAML = """\
+name: city40
+cell_size: 10.0
+cell_edge_snr_db: -25.0
+layout: city40.txt
+scenario: {uavs: [1, 2], devices: [2, 4], data: [5.0, 15.0], flight_time: [60, 90]}
+observation: {global_pool: 4, local_size: 17}
+"""
+
+
+@pytest.mark.slow
+def test_the_recipe_runs_on_a_40_by_40_city_in_the_text_legend(capsys, tmp_path):
+    (tmp_path / "city40.txt").write_text(city40_layout())
+    (tmp_path / "city40.yaml").write_text(CITY40_YAML)
+    config = CONFIG_YAML.replace("local_size: 9\n  global_pool: 1", "local_size: 17\n  global_pool: 4")
+    (tmp_path / "learning.yaml").write_text(config)
+    short = RECIPE_YAML.replace("by_map: {tiny8: {steps: 12}}", "by_map: {city40: {steps: 8}}")
+    (tmp_path / "city.recipe.yaml").write_text(short.replace("steps: 40", "steps: 30"))
+    code = main(["train", "--map", str(tmp_path / "city40.yaml"), "--recipe", str(tmp_path / "city.recipe.yaml"),
+                 "--out", str(tmp_path / "run"), "--threads", "1", "--quiet", "--no-tensorboard", "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    report = json.loads(captured.out)
+    assert report["map"] == "city40" and report["phases_done"] == ["demonstrations", "return", "lower-rate"]
+    shipped = json.loads((tmp_path / "run" / "ship" / "city40.json").read_text())
+    assert shipped["map"] == "city40" and shipped["evaluation"]["episodes"] == 6

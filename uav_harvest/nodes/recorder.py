@@ -30,7 +30,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from rclpy.node import Node
+
 from uav_harvest.bags.destination import check_destination, free_megabytes, fresh_bag_path, safe_bag_name
+from uav_harvest.bags.mcap_writer import Rosbag2BagWriter
 from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
 from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics
@@ -50,170 +53,163 @@ CLOSE_QUIET_S = 1.0
 CLOSE_WAIT_MAX_S = 5.0
 
 
-def make_node():
-    from rclpy.node import Node  # deferred: rclpy
+class Recorder(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        self.sim_ns = topics.sim_namespace_of(self.get_namespace())
+        self.params = declare_node_parameters(self, "recorder")
+        self.min_free_mb = float(self.params["min_free_mb"])
+        # Refused at start, not after the mission: one line, exit code 2 (UserInputError).
+        self.directory = check_destination(Path(str(self.params["path"])), self.min_free_mb, "bag directory")
+        self.chunk_size = int(self.params["chunk_size"])
+        self.fsync = bool(self.params["fsync"])
+        self.writer: Rosbag2BagWriter | None = None
+        self.bag_path: Path | None = None
+        self.mission_id = ""
+        self.buffer: list[tuple[str, object, bytes, int]] = []
+        self.close_timer = None
+        self.close_requested_ns = 0  # when the metrics asked to close the open bag
+        self.last_received_ns = 0
+        self.finished: dict[str, None] = {}  # missions whose metrics arrived (ordered, bounded)
+        self.recorded: dict[str, object] = {}
+        for spec in topics.RECORDED:
+            for uav in range(topics.PRESUBSCRIBED_UAVS) if spec.per_uav else [None]:
+                self._record(spec, spec.topic(uav, self.sim_ns))
+        self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
+                                 self._on_mission, topics.MISSION.qos())
+        self.create_subscription(topics.MISSION_METRICS.msg_type,
+                                 topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns), self._on_metrics,
+                                 topics.MISSION_METRICS.qos())
+        self.create_timer(float(self.params["flush_period_s"]), self._flush)
+        self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
+                                          while_lost="closing the open bag and waiting for it",
+                                          on_lost=self._on_world_lost)
+        self.get_logger().info(
+            f"recorder is up: bags go to {self.directory}/<mission_id>/ (rosbag2, MCAP chunks of "
+            f"{self.chunk_size} B, flushed every {self.params['flush_period_s']:g} s)")
 
-    from uav_harvest.bags.mcap_writer import Rosbag2BagWriter  # deferred: mcap
+    def _record(self, spec, topic: str) -> None:
+        if topic in self.recorded:
+            return
+        # One-argument callback: the events executor passes no MessageInfo; the receive time is ours.
+        self.recorded[topic] = self.create_subscription(
+            spec.msg_type, topic, lambda data, spec=spec, topic=topic: self._on_raw(spec, topic, data),
+            spec.qos(depth=READER_DEPTH), raw=True)
 
-    class Recorder(Node):
-        def __init__(self) -> None:
-            super().__init__("recorder")
-            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
-            self.params = declare_node_parameters(self, "recorder")
-            self.min_free_mb = float(self.params["min_free_mb"])
-            # Refused at start, not after the mission: one line, exit code 2 (UserInputError).
-            self.directory = check_destination(Path(str(self.params["path"])), self.min_free_mb, "bag directory")
-            self.chunk_size = int(self.params["chunk_size"])
-            self.fsync = bool(self.params["fsync"])
-            self.writer: Rosbag2BagWriter | None = None
-            self.bag_path: Path | None = None
-            self.mission_id = ""
-            self.buffer: list[tuple[str, object, bytes, int]] = []
-            self.close_timer = None
-            self.close_requested_ns = 0  # when the metrics asked to close the open bag
-            self.last_received_ns = 0
-            self.finished: dict[str, None] = {}  # missions whose metrics arrived (ordered, bounded)
-            self.recorded: dict[str, object] = {}
-            for spec in topics.RECORDED:
-                for uav in range(topics.PRESUBSCRIBED_UAVS) if spec.per_uav else [None]:
-                    self._record(spec, spec.topic(uav, self.sim_ns))
-            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
-                                     self._on_mission, topics.MISSION.qos())
-            self.create_subscription(topics.MISSION_METRICS.msg_type,
-                                     topics.MISSION_METRICS.topic(sim_namespace=self.sim_ns), self._on_metrics,
-                                     topics.MISSION_METRICS.qos())
-            self.create_timer(float(self.params["flush_period_s"]), self._flush)
-            self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
-                                              while_lost="closing the open bag and waiting for it",
-                                              on_lost=self._on_world_lost)
-            self.get_logger().info(
-                f"recorder is up: bags go to {self.directory}/<mission_id>/ (rosbag2, MCAP chunks of "
-                f"{self.chunk_size} B, flushed every {self.params['flush_period_s']:g} s)")
+    def _on_raw(self, spec, topic: str, data: bytes) -> None:
+        if spec is topics.WORLD_STATE:
+            self.world_watch.heard()
+        received = self.get_clock().now().nanoseconds
+        self.last_received_ns = received
+        if self.writer is None:
+            if len(self.buffer) < MAX_BUFFERED:
+                self.buffer.append((topic, spec, data, received))
+            return
+        self._write(topic, spec, data, received)
 
-        def _record(self, spec, topic: str) -> None:
-            if topic in self.recorded:
-                return
-            # One-argument callback: the events executor passes no MessageInfo; the receive time is ours.
-            self.recorded[topic] = self.create_subscription(
-                spec.msg_type, topic, lambda data, spec=spec, topic=topic: self._on_raw(spec, topic, data),
-                spec.qos(depth=READER_DEPTH), raw=True)
+    def _write(self, topic: str, spec, data: bytes, received: int) -> None:
+        try:
+            self.writer.add_topic(topic, spec.type_name, spec.qos_spec.rosbag2_yaml())
+            self.writer.write_serialized(topic, data, log_time_ns=received)
+        except OSError as error:
+            self._give_up(error)
 
-        def _on_raw(self, spec, topic: str, data: bytes) -> None:
-            if spec is topics.WORLD_STATE:
-                self.world_watch.heard()
-            received = self.get_clock().now().nanoseconds
-            self.last_received_ns = received
-            if self.writer is None:
-                if len(self.buffer) < MAX_BUFFERED:
-                    self.buffer.append((topic, spec, data, received))
-                return
-            self._write(topic, spec, data, received)
+    def _give_up(self, error: OSError) -> None:
+        """A write failed (disk full, device gone): end this bag as it is; repair recovers it."""
+        self.get_logger().error(f"cannot write bag {self.bag_path}: {error.strerror or error}; this mission's "
+                                f"recording stops here (`uav-harvest bag repair {self.bag_path}` recovers it)")
+        if self.writer is not None:
+            self.writer.abandon()
+        self.writer = None
 
-        def _write(self, topic: str, spec, data: bytes, received: int) -> None:
-            try:
-                self.writer.add_topic(topic, spec.type_name, spec.qos_spec.rosbag2_yaml())
-                self.writer.write_serialized(topic, data, log_time_ns=received)
-            except OSError as error:
-                self._give_up(error)
+    def _flush(self) -> None:
+        if self.writer is None:
+            return
+        try:
+            self.writer.flush()
+        except OSError as error:
+            self._give_up(error)
 
-        def _give_up(self, error: OSError) -> None:
-            """A write failed (disk full, device gone): end this bag as it is; repair recovers it."""
-            self.get_logger().error(f"cannot write bag {self.bag_path}: {error.strerror or error}; this mission's "
-                                    f"recording stops here (`uav-harvest bag repair {self.bag_path}` recovers it)")
+    def _on_mission(self, description) -> None:
+        if description.mission_id == self.mission_id:
+            return
+        self._close()
+        self.mission_id = description.mission_id
+        self.bag_path = fresh_bag_path(self.directory, safe_bag_name(description.mission_id))
+        free = free_megabytes(self.directory)
+        if free < self.min_free_mb:
+            self.get_logger().error(f"cannot record mission {description.mission_id}: only {free:.0f} MB free "
+                                    f"in {self.directory} (min_free_mb {self.min_free_mb:g})")
+            self.buffer = []
+            return
+        try:
+            metadata = mission_metadata(description, self.sim_ns)
+            self.writer = Rosbag2BagWriter(self.bag_path, custom_data=metadata, chunk_size=self.chunk_size,
+                                           fsync=self.fsync)
+            self.writer.add_metadata(METADATA_NAME, metadata)
+        except (OSError, ValueError) as error:
+            self.get_logger().error(f"cannot record mission {description.mission_id} to {self.bag_path}: {error}")
             if self.writer is not None:
                 self.writer.abandon()
             self.writer = None
+            return
+        for spec in topics.RECORDED:
+            if spec.per_uav:
+                for uav in range(description.scenario.num_uavs):
+                    self._record(spec, spec.topic(uav, self.sim_ns))
+        buffered, self.buffer = self.buffer, []
+        for topic, spec, data, received in buffered:
+            if self.writer is not None:
+                self._write(topic, spec, data, received)
+        self.get_logger().info(f"recording mission {description.mission_id} to {self.bag_path}")
+        self._close_soon_if_finished()
 
-        def _flush(self) -> None:
-            if self.writer is None:
-                return
+    def _on_world_lost(self) -> None:
+        if self.writer is not None and self.mission_id not in self.finished:
+            self.get_logger().warning(f"mission {self.mission_id} did not finish: its bag ends here")
+        self._close()
+        self.buffer = []  # stragglers of that mission must not open the next bag
+
+    def _on_metrics(self, metrics) -> None:
+        # Latched metrics can overtake the description of their mission (a recorder that discovers
+        # world_sim late gets both at once): remember them for the bag still to open.
+        self.finished[metrics.mission_id] = None
+        while len(self.finished) > 100:
+            self.finished.pop(next(iter(self.finished)))
+        self._close_soon_if_finished()
+
+    def _close_soon_if_finished(self) -> None:
+        if self.writer is not None and self.mission_id in self.finished and self.close_timer is None:
+            self.close_requested_ns = self.get_clock().now().nanoseconds
+            self.close_timer = self.create_timer(CLOSE_QUIET_S / 4, self._close_when_quiet)
+
+    def _close_when_quiet(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        quiet = now - max(self.last_received_ns, self.close_requested_ns) >= CLOSE_QUIET_S * 1e9
+        if quiet or now - self.close_requested_ns >= CLOSE_WAIT_MAX_S * 1e9:
+            self._close()
+
+    def _close(self) -> None:
+        if self.close_timer is not None:
+            self.destroy_timer(self.close_timer)
+            self.close_timer = None
+        if self.writer is not None:
+            written = self.writer.stats.written
             try:
-                self.writer.flush()
+                self.writer.close()
             except OSError as error:
                 self._give_up(error)
-
-        def _on_mission(self, description) -> None:
-            if description.mission_id == self.mission_id:
                 return
-            self._close()
-            self.mission_id = description.mission_id
-            self.bag_path = fresh_bag_path(self.directory, safe_bag_name(description.mission_id))
-            free = free_megabytes(self.directory)
-            if free < self.min_free_mb:
-                self.get_logger().error(f"cannot record mission {description.mission_id}: only {free:.0f} MB free "
-                                        f"in {self.directory} (min_free_mb {self.min_free_mb:g})")
-                self.buffer = []
-                return
-            try:
-                metadata = mission_metadata(description, self.sim_ns)
-                self.writer = Rosbag2BagWriter(self.bag_path, custom_data=metadata, chunk_size=self.chunk_size,
-                                               fsync=self.fsync)
-                self.writer.add_metadata(METADATA_NAME, metadata)
-            except (OSError, ValueError) as error:
-                self.get_logger().error(f"cannot record mission {description.mission_id} to {self.bag_path}: {error}")
-                if self.writer is not None:
-                    self.writer.abandon()
-                self.writer = None
-                return
-            for spec in topics.RECORDED:
-                if spec.per_uav:
-                    for uav in range(description.scenario.num_uavs):
-                        self._record(spec, spec.topic(uav, self.sim_ns))
-            buffered, self.buffer = self.buffer, []
-            for topic, spec, data, received in buffered:
-                if self.writer is not None:
-                    self._write(topic, spec, data, received)
-            self.get_logger().info(f"recording mission {description.mission_id} to {self.bag_path}")
-            self._close_soon_if_finished()
+            self.get_logger().info(f"bag {self.bag_path} closed: {written} messages")
+        self.writer = None
 
-        def _on_world_lost(self) -> None:
-            if self.writer is not None and self.mission_id not in self.finished:
-                self.get_logger().warning(f"mission {self.mission_id} did not finish: its bag ends here")
-            self._close()
-            self.buffer = []  # stragglers of that mission must not open the next bag
-
-        def _on_metrics(self, metrics) -> None:
-            # Latched metrics can overtake the description of their mission (a recorder that discovers
-            # world_sim late gets both at once): remember them for the bag still to open.
-            self.finished[metrics.mission_id] = None
-            while len(self.finished) > 100:
-                self.finished.pop(next(iter(self.finished)))
-            self._close_soon_if_finished()
-
-        def _close_soon_if_finished(self) -> None:
-            if self.writer is not None and self.mission_id in self.finished and self.close_timer is None:
-                self.close_requested_ns = self.get_clock().now().nanoseconds
-                self.close_timer = self.create_timer(CLOSE_QUIET_S / 4, self._close_when_quiet)
-
-        def _close_when_quiet(self) -> None:
-            now = self.get_clock().now().nanoseconds
-            quiet = now - max(self.last_received_ns, self.close_requested_ns) >= CLOSE_QUIET_S * 1e9
-            if quiet or now - self.close_requested_ns >= CLOSE_WAIT_MAX_S * 1e9:
-                self._close()
-
-        def _close(self) -> None:
-            if self.close_timer is not None:
-                self.destroy_timer(self.close_timer)
-                self.close_timer = None
-            if self.writer is not None:
-                written = self.writer.stats.written
-                try:
-                    self.writer.close()
-                except OSError as error:
-                    self._give_up(error)
-                    return
-                self.get_logger().info(f"bag {self.bag_path} closed: {written} messages")
-            self.writer = None
-
-        def destroy_node(self) -> None:
-            self._close()
-            super().destroy_node()
-
-    return Recorder()
+    def destroy_node(self) -> None:
+        self._close()
+        super().destroy_node()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node("recorder", DESCRIPTION, make_node, argv)
+    return run_node("recorder", DESCRIPTION, Recorder, argv)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ import argparse
 import faulthandler
 import gc
 import os
+import re
 import signal
 import sys
 import textwrap
@@ -128,9 +129,18 @@ class StopRequest:
         self.requested = True
 
 
-def run_node(executable: str, description: str, make_node: Callable[[], "Node"],
+def uav_id_from_namespace(namespace: str) -> int | None:
+    """The ``<i>`` of a per-UAV node's namespace ``/uav<i>`` (or ``/<sim>/uav<i>``); None for another one."""
+    match = re.fullmatch(r"/(?:.*/)?uav(\d+)", namespace)
+    return int(match.group(1)) if match else None
+
+
+def run_node(executable: str, description: str, make_node: Callable[[], Node],
              argv: Sequence[str] | None = None) -> int:
-    """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly."""
+    """Start rclpy, spin the node until shutdown (Ctrl-C or SIGTERM), then tear down cleanly.
+
+    ``make_node``: the node's class (or any callable that builds it once rclpy is initialised).
+    """
     rclpy_args = parse_cli(executable, description, argv)
     # `kill -USR1 <pid>` (and a launcher that gives up waiting for a stop) gets every thread's traceback.
     faulthandler.register(signal.SIGUSR1, all_threads=True)

@@ -18,8 +18,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from rclpy.node import Node
 
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros import convert, topics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.sim.safety import (
@@ -58,194 +60,187 @@ class Round:
         return [uav for uav in needed if uav not in self.requests]
 
 
-def make_node():
-    from rclpy.node import Node  # deferred: rclpy
+class SafetyController(Node):
+    def __init__(self) -> None:
+        super().__init__("safety_controller")
+        self.sim_ns = topics.sim_namespace_of(self.get_namespace())
+        self.params = declare_node_parameters(self, "safety_controller")
+        self.timeout_s = float(self.params["timeout_s"])
+        reserve = int(self.params["return_reserve"])
+        self.return_reserve = None if reserve < 0 else reserve
+        self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
+                                                   topics.SAFETY_DECISIONS.qos())
+        self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
+        # Only the newest state matters; history replayed to a late joiner is skipped.
+        self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), self._on_state,
+                                 topics.WORLD_STATE.qos(depth=1))
+        # A dead world_sim (or telemetry_bridge) is said once; the controller waits for a new one.
+        self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
+                                          while_lost="waiting for it")
+        self.request_subscriptions: dict[int, object] = {}
+        self.mission_id = ""
+        self.grid_map = None
+        self.maps: dict[str, object] = {}  # map hash -> GridMap
+        self.planners: dict[str, ReturnPlanner] = {}  # map hash -> the way home of returning UAVs
+        self.returning = np.zeros((1, 0), dtype=bool)  # UAVs of this mission whose telemetry failed
+        self.homing = np.zeros((1, 0), dtype=bool)  # ... and that recovered (their way home is logged)
+        self.round: Round | None = None
+        self.last_decided: tuple[str, int] | None = None
+        self.early: dict[tuple[str, int, int], int] = {}  # requests that came before their state
+        self.waiting_state = None  # a state that came before its mission description
+        self.timeout_timer = self.create_timer(self.timeout_s, self._on_timeout)
+        self.timeout_timer.cancel()
+        self._subscribe_requests(topics.PRESUBSCRIBED_UAVS)
+        self.get_logger().info(f"safety_controller is up: timeout {self.timeout_s:g} s, low-battery return "
+                               + ("off" if self.return_reserve is None else f"with {self.return_reserve} spare steps"))
 
-    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
+    # --- inputs --------------------------------------------------------------------------
+    def _subscribe_requests(self, num_uavs: int) -> None:
+        for uav in range(num_uavs):
+            if uav not in self.request_subscriptions:
+                self.request_subscriptions[uav] = self.create_subscription(
+                    topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav, self.sim_ns),
+                    lambda request, uav=uav: self._on_request(uav, request), topics.ACTION_REQUEST.qos(depth=10))
 
-    class SafetyController(Node):
-        def __init__(self) -> None:
-            super().__init__("safety_controller")
-            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
-            self.params = declare_node_parameters(self, "safety_controller")
-            self.timeout_s = float(self.params["timeout_s"])
-            reserve = int(self.params["return_reserve"])
-            self.return_reserve = None if reserve < 0 else reserve
-            self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
-                                                       topics.SAFETY_DECISIONS.qos())
-            self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
-            # Only the newest state matters; history replayed to a late joiner is skipped.
-            self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), self._on_state,
-                                     topics.WORLD_STATE.qos(depth=1))
-            # A dead world_sim (or telemetry_bridge) is said once; the controller waits for a new one.
-            self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
-                                              while_lost="waiting for it")
-            self.request_subscriptions: dict[int, object] = {}
-            self.mission_id = ""
-            self.grid_map = None
-            self.maps: dict[str, object] = {}  # map hash -> GridMap
-            self.planners: dict[str, ReturnPlanner] = {}  # map hash -> the way home of returning UAVs
-            self.returning = np.zeros((1, 0), dtype=bool)  # UAVs of this mission whose telemetry failed
-            self.homing = np.zeros((1, 0), dtype=bool)  # ... and that recovered (their way home is logged)
-            self.round: Round | None = None
-            self.last_decided: tuple[str, int] | None = None
-            self.early: dict[tuple[str, int, int], int] = {}  # requests that came before their state
-            self.waiting_state = None  # a state that came before its mission description
-            self.timeout_timer = self.create_timer(self.timeout_s, self._on_timeout)
-            self.timeout_timer.cancel()
-            self._subscribe_requests(topics.PRESUBSCRIBED_UAVS)
-            self.get_logger().info(f"safety_controller is up: timeout {self.timeout_s:g} s, low-battery return "
-                                   + ("off" if self.return_reserve is None else f"with {self.return_reserve} spare steps"))
+    def _on_mission(self, message) -> None:
+        if message.mission_id == self.mission_id:
+            return
+        try:
+            grid_map = self.maps.get(message.map_hash) or convert.grid_map_from_description(message)
+        except ValueError as error:
+            self.get_logger().error(f"mission {message.mission_id}: cannot rebuild the map: {error}")
+            return
+        self.maps[grid_map.content_hash] = grid_map
+        self.grid_map = grid_map
+        self.mission_id = message.mission_id
+        self.round = None
+        self.timeout_timer.cancel()
+        self.returning = np.zeros((1, message.scenario.num_uavs), dtype=bool)
+        self.homing = np.zeros_like(self.returning)
+        self.early = {key: value for key, value in self.early.items() if key[0] == message.mission_id}
+        self._subscribe_requests(message.scenario.num_uavs)
+        self.get_logger().info(f"mission {message.mission_id}: map {grid_map.name}, "
+                               f"{message.scenario.num_uavs} UAVs")
+        if self.waiting_state is not None and self.waiting_state.mission_id == message.mission_id:
+            state, self.waiting_state = self.waiting_state, None
+            self._on_state(state)
 
-        # --- inputs --------------------------------------------------------------------------
-        def _subscribe_requests(self, num_uavs: int) -> None:
-            for uav in range(num_uavs):
-                if uav not in self.request_subscriptions:
-                    self.request_subscriptions[uav] = self.create_subscription(
-                        topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav, self.sim_ns),
-                        lambda request, uav=uav: self._on_request(uav, request), topics.ACTION_REQUEST.qos(depth=10))
-
-        def _on_mission(self, message) -> None:
-            if message.mission_id == self.mission_id:
-                return
-            try:
-                grid_map = self.maps.get(message.map_hash) or convert.grid_map_from_description(message)
-            except ValueError as error:
-                self.get_logger().error(f"mission {message.mission_id}: cannot rebuild the map: {error}")
-                return
-            self.maps[grid_map.content_hash] = grid_map
-            self.grid_map = grid_map
-            self.mission_id = message.mission_id
+    def _on_state(self, message) -> None:
+        self.world_watch.heard()
+        if message.mission_id != self.mission_id:
+            self.waiting_state = message  # its description has not arrived yet
+            return
+        key = (message.mission_id, int(message.step))
+        if message.done:
             self.round = None
             self.timeout_timer.cancel()
-            self.returning = np.zeros((1, message.scenario.num_uavs), dtype=bool)
-            self.homing = np.zeros_like(self.returning)
-            self.early = {key: value for key, value in self.early.items() if key[0] == message.mission_id}
-            self._subscribe_requests(message.scenario.num_uavs)
-            self.get_logger().info(f"mission {message.mission_id}: map {grid_map.name}, "
-                                   f"{message.scenario.num_uavs} UAVs")
-            if self.waiting_state is not None and self.waiting_state.mission_id == message.mission_id:
-                state, self.waiting_state = self.waiting_state, None
-                self._on_state(state)
+            return
+        if self.last_decided is not None and self.last_decided[0] == key[0] and self.last_decided[1] >= key[1]:
+            return  # decided already (replayed history)
+        if self.round is not None and (self.round.mission_id, self.round.step) == key:
+            return
+        batch = convert.world_state_from_msg(message)
+        healthy = convert.healthy_from_msg(message)
+        self._note_health(batch.uav_active, healthy)
+        self.round = Round(mission_id=key[0], step=key[1], uav_cell=batch.uav_cell, active=batch.uav_active,
+                           healthy=healthy, flight_time_left=batch.flight_time_left,
+                           started=time.monotonic(), returning=self.returning.copy())
+        for (mission_id, step, uav), action in list(self.early.items()):
+            if mission_id == key[0] and step == key[1]:
+                self.round.requests[uav] = action
+            if mission_id != key[0] or step <= key[1]:
+                del self.early[(mission_id, step, uav)]
+        self.timeout_timer.reset()
+        self._decide_if_complete()
 
-        def _on_state(self, message) -> None:
-            self.world_watch.heard()
-            if message.mission_id != self.mission_id:
-                self.waiting_state = message  # its description has not arrived yet
-                return
-            key = (message.mission_id, int(message.step))
-            if message.done:
-                self.round = None
-                self.timeout_timer.cancel()
-                return
-            if self.last_decided is not None and self.last_decided[0] == key[0] and self.last_decided[1] >= key[1]:
-                return  # decided already (replayed history)
-            if self.round is not None and (self.round.mission_id, self.round.step) == key:
-                return
-            batch = convert.world_state_from_msg(message)
-            healthy = convert.healthy_from_msg(message)
-            self._note_health(batch.uav_active, healthy)
-            self.round = Round(mission_id=key[0], step=key[1], uav_cell=batch.uav_cell, active=batch.uav_active,
-                               healthy=healthy, flight_time_left=batch.flight_time_left,
-                               started=time.monotonic(), returning=self.returning.copy())
-            for (mission_id, step, uav), action in list(self.early.items()):
-                if mission_id == key[0] and step == key[1]:
-                    self.round.requests[uav] = action
-                if mission_id != key[0] or step <= key[1]:
-                    del self.early[(mission_id, step, uav)]
-            self.timeout_timer.reset()
+    def _on_request(self, uav: int, request) -> None:
+        if request.uav_id != uav:
+            self.get_logger().warning(f"request on {topics.action_request_topic(uav, self.sim_ns)} claims UAV "
+                                      f"{request.uav_id}; ignored")
+            return
+        if request.action >= NUM_ACTIONS:
+            self.get_logger().warning(f"UAV {uav} step {request.step}: action {request.action} is not one of "
+                                      f"0..{NUM_ACTIONS - 1}; ignored")
+            return
+        current = self.round
+        if current is not None and request.mission_id == current.mission_id and request.step == current.step:
+            current.requests.setdefault(uav, int(request.action))
             self._decide_if_complete()
+            return
+        decided = self.last_decided
+        if decided is not None and decided[0] == request.mission_id and request.step <= decided[1]:
+            return  # late (that step was decided, e.g. by the timeout) or replayed history
+        if current is not None and current.mission_id == request.mission_id and request.step < current.step:
+            return
+        # Its state (or even its mission description) is still on the way: messages of different
+        # publishers may overtake each other.
+        if len(self.early) >= MAX_EARLY_REQUESTS:
+            self.early.pop(next(iter(self.early)))
+        self.early.setdefault((request.mission_id, int(request.step), uav), int(request.action))
 
-        def _on_request(self, uav: int, request) -> None:
-            if request.uav_id != uav:
-                self.get_logger().warning(f"request on {topics.action_request_topic(uav, self.sim_ns)} claims UAV "
-                                          f"{request.uav_id}; ignored")
-                return
-            if request.action >= NUM_ACTIONS:
-                self.get_logger().warning(f"UAV {uav} step {request.step}: action {request.action} is not one of "
-                                          f"0..{NUM_ACTIONS - 1}; ignored")
-                return
-            current = self.round
-            if current is not None and request.mission_id == current.mission_id and request.step == current.step:
-                current.requests.setdefault(uav, int(request.action))
-                self._decide_if_complete()
-                return
-            decided = self.last_decided
-            if decided is not None and decided[0] == request.mission_id and request.step <= decided[1]:
-                return  # late (that step was decided, e.g. by the timeout) or replayed history
-            if current is not None and current.mission_id == request.mission_id and request.step < current.step:
-                return
-            # Its state (or even its mission description) is still on the way: messages of different
-            # publishers may overtake each other.
-            if len(self.early) >= MAX_EARLY_REQUESTS:
-                self.early.pop(next(iter(self.early)))
-            self.early.setdefault((request.mission_id, int(request.step), uav), int(request.action))
+    def _note_health(self, active: np.ndarray, healthy: np.ndarray) -> None:
+        """Remember the UAVs whose telemetry failed (they return once healthy); log each change once."""
+        if self.returning.shape != active.shape:
+            self.returning = np.zeros(active.shape, dtype=bool)
+            self.homing = np.zeros(active.shape, dtype=bool)
+        for uav in np.flatnonzero(active[0] & ~healthy[0] & ~self.returning[0]):
+            self.get_logger().warning(f"mission {self.mission_id}: UAV {uav} is unhealthy: holding it; once its "
+                                      "telemetry recovers it returns to the landing zone and lands")
+        self.returning |= active & ~healthy
+        for uav in np.flatnonzero(active[0] & healthy[0] & self.returning[0] & ~self.homing[0]):
+            self.get_logger().info(f"mission {self.mission_id}: UAV {uav} recovered: returning to land")
+        self.homing |= active & healthy & self.returning
 
-        def _note_health(self, active: np.ndarray, healthy: np.ndarray) -> None:
-            """Remember the UAVs whose telemetry failed (they return once healthy); log each change once."""
-            if self.returning.shape != active.shape:
-                self.returning = np.zeros(active.shape, dtype=bool)
-                self.homing = np.zeros(active.shape, dtype=bool)
-            for uav in np.flatnonzero(active[0] & ~healthy[0] & ~self.returning[0]):
-                self.get_logger().warning(f"mission {self.mission_id}: UAV {uav} is unhealthy: holding it; once its "
-                                          "telemetry recovers it returns to the landing zone and lands")
-            self.returning |= active & ~healthy
-            for uav in np.flatnonzero(active[0] & healthy[0] & self.returning[0] & ~self.homing[0]):
-                self.get_logger().info(f"mission {self.mission_id}: UAV {uav} recovered: returning to land")
-            self.homing |= active & healthy & self.returning
+    # --- decisions -----------------------------------------------------------------------
+    def _decide_if_complete(self) -> None:
+        if self.round is not None and not self.round.waiting_for:
+            self._decide(timed_out=[])
 
-        # --- decisions -----------------------------------------------------------------------
-        def _decide_if_complete(self) -> None:
-            if self.round is not None and not self.round.waiting_for:
-                self._decide(timed_out=[])
+    def _on_timeout(self) -> None:
+        self.timeout_timer.cancel()
+        if self.round is None:
+            return
+        missing = self.round.waiting_for
+        if missing:
+            self.get_logger().warning(f"mission {self.round.mission_id} step {self.round.step}: no request "
+                                      f"from UAV(s) {missing} within {self.timeout_s:g} s: hovering")
+        self._decide(timed_out=missing)
 
-        def _on_timeout(self) -> None:
-            self.timeout_timer.cancel()
-            if self.round is None:
-                return
-            missing = self.round.waiting_for
-            if missing:
-                self.get_logger().warning(f"mission {self.round.mission_id} step {self.round.step}: no request "
-                                          f"from UAV(s) {missing} within {self.timeout_s:g} s: hovering")
-            self._decide(timed_out=missing)
-
-        def _decide(self, timed_out: list[int]) -> None:
-            current = self.round
-            self.round = None
-            self.timeout_timer.cancel()
-            num_uavs = current.active.shape[1]
-            requested = np.full((1, num_uavs), Action.HOVER, dtype=np.int8)
-            for uav, action in current.requests.items():
-                if uav < num_uavs:
-                    requested[0, uav] = action
-            # Unhealthy UAVs hover (always safe; they still hold their cells), recovered ones fly home.
-            planner = self.planners.setdefault(self.grid_map.content_hash, ReturnPlanner(self.grid_map))
-            to_arbitrate, overridden = health_overrides(planner, current.uav_cell, current.active, current.healthy,
-                                                        current.returning, requested)
-            low_battery = np.zeros_like(overridden)
-            if self.return_reserve is not None:  # the rest fly home too when their flight time runs low
-                to_arbitrate, low_battery = low_battery_overrides(planner, current.uav_cell, current.active & ~overridden,
-                                                                  current.flight_time_left, to_arbitrate,
-                                                                  self.return_reserve)
-            executed, reasons = arbitrate(self.grid_map, current.uav_cell, current.active, to_arbitrate,
-                                          current.flight_time_left)
-            reasons = label_overrides(reasons, overridden, SafetyReason.UNHEALTHY)
-            reasons = label_overrides(reasons, low_battery, SafetyReason.LOW_BATTERY)
-            # Requests of UAVs flown home are still awaited (the bag records what every policy asked, and
-            # the graph stays in lockstep with the core World); a missing one is not a timeout.
-            for uav in timed_out:
-                if not low_battery[0, uav]:
-                    reasons[0, uav] = SafetyReason.TIMEOUT
-            message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
-                                                      reasons[0], self.get_clock().now().to_msg())
-            self.decisions_pub.publish(message)
-            self.last_decided = (current.mission_id, current.step)
-
-    return SafetyController()
+    def _decide(self, timed_out: list[int]) -> None:
+        current = self.round
+        self.round = None
+        self.timeout_timer.cancel()
+        num_uavs = current.active.shape[1]
+        requested = np.full((1, num_uavs), Action.HOVER, dtype=np.int8)
+        for uav, action in current.requests.items():
+            if uav < num_uavs:
+                requested[0, uav] = action
+        # Unhealthy UAVs hover (always safe; they still hold their cells), recovered ones fly home.
+        planner = self.planners.setdefault(self.grid_map.content_hash, ReturnPlanner(self.grid_map))
+        to_arbitrate, overridden = health_overrides(planner, current.uav_cell, current.active, current.healthy,
+                                                    current.returning, requested)
+        low_battery = np.zeros_like(overridden)
+        if self.return_reserve is not None:  # the rest fly home too when their flight time runs low
+            to_arbitrate, low_battery = low_battery_overrides(planner, current.uav_cell, current.active & ~overridden,
+                                                              current.flight_time_left, to_arbitrate,
+                                                              self.return_reserve)
+        executed, reasons = arbitrate(self.grid_map, current.uav_cell, current.active, to_arbitrate,
+                                      current.flight_time_left)
+        reasons = label_overrides(reasons, overridden, SafetyReason.UNHEALTHY)
+        reasons = label_overrides(reasons, low_battery, SafetyReason.LOW_BATTERY)
+        # Requests of UAVs flown home are still awaited (the bag records what every policy asked, and
+        # the graph stays in lockstep with the core World); a missing one is not a timeout.
+        for uav in timed_out:
+            if not low_battery[0, uav]:
+                reasons[0, uav] = SafetyReason.TIMEOUT
+        message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
+                                                  reasons[0], self.get_clock().now().to_msg())
+        self.decisions_pub.publish(message)
+        self.last_decided = (current.mission_id, current.step)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node("safety_controller", DESCRIPTION, make_node, argv)
+    return run_node("safety_controller", DESCRIPTION, SafetyController, argv)
 
 
 if __name__ == "__main__":

@@ -28,10 +28,15 @@ import uuid
 from collections.abc import Sequence
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from std_msgs.msg import Empty
 
 import uav_harvest
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros import convert, topics
+from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.safety import rejected_by_rules
@@ -56,335 +61,322 @@ DESCRIPTION = ("Flies the mission with real (or fake) vehicles in place of world
 TICK_S = 0.05
 
 
-def make_node():
-    from geometry_msgs.msg import PoseStamped  # deferred: geometry_msgs
-    from rclpy.node import Node  # deferred: rclpy
-    from std_msgs.msg import Empty  # deferred: std_msgs
+class TelemetryBridge(Node):
+    def __init__(self) -> None:
+        super().__init__("telemetry_bridge")
+        self.sim_ns = topics.sim_namespace_of(self.get_namespace())
+        self.params = params = declare_node_parameters(self, "telemetry_bridge")
+        self.grid_map = load_map(str(params["map"]))
+        self.config = TelemetryConfig(
+            max_speed_mps=float(params["max_speed_mps"]), jump_slack_m=float(params["jump_slack_m"]),
+            stale_after_s=float(params["stale_after_s"]), recover_after_s=float(params["recover_after_s"]),
+            snap_hysteresis=float(params["snap_hysteresis"]),
+            arrival_tolerance_m=float(params["arrival_tolerance_m"]), min_step_s=float(params["min_step_s"]),
+            step_timeout_s=float(params["step_timeout_s"]))
+        try:
+            self.config.check(self.grid_map.cell_size)
+            self.battery_conversion = BatteryConversion(
+                full_flight_time_s=float(params["full_flight_time_s"]),
+                reserve_fraction=float(params["battery_reserve"]), step_duration_s=float(params["step_duration_s"]))
+        except ValueError as error:
+            raise UserInputError(f"telemetry_bridge parameters: {error}") from None
+        self.mission = TelemetryMission(self.grid_map)
+        self.altitude = self.mission.world.config.channel.uav_altitude_m
+        self.output = MissionOutput(self, self.sim_ns, bool(params["publish_viewer"]))
+        if params["scenario_file"]:
+            self.scenario = load_scenario_file(str(params["scenario_file"]), self.grid_map)
+        else:
+            request = convert.autostart_request(params)
+            spec = convert.scenario_spec_from_request(request, self.grid_map)
+            self.scenario = sample_scenario(self.grid_map, spec, request.seed or convert.fresh_seed())
+        num_uavs = self.scenario.num_uavs
 
-    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
-    from uav_harvest.ros.mission_output import (  # deferred: builtin_interfaces, geometry_msgs, nav_msgs, std_msgs, uav_harvest_msgs, visualization_msgs
-        MissionOutput,
-        mission_summary,
-    )
+        self.monitors = [PoseMonitor(uav, self.grid_map, self.config) for uav in range(num_uavs)]
+        self.battery_steps: list[int | None] = [None] * num_uavs
+        self.landed_reported = np.zeros(num_uavs, dtype=bool)
+        # Went unhealthy since the last state: reported so even if it recovered within the step.
+        self.failed_in_step = np.zeros(num_uavs, dtype=bool)
+        self.device_reports: dict[int, float] = {}
+        self.complaints: set[tuple] = set()  # (what, id): malformed input logged once
+        self.setpoint_pubs, self.land_pubs = [], []
+        try:
+            self._wire_vehicles(num_uavs)
+        except Exception as error:
+            refusal = topics.topic_parameter_error("telemetry_bridge", error)
+            if refusal is None:
+                raise
+            raise refusal from None
+        self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
+                                 topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), self._on_decisions,
+                                 topics.SAFETY_DECISIONS.qos(depth=10))
 
-    class TelemetryBridge(Node):
-        def __init__(self) -> None:
-            super().__init__("telemetry_bridge")
-            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
-            self.params = params = declare_node_parameters(self, "telemetry_bridge")
-            self.grid_map = load_map(str(params["map"]))
-            self.config = TelemetryConfig(
-                max_speed_mps=float(params["max_speed_mps"]), jump_slack_m=float(params["jump_slack_m"]),
-                stale_after_s=float(params["stale_after_s"]), recover_after_s=float(params["recover_after_s"]),
-                snap_hysteresis=float(params["snap_hysteresis"]),
-                arrival_tolerance_m=float(params["arrival_tolerance_m"]), min_step_s=float(params["min_step_s"]),
-                step_timeout_s=float(params["step_timeout_s"]))
-            try:
-                self.config.check(self.grid_map.cell_size)
-                self.battery_conversion = BatteryConversion(
-                    full_flight_time_s=float(params["full_flight_time_s"]),
-                    reserve_fraction=float(params["battery_reserve"]), step_duration_s=float(params["step_duration_s"]))
-            except ValueError as error:
-                raise UserInputError(f"telemetry_bridge parameters: {error}") from None
-            self.mission = TelemetryMission(self.grid_map)
-            self.altitude = self.mission.world.config.channel.uav_altitude_m
-            self.output = MissionOutput(self, self.sim_ns, bool(params["publish_viewer"]))
-            if params["scenario_file"]:
-                self.scenario = load_scenario_file(str(params["scenario_file"]), self.grid_map)
-            else:
-                request = convert.autostart_request(params)
-                spec = convert.scenario_spec_from_request(request, self.grid_map)
-                self.scenario = sample_scenario(self.grid_map, spec, request.seed or convert.fresh_seed())
-            num_uavs = self.scenario.num_uavs
+        self.phase = "waiting"  # waiting (for telemetry) -> running -> finished
+        self.mission_id = ""
+        self.state_msg = None
+        self.pending = None  # (requested, executed, reasons) [I] of the step being flown
+        self.targets = np.zeros((num_uavs, 2), dtype=np.int64)
+        self.step_started = 0.0
+        self.up_since = time.monotonic()
+        self.mission_started = 0.0
+        self.first_step_s = 0.0
+        self.data_per_uav = np.zeros(num_uavs)
+        self.replacements = np.zeros(num_uavs, dtype=np.int64)
+        self.land_sent = np.zeros(num_uavs, dtype=bool)
+        self.create_timer(TICK_S, self._tick)
+        self.create_timer(1.0 / float(params["setpoint_rate_hz"]), self._send_setpoints)
+        self.get_logger().info(
+            f"telemetry_bridge is up: map {self.grid_map.name}, {num_uavs} UAVs, "
+            f"{self.scenario.num_devices} devices; waiting for the telemetry of every UAV "
+            f"(at most {params['start_timeout_s']:g} s)")
 
-            self.monitors = [PoseMonitor(uav, self.grid_map, self.config) for uav in range(num_uavs)]
-            self.battery_steps: list[int | None] = [None] * num_uavs
-            self.landed_reported = np.zeros(num_uavs, dtype=bool)
-            # Went unhealthy since the last state: reported so even if it recovered within the step.
-            self.failed_in_step = np.zeros(num_uavs, dtype=bool)
-            self.device_reports: dict[int, float] = {}
-            self.complaints: set[tuple] = set()  # (what, id): malformed input logged once
-            self.setpoint_pubs, self.land_pubs = [], []
-            try:
-                self._wire_vehicles(num_uavs)
-            except Exception as error:
-                refusal = topics.topic_parameter_error("telemetry_bridge", error)
-                if refusal is None:
-                    raise
-                raise refusal from None
-            self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
-                                     topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), self._on_decisions,
-                                     topics.SAFETY_DECISIONS.qos(depth=10))
+    def _wire_vehicles(self, num_uavs: int) -> None:
+        """Telemetry subscriptions, setpoint and land publishers per UAV, report subscriptions per device."""
+        params = self.params
+        for uav in range(num_uavs):
+            def topic(name: str, uav: int = uav) -> str:
+                return topics.vehicle_topic(str(params[name]), uav)
+            self.create_subscription(PoseStamped, topic("pose_topic"),
+                                     lambda m, uav=uav: self._guarded(self._on_pose, uav, m), topics.POSE.qos())
+            self.create_subscription(topics.BATTERY.msg_type, topic("battery_topic"),
+                                     lambda m, uav=uav: self._guarded(self._on_battery, uav, m), topics.BATTERY.qos())
+            if params["landed_topic"]:
+                self.create_subscription(topics.LANDED.msg_type, topic("landed_topic"),
+                                         lambda m, uav=uav: self._guarded(self._on_landed, uav, m),
+                                         topics.LANDED.qos())
+            self.setpoint_pubs.append(self.create_publisher(PoseStamped, topic("setpoint_topic"),
+                                                            topics.SETPOINT.qos()))
+            self.land_pubs.append(self.create_publisher(Empty, topic("land_topic"), topics.LAND_REQUEST.qos()))
+        if params["device_report_topic"]:
+            for device in range(self.scenario.num_devices):
+                name = str(params["device_report_topic"]).format(device=device)
+                self.create_subscription(topics.DEVICE_REPORT.msg_type, name,
+                                         lambda m, device=device: self._guarded(self._on_report, device, m),
+                                         topics.DEVICE_REPORT.qos())
 
-            self.phase = "waiting"  # waiting (for telemetry) -> running -> finished
-            self.mission_id = ""
-            self.state_msg = None
-            self.pending = None  # (requested, executed, reasons) [I] of the step being flown
-            self.targets = np.zeros((num_uavs, 2), dtype=np.int64)
-            self.step_started = 0.0
-            self.up_since = time.monotonic()
-            self.mission_started = 0.0
-            self.first_step_s = 0.0
-            self.data_per_uav = np.zeros(num_uavs)
-            self.replacements = np.zeros(num_uavs, dtype=np.int64)
-            self.land_sent = np.zeros(num_uavs, dtype=bool)
-            self.create_timer(TICK_S, self._tick)
-            self.create_timer(1.0 / float(params["setpoint_rate_hz"]), self._send_setpoints)
-            self.get_logger().info(
-                f"telemetry_bridge is up: map {self.grid_map.name}, {num_uavs} UAVs, "
-                f"{self.scenario.num_devices} devices; waiting for the telemetry of every UAV "
-                f"(at most {params['start_timeout_s']:g} s)")
+    # --- telemetry -----------------------------------------------------------------------
+    def _guarded(self, callback, index: int, message) -> None:
+        """Telemetry must never stop the bridge: anything unexpected is logged once and dropped."""
+        try:
+            callback(index, message)
+        except Exception as error:  # noqa: BLE001 (bad input of any shape)
+            self._complain((callback.__name__, index), f"{callback.__name__}({index}): message dropped: "
+                                                       f"{type(error).__name__}: {error}")
 
-        def _wire_vehicles(self, num_uavs: int) -> None:
-            """Telemetry subscriptions, setpoint and land publishers per UAV, report subscriptions per device."""
-            params = self.params
-            for uav in range(num_uavs):
-                def topic(name: str, uav: int = uav) -> str:
-                    return topics.vehicle_topic(str(params[name]), uav)
-                self.create_subscription(PoseStamped, topic("pose_topic"),
-                                         lambda m, uav=uav: self._guarded(self._on_pose, uav, m), topics.POSE.qos())
-                self.create_subscription(topics.BATTERY.msg_type, topic("battery_topic"),
-                                         lambda m, uav=uav: self._guarded(self._on_battery, uav, m), topics.BATTERY.qos())
-                if params["landed_topic"]:
-                    self.create_subscription(topics.LANDED.msg_type, topic("landed_topic"),
-                                             lambda m, uav=uav: self._guarded(self._on_landed, uav, m),
-                                             topics.LANDED.qos())
-                self.setpoint_pubs.append(self.create_publisher(PoseStamped, topic("setpoint_topic"),
-                                                                topics.SETPOINT.qos()))
-                self.land_pubs.append(self.create_publisher(Empty, topic("land_topic"), topics.LAND_REQUEST.qos()))
-            if params["device_report_topic"]:
-                for device in range(self.scenario.num_devices):
-                    name = str(params["device_report_topic"]).format(device=device)
-                    self.create_subscription(topics.DEVICE_REPORT.msg_type, name,
-                                             lambda m, device=device: self._guarded(self._on_report, device, m),
-                                             topics.DEVICE_REPORT.qos())
+    def _complain(self, key: tuple, text: str) -> None:
+        if key not in self.complaints:
+            self.complaints.add(key)
+            self.get_logger().warning(text)
 
-        # --- telemetry -----------------------------------------------------------------------
-        def _guarded(self, callback, index: int, message) -> None:
-            """Telemetry must never stop the bridge: anything unexpected is logged once and dropped."""
-            try:
-                callback(index, message)
-            except Exception as error:  # noqa: BLE001 (bad input of any shape)
-                self._complain((callback.__name__, index), f"{callback.__name__}({index}): message dropped: "
-                                                           f"{type(error).__name__}: {error}")
-
-        def _complain(self, key: tuple, text: str) -> None:
-            if key not in self.complaints:
-                self.complaints.add(key)
-                self.get_logger().warning(text)
-
-        def _on_pose(self, uav: int, message) -> None:
-            stamp = message.header.stamp
-            position = message.pose.position
-            sample = PoseSample(x=float(position.x), y=float(position.y), z=float(position.z),
-                                stamp_s=stamp.sec + stamp.nanosec * 1e-9, received_s=time.monotonic())
-            self._health_event(self.monitors[uav].on_pose(sample))
-            if self.phase == "running" and self.pending is not None:
-                self._check_step()
-
-        def _on_battery(self, uav: int, message) -> None:
-            if not message.present:
-                return  # no battery information (sensor_msgs/BatteryState.present)
-            fraction = battery_fraction(float(message.percentage), float(message.charge), float(message.capacity))
-            steps = self.battery_conversion.flight_time_steps(fraction)
-            if steps is None:
-                self._complain(("battery", uav), f"UAV {uav}: battery state without a usable percentage or "
-                                                 "charge/capacity; flight time is the mission's count-down only")
-            self.battery_steps[uav] = steps
-
-        def _on_landed(self, uav: int, message) -> None:
-            self.landed_reported[uav] = bool(message.data)
-
-        def _on_report(self, device: int, message) -> None:
-            value = float(message.data_remaining)
-            if int(message.device_id) != device or not math.isfinite(value) or value < 0:
-                self._complain(("report", device), f"device {device}: report for device {message.device_id} with "
-                                                   f"data {value!r} ignored")
-                return
-            self.device_reports[device] = value
-
-        def _watched(self) -> list[int]:
-            """UAVs whose telemetry matters: all before the mission, then the active ones (a landed
-            vehicle may power down)."""
-            if self.phase == "waiting":
-                return list(range(len(self.monitors)))
-            return np.flatnonzero(self.mission.state.uav_active[0]).tolist()
-
-        def _health_event(self, event) -> None:
-            if event is None or event.uav not in self._watched():
-                return
-            if event.healthy:
-                self.get_logger().info(event.describe())
-            else:
-                self.failed_in_step[event.uav] = True
-                self.get_logger().warning(event.describe())
-
-        def _healthy(self) -> list[bool]:
-            return [monitor.healthy for monitor in self.monitors]
-
-        def _position(self, uav: int) -> tuple[float, float] | None:
-            last = self.monitors[uav].last_valid
-            return None if last is None else (last.x, last.y)
-
-        # --- mission -------------------------------------------------------------------------
-        def _tick(self) -> None:
-            now = time.monotonic()
-            for uav in self._watched():
-                self._health_event(self.monitors[uav].check_stale(now))
-            if self.phase == "waiting":
-                if all(self._healthy()) or now - self.up_since >= float(self.params["start_timeout_s"]):
-                    self._start_mission()
-            elif self.phase == "running":
-                if self.pending is not None:
-                    self._check_step()
-                timeout = float(self.params["mission_timeout_s"])
-                if timeout > 0 and self.phase == "running" and now - self.mission_started > timeout:
-                    self.get_logger().warning(f"mission {self.mission_id} timed out after {timeout:g} s at step "
-                                              f"{self.state_msg.step}")
-                    self._publish_state(done=True)
-                    self._finish(aborted=True)
-
-        def _start_mission(self) -> None:
-            scenario = self.scenario
-            start_cells = scenario.start_cells.copy()
-            taken: set[tuple[int, int]] = set()
-            for uav, monitor in enumerate(self.monitors):
-                position = self._position(uav)
-                if position is None:
-                    self.get_logger().warning(f"UAV {uav}: no valid pose within {self.params['start_timeout_s']:g} s; "
-                                              f"it starts unhealthy at its scenario cell {start_cells[uav].tolist()}")
-                    continue
-                cell = nearest_cell(position[0], position[1], self.grid_map.cell_size)
-                if not self.grid_map.flyable[cell] or cell in taken:
-                    self.get_logger().warning(f"UAV {uav}: observed start cell {cell} is not a free flyable cell; "
-                                              f"booked at its scenario cell {start_cells[uav].tolist()}")
-                    continue
-                taken.add(cell)
-                start_cells[uav] = cell
-            scenario = Scenario(start_cells=start_cells, flight_time=scenario.flight_time,
-                                device_cells=scenario.device_cells, device_data=scenario.device_data, seed=scenario.seed)
-            self.mission_id = f"{self.grid_map.name}-{scenario.seed}-{uuid.uuid4().hex[:8]}"
-            self.mission.reset(scenario)
-            self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
-                                        policy=str(self.params["policy"]), package_version=uav_harvest.__version__)
-            self.phase = "running"
-            self.mission_started = time.monotonic()
-            self.targets = self.mission.state.uav_cell[0].astype(np.int64).copy()
-            self.get_logger().info(
-                f"mission {self.mission_id} started: {scenario.num_uavs} UAVs at cells {start_cells.tolist()}, "
-                f"{scenario.num_devices} devices, flight time {scenario.flight_time.tolist()}, "
-                f"data {float(scenario.device_data.sum()):.2f}")
-            self._publish_state()
-
-        def _publish_state(self, done: bool | None = None) -> None:
-            self.mission.limit_flight_time(self.battery_steps)
-            healthy = np.array(self._healthy()) & ~self.failed_in_step
-            self.failed_in_step[:] = False
-            self.state_msg = self.output.publish_state(self.mission.state, self.mission_id, self.grid_map.cell_size,
-                                                       altitude=self.altitude, done=done, healthy=healthy.tolist())
-
-        def _on_decisions(self, message) -> None:
-            if (self.phase != "running" or message.mission_id != self.mission_id
-                    or message.step != self.state_msg.step or self.pending is not None):
-                return  # another mission's, an old step's, history replayed to a late joiner, or a repeat
-            state = self.mission.state
-            try:
-                requested, executed, reasons, decided = convert.safety_decisions_from_msg(message, state.uav_mask.shape[1])
-            except ValueError as error:
-                self.get_logger().error(f"step {message.step}: malformed safety decisions ignored: {error}")
-                return
-            active = state.uav_active[0]
-            missing = np.flatnonzero(active & ~decided[0])
-            if missing.size:
-                self.get_logger().error(f"step {message.step}: safety decisions lack UAV(s) {missing.tolist()}; ignored")
-                return
-            executed = np.where(active, executed[0], Action.HOVER).astype(np.int8)
-            self.pending = (requested[0], executed, reasons[0])
-            self.targets = state.uav_cell[0].astype(np.int64) + ACTION_DELTAS[executed.astype(np.intp)]
-            for uav in np.flatnonzero(active & (executed == Action.LAND)):
-                self._request_landing(int(uav))
-            self.step_started = time.monotonic()
-            self._send_setpoints()
+    def _on_pose(self, uav: int, message) -> None:
+        stamp = message.header.stamp
+        position = message.pose.position
+        sample = PoseSample(x=float(position.x), y=float(position.y), z=float(position.z),
+                            stamp_s=stamp.sec + stamp.nanosec * 1e-9, received_s=time.monotonic())
+        self._health_event(self.monitors[uav].on_pose(sample))
+        if self.phase == "running" and self.pending is not None:
             self._check_step()
 
-        def _request_landing(self, uav: int) -> None:
-            if not self.land_sent[uav]:
-                self.land_pubs[uav].publish(Empty())
-                self.land_sent[uav] = True
+    def _on_battery(self, uav: int, message) -> None:
+        if not message.present:
+            return  # no battery information (sensor_msgs/BatteryState.present)
+        fraction = battery_fraction(float(message.percentage), float(message.charge), float(message.capacity))
+        steps = self.battery_conversion.flight_time_steps(fraction)
+        if steps is None:
+            self._complain(("battery", uav), f"UAV {uav}: battery state without a usable percentage or "
+                                             "charge/capacity; flight time is the mission's count-down only")
+        self.battery_steps[uav] = steps
 
-        def _send_setpoints(self) -> None:
-            if self.phase != "running":
-                return
-            active = self.mission.state.uav_active[0]
-            stamp = self.get_clock().now().to_msg()
-            for uav in np.flatnonzero(active & ~self.land_sent):
-                message = PoseStamped()
-                message.header.frame_id = topics.FRAME_ID
-                message.header.stamp = stamp
-                message.pose.position.x, message.pose.position.y = cell_centre(self.targets[uav], self.grid_map.cell_size)
-                message.pose.position.z = float(self.altitude)
-                message.pose.orientation.w = 1.0
-                self.setpoint_pubs[uav].publish(message)
+    def _on_landed(self, uav: int, message) -> None:
+        self.landed_reported[uav] = bool(message.data)
 
-        def _check_step(self) -> None:
-            state = self.mission.state
-            _, executed, _ = self.pending
-            # An unhealthy UAV has not arrived: it holds the step (in real time) until it recovers and
-            # arrives, at most step_timeout_s, so the mission's step clock never races ahead of it.
-            waited = state.uav_active[0] & (executed != Action.LAND)
-            healthy = self._healthy()
-            arrivals = [healthy[uav] and arrived(self._position(uav), self.targets[uav], self.grid_map.cell_size,
-                                                 self.config.arrival_tolerance_m) for uav in np.flatnonzero(waited)]
-            how = step_complete(time.monotonic() - self.step_started, arrivals, self.config)
-            if how is not None:
-                self._complete_step(how, np.flatnonzero(waited)[~np.array(arrivals, dtype=bool)].tolist()
-                                    if arrivals else [])
+    def _on_report(self, device: int, message) -> None:
+        value = float(message.data_remaining)
+        if int(message.device_id) != device or not math.isfinite(value) or value < 0:
+            self._complain(("report", device), f"device {device}: report for device {message.device_id} with "
+                                               f"data {value!r} ignored")
+            return
+        self.device_reports[device] = value
 
-        def _complete_step(self, how: str, not_arrived: list[int]) -> None:
-            requested, executed, reasons = self.pending
-            self.pending = None
-            before = self.state_msg
-            state = self.mission.state
-            if how == "timeout" and not_arrived:
-                self.get_logger().warning(f"step {before.step}: UAV(s) {not_arrived} did not reach their target "
-                                          f"within {self.config.step_timeout_s:g} s; booked where they are")
-            observed = state.uav_cell[0].copy()
-            healthy = self._healthy()
-            for uav in np.flatnonzero(state.uav_active[0]):
-                position = self._position(int(uav))
-                if healthy[uav] and position is not None:
-                    observed[uav] = snap_cell(position[0], position[1], tuple(observed[uav]),
-                                              self.grid_map.cell_size, self.config.snap_hysteresis)
-            reports, self.device_reports = self.device_reports, {}
-            result = self.mission.advance(requested, executed, reasons, observed,
-                                          landed=self.landed_reported & state.uav_active[0], device_reports=reports)
-            if before.step == 0:
-                self.first_step_s = time.monotonic() - self.mission_started
-            self.data_per_uav += result.collected[0]
-            self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
-            for uav in np.flatnonzero(result.terminal[0]):
-                self._request_landing(int(uav))  # out of flight time (or landed): the vehicle comes down
-            done = bool(result.done[0])
-            self._publish_state(done=done)
-            self.output.publish_transition(result, self.mission_id, before, self.state_msg)
-            if done:
-                self._finish()
+    def _watched(self) -> list[int]:
+        """UAVs whose telemetry matters: all before the mission, then the active ones (a landed
+        vehicle may power down)."""
+        if self.phase == "waiting":
+            return list(range(len(self.monitors)))
+        return np.flatnonzero(self.mission.state.uav_active[0]).tolist()
 
-        def _finish(self, aborted: bool = False) -> None:
-            self.phase = "finished"
-            self.pending = None
-            for uav in np.flatnonzero(self.mission.state.uav_active[0]):
-                self._request_landing(int(uav))  # an aborted mission lands whoever still flies
-            metrics = self.output.publish_metrics(self.mission.state, self.mission_id, self.data_per_uav,
-                                                  self.replacements)
-            self.get_logger().info(mission_summary(self.mission_id, metrics, time.monotonic() - self.mission_started,
-                                                   self.first_step_s, aborted))
+    def _health_event(self, event) -> None:
+        if event is None or event.uav not in self._watched():
+            return
+        if event.healthy:
+            self.get_logger().info(event.describe())
+        else:
+            self.failed_in_step[event.uav] = True
+            self.get_logger().warning(event.describe())
 
-    return TelemetryBridge()
+    def _healthy(self) -> list[bool]:
+        return [monitor.healthy for monitor in self.monitors]
+
+    def _position(self, uav: int) -> tuple[float, float] | None:
+        last = self.monitors[uav].last_valid
+        return None if last is None else (last.x, last.y)
+
+    # --- mission -------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = time.monotonic()
+        for uav in self._watched():
+            self._health_event(self.monitors[uav].check_stale(now))
+        if self.phase == "waiting":
+            if all(self._healthy()) or now - self.up_since >= float(self.params["start_timeout_s"]):
+                self._start_mission()
+        elif self.phase == "running":
+            if self.pending is not None:
+                self._check_step()
+            timeout = float(self.params["mission_timeout_s"])
+            if timeout > 0 and self.phase == "running" and now - self.mission_started > timeout:
+                self.get_logger().warning(f"mission {self.mission_id} timed out after {timeout:g} s at step "
+                                          f"{self.state_msg.step}")
+                self._publish_state(done=True)
+                self._finish(aborted=True)
+
+    def _start_mission(self) -> None:
+        scenario = self.scenario
+        start_cells = scenario.start_cells.copy()
+        taken: set[tuple[int, int]] = set()
+        for uav, monitor in enumerate(self.monitors):
+            position = self._position(uav)
+            if position is None:
+                self.get_logger().warning(f"UAV {uav}: no valid pose within {self.params['start_timeout_s']:g} s; "
+                                          f"it starts unhealthy at its scenario cell {start_cells[uav].tolist()}")
+                continue
+            cell = nearest_cell(position[0], position[1], self.grid_map.cell_size)
+            if not self.grid_map.flyable[cell] or cell in taken:
+                self.get_logger().warning(f"UAV {uav}: observed start cell {cell} is not a free flyable cell; "
+                                          f"booked at its scenario cell {start_cells[uav].tolist()}")
+                continue
+            taken.add(cell)
+            start_cells[uav] = cell
+        scenario = Scenario(start_cells=start_cells, flight_time=scenario.flight_time,
+                            device_cells=scenario.device_cells, device_data=scenario.device_data, seed=scenario.seed)
+        self.mission_id = f"{self.grid_map.name}-{scenario.seed}-{uuid.uuid4().hex[:8]}"
+        self.mission.reset(scenario)
+        self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
+                                    policy=str(self.params["policy"]), package_version=uav_harvest.__version__)
+        self.phase = "running"
+        self.mission_started = time.monotonic()
+        self.targets = self.mission.state.uav_cell[0].astype(np.int64).copy()
+        self.get_logger().info(
+            f"mission {self.mission_id} started: {scenario.num_uavs} UAVs at cells {start_cells.tolist()}, "
+            f"{scenario.num_devices} devices, flight time {scenario.flight_time.tolist()}, "
+            f"data {float(scenario.device_data.sum()):.2f}")
+        self._publish_state()
+
+    def _publish_state(self, done: bool | None = None) -> None:
+        self.mission.limit_flight_time(self.battery_steps)
+        healthy = np.array(self._healthy()) & ~self.failed_in_step
+        self.failed_in_step[:] = False
+        self.state_msg = self.output.publish_state(self.mission.state, self.mission_id, self.grid_map.cell_size,
+                                                   altitude=self.altitude, done=done, healthy=healthy.tolist())
+
+    def _on_decisions(self, message) -> None:
+        if (self.phase != "running" or message.mission_id != self.mission_id
+                or message.step != self.state_msg.step or self.pending is not None):
+            return  # another mission's, an old step's, history replayed to a late joiner, or a repeat
+        state = self.mission.state
+        try:
+            requested, executed, reasons, decided = convert.safety_decisions_from_msg(message, state.uav_mask.shape[1])
+        except ValueError as error:
+            self.get_logger().error(f"step {message.step}: malformed safety decisions ignored: {error}")
+            return
+        active = state.uav_active[0]
+        missing = np.flatnonzero(active & ~decided[0])
+        if missing.size:
+            self.get_logger().error(f"step {message.step}: safety decisions lack UAV(s) {missing.tolist()}; ignored")
+            return
+        executed = np.where(active, executed[0], Action.HOVER).astype(np.int8)
+        self.pending = (requested[0], executed, reasons[0])
+        self.targets = state.uav_cell[0].astype(np.int64) + ACTION_DELTAS[executed.astype(np.intp)]
+        for uav in np.flatnonzero(active & (executed == Action.LAND)):
+            self._request_landing(int(uav))
+        self.step_started = time.monotonic()
+        self._send_setpoints()
+        self._check_step()
+
+    def _request_landing(self, uav: int) -> None:
+        if not self.land_sent[uav]:
+            self.land_pubs[uav].publish(Empty())
+            self.land_sent[uav] = True
+
+    def _send_setpoints(self) -> None:
+        if self.phase != "running":
+            return
+        active = self.mission.state.uav_active[0]
+        stamp = self.get_clock().now().to_msg()
+        for uav in np.flatnonzero(active & ~self.land_sent):
+            message = PoseStamped()
+            message.header.frame_id = topics.FRAME_ID
+            message.header.stamp = stamp
+            message.pose.position.x, message.pose.position.y = cell_centre(self.targets[uav], self.grid_map.cell_size)
+            message.pose.position.z = float(self.altitude)
+            message.pose.orientation.w = 1.0
+            self.setpoint_pubs[uav].publish(message)
+
+    def _check_step(self) -> None:
+        state = self.mission.state
+        _, executed, _ = self.pending
+        # An unhealthy UAV has not arrived: it holds the step (in real time) until it recovers and
+        # arrives, at most step_timeout_s, so the mission's step clock never races ahead of it.
+        waited = state.uav_active[0] & (executed != Action.LAND)
+        healthy = self._healthy()
+        arrivals = [healthy[uav] and arrived(self._position(uav), self.targets[uav], self.grid_map.cell_size,
+                                             self.config.arrival_tolerance_m) for uav in np.flatnonzero(waited)]
+        how = step_complete(time.monotonic() - self.step_started, arrivals, self.config)
+        if how is not None:
+            self._complete_step(how, np.flatnonzero(waited)[~np.array(arrivals, dtype=bool)].tolist()
+                                if arrivals else [])
+
+    def _complete_step(self, how: str, not_arrived: list[int]) -> None:
+        requested, executed, reasons = self.pending
+        self.pending = None
+        before = self.state_msg
+        state = self.mission.state
+        if how == "timeout" and not_arrived:
+            self.get_logger().warning(f"step {before.step}: UAV(s) {not_arrived} did not reach their target "
+                                      f"within {self.config.step_timeout_s:g} s; booked where they are")
+        observed = state.uav_cell[0].copy()
+        healthy = self._healthy()
+        for uav in np.flatnonzero(state.uav_active[0]):
+            position = self._position(int(uav))
+            if healthy[uav] and position is not None:
+                observed[uav] = snap_cell(position[0], position[1], tuple(observed[uav]),
+                                          self.grid_map.cell_size, self.config.snap_hysteresis)
+        reports, self.device_reports = self.device_reports, {}
+        result = self.mission.advance(requested, executed, reasons, observed,
+                                      landed=self.landed_reported & state.uav_active[0], device_reports=reports)
+        if before.step == 0:
+            self.first_step_s = time.monotonic() - self.mission_started
+        self.data_per_uav += result.collected[0]
+        self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
+        for uav in np.flatnonzero(result.terminal[0]):
+            self._request_landing(int(uav))  # out of flight time (or landed): the vehicle comes down
+        done = bool(result.done[0])
+        self._publish_state(done=done)
+        self.output.publish_transition(result, self.mission_id, before, self.state_msg)
+        if done:
+            self._finish()
+
+    def _finish(self, aborted: bool = False) -> None:
+        self.phase = "finished"
+        self.pending = None
+        for uav in np.flatnonzero(self.mission.state.uav_active[0]):
+            self._request_landing(int(uav))  # an aborted mission lands whoever still flies
+        metrics = self.output.publish_metrics(self.mission.state, self.mission_id, self.data_per_uav,
+                                              self.replacements)
+        self.get_logger().info(mission_summary(self.mission_id, metrics, time.monotonic() - self.mission_started,
+                                               self.first_step_s, aborted))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node("telemetry_bridge", DESCRIPTION, make_node, argv)
+    return run_node("telemetry_bridge", DESCRIPTION, TelemetryBridge, argv)
 
 
 if __name__ == "__main__":

@@ -20,10 +20,13 @@ import uuid
 from collections.abc import Sequence
 
 import numpy as np
+from rclpy.node import Node
 
 import uav_harvest
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import run_node
+from uav_harvest.ros import convert, topics
+from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.sim.maps import load_map
@@ -34,215 +37,204 @@ from uav_harvest.sim.world import UnsafeActionError, World
 DESCRIPTION = "Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions."
 
 
-def make_node():
-    from rclpy.node import Node  # deferred: rclpy
+class WorldSim(Node):
+    def __init__(self) -> None:
+        super().__init__("world_sim")
+        self.sim_ns = topics.sim_namespace_of(self.get_namespace())
+        self.params = declare_node_parameters(self, "world_sim")
+        self.grid_map = load_map(str(self.params["map"]))
+        self.world = World(self.grid_map)
+        self.altitude = self.world.config.channel.uav_altitude_m
+        self.realtime = self.params["mode"] == "realtime"
+        self.period_s = 1.0 / float(self.params["rate_hz"])
+        self.viewer_enabled = bool(self.params["publish_viewer"])
 
-    from uav_harvest.ros import convert, topics  # deferred: uav_harvest_msgs
-    from uav_harvest.ros.mission_output import (  # deferred: builtin_interfaces, geometry_msgs, nav_msgs, std_msgs, uav_harvest_msgs, visualization_msgs
-        MissionOutput,
-        mission_summary,
-    )
+        # mission, world_state, transition, mission_metrics (+ viewer topics): shared with telemetry_bridge.
+        self.output = MissionOutput(self, self.sim_ns, self.viewer_enabled,
+                                    markers_max_hz=float(self.params["markers_max_hz"]))
+        self.backlog_limit = int(self.params["learner_backlog_limit"])
+        self.learner_backlog: int | None = None
+        if self.backlog_limit:
+            self.create_subscription(topics.LEARNER_BACKLOG.msg_type,
+                                     topics.LEARNER_BACKLOG.topic(sim_namespace=self.sim_ns),
+                                     self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
+        self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
+                                 self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
+        self.safety_watch = PublisherWatch(
+            self, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), "safety_controller",
+            while_lost="the mission holds (nothing is executed without the safety controller) until it is back")
+        self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns), self._on_start_mission)
 
-    class WorldSim(Node):
-        def __init__(self) -> None:
-            super().__init__("world_sim")
-            self.sim_ns = topics.sim_namespace_of(self.get_namespace())
-            self.params = declare_node_parameters(self, "world_sim")
-            self.grid_map = load_map(str(self.params["map"]))
-            self.world = World(self.grid_map)
-            self.altitude = self.world.config.channel.uav_altitude_m
-            self.realtime = self.params["mode"] == "realtime"
-            self.period_s = 1.0 / float(self.params["rate_hz"])
-            self.viewer_enabled = bool(self.params["publish_viewer"])
+        self.mission_id = ""
+        self.running = False
+        self.repeat = bool(self.params["repeat"])
+        self.repeated_request = None  # the request repeat re-issues (autostart's or the service's)
+        self.repeats = 0
+        self.state_msg = None  # WorldState of the current step
+        self.pending = None  # (requested, executed, reasons) [1, I] for the current step
+        self.step_started = 0.0  # monotonic time the current step's state was published
+        self.mission_started = 0.0
+        self.data_per_uav = np.zeros(0)
+        self.replacements = np.zeros(0, dtype=np.int64)
+        # Realtime: re-armed whenever a step's state goes out, so a step lasts at least one period.
+        self.step_due = not self.realtime
+        self.step_timer = self.create_timer(self.period_s, self._on_step_due) if self.realtime else None
+        if self.params["mission_timeout_s"] > 0:
+            self.create_timer(min(0.25, float(self.params["mission_timeout_s"])), self._check_mission_timeout)
 
-            # mission, world_state, transition, mission_metrics (+ viewer topics): shared with telemetry_bridge.
-            self.output = MissionOutput(self, self.sim_ns, self.viewer_enabled,
-                                        markers_max_hz=float(self.params["markers_max_hz"]))
-            self.backlog_limit = int(self.params["learner_backlog_limit"])
-            self.learner_backlog: int | None = None
-            if self.backlog_limit:
-                self.create_subscription(topics.LEARNER_BACKLOG.msg_type,
-                                         topics.LEARNER_BACKLOG.topic(sim_namespace=self.sim_ns),
-                                         self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
-            self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
-                                     self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
-            self.safety_watch = PublisherWatch(
-                self, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), "safety_controller",
-                while_lost="the mission holds (nothing is executed without the safety controller) until it is back")
-            self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns), self._on_start_mission)
+        self.get_logger().info(
+            f"world_sim is up: map {self.grid_map.name} ({self.grid_map.width}x{self.grid_map.height}), "
+            f"{self.params['mode']} stepping" + (f" at {self.params['rate_hz']:g} Hz" if self.realtime else ""))
+        if self.params["autostart"]:
+            request = convert.MissionRequest(
+                seed=int(self.params["seed"]), num_uavs=int(self.params["uavs"]),
+                num_devices=int(self.params["devices"]), data_min=float(self.params["data"]),
+                data_max=float(self.params["data"]), flight_time_min=int(self.params["flight_time"]),
+                flight_time_max=int(self.params["flight_time"]))
+            # Bad start-up parameters are a user error of this node: UserInputError, exit code 2.
+            self.start_mission(request)
+            self.repeated_request, self.repeats = request, 0
 
-            self.mission_id = ""
-            self.running = False
-            self.repeat = bool(self.params["repeat"])
-            self.repeated_request = None  # the request repeat re-issues (autostart's or the service's)
-            self.repeats = 0
-            self.state_msg = None  # WorldState of the current step
-            self.pending = None  # (requested, executed, reasons) [1, I] for the current step
-            self.step_started = 0.0  # monotonic time the current step's state was published
-            self.mission_started = 0.0
-            self.data_per_uav = np.zeros(0)
-            self.replacements = np.zeros(0, dtype=np.int64)
-            # Realtime: re-armed whenever a step's state goes out, so a step lasts at least one period.
-            self.step_due = not self.realtime
-            self.step_timer = self.create_timer(self.period_s, self._on_step_due) if self.realtime else None
-            if self.params["mission_timeout_s"] > 0:
-                self.create_timer(min(0.25, float(self.params["mission_timeout_s"])), self._check_mission_timeout)
+    # --- missions ------------------------------------------------------------------------
+    def start_mission(self, request: "convert.MissionRequest"):
+        """Sample (or fix) the scenario and publish the mission; UserInputError if impossible."""
+        spec = convert.scenario_spec_from_request(request, self.grid_map)
+        seed = request.seed or convert.fresh_seed()
+        scenario = sample_scenario(self.grid_map, spec, seed)
+        if self.running:
+            self.get_logger().warning(f"mission {self.mission_id} aborted at step {self.state_msg.step}: "
+                                      "a new mission was requested")
+            self._publish_state(done=True)
+            self._finish(aborted=True)
+        self.mission_id = f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}"
+        self.world.reset([scenario])
+        self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
+                                    policy=str(self.params["policy"]), package_version=uav_harvest.__version__)
+        self.running = True
+        self.pending = None
+        self.data_per_uav = np.zeros(scenario.num_uavs)
+        self.replacements = np.zeros(scenario.num_uavs, dtype=np.int64)
+        self.mission_started = time.monotonic()
+        self.first_step_s = 0.0
+        self.get_logger().info(
+            f"mission {self.mission_id} started: {scenario.num_uavs} UAVs, {scenario.num_devices} devices, "
+            f"flight time {scenario.flight_time.tolist()}, data {float(scenario.device_data.sum()):.2f}")
+        self._publish_state()
+        return self.mission_id, scenario
 
-            self.get_logger().info(
-                f"world_sim is up: map {self.grid_map.name} ({self.grid_map.width}x{self.grid_map.height}), "
-                f"{self.params['mode']} stepping" + (f" at {self.params['rate_hz']:g} Hz" if self.realtime else ""))
-            if self.params["autostart"]:
-                request = convert.MissionRequest(
-                    seed=int(self.params["seed"]), num_uavs=int(self.params["uavs"]),
-                    num_devices=int(self.params["devices"]), data_min=float(self.params["data"]),
-                    data_max=float(self.params["data"]), flight_time_min=int(self.params["flight_time"]),
-                    flight_time_max=int(self.params["flight_time"]))
-                # Bad start-up parameters are a user error of this node: UserInputError, exit code 2.
-                self.start_mission(request)
-                self.repeated_request, self.repeats = request, 0
-
-        # --- missions ------------------------------------------------------------------------
-        def start_mission(self, request: "convert.MissionRequest"):
-            """Sample (or fix) the scenario and publish the mission; UserInputError if impossible."""
-            spec = convert.scenario_spec_from_request(request, self.grid_map)
-            seed = request.seed or convert.fresh_seed()
-            scenario = sample_scenario(self.grid_map, spec, seed)
-            if self.running:
-                self.get_logger().warning(f"mission {self.mission_id} aborted at step {self.state_msg.step}: "
-                                          "a new mission was requested")
-                self._publish_state(done=True)
-                self._finish(aborted=True)
-            self.mission_id = f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}"
-            self.world.reset([scenario])
-            self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
-                                        policy=str(self.params["policy"]), package_version=uav_harvest.__version__)
-            self.running = True
-            self.pending = None
-            self.data_per_uav = np.zeros(scenario.num_uavs)
-            self.replacements = np.zeros(scenario.num_uavs, dtype=np.int64)
-            self.mission_started = time.monotonic()
-            self.first_step_s = 0.0
-            self.get_logger().info(
-                f"mission {self.mission_id} started: {scenario.num_uavs} UAVs, {scenario.num_devices} devices, "
-                f"flight time {scenario.flight_time.tolist()}, data {float(scenario.device_data.sum()):.2f}")
-            self._publish_state()
-            return self.mission_id, scenario
-
-        def _on_start_mission(self, request, response):
-            try:
-                mission_request = convert.MissionRequest.from_msg(request)
-                mission_id, scenario = self.start_mission(mission_request)
-                self.repeated_request, self.repeats = mission_request, 0
-            except (UserInputError, ValueError) as error:
-                response.accepted = False
-                response.message = str(error)
-                self.get_logger().warning(f"start_mission rejected: {error}")
-                return response
-            except Exception as error:  # never let a request take the simulator down
-                response.accepted = False
-                response.message = f"internal error: {type(error).__name__}: {error}"
-                self.get_logger().error(f"start_mission failed: {type(error).__name__}: {error}")
-                return response
-            response.accepted = True
-            response.mission_id = mission_id
-            response.scenario = convert.scenario_to_msg(scenario)
+    def _on_start_mission(self, request, response):
+        try:
+            mission_request = convert.MissionRequest.from_msg(request)
+            mission_id, scenario = self.start_mission(mission_request)
+            self.repeated_request, self.repeats = mission_request, 0
+        except (UserInputError, ValueError) as error:
+            response.accepted = False
+            response.message = str(error)
+            self.get_logger().warning(f"start_mission rejected: {error}")
             return response
+        except Exception as error:  # never let a request take the simulator down
+            response.accepted = False
+            response.message = f"internal error: {type(error).__name__}: {error}"
+            self.get_logger().error(f"start_mission failed: {type(error).__name__}: {error}")
+            return response
+        response.accepted = True
+        response.mission_id = mission_id
+        response.scenario = convert.scenario_to_msg(scenario)
+        return response
 
-        def _publish_state(self, done: bool | None = None) -> None:
-            self.state_msg = self.output.publish_state(self.world.state, self.mission_id, self.grid_map.cell_size,
-                                                       altitude=self.altitude, done=done)
-            self.step_started = time.monotonic()
-            if self.step_timer is not None:
-                self.step_due = False
-                self.step_timer.reset()
+    def _publish_state(self, done: bool | None = None) -> None:
+        self.state_msg = self.output.publish_state(self.world.state, self.mission_id, self.grid_map.cell_size,
+                                                   altitude=self.altitude, done=done)
+        self.step_started = time.monotonic()
+        if self.step_timer is not None:
+            self.step_due = False
+            self.step_timer.reset()
 
-        # --- stepping ------------------------------------------------------------------------
-        def _on_decisions(self, message) -> None:
-            self.safety_watch.heard()
-            if not self.running or message.mission_id != self.mission_id or message.step != self.state_msg.step:
-                return  # another mission's, an old step's, or history replayed to a late joiner
-            if self.pending is not None:
-                return  # already have this step's decisions
-            state = self.world.state
-            try:
-                requested, executed, reasons, decided = convert.safety_decisions_from_msg(message, len(state.uav_mask[0]))
-            except ValueError as error:
-                self.get_logger().error(f"step {message.step}: malformed safety decisions ignored: {error}")
-                return
-            missing = np.flatnonzero(state.uav_active[0] & ~decided[0])
-            if missing.size:
-                self.get_logger().error(f"step {message.step}: safety decisions lack UAV(s) {missing.tolist()}; ignored")
-                return
-            self.pending = (requested, executed, reasons)
-            self._advance_if_due()
+    # --- stepping ------------------------------------------------------------------------
+    def _on_decisions(self, message) -> None:
+        self.safety_watch.heard()
+        if not self.running or message.mission_id != self.mission_id or message.step != self.state_msg.step:
+            return  # another mission's, an old step's, or history replayed to a late joiner
+        if self.pending is not None:
+            return  # already have this step's decisions
+        state = self.world.state
+        try:
+            requested, executed, reasons, decided = convert.safety_decisions_from_msg(message, len(state.uav_mask[0]))
+        except ValueError as error:
+            self.get_logger().error(f"step {message.step}: malformed safety decisions ignored: {error}")
+            return
+        missing = np.flatnonzero(state.uav_active[0] & ~decided[0])
+        if missing.size:
+            self.get_logger().error(f"step {message.step}: safety decisions lack UAV(s) {missing.tolist()}; ignored")
+            return
+        self.pending = (requested, executed, reasons)
+        self._advance_if_due()
 
-        def _on_learner_backlog(self, message) -> None:
-            self.learner_backlog = int(message.data)
-            self._advance_if_due()
+    def _on_learner_backlog(self, message) -> None:
+        self.learner_backlog = int(message.data)
+        self._advance_if_due()
 
-        def _learner_keeps_up(self) -> bool:
-            return not self.backlog_limit or (self.learner_backlog is not None
-                                              and self.learner_backlog <= self.backlog_limit)
+    def _learner_keeps_up(self) -> bool:
+        return not self.backlog_limit or (self.learner_backlog is not None
+                                          and self.learner_backlog <= self.backlog_limit)
 
-        def _on_step_due(self) -> None:
-            self.step_due = True
-            self._advance_if_due()
+    def _on_step_due(self) -> None:
+        self.step_due = True
+        self._advance_if_due()
 
-        def _advance_if_due(self) -> None:
-            if self.pending is None or not self.running or not self.step_due:
-                return  # realtime: the step timer brings us back when the step is due
-            if not self._learner_keeps_up():
-                return  # the learner's next backlog message brings us back
-            requested, executed, reasons = self.pending
-            self.pending = None
-            before = self.state_msg
-            try:
-                result = self.world.apply(executed, reasons, requested)
-            except UnsafeActionError as error:
-                # Only the safety controller's output is executed, and it must pass the rules too.
-                self.get_logger().error(f"step {before.step}: refused unsafe decisions: {error}")
-                return
-            if before.step == 0:
-                self.first_step_s = time.monotonic() - self.mission_started
-            self.data_per_uav += result.collected[0]
-            self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
-            done = bool(result.done[0])
-            self._publish_state(done=done)
-            self.output.publish_transition(result, self.mission_id, before, self.state_msg)
-            if done:
-                self._finish()
-                self._repeat_if_asked()
+    def _advance_if_due(self) -> None:
+        if self.pending is None or not self.running or not self.step_due:
+            return  # realtime: the step timer brings us back when the step is due
+        if not self._learner_keeps_up():
+            return  # the learner's next backlog message brings us back
+        requested, executed, reasons = self.pending
+        self.pending = None
+        before = self.state_msg
+        try:
+            result = self.world.apply(executed, reasons, requested)
+        except UnsafeActionError as error:
+            # Only the safety controller's output is executed, and it must pass the rules too.
+            self.get_logger().error(f"step {before.step}: refused unsafe decisions: {error}")
+            return
+        if before.step == 0:
+            self.first_step_s = time.monotonic() - self.mission_started
+        self.data_per_uav += result.collected[0]
+        self.replacements += rejected_by_rules(result.reasons[0]) & result.acted[0]
+        done = bool(result.done[0])
+        self._publish_state(done=done)
+        self.output.publish_transition(result, self.mission_id, before, self.state_msg)
+        if done:
+            self._finish()
+            self._repeat_if_asked()
 
-        def _check_mission_timeout(self) -> None:
-            if self.running and time.monotonic() - self.mission_started > self.params["mission_timeout_s"]:
-                self.get_logger().warning(f"mission {self.mission_id} timed out after "
-                                          f"{self.params['mission_timeout_s']:g} s at step {self.state_msg.step}")
-                self._publish_state(done=True)
-                self._finish(aborted=True)
-                self._repeat_if_asked()
+    def _check_mission_timeout(self) -> None:
+        if self.running and time.monotonic() - self.mission_started > self.params["mission_timeout_s"]:
+            self.get_logger().warning(f"mission {self.mission_id} timed out after "
+                                      f"{self.params['mission_timeout_s']:g} s at step {self.state_msg.step}")
+            self._publish_state(done=True)
+            self._finish(aborted=True)
+            self._repeat_if_asked()
 
-        def _repeat_if_asked(self) -> None:
-            if not self.repeat or self.repeated_request is None:
-                return
-            self.repeats += 1
-            base = self.repeated_request
-            seed = 0 if base.seed == 0 else int(
-                np.random.SeedSequence([base.seed, self.repeats]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
-            self.start_mission(dataclasses.replace(base, seed=seed))
+    def _repeat_if_asked(self) -> None:
+        if not self.repeat or self.repeated_request is None:
+            return
+        self.repeats += 1
+        base = self.repeated_request
+        seed = 0 if base.seed == 0 else int(
+            np.random.SeedSequence([base.seed, self.repeats]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
+        self.start_mission(dataclasses.replace(base, seed=seed))
 
-        def _finish(self, aborted: bool = False) -> None:
-            self.running = False
-            self.pending = None
-            state = self.world.state
-            metrics = self.output.publish_metrics(state, self.mission_id, self.data_per_uav, self.replacements)
-            self.get_logger().info(mission_summary(self.mission_id, metrics, time.monotonic() - self.mission_started,
-                                                   self.first_step_s, aborted))
-
-    return WorldSim()
+    def _finish(self, aborted: bool = False) -> None:
+        self.running = False
+        self.pending = None
+        state = self.world.state
+        metrics = self.output.publish_metrics(state, self.mission_id, self.data_per_uav, self.replacements)
+        self.get_logger().info(mission_summary(self.mission_id, metrics, time.monotonic() - self.mission_started,
+                                               self.first_step_s, aborted))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node("world_sim", DESCRIPTION, make_node, argv)
+    return run_node("world_sim", DESCRIPTION, WorldSim, argv)
 
 
 if __name__ == "__main__":
