@@ -8,16 +8,23 @@ import pytest
 import torch
 from learning_helpers import random_batch, random_grid_map
 
-from uav_harvest.learning import model
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.checkpoint import save_checkpoint, save_policy
-from uav_harvest.learning.ddqn import DDQNAgent
 from uav_harvest.learning.config import LearningConfig, ObservationConfig
-from uav_harvest.policy.onnx_runtime import MIN_ACTION_AGREEMENT
+from uav_harvest.learning.ddqn import DDQNAgent
 from uav_harvest.learning.model import QNetwork
 from uav_harvest.learning.observation import ObservationBuilder
-from uav_harvest.policy import BASELINE_POLICIES, DqnPolicy, Policy, flown_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.policy import (
+    BASELINE_POLICIES,
+    DqnPolicy,
+    Policy,
+    flown_return_reserve,
+    load_policy_spec,
+    onnx_runtime,
+    shipped_policy_path,
+)
+from uav_harvest.policy.onnx_runtime import MIN_ACTION_AGREEMENT
 from uav_harvest.sim.types import Action
-from uav_harvest.errors import UserInputError
 
 OBSERVATION = ObservationConfig(local_size=9, global_pool=3)
 
@@ -77,6 +84,29 @@ def test_policy_file_acts_greedily_with_q_values(grid_map, tmp_path):
     np.testing.assert_allclose(q_values[agents[:, 0], agents[:, 1]], q, rtol=1e-6, atol=1e-6)
     assert np.isnan(q_values[~state.uav_active]).all()
     np.testing.assert_array_equal(policy.act(state), expected)
+
+
+@pytest.mark.parametrize("name", sorted(set(BASELINE_POLICIES) - {"random"}))
+def test_a_baseline_decides_for_one_uav_as_it_acts_for_the_team(grid_map, name):
+    """``decide`` (what a policy node asks) is ``act`` for one UAV of one mission, with no Q-values."""
+    state = random_batch(np.random.default_rng(7), grid_map, num_missions=5)
+    policy = load_policy_spec(name, grid_map)
+    actions = policy.act(state)
+    for mission, uav in np.argwhere(state.uav_active):
+        action, q_values = policy.decide(state, int(uav), int(mission))
+        assert action == actions[mission, uav] and q_values.shape == (6,) and np.isnan(q_values).all()
+
+
+def test_a_q_network_decides_for_one_uav_as_it_acts_for_the_team(grid_map, tmp_path):
+    path = tmp_path / "policy.safetensors"
+    save_policy(path, make_network(seed=2), grid_map, OBSERVATION)
+    policy = load_policy_spec(str(path), grid_map)
+    state = random_batch(np.random.default_rng(8), grid_map, num_missions=5)
+    actions, q_values = policy.act_with_q_values(state)
+    for mission, uav in np.argwhere(state.uav_active):
+        action, q = policy.decide(state, int(uav), int(mission))
+        assert action == actions[mission, uav] and q.dtype == np.float32
+        np.testing.assert_allclose(q, q_values[mission, uav], rtol=1e-5, atol=1e-6)
 
 
 def test_checkpoint_and_run_folder_load_the_online_network(grid_map, tmp_path):
@@ -158,15 +188,15 @@ def test_a_policy_file_with_a_precision_decides_one_uav_at_a_time_like_the_netwo
 def test_a_policy_file_whose_precision_fails_its_check_decides_in_fp32(grid_map, tmp_path, monkeypatch, caplog):
     network = make_network(seed=3)
     save_policy(tmp_path / "policy.safetensors", network, grid_map, OBSERVATION)
-    monkeypatch.setattr(model, "MIN_ACTION_AGREEMENT", 1.01)  # no precision can agree that much
-    with caplog.at_level(logging.WARNING, logger="uav_harvest.learning.model"):
+    monkeypatch.setattr(onnx_runtime, "MIN_ACTION_AGREEMENT", 1.01)  # no precision can agree that much
+    with caplog.at_level(logging.WARNING, logger=onnx_runtime.__name__):
         policy = load_policy_spec(str(tmp_path / "policy.safetensors"), grid_map, precision="int8_first")
         state = random_batch(np.random.default_rng(6), grid_map, num_missions=12)
         expected, q, agents = reference_actions(network, grid_map, state)
         single = np.concatenate([policy.q_values_of(state, agents[a : a + 1]) for a in range(len(agents))])
     assert policy.precision_in_use == "fp32" and policy.precision == "int8_first" and policy.agreement <= 1.0
     np.testing.assert_allclose(single, q, rtol=0, atol=1e-5)
-    [warning] = [r for r in caplog.records if r.name == "uav_harvest.learning.model"]  # once, at loading
-    assert "deciding in fp32" in warning.getMessage() and model.cpu_features().describe() in warning.getMessage()
+    [warning] = [r for r in caplog.records if r.name == onnx_runtime.__name__]  # once, at loading
+    assert "deciding in fp32" in warning.getMessage() and onnx_runtime.cpu_features().describe() in warning.getMessage()
     with pytest.raises(ValueError, match="grid_map"):
         DqnPolicy(network, ObservationBuilder(grid_map, OBSERVATION), precision="int8")

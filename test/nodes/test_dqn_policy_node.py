@@ -3,24 +3,22 @@ in between decisions, another map's policy refused at start."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 import torch
-
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.learning.checkpoint import save_policy  # noqa: E402
 from uav_harvest.learning.config import ObservationConfig  # noqa: E402
-from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.learning.model import QNetwork  # noqa: E402
 from uav_harvest.learning.observation import ObservationBuilder  # noqa: E402
 from uav_harvest.policy import dqn_policy_from_network, load_policy_spec  # noqa: E402
-from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 from uav_harvest.ros.weights import weights_to_msg  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 import os
 
 import pytest
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.errors import UserInputError

@@ -4,25 +4,24 @@ from __future__ import annotations
 
 import json
 import re
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.learning.checkpoint import load_checkpoint  # noqa: E402
-from uav_harvest.sim.maps import load_map  # noqa: E402
-from uav_harvest.policy import DqnPolicy, load_policy_spec  # noqa: E402
 from uav_harvest.learning.replay import ReplayMemory  # noqa: E402
-from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
-from uav_harvest.sim.safety import SafetyReason  # noqa: E402
-from uav_harvest.training.trainer import taken_actions  # noqa: E402
-from uav_harvest.sim.world import World, WorldConfig  # noqa: E402
-from uav_harvest.nodes.learner import STATS_FILE, replay_rows  # noqa: E402
+from uav_harvest.nodes.learner import replay_rows  # noqa: E402
+from uav_harvest.policy import DqnPolicy, load_policy_spec  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.safety import SafetyReason  # noqa: E402
+from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
+from uav_harvest.sim.world import World, WorldConfig  # noqa: E402
+from uav_harvest.training.pool import STATS_FILE  # noqa: E402
+from uav_harvest.training.trainer import taken_actions  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -121,7 +120,8 @@ def test_learner_discovers_sims_drops_duplicates_and_checkpoints_on_sigterm(tmp_
         weights = []
         peer.node.create_subscription(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(), weights.append,
                                       topics.POLICY_WEIGHTS.qos())
-        publisher = peer.node.create_publisher(topics.TRANSITION.msg_type, topics.TRANSITION.topic(sim_namespace="/sim7"),
+        publisher = peer.node.create_publisher(topics.TRANSITION.msg_type,
+                                               topics.TRANSITION.topic(sim_namespace="/sim7"),
                                                topics.TRANSITION.qos())
         with ProcessGroup() as group:
             learner = group.start("learner", parameters={

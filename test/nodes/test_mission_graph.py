@@ -7,25 +7,23 @@ reason ``timeout``; the start_mission service refuses impossible scenarios witho
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-
 from flight_support import fly_in_process  # noqa: E402
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
+from uav_harvest.bags.metadata import METADATA_NAME  # noqa: E402
 from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402
+from uav_harvest.policy.per_uav import random_action  # noqa: E402
+from uav_harvest.ros import convert, topics  # noqa: E402
+from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.safety import SafetyReason, arbitrate  # noqa: E402
 from uav_harvest.sim.scenario import Scenario, ScenarioSpec, sample_scenario  # noqa: E402
 from uav_harvest.sim.types import Action, UavStatus  # noqa: E402
-from uav_harvest.nodes.policy import random_action  # noqa: E402
-from uav_harvest.bags.metadata import METADATA_NAME  # noqa: E402
-from uav_harvest.ros import convert, topics  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
-from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -275,7 +273,8 @@ def test_safety_controller_holds_unhealthy_uavs_and_applies_the_core_rules(peer)
     peer.node.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name, decisions.append,
                                   topics.SAFETY_DECISIONS.qos())
     mission_pub = peer.node.create_publisher(topics.MISSION.msg_type, topics.MISSION.name, topics.MISSION.qos())
-    state_pub = peer.node.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name, topics.WORLD_STATE.qos())
+    state_pub = peer.node.create_publisher(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name,
+                                           topics.WORLD_STATE.qos())
     request_pub = peer.node.create_publisher(topics.ACTION_REQUEST.msg_type, topics.action_request_topic(0),
                                              topics.ACTION_REQUEST.qos())
     with ProcessGroup() as group:

@@ -1,20 +1,24 @@
-"""The policy node's pluggable backends, without ROS processes."""
+"""The policy node's kinds (uav_harvest.policy.per_uav, as the node builds them), without ROS processes."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 import pytest
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
+from uav_harvest.errors import UserInputError  # noqa: E402
+from uav_harvest.learning.config import ObservationConfig  # noqa: E402
+from uav_harvest.nodes.policy import BACKENDS  # noqa: E402
+from uav_harvest.nodes.runtime import uav_id_from_namespace  # noqa: E402
 from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402
+from uav_harvest.policy import dqn_policy_from_network  # noqa: E402
+from uav_harvest.policy.per_uav import UAV_POLICIES, DqnUavPolicy, mission_rng, random_action  # noqa: E402
+from uav_harvest.ros import convert  # noqa: E402
+from uav_harvest.ros.weights import weights_from_msg, weights_to_msg  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
 from uav_harvest.sim.types import NUM_ACTIONS  # noqa: E402
-from uav_harvest.errors import UserInputError  # noqa: E402
-from uav_harvest.nodes.policy import BACKENDS, random_action, uav_id_from_namespace  # noqa: E402
-from uav_harvest.ros import convert  # noqa: E402
 
 MAP = load_map("manhattan32")
 
@@ -62,3 +66,96 @@ def test_dqn_is_refused_clearly_until_it_exists():
 @pytest.mark.parametrize("namespace, uav", [("/uav3", 3), ("/sim1/uav12", 12), ("/", None), ("/uavx", None)])
 def test_uav_id_from_namespace(namespace, uav):
     assert uav_id_from_namespace(namespace) == uav
+
+
+def test_the_node_builds_every_kind_of_the_policy_layer():
+    assert set(BACKENDS) == set(UAV_POLICIES)
+    for kind in ("random", "greedy", "adversarial"):
+        policy = BACKENDS[kind](seed=1)
+        assert (policy.kind, policy.version, policy.ready) == (kind, 0, True)
+
+
+@pytest.fixture()
+def torch_settings():
+    """A dqn policy sets torch's threads and oneDNN for its process: put them back for the other tests."""
+    torch = pytest.importorskip("torch")
+    threads, mkldnn = torch.get_num_threads(), torch.backends.mkldnn.enabled
+    yield torch
+    torch.set_num_threads(threads)
+    torch.backends.mkldnn.enabled = mkldnn
+
+
+def learner_weights(torch, seed: int, version: int, updates: int):
+    from uav_harvest.learning.model import QNetwork
+    from uav_harvest.learning.observation import ObservationBuilder
+
+    builder = ObservationBuilder(MAP, ObservationConfig())
+    torch.manual_seed(seed)
+    network = QNetwork(builder.global_shape, builder.local_size)
+    return network, weights_from_msg(weights_to_msg(network, MAP, ObservationConfig(), version=version,
+                                                    updates=updates), MAP)
+
+
+class Log:
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def info(self, text: str) -> None:
+        self.lines.append(text)
+
+    warning = error = info
+
+
+def test_dqn_waits_for_weights_swaps_versions_and_decides_like_the_batched_policy(torch_settings):
+    scenario, message = description(8)
+    state = batch_from_scenarios([scenario])
+    log = Log()
+    policy = DqnUavPolicy(map=MAP.name, wait_for_weights=True, logger=log)
+    policy.start_mission(message)
+    assert not policy.ready and policy.version == 0
+    first_network, first = learner_weights(torch_settings, seed=1, version=3, updates=30)
+    assert policy.wants(3, 30)
+    assert policy.swap_in(first.network, first.info, first.version, first.updates) is True
+    assert policy.ready and policy.version == 3 and not policy.wants(3, 30)
+    # The same network as the evaluator's batched policy: the same greedy action and Q-values per UAV.
+    actions, q_values = dqn_policy_from_network(first_network, MAP, ObservationConfig()).act_with_q_values(state)
+    for uav in range(scenario.num_uavs):
+        action, q = policy.decide(state, uav)
+        assert action == actions[0, uav]
+        np.testing.assert_allclose(q, q_values[0, uav], rtol=1e-5, atol=1e-6)
+    _, second = learner_weights(torch_settings, seed=2, version=4, updates=40)
+    assert policy.swap_in(second.network, second.info, 4, 40) is False  # not the first: no retry needed
+    assert policy.version == 4
+    policy.refuse(5, 50, UserInputError("weights for another map"))
+    assert not policy.wants(5, 50)
+    assert log.lines == ["policy version 3 (30 updates)", "policy version 4 (40 updates)",
+                         "weights refused: weights for another map"]
+
+
+def test_dqn_softmax_exploration_is_keyed_like_the_random_kind(torch_settings):
+    from uav_harvest.learning.ddqn import sample_categorical, softmax_policy
+
+    scenario, message = description(9)
+    state = batch_from_scenarios([scenario])
+    state.step[:] = 5
+    _, weights = learner_weights(torch_settings, seed=3, version=0, updates=0)
+    draws = []
+    for _ in range(2):
+        policy = DqnUavPolicy(map=MAP.name, wait_for_weights=True, softmax_temperature=2.0, seed=11)
+        policy.start_mission(message)
+        policy.swap_in(weights.network, weights.info, 0, 0)
+        draws.append([policy.decide(state, uav)[0] for uav in range(scenario.num_uavs)])
+    assert draws[0] == draws[1]
+    for uav in range(scenario.num_uavs):
+        _, q = policy.decide(state, uav)
+        probabilities = softmax_policy(torch_settings.from_numpy(q[None]), 2.0).numpy()
+        expected = sample_categorical(probabilities, mission_rng(11, scenario.seed, uav, 5))[0]
+        assert draws[0][uav] == expected
+
+
+def test_dqn_refuses_a_mission_on_another_map(torch_settings):
+    policy = DqnUavPolicy(map=MAP.name, wait_for_weights=True)
+    urban = load_map("urban50")
+    scenario = sample_scenario(urban, ScenarioSpec(num_uavs=2), 1)
+    with pytest.raises(UserInputError, match="set parameter map"):
+        policy.start_mission(convert.mission_description_to_msg(urban, "u1", scenario))

@@ -2,11 +2,9 @@
 flight after the metrics (a lagging recorder's backlog) goes into that bag, not into the next one."""
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
-
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.nodes.recorder import CLOSE_QUIET_S, CLOSE_WAIT_MAX_S  # noqa: E402
@@ -21,9 +19,9 @@ START_TIMEOUT_S = 30.0
 def test_messages_after_the_metrics_go_into_the_bag_until_the_mission_is_quiet(tmp_path):
     from rosbags.highlevel import AnyReader
 
+    from uav_harvest.ros import convert, topics
     from uav_harvest.sim.maps import load_map
     from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.ros import convert, topics
 
     grid_map = load_map("manhattan32")
     scenario = sample_scenario(grid_map, ScenarioSpec(num_uavs=1), 5)

@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.layout import file_state  # noqa: E402
@@ -51,7 +50,8 @@ def test_a_killed_recorder_leaves_every_flushed_chunk_and_the_bag_repairs(tmp_pa
     world_params = {"seed": 11, "uavs": 2, "devices": 10, "data": 20.0, "flight_time": 150, "mode": "realtime",
                     "rate_hz": 10.0, "policy": "greedy"}
     with ProcessGroup() as group:
-        recorder = group.start("recorder", params_file=params_file, parameters={"path": str(bags), "flush_period_s": 1.0})
+        recorder = group.start("recorder", params_file=params_file,
+                               parameters={"path": str(bags), "flush_period_s": 1.0})
         nodes = [recorder, group.start("safety_controller", params_file=params_file, parameters={"timeout_s": 20.0})]
         nodes += [group.start("policy", params_file=params_file, namespace=f"/uav{uav}", parameters={"kind": "greedy"})
                   for uav in range(2)]
@@ -79,7 +79,7 @@ def test_a_killed_recorder_leaves_every_flushed_chunk_and_the_bag_repairs(tmp_pa
     loss_s = (killed_ns - max(log_time for _, log_time, _ in partial)) / 1e9
     print(f"\nrecorder killed {loss_s:.3f} s after the last message on disk "
           f"({len(partial)} messages, {len(steps)} world states kept)")
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 - rosbags' error for a missing summary varies with its version
         with AnyReader([bag]) as reader:  # a seeking reader needs the summary ...
             list(reader.messages())
 

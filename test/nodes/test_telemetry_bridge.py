@@ -11,16 +11,14 @@ import re
 import subprocess
 import sys
 
-import numpy as np
 import pytest
-
 from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.sim.maps import load_map  # noqa: E402
-from uav_harvest.sim.types import Action, UavStatus  # noqa: E402
 from uav_harvest.ros import topics  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
+from uav_harvest.sim.maps import load_map  # noqa: E402
+from uav_harvest.sim.types import Action, UavStatus  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -110,7 +108,8 @@ def test_faulty_telemetry_is_reported_once_held_then_brought_home_and_device_rep
             bridge.wait_for(r"mission \S+ done", 30.0)
             assert bridge.running(), "the bridge must survive bad telemetry"
             codes = group.terminate_all()
-        assert set(codes.values()) == {0}, (codes, {p.name: p.output()[-800:] for p in group.processes if codes[p.name]})
+        assert set(codes.values()) == {0}, (codes, {p.name: p.output()[-800:] for p in group.processes
+                                                    if codes[p.name]})
     finally:
         peer.close()
 
@@ -134,7 +133,8 @@ def test_faulty_telemetry_is_reported_once_held_then_brought_home_and_device_rep
                 break
             decision = {d.uav_id: d for d in decisions[step].decisions}[uav]
             assert decision.reason in ("unhealthy", "collision"), (uav, step, decision)
-        assert ordered[-1].uavs[uav].status == UavStatus.LANDED, (uav, [(s.uavs[uav].status, s.uavs[uav].healthy, s.uavs[uav].flight_time_left) for s in ordered], "\n".join(log[-60:]))
+        history = [(s.uavs[uav].status, s.uavs[uav].healthy, s.uavs[uav].flight_time_left) for s in ordered]
+        assert ordered[-1].uavs[uav].status == UavStatus.LANDED, (uav, history, "\n".join(log[-60:]))
 
     for state in ordered:
         flying = [(u.cell_x, u.cell_y) for u in state.uavs if u.status == UavStatus.FLYING]

@@ -20,12 +20,12 @@ from uav_harvest.bags.experience import add_bag_experience
 from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, positive_number
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import load_learning_config
-from uav_harvest.nodes.learner import STATS_FILE
 from uav_harvest.policy import RETURN_OFF, flown_return_reserve
 from uav_harvest.ros.params import bundled_config_path
 from uav_harvest.ros.processes import ProcessGroup, start_node
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import MAX_SEED
+from uav_harvest.training.pool import STATS_FILE
 from uav_harvest.training.recipe import RecipeRun, load_recipe
 from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
 
@@ -160,6 +160,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="with --from-bags: N gradient updates on the bag experience alone before any "
         "online step (default: %(default)s)",
     )
+    _add_recipe_options(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
+    _add_ros_options(parser)
+    parser.set_defaults(func=run)
+
+
+def _add_recipe_options(parser: argparse.ArgumentParser) -> None:
     recipe = parser.add_argument_group(
         "the whole pipeline in one command (--recipe)",
         "Run a training recipe: every phase of config/recipes/NAME.yaml (or a recipe file) in its own run "
@@ -182,8 +190,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="with --recipe: ship the final policy into DIR, e.g. uav_harvest/policy/shipped to make it the "
         "package's default (default: OUT/ship)",
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.add_argument("--json", action="store_true", help="print one JSON object with the outcome on stdout")
+
+
+def _add_ros_options(parser: argparse.ArgumentParser) -> None:
     ros = parser.add_argument_group(
         "distributed training over ROS 2 (--ros)",
         "Start the learner node and SIMS simulator graphs (world_sim repeating missions, safety_controller, one "
@@ -235,7 +244,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(default: %(default)s)",
     )
     ros.add_argument("--record", action="store_true", help="also record every mission of every sim to OUT/bags/sim<k>/")
-    parser.set_defaults(func=run)
 
 
 def _run_overrides(args: argparse.Namespace) -> dict:
@@ -598,7 +606,9 @@ def _stored_return_reserve(out: Path, grid_map) -> int | None:
     return load_policy(out / POLICY_LAST, grid_map)[1].return_reserve
 
 
-def run_ros(args: argparse.Namespace) -> int:
+def _check_ros_options(args: argparse.Namespace):
+    """(map, learning config, learner updates, low-battery return, most UAVs) of ``train --ros``, or the
+    first option that does not go with it."""
     not_here = [
         option
         for option, value in (
@@ -655,6 +665,130 @@ def run_ros(args: argparse.Namespace) -> int:
             f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
             "(the replay memory holds that many)"
         )
+    return grid_map, config, total, return_reserve, max_uavs
+
+
+def _start_simulators(sim_group, args: argparse.Namespace, sims: list[str], config, return_reserve: int | None,
+                      uavs: int, params_file) -> None:
+    """Every simulator graph's safety_controller, policy nodes (and recorder), then its world_sim."""
+    seed = args.seed or 0
+    out: Path = args.out
+    nodes = []
+    for sim in sims:
+        graph = dict(params_file=params_file, namespace=sim)
+        nodes.append(
+            sim_group.start(
+                "safety_controller",
+                parameters={"return_reserve": RETURN_OFF if return_reserve is None else int(return_reserve)},
+                **graph,
+            )
+        )
+        for uav in range(uavs):
+            nodes.append(
+                sim_group.start(
+                    "policy",
+                    params_file=params_file,
+                    namespace=f"{sim}/uav{uav}",
+                    parameters={
+                        "kind": "dqn",
+                        "uav_id": uav,
+                        "map": str(args.map),
+                        "checkpoint": "",
+                        "wait_for_weights": True,
+                        "softmax_temperature": float(config.softmax_temperature),
+                        "seed": seed,
+                    },
+                )
+            )
+        if args.record:
+            nodes.append(
+                sim_group.start("recorder", parameters={"path": str(out / "bags" / sim.strip("/"))}, **graph)
+            )
+    for node in nodes:
+        _wait_up(node, r"is up", NODE_START_TIMEOUT_S)
+    for k, sim in enumerate(sims):
+        sim_group.start(
+            "world_sim",
+            params_file=params_file,
+            namespace=sim,
+            parameters={
+                "map": str(args.map),
+                "seed": sim_scenario_seed(seed, k),
+                "uavs": args.uavs,
+                "devices": 0,
+                "data": 0.0,
+                "flight_time": 0,
+                "mode": "realtime" if args.sim_rate > 0 else "lockstep",
+                "rate_hz": float(args.sim_rate) if args.sim_rate > 0 else 2.0,
+                "autostart": True,
+                "repeat": True,
+                "learner_backlog_limit": int(args.backlog_limit),
+                "publish_viewer": False,
+                "policy": f"dqn (learner, softmax {config.softmax_temperature:g})",
+            },
+        )
+
+
+def _follow_learner(learner, sim_group, total: int, logs: Path, quiet: bool) -> str | None:
+    """Show the learner's progress until it reports max_updates; the failure, if a process stopped first."""
+    failure = None
+    bar = tqdm(
+        total=total,
+        desc="train --ros",
+        unit="update",
+        disable=quiet,
+        dynamic_ncols=True,
+        leave=False,
+    )
+    seen = 0
+    while True:
+        lines = learner.lines()
+        for line in lines[seen:]:
+            status = _STATUS.search(line)
+            if status:
+                bar.update(max(0, min(int(status.group(1)), total) - bar.n))
+        finished = any(_FINISHED.search(line) for line in lines[seen:])
+        seen = len(lines)
+        if finished:
+            bar.update(total - bar.n)
+            break
+        stopped = [p for p in [learner, *sim_group.processes] if not p.running()]
+        if stopped:
+            failure = (
+                f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
+                f"{logs / (stopped[0].name.replace('/', '_') + '.log')}"
+            )
+            break
+        time.sleep(0.25)
+    bar.close()
+    return failure
+
+
+def _ros_report(grid_map, sims: list[str], out: Path, interrupted: bool, failure: str | None, codes: dict) -> dict:
+    """What ``train --ros`` reached, from the learner's stats file."""
+    stats_path = out / STATS_FILE
+    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+    report = {
+        "map": grid_map.name,
+        "sims": {sim: stats.get("sims", {}).get(sim, {}).get("transitions", 0) for sim in sims},
+        "transitions": stats.get("transitions", 0),
+        "updates": stats.get("updates", 0),
+        "versions": stats.get("version", -1) + 1,
+        "transitions_per_s": stats.get("transitions_per_s"),
+        "updates_per_s": stats.get("updates_per_s"),
+        "update_ms": stats.get("update_ms"),
+        "backlog_updates": stats.get("backlog_updates", 0),
+        "interrupted": interrupted,
+        "failure": failure,
+        "exit_codes": codes,
+        "out": str(out),
+    }
+    return report
+
+
+def run_ros(args: argparse.Namespace) -> int:
+    grid_map, config, total, return_reserve, max_uavs = _check_ros_options(args)
+    out: Path = args.out
     params_file = bundled_config_path(args.map)  # None for a map file of the user's: node defaults
     seed = args.seed or 0
     sims = [f"/sim{k}" for k in range(args.sims)]
@@ -693,90 +827,8 @@ def run_ros(args: argparse.Namespace) -> int:
     try:
         learner = start_node("learner", parameters=learner_parameters)
         _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
-        uavs = args.uavs or max_uavs
-        nodes = []
-        for sim in sims:
-            graph = dict(params_file=params_file, namespace=sim)
-            nodes.append(
-                sim_group.start(
-                    "safety_controller",
-                    parameters={"return_reserve": RETURN_OFF if return_reserve is None else int(return_reserve)},
-                    **graph,
-                )
-            )
-            for uav in range(uavs):
-                nodes.append(
-                    sim_group.start(
-                        "policy",
-                        params_file=params_file,
-                        namespace=f"{sim}/uav{uav}",
-                        parameters={
-                            "kind": "dqn",
-                            "uav_id": uav,
-                            "map": str(args.map),
-                            "checkpoint": "",
-                            "wait_for_weights": True,
-                            "softmax_temperature": float(config.softmax_temperature),
-                            "seed": seed,
-                        },
-                    )
-                )
-            if args.record:
-                nodes.append(
-                    sim_group.start("recorder", parameters={"path": str(out / "bags" / sim.strip("/"))}, **graph)
-                )
-        for node in nodes:
-            _wait_up(node, r"is up", NODE_START_TIMEOUT_S)
-        for k, sim in enumerate(sims):
-            sim_group.start(
-                "world_sim",
-                params_file=params_file,
-                namespace=sim,
-                parameters={
-                    "map": str(args.map),
-                    "seed": sim_scenario_seed(seed, k),
-                    "uavs": args.uavs,
-                    "devices": 0,
-                    "data": 0.0,
-                    "flight_time": 0,
-                    "mode": "realtime" if args.sim_rate > 0 else "lockstep",
-                    "rate_hz": float(args.sim_rate) if args.sim_rate > 0 else 2.0,
-                    "autostart": True,
-                    "repeat": True,
-                    "learner_backlog_limit": int(args.backlog_limit),
-                    "publish_viewer": False,
-                    "policy": f"dqn (learner, softmax {config.softmax_temperature:g})",
-                },
-            )
-        bar = tqdm(
-            total=total,
-            desc="train --ros",
-            unit="update",
-            disable=args.quiet or args.json,
-            dynamic_ncols=True,
-            leave=False,
-        )
-        seen = 0
-        while True:
-            lines = learner.lines()
-            for line in lines[seen:]:
-                status = _STATUS.search(line)
-                if status:
-                    bar.update(max(0, min(int(status.group(1)), total) - bar.n))
-            finished = any(_FINISHED.search(line) for line in lines[seen:])
-            seen = len(lines)
-            if finished:
-                bar.update(total - bar.n)
-                break
-            stopped = [p for p in [learner, *sim_group.processes] if not p.running()]
-            if stopped:
-                failure = (
-                    f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
-                    f"{logs / (stopped[0].name.replace('/', '_') + '.log')}"
-                )
-                break
-            time.sleep(0.25)
-        bar.close()
+        _start_simulators(sim_group, args, sims, config, return_reserve, args.uavs or max_uavs, params_file)
+        failure = _follow_learner(learner, sim_group, total, logs, args.quiet or args.json)
     except KeyboardInterrupt:
         interrupted = True
     except (TimeoutError, RuntimeError) as error:  # a node that never came up (its output is in the logs)
@@ -788,23 +840,7 @@ def run_ros(args: argparse.Namespace) -> int:
             codes["learner"] = learner.terminate(timeout=LEARNER_STOP_TIMEOUT_S)
         for process in [*sim_group.processes, *([learner] if learner is not None else [])]:
             (logs / f"{process.name.replace('/', '_')}.log").write_text(process.output() + "\n")
-    stats_path = out / STATS_FILE
-    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
-    report = {
-        "map": grid_map.name,
-        "sims": {sim: stats.get("sims", {}).get(sim, {}).get("transitions", 0) for sim in sims},
-        "transitions": stats.get("transitions", 0),
-        "updates": stats.get("updates", 0),
-        "versions": stats.get("version", -1) + 1,
-        "transitions_per_s": stats.get("transitions_per_s"),
-        "updates_per_s": stats.get("updates_per_s"),
-        "update_ms": stats.get("update_ms"),
-        "backlog_updates": stats.get("backlog_updates", 0),
-        "interrupted": interrupted,
-        "failure": failure,
-        "exit_codes": codes,
-        "out": str(out),
-    }
+    report = _ros_report(grid_map, sims, out, interrupted, failure, codes)
     if args.json:
         print(json.dumps(report))
     else:

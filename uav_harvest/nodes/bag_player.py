@@ -64,7 +64,8 @@ class ReplayReport:
         return dict(self.__dict__)
 
 
-def load_bag_messages(path: str | Path, topics: list[str] | None) -> tuple[dict[str, RecordedTopic], list[tuple[int, str, bytes]]]:
+def load_bag_messages(path: str | Path,
+                      topics: list[str] | None) -> tuple[dict[str, RecordedTopic], list[tuple[int, str, bytes]]]:
     """Recorded topics and every (log time, topic, CDR bytes) in log-time order."""
     from rosbags.highlevel import AnyReader  # deferred: rosbags
 
@@ -204,7 +205,8 @@ class BagReplayer:
                     report.messages += 1
                     report.topics[topic] += 1
                 report.loops += 1
-                if not self.options.loop or (self.options.max_loops is not None and report.loops >= self.options.max_loops):
+                max_loops = self.options.max_loops
+                if not self.options.loop or (max_loops is not None and report.loops >= max_loops):
                     break
             report.wall_s = time.monotonic() - started - paused_s  # playing time, pauses excluded
             linger_until = time.monotonic() + self.options.linger_s

@@ -1,21 +1,22 @@
-"""`ros2 run uav_harvest safety_controller`: Arbitrates the UAVs' requested actions (no-fly zones, buildings, grid edge, collisions, landing outside L).
+"""`ros2 run uav_harvest safety_controller`: Arbitrates the UAVs' requested actions (no-fly zones, buildings,
+grid edge, collisions, landing outside L).
 
-The only path from the policies to the world. For the WorldState of step t it collects the
-ActionRequest of every active UAV from ``/uav<i>/action_request``, waits at most ``timeout_s`` (a UAV
-without a request hovers, reason ``timeout``), runs the core's :func:`uav_harvest.sim.safety.arbitrate`
-on the map rebuilt from the MissionDescription (so it always matches world_sim's) and publishes the
-SafetyDecisions of step t. A UAV whose telemetry is unhealthy (UavState.healthy false, set by the
-telemetry_bridge) is held (hover, reason ``unhealthy``); once it is healthy again it flies home on a
-shortest path and lands, whatever its policy asks (:func:`uav_harvest.sim.safety.health_overrides`,
-reason ``unhealthy``; the way home still obeys every rule). With ``return_reserve`` >= 0, a UAV whose
-flight time left is at most its way home + 1 + return_reserve steps is flown home the same way (reason
-``low_battery``, :func:`uav_harvest.sim.safety.low_battery_overrides`); off (-1) by default, as in the paper.
+The only path from the policies to the world. For the WorldState of step t it collects the ActionRequest
+of every active UAV from ``/uav<i>/action_request``, waits at most ``timeout_s`` (a UAV without a
+request hovers, reason ``timeout``), runs the core's :func:`uav_harvest.sim.safety.arbitrate` on the map
+rebuilt from the MissionDescription (so it always matches world_sim's) and publishes the SafetyDecisions
+of step t (the step's decision is :func:`uav_harvest.sim.safety_round.decide_round`). A UAV whose
+telemetry is unhealthy (UavState.healthy false, set by the telemetry_bridge) is held (hover, reason
+``unhealthy``); once it is healthy again it flies home on a shortest path and lands, whatever its policy
+asks (:func:`uav_harvest.sim.safety.health_overrides`, reason ``unhealthy``; the way home still obeys
+every rule). With ``return_reserve`` >= 0, a UAV whose flight time left is at most its way home + 1 +
+return_reserve steps is flown home the same way (reason ``low_battery``,
+:func:`uav_harvest.sim.safety.low_battery_overrides`); off (-1) by default, as in the paper.
 """
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 from rclpy.node import Node
@@ -24,40 +25,15 @@ from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import convert, topics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
-from uav_harvest.sim.safety import (
-    ReturnPlanner,
-    SafetyReason,
-    arbitrate,
-    health_overrides,
-    label_overrides,
-    low_battery_overrides,
-)
-from uav_harvest.sim.types import NUM_ACTIONS, Action
+from uav_harvest.sim.safety import ReturnPlanner
+from uav_harvest.sim.safety_round import Round, decide_round
+from uav_harvest.sim.types import NUM_ACTIONS
 
 #: Requests kept while their state has not arrived (bounded: a stale publisher cannot grow it).
 MAX_EARLY_REQUESTS = 1000
 
-DESCRIPTION = "Arbitrates the UAVs' requested actions (no-fly zones, buildings, grid edge, collisions, landing outside L)."
-
-
-@dataclass
-class Round:
-    """The decisions being gathered for one step."""
-
-    mission_id: str
-    step: int
-    uav_cell: np.ndarray  # int32 [1, I, 2]
-    active: np.ndarray  # bool [1, I]
-    healthy: np.ndarray  # bool [1, I]
-    flight_time_left: np.ndarray  # int32 [1, I]
-    started: float  # monotonic
-    returning: np.ndarray  # bool [1, I], flown home by the safety controller (telemetry failed earlier)
-    requests: dict[int, int] = field(default_factory=dict)  # uav id -> requested action
-
-    @property
-    def waiting_for(self) -> list[int]:
-        needed = np.flatnonzero(self.active[0] & self.healthy[0] & ~self.returning[0]).tolist()
-        return [uav for uav in needed if uav not in self.requests]
+DESCRIPTION = ("Arbitrates the UAVs' requested actions (no-fly zones, buildings, grid edge, collisions, landing "
+               "outside L).")
 
 
 class SafetyController(Node):
@@ -68,12 +44,14 @@ class SafetyController(Node):
         self.timeout_s = float(self.params["timeout_s"])
         reserve = int(self.params["return_reserve"])
         self.return_reserve = None if reserve < 0 else reserve
-        self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
+        self.decisions_pub = self.create_publisher(topics.SAFETY_DECISIONS.msg_type,
+                                                   topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                                    topics.SAFETY_DECISIONS.qos())
-        self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns), self._on_mission, topics.MISSION.qos())
+        self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
+                                 self._on_mission, topics.MISSION.qos())
         # Only the newest state matters; history replayed to a late joiner is skipped.
-        self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), self._on_state,
-                                 topics.WORLD_STATE.qos(depth=1))
+        self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
+                                 self._on_state, topics.WORLD_STATE.qos(depth=1))
         # A dead world_sim (or telemetry_bridge) is said once; the controller waits for a new one.
         self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
                                           while_lost="waiting for it")
@@ -210,29 +188,8 @@ class SafetyController(Node):
         current = self.round
         self.round = None
         self.timeout_timer.cancel()
-        num_uavs = current.active.shape[1]
-        requested = np.full((1, num_uavs), Action.HOVER, dtype=np.int8)
-        for uav, action in current.requests.items():
-            if uav < num_uavs:
-                requested[0, uav] = action
-        # Unhealthy UAVs hover (always safe; they still hold their cells), recovered ones fly home.
         planner = self.planners.setdefault(self.grid_map.content_hash, ReturnPlanner(self.grid_map))
-        to_arbitrate, overridden = health_overrides(planner, current.uav_cell, current.active, current.healthy,
-                                                    current.returning, requested)
-        low_battery = np.zeros_like(overridden)
-        if self.return_reserve is not None:  # the rest fly home too when their flight time runs low
-            to_arbitrate, low_battery = low_battery_overrides(planner, current.uav_cell, current.active & ~overridden,
-                                                              current.flight_time_left, to_arbitrate,
-                                                              self.return_reserve)
-        executed, reasons = arbitrate(self.grid_map, current.uav_cell, current.active, to_arbitrate,
-                                      current.flight_time_left)
-        reasons = label_overrides(reasons, overridden, SafetyReason.UNHEALTHY)
-        reasons = label_overrides(reasons, low_battery, SafetyReason.LOW_BATTERY)
-        # Requests of UAVs flown home are still awaited (the bag records what every policy asked, and
-        # the graph stays in lockstep with the core World); a missing one is not a timeout.
-        for uav in timed_out:
-            if not low_battery[0, uav]:
-                reasons[0, uav] = SafetyReason.TIMEOUT
+        requested, executed, reasons = decide_round(current, self.grid_map, planner, self.return_reserve, timed_out)
         message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
                                                   reasons[0], self.get_clock().now().to_msg())
         self.decisions_pub.publish(message)

@@ -242,7 +242,7 @@ class TelemetryBridge(Node):
         scenario = self.scenario
         start_cells = scenario.start_cells.copy()
         taken: set[tuple[int, int]] = set()
-        for uav, monitor in enumerate(self.monitors):
+        for uav in range(len(self.monitors)):
             position = self._position(uav)
             if position is None:
                 self.get_logger().warning(f"UAV {uav}: no valid pose within {self.params['start_timeout_s']:g} s; "

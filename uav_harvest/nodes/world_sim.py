@@ -1,4 +1,5 @@
-"""`ros2 run uav_harvest world_sim`: Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions.
+"""`ros2 run uav_harvest world_sim`: Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones;
+publishes world state and transitions.
 
 A thin adapter over :class:`uav_harvest.sim.world.World` (one mission, N = 1). Per step it publishes
 the WorldState, waits for the safety controller's SafetyDecisions of exactly that mission and step,
@@ -34,7 +35,8 @@ from uav_harvest.sim.safety import rejected_by_rules
 from uav_harvest.sim.scenario import MAX_SEED, sample_scenario
 from uav_harvest.sim.world import UnsafeActionError, World
 
-DESCRIPTION = "Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state and transitions."
+DESCRIPTION = ("Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state "
+               "and transitions.")
 
 
 class WorldSim(Node):
@@ -58,12 +60,14 @@ class WorldSim(Node):
             self.create_subscription(topics.LEARNER_BACKLOG.msg_type,
                                      topics.LEARNER_BACKLOG.topic(sim_namespace=self.sim_ns),
                                      self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
-        self.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
-                                 self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
+        self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
+                                 topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), self._on_decisions,
+                                 topics.SAFETY_DECISIONS.qos(depth=10))
         self.safety_watch = PublisherWatch(
             self, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), "safety_controller",
             while_lost="the mission holds (nothing is executed without the safety controller) until it is back")
-        self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns), self._on_start_mission)
+        self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns),
+                            self._on_start_mission)
 
         self.mission_id = ""
         self.running = False
@@ -96,7 +100,7 @@ class WorldSim(Node):
             self.repeated_request, self.repeats = request, 0
 
     # --- missions ------------------------------------------------------------------------
-    def start_mission(self, request: "convert.MissionRequest"):
+    def start_mission(self, request: convert.MissionRequest):
         """Sample (or fix) the scenario and publish the mission; UserInputError if impossible."""
         spec = convert.scenario_spec_from_request(request, self.grid_map)
         seed = request.seed or convert.fresh_seed()

@@ -1,5 +1,7 @@
 """Policies: one protocol (a batch of mission states in, requested actions out) with its adapters for the
 planners and the learned Q-network, the ONNX Runtime path of the per-UAV node, and the shipped policy files.
+The same adapters decide for one UAV (``decide``); :mod:`uav_harvest.policy.per_uav` flies them per UAV by
+kind (random, greedy, adversarial, dqn with the learner's weights), as the policy node does.
 
 Public API: :class:`Policy`, :class:`BaselinePolicy`, :class:`DqnPolicy`, :func:`load_policy_spec` (what a
 user types: ``greedy``, ``random``, a policy file, ...), :func:`baseline_policy`, :func:`load_policy_file`,
