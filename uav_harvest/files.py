@@ -1,4 +1,5 @@
-"""Atomic file replacement: the one way every file of the project is written over.
+"""Files: atomic replacement (the one way every file of the project is written over) and reading a
+user's YAML file.
 
 A reader (another process, or this one after a crash) sees either the old file or the whole new one:
 the content goes to a temporary file in the same folder, is flushed and fsynced, gets ordinary
@@ -11,6 +12,8 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+import yaml
 
 from uav_harvest.errors import UserInputError
 
@@ -76,3 +79,19 @@ def _fsync_folder(directory: Path) -> None:
         pass
     finally:
         os.close(descriptor)
+
+
+def read_yaml(path: str | Path, what: str) -> object:
+    """The parsed YAML (or JSON) of a user's file, ``what`` naming it in errors ("recipe", "learning
+    config"): unreadable files and bad syntax are a :class:`UserInputError` with the line and column."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read {what} ({error.strerror or error})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        raise UserInputError(f"{path}: not valid YAML{where}") from None

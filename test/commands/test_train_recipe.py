@@ -10,8 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-import torch
-from test_train_cli import LAYOUT, MAP_YAML
+from test_train_cli import LAYOUT, MAP_YAML, restore_torch_threads  # noqa: F401  (autouse fixture)
 
 from uav_harvest.cli import main
 from uav_harvest.errors import UserInputError
@@ -64,13 +63,6 @@ def files(tmp_path):
     (tmp_path / "learning.yaml").write_text(CONFIG_YAML)
     (tmp_path / "tiny.recipe.yaml").write_text(RECIPE_YAML)
     return tmp_path
-
-
-@pytest.fixture(autouse=True)
-def restore_torch_threads():
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
 
 
 def recipe(capsys, files, *extra: str) -> tuple[int, str, str]:

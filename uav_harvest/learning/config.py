@@ -14,9 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from uav_harvest.errors import UserInputError
+from uav_harvest.files import read_yaml
 from uav_harvest.resources import share_path
 
 #: Training length of the paper (Table "DDQN Hyperparameters"), used when ``training_steps`` is null.
@@ -221,16 +220,7 @@ def load_learning_config(path: str | Path | None = None, overrides: dict[str, An
     """
 
     path = Path(path) if path is not None else default_config_path()
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise UserInputError(f"{path}: cannot read learning config ({error.strerror or error})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        raise UserInputError(f"{path}: not valid YAML{where}") from None
+    data = read_yaml(path, "learning config")
     if data is None:
         data = {}
     if overrides:

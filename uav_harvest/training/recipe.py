@@ -24,11 +24,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import ship_policy
-from uav_harvest.files import atomic_write
+from uav_harvest.files import atomic_write, read_yaml
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.resources import share_path
 from uav_harvest.sim.maps import load_map
@@ -103,14 +101,7 @@ def load_recipe(spec: str | Path, map_name: str) -> Recipe:
     """Read and check a recipe, with every ``by_map`` entry of ``map_name`` applied."""
 
     path = recipe_path(spec)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as error:
-        raise UserInputError(f"{path}: cannot read recipe ({error.strerror or error})") from None
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        raise UserInputError(f"{path}: not valid YAML{where}") from None
+    data = read_yaml(path, "recipe")
     where = str(path)
     _expect(isinstance(data, dict), where, "a mapping with config, phases, average and ship")
     unknown = sorted(set(data) - {"config", "phases", "average", "ship"})
