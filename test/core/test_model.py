@@ -310,7 +310,7 @@ def test_a_precision_that_fails_its_check_falls_back_to_fp32_and_says_so_once(ca
     torch.manual_seed(2)
     network = QNetwork(builder.global_shape, builder.local_size).eval()
     probe = probe_inputs(network, builder, grid_map)
-    with caplog.at_level(logging.WARNING, logger="uav_harvest.learning.model"):
+    with caplog.at_level(logging.WARNING, logger="uav_harvest.policy.onnx_runtime"):
         policy = CpuPolicy(network, precision="int8_first", probe=probe, min_agreement=1.01)  # unreachable
         for index in range(5):
             policy(*(x[index : index + 1] for x in probe))
@@ -319,7 +319,7 @@ def test_a_precision_that_fails_its_check_falls_back_to_fp32_and_says_so_once(ca
     with torch.inference_mode():
         expected = network(*(torch.from_numpy(x) for x in probe)).numpy()
     np.testing.assert_allclose(policy.q_values(*probe), expected, rtol=1e-4, atol=1e-5)  # float32 now
-    [record] = [r for r in caplog.records if r.name == "uav_harvest.learning.model"]
+    [record] = [r for r in caplog.records if r.name == "uav_harvest.policy.onnx_runtime"]
     message = record.getMessage()
     assert record.levelno == logging.WARNING and "deciding in fp32" in message
     assert cpu_features().describe() in message and f"{100 * policy.agreement:.2f} %" in message
