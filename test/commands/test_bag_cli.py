@@ -5,6 +5,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -70,6 +71,29 @@ def test_info_on_a_truncated_bag_says_so_and_repair_recovers_it(truncated, tmp_p
 
     with AnyReader([truncated]) as reader:
         assert sum(1 for _ in reader.messages()) == info["messages"]
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_info_describes_a_bag_rosbags_convert_wrote(tmp_path, storage):
+    converted = tmp_path / storage
+    result = subprocess.run([str(Path(sys.executable).parent / "rosbags-convert"), "--src", str(sample_bag()),
+                             "--dst", str(converted), "--dst-storage", storage], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    shown = bag("info", converted, "--json")
+    assert shown.returncode == 0, shown.stderr
+    info, reference = json.loads(shown.stdout), json.loads(bag("info", sample_bag(), "--json").stdout)
+    assert info["storage"] == storage and info["layout"] == "rosbag2" and info["complete"]
+    assert info["messages"] == reference["messages"] and info["duration_s"] == reference["duration_s"]
+    assert {t: (e["type"], e["count"]) for t, e in info["topics"].items()} == {
+        t: (e["type"], e["count"]) for t, e in reference["topics"].items()}
+    assert info["missions"] == reference["missions"] and info["metadata"] == {}  # rosbags-convert drops it
+    human = bag("info", converted)
+    assert human.returncode == 0 and "manhattan32, 2 UAVs, 4 devices" in human.stdout, human.stderr
+    assert ("sqlite3" in human.stdout.splitlines()[0]) is (storage == "sqlite3")
+    if storage == "sqlite3":
+        refused = bag("repair", converted)
+        assert refused.returncode == 2 and "repair handles MCAP bags" in refused.stderr
 
 
 @pytest.mark.parametrize(

@@ -100,6 +100,33 @@ def test_plot_draws_the_trajectory_figure_from_the_bag(tmp_path):
     assert out.stat().st_size > 10_000 and "collection ratio" in result.stdout
 
 
+@pytest.fixture(scope="module", params=["mcap", "sqlite3"])
+def converted_sample(request, tmp_path_factory) -> Path:
+    """The sample rewritten by `rosbags-convert` (no uav_harvest metadata, nested types spelled pkg/Type)."""
+    destination = tmp_path_factory.mktemp("converted") / request.param
+    result = subprocess.run([str(Path(sys.executable).parent / "rosbags-convert"), "--src", str(sample_bag()),
+                             "--dst", str(destination), "--dst-storage", request.param],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    return destination
+
+
+def test_a_bag_rosbags_convert_wrote_resimulates_plots_and_measures_as_the_original(converted_sample, tmp_path):
+    original = json.loads(replay(sample_bag(), "--resim", "--json").stdout)
+    out = tmp_path / "fig.png"
+    result = replay(converted_sample, "--resim", "--json", "--plot", out)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["equivalent"] is True and report["first_divergence"] is None
+    assert report["steps_checked"] == original["steps_checked"] == report["steps_recorded"]
+    assert report["identical"] is original["identical"] and out.stat().st_size > 10_000
+
+    metrics = replay(converted_sample, "--json")
+    assert metrics.returncode == 0, metrics.stderr
+    measured = json.loads(metrics.stdout)
+    assert measured["matches"] is True and measured == json.loads(replay(sample_bag(), "--json").stdout)
+
+
 def test_a_diverging_bag_exits_1_and_names_the_step_and_field(tmp_path):
     """A bag whose recorded reward of step 6 was altered (rewritten through the tolerant scanner)."""
     from uav_harvest.bags.reader import read_mission_bag

@@ -229,6 +229,11 @@ def repair_bag(source: str | Path, output: str | Path | None = None) -> RepairRe
     from uav_harvest.bags.mcap_writer import storage_file_name, write_metadata_yaml  # deferred: mcap
 
     layout = locate_bag(source, allow_incomplete=True)
+    if not layout.plain_mcap:
+        what = layout.storage
+        if layout.compression_mode not in ("", "none"):
+            what += f", compressed per {layout.compression_mode}"
+        raise UserInputError(f"{source}: repair handles MCAP bags; this one is {what} (rosbags reads it as it is)")
     if len(layout.files) != 1:
         raise UserInputError(f"{source}: repair handles bags of one MCAP file; this one has {len(layout.files)}")
     [file] = layout.files

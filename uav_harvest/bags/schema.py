@@ -4,6 +4,11 @@ An MCAP channel with ``ros2msg`` encoding carries the message's own ``.msg`` tex
 ``MSG: pkg/Type`` section per nested type, separated by lines of ``=``. The texts come from the
 installed interface packages (``<prefix>/share/<pkg>/msg/<Type>.msg``), so a bag always describes
 exactly the messages the code publishes.
+
+A recorded type is compared with the installed one by its RIHS01 type description hash (what
+rosbag2 stores per topic, computed with rosbags from the recorded text), not by the text: other
+writers spell the same definition differently (``rosbags-convert``: ``uav_harvest_msgs/Scenario``
+for ``Scenario``, no comments). :func:`schema_difference` says what differs when the hashes do not match.
 """
 from __future__ import annotations
 
@@ -13,6 +18,7 @@ import re
 import sys
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
@@ -116,46 +122,130 @@ def is_installed(type_name: str) -> bool:
     return True
 
 
-def definition_sections(text: str) -> dict[str, list[str]]:
-    """A full ros2msg definition split into ``{type: [normalized field/constant lines]}`` (root type: ``""``)."""
-    sections: dict[str, list[str]] = {"": []}
-    current = ""
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if not line or set(line) == {"="}:
-            continue
-        if line.startswith("MSG:"):
-            current = line[4:].strip().replace("/msg/", "/")
-            sections.setdefault(current, [])
-            continue
-        sections[current].append(" ".join(line.split()))
-    return sections
+def _parse(type_name: str, text: str, encoding: str = "ros2msg") -> dict[str, Any]:
+    """``{pkg/msg/Type: (constants, fields)}`` of a full definition (ros2msg, or ros2idl as rosbag2 writes it)."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg  # deferred: rosbags
+
+    if encoding != "ros2idl":
+        return dict(get_types_from_msg(text, type_name))
+    separator = _SEPARATOR + "\n"
+    parts = text.split(separator)[1:] if text.startswith(separator + "IDL: ") else [text]
+    types: dict[str, Any] = {}
+    for part in parts:
+        types.update(get_types_from_idl(part.split("\n", 1)[1] if part.startswith("IDL: ") else part))
+    return types
 
 
-def _field_names(lines: list[str]) -> list[str]:
-    return [line.split()[1].split("=")[0] for line in lines if len(line.split()) >= 2]
+def _rihs01(type_name: str, types: dict[str, Any]) -> str:
+    """The RIHS01 type description hash of ``type_name`` among the parsed ``types`` (KeyError: one is missing)."""
+    from rosbags.typesys import Stores, get_typestore  # deferred: rosbags
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(types)
+    return store.hash_rihs01(type_name)
 
 
-def schema_difference(type_name: str, recorded: str) -> str | None:
-    """None if the recorded schema text of ``type_name`` defines the installed message, else what differs."""
-    installed = definition_sections(full_definition(type_name))
-    bag = definition_sections(recorded)
-    for section in [""] + sorted(set(installed) | set(bag) - {""}):
-        if section not in bag or section not in installed:
-            continue
-        mine, theirs = installed[section], bag[section]
-        if mine == theirs:
-            continue
-        name = section or type_name.replace("/msg/", "/")
-        added = [f for f in _field_names(mine) if f not in _field_names(theirs)]
-        removed = [f for f in _field_names(theirs) if f not in _field_names(mine)]
-        parts = []
-        if added:
-            parts.append(f"the bag lacks {', '.join(added)}")
-        if removed:
-            parts.append(f"the bag has {', '.join(removed)} that the installed one has not")
-        return f"{name}: " + ("; ".join(parts) if parts else "field types or order differ")
-    missing = sorted(set(installed) - set(bag))
-    if missing:
-        return f"{type_name}: the bag's definition lacks the nested type(s) {', '.join(missing)}"
-    return None
+def _full_name(type_name: str) -> str:
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    return f"{package}/msg/{name}"
+
+
+def definition_hash(type_name: str, text: str, encoding: str = "ros2msg") -> str:
+    """The RIHS01 hash of a recorded full definition of ``type_name`` (what rosbag2 stores per topic).
+
+    Only the structure counts (field names, types, bounds, nested types), not how a nested type is
+    spelled (``Scenario`` or ``uav_harvest_msgs/Scenario``), comments, constants or whitespace.
+    Raises ValueError when the text does not define the type.
+    """
+    type_name = _full_name(type_name)
+    try:
+        return _rihs01(type_name, _parse(type_name, text, encoding))
+    except KeyError as error:
+        raise ValueError(f"the definition of {type_name} lacks the nested type {error.args[0]}") from None
+    except Exception as error:  # rosbags' parser raises its own types for text it cannot parse
+        detail = " ".join(str(error).split())
+        detail = detail if len(detail) <= 100 else detail[:97] + "..."
+        raise ValueError(f"the definition of {type_name} cannot be parsed ({type(error).__name__}: {detail})") from None
+
+
+@cache
+def installed_hash(type_name: str) -> str:
+    """The RIHS01 hash of the installed ``pkg/msg/Type``: the interface package's ``.json``, else computed.
+
+    FileNotFoundError when the type is not installed.
+    """
+    return type_hash(type_name) or definition_hash(type_name, full_definition(type_name))
+
+
+def _spell(desc: Any) -> str:
+    """A rosbags field description as a ``.msg`` type (``int32[<=4]``, ``uav_harvest_msgs/msg/Scenario``)."""
+    kind, detail = int(desc[0]), desc[1]
+    if kind == 1:  # BASE: (name, string bound)
+        return f"{detail[0]}<={detail[1]}" if detail[1] else str(detail[0])
+    if kind == 2:  # NAME
+        return str(detail)
+    inner, count = detail
+    if kind == 3:  # ARRAY
+        return f"{_spell(inner)}[{count}]"
+    return f"{_spell(inner)}[<={count}]" if count else f"{_spell(inner)}[]"
+
+
+def _nested(fields: list) -> list[str]:
+    names = []
+    for _, desc in fields:
+        while int(desc[0]) in (3, 4):
+            desc = desc[1][0]
+        if int(desc[0]) == 2:
+            names.append(str(desc[1]))
+    return names
+
+
+def _field_difference(name: str, mine: list, theirs: list) -> str | None:
+    if [(f, _spell(d)) for f, d in mine] == [(f, _spell(d)) for f, d in theirs]:
+        return None
+    mine_names, their_names = [f for f, _ in mine], [f for f, _ in theirs]
+    lacks = [f for f in mine_names if f not in their_names]
+    extra = [f for f in their_names if f not in mine_names]
+    parts = []
+    if lacks:
+        parts.append(f"the bag lacks {', '.join(lacks)}")
+    if extra:
+        parts.append(f"the bag has {', '.join(extra)} that the installed one has not")
+    if not parts:
+        installed, recorded = dict(mine), dict(theirs)
+        changed = [f"{f} ({_spell(recorded[f])} in the bag, {_spell(installed[f])} installed)"
+                   for f in mine_names if _spell(recorded[f]) != _spell(installed[f])]
+        parts.append(f"field types differ: {', '.join(changed)}" if changed else "the field order differs")
+    return f"{name}: " + "; ".join(parts)
+
+
+def schema_difference(type_name: str, recorded: str, encoding: str = "ros2msg") -> str | None:
+    """None if the recorded definition of ``type_name`` hashes to the installed type's RIHS01, else what differs.
+
+    Types are matched by their RIHS01 type description hashes (:func:`definition_hash`), so a bag
+    that another tool rewrote (``rosbags-convert`` spells nested types ``pkg/Type`` and drops the
+    comments) is accepted while a changed field is not. The answer names the (nested) type and the
+    fields that differ. FileNotFoundError when ``type_name`` is not installed.
+    """
+    type_name = _full_name(type_name)
+    installed = installed_hash(type_name)
+    try:
+        if definition_hash(type_name, recorded, encoding) == installed:
+            return None
+        theirs = _parse(type_name, recorded, encoding)
+    except ValueError as error:
+        return f"{error}"
+    mine = _parse(type_name, full_definition(type_name))
+    pending, seen = [type_name], {type_name}
+    while pending:  # the root first, then its nested types in the order they are used
+        name = pending.pop(0)
+        if name not in theirs:
+            return f"{type_name}: the bag's definition lacks the nested type {name}"
+        difference = _field_difference(name, mine[name][1], theirs[name][1])
+        if difference:
+            return difference
+        for nested in _nested(mine[name][1]):
+            if nested not in seen:
+                seen.add(nested)
+                pending.append(nested)
+    return f"{type_name}: its type description hash differs ({installed} installed)"

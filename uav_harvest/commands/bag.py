@@ -10,7 +10,8 @@ from pathlib import Path
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "bag", help="inspect (info) or recover (repair) a mission bag",
-        description="Mission bags are rosbag2 directories (metadata.yaml + one MCAP file) or bare .mcap files.")
+        description=("Mission bags are rosbag2 directories (metadata.yaml + one MCAP file) or bare .mcap files; "
+                     "bag directories that ros2 bag or rosbags-convert wrote (MCAP or sqlite3) are read too."))
     actions = parser.add_subparsers(dest="bag_command", metavar="ACTION")
 
     info = actions.add_parser(
@@ -56,7 +57,8 @@ def run_info(args: argparse.Namespace) -> int:
         return 0
     size = sum(f["bytes"] for f in info["files"])
     state = "complete" if info["complete"] else "TRUNCATED (run `uav-harvest bag repair`)"
-    print(f"bag        {info['path']} ({info['layout']}, {size / 1e3:.1f} kB, {state})")
+    storage = "" if info.get("storage", "mcap") == "mcap" else f", {info['storage']}"
+    print(f"bag        {info['path']} ({info['layout']}{storage}, {size / 1e3:.1f} kB, {state})")
     print(f"messages   {info['messages']} over {info['duration_s']:.3f} s, from {_time_text(info['start_ns'])}")
     for file in info["files"]:
         if not file["complete"]:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from uav_harvest.bags.layout import locate_bag
+from uav_harvest.bags.reader import open_reader
 from uav_harvest.bags.schema import is_installed
 from uav_harvest.errors import UserInputError
 
@@ -67,13 +68,11 @@ class ReplayReport:
 def load_bag_messages(path: str | Path,
                       topics: list[str] | None) -> tuple[dict[str, RecordedTopic], list[tuple[int, str, bytes]]]:
     """Recorded topics and every (log time, topic, CDR bytes) in log-time order."""
-    from rosbags.highlevel import AnyReader  # deferred: rosbags
-
     layout = locate_bag(path)
     recorded: dict[str, RecordedTopic] = {}
     messages: list[tuple[int, str, bytes]] = []
     try:
-        with AnyReader([layout.directory] if layout.directory is not None else layout.files) as reader:
+        with open_reader(layout) as reader:  # older ros2 bag bags without definitions: the installed ones
             for connection in reader.connections:
                 profiles = getattr(connection.ext, "offered_qos_profiles", None) or []
                 recorded.setdefault(connection.topic, RecordedTopic(connection.topic, connection.msgtype,
