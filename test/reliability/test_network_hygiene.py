@@ -123,8 +123,10 @@ def test_a_mission_with_default_settings_sends_no_dds_packet_off_loopback(tmp_pa
     # Only this session's domain (conftest.py): other DDS users of the machine are not under test.
     capture = open_capture(domain_ports(int(os.environ["ROS_DOMAIN_ID"])))
     try:
+        # The mission in the captured domain (without --domain-id it would pick a free one of its own).
         result = subprocess.run([*CLI, "mission", "--uavs", "2", "--devices", "3", "--flight-time", "30",
-                                 "--bag", str(tmp_path), "--json"], capture_output=True, text=True,
+                                 "--domain-id", os.environ["ROS_DOMAIN_ID"], "--bag", str(tmp_path), "--json"],
+                                capture_output=True, text=True,
                                 env=default_user_environment(), timeout=300)
         time.sleep(0.5)  # frames still in the kernel's queues
     finally:

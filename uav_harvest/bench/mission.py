@@ -27,7 +27,7 @@ import numpy as np
 from uav_harvest.bags.reader import WORLD_STATE, read_mission_bag
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import EXECUTOR_ENV, EXECUTORS
-from uav_harvest.ros.graph import GraphConfig, MissionGraph
+from uav_harvest.ros.graph import GraphConfig, MissionGraph, mission_domain
 from uav_harvest.ros.params import bundled_config_path
 from uav_harvest.sim.maps import check_capacity, load_map
 
@@ -128,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
     hops = {name: {hop: [] for hop in HOPS} for name in executors}
     saved = os.environ.get(EXECUTOR_ENV)
     try:
-        with tempfile.TemporaryDirectory(prefix="uav_harvest_bench_") as folder:
+        # A DDS domain of its own: another mission on the machine neither joins nor slows the measured graph.
+        with tempfile.TemporaryDirectory(prefix="uav_harvest_bench_") as folder, mission_domain() as domain:
             for mission in range(args.missions):
                 # Alternating executors per mission: a change in machine load hits both alike.
                 for name in executors:
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
                     config = GraphConfig(map=args.map, params_file=params_file, uavs=args.uavs,
                                          devices=args.devices, flight_time=args.flight_time,
                                          seed=args.seed + mission, policy=args.policy, bag_dir=Path(folder),
-                                         publish_viewer=args.viewer, safety_timeout_s=5.0)
+                                         publish_viewer=args.viewer, safety_timeout_s=5.0, domain_id=domain)
                     with MissionGraph(config) as graph:
                         graph.start()
                         outcome = graph.wait_done(600.0)

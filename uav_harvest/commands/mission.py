@@ -8,13 +8,19 @@ every process (also on Ctrl-C), and summarises the mission from its bag, read ba
 ``--telemetry fake`` flies the same mission through the telemetry_bridge and one fake_vehicle per UAV
 instead of world_sim; ``--telemetry bag:PATH`` feeds the bridge the UAV poses of a recorded mission
 (its scenario too), replayed one recorded step per live step.
+
+Each mission's graph runs in a DDS domain of its own (a free ROS_DOMAIN_ID, or ``--domain-id``), so
+missions started together never cross-talk. A watchdog ends a mission without step progress for
+``--stall-timeout`` seconds (exit code 3, bag closed); SIGINT / SIGTERM stop every node and exit 130 / 143.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -27,7 +33,7 @@ from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import shipped_summary
 from uav_harvest.policy import check_return_reserve, load_policy_spec, shipped_policy_path
 from uav_harvest.report.trajectory_plot import plot_mission
-from uav_harvest.ros.graph import GraphConfig, MissionGraph
+from uav_harvest.ros.graph import STALL_S, GraphConfig, MissionGraph, MissionStalled, mission_domain
 from uav_harvest.ros.params import bundled_config_path, load_params_file
 from uav_harvest.sim.maps import check_capacity, load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, validate_scenario
@@ -71,6 +77,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "with, recorded in its file, else the params file's return_reserve)",
     )
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    parser.add_argument(
+        "--stall-timeout", type=float, default=None, metavar="S",
+        help="end the mission (exit code 3, bag closed) when no step comes for S seconds; 0: never "
+        f"(default: {STALL_S['sim']:g} s simulated, {STALL_S['fake']:g} s with --telemetry fake or bag)")
+    parser.add_argument(
+        "--domain-id", type=int, default=None, metavar="N",
+        help="run the graph in ROS_DOMAIN_ID N (e.g. to watch it with ros2 tools; N must not be in use by "
+        "another mission); default: a free domain of its own")
     parser.add_argument("--verbose", action="store_true", help="echo every node's log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     parser.set_defaults(func=run)
@@ -125,6 +139,8 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
     check_return_reserve(args.return_reserve)
+    if getattr(args, "stall_timeout", None) is not None and args.stall_timeout < 0:
+        raise UserInputError(f"--stall-timeout must not be negative, got {args.stall_timeout:g}")
     for name in ("flight_time", "data", "seed"):
         if getattr(args, name) < 0:
             raise UserInputError(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
@@ -158,12 +174,88 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
 def run(args: argparse.Namespace) -> int:
     telemetry, replay_bag = parse_telemetry(args.telemetry)
     args.recorded = apply_recorded_scenario(args, replay_bag) if replay_bag is not None else None
-    with tempfile.TemporaryDirectory(prefix="uav_harvest_mission_") as scratch:
+    with tempfile.TemporaryDirectory(prefix="uav_harvest_mission_") as scratch, \
+            mission_domain(args.domain_id) as domain:
+        args.domain = domain
         scenario_file = None
         if args.recorded is not None:
             scenario_file = Path(scratch) / "scenario.json"
             scenario_file.write_text(json.dumps(args.recorded.scenario.to_dict()))
         return _run(args, telemetry, replay_bag, scenario_file)
+
+
+#: Exit codes: a signal's (128 + its number), and a mission the watchdog ended.
+SIGNAL_EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+STALLED_EXIT_CODE = 3
+
+
+class _Interrupted(BaseException):  # like KeyboardInterrupt: no `except Exception` swallows it
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame) -> None:
+    raise _Interrupted(signum)
+
+
+def _catch_signals(handler) -> dict:
+    """Install ``handler`` for SIGINT and SIGTERM (main thread only); returns the previous handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {signum: signal.signal(signum, handler) for signum in SIGNAL_EXIT_CODES}
+
+
+def _restore_signals(previous: dict) -> None:
+    for signum, handler in previous.items():
+        signal.signal(signum, handler)
+
+
+def _fly(graph: MissionGraph, args: argparse.Namespace, say) -> tuple[Any, int | None, str]:
+    """Start the graph and wait for its end: (outcome or None, exit code if it did not finish, the message).
+
+    A SIGINT or SIGTERM, or the watchdog, stops every node (the recorder closes its bag) and says where
+    the mission was. A second signal while the nodes stop is ignored: they are stopping.
+    """
+    stall_s = STALL_S[args.telemetry.split(":")[0]] if args.stall_timeout is None else args.stall_timeout
+    previous = _catch_signals(_raise_interrupted)
+    try:
+        graph.start()
+        say(f"started {len(graph.nodes)} node processes: "
+            + ", ".join(f"{n['name']} ({n['pid']})" for n in graph.nodes))
+        return graph.wait_done(args.timeout, stall_s=stall_s), None, ""
+    except (_Interrupted, KeyboardInterrupt) as error:
+        signum = error.signum if isinstance(error, _Interrupted) else signal.SIGINT
+        where = "before the first step" if graph.step is None else f"at step {graph.step}"
+        _catch_signals(signal.SIG_IGN)
+        graph.stop()
+        return None, SIGNAL_EXIT_CODES[signum], (
+            f"interrupted ({signal.Signals(signum).name}) {where}: every node process stopped"
+            + _bag_note(graph))
+    except MissionStalled as error:
+        _catch_signals(signal.SIG_IGN)
+        graph.stop()
+        return None, STALLED_EXIT_CODE, (
+            f"uav-harvest mission: {error}; the watchdog (--stall-timeout {stall_s:g}) ended it: every node "
+            "process stopped" + _bag_note(graph))
+    except TimeoutError:
+        _catch_signals(signal.SIG_IGN)
+        graph.stop()
+        raise UserInputError(f"the mission did not finish within --timeout {args.timeout:g} s") from None
+    except BaseException:
+        graph.stop()  # a node that did not start, ...: none of the others outlives the command
+        raise
+    finally:
+        _restore_signals(previous)
+
+
+def _bag_note(graph: MissionGraph) -> str:
+    bag = graph.bag_path()
+    if bag is None:
+        return ""
+    if graph.bag_closed():
+        return f", bag {bag} closed"
+    return f", bag {bag} left unclosed (`uav-harvest bag repair {bag}` recovers it)"
 
 
 def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scenario_file: Path | None) -> int:
@@ -184,6 +276,7 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
         replay_bag=replay_bag,
         scenario_file=scenario_file,
         return_reserve=args.return_reserve,
+        domain_id=args.domain,
     )
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     source = {
@@ -198,26 +291,24 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
         )
     say(
         f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}; "
-        f"telemetry: {source}"
+        f"telemetry: {source}; ROS domain {args.domain}"
     )
     started = time.monotonic()
     graph = MissionGraph(config, echo=args.verbose)
-    try:
-        graph.start()
-        nodes = graph.nodes
-        say(f"started {len(nodes)} node processes: " + ", ".join(f"{n['name']} ({n['pid']})" for n in nodes))
-        outcome = graph.wait_done(args.timeout)
-    except KeyboardInterrupt:
-        graph.stop()
-        say("interrupted: every node process stopped")
-        return 130
-    except TimeoutError:
-        graph.stop()
-        raise UserInputError(f"the mission did not finish within --timeout {args.timeout:g} s") from None
+    outcome, code, message = _fly(graph, args, say)
+    if outcome is None:
+        print(message, file=sys.stderr)
+        if args.json:
+            print(json.dumps({"status": "interrupted" if code != STALLED_EXIT_CODE else "stalled",
+                              "step": graph.step, "domain_id": args.domain, "exit_code": code,
+                              "bag": str(graph.bag_path()) if graph.bag_path() else None, "nodes": graph.nodes}))
+        return code
+    nodes = graph.nodes
     codes = graph.stop()
     failed = {name: code for name, code in codes.items() if code != 0}
     report = summarise(grid_map, outcome, args.plot, policy, nodes, time.monotonic() - started)
     report["telemetry"] = args.telemetry
+    report["domain_id"] = args.domain
     report["exit_codes_nonzero"] = failed
     if args.json:
         print(json.dumps(report))
@@ -273,6 +364,7 @@ def print_summary(report: dict) -> None:
         f"  graph              {report['step_ms']:.2f} ms per step, mission {report['mission_wall_s']:.2f} s, "
         f"total {report['total_wall_s']:.1f} s with start-up"
     )
+    print(f"  ROS domain         {report['domain_id']} (ROS_DOMAIN_ID of every node)")
     print(f"  bag                {report['bag']}")
     print(f"  plot               {report['plot']}")
     if report["exit_codes_nonzero"]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import re
 import signal
 import sys
@@ -21,6 +22,7 @@ from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, po
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.policy import RETURN_OFF, flown_return_reserve
+from uav_harvest.ros.graph import mission_domain
 from uav_harvest.ros.params import bundled_config_path
 from uav_harvest.ros.processes import ProcessGroup, start_node
 from uav_harvest.sim.maps import load_map
@@ -244,6 +246,13 @@ def _add_ros_options(parser: argparse.ArgumentParser) -> None:
         "(default: %(default)s)",
     )
     ros.add_argument("--record", action="store_true", help="also record every mission of every sim to OUT/bags/sim<k>/")
+    ros.add_argument(
+        "--domain-id",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run every node in ROS_DOMAIN_ID N (e.g. to watch with ros2 tools); default: a free domain of its own",
+    )
 
 
 def _run_overrides(args: argparse.Namespace) -> dict:
@@ -418,6 +427,8 @@ def run(args: argparse.Namespace) -> int:
                 "reads it, and train gives it to every simulator's safety_controller)"
             )
         return run_ros(args)
+    if getattr(args, "domain_id", None) is not None:
+        raise UserInputError("--domain-id goes with --ros")
     import torch  # deferred: torch
 
     if args.threads is not None:
@@ -787,7 +798,14 @@ def _ros_report(grid_map, sims: list[str], out: Path, interrupted: bool, failure
 
 
 def run_ros(args: argparse.Namespace) -> int:
+    """``train --ros`` in a DDS domain of its own (or ``--domain-id``): two runs on one machine never meet."""
     grid_map, config, total, return_reserve, max_uavs = _check_ros_options(args)
+    with mission_domain(getattr(args, "domain_id", None)) as domain:
+        return _run_ros(args, domain, grid_map, config, total, return_reserve, max_uavs)
+
+
+def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int, return_reserve: int | None,
+             max_uavs: int) -> int:
     out: Path = args.out
     params_file = bundled_config_path(args.map)  # None for a map file of the user's: node defaults
     seed = args.seed or 0
@@ -814,10 +832,11 @@ def run_ros(args: argparse.Namespace) -> int:
     if not args.json:
         print(
             f"train --ros {grid_map.name}: learner + {args.sims} simulator graph(s), until {total:,} updates; "
-            f"output in {out}",
+            f"output in {out}; ROS domain {domain}",
             file=sys.stderr,
         )
-    sim_group = ProcessGroup()
+    environment = {"ROS_DOMAIN_ID": str(domain)}
+    sim_group = ProcessGroup(env=environment)
     learner = None
     interrupted = False
     failure: str | None = None
@@ -825,7 +844,7 @@ def run_ros(args: argparse.Namespace) -> int:
     # checkpoints. Only the main thread may install it (the CLI runs there).
     previous_sigterm = _sigterm_as_interrupt()
     try:
-        learner = start_node("learner", parameters=learner_parameters)
+        learner = start_node("learner", parameters=learner_parameters, env={**os.environ, **environment})
         _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
         _start_simulators(sim_group, args, sims, config, return_reserve, args.uavs or max_uavs, params_file)
         failure = _follow_learner(learner, sim_group, total, logs, args.quiet or args.json)
@@ -841,6 +860,7 @@ def run_ros(args: argparse.Namespace) -> int:
         for process in [*sim_group.processes, *([learner] if learner is not None else [])]:
             (logs / f"{process.name.replace('/', '_')}.log").write_text(process.output() + "\n")
     report = _ros_report(grid_map, sims, out, interrupted, failure, codes)
+    report["domain_id"] = domain
     if args.json:
         print(json.dumps(report))
     else:

@@ -5,17 +5,28 @@ installed executables (``<prefix>/lib/uav_harvest/<exe>``) in the graph's namesp
 the root), the recorder and the safety controller first so that nothing of the mission is missed, then
 the policies, then world_sim, which starts the mission at once (autostart) and steps in lockstep.
 
+Isolation: a graph runs in the DDS domain ``GraphConfig.domain_id`` (every node gets it as
+``ROS_DOMAIN_ID``); :func:`mission_domain` hands out a free one (a port lock, as launch_testing does),
+so two missions on one machine never see each other's topics. Boundedness: :meth:`MissionGraph.wait_done`
+watches the world node's progress lines (``mission <id> at step <n>``, at most one a second) and raises
+:class:`MissionStalled` when no step came for ``stall_s``.
+
 With telemetry ``fake`` or ``bag`` the world is the telemetry_bridge instead of world_sim, and one
 fake_vehicle per UAV (namespace ``/uav<i>``) starts with the policies: at the scenario's start cell,
 following the bridge's setpoints (``fake``), or flying a recorded bag's trajectory (``bag``).
 """
 from __future__ import annotations
 
+import contextlib
+import random
 import re
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from domain_coordinator import domain_id as _free_domain_id
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.ros.processes import NodeProcess, ProcessGroup
@@ -24,6 +35,47 @@ from uav_harvest.sim.scenario import load_scenario_file, sample_scenario
 
 BASELINE_POLICIES = ("greedy", "random")
 TELEMETRY_SOURCES = ("sim", "fake", "bag")
+#: Highest ROS_DOMAIN_ID Fast DDS accepts on Linux (participant ports must fit below 65536).
+MAX_DOMAIN_ID = 232
+#: Default watchdog: a mission with no step progress for this long (s) is stalled. Lockstep simulation
+#: steps in milliseconds (the first step waits for discovery); real vehicles (fake, bag) step in real
+#: time and may wait for poses (the bridge's start and step timeouts), so they get longer.
+STALL_S = {"sim": 60.0, "fake": 180.0, "bag": 180.0}
+
+
+def check_domain_id(value: int) -> int:
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        raise UserInputError(f"--domain-id must be 0..{MAX_DOMAIN_ID} (a ROS_DOMAIN_ID), got {value}")
+    return value
+
+
+class _RandomStart:
+    """domain_coordinator selector: 1..100 from a random start, so independent users rarely try the same first."""
+
+    def __init__(self) -> None:
+        self.value = random.SystemRandom().randrange(100)
+
+    def __call__(self) -> int:
+        self.value += 1
+        return self.value % 100 + 1
+
+
+@contextlib.contextmanager
+def mission_domain(requested: int | None = None) -> Iterator[int]:
+    """The DDS domain of one graph: ``requested`` as is (attach to a known domain), else a free one
+    (1..100), reserved by a port lock for the duration of the ``with`` (``domain_coordinator``)."""
+    if requested is not None:
+        yield check_domain_id(requested)
+        return
+    raised: BaseException | None = None
+    with _free_domain_id(_RandomStart()) as domain:
+        # domain_coordinator retries on an OSError thrown into its generator: keep the body's errors out of it.
+        try:
+            yield domain
+        except BaseException as error:
+            raised = error
+    if raised is not None:
+        raise raised
 
 
 @dataclass
@@ -51,6 +103,11 @@ class GraphConfig:
     scenario_file: Path | None = None  # telemetry_bridge: fly this scenario (JSON/YAML) instead of sampling
     bridge_parameters: dict[str, Any] = field(default_factory=dict)  # extra telemetry_bridge parameters
     vehicle_parameters: dict[str, Any] = field(default_factory=dict)  # extra fake_vehicle parameters
+    domain_id: int | None = None  # ROS_DOMAIN_ID of every node; None: inherited from this process
+
+    def environment(self) -> dict[str, str]:
+        """What every node of the graph gets on top of this process's environment."""
+        return {} if self.domain_id is None else {"ROS_DOMAIN_ID": str(self.domain_id)}
 
     def policy_parameters(self) -> dict[str, Any]:
         if self.policy in BASELINE_POLICIES:
@@ -111,9 +168,21 @@ class MissionOutcome:
     step_ms: float  # mean per step after the first
 
 
+class MissionStalled(RuntimeError):
+    """No step progress for the watchdog's limit (``step``: the last step seen; None before the first)."""
+
+    def __init__(self, stalled_s: float, step: int | None) -> None:
+        where = "before its first step" if step is None else f"at step {step}"
+        super().__init__(f"no step progress for {stalled_s:g} s (stalled {where})")
+        self.stalled_s = stalled_s
+        self.step = step
+
+
 _DONE = re.compile(r"mission (?P<id>\S+) (?P<how>done|aborted): (?P<steps>\d+) steps in (?P<wall>[0-9.]+) s "
                    r"\(first step (?P<first>[0-9.]+) ms, then (?P<per>[0-9.]+) ms/step\)")
 _BAG_CLOSED = re.compile(r"bag (?P<path>\S+) closed")
+_PROGRESS = re.compile(r"mission (?P<id>\S+) at step (?P<step>\d+)$")
+_RECORDING = re.compile(r"recording mission \S+ to (?P<path>\S+)")
 
 
 class MissionGraph:
@@ -121,10 +190,11 @@ class MissionGraph:
 
     def __init__(self, config: GraphConfig, group: ProcessGroup | None = None, echo: bool = False) -> None:
         self.config = config
-        self.group = group or ProcessGroup()
+        self.group = group or ProcessGroup(env=config.environment())
         self.echo = echo
         self.world: NodeProcess | None = None
         self.recorder: NodeProcess | None = None
+        self.step: int | None = None  # the last step the world node reported (wait_done)
 
     @property
     def nodes(self) -> list[dict[str, Any]]:
@@ -182,10 +252,39 @@ class MissionGraph:
                 raise UserInputError(f"{process.name}: {last}") from None
             raise RuntimeError(f"{process.name} did not start ({type(error).__name__}); last output: {last}") from None
 
-    def wait_done(self, timeout_s: float = 600.0) -> MissionOutcome:
-        """Wait for world_sim to finish the mission (and the recorder to close its bag)."""
+    def wait_done(self, timeout_s: float = 600.0, stall_s: float = 0.0) -> MissionOutcome:
+        """Wait for world_sim to finish the mission (and the recorder to close its bag).
+
+        TimeoutError after ``timeout_s`` in all; :class:`MissionStalled` when the world node reports no new
+        step for ``stall_s`` (0: no watchdog). ``self.step`` follows the mission meanwhile.
+        """
         assert self.world is not None, "start() first"
-        line = self.world.wait_for(_DONE, timeout_s)
+        started = last_progress = time.monotonic()
+        seen = 0
+        while True:
+            now = time.monotonic()
+            if now - started >= timeout_s:
+                raise TimeoutError(f"the mission did not finish within {timeout_s:g} s")
+            if stall_s > 0 and now - last_progress >= stall_s:
+                raise MissionStalled(stall_s, self.step)
+            left = timeout_s - (now - started)
+            if stall_s > 0:
+                left = min(left, stall_s - (now - last_progress))
+            try:
+                self.world.wait_for(r"mission \S+ (done|aborted): |mission \S+ at step \d+$", max(left, 0.01),
+                                    start=seen)
+            except TimeoutError:
+                continue
+            lines = self.world.lines()
+            for line in lines[seen:]:
+                if _DONE.search(line):
+                    return self._outcome(line)
+                progress = _PROGRESS.search(line)
+                if progress and (self.step is None or int(progress.group("step")) > self.step):
+                    self.step, last_progress = int(progress.group("step")), time.monotonic()
+            seen = len(lines)
+
+    def _outcome(self, line: str) -> MissionOutcome:
         match = _DONE.search(line)
         bag = None
         if self.recorder is not None:
@@ -194,6 +293,19 @@ class MissionGraph:
         return MissionOutcome(mission_id=match.group("id"), bag=bag, summary_line=line.strip(),
                               wall_s=float(match.group("wall")), first_step_ms=float(match.group("first")),
                               step_ms=float(match.group("per")))
+
+    def bag_path(self) -> Path | None:
+        """The bag the recorder opened for the mission (None: no recorder, or none opened yet)."""
+        if self.recorder is None:
+            return None
+        found = [m for m in map(_RECORDING.search, self.recorder.lines()) if m]
+        return Path(found[-1].group("path")) if found else None
+
+    def bag_closed(self) -> bool:
+        """Whether the recorder logged that it closed the bag of :meth:`bag_path`."""
+        bag = self.bag_path()
+        return bag is not None and any(
+            (m := _BAG_CLOSED.search(line)) and m.group("path") == str(bag) for line in self.recorder.lines())
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
         return self.group.terminate_all(timeout_s)

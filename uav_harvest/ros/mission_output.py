@@ -3,7 +3,8 @@
 Both own a mission and publish the same topics in the same way: the latched MissionDescription (and
 the static viewer topics), a WorldState per step (with the viewer markers and trajectories), a
 Transition per step, the final MissionMetrics and one summary log line, which
-:class:`uav_harvest.ros.graph.MissionGraph` waits for. So policy, safety_controller, learner and
+:class:`uav_harvest.ros.graph.MissionGraph` waits for (and, at most once a second while steps come,
+a progress line its watchdog follows). So policy, safety_controller, learner and
 recorder cannot tell which of the two runs the mission.
 """
 from __future__ import annotations
@@ -18,6 +19,9 @@ from uav_harvest.ros import convert, topics, viewer
 #: second, far more than a viewer draws, and each MarkerArray (with every trajectory) costs the world
 #: node's time on the mission's critical path.
 MARKERS_MAX_HZ = 10.0
+#: A progress line (``mission <id> at step <n>``) goes out at most this often (wall clock, s), on a step:
+#: what ``MissionGraph.wait_done``'s watchdog and the CLI's "interrupted at step N" follow.
+PROGRESS_PERIOD_S = 1.0
 
 
 class MissionOutput:
@@ -47,6 +51,7 @@ class MissionOutput:
             self.map_markers_pub = publisher(topics.MAP_MARKERS)
             self.markers_pub = publisher(topics.MARKERS)
         self.trajectories: list[list[tuple[float, float, float]]] = []
+        self.progress_logged = -float("inf")  # monotonic time of the last progress line
 
     def _now(self):
         return self.node.get_clock().now().to_msg()
@@ -75,6 +80,7 @@ class MissionOutput:
             self.markers_pub.publish(viewer.delete_all())
         self.trajectories = [[] for _ in range(scenario.num_uavs)]
         self.markers_sent = -float("inf")
+        self.progress_logged = -float("inf")
 
     def publish_state(
         self,
@@ -96,8 +102,11 @@ class MissionOutput:
             if not self.trajectories[uav.id] or self.trajectories[uav.id][-1] != point:
                 self.trajectories[uav.id].append(point)
         self.state_pub.publish(message)
+        now = time.monotonic()
+        if now - self.progress_logged >= PROGRESS_PERIOD_S:
+            self.progress_logged = now
+            self.node.get_logger().info(f"mission {mission_id} at step {message.step}")
         if self.viewer_enabled:
-            now = time.monotonic()
             if message.done or now - self.markers_sent >= self.markers_period_s:
                 self.markers_sent = now
                 self.markers_pub.publish(viewer.mission_markers(message, self.trajectories, cell_size, stamp))

@@ -255,12 +255,19 @@ def start_node(executable: str, *, params_file: str | Path | None = None,
 
 
 class ProcessGroup:
-    """Nodes started together and stopped together (in reverse order), e.g. one mission's graph."""
+    """Nodes started together and stopped together (in reverse order), e.g. one mission's graph.
 
-    def __init__(self) -> None:
+    ``env`` is laid over this process's environment for every node the group starts (e.g. the graph's
+    ``ROS_DOMAIN_ID``); an ``env`` given to :meth:`start` wins over both.
+    """
+
+    def __init__(self, env: Mapping[str, str] | None = None) -> None:
         self.processes: list[NodeProcess] = []
+        self.env = dict(env or {})
 
     def start(self, executable: str, **kwargs) -> NodeProcess:
+        if self.env:
+            kwargs["env"] = {**os.environ, **self.env, **(kwargs.get("env") or {})}
         process = start_node(executable, **kwargs)
         self.processes.append(process)
         return process
