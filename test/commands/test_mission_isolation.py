@@ -84,26 +84,21 @@ def test_three_missions_started_at_once_each_give_their_solo_results(tmp_path):
         own_bag(together[seed], seed)
 
 
-def realtime_config(tmp_path: Path, rate_hz: float) -> Path:
-    """The bundled params with world_sim stepping in real time: a mission that lasts long enough to stop."""
-    params = yaml.safe_load(CONFIG.read_text())
-    params["/**/world_sim"]["ros__parameters"].update(mode="realtime", rate_hz=rate_hz)
-    path = tmp_path / "realtime.yaml"
-    path.write_text(yaml.safe_dump(params))
-    return path
-
-
 def start_stepping(args: list[str]) -> tuple[subprocess.Popen, list[int], list[str]]:
-    """Start the CLI; return once world_sim has reported a step past 0 (the process, its node PIDs, the output)."""
+    """Start the CLI; return once world_sim has reported a step past 0 and the recorder records (the process,
+    its node PIDs, the output)."""
     process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     pids, seen = [], []
+    stepping = recording = False
     deadline = time.monotonic() + 120
     for line in process.stdout:
         seen.append(line)
         if line.startswith("started "):
             pids = [int(part.split("(")[1].rstrip("),\n")) for part in line.split(": ", 1)[1].split(", ")]
         step = re.search(r"mission \S+ at step (\d+)$", line.rstrip())
-        if pids and step and int(step.group(1)) > 0:
+        stepping = stepping or bool(step and int(step.group(1)) > 0)
+        recording = recording or "[recorder]" in line and "recording mission" in line
+        if pids and stepping and recording:
             return process, pids, seen
         assert time.monotonic() < deadline, "".join(seen[-30:])
     raise AssertionError("the CLI ended before stepping:\n" + "".join(seen[-30:]))
@@ -111,22 +106,22 @@ def start_stepping(args: list[str]) -> tuple[subprocess.Popen, list[int], list[s
 
 def test_sigterm_says_where_the_mission_was_exits_143_and_leaves_no_node(tmp_path):
     args = [*CLI, "mission", "--uavs", "2", "--devices", "4", "--flight-time", "200", "--policy", "greedy",
-            "--config", str(realtime_config(tmp_path, 5.0)), "--bag", str(tmp_path / "bags"), "--verbose"]
+            "--rate", "5", "--bag", str(tmp_path / "bags"), "--verbose"]
     process, pids, seen = start_stepping(args)
     assert len(pids) == 5
     process.send_signal(signal.SIGTERM)
     rest, _ = process.communicate(timeout=60)
     output = "".join(seen) + rest
     assert process.returncode == 143, output[-3000:]
-    assert re.search(r"interrupted \(SIGTERM\) at step \d+: every node process stopped, bag \S+ closed", output)
+    where = re.search(r"interrupted \(SIGTERM\) at step (\d+): every node process stopped, bag \S+ closed", output)
+    assert where and int(where.group(1)) > 0, output[-3000:]  # the step it had reached, not the last one it read
     time.sleep(0.5)
     assert not [pid for pid in pids if alive(pid)], "node processes outlived the CLI"
 
 
 def test_a_stalled_mission_is_ended_by_the_watchdog_with_its_bag_closed(tmp_path):
     args = [*CLI, "mission", "--uavs", "1", "--devices", "3", "--flight-time", "200", "--policy", "greedy",
-            "--config", str(realtime_config(tmp_path, 5.0)), "--bag", str(tmp_path / "bags"), "--verbose",
-            "--stall-timeout", "4"]
+            "--rate", "5", "--bag", str(tmp_path / "bags"), "--verbose", "--stall-timeout", "4"]
     process, pids, seen = start_stepping(args)
     os.kill(pids[1], signal.SIGKILL)  # the safety controller: world_sim holds the mission, no step comes
     rest, _ = process.communicate(timeout=90)

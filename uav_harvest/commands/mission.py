@@ -76,6 +76,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"{RETURN_RESERVE_RULE}; -1: off (default: the return a learned policy was trained "
         "with, recorded in its file, else the params file's return_reserve)",
     )
+    parser.add_argument("--rate", type=float, metavar="HZ",
+                        help="world_sim steps in real time at HZ steps per second (its realtime mode), e.g. to "
+                             "watch a mission; default: lockstep, as fast as the graph answers")
     parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     parser.add_argument(
         "--stall-timeout", type=float, default=None, metavar="S",
@@ -139,6 +142,8 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
     check_return_reserve(args.return_reserve)
+    if getattr(args, "rate", None) is not None and not 0.0 < args.rate < float("inf"):
+        raise UserInputError(f"--rate must be a number of steps per second > 0, got {args.rate:g}")
     if getattr(args, "stall_timeout", None) is not None and args.stall_timeout < 0:
         raise UserInputError(f"--stall-timeout must not be negative, got {args.stall_timeout:g}")
     for name in ("flight_time", "data", "seed"):
@@ -226,9 +231,10 @@ def _fly(graph: MissionGraph, args: argparse.Namespace, say) -> tuple[Any, int |
         return graph.wait_done(args.timeout, stall_s=stall_s), None, ""
     except (_Interrupted, KeyboardInterrupt) as error:
         signum = error.signum if isinstance(error, _Interrupted) else signal.SIGINT
-        where = "before the first step" if graph.step is None else f"at step {graph.step}"
         _catch_signals(signal.SIG_IGN)
-        graph.stop()
+        graph.stop()  # its output is complete then: where the mission was is read from all of it
+        step = graph.reported_step()
+        where = "before the first step" if step is None else f"at step {step}"
         return None, SIGNAL_EXIT_CODES[signum], (
             f"interrupted ({signal.Signals(signum).name}) {where}: every node process stopped"
             + _bag_note(graph))
@@ -277,6 +283,7 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
         scenario_file=scenario_file,
         return_reserve=args.return_reserve,
         domain_id=args.domain,
+        world_parameters={} if args.rate is None else {"mode": "realtime", "rate_hz": float(args.rate)},
     )
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     source = {
@@ -300,7 +307,7 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
         print(message, file=sys.stderr)
         if args.json:
             print(json.dumps({"status": "interrupted" if code != STALLED_EXIT_CODE else "stalled",
-                              "step": graph.step, "domain_id": args.domain, "exit_code": code,
+                              "step": graph.reported_step(), "domain_id": args.domain, "exit_code": code,
                               "bag": str(graph.bag_path()) if graph.bag_path() else None, "nodes": graph.nodes}))
         return code
     nodes = graph.nodes

@@ -294,6 +294,14 @@ class MissionGraph:
                               wall_s=float(match.group("wall")), first_step_ms=float(match.group("first")),
                               step_ms=float(match.group("per")))
 
+    def reported_step(self) -> int | None:
+        """The last step the world node has logged so far (all its output, also what ``wait_done`` has not
+        read yet, e.g. after a signal interrupted it); None before the first."""
+        if self.world is None:
+            return self.step
+        steps = [int(m.group("step")) for m in map(_PROGRESS.search, self.world.lines()) if m]
+        return max([*steps, *([self.step] if self.step is not None else [])], default=None)
+
     def bag_path(self) -> Path | None:
         """The bag the recorder opened for the mission (None: no recorder, or none opened yet)."""
         if self.recorder is None:
