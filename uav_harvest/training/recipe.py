@@ -316,19 +316,24 @@ class RecipeRun:
         with open(self.out / RECIPE_LOG, "a") as log:
             log.write(json.dumps({"recipe": self.recipe.name, "map": self.grid_map.name, **line}) + "\n")
 
+    def phase_sessions(self) -> list[dict]:
+        """The phase lines of OUT/run_log.jsonl (a line that does not parse, e.g. cut by a crash, is skipped)."""
+        log = self.out / RECIPE_LOG
+        sessions = []
+        for text in log.read_text().splitlines() if log.is_file() else []:
+            try:
+                line = json.loads(text)
+            except ValueError:
+                continue
+            if line.get("event") == "phase":
+                sessions.append(line)
+        return sessions
+
     def measured_steps_per_s(self) -> float | None:
         """Online mission steps per wall second over the recipe's phase sessions so far (for the ETA)."""
-        steps, wall = 0, 0.0
-        log = self.out / RECIPE_LOG
-        if log.is_file():
-            for text in log.read_text().splitlines():
-                try:
-                    line = json.loads(text)
-                except ValueError:
-                    continue
-                if line.get("event") == "phase" and line.get("steps_end", 0) > line.get("steps_start", 0):
-                    steps += line["steps_end"] - line["steps_start"]
-                    wall += line.get("wall_s", 0.0)
+        online = [line for line in self.phase_sessions() if line.get("steps_end", 0) > line.get("steps_start", 0)]
+        steps = sum(line["steps_end"] - line["steps_start"] for line in online)
+        wall = sum(line.get("wall_s", 0.0) for line in online)
         return steps / wall if steps and wall > 0 else None
 
     def steps_left(self) -> int:
@@ -514,13 +519,9 @@ class RecipeRun:
 
     def _recipe_record(self) -> dict:
         """What the shipped metadata says of the recipe: its phases and their cost from the phase log."""
-        cpu_s = wall_s = 0.0
-        log = self.out / RECIPE_LOG
-        for text in log.read_text().splitlines() if log.is_file() else []:
-            line = json.loads(text)
-            if line.get("event") == "phase":
-                cpu_s += line.get("cpu_s", 0.0)
-                wall_s += line.get("wall_s", 0.0)
+        sessions = self.phase_sessions()
+        cpu_s = sum(line.get("cpu_s", 0.0) for line in sessions)
+        wall_s = sum(line.get("wall_s", 0.0) for line in sessions)
         return {
             "name": self.recipe.name,
             "phases": [phase.__dict__ for phase in self.recipe.phases],
