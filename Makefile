@@ -9,6 +9,11 @@ PIP := $(PY) -m pip --disable-pip-version-check -q
 # UAV_HARVEST_NETWORK=1, see docs/install.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 PYTEST_ARGS ?=
+#: Test processes (pytest-xdist; 0 = one process). Each test file stays on one worker (--dist loadfile,
+#: so its module fixtures start once) and each module reserves a DDS domain of its own (test/conftest.py).
+#: The graph tests mostly wait on processes and timers, so two workers pay off even on two cores.
+PYTEST_WORKERS ?= 2
+XDIST_ARGS := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
 STAMP_VENV := $(VENV)/.stamp-venv
 STAMP_DEPS := $(VENV)/.stamp-deps
@@ -64,7 +69,7 @@ $(STAMP_PKG): $(STAMP_MSGS) setup.py setup.cfg package.xml scripts/install_layou
 	@echo "setup done: $(VENV)/bin/uav-harvest"
 
 test: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST_ARGS) $(PYTEST_ARGS)
 
 # The same numbers on another CPU's code path: float64 log2/power/exp differ in the last bit between
 # numpy's AVX-512 and AVX2 kernels, so results must hold within tolerance on either (docs/bags.md).
@@ -72,7 +77,7 @@ test-simd: setup
 	@features="$$($(PY) scripts/npy_other_simd.py)"; \
 	if [ -z "$$features" ]; then echo "test-simd: numpy runs its baseline path only here; nothing to switch"; \
 	else echo "test-simd: NPY_DISABLE_CPU_FEATURES=\"$$features\""; \
-	NPY_DISABLE_CPU_FEATURES="$$features" $(PY) -m pytest $(PYTEST_ARGS) $(SIMD_TESTS); fi
+	NPY_DISABLE_CPU_FEATURES="$$features" $(PY) -m pytest $(XDIST_ARGS) $(PYTEST_ARGS) $(SIMD_TESTS); fi
 
 lint: setup
 	$(VENV)/bin/ruff check uav_harvest test scripts launch

@@ -1,9 +1,11 @@
 """Test-session settings shared by every test: loopback-only DDS, a private ROS domain, a private cache."""
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -12,28 +14,40 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import uav_harvest  # noqa: F401  (pins ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST for this process and its children)
+from uav_harvest.ros.graph import mission_domain
 
-# A domain of our own per test session, so parallel runs (two clones, CI beside a developer) never
-# cross-talk. Fast DDS accepts 0..232 on Linux; stay in 1..101 so participant ports fit.
-os.environ["ROS_DOMAIN_ID"] = os.environ.get("UAV_HARVEST_TEST_DOMAIN_ID") or str(random.SystemRandom().randint(1, 101))
+# A domain of our own per test module, so parallel runs (two clones, CI beside a developer, pytest-xdist's
+# workers) never cross-talk. Fast DDS accepts 0..232 on Linux; stay in 1..101 so participant ports fit.
+_PINNED_DOMAIN = os.environ.get("UAV_HARVEST_TEST_DOMAIN_ID")
+os.environ["ROS_DOMAIN_ID"] = _PINNED_DOMAIN or str(random.SystemRandom().randint(1, 101))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("UAV_HARVEST_NETWORK", None)
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
-_SESSION_DOMAIN = int(os.environ["ROS_DOMAIN_ID"])
 _modules_seen = 0
+
+
+@contextlib.contextmanager
+def _module_domain() -> Iterator[int]:
+    """A pinned start (UAV_HARVEST_TEST_DOMAIN_ID) counts up one domain a module; otherwise a free domain
+    is reserved by domain_coordinator's port lock for the module's lifetime, the way the CLI reserves one
+    for each mission graph, so no other worker, clone or mission on this machine can take it meanwhile."""
+    global _modules_seen
+    _modules_seen += 1
+    if _PINNED_DOMAIN:
+        yield (int(_PINNED_DOMAIN) - 2 + _modules_seen) % 101 + 1
+        return
+    with mission_domain() as domain:
+        yield domain
 
 
 @pytest.fixture(autouse=True, scope="module")
 def domain_per_module():
-    """Each test module gets the next DDS domain (1..101, starting at the session's): nodes a test
-    module starts, and the DDS state they leave behind (a killed participant, shared-memory ports),
-    never meet the next module's graph. Module-scoped, so module fixtures start in the same domain."""
-    global _modules_seen
-    domain = (_SESSION_DOMAIN - 1 + _modules_seen) % 101 + 1
-    _modules_seen += 1
-    with pytest.MonkeyPatch.context() as patch:
+    """Each test module runs in a DDS domain of its own: nodes a test module starts, and the DDS state
+    they leave behind (a killed participant, shared-memory ports), never meet another module's graph.
+    Module-scoped, so module fixtures start in the same domain."""
+    with _module_domain() as domain, pytest.MonkeyPatch.context() as patch:
         patch.setenv("ROS_DOMAIN_ID", str(domain))
         yield domain
 
