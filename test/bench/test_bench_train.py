@@ -17,7 +17,7 @@ def test_bench_train_json_keys(capsys):
         torch.set_num_threads(threads)
     assert code == 0
     report = json.loads(capsys.readouterr().out)
-    for key in ("updates_per_s", "loop_steps_per_s", "loop_ratio"):
+    for key in ("updates_per_s", "loop_steps_per_s", "loop_ratio", "update_cpu_ms"):
         assert report[key] > 0
     assert report["loop_ratio"] == report["loop_steps_per_s"] / report["updates_per_s"]
     assert report["prefill_transitions"] == 200 and report["map"] == "manhattan32"

@@ -15,6 +15,16 @@ that bursts of load from other processes on the machine hit both alike and do no
 (``--prefill``, not timed). ``loop_ms_per_step`` breaks the loop's mean time down. Last, the Adam step
 alone, the fused implementation the agent uses against torch's per-tensor loop, alternately on the
 same gradients (``adam_speedup``).
+
+``update_cpu_ms`` is the process's CPU time (all threads) of one pure update. With as many of torch's
+OpenMP threads as cores (libgomp spins in full while it manages no more threads than cores) and the
+machine busy with other processes, the threads spin-wait at every parallel region, and an update in the
+main thread takes several times its single-thread time, its CPU time alike (measured in
+docs/benchmarks.md, "train --ros against the in-process trainer"). A learner node's update runs in a
+worker thread, where libgomp manages more threads than cores and throttles the spinning, so it does not
+show this: that was why the two were once measured 5-6x apart.
+
+``--ros`` runs :mod:`uav_harvest.bench.train_ros` instead: the in-process loop against ``train --ros``.
 """
 from __future__ import annotations
 
@@ -26,12 +36,16 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from uav_harvest.bench import train_ros
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import LearningConfig
 from uav_harvest.sim.maps import load_map
 from uav_harvest.training.trainer import Trainer
 
 TARGET_LOOP_RATIO = 0.85
+ITERATIONS, BATCH_SIZE, THREADS = 100, 128, 2
+#: Torch threads of --ros (in-process loop and learner): 2 cores shared with the simulator processes.
+ROS_THREADS = 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,12 +56,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Measure the pure DDQN update rate (one update of a batch on pre-built network inputs) and "
             "the full training loop's rate (mission steps/s with simulator, observations, replay and one "
             f"update per step) on the map's network, and their ratio (target >= {TARGET_LOOP_RATIO}). "
-            "Both are timed alternately (medians); the replay memory is pre-filled with random actions first."
+            "Both are timed alternately (medians); the replay memory is pre-filled with random actions first. "
+            "With --ros instead: the in-process trainer's loop against `uav-harvest train --ros`, per-process and "
+            "composed, from one run (see below). The CPU time per update (update_cpu_ms) shows torch's OpenMP "
+            "threads spin-waiting: on a loaded machine, more threads than free cores in the main thread make "
+            "an update several times slower, and its CPU time several times its single-thread CPU time."
         ),
     )
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (default: %(default)s)")
-    parser.add_argument("--iterations", type=int, default=100,
-                        help="timed pure updates and timed loop steps, alternating (default: %(default)s)")
+    parser.add_argument("--iterations", type=int, default=None,
+                        help=f"timed pure updates and timed loop steps, alternating (default: {ITERATIONS})")
     parser.add_argument(
         "--warmup", type=int, default=3, help="untimed updates and loop steps first (default: %(default)s)"
     )
@@ -57,17 +75,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=2000,
         help="replay transitions pre-filled with random actions (default: %(default)s)",
     )
-    parser.add_argument("--batch-size", type=int, default=128, help="minibatch size (default: %(default)s)")
+    parser.add_argument("--batch-size", type=int, default=None, help=f"minibatch size (default: {BATCH_SIZE})")
     parser.add_argument(
-        "--parallel-missions", type=int, default=1, help="missions stepped together in the loop (default: %(default)s)"
+        "--parallel-missions", type=int, default=None, help="missions stepped together in the loop (default: 1)"
     )
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help=f"torch CPU threads (default: {THREADS}; {ROS_THREADS} with --ros, for the learner node too)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="run seed (default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    train_ros.add_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.threads is None:
+        args.threads = ROS_THREADS if args.ros else THREADS
+    if args.ros:
+        return train_ros.run(args)
+    given = [f"--{name}" for name in train_ros.ROS_OPTIONS if getattr(args, name) is not None]
+    if given:
+        raise UserInputError(f"{', '.join(given)}: only with --ros")
+    for name, default in (("iterations", ITERATIONS), ("batch_size", BATCH_SIZE), ("parallel_missions", 1)):
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     for name in ("iterations", "prefill", "batch_size", "parallel_missions", "threads"):
         if getattr(args, name) < 1:
             raise UserInputError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
@@ -99,9 +133,12 @@ def run(args: argparse.Namespace) -> int:
     clock = time.perf_counter
     missions = args.parallel_missions
 
+    update_cpu_seconds: list[float] = []
+
     def pure_update(index: int) -> float:
-        started = clock()
+        started, cpu = clock(), time.process_time()
         trainer.agent.update(batches[index % len(batches)])
+        update_cpu_seconds.append(time.process_time() - cpu)  # every thread of the process
         return clock() - started
 
     def loop_step() -> float:
@@ -114,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
         loop_step()
     for name in trainer.timings:
         trainer.timings[name] = 0.0
+    update_cpu_seconds.clear()
     update_seconds, loop_seconds = [], []
     for index in tqdm(range(args.iterations), desc="bench train", unit="pair", disable=args.json, leave=False):
         update_seconds.append(pure_update(index))
@@ -135,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
         "prefill_s": prefill_seconds,
         "updates_per_s": updates_per_s,
         "update_ms": 1e3 * update_median,
+        "update_cpu_ms": 1e3 * float(np.median(update_cpu_seconds)),
         "loop_steps_per_s": loop_steps_per_s,
         "loop_ms_per_mission_step": 1e3 * loop_median / missions,
         "loop_ratio": loop_steps_per_s / updates_per_s,
@@ -152,7 +191,8 @@ def run(args: argparse.Namespace) -> int:
             f"map {report['map']}: batch {args.batch_size}, {args.threads} torch threads, "
             f"{missions} parallel mission(s), {args.iterations} alternating iterations (medians)"
         )
-        print(f"  pure update:    {updates_per_s:8.1f} updates/s ({report['update_ms']:.1f} ms)")
+        print(f"  pure update:    {updates_per_s:8.1f} updates/s ({report['update_ms']:.1f} ms, "
+              f"CPU {report['update_cpu_ms']:.1f} ms in all threads)")
         print(
             f"  training loop:  {loop_steps_per_s:8.1f} mission steps/s, 1 update each "
             f"({report['loop_ms_per_mission_step']:.1f} ms)"
