@@ -1,6 +1,6 @@
 """Mission bags: rosbag2 (Jazzy) bag directories of MCAP files with ros2msg schemas and CDR messages.
 
-``mcap_writer`` writes them crash-safely (the recorder node uses it), ``layout`` finds a bag's files
+``mcap_writer`` writes them crash-safely (the recorder's ``writer_thread`` uses it), ``layout`` finds a bag's files
 and refuses broken ones, ``reader`` reads them with rosbags, ``repair`` recovers a bag whose recorder
 died, ``info`` describes a bag, ``resim`` re-simulates a recorded mission (exactly in its discrete state,
 within a stated tolerance in its continuous values), ``metrics`` recomputes its metrics, ``experience``

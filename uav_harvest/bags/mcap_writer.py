@@ -14,7 +14,7 @@ reads back with a non-seeking reader, and ``uav-harvest bag repair`` rewrites it
 and index a seeking reader (rosbags) needs. The directory layout rewrites ``metadata.yaml`` after
 every flush (atomically), so it always describes exactly the flushed messages; with ``fsync`` that
 rewrite is fsynced too, without it (the default) it is atomic for a killed process but costs no fsync
-of its own on the recorder's thread (the bag's open, close and final metadata.yaml always are).
+of its own on the recorder's writer thread (the bag's open, close and final metadata.yaml always are).
 """
 from __future__ import annotations
 
@@ -324,7 +324,7 @@ class Rosbag2BagWriter(McapBagWriter):
         write_metadata_yaml(self.directory, self.information(), durable=durable)
 
     def _after_flush(self) -> None:
-        # Every flush_period_s on the recorder's thread: fsynced only where the bag asks for fsync.
+        # Every flush_period_s on the recorder's writer thread: fsynced only where the bag asks for fsync.
         self._write_metadata_yaml(durable=self.fsync)
 
     def _before_finish(self) -> None:
@@ -345,10 +345,13 @@ class Rosbag2BagWriter(McapBagWriter):
 
 
 def recording_status(stats: WriteStatistics | None, *, bag: str, dropped: int, buffered: int, lag_s: float,
-                     free_mb: float, min_free_mb: float, failure: str = "") -> Status:
+                     free_mb: float, min_free_mb: float, failure: str = "", queued: int = 0,
+                     left_out: int = 0) -> Status:
     """The recorder's ``bag`` diagnostic. ``stats`` of the open bag (None: no bag open); ``dropped``:
     messages lost since the bag opened (the buffer of a bag still to open was full, or the bag was
-    abandoned); ``lag_s``: how late the recorder's executor ran its last periodic callback.
+    abandoned); ``lag_s``: how late the recorder's executor ran its last periodic callback; ``queued``:
+    items waiting for the recorder's writer thread; ``left_out``: messages of other missions kept out of
+    the bag since it opened (another graph in the domain, stragglers: not a problem of the recording).
 
     ERROR: ``failure`` (the bag was abandoned after a failed write, or a mission could not be recorded);
     WARN: messages dropped, a lag over :data:`RECORDER_LAG_WARN_S`, or less than twice ``min_free_mb``
@@ -357,7 +360,8 @@ def recording_status(stats: WriteStatistics | None, *, bag: str, dropped: int, b
     items = values(bag=bag or "(none)", messages=0 if stats is None else stats.written,
                    bytes=0 if stats is None else stats.written_bytes,
                    unflushed_messages=0 if stats is None else stats.written - stats.flushed,
-                   dropped=dropped, buffered=buffered, lag_s=lag_s, free_mb=free_mb)
+                   dropped=dropped, buffered=buffered, queued=queued, other_missions_left_out=left_out,
+                   lag_s=lag_s, free_mb=free_mb)
     if failure:
         return Status("bag", Level.ERROR, failure, items)
     problems = []

@@ -21,12 +21,14 @@ from collections.abc import Sequence
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import run_node, uav_id_from_namespace
 from uav_harvest.policy.per_uav import UAV_POLICIES, DecisionLatency, UavPolicy, random_action
 from uav_harvest.ros import convert, topics
-from uav_harvest.ros.clock import not_before
+from uav_harvest.ros.cdr import WorldStateView, read_world_state
+from uav_harvest.ros.clock import not_before, stamp_msg
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
@@ -61,8 +63,9 @@ class PolicyNode(Node):
                                                  topics.ACTION_REQUEST.qos())
         self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
                                  self._on_mission, topics.MISSION.qos())
+        # Raw: the few fields a decision needs are read from the bytes (uav_harvest.ros.cdr), not the whole message.
         self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
-                                 self._on_state, topics.WORLD_STATE.qos(depth=1))
+                                 self._on_state_bytes, topics.WORLD_STATE.qos(depth=1), raw=True)
         self.mission_id = ""
         self.waiting_state = None
         self.unanswered = None  # a state that came while the policy had no network yet
@@ -111,26 +114,28 @@ class PolicyNode(Node):
             state, self.waiting_state = self.waiting_state, None
             self._on_state(state)
 
-    def _on_state(self, message) -> None:
+    def _on_state_bytes(self, data: bytes) -> None:
+        self._on_state(read_world_state(data, lambda raw: deserialize_message(raw, topics.WORLD_STATE.msg_type)))
+
+    def _on_state(self, message: WorldStateView) -> None:
         self.world_watch.heard()
         if message.mission_id != self.mission_id:
             self.waiting_state = message  # the description is on its way
             return
         if message.done or (message.mission_id, message.step) == self.answered:
             return
-        mine = [u for u in message.uavs if u.id == self.uav_id]
-        if not mine or mine[0].status != UavStatus.FLYING:
+        if message.uav_status(self.uav_id) != UavStatus.FLYING:
             return
         if not self.policy.ready:
             self.unanswered = message
             return
         started = time.perf_counter()
-        action, q_values = self.policy.decide(convert.world_state_from_msg(message), self.uav_id)
+        action, q_values = self.policy.decide(message.batch(), self.uav_id)
         self.latency.add(time.perf_counter() - started)
         request = ActionRequest(mission_id=message.mission_id, step=message.step, uav_id=self.uav_id,
                                 action=int(action), q_values=np.asarray(q_values, dtype=np.float32),
                                 policy_version=int(self.policy.version), policy_kind=self.policy.kind)
-        request.header.stamp = not_before(self, message.header.stamp)  # sim time: the state's step at least
+        request.header.stamp = not_before(self, stamp_msg(message.stamp))  # sim time: the state's step at least
         request.header.frame_id = topics.FRAME_ID
         self.request_pub.publish(request)
         self.answered = (message.mission_id, int(message.step))

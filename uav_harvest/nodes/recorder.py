@@ -12,10 +12,23 @@ ros2msg schemas and the offered QoS of each topic, in zstd chunks of at most ``c
 
 Crash safety: every ``flush_period_s`` (and whenever a chunk is full) the open chunk is written and
 the file flushed, and metadata.yaml is rewritten to match; a recorder killed with SIGKILL loses at
-most the messages of the last ``flush_period_s``, and ``uav-harvest bag repair`` restores the summary.
-A destination that cannot be written, or with less than ``min_free_mb`` free, stops the node at start
-(exit code 2, one line); one that fills up later ends that bag (the error is logged, the bag is left
-for repair) without stopping the node.
+most the messages of the last ``flush_period_s`` (and what still waited in the writer thread's queue),
+and ``uav-harvest bag repair`` restores the summary. A destination that cannot be written, or with
+less than ``min_free_mb`` free, stops the node at start (exit code 2, one line); one that fills up
+later ends that bag (the error is logged, the bag is left for repair) without stopping the node.
+
+Writer thread: the subscription callbacks only read a message's stamp and mission from its bytes and
+queue it; opening, writing, the viewer frames, flushes and closing run on a thread of the recorder's own
+(:mod:`uav_harvest.bags.writer_thread`, bounded queue, same content and order), so in a composed graph
+the step's thread does not wait for them. Shutdown (SIGINT/SIGTERM too) drains the queue and closes the bag.
+
+Missions: a bag holds only its own mission's messages. Of every type with a ``mission_id``
+(:mod:`uav_harvest.ros.mission_id`, read from the CDR bytes) the messages of another mission (another
+graph in the same ROS domain, a straggler of the last mission) are left out and counted
+(``other_missions_left_out`` in /diagnostics, ``; M messages of other missions left out`` in the
+closing line); those of a mission not yet described are held for the next bag, whose first messages
+can overtake its description. Types without a mission (/clock, /tf, /map_grid, ...) go into the open
+bag as they come.
 
 Timeline: every message is logged at its own stamp (the header's, read from the CDR bytes; the node's
 clock for a type without one), so in a simulated graph a bag's timeline is mission time
@@ -35,18 +48,21 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 
 from uav_harvest.bags.destination import check_destination, free_megabytes, fresh_bag_path, safe_bag_name
-from uav_harvest.bags.mcap_writer import Rosbag2BagWriter, recording_status
+from uav_harvest.bags.mcap_writer import recording_status
 from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
+from uav_harvest.bags.writer_thread import BagWriterThread, OpenBag, QueuedMessage
 from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics, viewer
 from uav_harvest.ros.clock import steady_timer, time_ns
 from uav_harvest.ros.diagnostics import Diagnostics
+from uav_harvest.ros.mission_id import has_mission_id, mission_id_of
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
 
@@ -56,11 +72,29 @@ DESCRIPTION = "Records every mission topic to a crash-safe rosbag2 (MCAP) bag, o
 READER_DEPTH = 1000
 #: Messages kept while no bag is open (e.g. latched topics that arrive before the description).
 MAX_BUFFERED = 10_000
+#: Messages of a mission not yet described kept while another bag is open: the next mission's first
+#: messages can overtake its description (other readers); beyond this many they are left out.
+MAX_HELD_FOR_NEXT = 1000
 #: After the mission's metrics, the bag closes once no message came for this many seconds: the
 #: messages still in flight (a lagging recorder's backlog) go into it, not into the next one.
 CLOSE_QUIET_S = 1.0
 #: ... but at most this long after the metrics (a graph that keeps talking, e.g. a learner's topics).
 CLOSE_WAIT_MAX_S = 5.0
+
+
+@dataclass
+class FrameDrawer:
+    """viewer_frames: the MarkerArray of each world state of one mission, at the state's time (called on
+    the writer thread, in step order)."""
+
+    track: viewer.MarkerTrack
+    topic: str
+
+    def __call__(self, data: bytes, log_time_ns: int) -> QueuedMessage:
+        state = deserialize_message(data, topics.WORLD_STATE.msg_type)
+        self.track.add(state)
+        markers = self.track.frame(state, state.header.stamp)
+        return QueuedMessage(self.topic, topics.MARKERS, serialize_message(markers), log_time_ns)
 
 
 class Recorder(Node):
@@ -73,16 +107,19 @@ class Recorder(Node):
         self.directory = check_destination(Path(str(self.params["path"])), self.min_free_mb, "bag directory")
         self.chunk_size = int(self.params["chunk_size"])
         self.fsync = bool(self.params["fsync"])
-        self.writer: Rosbag2BagWriter | None = None
+        logger = self.get_logger()
+        self.writer = BagWriterThread(info=logger.info, error=logger.error)
+        self.recording = False  # a bag of self.mission_id is open (on the writer thread)
         self.bag_path: Path | None = None
         self.mission_id = ""
-        self.buffer: list[tuple[str, object, bytes, int]] = []
+        self.buffer: list[QueuedMessage] = []  # no bag open; or the held messages of a mission to come
         self.close_timer = None
         self.close_requested_ns = 0  # when the metrics asked to close the open bag (monotonic)
         self.last_received_ns = 0  # monotonic
         self.viewer_frames = bool(self.params["viewer_frames"])
-        self.track: viewer.MarkerTrack | None = None  # viewer_frames: the open bag's mission
         self.specs = topics.RECORDED if self.viewer_frames else topics.TOPICS
+        #: spec -> its message type if that carries a mission_id (only the open bag's mission goes into it)
+        self.mission_typed = {spec: spec.msg_type if has_mission_id(spec.msg_type) else None for spec in self.specs}
         self.finished: dict[str, None] = {}  # missions whose metrics arrived (ordered, bounded)
         self.recorded: dict[str, object] = {}
         for spec in self.specs:
@@ -98,6 +135,7 @@ class Recorder(Node):
                                           while_lost="closing the open bag and waiting for it",
                                           on_lost=self._on_world_lost)
         self.dropped = 0  # /diagnostics: messages lost since the last bag opened
+        self.left_out = 0  # ... and messages of other missions kept out of it
         self.failure = ""  # ... and why the last mission's recording failed
         self.diagnostics = Diagnostics(self)
         self.diagnostics.add(self._diagnostics)
@@ -114,71 +152,51 @@ class Recorder(Node):
             spec.qos(depth=READER_DEPTH), raw=True)
 
     def _on_raw(self, spec, topic: str, data: bytes) -> None:
+        """Only reads the stamp and mission from the bytes; the writer thread does the rest."""
         if spec is topics.WORLD_STATE:
             self.world_watch.heard()
         self.last_received_ns = time.monotonic_ns()
         received = spec.stamp_ns(data)  # the message's own (mission) time
         if received is None:
             received = self.get_clock().now().nanoseconds
-        if self.writer is None:
+        msg_type = self.mission_typed[spec]
+        mission = None if msg_type is None else mission_id_of(data, msg_type)
+        message = QueuedMessage(topic, spec, data, received, mission)
+        if not self.recording:
             if len(self.buffer) < MAX_BUFFERED:
-                self.buffer.append((topic, spec, data, received))
+                self.buffer.append(message)
             else:
                 self.dropped += 1
-            return
-        self._write(topic, spec, data, received)
+        elif mission is None or mission == self.mission_id:
+            self.writer.write(message)
+        else:
+            self._leave_out(message)
 
-    def _write(self, topic: str, spec, data: bytes, received: int) -> None:
-        try:
-            self.writer.add_topic(topic, spec.type_name, spec.qos_spec.rosbag2_yaml())
-            self.writer.write_serialized(topic, data, log_time_ns=received)
-            if spec is topics.WORLD_STATE and self.track is not None:
-                self._draw_frame(data, received)
-        except OSError as error:
-            self._give_up(error)
-
-    def _draw_frame(self, data: bytes, log_time_ns: int) -> None:
-        """viewer_frames: the MarkerArray of a world state of the open bag's mission, at the state's time."""
-        state = deserialize_message(data, topics.WORLD_STATE.msg_type)
-        if state.mission_id != self.mission_id:
-            return
-        self.track.add(state)
-        self._write_markers(self.track.frame(state, state.header.stamp), log_time_ns)
-
-    def _write_markers(self, markers, log_time_ns: int) -> None:
-        topic = topics.MARKERS.topic(sim_namespace=self.sim_ns)
-        self.writer.add_topic(topic, topics.MARKERS.type_name, topics.MARKERS.qos_spec.rosbag2_yaml())
-        self.writer.write_serialized(topic, serialize_message(markers), log_time_ns=log_time_ns)
-
-    def _give_up(self, error: OSError) -> None:
-        """A write failed (disk full, device gone): end this bag as it is; repair recovers it."""
-        self.get_logger().error(f"cannot write bag {self.bag_path}: {error.strerror or error}; this mission's "
-                                f"recording stops here (`uav-harvest bag repair {self.bag_path}` recovers it)")
-        if self.writer is not None:
-            self.writer.abandon()
-        self.writer = None
-        self.failure = f"bag {self.bag_path} abandoned: {error.strerror or error}"
+    def _leave_out(self, message: QueuedMessage) -> None:
+        """A message of another mission than the open bag's (another graph in this domain, a straggler of
+        the last mission, or the next one's before its description): not in this bag. Held in case it
+        is the next mission's."""
+        self.left_out += 1
+        if message.mission_id not in self.finished and len(self.buffer) < MAX_HELD_FOR_NEXT:
+            self.buffer.append(message)
 
     def _diagnostics(self):
-        return recording_status(None if self.writer is None else self.writer.stats, bag=str(self.bag_path or ""),
-                                dropped=self.dropped, buffered=len(self.buffer), lag_s=self.diagnostics.lag_s,
+        return recording_status(self.writer.stats, bag=str(self.bag_path or ""),
+                                dropped=self.dropped + self.writer.dropped, buffered=len(self.buffer),
+                                queued=self.writer.queued, left_out=self.left_out, lag_s=self.diagnostics.lag_s,
                                 free_mb=free_megabytes(self.directory), min_free_mb=self.min_free_mb,
-                                failure=self.failure)
+                                failure=self.failure or self.writer.failure)
 
     def _flush(self) -> None:
-        if self.writer is None:
-            return
-        try:
+        if self.recording:
             self.writer.flush()
-        except OSError as error:
-            self._give_up(error)
 
     def _on_mission(self, description) -> None:
         if description.mission_id == self.mission_id:
             return
         self._close()
         self.mission_id = description.mission_id
-        self.dropped, self.failure = 0, ""
+        self.dropped, self.left_out, self.failure = 0, 0, ""
         self.bag_path = fresh_bag_path(self.directory, safe_bag_name(description.mission_id))
         free = free_megabytes(self.directory)
         if free < self.min_free_mb:
@@ -189,37 +207,33 @@ class Recorder(Node):
             return
         try:
             metadata = mission_metadata(description, self.sim_ns)
-            self.writer = Rosbag2BagWriter(self.bag_path, custom_data=metadata, chunk_size=self.chunk_size,
-                                           fsync=self.fsync)
-            self.writer.add_metadata(METADATA_NAME, metadata)
-        except (OSError, ValueError) as error:
+        except ValueError as error:
             self.get_logger().error(f"cannot record mission {description.mission_id} to {self.bag_path}: {error}")
             self.failure = f"mission {description.mission_id} not recorded: {error}"
-            if self.writer is not None:
-                self.writer.abandon()
-            self.writer = None
             return
-        self.track = None
+        frames, first = None, ()
         if self.viewer_frames:  # a fresh picture: clear the last mission's markers, then a frame per state
-            self.track = viewer.MarkerTrack(description.cell_size)
-            try:
-                self._write_markers(viewer.delete_all(description.header.stamp), time_ns(description.header.stamp))
-            except OSError as error:
-                self._give_up(error)
-                return
+            markers = topics.MARKERS.topic(sim_namespace=self.sim_ns)
+            frames = FrameDrawer(viewer.MarkerTrack(description.cell_size), markers)
+            first = (QueuedMessage(markers, topics.MARKERS, serialize_message(viewer.delete_all(
+                description.header.stamp)), time_ns(description.header.stamp)),)
+        self.writer.open(OpenBag(description.mission_id, self.bag_path, metadata, METADATA_NAME, self.chunk_size,
+                                 self.fsync, frames, first))
+        self.recording = True
         for spec in self.specs:
             if spec.per_uav:
                 for uav in range(description.scenario.num_uavs):
                     self._record(spec, spec.topic(uav, self.sim_ns))
         buffered, self.buffer = self.buffer, []
-        for topic, spec, data, received in buffered:
-            if self.writer is not None:
-                self._write(topic, spec, data, received)
-        self.get_logger().info(f"recording mission {description.mission_id} to {self.bag_path}")
+        for message in buffered:
+            if message.mission_id is None or message.mission_id == self.mission_id:
+                self.writer.write(message)
+            else:
+                self.left_out += 1
         self._close_soon_if_finished()
 
     def _on_world_lost(self) -> None:
-        if self.writer is not None and self.mission_id not in self.finished:
+        if self.recording and self.mission_id not in self.finished:
             self.get_logger().warning(f"mission {self.mission_id} did not finish: its bag ends here")
         self._close()
         self.buffer = []  # stragglers of that mission must not open the next bag
@@ -233,7 +247,7 @@ class Recorder(Node):
         self._close_soon_if_finished()
 
     def _close_soon_if_finished(self) -> None:
-        if self.writer is not None and self.mission_id in self.finished and self.close_timer is None:
+        if self.recording and self.mission_id in self.finished and self.close_timer is None:
             self.close_requested_ns = time.monotonic_ns()
             self.close_timer = steady_timer(self, CLOSE_QUIET_S / 4, self._close_when_quiet)
 
@@ -244,21 +258,20 @@ class Recorder(Node):
             self._close()
 
     def _close(self) -> None:
+        """Close the open bag (the writer thread writes what is queued for it first, then logs
+        ``bag <directory> closed: N messages``)."""
         if self.close_timer is not None:
             self.destroy_timer(self.close_timer)
             self.close_timer = None
-        if self.writer is not None:
-            written = self.writer.stats.written
-            try:
-                self.writer.close()
-            except OSError as error:
-                self._give_up(error)
-                return
-            self.get_logger().info(f"bag {self.bag_path} closed: {written} messages")
-        self.writer = None
+        if self.recording:
+            self.writer.close(left_out=self.left_out)
+        self.recording = False
 
     def destroy_node(self) -> None:
         self._close()
+        if not self.writer.stop():
+            self.get_logger().error(f"the bag writer did not finish within its drain time: {self.bag_path} may "
+                                    f"lack its last messages (`uav-harvest bag repair {self.bag_path}`)")
         super().destroy_node()
 
 

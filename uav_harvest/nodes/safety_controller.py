@@ -21,10 +21,12 @@ from collections.abc import Sequence
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import convert, topics
-from uav_harvest.ros.clock import not_before, steady_timer
+from uav_harvest.ros.cdr import WorldStateView, read_world_state
+from uav_harvest.ros.clock import not_before, stamp_msg, steady_timer
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
@@ -53,9 +55,10 @@ class SafetyController(Node):
                                                    topics.SAFETY_DECISIONS.qos())
         self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
                                  self._on_mission, topics.MISSION.qos())
-        # Only the newest state matters; history replayed to a late joiner is skipped.
+        # Only the newest state matters; history replayed to a late joiner is skipped. Raw: the fields a
+        # round needs are read from the bytes (uav_harvest.ros.cdr), not the whole message.
         self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
-                                 self._on_state, topics.WORLD_STATE.qos(depth=1))
+                                 self._on_state_bytes, topics.WORLD_STATE.qos(depth=1), raw=True)
         # A dead world_sim (or telemetry_bridge) is said once; the controller waits for a new one.
         self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
                                           while_lost="waiting for it")
@@ -121,7 +124,10 @@ class SafetyController(Node):
             state, self.waiting_state = self.waiting_state, None
             self._on_state(state)
 
-    def _on_state(self, message) -> None:
+    def _on_state_bytes(self, data: bytes) -> None:
+        self._on_state(read_world_state(data, lambda raw: deserialize_message(raw, topics.WORLD_STATE.msg_type)))
+
+    def _on_state(self, message: WorldStateView) -> None:
         self.world_watch.heard()
         if message.mission_id != self.mission_id:
             self.waiting_state = message  # its description has not arrived yet
@@ -135,13 +141,13 @@ class SafetyController(Node):
             return  # decided already (replayed history)
         if self.round is not None and (self.round.mission_id, self.round.step) == key:
             return
-        batch = convert.world_state_from_msg(message)
-        healthy = convert.healthy_from_msg(message)
+        batch = message.batch()
+        healthy = message.healthy()
         self._note_health(batch.uav_active, healthy)
         self.round = Round(mission_id=key[0], step=key[1], uav_cell=batch.uav_cell, active=batch.uav_active,
                            healthy=healthy, flight_time_left=batch.flight_time_left,
                            started=time.monotonic(), returning=self.returning.copy())
-        self.round_stamp = message.header.stamp
+        self.round_stamp = stamp_msg(message.stamp)
         for (mission_id, step, uav), action in list(self.early.items()):
             if mission_id == key[0] and step == key[1]:
                 self.round.requests[uav] = action
@@ -214,7 +220,9 @@ class SafetyController(Node):
         current = self.round
         self.round = None
         self.timeout_timer.cancel()
-        planner = self.planners.setdefault(self.grid_map.content_hash, ReturnPlanner(self.grid_map))
+        planner = self.planners.get(self.grid_map.content_hash)
+        if planner is None:
+            planner = self.planners[self.grid_map.content_hash] = ReturnPlanner(self.grid_map)
         requested, executed, reasons = decide_round(current, self.grid_map, planner, self.return_reserve, timed_out)
         message = convert.safety_decisions_to_msg(current.mission_id, current.step, requested[0], executed[0],
                                                   reasons[0], not_before(self, self.round_stamp))

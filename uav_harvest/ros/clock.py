@@ -33,6 +33,11 @@ def time_msg(ns: int) -> Time:
     return Time(sec=ns // _NS, nanosec=ns % _NS)
 
 
+def stamp_msg(stamp: Any) -> Time:
+    """``builtin_interfaces/Time`` of anything with ``sec`` and ``nanosec`` (a :class:`~uav_harvest.ros.cdr.Stamp`)."""
+    return Time(sec=int(stamp.sec), nanosec=int(stamp.nanosec))
+
+
 def time_ns(stamp: Any) -> int:
     """Nanoseconds of a ``builtin_interfaces/Time``."""
     return int(stamp.sec) * _NS + int(stamp.nanosec)

@@ -15,6 +15,7 @@ import numpy as np
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.report.trajectory_plot import served_device
+from uav_harvest.ros.cdr import view_of_message
 from uav_harvest.ros.topics import FRAME_ID
 from uav_harvest.sim.maps import GridMap, ScenarioRanges
 from uav_harvest.sim.safety import SafetyReason
@@ -68,59 +69,36 @@ def world_state_to_msg(
     message = WorldState(mission_id=mission_id, step=int(state.step[mission]))
     _stamp_into(message.header, stamp)
     message.done = bool(state.done[mission]) if done is None else bool(done)
-    uav_ids = np.flatnonzero(state.uav_mask[mission])
+    # Whole rows as Python numbers at once (indexing numpy element by element costs more than the message).
+    cells, statuses = state.uav_cell[mission].tolist(), state.uav_status[mission].tolist()
+    time_left = state.flight_time_left[mission].tolist()
     uavs = []
-    for position, uav in enumerate(uav_ids.tolist()):
-        cell = state.uav_cell[mission, uav]
-        status = int(state.uav_status[mission, uav])
-        uav_msg = UavState(id=uav, cell_x=int(cell[0]), cell_y=int(cell[1]),
-                           flight_time_left=int(state.flight_time_left[mission, uav]), status=status,
+    for position, uav in enumerate(np.flatnonzero(state.uav_mask[mission]).tolist()):
+        (x, y), status = cells[uav], statuses[uav]
+        uav_msg = UavState(id=uav, cell_x=x, cell_y=y, flight_time_left=time_left[uav], status=status,
                            healthy=True if healthy is None else bool(healthy[position]))
-        uav_msg.position.x = float(cell[0]) * cell_size
-        uav_msg.position.y = float(cell[1]) * cell_size
+        uav_msg.position.x = float(x) * cell_size
+        uav_msg.position.y = float(y) * cell_size
         uav_msg.position.z = float(altitude) if status == UavStatus.FLYING else 0.0
         uavs.append(uav_msg)
     message.uavs = uavs
+    cells, data_initial = state.device_cell[mission].tolist(), state.device_data_initial[mission].tolist()
+    data_left = state.device_data_left[mission].tolist()
     devices = []
     for device in np.flatnonzero(state.device_mask[mission]).tolist():
-        cell = state.device_cell[mission, device]
-        device_msg = DeviceState(id=device, cell_x=int(cell[0]), cell_y=int(cell[1]),
-                                 data_initial=float(state.device_data_initial[mission, device]),
-                                 data_remaining=float(state.device_data_left[mission, device]))
-        device_msg.position.x = float(cell[0]) * cell_size
-        device_msg.position.y = float(cell[1]) * cell_size
+        x, y = cells[device]
+        device_msg = DeviceState(id=device, cell_x=x, cell_y=y, data_initial=data_initial[device],
+                                 data_remaining=data_left[device])
+        device_msg.position.x = float(x) * cell_size
+        device_msg.position.y = float(y) * cell_size
         devices.append(device_msg)
     message.devices = devices
     return message
 
 
-def _check_ids(ids: list[int], what: str) -> None:
-    if ids != list(range(len(ids))):
-        raise ValueError(f"WorldState {what} ids must be 0..{len(ids) - 1} in order, got {ids}")
-
-
 def world_state_from_msg(message: WorldState) -> MissionBatch:
     """A one-mission batch (N = 1) from a WorldState; UAV and device ids must be 0.. in order."""
-    _check_ids([u.id for u in message.uavs], "UAV")
-    _check_ids([d.id for d in message.devices], "device")
-    num_uavs, num_devices = len(message.uavs), len(message.devices)
-    return MissionBatch(
-        uav_cell=np.array([[u.cell_x, u.cell_y] for u in message.uavs], dtype=np.int32).reshape(1, num_uavs, 2),
-        flight_time_left=np.array([[u.flight_time_left for u in message.uavs]], dtype=np.int32).reshape(1, num_uavs),
-        uav_status=np.array([[u.status for u in message.uavs]], dtype=np.int8).reshape(1, num_uavs),
-        uav_mask=np.ones((1, num_uavs), dtype=bool),
-        device_cell=np.array([[d.cell_x, d.cell_y] for d in message.devices], dtype=np.int32).reshape(
-            1, num_devices, 2
-        ),
-        device_data_initial=np.array([[d.data_initial for d in message.devices]], dtype=np.float64).reshape(
-            1, num_devices
-        ),
-        device_data_left=np.array([[d.data_remaining for d in message.devices]], dtype=np.float64).reshape(
-            1, num_devices
-        ),
-        device_mask=np.ones((1, num_devices), dtype=bool),
-        step=np.array([message.step], dtype=np.int32),
-    )
+    return view_of_message(message).batch()  # the same batch as a raw subscription's (uav_harvest.ros.cdr)
 
 
 def healthy_from_msg(message: WorldState) -> np.ndarray:

@@ -55,12 +55,24 @@ RULE_REJECTIONS = (
     SafetyReason.COLLISION,
     SafetyReason.LANDING_OUTSIDE_ZONE,
 )
-_REJECTION_CODES = np.array([int(r) for r in RULE_REJECTIONS], dtype=np.int8)
+_REJECTION_CODES = tuple(int(r) for r in RULE_REJECTIONS)
+
+# The enum values as plain ints, for numpy expressions on the per-step path: numpy takes an IntEnum member
+# (an int subclass) through its slow generic conversion, about 10 us per use against 1 us for an int.
+_HOVER, _LAND = int(Action.HOVER), int(Action.LAND)
+_ACCEPTED, _INACTIVE, _COLLISION = int(SafetyReason.ACCEPTED), int(SafetyReason.INACTIVE), int(SafetyReason.COLLISION)
+_OFF_GRID, _NO_FLY_ZONE = int(SafetyReason.OFF_GRID), int(SafetyReason.NO_FLY_ZONE)
+_BUILDING, _LANDING_OUTSIDE_ZONE = int(SafetyReason.BUILDING), int(SafetyReason.LANDING_OUTSIDE_ZONE)
+_DELTAS = ACTION_DELTAS.tolist()
 
 
 def rejected_by_rules(reasons: np.ndarray) -> np.ndarray:
     """True where a safety rule replaced the action (not for timeout/unhealthy/inactive), bool."""
-    return np.isin(reasons, _REJECTION_CODES)
+    reasons = np.asarray(reasons)
+    rejected = reasons == _REJECTION_CODES[0]  # np.isin, in a few comparisons (np.isin costs ~30 us a call)
+    for code in _REJECTION_CODES[1:]:
+        rejected |= reasons == code
+    return rejected
 
 
 def arbitrate(
@@ -93,44 +105,71 @@ def arbitrate(
 
     num_missions, num_uavs = uav_active.shape
     width, height = grid_map.width, grid_map.height
-    safe_requested = np.where(uav_active, requested, Action.HOVER).astype(np.int64)
+    safe_requested = np.where(uav_active, requested, _HOVER).astype(np.int64)
     target = uav_cell.astype(np.int64) + ACTION_DELTAS[safe_requested]  # [N, I, 2]
     tx, ty = target[..., 0], target[..., 1]
     on_grid = (tx >= 0) & (tx < width) & (ty >= 0) & (ty < height)
-    cx, cy = np.clip(tx, 0, width - 1), np.clip(ty, 0, height - 1)
+    cx, cy = _clip(tx, width), _clip(ty, height)
     into_tall = on_grid & grid_map.tall[cx, cy]
     into_nfz = on_grid & grid_map.nfz[cx, cy] & ~into_tall
-    is_land = safe_requested == Action.LAND
-    land_outside = (
-        is_land & ~grid_map.landing[uav_cell[..., 0].clip(0, width - 1), uav_cell[..., 1].clip(0, height - 1)]
-    )
+    is_land = safe_requested == _LAND
+    land_outside = is_land & ~grid_map.landing[_clip(uav_cell[..., 0], width), _clip(uav_cell[..., 1], height)]
 
-    reasons = np.full((num_missions, num_uavs), SafetyReason.ACCEPTED, dtype=np.int8)
-    reasons[land_outside] = SafetyReason.LANDING_OUTSIDE_ZONE
-    reasons[into_nfz] = SafetyReason.NO_FLY_ZONE
-    reasons[into_tall] = SafetyReason.BUILDING
-    reasons[~on_grid] = SafetyReason.OFF_GRID
+    reasons = np.full((num_missions, num_uavs), _ACCEPTED, dtype=np.int8)
+    reasons[land_outside] = _LANDING_OUTSIDE_ZONE
+    reasons[into_nfz] = _NO_FLY_ZONE
+    reasons[into_tall] = _BUILDING
+    reasons[~on_grid] = _OFF_GRID
     # Hovering keeps the cell: accepted even from a state that is itself invalid (set by hand).
-    reasons[safe_requested == Action.HOVER] = SafetyReason.ACCEPTED
-    reasons[~uav_active] = SafetyReason.INACTIVE
-    executed = np.where(reasons == SafetyReason.ACCEPTED, safe_requested, Action.HOVER).astype(np.int8)
+    reasons[safe_requested == _HOVER] = _ACCEPTED
+    reasons[~uav_active] = _INACTIVE
+    executed = np.where(reasons == _ACCEPTED, safe_requested, _HOVER).astype(np.int8)
 
     # Collisions, in id order. holds_cell[n, j]: UAV j occupies decided_cell[n, j] for the UAVs after it.
     decided_cell = uav_cell.astype(np.int64).copy()
     holds_cell = uav_active.copy()
     runs_out = np.zeros_like(uav_active) if flight_time_left is None else np.asarray(flight_time_left) <= 1
-    moving = (executed != Action.HOVER) & (executed != Action.LAND)
+    moving = (executed != _HOVER) & (executed != _LAND)
+    if num_missions == 1:  # the nodes' lone mission: the same loop on Python ints
+        _collisions_one_mission(decided_cell[0].tolist(), holds_cell[0].tolist(), runs_out[0].tolist(),
+                                moving[0].tolist(), executed[0], reasons[0])
+        return executed, reasons
     for i in range(num_uavs):
-        candidate = decided_cell[:, i] + ACTION_DELTAS[executed[:, i].astype(np.int64)]  # [N, 2]
-        others = np.ones(num_uavs, dtype=bool)
-        others[i] = False
-        same_cell = (decided_cell[:, others] == candidate[:, None, :]).all(axis=2) & holds_cell[:, others]
-        collides = moving[:, i] & same_cell.any(axis=1)
-        executed[collides, i] = Action.HOVER
-        reasons[collides, i] = SafetyReason.COLLISION
-        decided_cell[:, i] = np.where(collides[:, None], decided_cell[:, i], candidate)
-        holds_cell[:, i] &= (executed[:, i] != Action.LAND) & ~runs_out[:, i]
+        if moving[:, i].any():  # a UAV that hovers or lands keeps its cell: it cannot collide
+            candidate = decided_cell[:, i] + ACTION_DELTAS[executed[:, i].astype(np.int64)]  # [N, 2]
+            same_cell = (decided_cell == candidate[:, None, :]).all(axis=2) & holds_cell
+            same_cell[:, i] = False  # the others' cells only
+            collides = moving[:, i] & same_cell.any(axis=1)
+            if collides.any():
+                executed[collides, i] = _HOVER
+                reasons[collides, i] = _COLLISION
+                candidate = np.where(collides[:, None], decided_cell[:, i], candidate)
+            decided_cell[:, i] = candidate
+        holds_cell[:, i] &= (executed[:, i] != _LAND) & ~runs_out[:, i]
     return executed, reasons
+
+
+def _collisions_one_mission(decided_cell: list, holds_cell: list, runs_out: list, moving: list,
+                            executed: np.ndarray, reasons: np.ndarray) -> None:
+    """The collision loop of :func:`arbitrate` for one mission, in place on ``executed`` and ``reasons`` [I]
+    (the same decisions: integer logic only; on a few UAVs plain Python beats numpy's per-call cost)."""
+    actions = executed.tolist()
+    for i, cell in enumerate(decided_cell):
+        if moving[i]:
+            dx, dy = _DELTAS[actions[i]]
+            candidate = [cell[0] + dx, cell[1] + dy]
+            if any(holds and j != i and other == candidate
+                   for j, (other, holds) in enumerate(zip(decided_cell, holds_cell))):
+                actions[i] = executed[i] = _HOVER
+                reasons[i] = _COLLISION
+            else:
+                decided_cell[i] = candidate
+        holds_cell[i] = holds_cell[i] and actions[i] != _LAND and not runs_out[i]
+
+
+def _clip(values: np.ndarray, size: int) -> np.ndarray:
+    """``values`` clipped to 0..size-1 (np.clip's result, at a third of its cost on small arrays)."""
+    return np.minimum(np.maximum(values, 0), size - 1)
 
 
 # --- UAVs with unhealthy telemetry (telemetry_bridge) ----------------------------------------------
@@ -196,7 +235,7 @@ def health_overrides(
     uav_active = np.asarray(uav_active, dtype=bool)
     held = uav_active & ~np.asarray(healthy, dtype=bool)
     homing = uav_active & np.asarray(healthy, dtype=bool) & np.asarray(returning, dtype=bool)
-    actions = np.where(held, Action.HOVER, np.asarray(requested_actions)).astype(np.int8)
+    actions = np.where(held, _HOVER, np.asarray(requested_actions)).astype(np.int8)
     for mission, uav in np.argwhere(homing):
         actions[mission, uav] = planner.action(uav_cell[mission, uav])
     return actions, held | homing
@@ -242,4 +281,4 @@ def low_battery_overrides(
 
 def label_overrides(reasons: np.ndarray, overridden: np.ndarray, reason: SafetyReason) -> np.ndarray:
     """``reasons`` with ``reason`` where an override's action was accepted (a rule may still replace it)."""
-    return np.where(overridden & (reasons == SafetyReason.ACCEPTED), np.int8(reason), reasons).astype(np.int8)
+    return np.where(overridden & (reasons == _ACCEPTED), np.int8(reason), reasons).astype(np.int8)

@@ -53,7 +53,7 @@ def decide_round(current: Round, grid_map: GridMap, planner: ReturnPlanner, retu
     """(requested, executed, reasons), each int8 [1, I], of a round; ``timed_out``: the UAVs whose request
     did not come in time (they hover, reason ``timeout``); ``return_reserve`` None: no low-battery return."""
     num_uavs = current.active.shape[1]
-    requested = np.full((1, num_uavs), Action.HOVER, dtype=np.int8)
+    requested = np.full((1, num_uavs), int(Action.HOVER), dtype=np.int8)
     for uav, action in current.requests.items():
         if uav < num_uavs:
             requested[0, uav] = action
@@ -107,7 +107,7 @@ class SafetyLog:
         self.recent.append((awaited, len(timed_out), int(decided.size), rule))
         while len(self.recent) > self.window:
             self.recent.popleft()
-        self.reasons.update(SafetyReason(int(r)).label for r in decided if r != SafetyReason.ACCEPTED)
+        self.reasons.update(SafetyReason(r).label for r in decided.tolist() if r != SafetyReason.ACCEPTED)
         self.steps += 1
         self.last_timed_out = tuple(int(uav) for uav in timed_out)
 

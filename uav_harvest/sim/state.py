@@ -14,6 +14,9 @@ import numpy as np
 
 from uav_harvest.sim.types import UavStatus
 
+#: UavStatus.FLYING as a plain int: numpy compares an IntEnum member through a slow generic conversion.
+_FLYING = int(UavStatus.FLYING)
+
 
 @dataclass
 class MissionBatch:
@@ -34,7 +37,7 @@ class MissionBatch:
     @property
     def uav_active(self) -> np.ndarray:
         """phi_i(t): exists and is flying, bool [N, I]."""
-        return self.uav_mask & (self.uav_status == UavStatus.FLYING)
+        return self.uav_mask & (self.uav_status == _FLYING)
 
     @property
     def done(self) -> np.ndarray:

@@ -37,6 +37,12 @@ from uav_harvest.sim.shadowing import los_table as compute_los_table
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
 
+# Plain ints of the enum values for numpy expressions on the per-step path (numpy converts an IntEnum
+# member by a slow generic path, about 10 us per use against 1 us for an int).
+_HOVER, _LAND = int(Action.HOVER), int(Action.LAND)
+_LANDED, _CRASHED = int(UavStatus.LANDED), int(UavStatus.CRASHED)
+_ACCEPTED, _INACTIVE = int(SafetyReason.ACCEPTED), int(SafetyReason.INACTIVE)
+
 
 @dataclass(frozen=True)
 class WorldConfig:
@@ -90,6 +96,33 @@ def mission_metrics(state: MissionBatch) -> MissionMetrics:
     left = np.where(state.device_mask, state.device_data_left, 0.0).sum(axis=1)
     ratio = np.divide(initial - left, initial, out=np.zeros_like(initial), where=initial > 0)
     return MissionMetrics(successful_landing=landed, collection_ratio=ratio, collection_ratio_and_landed=ratio * landed)
+
+
+def _serve_one_mission(rates: np.ndarray, communicates: np.ndarray, data_left: np.ndarray, device_mask: np.ndarray,
+                       collected_from: np.ndarray) -> None:
+    """The max-rate TDMA loop of :meth:`World._advance` for one mission, in place on ``data_left`` [K] and
+    ``collected_from`` [I, K]: ``rates`` [I, S, K], ``communicates`` [I], ``device_mask`` [K].
+
+    The same comparisons, minimum, subtraction and addition in the same order on the same float64 values
+    (Python floats are IEEE doubles), so the same bits as the batched loop; on a few devices plain Python
+    is several times faster than a dozen numpy calls per slot.
+    """
+    left, present = data_left.tolist(), device_mask.tolist()
+    devices = range(len(left))
+    for uav in np.flatnonzero(communicates).tolist():
+        served = collected_from[uav].tolist()
+        for slot_rates in rates[uav].tolist():
+            # argmax over (rate if the device is present and not empty, else -1.0): the first maximum
+            best, best_rate = 0, slot_rates[0] if left[0] > 0.0 and present[0] else -1.0
+            for device in devices[1:]:
+                rate = slot_rates[device] if left[device] > 0.0 and present[device] else -1.0
+                if rate > best_rate:
+                    best, best_rate = device, rate
+            take = min(best_rate, left[best]) if best_rate >= 0.0 else 0.0
+            left[best] -= take
+            served[best] += take
+        collected_from[uav] = served
+    data_left[:] = left
 
 
 def _pad_batch(batch: MissionBatch, num_uavs: int, num_devices: int) -> MissionBatch:
@@ -230,7 +263,7 @@ class World:
         check_actions, check_reasons = arbitrate(
             self.grid_map, state.uav_cell, active, executed, state.flight_time_left
         )
-        unsafe = active & (check_reasons != SafetyReason.ACCEPTED)
+        unsafe = active & (check_reasons != _ACCEPTED)
         if unsafe.any():
             mission, uav = np.argwhere(unsafe)[0]
             reason = SafetyReason(int(check_reasons[mission, uav])).label
@@ -239,9 +272,9 @@ class World:
                 f"is unsafe ({reason})"
             )
         if reasons is None:
-            reasons = np.where(active, SafetyReason.ACCEPTED, SafetyReason.INACTIVE).astype(np.int8)
+            reasons = np.where(active, _ACCEPTED, _INACTIVE).astype(np.int8)
         else:
-            reasons = np.where(active, np.asarray(reasons), SafetyReason.INACTIVE).astype(np.int8)
+            reasons = np.where(active, np.asarray(reasons), _INACTIVE).astype(np.int8)
         requested = check_actions if requested_actions is None else np.asarray(requested_actions)
         return self._advance(requested, check_actions, reasons)
 
@@ -256,18 +289,18 @@ class World:
         num_missions, num_uavs = state.uav_mask.shape
         num_devices = state.device_mask.shape[1]
         active = state.uav_active
-        executed = np.where(active, executed, Action.HOVER).astype(np.int8)
+        executed = np.where(active, executed, _HOVER).astype(np.int8)
 
         move_delta = ACTION_DELTAS[executed.astype(np.intp)] * active[..., None]  # [N, I, 2]
         new_cell = (state.uav_cell + move_delta).astype(np.int32)
         flight_time_left = (state.flight_time_left - active).astype(np.int32)
-        landed = active & (executed == Action.LAND)
+        landed = active & (executed == _LAND)
         crashed = active & ~landed & (flight_time_left <= 0)
         terminal = landed | crashed
         communicates = active & ~terminal
         uav_status = state.uav_status.copy()
-        uav_status[landed] = UavStatus.LANDED
-        uav_status[crashed] = UavStatus.CRASHED
+        uav_status[landed] = _LANDED
+        uav_status[crashed] = _CRASHED
 
         data_left = state.device_data_left.copy()
         collected_from = np.zeros((num_missions, num_uavs, num_devices), dtype=np.float64)
@@ -278,21 +311,24 @@ class World:
                     self._fading_keys, state.step, num_uavs, channel_config.comm_slots_per_step, num_devices
                 )
             rates = self.channel.slot_rates(state.uav_cell, move_delta, state.device_cell, normals)  # [N, I, S, K]
-            rows = np.arange(num_missions)
-            for uav in range(num_uavs):
-                serving = communicates[:, uav]
-                if not serving.any():
-                    continue
-                for slot in range(channel_config.comm_slots_per_step):
-                    # Max-rate TDMA: the non-empty device with the best instantaneous rate (rates >= 0).
-                    candidate_rates = np.where((data_left > 0.0) & state.device_mask, rates[:, uav, slot], -1.0)
-                    best_device = candidate_rates.argmax(axis=1)
-                    best_rate = candidate_rates[rows, best_device]
-                    take = np.where(
-                        serving & (best_rate >= 0.0), np.minimum(best_rate, data_left[rows, best_device]), 0.0
-                    )
-                    data_left[rows, best_device] -= take
-                    collected_from[rows, uav, best_device] += take
+            if num_missions == 1 and num_devices:  # world_sim's lone mission: the same loop on Python floats
+                _serve_one_mission(rates[0], communicates[0], data_left[0], state.device_mask[0], collected_from[0])
+            else:
+                rows = np.arange(num_missions)
+                for uav in range(num_uavs):
+                    serving = communicates[:, uav]
+                    if not serving.any():
+                        continue
+                    for slot in range(channel_config.comm_slots_per_step):
+                        # Max-rate TDMA: the non-empty device with the best instantaneous rate (rates >= 0).
+                        candidate_rates = np.where((data_left > 0.0) & state.device_mask, rates[:, uav, slot], -1.0)
+                        best_device = candidate_rates.argmax(axis=1)
+                        best_rate = candidate_rates[rows, best_device]
+                        take = np.where(
+                            serving & (best_rate >= 0.0), np.minimum(best_rate, data_left[rows, best_device]), 0.0
+                        )
+                        data_left[rows, best_device] -= take
+                        collected_from[rows, uav, best_device] += take
 
         collected = collected_from.sum(axis=2)
         rejected = active & rejected_by_rules(reasons)
