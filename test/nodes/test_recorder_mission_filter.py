@@ -24,7 +24,7 @@ def test_the_mission_id_read_from_the_bytes_is_the_deserialized_one():
     from rclpy.serialization import serialize_message
 
     from uav_harvest.ros import topics
-    from uav_harvest.ros.mission_id import cdr_mission_id, has_mission_id
+    from uav_harvest.ros.cdr import cdr_mission_id, has_mission_id
 
     rng = np.random.default_rng(24)
     typed = [spec for spec in topics.TOPICS if has_mission_id(spec.msg_type)]

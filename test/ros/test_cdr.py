@@ -72,3 +72,24 @@ def test_another_encoding_falls_back_to_the_deserializer():
     assert cdr.world_state_view(bytes(data)) is None
     fallback = cdr.read_world_state(bytes(data), lambda _: message)
     assert fallback == cdr.view_of_message(message)
+
+
+def test_the_stamp_is_read_from_the_header_the_clock_and_the_first_item():
+    from geometry_msgs.msg import TransformStamped
+    from rosgraph_msgs.msg import Clock
+    from tf2_msgs.msg import TFMessage
+
+    message = random_state(np.random.default_rng(3))
+    expected = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+    assert cdr.stamp_ns(serialize_message(message), cdr.STAMP_HEADER) == expected
+    clock = Clock()
+    clock.clock.sec, clock.clock.nanosec = 12, 5
+    assert cdr.stamp_ns(serialize_message(clock), cdr.STAMP_HEADER) == 12_000_000_005
+    frame = TransformStamped()
+    frame.header.stamp.sec = 7
+    assert cdr.stamp_ns(serialize_message(TFMessage(transforms=[frame])), cdr.STAMP_FIRST_ITEM) == 7_000_000_000
+    assert cdr.stamp_ns(serialize_message(TFMessage()), cdr.STAMP_FIRST_ITEM) is None  # no item, no stamp
+    data = bytearray(serialize_message(message))
+    data[1] = 0x07  # not plain CDR
+    assert cdr.stamp_ns(bytes(data), cdr.STAMP_HEADER) is None
+    assert cdr.stamp_ns(b"\x00\x01\x00\x00\x01", cdr.STAMP_HEADER) is None  # ends early

@@ -23,7 +23,7 @@ queue it; opening, writing, the viewer frames, flushes and closing run on a thre
 the step's thread does not wait for them. Shutdown (SIGINT/SIGTERM too) drains the queue and closes the bag.
 
 Missions: a bag holds only its own mission's messages. Of every type with a ``mission_id``
-(:mod:`uav_harvest.ros.mission_id`, read from the CDR bytes) the messages of another mission (another
+(:mod:`uav_harvest.ros.cdr`, read from the CDR bytes) the messages of another mission (another
 graph in the same ROS domain, a straggler of the last mission) are left out and counted
 (``other_missions_left_out`` in /diagnostics, ``; M messages of other missions left out`` in the
 closing line); those of a mission not yet described are held for the next bag, whose first messages
@@ -60,9 +60,9 @@ from uav_harvest.bags.metadata import METADATA_NAME, mission_metadata
 from uav_harvest.bags.writer_thread import BagWriterThread, OpenBag, QueuedMessage
 from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics, viewer
+from uav_harvest.ros.cdr import has_mission_id, mission_id_of
 from uav_harvest.ros.clock import steady_timer, time_ns
 from uav_harvest.ros.diagnostics import Diagnostics
-from uav_harvest.ros.mission_id import has_mission_id, mission_id_of
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
 
@@ -160,7 +160,7 @@ class Recorder(Node):
         if received is None:
             received = self.get_clock().now().nanoseconds
         msg_type = self.mission_typed[spec]
-        mission = None if msg_type is None else mission_id_of(data, msg_type)
+        mission = None if msg_type is None else mission_id_of(data, lambda raw: deserialize_message(raw, msg_type))
         message = QueuedMessage(topic, spec, data, received, mission)
         if not self.recording:
             if len(self.buffer) < MAX_BUFFERED:

@@ -9,6 +9,10 @@ put on the wire), either byte order; :func:`world_state_view` returns None for a
 the caller then deserializes the message as rclpy would. The values are the message's, bit for bit:
 integers and IEEE doubles copied, nothing computed.
 
+The recorder's mission filter reads one field the same way: the ``mission_id`` that every message of
+one mission carries right after its header (:func:`mission_id_of`), two strings in, where rclpy would
+turn a whole message (a Transition holds two world states) into Python objects.
+
 ROS-free on purpose (numpy and struct only): the caller passes rclpy's deserializer as the fallback.
 """
 from __future__ import annotations
@@ -69,9 +73,14 @@ class _Reader:
         return values
 
     def string(self) -> str:
-        (length,) = self.read(_U32)  # with the terminating NUL
-        text = bytes(self.data[self.offset:self.offset + length - 1]).decode()
-        self.offset += length
+        """A CDR string: uint32 length counting the terminating NUL, the bytes, the NUL. ValueError if the
+        bytes end early or the NUL is missing (UnicodeDecodeError is a ValueError too)."""
+        (length,) = self.read(_U32)
+        end = self.offset + length
+        if length == 0 or end > len(self.data) or self.data[end - 1] != 0:
+            raise ValueError(f"no CDR string of {length} bytes at offset {self.offset}")
+        text = bytes(self.data[self.offset:end - 1]).decode()
+        self.offset = end
         return text
 
 
@@ -124,13 +133,20 @@ def _check_ids(ids: list[int], what: str) -> None:
         raise ValueError(f"WorldState {what} ids must be 0..{len(ids) - 1} in order, got {ids}")
 
 
-def world_state_view(data: bytes) -> WorldStateView | None:
-    """The WorldState serialized in ``data`` (CDR, as a raw subscription hands it over), or None if it
-    is not plain CDR. ``struct.error`` (or ValueError) if the bytes end early."""
+def _plain_cdr_reader(data: bytes) -> _Reader | None:
+    """A reader after the encapsulation header of plain CDR (either byte order); None for another encoding."""
     encapsulation = bytes(data[:2])
     if encapsulation not in (_CDR_BE, _CDR_LE):
         return None
-    reader = _Reader(data, "<" if encapsulation == _CDR_LE else ">")
+    return _Reader(data, "<" if encapsulation == _CDR_LE else ">")
+
+
+def world_state_view(data: bytes) -> WorldStateView | None:
+    """The WorldState serialized in ``data`` (CDR, as a raw subscription hands it over), or None if it
+    is not plain CDR. ``struct.error`` (or ValueError) if the bytes end early."""
+    reader = _plain_cdr_reader(data)
+    if reader is None:
+        return None
     sec, nanosec = reader.read((("iI", 4),))
     reader.string()  # header.frame_id
     mission_id = reader.string()
@@ -155,3 +171,62 @@ def read_world_state(data: bytes, deserialize: Callable[[bytes], Any]) -> WorldS
     """:func:`world_state_view` of ``data``, or of ``deserialize(data)`` for an encoding it does not read."""
     view = world_state_view(data)
     return view if view is not None else view_of_message(deserialize(data))
+
+
+#: Where a message's stamp is (:attr:`uav_harvest.ros.topics.TopicSpec.stamp`): its first field is a
+#: ``std_msgs/Header`` or a ``builtin_interfaces/Time`` (rosgraph_msgs/Clock); or its first field is a
+#: sequence whose items begin with a Header (MarkerArray, TFMessage: the first item's stamp).
+STAMP_HEADER = "header"
+STAMP_FIRST_ITEM = "first_item"
+
+
+def stamp_ns(data: bytes, layout: str) -> int | None:
+    """The stamp (ns) at the start of a plain-CDR message, per ``layout``; None if it has none there."""
+    reader = _plain_cdr_reader(data)
+    if reader is None or layout not in (STAMP_HEADER, STAMP_FIRST_ITEM):
+        return None
+    try:
+        if layout == STAMP_FIRST_ITEM and reader.read(_U32) == (0,):
+            return None
+        sec, nanosec = reader.read((("iI", 4),))
+    except struct.error:
+        return None
+    return sec * 1_000_000_000 + nanosec
+
+
+#: The leading fields (name, rosidl type) of every message that belongs to one mission (uav_harvest_msgs:
+#: MissionDescription, WorldState, ActionRequest, SafetyDecisions, Transition, MissionMetrics, Observation).
+MISSION_ID_LAYOUT = (("header", "std_msgs/Header"), ("mission_id", "string"))
+
+
+def has_mission_id(msg_type: type) -> bool:
+    """Whether messages of ``msg_type`` (an rclpy message class) start ``header, string mission_id``."""
+    fields = tuple(msg_type.get_fields_and_field_types().items())
+    return fields[: len(MISSION_ID_LAYOUT)] == MISSION_ID_LAYOUT
+
+
+def cdr_mission_id(data: bytes) -> str | None:
+    """``mission_id`` of a plain-CDR message that starts ``header, string mission_id``: after the stamp
+    (int32 sec, uint32 nanosec) and the frame_id string. None if the bytes are not plain CDR or do not
+    hold that layout."""
+    reader = _plain_cdr_reader(data)
+    if reader is None:
+        return None
+    try:
+        reader.read((("iI", 4),))  # header.stamp
+        reader.string()  # header.frame_id
+        return reader.string()
+    except (struct.error, ValueError):
+        return None
+
+
+def mission_id_of(data: bytes, deserialize: Callable[[bytes], Any]) -> str | None:
+    """The ``mission_id`` of a serialized message of a type that :func:`has_mission_id`: read from the CDR
+    bytes, else from ``deserialize(data)`` (rclpy's); None only for bytes the deserializer cannot read either."""
+    found = cdr_mission_id(data)
+    if found is not None:
+        return found
+    try:
+        return str(deserialize(data).mission_id)
+    except Exception:  # noqa: BLE001 - rclpy's error for bytes it cannot read varies
+        return None

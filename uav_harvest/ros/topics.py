@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import importlib
 import re
-import struct
 from dataclasses import dataclass
 from typing import Any
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.ros import cdr
 
 _INFINITE_DURATION = "\n    sec: 9223372036\n    nsec: 854775807"
 
@@ -74,23 +74,8 @@ class QosSpec:
 #: Stamp layouts (:attr:`TopicSpec.stamp`): the first field is a ``std_msgs/Header`` or a
 #: ``builtin_interfaces/Time`` (rosgraph_msgs/Clock); or the first field is a sequence whose items begin
 #: with a Header (MarkerArray, TFMessage: the first item's stamp).
-STAMP_HEADER = "header"
-STAMP_FIRST_ITEM = "first_item"
-
-
-def cdr_stamp_ns(data: bytes, layout: str) -> int | None:
-    """The stamp (ns) at the start of a CDR message (after the 4-byte encapsulation header), per ``layout``."""
-    if layout not in (STAMP_HEADER, STAMP_FIRST_ITEM) or len(data) < 12:
-        return None
-    order = "<" if data[1] & 1 else ">"  # the representation id's low bit: little-endian (CDR_LE 0x0001)
-    offset = 4
-    if layout == STAMP_FIRST_ITEM:
-        (count,) = struct.unpack_from(f"{order}I", data, 4)
-        if count == 0 or len(data) < 16:
-            return None
-        offset = 8
-    sec, nanosec = struct.unpack_from(f"{order}iI", data, offset)
-    return sec * 1_000_000_000 + nanosec
+STAMP_HEADER = cdr.STAMP_HEADER
+STAMP_FIRST_ITEM = cdr.STAMP_FIRST_ITEM
 
 
 LATCHED = QosSpec("latched", depth=1, transient_local=True)
@@ -133,7 +118,7 @@ class TopicSpec:
 
         The recorder logs every message at its own stamp, so a bag's timeline is the graph's (mission) time.
         """
-        return cdr_stamp_ns(data, self.stamp)
+        return cdr.stamp_ns(data, self.stamp)
 
     def topic(self, uav_id: int | None = None, sim_namespace: str = "", device_id: int | None = None) -> str:
         """The absolute topic name in the graph under ``sim_namespace`` (``""`` or ``"/"`` = root)."""
