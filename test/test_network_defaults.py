@@ -48,3 +48,12 @@ def test_make_and_ci_export_the_loopback_range():
 def test_tests_run_in_a_private_domain():
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 101
+
+
+def test_a_short_openmp_spin_is_the_default_and_a_users_setting_wins():
+    code = "import os, uav_harvest; print(os.environ['GOMP_SPINCOUNT'])"
+    env = {key: value for key, value in os.environ.items() if key != "GOMP_SPINCOUNT"}
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip() == "1000"
+    assert subprocess.run([sys.executable, "-c", code], env={**env, "GOMP_SPINCOUNT": "INFINITY"},
+                          capture_output=True, text=True, check=True).stdout.strip() == "INFINITY"
