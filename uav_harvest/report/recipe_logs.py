@@ -145,19 +145,20 @@ def plot_recipe_curve(logs: RecipeLogs, path: Path) -> None:
         if points:
             axes.plot([e.recipe_step for e in points], [100 * e.cral for e in points], "-o", markersize=2.5,
                       color=f"C{number}", label=f"run {run}: collection ratio and landed")
-            axes.plot([e.recipe_step for e in points], [100 * e.landing for e in points], ":", color=f"C{number}",
-                      label=f"run {run}: landing")
-    reached: dict[str, int] = {}
+            axes.plot([e.recipe_step for e in points], [100 * e.landing for e in points], ":^", markersize=2.5,
+                      color=f"C{number}", label=f"run {run}: landing")
+    reached: dict[str, int] = {}  # run -> where its next phase starts (its steps)
     for phase in logs.phases:
-        start = logs.run_offsets[phase.run] + reached.get(phase.run, 0)
-        axes.axvline(start, color="0.6", linewidth=0.8)
-        axes.text(start, 2, f" {phase.name}", fontsize=7, rotation=90, va="bottom", color="0.35")
-        reached[phase.run] = phase.steps_end
+        if phase.sessions:  # a phase not started yet has no start to mark
+            start = logs.run_offsets[phase.run] + reached.get(phase.run, 0)
+            axes.axvline(start, color="0.6", linewidth=0.8)
+            axes.text(start, 2, f" {phase.name}", fontsize=7, rotation=90, va="bottom", color="0.35")
+        reached[phase.run] = phase.steps_target if phase.finished else phase.steps_end
     axes.set_xlabel("online mission steps of the recipe")
     axes.set_ylabel("held evaluation (%)")
     axes.set_ylim(0, 103)
     axes.grid(alpha=0.3)
-    axes.legend(fontsize=7, loc="lower right")
+    axes.legend(fontsize=7, loc="best")
     axes.set_title(f"{logs.map_name}: recipe '{logs.recipe_name}'", fontsize=9)
     figure.tight_layout()
     buffer = io.BytesIO()
