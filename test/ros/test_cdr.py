@@ -45,6 +45,7 @@ def test_every_field_read_from_the_bytes_is_the_deserialized_messages():
         assert view == cdr.view_of_message(message)
         assert (view.stamp.sec, view.stamp.nanosec) == (message.header.stamp.sec, message.header.stamp.nanosec)
         assert (view.mission_id, view.step, view.done) == (message.mission_id, message.step, message.done)
+        assert cdr.cdr_step(data) == message.step
         assert_batches_identical(view.batch(), convert.world_state_from_msg(message))
         assert view.healthy().tobytes() == convert.healthy_from_msg(message).tobytes()
         for uav in message.uavs:

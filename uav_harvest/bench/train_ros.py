@@ -36,13 +36,12 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 from tqdm import tqdm
 
-from uav_harvest.errors import UserInputError
+from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_interrupt
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.sim.maps import load_map
 from uav_harvest.training.pool import STATS_FILE
@@ -226,11 +225,11 @@ def ros_run(args: argparse.Namespace, config, mode: str, out: Path) -> dict:
     # itself), in this session: the kernel's per-session CPU share (autogroup) is the in-process loop's.
     child = subprocess.Popen(ros_command(args, config, mode, out), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE if args.json else None, text=True, process_group=0)
-    previous = _sigterm_as_interrupt()
+    previous = sigterm_as_interrupt()
     try:
         output, errors = child.communicate(timeout=RUN_TIMEOUT_S + 2.0 * args.transitions)
     finally:
-        _restore_sigterm(previous)
+        restore_sigterm(previous)
         _stop(child)
     if child.returncode != 0:
         tail = "\n".join((errors or "").strip().splitlines()[-5:])
@@ -259,21 +258,6 @@ def _stop(child: subprocess.Popen) -> None:
         child.kill()
         child.wait()
 
-
-def _sigterm_as_interrupt():
-    """SIGTERM to the bench takes the Ctrl-C path (which stops the child) instead of orphaning it."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    return signal.signal(signal.SIGTERM, interrupt)
-
-
-def _restore_sigterm(previous) -> None:
-    if previous is not None:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def format_report(report: dict, modes: list[str]) -> str:

@@ -8,9 +8,7 @@ import dataclasses
 import json
 import os
 import re
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -19,7 +17,7 @@ from tqdm import tqdm
 
 from uav_harvest.bags.experience import add_bag_experience
 from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, positive_number
-from uav_harvest.errors import UserInputError
+from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_interrupt
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.policy import RETURN_OFF, flown_return_reserve
 from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
@@ -859,7 +857,7 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
     failure: str | None = None
     # SIGTERM (a supervisor, `kill`) takes the same clean path as Ctrl-C: every node stops, the learner
     # checkpoints. Only the main thread may install it (the CLI runs there).
-    previous_sigterm = _sigterm_as_interrupt()
+    previous_sigterm = sigterm_as_interrupt()
     try:
         learner = start_node("learner", parameters=learner_parameters, env={**os.environ, **environment})
         _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
@@ -870,7 +868,7 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
     except (TimeoutError, RuntimeError) as error:  # a node that never came up (its output is in the logs)
         failure = str(error).splitlines()[0]
     finally:
-        _restore_sigterm(previous_sigterm)
+        restore_sigterm(previous_sigterm)
         codes = sim_group.terminate_all()
         if learner is not None:
             codes["learner"] = learner.terminate(timeout=LEARNER_STOP_TIMEOUT_S)
@@ -894,20 +892,6 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
         return INTERRUPTED_EXIT_CODE
     return 0
 
-
-def _sigterm_as_interrupt():
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    return signal.signal(signal.SIGTERM, interrupt)
-
-
-def _restore_sigterm(previous) -> None:
-    if previous is not None:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def format_ros_outcome(report: dict) -> str:

@@ -12,7 +12,6 @@ had used by then (``time.process_time_ns()``: in a composed graph, the whole gra
 from __future__ import annotations
 
 import json
-import struct
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,21 +21,11 @@ from rclpy.node import Node
 from uav_harvest.files import atomic_write
 from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics
+from uav_harvest.ros.cdr import cdr_step
 
 DESCRIPTION = ("Notes when each step's world state, action requests and safety decisions arrive (monotonic clock) "
                "and writes them to the file 'path' on shutdown (uav-harvest bench mission).")
 READER_DEPTH = 1000
-
-
-def cdr_step(data: bytes) -> int:
-    """``step`` of a serialized message that starts ``header, string mission_id, uint32 step`` (CDR)."""
-    order = "<" if data[1] == 1 else ">"
-    offset = 12  # encapsulation (4), stamp sec and nanosec (8)
-    for _ in range(2):  # header.frame_id, mission_id
-        (length,) = struct.unpack_from(f"{order}I", data, offset)
-        offset += 4 + length
-        offset += -(offset - 4) % 4  # CDR alignment counts from after the encapsulation header
-    return struct.unpack_from(f"{order}I", data, offset)[0]
 
 
 class StepProbe(Node):

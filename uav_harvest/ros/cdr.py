@@ -220,6 +220,18 @@ def cdr_mission_id(data: bytes) -> str | None:
         return None
 
 
+def cdr_step(data: bytes) -> int:
+    """``step`` of a plain-CDR message that starts ``header, string mission_id, uint32 step`` (WorldState,
+    ActionRequest, SafetyDecisions). ``struct.error`` or ValueError if the bytes do not hold that layout."""
+    reader = _plain_cdr_reader(data)
+    if reader is None:
+        raise ValueError("not plain CDR")
+    reader.read((("iI", 4),))  # header.stamp
+    reader.string()  # header.frame_id
+    reader.string()  # mission_id
+    return reader.read(_U32)[0]
+
+
 def mission_id_of(data: bytes, deserialize: Callable[[bytes], Any]) -> str | None:
     """The ``mission_id`` of a serialized message of a type that :func:`has_mission_id`: read from the CDR
     bytes, else from ``deserialize(data)`` (rclpy's); None only for bytes the deserializer cannot read either."""
