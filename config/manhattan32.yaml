@@ -13,6 +13,8 @@
     rate_hz: 2.0
     step_duration_s: 2.0    # mission time of one step: /clock and every stamp read t * this at step t
     autostart: true         # start a mission when world_sim starts (else: the start_mission service)
+    start_after_readers: 0  # > 0: step 0 waits for this many /world_state readers (the mission graph sets it)
+    start_wait_s: 30.0      # the longest that wait, then the mission starts with a warning
     mission_timeout_s: 0.0  # 0 = no wall-clock limit
     policy: ""              # label stored in the mission description and the bag
     publish_viewer: true    # map_grid, map_markers, markers for RViz / Foxglove

@@ -83,7 +83,9 @@ def _nodes(context):
     safety = [{"return_reserve": return_reserve}] if return_reserve is not None else []
     nodes = [_node("safety_controller", parameters=[*params, sim_time, *safety])]
     if value["telemetry"] == "sim":
-        nodes.append(_node("world_sim", parameters=[*params, sim_time, scenario]))
+        # Step 0 waits until the policies, the safety controller and the recorder have matched /world_state.
+        readers = {"start_after_readers": int(value["uavs"]) + 1 + (value["record"].lower() in TRUE)}
+        nodes.append(_node("world_sim", parameters=[*params, sim_time, scenario, readers]))
     elif value["telemetry"] == "fake":
         from uav_harvest.ros.graph import GraphConfig
 

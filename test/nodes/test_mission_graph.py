@@ -281,7 +281,7 @@ def test_safety_controller_holds_unhealthy_uavs_and_applies_the_core_rules(peer)
     request_pub = peer.node.create_publisher(topics.ACTION_REQUEST.msg_type, topics.action_request_topic(0),
                                              topics.ACTION_REQUEST.qos())
     with ProcessGroup() as group:
-        safety = group.start("safety_controller", parameters={"timeout_s": 1.5})
+        safety = group.start("safety_controller", parameters={"timeout_s": 1.5, "first_step_timeout_s": 0.0})
         safety.wait_for("is up", START_TIMEOUT_S)
         mission_pub.publish(description)
         assert peer.spin_until(lambda: safety.lines() and any("safety-test" in line for line in safety.lines()), 20)

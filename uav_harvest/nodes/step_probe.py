@@ -7,7 +7,8 @@ noted with ``time.monotonic_ns()`` (one clock for every process of the machine).
 probe is one more node of the process; in the per-process graph a process of its own. On shutdown it
 writes ``path``: one JSON object ``{"rows": [[kind, step, uav, monotonic_ns, cpu_ns], ...]}`` with kind
 ``state``, ``request`` or ``decisions`` (uav -1 but for requests) and ``cpu_ns`` the CPU time this process
-had used by then (``time.process_time_ns()``: in a composed graph, the whole graph's).
+had used by then (``time.process_time_ns()``: in a composed graph, the whole graph's). With ``uavs`` it says
+it is up only once the safety controller's and those UAVs' policies' writers have matched (at most 30 s).
 """
 from __future__ import annotations
 
@@ -22,29 +23,52 @@ from uav_harvest.files import atomic_write
 from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics
 from uav_harvest.ros.cdr import cdr_step
+from uav_harvest.ros.clock import steady_timer
 
 DESCRIPTION = ("Notes when each step's world state, action requests and safety decisions arrive (monotonic clock) "
                "and writes them to the file 'path' on shutdown (uav-harvest bench mission).")
 READER_DEPTH = 1000
+#: The longest the probe waits for its writers before it says it is up anyway, and how often it looks.
+MATCH_WAIT_S = 30.0
+MATCH_POLL_S = 0.01
 
 
 class StepProbe(Node):
     def __init__(self) -> None:
         super().__init__("step_probe")
         self.path = Path(str(self.declare_parameter("path", "").value))
+        uavs = int(self.declare_parameter("uavs", 0).value)
         sim_ns = topics.sim_namespace_of(self.get_namespace())
         self.rows: list[tuple[str, int, int, int, int]] = []
         self._subscribe(topics.WORLD_STATE, topics.WORLD_STATE.topic(sim_namespace=sim_ns), "state", -1)
-        self._subscribe(topics.SAFETY_DECISIONS, topics.SAFETY_DECISIONS.topic(sim_namespace=sim_ns), "decisions", -1)
+        # Up once the writers that exist before world_sim (safety decisions, the requests of ``uavs`` UAVs)
+        # have matched: DDS discovery between processes takes up to seconds, and a short mission can end,
+        # its writers with it, before a late match.
+        self.awaited = {topics.SAFETY_DECISIONS.topic(sim_namespace=sim_ns): self._subscribe(
+            topics.SAFETY_DECISIONS, topics.SAFETY_DECISIONS.topic(sim_namespace=sim_ns), "decisions", -1)}
         for uav in range(topics.PRESUBSCRIBED_UAVS):
-            self._subscribe(topics.ACTION_REQUEST, topics.action_request_topic(uav, sim_ns), "request", uav)
+            topic = topics.action_request_topic(uav, sim_ns)
+            subscription = self._subscribe(topics.ACTION_REQUEST, topic, "request", uav)
+            if uav < uavs:
+                self.awaited[topic] = subscription
+        self.up_deadline = time.monotonic() + MATCH_WAIT_S
+        # On the steady clock: under use_sim_time the ROS clock stands still until world_sim's first /clock.
+        self.up_timer = steady_timer(self, MATCH_POLL_S, self._up_when_matched)
+
+    def _up_when_matched(self) -> None:
+        missing = [topic for topic, subscription in self.awaited.items() if subscription.get_publisher_count() < 1]
+        if missing and time.monotonic() < self.up_deadline:
+            return
+        self.up_timer.cancel()
+        if missing:
+            self.get_logger().warning(f"no writer matched on {', '.join(missing)} after {MATCH_WAIT_S:g} s")
         self.get_logger().info(f"step_probe is up: writing {self.path} on shutdown")
 
-    def _subscribe(self, spec, topic: str, kind: str, uav: int) -> None:
-        self.create_subscription(spec.msg_type, topic,
-                                 lambda data: self.rows.append((kind, cdr_step(data), uav, time.monotonic_ns(),
-                                                                time.process_time_ns())),
-                                 spec.qos(depth=READER_DEPTH), raw=True)
+    def _subscribe(self, spec, topic: str, kind: str, uav: int):
+        return self.create_subscription(
+            spec.msg_type, topic,
+            lambda data: self.rows.append((kind, cdr_step(data), uav, time.monotonic_ns(), time.process_time_ns())),
+            spec.qos(depth=READER_DEPTH), raw=True)
 
     def destroy_node(self) -> None:
         if str(self.path) not in ("", "."):

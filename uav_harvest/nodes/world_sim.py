@@ -8,7 +8,9 @@ Transition; it never executes an action that did not come through the safety con
 ``lockstep`` advances as soon as the decisions arrive, ``realtime`` at most once per 1/rate_hz (a
 missing decision makes the step wait; the safety controller's timeout produces one). With ``repeat``
 (training) a finished or timed-out mission is followed at once by the next one: the request that
-started the first, with the scenario seed derived from its seed and the count of repeats.
+started the first, with the scenario seed derived from its seed and the count of repeats. With
+``start_after_readers`` (the mission graph sets it) autostart holds the first mission until that many
+/world_state readers and a safety controller have matched, at most ``start_wait_s``.
 
 A safety controller that disappears (stopped or killed) is logged once: the mission holds at its step,
 since nothing is executed without the safety controller, and goes on when one is back.
@@ -43,6 +45,9 @@ from uav_harvest.sim.safety import rejected_by_rules
 from uav_harvest.sim.scenario import MAX_SEED, sample_scenario
 from uav_harvest.sim.world import UnsafeActionError, World
 
+#: How often a held autostart (start_after_readers) looks at the matched readers.
+START_POLL_S = 0.01
+
 DESCRIPTION = ("Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state "
                "and transitions.")
 
@@ -72,9 +77,9 @@ class WorldSim(Node):
             self.create_subscription(topics.LEARNER_BACKLOG.msg_type,
                                      topics.LEARNER_BACKLOG.topic(sim_namespace=self.sim_ns),
                                      self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
-        self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
-                                 topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), self._on_decisions,
-                                 topics.SAFETY_DECISIONS.qos(depth=10))
+        self.decisions_sub = self.create_subscription(
+            topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
+            self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
         self.safety_watch = PublisherWatch(
             self, topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), "safety_controller",
             while_lost="the mission holds (nothing is executed without the safety controller) until it is back")
@@ -112,9 +117,30 @@ class WorldSim(Node):
                 num_devices=int(self.params["devices"]), data_min=float(self.params["data"]),
                 data_max=float(self.params["data"]), flight_time_min=int(self.params["flight_time"]),
                 flight_time_max=int(self.params["flight_time"]))
-            # Bad start-up parameters are a user error of this node: UserInputError, exit code 2.
-            self.start_mission(request)
             self.repeated_request, self.repeats = request, 0
+            # Bad start-up parameters are a user error of this node: UserInputError, exit code 2 (checked now,
+            # also when the start is held).
+            convert.scenario_spec_from_request(request, self.grid_map)
+            self.readers_wanted = int(self.params["start_after_readers"])
+            if self.readers_wanted:
+                self.start_deadline = time.monotonic() + float(self.params["start_wait_s"])
+                self.start_timer = steady_timer(self, START_POLL_S, lambda: self._start_when_matched(request))
+            else:
+                self.start_mission(request)
+
+    def _start_when_matched(self, request: convert.MissionRequest) -> None:
+        """Hold the first mission until the graph has matched (start_after_readers), at most start_wait_s."""
+        readers = self.output.state_pub.get_subscription_count()
+        safety = self.decisions_sub.get_publisher_count()
+        if (readers < self.readers_wanted or safety < 1) and time.monotonic() < self.start_deadline:
+            return
+        self.start_timer.cancel()
+        self.destroy_timer(self.start_timer)
+        if readers < self.readers_wanted or safety < 1:
+            self.get_logger().warning(
+                f"starting after {self.params['start_wait_s']:g} s with {readers} of {self.readers_wanted} "
+                f"/world_state readers and {safety} safety_controller(s) matched")
+        self.start_mission(request)
 
     def _on_parameters(self, changed: dict) -> None:
         """``ros2 param set`` of markers_max_hz (the live /markers rate) or repeat (at the mission's end)."""

@@ -145,6 +145,9 @@ class GraphConfig:
             "flight_time": self.flight_time, "data": float(self.data), "mode": self.mode,
             "policy": self.policy, "publish_viewer": self.publish_viewer, "autostart": True,
             "mission_timeout_s": float(self.mission_timeout_s),
+            # Step 0 waits until every /world_state reader of the graph has matched: policies, safety
+            # controller, recorder, probe (one that matched late would meet the mission under way).
+            "start_after_readers": self.uavs + 1 + (self.bag_dir is not None) + (self.step_probe is not None),
         }
         parameters.update(self.world_parameters)
         return parameters
@@ -268,7 +271,8 @@ class MissionGraph:
                                                      "viewer_frames": config.publish_viewer}, config.namespace)
             ready.append(self.recorder)
         if config.step_probe is not None:
-            ready.append(self._start("step_probe", {"path": str(Path(config.step_probe).resolve())}, config.namespace))
+            ready.append(self._start("step_probe", {"path": str(Path(config.step_probe).resolve()),
+                                                    "uavs": config.uavs}, config.namespace))
         safety = {} if config.safety_timeout_s is None else {"timeout_s": float(config.safety_timeout_s)}
         if config.return_reserve is not None:
             safety["return_reserve"] = int(config.return_reserve)

@@ -113,6 +113,19 @@ WORLD_SIM = (
     ),
     ParamSpec("autostart", True, "start a mission (from the parameters above) when the node starts"),
     ParamSpec(
+        "start_after_readers",
+        0,
+        "autostart: hold the first mission until /world_state has this many matched readers and "
+        "/safety_decisions a writer (DDS discovery between processes takes up to seconds: a reader that "
+        "matches late meets a mission already under way); 0 = start at once. The mission graph sets it to "
+        "every reader it starts",
+        minimum=0,
+    ),
+    ParamSpec(
+        "start_wait_s", 30.0, "the longest start_after_readers holds the first mission; then it starts anyway, "
+        "with a warning naming what is missing", minimum=0.0,
+    ),
+    ParamSpec(
         "mission_timeout_s", 0.0, "end a mission that runs longer than this (wall clock); 0 = never", minimum=0.0
     ),
     ParamSpec("policy", "", "label of the policy flying the mission, stored in the MissionDescription and bags"),
@@ -151,10 +164,10 @@ SAFETY_CONTROLLER = (
     ),
     ParamSpec(
         "first_step_timeout_s",
-        0.0,
+        30.0,
         "the same wait for step 0 of a mission, 0 = timeout_s: the policy nodes build their networks and "
         "find the graph when a mission starts, which takes seconds on a loaded machine (a short wait "
-        "there makes the first step hover and the mission unrepeatable; the bundled config waits 30 s)",
+        "there makes the first step hover and the mission unrepeatable)",
         minimum=0.0,
         dynamic=True,
     ),

@@ -1,0 +1,52 @@
+"""world_sim's held autostart (``start_after_readers``): step 0 goes out only once the graph has matched.
+
+Real processes over DDS: world_sim alone (nothing matches, so the hold ends at ``start_wait_s`` with a
+warning naming what is missing), and world_sim after a safety controller and a policy (the hold ends
+as soon as both match, without a warning, and the mission is flown).
+"""
+from __future__ import annotations
+
+import time
+
+import pytest
+from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+
+from uav_harvest.ros.params import config_path
+from uav_harvest.ros.processes import ProcessGroup
+
+pytestmark = pytest.mark.ros
+
+START_TIMEOUT_S = 30.0
+WORLD = {"uavs": 1, "devices": 2, "flight_time": 12, "seed": 3, "publish_viewer": False}
+
+
+def test_a_held_start_waits_its_limit_and_names_what_did_not_match():
+    with ProcessGroup() as group:
+        world = group.start("world_sim", params_file=config_path("manhattan32"),
+                            parameters={**WORLD, "start_after_readers": 2, "start_wait_s": 1.5})
+        world.wait_for(r"world_sim is up", START_TIMEOUT_S)
+        up = time.monotonic()
+        warning = world.wait_for(r"starting after", START_TIMEOUT_S)
+        held_s = time.monotonic() - up
+        world.wait_for(r"mission \S+ started", START_TIMEOUT_S)
+        lines = world.lines()
+    assert "0 of 2 /world_state readers and 0 safety_controller(s) matched" in warning
+    assert held_s >= 1.0  # not before the limit (1.5 s from the node's start)
+    started = next(i for i, line in enumerate(lines) if "started" in line and "mission" in line)
+    assert started > next(i for i, line in enumerate(lines) if "starting after" in line)
+
+
+def test_a_held_start_goes_as_soon_as_the_graph_has_matched():
+    params_file = config_path("manhattan32")
+    with ProcessGroup() as group:
+        safety = group.start("safety_controller", params_file=params_file)
+        policy = group.start("policy", params_file=params_file, namespace="/uav0", parameters={"kind": "greedy"})
+        for node in (safety, policy):
+            node.wait_for(r"is up", START_TIMEOUT_S)
+        world = group.start("world_sim", params_file=params_file,
+                            parameters={**WORLD, "start_after_readers": 2, "start_wait_s": 60.0})
+        world.wait_for(r"mission \S+ done", START_TIMEOUT_S)
+        output = world.output()
+    assert "starting after" not in output
+    # Every step's request came from the policy, none from the safety controller's timeout.
+    assert "hovering" not in safety.output()
