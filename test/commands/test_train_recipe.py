@@ -16,7 +16,7 @@ from uav_harvest.cli import main
 from uav_harvest.errors import UserInputError
 from uav_harvest.report.recipe_logs import read_recipe_logs, recipe_section
 from uav_harvest.report.writer import run_facts
-from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
+from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe, portable_run_log
 
 CONFIG_YAML = """\
 learning_rate: 1.0e-3
@@ -252,3 +252,15 @@ def test_the_recipe_runs_on_a_40_by_40_city_in_the_text_legend(capsys, tmp_path)
     assert report["map"] == "city40" and report["phases_done"] == ["demonstrations", "return", "lower-rate"]
     shipped = json.loads((tmp_path / "run" / "ship" / "city40.json").read_text())
     assert shipped["map"] == "city40" and shipped["evaluation"]["episodes"] == 6
+
+
+def test_exported_run_logs_name_no_folder_of_the_training_machine(tmp_path):
+    lines = [{"outcome": "interrupted", "command": ["cli.py", "train", "--out", str(tmp_path / "runs" / "m"),
+                                                    "--logs-dest", "docs/logs", "--threads", "1"]},
+             {"outcome": "done", "command": ["cli.py", "train", "--out", "/elsewhere/runs/m"]},
+             {"outcome": "done"}]
+    data = "".join(json.dumps(line) + "\n" for line in lines).encode()
+    exported = [json.loads(line) for line in portable_run_log(data, root=tmp_path).decode().splitlines()]
+    assert exported[0]["command"] == ["cli.py", "train", "--out", "runs/m", "--logs-dest", "docs/logs",
+                                      "--threads", "1"]
+    assert exported[1:] == lines[1:]  # outside the root, or no command: as it was

@@ -41,6 +41,25 @@ SHIP_DIR = "ship"
 RUN_FACTS = "run.json"
 #: The small logs of a run that the report's learning curves and training cost read.
 RUN_LOGS = (RUN_LOG, EVALUATION_LOG)
+
+
+def portable_run_log(data: bytes, root: Path | None = None) -> bytes:
+    """A run_log.jsonl with every absolute path of its sessions' commands under ``root`` (default: the
+    working directory) made relative to it: the exported log names no folder of the machine that trained."""
+    root = (root or Path.cwd()).resolve()
+
+    def portable(argument: str) -> str:
+        path = Path(argument)
+        return str(path.relative_to(root)) if path.is_absolute() and path.is_relative_to(root) else argument
+
+    lines = []
+    for line in data.decode().splitlines():
+        session = json.loads(line) if line.strip() else None
+        if isinstance(session, dict) and isinstance(session.get("command"), list):
+            session["command"] = [portable(a) if isinstance(a, str) else a for a in session["command"]]
+            line = json.dumps(session)
+        lines.append(line)
+    return ("\n".join(lines) + "\n").encode() if lines else b""
 STATE_VERSION = 1
 
 _PHASE_KEYS = {"name", "run", "steps", "init_from", "return_reserve", "pretrain_updates", "learning_rate",
@@ -558,7 +577,8 @@ class RecipeRun:
             source = self.out / run
             for name in RUN_LOGS:
                 if (source / name).is_file():
-                    put(dest / run / name, (source / name).read_bytes())
+                    data = (source / name).read_bytes()
+                    put(dest / run / name, portable_run_log(data) if name == RUN_LOG else data)
             if (source / CHECKPOINT_LAST).is_file():
                 checkpoint = load_checkpoint(source / CHECKPOINT_LAST)
                 facts = {"map": checkpoint.map_name, "steps": checkpoint.step,
