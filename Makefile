@@ -9,11 +9,10 @@ PIP := $(PY) -m pip --disable-pip-version-check -q
 # UAV_HARVEST_NETWORK=1, see docs/install.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 PYTEST_ARGS ?=
-#: Test processes (pytest-xdist; 0 = one process, the default). Each test file stays on one worker
-#: (--dist loadfile, so its module fixtures start once) and each module reserves a DDS domain of its own
-#: (test/conftest.py). PYTEST_WORKERS=2 took the suite from ~20 to ~10 min here, but one quiet run had two
-#: graph tests fail twice beside the other worker (not yet explained), so CI stays in one process.
-PYTEST_WORKERS ?= 0
+#: Test processes (pytest-xdist; 0 = one process). Each test file stays on one worker (--dist loadfile,
+#: so its module fixtures start once) and each module reserves a DDS domain of its own (test/conftest.py).
+#: Two workers take the suite from ~20 to ~10 min on a quiet 2-core machine.
+PYTEST_WORKERS ?= 2
 XDIST_ARGS := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
 STAMP_VENV := $(VENV)/.stamp-venv
