@@ -62,6 +62,8 @@
     min_step_s: 0.0         # real drones: the time one step stands for in the channel model
     step_timeout_s: 10.0
     start_timeout_s: 30.0
+    start_after_readers: 0  # > 0: and until this many /world_state readers matched (the mission graph sets it)
+    start_wait_s: 30.0      # the longest that wait, then the mission starts with a warning
     setpoint_rate_hz: 20.0
     full_flight_time_s: 1200.0  # battery -> flight time: endurance on a full battery
     battery_reserve: 0.15       # ... minus this reserve

@@ -1,5 +1,8 @@
 """world_sim's held autostart (``start_after_readers``): step 0 goes out only once the graph has matched.
 
+The gate itself (:class:`uav_harvest.ros.start_gate.StartGate`, which telemetry_bridge uses too) is read
+first on its own, with stand-ins for the two rclpy counts it reads.
+
 Real processes over DDS: world_sim alone (nothing matches, so the hold ends at ``start_wait_s`` with a
 warning naming what is missing), and world_sim after a safety controller and a policy (the hold ends
 as soon as both match, without a warning, and the mission is flown).
@@ -13,11 +16,38 @@ from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.params import config_path
 from uav_harvest.ros.processes import ProcessGroup
+from uav_harvest.ros.start_gate import StartGate
 
 pytestmark = pytest.mark.ros
 
 START_TIMEOUT_S = 30.0
 WORLD = {"uavs": 1, "devices": 2, "flight_time": 12, "seed": 3, "publish_viewer": False}
+
+
+class Counts:
+    """What rclpy's publisher and subscription report: the matched endpoints on the other side."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+
+    def get_subscription_count(self) -> int:
+        return self.count
+
+    def get_publisher_count(self) -> int:
+        return self.count
+
+
+def test_the_gate_opens_when_every_reader_and_a_safety_controller_matched_or_at_its_limit():
+    readers, safety, warnings = Counts(1), Counts(0), []
+    gate = StartGate(readers, safety, readers=3, wait_s=60.0)
+    assert gate.missing() == "1 of 3 /world_state readers and 0 safety_controller(s) matched"
+    assert not gate.open(warnings.append)
+    readers.count, safety.count = 3, 1
+    assert gate.missing() == "" and gate.open(warnings.append) and warnings == []
+    late = StartGate(Counts(2), Counts(1), readers=3, wait_s=0.0)  # the limit is over at once
+    assert late.open(warnings.append)
+    assert warnings == ["starting after 0 s with 2 of 3 /world_state readers and 1 safety_controller(s) matched"]
+    assert StartGate(Counts(0), Counts(0), readers=0, wait_s=60.0).open(warnings.append)  # off
 
 
 def test_a_held_start_waits_its_limit_and_names_what_did_not_match():

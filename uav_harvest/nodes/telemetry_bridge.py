@@ -8,8 +8,9 @@ and writes position setpoints (the target cell's centre at the flying altitude) 
 per device it reads an optional DeviceReport. The logic is the core's
 :mod:`uav_harvest.vehicle.telemetry`:
 
-* start: once every UAV has a valid pose (or after ``start_timeout_s``) the mission starts with the
-  UAVs' observed cells as start cells;
+* start: once every UAV has a valid pose (or after ``start_timeout_s``) and, with
+  ``start_after_readers``, the graph has matched (:mod:`uav_harvest.ros.start_gate`), the mission starts
+  with the UAVs' observed cells as start cells;
 * a step: the safety controller's executed actions become setpoints (land: a land request); the step
   ends when every active, healthy UAV is within ``arrival_tolerance_m`` of its target (after at least
   ``min_step_s``) or at ``step_timeout_s``; then the poses are snapped to cells (with hysteresis) and
@@ -39,6 +40,7 @@ from uav_harvest.ros import convert, topics
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.start_gate import StartGate
 from uav_harvest.sim.health import mission_status
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.safety import rejected_by_rules
@@ -109,9 +111,11 @@ class TelemetryBridge(Node):
             if refusal is None:
                 raise
             raise refusal from None
-        self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
-                                 topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns), self._on_decisions,
-                                 topics.SAFETY_DECISIONS.qos(depth=10))
+        decisions = self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
+                                             topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
+                                             self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
+        self.start_gate = StartGate(self.output.state_pub, decisions, int(params["start_after_readers"]),
+                                    float(params["start_wait_s"]))
 
         self.phase = "waiting"  # waiting (for telemetry) -> running -> finished
         self.mission_id = ""
@@ -237,7 +241,8 @@ class TelemetryBridge(Node):
         for uav in self._watched():
             self._health_event(self.monitors[uav].check_stale(now))
         if self.phase == "waiting":
-            if all(self._healthy()) or now - self.up_since >= float(self.params["start_timeout_s"]):
+            posed = all(self._healthy()) or now - self.up_since >= float(self.params["start_timeout_s"])
+            if posed and self.start_gate.open(self.get_logger().warning):
                 self._start_mission()
         elif self.phase == "running":
             if self.pending is not None:

@@ -38,6 +38,7 @@ from uav_harvest.ros.clock import CLOCK_PERIOD_S, MissionClock, steady_timer, ti
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.start_gate import StartGate
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.sim.health import mission_status, uav_statuses
 from uav_harvest.sim.maps import load_map
@@ -121,26 +122,19 @@ class WorldSim(Node):
             # Bad start-up parameters are a user error of this node: UserInputError, exit code 2 (checked now,
             # also when the start is held).
             convert.scenario_spec_from_request(request, self.grid_map)
-            self.readers_wanted = int(self.params["start_after_readers"])
-            if self.readers_wanted:
-                self.start_deadline = time.monotonic() + float(self.params["start_wait_s"])
-                self.start_timer = steady_timer(self, START_POLL_S, lambda: self._start_when_matched(request))
-            else:
+            self.start_gate = StartGate(self.output.state_pub, self.decisions_sub,
+                                        int(self.params["start_after_readers"]), float(self.params["start_wait_s"]))
+            if self.start_gate.open(self.get_logger().warning):
                 self.start_mission(request)
+            else:
+                self.start_timer = steady_timer(self, START_POLL_S, lambda: self._start_when_matched(request))
 
     def _start_when_matched(self, request: convert.MissionRequest) -> None:
-        """Hold the first mission until the graph has matched (start_after_readers), at most start_wait_s."""
-        readers = self.output.state_pub.get_subscription_count()
-        safety = self.decisions_sub.get_publisher_count()
-        if (readers < self.readers_wanted or safety < 1) and time.monotonic() < self.start_deadline:
-            return
-        self.start_timer.cancel()
-        self.destroy_timer(self.start_timer)
-        if readers < self.readers_wanted or safety < 1:
-            self.get_logger().warning(
-                f"starting after {self.params['start_wait_s']:g} s with {readers} of {self.readers_wanted} "
-                f"/world_state readers and {safety} safety_controller(s) matched")
-        self.start_mission(request)
+        """The first mission, once the graph has matched (start_after_readers) or start_wait_s is over."""
+        if self.start_gate.open(self.get_logger().warning):
+            self.start_timer.cancel()
+            self.destroy_timer(self.start_timer)
+            self.start_mission(request)
 
     def _on_parameters(self, changed: dict) -> None:
         """``ros2 param set`` of markers_max_hz (the live /markers rate) or repeat (at the mission's end)."""

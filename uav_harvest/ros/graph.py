@@ -139,15 +139,20 @@ class GraphConfig:
             return {"kind": "dqn", "map": self.map}
         return {"kind": "dqn", "map": self.map, "checkpoint": str(Path(self.policy).resolve())}
 
+    @property
+    def world_state_readers(self) -> int:
+        """The /world_state readers the graph starts, which step 0 waits for (``start_after_readers``): the
+        policies, the safety controller, the recorder and the step probe. A reader that matched late would
+        meet the mission under way (:mod:`uav_harvest.ros.start_gate`)."""
+        return self.uavs + 1 + (self.bag_dir is not None) + (self.step_probe is not None)
+
     def world_sim_parameters(self) -> dict[str, Any]:
         parameters: dict[str, Any] = {
             "map": self.map, "seed": self.seed, "uavs": self.uavs, "devices": self.devices,
             "flight_time": self.flight_time, "data": float(self.data), "mode": self.mode,
             "policy": self.policy, "publish_viewer": self.publish_viewer, "autostart": True,
             "mission_timeout_s": float(self.mission_timeout_s),
-            # Step 0 waits until every /world_state reader of the graph has matched: policies, safety
-            # controller, recorder, probe (one that matched late would meet the mission under way).
-            "start_after_readers": self.uavs + 1 + (self.bag_dir is not None) + (self.step_probe is not None),
+            "start_after_readers": self.world_state_readers,
         }
         parameters.update(self.world_parameters)
         return parameters
@@ -158,6 +163,7 @@ class GraphConfig:
             "flight_time": self.flight_time, "data": float(self.data), "policy": self.policy,
             "publish_viewer": self.publish_viewer, "mission_timeout_s": float(self.mission_timeout_s),
             "scenario_file": str(Path(self.scenario_file).resolve()) if self.scenario_file else "",
+            "start_after_readers": self.world_state_readers,
         }
         parameters.update(self.bridge_parameters)
         return parameters

@@ -115,7 +115,7 @@ WORLD_SIM = (
     ParamSpec(
         "start_after_readers",
         0,
-        "autostart: hold the first mission until /world_state has this many matched readers and "
+        "step 0 of the first mission waits until /world_state has this many matched readers and "
         "/safety_decisions a writer (DDS discovery between processes takes up to seconds: a reader that "
         "matches late meets a mission already under way); 0 = start at once. The mission graph sets it to "
         "every reader it starts",
@@ -407,6 +407,7 @@ TELEMETRY_BRIDGE = (
         "start unhealthy at their scenario start cell",
         minimum=0.0,
     ),
+    *(_world_sim_spec(name) for name in ("start_after_readers", "start_wait_s")),
     ParamSpec(
         "setpoint_rate_hz",
         10.0,
