@@ -2,6 +2,8 @@
 deserializes: every field they use, and the same MissionBatch as convert.world_state_from_msg."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
@@ -12,6 +14,8 @@ from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
 from uav_harvest.sim.world import World  # noqa: E402
 from uav_harvest_msgs.msg import DeviceState, UavState, WorldState  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def random_state(rng: np.random.Generator) -> WorldState:
@@ -94,3 +98,34 @@ def test_the_stamp_is_read_from_the_header_the_clock_and_the_first_item():
     data[1] = 0x07  # not plain CDR
     assert cdr.stamp_ns(bytes(data), cdr.STAMP_HEADER) is None
     assert cdr.stamp_ns(b"\x00\x01\x00\x00\x01", cdr.STAMP_HEADER) is None  # ends early
+
+
+def test_big_endian_cdr_reads_the_same_as_little_endian():
+    """rosbags' CDR serializer (a second implementation) writes the same messages big-endian; every reader of
+    this module gives what it gives for rclpy's little-endian bytes."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    folder = REPO / "uav_harvest_msgs" / "msg"
+    store.register({name: fields for stem in ("WorldState", "UavState", "DeviceState", "ActionRequest")
+                    for name, fields in get_types_from_msg((folder / f"{stem}.msg").read_text(),
+                                                           f"uav_harvest_msgs/msg/{stem}").items()})
+
+    def big_endian(data: bytes, typename: str) -> bytes:
+        big = bytes(store.serialize_cdr(store.deserialize_cdr(data, typename), typename, little_endian=False))
+        assert big[:2] == b"\x00\x00" and big != data  # CDR_BE encapsulation
+        return big
+
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        little = serialize_message(random_state(rng))
+        big = big_endian(little, "uav_harvest_msgs/msg/WorldState")
+        assert cdr.world_state_view(big) == cdr.world_state_view(little)
+        assert cdr.cdr_step(big) == cdr.cdr_step(little)
+        assert cdr.cdr_mission_id(big) == cdr.cdr_mission_id(little)
+        assert cdr.stamp_ns(big, cdr.STAMP_HEADER) == cdr.stamp_ns(little, cdr.STAMP_HEADER)
+    request = msgs.ActionRequest(mission_id="m-12", step=41, uav_id=2, action=3, policy_kind="dqn")
+    request.header.stamp.sec = 9
+    little = serialize_message(request)
+    big = big_endian(little, "uav_harvest_msgs/msg/ActionRequest")
+    assert (cdr.cdr_step(big), cdr.cdr_mission_id(big), cdr.stamp_ns(big, cdr.STAMP_HEADER)) == (41, "m-12", 9 * 10**9)
