@@ -130,11 +130,13 @@ class WorldSim(Node):
                 self.start_timer = steady_timer(self, START_POLL_S, lambda: self._start_when_matched(request))
 
     def _start_when_matched(self, request: convert.MissionRequest) -> None:
-        """The first mission, once the graph has matched (start_after_readers) or start_wait_s is over."""
-        if self.start_gate.open(self.get_logger().warning):
+        """The first mission, once the graph has matched (start_after_readers) or start_wait_s is over; none if
+        the start_mission service started one meanwhile."""
+        if self.mission_id or self.start_gate.open(self.get_logger().warning):
             self.start_timer.cancel()
             self.destroy_timer(self.start_timer)
-            self.start_mission(request)
+            if not self.mission_id:
+                self.start_mission(request)
 
     def _on_parameters(self, changed: dict) -> None:
         """``ros2 param set`` of markers_max_hz (the live /markers rate) or repeat (at the mission's end)."""

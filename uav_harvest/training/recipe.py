@@ -42,6 +42,13 @@ RUN_FACTS = "run.json"
 #: The small logs of a run that the report's learning curves and training cost read.
 RUN_LOGS = (RUN_LOG, EVALUATION_LOG)
 
+STATE_VERSION = 1
+
+_PHASE_KEYS = {"name", "run", "steps", "init_from", "return_reserve", "pretrain_updates", "learning_rate",
+               "keep_policies", "balance_uav_counts", "by_map"}
+#: Phase settings a resumed run may change (the rest fix a run when it starts).
+_RESUMABLE = ("learning_rate", "keep_policies", "balance_uav_counts")
+
 
 def portable_run_log(data: bytes, root: Path | None = None) -> bytes:
     """A run_log.jsonl with every absolute path of its sessions' commands under ``root`` (default: the
@@ -60,12 +67,6 @@ def portable_run_log(data: bytes, root: Path | None = None) -> bytes:
             line = json.dumps(session)
         lines.append(line)
     return ("\n".join(lines) + "\n").encode() if lines else b""
-STATE_VERSION = 1
-
-_PHASE_KEYS = {"name", "run", "steps", "init_from", "return_reserve", "pretrain_updates", "learning_rate",
-               "keep_policies", "balance_uav_counts", "by_map"}
-#: Phase settings a resumed run may change (the rest fix a run when it starts).
-_RESUMABLE = ("learning_rate", "keep_policies", "balance_uav_counts")
 
 
 @dataclass(frozen=True)
