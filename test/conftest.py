@@ -72,3 +72,21 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("ros") is not None and item.get_closest_marker("flaky") is None:
             item.add_marker(pytest.mark.flaky(reruns=GRAPH_TEST_RERUNS, reruns_delay=2))
+
+
+# What made a graph test fail before its rerun passed: pytest-rerunfailures lists the rerun but not its failure,
+# which is the one thing needed to tell a timing flake from a bug. Kept here (also from xdist workers, whose
+# reports reach the controller) and printed, trimmed, in the terminal summary.
+_RERUN_FAILURES: list[tuple[str, str]] = []
+RERUN_TEXT_CHARS = 4000
+
+
+def pytest_runtest_logreport(report):
+    if report.outcome == "rerun" and report.longrepr is not None:
+        _RERUN_FAILURES.append((report.nodeid, str(report.longrepr)[-RERUN_TEXT_CHARS:]))
+
+
+def pytest_terminal_summary(terminalreporter):
+    for nodeid, text in _RERUN_FAILURES:
+        terminalreporter.write_sep("-", f"failure before the rerun: {nodeid}")
+        terminalreporter.write_line(text)
