@@ -158,6 +158,9 @@ def test_a_recipe_interrupted_by_sigterm_resumes_where_it_stopped(files):
     lines = [json.loads(line) for line in (files / "run" / RECIPE_LOG).read_text().splitlines()]
     assert lines[-1]["phase"] == "lower-rate" and lines[-1]["interrupted"]
     stopped_at = lines[-1]["steps_end"]
+    # The interruption's checkpoint keeps no snapshot: those stay on the schedule (checkpoint_every 10).
+    kept = [int(path.stem.split("_")[1]) for path in (files / "run" / "return" / "policies").iterdir()]
+    assert kept and all(step % 10 == 0 for step in kept), kept
     slow.write_text(RECIPE_YAML.replace("steps: 40", f"steps: {stopped_at + 10}"))
     resumed = subprocess.run([*command, "--resume", "--quiet"], capture_output=True, text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr
@@ -166,6 +169,18 @@ def test_a_recipe_interrupted_by_sigterm_resumes_where_it_stopped(files):
     resumed_phase = [line for line in lines if line.get("event") == "phase"][-1]
     assert resumed_phase["steps_start"] == stopped_at and resumed_phase["steps_end"] == stopped_at + 10
     assert (files / "run" / "ship" / "tiny8.safetensors").is_file()
+    shipped = json.loads((files / "run" / "ship" / "tiny8.json").read_text())
+    averaged = [int(Path(name).stem.split("_")[1]) for name in shipped["training"]["averaged_from"]]
+    assert averaged[-1] == stopped_at + 10 and all(step % 10 == 0 for step in averaged[:-1]), averaged
+
+
+def test_the_mean_takes_the_snapshots_of_the_schedule_and_of_the_runs_end(tmp_path):
+    from uav_harvest.learning.averaging import scheduled_snapshots
+
+    names = [tmp_path / f"policy_{step}.safetensors" for step in (10, 20, 23, 30, 37, 40, 45)]
+    assert [path.name for path in scheduled_snapshots(names, 10, 45)] == [
+        "policy_10.safetensors", "policy_20.safetensors", "policy_30.safetensors", "policy_40.safetensors",
+        "policy_45.safetensors"]  # 23 and 37 were an interrupted session's, 45 is where the run ends
 
 
 @pytest.mark.parametrize(("change", "message"), [

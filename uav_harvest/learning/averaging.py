@@ -38,6 +38,18 @@ def snapshot_files(folder: Path) -> list[Path]:
     return [path for _, path in sorted(found)]
 
 
+def scheduled_snapshots(snapshots: Sequence[Path], every: int, final_step: int) -> list[Path]:
+    """The snapshots taken on a run's checkpoint schedule (steps that are multiples of ``every``) or at
+    its end (``final_step``): without those an interruption wrote before the trainer stopped keeping them,
+    which would weight the mean by how often a run was stopped."""
+    kept = []
+    for path in snapshots:
+        match = SNAPSHOT_NAME.fullmatch(Path(path).name)
+        if match is not None and (int(match.group(1)) % every == 0 or int(match.group(1)) == final_step):
+            kept.append(path)
+    return kept
+
+
 def expand_policy_sources(sources: Sequence[str | Path]) -> list[Path]:
     """Policy files as given, a folder standing for its snapshots by step (e.g. ``RUN/policies``)."""
     paths: list[Path] = []

@@ -484,13 +484,19 @@ class RecipeRun:
         return report
 
     def _average(self) -> str:
-        from uav_harvest.learning.averaging import average_policies, snapshot_files  # deferred: torch
+        from uav_harvest.learning.averaging import (  # deferred: torch
+            average_policies,
+            scheduled_snapshots,
+            snapshot_files,
+        )
         from uav_harvest.learning.checkpoint import save_policy  # deferred: torch
 
         if self.state.get("averaged") and Path(self.state["averaged"]).is_file():
             return self.state["averaged"]
         folder = self.out / self.recipe.average_run / "policies"
-        snapshots = snapshot_files(folder) if folder.is_dir() else []
+        final_step = max(phase.steps for phase in self.recipe.phases if phase.run == self.recipe.average_run)
+        every = load_learning_config(self.recipe.config).checkpoint_every
+        snapshots = scheduled_snapshots(snapshot_files(folder) if folder.is_dir() else [], every, final_step)
         chosen = snapshots[-self.recipe.average_last :]
         target = self.out / f"{self.grid_map.name}_averaged.safetensors"
         if len(chosen) >= 2:

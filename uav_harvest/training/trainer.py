@@ -78,7 +78,9 @@ CHECKPOINT_LAST = "checkpoint_last.pt"
 CHECKPOINT_BEST = "checkpoint_best.pt"
 POLICY_BEST = "policy_best.safetensors"
 POLICY_LAST = "policy_last.safetensors"
-#: With ``keep_policies``: the policy of every checkpoint, ``policy_<step>.safetensors``.
+#: With ``keep_policies``: the policy of every scheduled checkpoint and of the run's end,
+#: ``policy_<step>.safetensors`` (not of an interruption's: snapshots stay on the schedule however
+#: often a run is stopped and resumed, so averaging the last N means the same on every machine).
 POLICY_HISTORY_DIR = "policies"
 EVALUATION_LOG = "evaluations.jsonl"
 RUN_LOG = "run_log.jsonl"
@@ -702,8 +704,9 @@ class Trainer:
             "demonstration_nstep": self.demonstration_nstep.state_dict(),
         }
 
-    def save_checkpoint(self, path: str | Path | None = None, with_replay: bool = True) -> Path:
-        """Write a checkpoint atomically (default ``<out_dir>/checkpoint_last.pt``)."""
+    def save_checkpoint(self, path: str | Path | None = None, with_replay: bool = True, snapshot: bool = True) -> Path:
+        """Write a checkpoint atomically (default ``<out_dir>/checkpoint_last.pt``); with ``keep_policies``
+        and ``snapshot`` also its policy as ``policies/policy_<step>.safetensors``."""
         from uav_harvest.learning.checkpoint import save_checkpoint  # deferred: torch
 
         if path is None:
@@ -724,7 +727,7 @@ class Trainer:
             replay=self.replay if with_replay else None,
             extra=extra,
         )
-        if self.config.keep_policies and self.out_dir is not None:
+        if snapshot and self.config.keep_policies and self.out_dir is not None:
             self.export_policy(self.out_dir / POLICY_HISTORY_DIR / f"policy_{self.step}.safetensors")
         return path
 
@@ -923,7 +926,7 @@ class Trainer:
                 if not interrupted and self.last_eval_step != self.step:
                     self._evaluate_and_keep_best()
                 if self.out_dir is not None:
-                    self.save_checkpoint()
+                    self.save_checkpoint(snapshot=not interrupted)
                     self.export_policy(self.out_dir / POLICY_LAST)
             outcome = "interrupted" if interrupted else "finished"
         finally:
