@@ -208,9 +208,27 @@ def test_recipe_refusals(capsys, files):
     assert code == 2 and "bundled: shipped" in capsys.readouterr().err
     with pytest.raises(UserInputError, match="no such recipe"):
         load_recipe("no-such-recipe", "tiny8")
-    code = main(["train", "--map", str(files / "tiny8.yaml"), "--logs-dest", str(files / "logs"), "--steps", "1",
+    code = main(["train", "--map", str(files / "tiny8.yaml"), "--ship-dest", str(files / "ship"), "--steps", "1",
                  "--out", str(files / "plain")])
-    assert code == 2 and "--logs-dest goes with --recipe" in capsys.readouterr().err
+    assert code == 2 and "--ship-dest goes with --recipe" in capsys.readouterr().err
+    assert not (files / "plain").exists()
+
+
+def test_a_plain_training_exports_its_logs_and_the_report_reads_them_like_the_run(capsys, files):
+    from uav_harvest.report.writer import read_learning_curve
+
+    code = main(["train", "--map", str(files / "tiny8.yaml"), "--config", str(files / "learning.yaml"), "--steps",
+                 "20", "--out", str(files / "plain"), "--threads", "1", "--quiet", "--no-tensorboard",
+                 "--logs-dest", str(files / "logs")])
+    assert code == 0, capsys.readouterr().err
+    assert sorted(path.name for path in (files / "logs").iterdir()) == ["evaluations.jsonl", "run.json",
+                                                                          "run_log.jsonl"]
+    from_logs, _ = read_learning_curve(files / "logs", "logs")
+    from_run, _ = read_learning_curve(files / "plain", "run")
+    assert from_logs is not None and from_run is not None and len(from_logs.updates) >= 2
+    assert from_logs.updates.tolist() == from_run.updates.tolist()
+    assert from_logs.metrics["cral"].tolist() == from_run.metrics["cral"].tolist()
+    assert run_facts(files / "logs").steps == 20 == run_facts(files / "plain").steps
 
 
 def test_report_refuses_a_folder_that_holds_no_recipe_logs(capsys, files):

@@ -27,7 +27,7 @@ from uav_harvest.ros.processes import ProcessGroup, start_node
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import MAX_SEED
 from uav_harvest.training.pool import STATS_FILE
-from uav_harvest.training.recipe import RecipeRun, load_recipe
+from uav_harvest.training.recipe import RecipeRun, export_run_logs, load_recipe
 from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -197,7 +197,9 @@ def _add_recipe_options(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="with --recipe: after every phase session and the shipping, copy the recipe's small logs (phase "
         "log, each run's run_log.jsonl, evaluations.jsonl and run.json; no weights) into DIR, e.g. "
-        "docs/experiments/logs/MAP, which `uav-harvest report --recipe-logs MAP=DIR` reads (default: none)",
+        "docs/experiments/logs/MAP, which `uav-harvest report --recipe-logs MAP=DIR` reads; without --recipe: "
+        "the run's own three, after the session, which --fig4, --demo-curves and --training-cost read like "
+        "the run folder (default: none)",
     )
 
 
@@ -433,9 +435,10 @@ def run_recipe(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "recipe", None) is not None:
         return run_recipe(args)
-    for option in ("ship_dest", "logs_dest"):
-        if getattr(args, option, None) is not None:
-            raise UserInputError(f"--{option.replace('_', '-')} goes with --recipe")
+    if getattr(args, "ship_dest", None) is not None:
+        raise UserInputError("--ship-dest goes with --recipe (`uav-harvest model ship` ships any run's policy)")
+    if getattr(args, "logs_dest", None) is not None and getattr(args, "ros", False):
+        raise UserInputError("--logs-dest goes with --recipe or a training without --ros")
     if getattr(args, "ros", False):
         if args.return_reserve is not None:
             raise UserInputError(
@@ -553,6 +556,10 @@ def run(args: argparse.Namespace) -> int:
         outcome = trainer.train(total)
     finally:
         trainer.close()
+    if args.logs_dest is not None:  # also after an interruption: its session is in the log
+        written = export_run_logs(args.out, args.logs_dest)
+        if not args.json:
+            print(f"logs: {len(written)} files -> {args.logs_dest}", file=sys.stderr)
     report = {
         "map": grid_map.name,
         "steps": outcome.steps,

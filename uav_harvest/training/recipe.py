@@ -69,6 +69,31 @@ def portable_run_log(data: bytes, root: Path | None = None) -> bytes:
     return ("\n".join(lines) + "\n").encode() if lines else b""
 
 
+def export_run_logs(run: Path, dest: Path) -> list[Path]:
+    """Copy a training run's small logs into ``dest``: its run_log.jsonl (machine paths made relative),
+    evaluations.jsonl, and a run.json of its map, counters and learning config read from its checkpoint.
+    Kilobytes and no weights, so they can be committed; the report reads such a folder like the run's
+    (learning curves, training cost)."""
+    from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
+
+    run, dest = Path(run), Path(dest)
+    written: list[Path] = []
+
+    def put(path: Path, data: bytes) -> None:
+        written.append(atomic_write(path, data, parents=True))
+
+    for name in RUN_LOGS:
+        if (run / name).is_file():
+            data = (run / name).read_bytes()
+            put(dest / name, portable_run_log(data) if name == RUN_LOG else data)
+    if (run / CHECKPOINT_LAST).is_file():
+        checkpoint = load_checkpoint(run / CHECKPOINT_LAST)
+        facts = {"map": checkpoint.map_name, "steps": checkpoint.step,
+                 "updates": int(checkpoint.agent["updates"]), "config": checkpoint.config.to_dict()}
+        put(dest / RUN_FACTS, (json.dumps(facts, indent=1) + "\n").encode())
+    return written
+
+
 @dataclass(frozen=True)
 class RecipePhase:
     """One training session of a recipe (values already resolved for the map)."""
@@ -564,33 +589,16 @@ class RecipeRun:
         the recipe's state without machine paths, and per run its run_log.jsonl, evaluations.jsonl and
         run.json (map, counters and learning config from its checkpoint). Kilobytes, no weights: what
         ``uav-harvest report --recipe-logs`` draws the learning curves and the CPU hours from."""
-        from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
-
         dest = Path(dest)
         written: list[Path] = []
-
-        def put(path: Path, data: bytes) -> None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, data)
-            written.append(path)
-
         if (self.out / RECIPE_LOG).is_file():
-            put(dest / RECIPE_LOG, (self.out / RECIPE_LOG).read_bytes())
+            written.append(atomic_write(dest / RECIPE_LOG, (self.out / RECIPE_LOG).read_bytes(), parents=True))
         state = {key: self.state.get(key) for key in ("recipe_name", "map", "map_hash", "seed", "started",
                                                       "phases_done")}
         state["phases"] = [dict(phase.__dict__) for phase in self.recipe.phases]
-        put(dest / RECIPE_STATE, (json.dumps(state, indent=1) + "\n").encode())
+        written.append(atomic_write(dest / RECIPE_STATE, (json.dumps(state, indent=1) + "\n").encode(), parents=True))
         for run in dict.fromkeys(phase.run for phase in self.recipe.phases):
-            source = self.out / run
-            for name in RUN_LOGS:
-                if (source / name).is_file():
-                    data = (source / name).read_bytes()
-                    put(dest / run / name, portable_run_log(data) if name == RUN_LOG else data)
-            if (source / CHECKPOINT_LAST).is_file():
-                checkpoint = load_checkpoint(source / CHECKPOINT_LAST)
-                facts = {"map": checkpoint.map_name, "steps": checkpoint.step,
-                         "updates": int(checkpoint.agent["updates"]), "config": checkpoint.config.to_dict()}
-                put(dest / run / RUN_FACTS, (json.dumps(facts, indent=1) + "\n").encode())
+            written += export_run_logs(self.out / run, dest / run)
         return written
 
     def _recipe_record(self) -> dict:
