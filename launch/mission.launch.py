@@ -98,9 +98,12 @@ def _nodes(context):
                 *params, real_time, graph.fake_vehicle_parameters(uav_id, grid_map, flown)]))
     else:
         raise ValueError(f"telemetry:={value['telemetry']}: expected sim or fake")
+    # Each policy reads /world_state once the safety controller (and the recorder) read its requests.
+    request_readers = 1 + (value["record"].lower() in TRUE)
     for uav_id in range(int(value["uavs"])):
         nodes.append(_node("policy", namespace=f"uav{uav_id}", parameters=[
-            *params, sim_time, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint}]))
+            *params, sim_time, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint,
+                                "request_readers": request_readers}]))
     if value["record"].lower() in TRUE:
         nodes.append(_node("recorder", parameters=[*params, sim_time]))
     nodes = [(executable, "/".join(p for p in (prefix, namespace) if p), parameters)

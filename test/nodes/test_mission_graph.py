@@ -90,11 +90,15 @@ def fly(tmp_path: Path, kind: str, world_params: dict, policy_seed: int = 0, pol
         safety_params = {"first_step_timeout_s": 0.0, **(safety_params or {"timeout_s": 20.0})}
         safety = group.start("safety_controller", params_file=params_file, parameters=safety_params, **graph)
         nodes = [recorder, safety]
-        for uav in policies if policies is not None else range(world_params["uavs"]):
+        flown = policies if policies is not None else range(world_params["uavs"])
+        for uav in flown:
+            # Up once the safety controller and the recorder read its requests (the graph sets the same).
             nodes.append(group.start("policy", params_file=params_file, namespace=f"{sim_namespace}/uav{uav}",
-                                     parameters={"kind": kind, "seed": policy_seed}))
+                                     parameters={"kind": kind, "seed": policy_seed, "request_readers": 2}))
         for node in nodes:
             node.wait_for(r"is up", START_TIMEOUT_S)
+        # Step 0 once the policies, the safety controller and the recorder read /world_state.
+        world_params = {"start_after_readers": len(flown) + 2, **world_params}
         world = group.start("world_sim", params_file=params_file, parameters=world_params, **graph)
         world.wait_for(r"mission \S+ done", MISSION_TIMEOUT_S)
         recorder.wait_for(r"bag .* closed", START_TIMEOUT_S)

@@ -80,3 +80,32 @@ def test_a_held_start_goes_as_soon_as_the_graph_has_matched():
     assert "starting after" not in output
     # Every step's request came from the policy, none from the safety controller's timeout.
     assert "hovering" not in safety.output()
+
+
+def test_a_policy_reads_world_state_only_once_its_request_readers_matched():
+    """``request_readers``: a policy whose requests nobody reads waits ``request_wait_s``, says so, then comes
+    up; started after the safety controller, one comes up without a warning. world_sim's held start counts
+    the policy's /world_state reader, so step 0 also waits for the policy's request readers."""
+    params_file = config_path("manhattan32")
+    with ProcessGroup() as group:
+        alone = group.start("policy", params_file=params_file, namespace="/uav0",
+                            parameters={"kind": "greedy", "request_readers": 1, "request_wait_s": 1.5})
+        started = time.monotonic()
+        warning = alone.wait_for(r"readers matched after", START_TIMEOUT_S)
+        alone.wait_for(r"policy is up", START_TIMEOUT_S)
+        held_s = time.monotonic() - started
+        lines = alone.lines()
+    assert "/uav0/action_request: 0 of 1 readers matched after 1.5 s" in warning and held_s >= 1.0
+    assert next(i for i, line in enumerate(lines) if "is up" in line) > next(
+        i for i, line in enumerate(lines) if "readers matched after" in line)
+    with ProcessGroup() as group:
+        safety = group.start("safety_controller", params_file=params_file)
+        safety.wait_for(r"is up", START_TIMEOUT_S)
+        policy = group.start("policy", params_file=params_file, namespace="/uav0",
+                             parameters={"kind": "greedy", "request_readers": 1, "request_wait_s": 60.0})
+        policy.wait_for(r"policy is up", START_TIMEOUT_S)
+        world = group.start("world_sim", params_file=params_file,
+                            parameters={**WORLD, "start_after_readers": 2, "start_wait_s": 60.0})
+        world.wait_for(r"mission \S+ done", START_TIMEOUT_S)
+    assert "readers matched after" not in policy.output() and "starting after" not in world.output()
+    assert "hovering" not in safety.output()

@@ -28,7 +28,7 @@ from uav_harvest.nodes.runtime import run_node, uav_id_from_namespace
 from uav_harvest.policy.per_uav import UAV_POLICIES, DecisionLatency, UavPolicy, random_action
 from uav_harvest.ros import convert, topics
 from uav_harvest.ros.cdr import WorldStateView, read_world_state
-from uav_harvest.ros.clock import not_before, stamp_msg
+from uav_harvest.ros.clock import not_before, stamp_msg, steady_timer
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
@@ -43,6 +43,9 @@ DESCRIPTION = ("Runs one UAV's Double-DQN (or greedy/random) policy on maps cent
 
 #: kind -> factory(seed=..., checkpoint=..., logger=..., ...) -> UavPolicy, as this node builds them: the
 #: kinds that plan on the mission's map rebuild it from the MissionDescription message.
+#: How often a policy whose /world_state waits for its request readers (request_readers) looks.
+READERS_POLL_S = 0.01
+
 BACKENDS = {kind: functools.partial(factory, map_of=convert.grid_map_from_description)
             for kind, factory in UAV_POLICIES.items()}
 
@@ -63,9 +66,6 @@ class PolicyNode(Node):
                                                  topics.ACTION_REQUEST.qos())
         self.create_subscription(topics.MISSION.msg_type, topics.MISSION.topic(sim_namespace=self.sim_ns),
                                  self._on_mission, topics.MISSION.qos())
-        # Raw: the few fields a decision needs are read from the bytes (uav_harvest.ros.cdr), not the whole message.
-        self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
-                                 self._on_state_bytes, topics.WORLD_STATE.qos(depth=1), raw=True)
         self.mission_id = ""
         self.waiting_state = None
         self.unanswered = None  # a state that came while the policy had no network yet
@@ -81,7 +81,34 @@ class PolicyNode(Node):
         self.latency = DecisionLatency()  # /diagnostics: inference latency and weights version
         self.diagnostics = Diagnostics(self)
         self.diagnostics.add(lambda: self.latency.statuses(self.policy))
-        self.get_logger().info(f"policy is up: UAV {uav_id}, kind {self.policy.kind}, publishing on {request_topic}")
+        # /world_state is read once the request readers the graph starts have matched (request_readers):
+        # DDS discovery between processes takes up to seconds, and world_sim's held start counts this reader.
+        self.request_readers = int(self.params["request_readers"])
+        self.readers_deadline = time.monotonic() + float(self.params["request_wait_s"])
+        self.readers_timer = None
+        if self.request_readers > 0 and self.request_pub.get_subscription_count() < self.request_readers:
+            # On the steady clock: under use_sim_time the ROS clock stands still until world_sim's first /clock.
+            self.readers_timer = steady_timer(self, READERS_POLL_S, self._read_states_when_matched)
+        else:
+            self._read_states()
+
+    def _read_states_when_matched(self) -> None:
+        matched = self.request_pub.get_subscription_count()
+        if matched < self.request_readers and time.monotonic() < self.readers_deadline:
+            return
+        self.readers_timer.cancel()
+        if matched < self.request_readers:
+            self.get_logger().warning(
+                f"{self.request_pub.topic_name}: {matched} of {self.request_readers} readers matched after "
+                f"{self.params['request_wait_s']:g} s; reading /world_state anyway")
+        self._read_states()
+
+    def _read_states(self) -> None:
+        # Raw: the few fields a decision needs are read from the bytes (uav_harvest.ros.cdr), not the whole message.
+        self.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns),
+                                 self._on_state_bytes, topics.WORLD_STATE.qos(depth=1), raw=True)
+        self.get_logger().info(f"policy is up: UAV {self.uav_id}, kind {self.policy.kind}, publishing on "
+                               f"{self.request_pub.topic_name}")
 
     def _on_parameters(self, changed: dict) -> None:
         """``ros2 param set`` of softmax_temperature: the next decision explores at it (kind dqn)."""

@@ -146,6 +146,12 @@ class GraphConfig:
         meet the mission under way (:mod:`uav_harvest.ros.start_gate`)."""
         return self.uavs + 1 + (self.bag_dir is not None) + (self.step_probe is not None)
 
+    @property
+    def request_readers(self) -> int:
+        """The readers of each UAV's action requests the graph starts, which its policy waits for before it
+        reads /world_state (``request_readers``): the safety controller, the recorder and the step probe."""
+        return 1 + (self.bag_dir is not None) + (self.step_probe is not None)
+
     def world_sim_parameters(self) -> dict[str, Any]:
         parameters: dict[str, Any] = {
             "map": self.map, "seed": self.seed, "uavs": self.uavs, "devices": self.devices,
@@ -284,7 +290,8 @@ class MissionGraph:
             safety["return_reserve"] = int(config.return_reserve)
         ready.append(self._start("safety_controller", safety, config.namespace))
         for uav in range(config.uavs):
-            ready.append(self._start("policy", {**config.policy_parameters(), "uav_id": uav},
+            ready.append(self._start("policy", {**config.policy_parameters(), "uav_id": uav,
+                                                "request_readers": config.request_readers},
                                      f"{config.namespace}/uav{uav}"))
         if config.telemetry != "sim":
             grid_map, scenario = config.flown_scenario()

@@ -234,6 +234,19 @@ POLICY = (
         "policy; learner weights always run in float32",
         choices=("fp32", "int8", "int8_first"),
     ),
+    ParamSpec(
+        "request_readers",
+        0,
+        "read /world_state only once /uav<i>/action_request has this many matched readers (the safety "
+        "controller, a recorder, a step probe): world_sim's held start counts this node's /world_state "
+        "reader, so step 0 waits for them, and a late match cannot lose the first requests; 0 = at once. "
+        "The mission graph sets it",
+        minimum=0,
+    ),
+    ParamSpec(
+        "request_wait_s", 30.0, "the longest request_readers holds; then the node reads /world_state anyway, "
+        "with a warning", minimum=0.0,
+    ),
 )
 
 RECORDER = (
