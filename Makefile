@@ -26,10 +26,15 @@ MSG_SOURCES := $(wildcard uav_harvest_msgs/msg/*.msg uav_harvest_msgs/srv/*.srv 
 #: The numeric tests, run once more on numpy's other SIMD path (`make test-simd`).
 SIMD_TESTS ?= test/core test/bags
 
-#: EVALUATION.md from the repository alone: the shipped policies (the report's default) and the recipe logs.
+#: EVALUATION.md from the repository alone: the shipped policies (the report's default), the recipe logs and
+#: the logs of the comparison runs (docs/experiments/logs/comparisons).
+COMPARISONS = docs/experiments/logs/comparisons
 EVALUATION_ARGS ?= --out EVALUATION.md --figures docs/figures --maps manhattan32,urban50 --episodes 1000 \
 	--sweep-episodes 500 --seed 0 --return-reserve -1 \
-	--recipe-logs manhattan32=docs/experiments/logs/manhattan32 --recipe-logs urban50=docs/experiments/logs/urban50
+	--recipe-logs manhattan32=docs/experiments/logs/manhattan32 --recipe-logs urban50=docs/experiments/logs/urban50 \
+	--fig4 map=$(COMPARISONS)/m32-nodemo,scalar=$(COMPARISONS)/m32-scalar-nodemo \
+	--demo-curves with=docs/experiments/logs/manhattan32/dqfd,without=$(COMPARISONS)/m32-nodemo \
+	--training-cost $(COMPARISONS)/m32-nodemo $(COMPARISONS)/m32-scalar-nodemo
 
 .PHONY: setup test test-simd mission lint evaluation clean help
 .DEFAULT_GOAL := help

@@ -12,6 +12,7 @@ from PIL import Image
 
 from uav_harvest.cli import main
 from uav_harvest.report.recipe_logs import read_recipe_logs
+from uav_harvest.report.writer import run_facts
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -217,10 +218,21 @@ def test_bad_report_arguments_are_refused(capsys, runs):
 def test_make_evaluation_reads_the_repository_alone():
     """`make evaluation` names no path outside the repository, and the recipe logs it reads are committed."""
     makefile = (REPO / "Makefile").read_text()
-    arguments = makefile.split("EVALUATION_ARGS ?=", 1)[1].split("\n\n", 1)[0].replace("\\\n", " ").split()
+    comparisons = makefile.split("COMPARISONS = ", 1)[1].split("\n", 1)[0]
+    arguments = (makefile.split("EVALUATION_ARGS ?=", 1)[1].split("\n\n", 1)[0].replace("\\\n", " ")
+                 .replace("$(COMPARISONS)", comparisons).split())
     assert "runs/" not in " ".join(arguments) and "--policy" not in arguments  # the shipped policies: the default
     folders = [arguments[i + 1].split("=", 1)[1] for i, word in enumerate(arguments) if word == "--recipe-logs"]
     assert len(folders) == 2
     for folder in folders:
         logs = read_recipe_logs(REPO / folder)
         assert logs.map_name in folder and [phase.name for phase in logs.phases][0] == "demonstrations"
+    # The compared training runs: logs-only folders in the repository, read like run folders.
+    compared = [role.split("=", 1)[1] for i, word in enumerate(arguments) if word in ("--fig4", "--demo-curves")
+                for role in arguments[i + 1].split(",")]
+    costs = arguments[arguments.index("--training-cost") + 1:]
+    costs = costs[:next((i for i, word in enumerate(costs) if word.startswith("--")), len(costs))]
+    assert len(compared) == 4 and costs
+    for folder in compared + costs:
+        assert {"evaluations.jsonl", "run_log.jsonl", "run.json"} <= {p.name for p in (REPO / folder).iterdir()}
+        assert run_facts(REPO / folder).map_name == "manhattan32"

@@ -41,11 +41,11 @@ __all__ = ["BACKENDS", "DESCRIPTION", "PolicyNode", "main", "random_action", "ua
 DESCRIPTION = ("Runs one UAV's Double-DQN (or greedy/random) policy on maps centred on its UAV and publishes "
                "action requests.")
 
-#: kind -> factory(seed=..., checkpoint=..., logger=..., ...) -> UavPolicy, as this node builds them: the
-#: kinds that plan on the mission's map rebuild it from the MissionDescription message.
 #: How often a policy whose /world_state waits for its request readers (request_readers) looks.
 READERS_POLL_S = 0.01
 
+#: kind -> factory(seed=..., checkpoint=..., logger=..., ...) -> UavPolicy, as this node builds them: the
+#: kinds that plan on the mission's map rebuild it from the MissionDescription message.
 BACKENDS = {kind: functools.partial(factory, map_of=convert.grid_map_from_description)
             for kind, factory in UAV_POLICIES.items()}
 

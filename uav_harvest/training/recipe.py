@@ -37,7 +37,7 @@ RECIPE_STATE = "recipe.json"
 RECIPE_LOG = "run_log.jsonl"
 SHIP_DIR = "ship"
 #: What a run folder's exported logs say about the run (map, counters, learning config): the checkpoint's
-#: facts, for a folder that holds logs only (:meth:`RecipeRun.export_logs`).
+#: facts, for a folder that holds logs only (:func:`export_run_logs`).
 RUN_FACTS = "run.json"
 #: The small logs of a run that the report's learning curves and training cost read.
 RUN_LOGS = (RUN_LOG, EVALUATION_LOG)
