@@ -82,9 +82,11 @@ def _nodes(context):
     kind, checkpoint, return_reserve = _policy(value["policy"], value["map"])
     safety = [{"return_reserve": return_reserve}] if return_reserve is not None else []
     nodes = [_node("safety_controller", parameters=[*params, sim_time, *safety])]
+    # Each policy reads /world_state once the safety controller (and the recorder) read its requests.
+    request_readers = 1 + (value["record"].lower() in TRUE)
     if value["telemetry"] == "sim":
         # Step 0 waits until the policies, the safety controller and the recorder have matched /world_state.
-        readers = {"start_after_readers": int(value["uavs"]) + 1 + (value["record"].lower() in TRUE)}
+        readers = {"start_after_readers": int(value["uavs"]) + request_readers}
         nodes.append(_node("world_sim", parameters=[*params, sim_time, scenario, readers]))
     elif value["telemetry"] == "fake":
         from uav_harvest.ros.graph import GraphConfig
@@ -98,8 +100,6 @@ def _nodes(context):
                 *params, real_time, graph.fake_vehicle_parameters(uav_id, grid_map, flown)]))
     else:
         raise ValueError(f"telemetry:={value['telemetry']}: expected sim or fake")
-    # Each policy reads /world_state once the safety controller (and the recorder) read its requests.
-    request_readers = 1 + (value["record"].lower() in TRUE)
     for uav_id in range(int(value["uavs"])):
         nodes.append(_node("policy", namespace=f"uav{uav_id}", parameters=[
             *params, sim_time, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint,

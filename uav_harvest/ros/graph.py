@@ -144,7 +144,7 @@ class GraphConfig:
         """The /world_state readers the graph starts, which step 0 waits for (``start_after_readers``): the
         policies, the safety controller, the recorder and the step probe. A reader that matched late would
         meet the mission under way (:mod:`uav_harvest.ros.start_gate`)."""
-        return self.uavs + 1 + (self.bag_dir is not None) + (self.step_probe is not None)
+        return self.uavs + self.request_readers
 
     @property
     def request_readers(self) -> int:
