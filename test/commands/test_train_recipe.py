@@ -297,3 +297,36 @@ def test_exported_run_logs_name_no_folder_of_the_training_machine(tmp_path):
     assert exported[0]["command"] == ["cli.py", "train", "--out", "runs/m", "--logs-dest", "docs/logs",
                                       "--threads", "1"]
     assert exported[1:] == lines[1:]  # outside the root, or no command: as it was
+
+
+def test_sample_efficiency_counts_the_recipes_cpu_until_the_first_evaluation_that_meets_the_bar(tmp_path):
+    """Every earlier session whole, the session that flew the evaluation in proportion to its updates;
+    a run's later phase continues its updates."""
+    state = {"map": "tiny8", "recipe_name": "shipped",
+             "phases": [{"name": "demonstrations", "run": "dqfd", "steps": 10},
+                        {"name": "return", "run": "return", "steps": 20},
+                        {"name": "lower-rate", "run": "return", "steps": 40}]}
+    (tmp_path / RECIPE_STATE).write_text(json.dumps(state))
+    phase_lines = [("demonstrations", 0, 30, 100.0), ("return", 0, 20, 40.0),
+                   ("lower-rate", 20, 30, 10.0), ("lower-rate", 30, 40, 30.0)]
+    (tmp_path / RECIPE_LOG).write_text("".join(
+        json.dumps({"event": "phase", "phase": name, "updates_start": start, "updates_end": end, "cpu_s": cpu,
+                    "steps_end": end, "interrupted": False}) + "\n" for name, start, end, cpu in phase_lines))
+    held = {"dqfd": [(10, 30, 0.90, 0.95)],  # meets the collection ratio, not the landing
+            "return": [(10, 10, 0.80, 1.0), (35, 35, 0.88, 0.99), (40, 40, 0.95, 1.0)]}
+    for run, evaluations in held.items():
+        (tmp_path / run).mkdir()
+        (tmp_path / run / "evaluations.jsonl").write_text("".join(
+            json.dumps({"step": step, "updates": updates, "cral": cral, "successful_landing": landing,
+                        "episodes": 100}) + "\n" for step, updates, cral, landing in evaluations))
+    logs = read_recipe_logs(tmp_path)
+    crossing = logs.first_reaching(0.875, 0.98)
+    assert (crossing.evaluation.run, crossing.evaluation.step) == ("return", 35)
+    assert crossing.cpu_h * 3600 == pytest.approx(100 + 40 + 10 + 0.5 * 30)
+    assert logs.first_reaching(0.99, 0.98) is None
+    section = "\n".join(recipe_section({"tiny8": tmp_path}, lambda name: tmp_path / name, lambda path, alt: alt,
+                                        {"tiny8": {"cral": 0.875}}))
+    assert "flew at step 35 of run `return`" in section and "**0.0 CPU hours**" in section
+    assert "no held evaluation has met" in "\n".join(
+        recipe_section({"tiny8": tmp_path}, lambda name: tmp_path / name, lambda path, alt: alt,
+                       {"tiny8": {"cral": 0.99}}))

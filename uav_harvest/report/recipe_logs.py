@@ -20,6 +20,11 @@ from uav_harvest.files import atomic_write
 from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE
 from uav_harvest.training.trainer import EVALUATION_LOG
 
+#: Landing the CI bar asks of a shipped policy (the paper's Table 3 lands 99.4 % / 98.8 %).
+LANDING_BAR = 0.98
+#: Training steps of the paper's agents (§V-D, its hyperparameter table): 3 M on manhattan32, 4 M on urban50.
+PAPER_STEPS = {"manhattan32": 3_000_000, "urban50": 4_000_000}
+
 
 @dataclass
 class PhaseCost:
@@ -45,6 +50,26 @@ class HeldEvaluation:
     recipe_step: int  # online steps of the recipe (the runs one after the other)
     cral: float
     landing: float
+    updates: int = 0  # gradient updates of its run when it was flown
+    episodes: int = 0
+
+
+@dataclass
+class PhaseSession:
+    """One line of the phase log: a phase trained for one session."""
+
+    run: str
+    updates_start: int
+    updates_end: int
+    cpu_s: float
+
+
+@dataclass
+class BarCrossing:
+    """The first held evaluation that met a bar, and the recipe's CPU time until it was flown."""
+
+    evaluation: HeldEvaluation
+    cpu_h: float
 
 
 @dataclass
@@ -58,6 +83,7 @@ class RecipeLogs:
     evaluations: list[HeldEvaluation] = field(default_factory=list)
     run_offsets: dict[str, int] = field(default_factory=dict)  # run -> recipe step at which it starts
     shipped: dict[str, Any] | None = None  # the phase log's ship line
+    sessions: list[PhaseSession] = field(default_factory=list)  # in the order they ran
 
     @property
     def cpu_h(self) -> float:
@@ -66,6 +92,24 @@ class RecipeLogs:
     @property
     def wall_h(self) -> float:
         return sum(phase.wall_s for phase in self.phases) / 3600.0
+
+    def cpu_s_until(self, run: str, updates: int) -> float:
+        """CPU seconds of the recipe until ``run`` had made ``updates`` updates: every earlier session
+        whole, the session that made them in proportion to its updates."""
+        spent = 0.0
+        for session in self.sessions:
+            if session.run == run and session.updates_start < updates <= session.updates_end:
+                share = (updates - session.updates_start) / (session.updates_end - session.updates_start)
+                return spent + share * session.cpu_s
+            spent += session.cpu_s
+        return spent
+
+    def first_reaching(self, cral: float, landing: float) -> BarCrossing | None:
+        """The first held evaluation, in recipe order, with at least ``cral`` and ``landing``."""
+        for evaluation in sorted(self.evaluations, key=lambda e: e.recipe_step):
+            if evaluation.cral >= cral and evaluation.landing >= landing:
+                return BarCrossing(evaluation, self.cpu_s_until(evaluation.run, evaluation.updates) / 3600.0)
+        return None
 
 
 def _json_lines(path: Path) -> list[dict]:
@@ -104,12 +148,15 @@ def read_recipe_logs(folder: Path) -> RecipeLogs:
     except (ValueError, KeyError, TypeError, AttributeError) as error:
         raise UserInputError(f"{state_path}: not an exported recipe state ({error})") from None
     shipped = None
+    sessions: list[PhaseSession] = []
     for line in _json_lines(log_path):
         if line.get("event") == "ship":
             shipped = line
         if line.get("event") != "phase" or line.get("phase") not in phases:
             continue
         phase = phases[line["phase"]]
+        sessions.append(PhaseSession(phase.run, int(line.get("updates_start", 0)), int(line.get("updates_end", 0)),
+                                     float(line.get("cpu_s", 0.0))))
         phase.sessions += 1
         phase.wall_s += float(line.get("wall_s", 0.0))
         phase.cpu_s += float(line.get("cpu_s", 0.0))
@@ -119,7 +166,7 @@ def read_recipe_logs(folder: Path) -> RecipeLogs:
         phase.return_reserve = line.get("return_reserve", phase.return_reserve)
         phase.finished = phase.finished or not line.get("interrupted", True)
     logs = RecipeLogs(folder, str(state.get("map")), str(state.get("recipe_name")), list(phases.values()),
-                      shipped=shipped)
+                      shipped=shipped, sessions=sessions)
     offset = 0
     for run in dict.fromkeys(run for _, run, _ in declared):
         logs.run_offsets[run] = offset
@@ -127,7 +174,8 @@ def read_recipe_logs(folder: Path) -> RecipeLogs:
         held = _json_lines(path) if path.is_file() else []
         for line in held:
             logs.evaluations.append(HeldEvaluation(run, int(line["step"]), offset + int(line["step"]),
-                                                   float(line["cral"]), float(line["successful_landing"])))
+                                                   float(line["cral"]), float(line["successful_landing"]),
+                                                   int(line.get("updates", 0)), int(line.get("episodes", 0))))
         offset += max((phase.steps_end for phase in logs.phases if phase.run == run), default=0)
     return logs
 
@@ -167,9 +215,30 @@ def plot_recipe_curve(logs: RecipeLogs, path: Path) -> None:
     atomic_write(path, buffer.getvalue())
 
 
+def _sample_efficiency(logs: RecipeLogs, bar: dict[str, float]) -> list[str]:
+    """When the held evaluations first met the paper's Table 3 (``bar``), and at what CPU cost."""
+    wanted = f"collection ratio and landed ≥ {100 * bar['cral']:.1f} %, landing ≥ {100 * LANDING_BAR:.0f} %"
+    crossing = logs.first_reaching(bar["cral"], LANDING_BAR)
+    if crossing is None:
+        return [f"Sample efficiency: no held evaluation has met the paper's Table 3 yet ({wanted}).", ""]
+    held = crossing.evaluation
+    paper = ""
+    if logs.map_name in PAPER_STEPS:
+        paper = (f" The paper trains {PAPER_STEPS[logs.map_name]:,} steps on this map (§V-D) and gives one time: "
+                 "about 40 hours on a 2017 GPU for manhattan32's 3,000,000 (§VI-B).")
+    return [
+        f"Sample efficiency: the first held evaluation to meet the paper's Table 3 ({wanted}) flew at step "
+        f"{held.step:,} of run `{held.run}` ({held.recipe_step:,} online steps into the recipe): "
+        f"{100 * held.cral:.1f} %, landing {100 * held.landing:.0f} %, after **{crossing.cpu_h:.1f} CPU hours** "
+        f"of the recipe.{paper} A held evaluation flies {held.episodes or 100} scenarios, so one crossing is a "
+        "noisy mark; the shipping evaluation is the number to quote.",
+        "",
+    ]
+
+
 def recipe_section(folders: dict[str, Path], figure_path: Callable[[str], Path],
-                   link: Callable[[Path, str], str]) -> list[str]:
-    """The Markdown of the section (``folders``: map -> exported logs)."""
+                   link: Callable[[Path, str], str], bars: dict[str, dict[str, float]] | None = None) -> list[str]:
+    """The Markdown of the section (``folders``: map -> exported logs; ``bars``: map -> the paper's Table 3)."""
     lines = ["## How the shipped policies were trained", ""]
     if not folders:
         return lines + ["Not in this report: no recipe logs were given (`--recipe-logs MAP=DIR`).", ""]
@@ -204,6 +273,8 @@ def recipe_section(folders: dict[str, Path], figure_path: Callable[[str], Path],
             lines += [f"Shipping evaluation ({ours['episodes']} scenarios from seed {ours['seed']}): collection "
                       f"ratio and landed {100 * ours['cral']:.1f} %, landing {100 * ours['successful_landing']:.1f} "
                       f"%; greedy {100 * greedy['cral']:.1f} %.", ""]
+        if bars and logs.map_name in bars:
+            lines += _sample_efficiency(logs, bars[logs.map_name])
         if logs.evaluations:
             path = figure_path(f"{logs.map_name}_recipe_curve.png")
             plot_recipe_curve(logs, path)

@@ -1040,7 +1040,7 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
             figures,
             "demonstrations_learning_curves.png",
         )
-        lines += recipe_section(settings.recipe_logs, figures.path, figures.link)
+        lines += recipe_section(settings.recipe_logs, figures.path, figures.link, PAPER_TABLE3)
         lines += _training_cost_section([Path(run) for run in settings.training_cost])
         lines += _inference_section(contexts, settings, settings.fig4.get("scalar"), bar)
     cache = settings.evaluation_cache
