@@ -1,6 +1,6 @@
 """world_sim's held autostart (``start_after_readers``): step 0 goes out only once the graph has matched.
 
-The gate itself (:class:`uav_harvest.ros.start_gate.StartGate`, which telemetry_bridge uses too) is read
+The gate itself (:func:`uav_harvest.ros.start_gate.world_start_gate`, which telemetry_bridge uses too) is read
 first on its own, with stand-ins for the two rclpy counts it reads.
 
 Real processes over DDS: world_sim alone (nothing matches, so the hold ends at ``start_wait_s`` with a
@@ -16,7 +16,7 @@ from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.params import config_path
 from uav_harvest.ros.processes import ProcessGroup
-from uav_harvest.ros.start_gate import StartGate
+from uav_harvest.ros.start_gate import MatchGate, world_start_gate
 
 pytestmark = pytest.mark.ros
 
@@ -39,15 +39,25 @@ class Counts:
 
 def test_the_gate_opens_when_every_reader_and_a_safety_controller_matched_or_at_its_limit():
     readers, safety, warnings = Counts(1), Counts(0), []
-    gate = StartGate(readers, safety, readers=3, wait_s=60.0)
+    gate = world_start_gate(readers, safety, readers=3, wait_s=60.0)
     assert gate.missing() == "1 of 3 /world_state readers and 0 safety_controller(s) matched"
     assert not gate.open(warnings.append)
     readers.count, safety.count = 3, 1
     assert gate.missing() == "" and gate.open(warnings.append) and warnings == []
-    late = StartGate(Counts(2), Counts(1), readers=3, wait_s=0.0)  # the limit is over at once
+    late = world_start_gate(Counts(2), Counts(1), readers=3, wait_s=0.0)  # the limit is over at once
     assert late.open(warnings.append)
     assert warnings == ["starting after 0 s with 2 of 3 /world_state readers and 1 safety_controller(s) matched"]
-    assert StartGate(Counts(0), Counts(0), readers=0, wait_s=60.0).open(warnings.append)  # off
+    assert world_start_gate(Counts(0), Counts(0), readers=0, wait_s=60.0).open(warnings.append)  # off
+
+
+def test_a_match_gate_logs_what_is_missing_once_when_its_wait_is_over():
+    missing, warnings = ["2 of 3 readers matched"], []
+    gate = MatchGate(lambda: missing[0], 0.0, late="/t: {missing} after {wait_s:g} s")
+    assert gate.open(warnings.append) and warnings == ["/t: 2 of 3 readers matched after 0 s"]
+    waiting = MatchGate(lambda: missing[0], 60.0, late="{missing}")
+    assert not waiting.open(warnings.append)
+    missing[0] = ""
+    assert waiting.open(warnings.append) and len(warnings) == 1
 
 
 def test_a_held_start_waits_its_limit_and_names_what_did_not_match():

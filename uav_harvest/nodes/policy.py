@@ -31,6 +31,7 @@ from uav_harvest.ros.cdr import WorldStateView, read_world_state
 from uav_harvest.ros.clock import not_before, stamp_msg, steady_timer
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
+from uav_harvest.ros.start_gate import MatchGate
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.ros.weights import weights_from_msg
 from uav_harvest.sim.types import UavStatus
@@ -83,25 +84,26 @@ class PolicyNode(Node):
         self.diagnostics.add(lambda: self.latency.statuses(self.policy))
         # /world_state is read once the request readers the graph starts have matched (request_readers):
         # DDS discovery between processes takes up to seconds, and world_sim's held start counts this reader.
-        self.request_readers = int(self.params["request_readers"])
-        self.readers_deadline = time.monotonic() + float(self.params["request_wait_s"])
+        readers = int(self.params["request_readers"])
+
+        def unmatched_readers() -> str:
+            matched = self.request_pub.get_subscription_count()
+            return "" if matched >= readers else f"{matched} of {readers} readers matched"
+
+        self.readers_gate = MatchGate(unmatched_readers, float(self.params["request_wait_s"]),
+                                      late=f"{self.request_pub.topic_name}: {{missing}} after {{wait_s:g}} s; "
+                                           "reading /world_state anyway")
         self.readers_timer = None
-        if self.request_readers > 0 and self.request_pub.get_subscription_count() < self.request_readers:
+        if self.readers_gate.open(self.get_logger().warning):
+            self._read_states()
+        else:
             # On the steady clock: under use_sim_time the ROS clock stands still until world_sim's first /clock.
             self.readers_timer = steady_timer(self, READERS_POLL_S, self._read_states_when_matched)
-        else:
-            self._read_states()
 
     def _read_states_when_matched(self) -> None:
-        matched = self.request_pub.get_subscription_count()
-        if matched < self.request_readers and time.monotonic() < self.readers_deadline:
-            return
-        self.readers_timer.cancel()
-        if matched < self.request_readers:
-            self.get_logger().warning(
-                f"{self.request_pub.topic_name}: {matched} of {self.request_readers} readers matched after "
-                f"{self.params['request_wait_s']:g} s; reading /world_state anyway")
-        self._read_states()
+        if self.readers_gate.open(self.get_logger().warning):
+            self.readers_timer.cancel()
+            self._read_states()
 
     def _read_states(self) -> None:
         # Raw: the few fields a decision needs are read from the bytes (uav_harvest.ros.cdr), not the whole message.

@@ -24,6 +24,7 @@ from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics
 from uav_harvest.ros.cdr import cdr_step
 from uav_harvest.ros.clock import steady_timer
+from uav_harvest.ros.start_gate import MatchGate
 
 DESCRIPTION = ("Notes when each step's world state, action requests and safety decisions arrive (monotonic clock) "
                "and writes them to the file 'path' on shutdown (uav-harvest bench mission).")
@@ -51,17 +52,16 @@ class StepProbe(Node):
             subscription = self._subscribe(topics.ACTION_REQUEST, topic, "request", uav)
             if uav < uavs:
                 self.awaited[topic] = subscription
-        self.up_deadline = time.monotonic() + MATCH_WAIT_S
+        self.up_gate = MatchGate(lambda: ", ".join(topic for topic, subscription in self.awaited.items()
+                                                   if subscription.get_publisher_count() < 1),
+                                 MATCH_WAIT_S, late="no writer matched on {missing} after {wait_s:g} s")
         # On the steady clock: under use_sim_time the ROS clock stands still until world_sim's first /clock.
         self.up_timer = steady_timer(self, MATCH_POLL_S, self._up_when_matched)
 
     def _up_when_matched(self) -> None:
-        missing = [topic for topic, subscription in self.awaited.items() if subscription.get_publisher_count() < 1]
-        if missing and time.monotonic() < self.up_deadline:
+        if not self.up_gate.open(self.get_logger().warning):
             return
         self.up_timer.cancel()
-        if missing:
-            self.get_logger().warning(f"no writer matched on {', '.join(missing)} after {MATCH_WAIT_S:g} s")
         self.get_logger().info(f"step_probe is up: writing {self.path} on shutdown")
 
     def _subscribe(self, spec, topic: str, kind: str, uav: int):

@@ -40,7 +40,7 @@ from uav_harvest.ros import convert, topics
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
-from uav_harvest.ros.start_gate import StartGate
+from uav_harvest.ros.start_gate import world_start_gate
 from uav_harvest.sim.health import mission_status
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.safety import rejected_by_rules
@@ -114,8 +114,8 @@ class TelemetryBridge(Node):
         decisions = self.create_subscription(topics.SAFETY_DECISIONS.msg_type,
                                              topics.SAFETY_DECISIONS.topic(sim_namespace=self.sim_ns),
                                              self._on_decisions, topics.SAFETY_DECISIONS.qos(depth=10))
-        self.start_gate = StartGate(self.output.state_pub, decisions, int(params["start_after_readers"]),
-                                    float(params["start_wait_s"]))
+        self.start_gate = world_start_gate(self.output.state_pub, decisions, int(params["start_after_readers"]),
+                                           float(params["start_wait_s"]))
 
         self.phase = "waiting"  # waiting (for telemetry) -> running -> finished
         self.mission_id = ""

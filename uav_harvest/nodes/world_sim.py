@@ -38,7 +38,7 @@ from uav_harvest.ros.clock import CLOCK_PERIOD_S, MissionClock, steady_timer, ti
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
-from uav_harvest.ros.start_gate import StartGate
+from uav_harvest.ros.start_gate import world_start_gate
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.sim.health import mission_status, uav_statuses
 from uav_harvest.sim.maps import load_map
@@ -122,8 +122,9 @@ class WorldSim(Node):
             # Bad start-up parameters are a user error of this node: UserInputError, exit code 2 (checked now,
             # also when the start is held).
             convert.scenario_spec_from_request(request, self.grid_map)
-            self.start_gate = StartGate(self.output.state_pub, self.decisions_sub,
-                                        int(self.params["start_after_readers"]), float(self.params["start_wait_s"]))
+            self.start_gate = world_start_gate(self.output.state_pub, self.decisions_sub,
+                                               int(self.params["start_after_readers"]),
+                                               float(self.params["start_wait_s"]))
             if self.start_gate.open(self.get_logger().warning):
                 self.start_mission(request)
             else:
