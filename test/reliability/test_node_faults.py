@@ -63,6 +63,13 @@ def exit_codes(group: ProcessGroup) -> list[tuple[str, int]]:
     return [(p.name, p.returncode) for p in group.processes]
 
 
+def stop_report(group: ProcessGroup) -> str:
+    """The exit codes and, of each process that did not exit 0, its last output: a node that hung on
+    SIGTERM was asked for every thread's traceback (SIGUSR1) before its SIGKILL, so this says where."""
+    tails = [f"--- {p.name} ({p.returncode}):\n{p.output()[-3000:]}" for p in group.processes if p.returncode]
+    return "\n".join([str(exit_codes(group)), *tails])
+
+
 def kill_9(process) -> None:
     os.kill(process.pid, signal.SIGKILL)
     process.wait(timeout=30)
@@ -262,7 +269,7 @@ def test_a_killed_learner_keeps_policies_flying_and_resumes_saying_what_it_lost(
         assert peer.spin_until(lambda: any(r.policy_version >= 7 for r in requests), 30)
         group.terminate_all()
     assert_all_gone(group)
-    assert [code for name, code in exit_codes(group)] == [-9, 0, 0, 0, 0], exit_codes(group)
+    assert [code for name, code in exit_codes(group)] == [-9, 0, 0, 0, 0], stop_report(group)
     import json
 
     stats = json.loads((out / "learner.json").read_text())
@@ -329,7 +336,7 @@ def test_a_killed_world_sim_is_said_once_by_every_node_which_waits_and_joins_a_n
         said = {node.name: len(re.findall(r"world_sim( of /)? is gone", node.output())) for node in waiting}
         group.terminate_all()  # (a node may see the second world_sim go first during this shutdown)
     assert_all_gone(group)
-    assert [code for _, code in exit_codes(group)] == [0, 0, 0, 0, 0, -9, 0], exit_codes(group)
+    assert [code for _, code in exit_codes(group)] == [0, 0, 0, 0, 0, -9, 0], stop_report(group)
     assert set(said.values()) == {1}, said
     for node in waiting:
         assert "Traceback" not in node.output()
@@ -408,7 +415,7 @@ def test_requests_delayed_beyond_the_timeout_hover_and_are_never_executed_late(p
         send_due()
         group.terminate_all()
     assert_all_gone(group)
-    assert [code for _, code in exit_codes(group)] == [0, 0]
+    assert [code for _, code in exit_codes(group)] == [0, 0], stop_report(group)
     assert sorted(decisions) == list(range(8))
     assert all(d.executed_action == Action.HOVER for d in decisions.values())  # no late LAND ever executed
     for step, decision in decisions.items():
@@ -453,7 +460,7 @@ def test_a_stopped_safety_controller_holds_the_mission_and_a_new_one_resumes_it(
         world.wait_for(r"mission \S+ done", 120)
         group.terminate_all()
     assert_all_gone(group)
-    assert [code for _, code in exit_codes(group)] == [0, 0, 0, 0]
+    assert [code for _, code in exit_codes(group)] == [0, 0, 0, 0], stop_report(group)
     # Said once while it was away (terminate_all may stop the new one before world_sim: not counted).
     assert world.output().split("safety_controller is back")[0].count("safety_controller is gone") == 1
 
