@@ -180,8 +180,9 @@ def read_recipe_logs(folder: Path) -> RecipeLogs:
     return logs
 
 
-def plot_recipe_curve(logs: RecipeLogs, path: Path) -> None:
-    """Held evaluations over the recipe's online steps, one colour per run, the phase starts marked."""
+def plot_recipe_curve(logs: RecipeLogs, path: Path, paper_cral: float | None = None) -> None:
+    """Held evaluations over the recipe's online steps, one colour per run, the phase starts marked,
+    and the paper's Table 3 (``paper_cral``) as a line."""
     import matplotlib  # deferred: matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -202,6 +203,9 @@ def plot_recipe_curve(logs: RecipeLogs, path: Path) -> None:
             axes.axvline(start, color="0.6", linewidth=0.8)
             axes.text(start, 2, f" {phase.name}", fontsize=7, rotation=90, va="bottom", color="0.35")
         reached[phase.run] = phase.steps_target if phase.finished else phase.steps_end
+    if paper_cral is not None:
+        axes.axhline(100 * paper_cral, color="0.2", linestyle="--", linewidth=0.8,
+                     label=f"paper, Table 3: {100 * paper_cral:.1f} %")
     axes.set_xlabel("online mission steps of the recipe")
     axes.set_ylabel("held evaluation (%)")
     axes.set_ylim(0, 103)
@@ -277,6 +281,6 @@ def recipe_section(folders: dict[str, Path], figure_path: Callable[[str], Path],
             lines += _sample_efficiency(logs, bars[logs.map_name])
         if logs.evaluations:
             path = figure_path(f"{logs.map_name}_recipe_curve.png")
-            plot_recipe_curve(logs, path)
+            plot_recipe_curve(logs, path, (bars or {}).get(logs.map_name, {}).get("cral"))
             lines += [link(path, f"{logs.map_name}: held evaluations through the recipe"), ""]
     return lines
