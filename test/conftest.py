@@ -61,6 +61,19 @@ def isolated_cache(tmp_path_factory):
         yield path
 
 
+@pytest.fixture()
+def unshipped_map(tmp_path) -> Path:
+    """A copy of manhattan32 under another name, so no policy ships for it: what a user's own map is."""
+    from uav_harvest.sim.maps import bundled_maps_dir
+
+    source = bundled_maps_dir()
+    (tmp_path / "manhattan32.txt").write_text((source / "manhattan32.txt").read_text())
+    text = (source / "manhattan32.yaml").read_text().replace("name: manhattan32", "name: my-city", 1)
+    path = tmp_path / "my-city.yaml"
+    path.write_text(text)
+    return path
+
+
 #: A test of the real node graph (marker ``ros``) runs once more if it fails: DDS discovery and
 #: process scheduling on a loaded 2-core machine make a rare timing failure possible, and one retry
 #: tells that apart from a real bug (which fails twice). Retries are listed in the summary (``-ra``).

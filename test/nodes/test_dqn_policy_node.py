@@ -143,17 +143,17 @@ def test_dqn_node_waits_for_the_learner_and_swaps_versions_between_decisions(pee
     assert policy.output().count("policy version 3") == 1  # logged once per version
 
 
-def test_a_policy_file_for_another_map_is_refused_at_start(tmp_path):
+def test_a_policy_file_for_another_map_is_refused_at_start(tmp_path, unshipped_map):
     urban = load_map("urban50")
     path = tmp_path / "urban50.safetensors"
     save_policy(path, network_for(urban, seed=0), urban, ObservationConfig())
     with ProcessGroup() as group:
         wrong_map = group.start("policy", namespace="/uav0", parameters={
             "kind": "dqn", "checkpoint": str(path), "map": MAP.name})
-        no_policy = group.start("policy", namespace="/uav1", parameters={"kind": "dqn", "map": MAP.name})
+        no_policy = group.start("policy", namespace="/uav1", parameters={"kind": "dqn", "map": str(unshipped_map)})
         codes = [process.wait(timeout=START_TIMEOUT_S) for process in (wrong_map, no_policy)]
     assert codes == [2, 2]
     output = wrong_map.output()
     assert "trained on map 'urban50'" in output and "not on map 'manhattan32'" in output
-    assert "no policy is shipped for map 'manhattan32'" in no_policy.output()
+    assert "no policy is shipped for map 'my-city'" in no_policy.output()
     assert "Traceback" not in output + no_policy.output()

@@ -58,9 +58,11 @@ def test_greedy_backend_sends_its_uavs_share_of_the_team_plan():
     assert [backend.decide(state, uav)[0] for uav in range(scenario.num_uavs)] == plan[0].tolist()
 
 
-def test_dqn_is_refused_clearly_until_it_exists():
-    with pytest.raises(UserInputError, match="dqn"):
-        BACKENDS["dqn"](seed=0, checkpoint="")
+def test_dqn_flies_the_shipped_policy_and_is_refused_clearly_on_a_map_without_one(unshipped_map):
+    policy = BACKENDS["dqn"](seed=0, checkpoint="")  # manhattan32, the default map: its shipped policy
+    assert (policy.kind, policy.ready, policy.grid_map.name) == ("dqn", True, "manhattan32")
+    with pytest.raises(UserInputError, match="no policy is shipped for map 'my-city'"):
+        BACKENDS["dqn"](seed=0, checkpoint="", map=str(unshipped_map))
 
 
 @pytest.mark.parametrize("namespace, uav", [("/uav3", 3), ("/sim1/uav12", 12), ("/", None), ("/uavx", None)])

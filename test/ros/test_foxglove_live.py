@@ -132,8 +132,10 @@ def listening_addresses(port: int) -> set[str]:
 
 
 def test_live_mission_is_served_and_decodes_like_a_bag(tmp_path):
+    # Greedy: a mission of many steps whatever the learned policy does (manhattan32's shipped one lands this
+    # scenario, seed 3, at step 1: an early landing).
     process = subprocess.Popen([*CLI, "mission", "--uavs", "1", "--devices", "3", "--seed", "3", "--rate", "15",
-                                "--live", "0", "--bag", str(tmp_path / "bags")],
+                                "--policy", "greedy", "--live", "0", "--bag", str(tmp_path / "bags")],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     found = threading.Event()
