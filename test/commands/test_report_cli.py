@@ -165,6 +165,7 @@ def test_quick_report_with_a_learned_policy_and_runs(capsys, runs):
     assert f"| `{runs / 'maps'}` | tiny10 | maps | none | 16 | 16 |" in cost
     assert f"| `{runs / 'demo'}` | tiny10 | maps | greedy | 16 | 26 |" in cost  # 10 pre-training updates
     assert "run_log.jsonl" in cost and "not recorded" not in cost
+    assert "its sessions ran `" in cost
     assert "scalar input (Fig. 4 run)" in markdown
     behaviour = markdown.split("## Where the learned policy loses to greedy")[1].split("\n## ")[0]
     for scenarios in ("one UAV", "Table 3's"):
@@ -236,3 +237,12 @@ def test_make_evaluation_reads_the_repository_alone():
     for folder in compared + costs:
         assert {"evaluations.jsonl", "run_log.jsonl", "run.json"} <= {p.name for p in (REPO / folder).iterdir()}
         assert run_facts(REPO / folder).map_name == "manhattan32"
+
+
+def test_the_training_cost_names_no_folder_of_the_training_machine():
+    from uav_harvest.report.writer import _session_commands
+
+    sessions = ["cli.py train --map m --out /home/a/runs/x --steps 10", "cli.py train --map m --out runs/x --resume",
+                "cli.py train --map m --out runs/x --resume"]
+    assert _session_commands(sessions) == ["cli.py train --map m --out RUN_DIR --steps 10",
+                                           "cli.py train --map m --out RUN_DIR --resume"]

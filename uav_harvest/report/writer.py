@@ -772,6 +772,19 @@ def _diagnostics_section(contexts: list[_MapContext], settings: ReportSettings, 
     return lines
 
 
+def _session_commands(commands: list[str]) -> list[str]:
+    """The distinct command lines of a run's sessions, their ``--out`` (a folder of the machine that
+    trained, not in the repository) written as RUN_DIR."""
+    distinct: dict[str, None] = {}
+    for command in commands:
+        words = command.split()
+        for index, word in enumerate(words[:-1]):
+            if word == "--out":
+                words[index + 1] = "RUN_DIR"
+        distinct[" ".join(words)] = None
+    return list(distinct)
+
+
 def _training_cost_section(runs: list[Path]) -> list[str]:
     lines = [
         "## Training cost",
@@ -812,7 +825,8 @@ def _training_cost_section(runs: list[Path]) -> list[str]:
             f"- `{run}`: times from {cost['source'] or 'nothing (no run_log.jsonl, no TensorBoard events)'}"
             + ("" if cost.get("consistent") else "; steps and updates from its last checkpoint")
             + (f"; {cost['note']}" if cost.get("note") else "")
-            + ("; sessions: " + "; ".join(f"`{c}`" for c in cost["commands"]) if cost["commands"] else "")
+            + ("; its sessions ran " + "; ".join(f"`{c}`" for c in _session_commands(cost["commands"]))
+               + " (RUN_DIR: the run folder of the training machine)" if cost["commands"] else "")
         )
     lines += _table(
         [
