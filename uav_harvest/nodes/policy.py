@@ -31,7 +31,7 @@ from uav_harvest.ros.cdr import WorldStateView, read_world_state
 from uav_harvest.ros.clock import not_before, stamp_msg, steady_timer
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
-from uav_harvest.ros.start_gate import MatchGate
+from uav_harvest.ros.start_gate import MATCH_POLL_S, MatchGate
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.ros.weights import weights_from_msg
 from uav_harvest.sim.types import UavStatus
@@ -41,9 +41,6 @@ __all__ = ["BACKENDS", "DESCRIPTION", "PolicyNode", "main", "random_action", "ua
 
 DESCRIPTION = ("Runs one UAV's Double-DQN (or greedy/random) policy on maps centred on its UAV and publishes "
                "action requests.")
-
-#: How often a policy whose /world_state waits for its request readers (request_readers) looks.
-READERS_POLL_S = 0.01
 
 #: kind -> factory(seed=..., checkpoint=..., logger=..., ...) -> UavPolicy, as this node builds them: the
 #: kinds that plan on the mission's map rebuild it from the MissionDescription message.
@@ -98,7 +95,7 @@ class PolicyNode(Node):
             self._read_states()
         else:
             # On the steady clock: under use_sim_time the ROS clock stands still until world_sim's first /clock.
-            self.readers_timer = steady_timer(self, READERS_POLL_S, self._read_states_when_matched)
+            self.readers_timer = steady_timer(self, MATCH_POLL_S, self._read_states_when_matched)
 
     def _read_states_when_matched(self) -> None:
         if self.readers_gate.open(self.get_logger().warning):

@@ -24,14 +24,13 @@ from uav_harvest.nodes.runtime import run_node
 from uav_harvest.ros import topics
 from uav_harvest.ros.cdr import cdr_step
 from uav_harvest.ros.clock import steady_timer
-from uav_harvest.ros.start_gate import MatchGate
+from uav_harvest.ros.start_gate import MATCH_POLL_S, MatchGate
 
 DESCRIPTION = ("Notes when each step's world state, action requests and safety decisions arrive (monotonic clock) "
                "and writes them to the file 'path' on shutdown (uav-harvest bench mission).")
 READER_DEPTH = 1000
-#: The longest the probe waits for its writers before it says it is up anyway, and how often it looks.
+#: The longest the probe waits for its writers before it says it is up anyway.
 MATCH_WAIT_S = 30.0
-MATCH_POLL_S = 0.01
 
 
 class StepProbe(Node):

@@ -38,16 +38,13 @@ from uav_harvest.ros.clock import CLOCK_PERIOD_S, MissionClock, steady_timer, ti
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.mission_output import MissionOutput, mission_summary
 from uav_harvest.ros.params import declare_node_parameters
-from uav_harvest.ros.start_gate import world_start_gate
+from uav_harvest.ros.start_gate import MATCH_POLL_S, world_start_gate
 from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.sim.health import mission_status, uav_statuses
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.safety import rejected_by_rules
 from uav_harvest.sim.scenario import MAX_SEED, sample_scenario
 from uav_harvest.sim.world import UnsafeActionError, World
-
-#: How often a held autostart (start_after_readers) looks at the matched readers.
-START_POLL_S = 0.01
 
 DESCRIPTION = ("Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state "
                "and transitions.")
@@ -128,7 +125,7 @@ class WorldSim(Node):
             if self.start_gate.open(self.get_logger().warning):
                 self.start_mission(request)
             else:
-                self.start_timer = steady_timer(self, START_POLL_S, lambda: self._start_when_matched(request))
+                self.start_timer = steady_timer(self, MATCH_POLL_S, lambda: self._start_when_matched(request))
 
     def _start_when_matched(self, request: convert.MissionRequest) -> None:
         """The first mission, once the graph has matched (start_after_readers) or start_wait_s is over; none if

@@ -16,6 +16,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+#: How often a node polls its gate (a steady timer): DDS matches show up within milliseconds of discovery.
+MATCH_POLL_S = 0.01
+
 
 class MatchGate:
     """Open once ``missing()`` is '' (everything matched), or once ``wait_s`` is over; then
