@@ -65,7 +65,9 @@ $(STAMP_MSGS): $(STAMP_DEPS) $(MSG_SOURCES)
 	scripts/build_msgs.sh $(VENV)
 	@touch $@
 
-$(STAMP_PKG): $(STAMP_MSGS) setup.py setup.cfg package.xml scripts/install_layout.py
+# The share folder links each data file (install_layout.py), so a new launch, config or map file relinks.
+SHARE_SOURCES := $(wildcard launch/*.launch.py config/*.* config/recipes/*.yaml maps/*.*)
+$(STAMP_PKG): $(STAMP_MSGS) setup.py setup.cfg package.xml scripts/install_layout.py $(SHARE_SOURCES)
 	$(PIP) install --no-deps --no-build-isolation -e . > $(VENV)/pip-package.log 2>&1 \
 		|| { tail -30 $(VENV)/pip-package.log; exit 1; }
 	$(PY) scripts/install_layout.py $(VENV)

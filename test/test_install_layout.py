@@ -144,3 +144,43 @@ def test_colcon_build_installs_the_ros2_run_layout(tmp_path):
                f"{install / 'uav_harvest' / 'lib' / 'uav_harvest' / 'world_sim'} --help")
     result = subprocess.run(["bash", "-c", sourced], env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "ros2 run uav_harvest world_sim" in result.stdout, result.stderr
+
+
+def launch_files_found_as_ros2launch_does(package: str, file_name: str) -> list[Path]:
+    """`ros2 launch PACKAGE FILE`: ros2launch's get_share_file_path_from_package walks the package's share
+    folder (found through the ament index) with os.walk, which does not follow folder links."""
+    share = get_package_share_directory(package)
+    return [Path(root) / name for root, _dirs, files in os.walk(share) for name in files if name == file_name]
+
+
+def test_ros2_launch_by_package_finds_the_launch_file():
+    found = launch_files_found_as_ros2launch_does("uav_harvest", "mission.launch.py")
+    assert len(found) == 1, f"ros2launch would find {found} in the share folder (a folder link hides files)"
+    assert found[0].resolve() == REPO / "launch" / "mission.launch.py"
+
+
+def test_the_share_folder_links_files_not_folders():
+    share = Path(get_package_share_directory("uav_harvest"))
+    folder_links = [path for path in share.rglob("*") if path.is_symlink() and path.is_dir()]
+    assert folder_links == [], "os.walk (ros2launch) does not descend into these folder links"
+    for name in ("config/manhattan32.yaml", "config/recipes/shipped.yaml", "maps/urban50.txt"):
+        assert (share / name).is_symlink() and (share / name).resolve() == REPO / name
+
+
+def test_install_layout_replaces_an_older_folder_link_layout(tmp_path):
+    prefix = tmp_path / "prefix"
+    for name in ("uav-harvest", *NODES, "composed_mission", "step_probe"):
+        (prefix / "bin").mkdir(parents=True, exist_ok=True)
+        (prefix / "bin" / name).write_text("#!/bin/sh\n")
+    share = prefix / "share" / "uav_harvest"
+    share.mkdir(parents=True)
+    (share / "launch").symlink_to(REPO / "launch")  # what install_layout.py made before
+    (share / "gone.yaml").symlink_to(tmp_path / "removed-from-the-repository.yaml")
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "install_layout.py"), str(prefix)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert not (share / "launch").is_symlink() and (share / "launch").is_dir()
+    assert not (share / "gone.yaml").is_symlink()
+    walked = [Path(root) / name for root, _dirs, files in os.walk(share) for name in files]
+    assert share / "launch" / "mission.launch.py" in walked
+    assert all(path.is_symlink() for path in walked)
