@@ -242,7 +242,7 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | N
                               global_shape=tuple(json.loads(metadata["global_shape"])),
                               local_size=int(metadata["local_size"]), observation=observation,
                               return_reserve=return_reserve, averaged_from=averaged_from)
-            network = QNetwork(info.global_shape, info.local_size)
+            network = QNetwork(info.global_shape, info.local_size, scalar_inputs=3 if observation.battery_inputs else 1)
         network.load_state_dict(tensors)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise UserInputError(f"{path}: policy file is incomplete or does not fit the network ({error})") from None

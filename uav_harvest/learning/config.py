@@ -48,6 +48,11 @@ class ObservationConfig:
     scalar_positions: Literal["absolute", "relative"] = "absolute"  # cells, or offsets from the ego UAV
     scalar_hidden: int = 256  # width of the scalar network's dense layers (paper "small": as the map agent's)
     scalar_hidden_layers: int = 3
+    # Not in the paper: beside the flight time, the network's scalar input also gets the agent's spare
+    # steps (flight time - steps home - 1) and its steps home (shortest flyable path to the landing zone,
+    # sim.safety.ReturnPlanner.landing_distance), both divided by ``flight_time_divisor``: the deadline as
+    # a number instead of something to infer from the pooled landing layer (maps kind only).
+    battery_inputs: bool = False
 
     def __post_init__(self) -> None:
         _require(self.scalar_hidden >= 1, "scalar_hidden", "an integer >= 1", self.scalar_hidden)
@@ -101,6 +106,29 @@ class DemonstrationConfig:
 
 
 @dataclass(frozen=True)
+class GreedyLabelConfig:
+    """Greedy's labels on the agent's own states (DAgger-style; Ross et al. 2011), not in the paper.
+
+    Every transition the agent flies also stores the actions the greedy planner would take in its state
+    (the planner's choice and the moves it rates as good, ``act_with_equals``). The large-margin loss of
+    DQfD then also applies to those online rows, towards greedy's set, at ``weight``, decaying linearly
+    to 0 over ``decay_steps`` mission steps of the run (0: constant).
+    """
+
+    weight: float = 0.0  # margin-loss weight of an online row at step 0 (0: off)
+    decay_steps: int = 0  # mission steps over which the weight falls to 0 (0: it stays)
+
+    def __post_init__(self) -> None:
+        _require(self.weight >= 0, "weight", "a number >= 0", self.weight)
+        _require(self.decay_steps >= 0, "decay_steps", "an integer >= 0", self.decay_steps)
+
+    def weight_at(self, step: int) -> float:
+        if self.decay_steps == 0:
+            return self.weight
+        return self.weight * max(0.0, 1.0 - step / self.decay_steps)
+
+
+@dataclass(frozen=True)
 class LearningConfig:
     """DDQN training hyper-parameters (paper Sec. V, Table "DDQN Hyperparameters"; the reference
     implementation's values)."""
@@ -136,8 +164,15 @@ class LearningConfig:
     # Not in the paper: train (and hold out) with the safety controller's low-battery return with this
     # many spare steps (sim.safety.low_battery_overrides); null: off, the UAVs learn to turn back.
     return_reserve: int | None = None
+    # Not in the paper: what a transition stores where the low-battery return flew the UAV.
+    # "executed": the return's action (it is learned as the agent's own; no crash is ever seen again).
+    # "requested": the policy's own request, with ``return_penalty`` added where the return changed it:
+    # a blocker that teaches (Saunders et al., "Trial without Error", 2018), as a safety rule's hover does.
+    return_transitions: Literal["executed", "requested"] = "executed"
+    return_penalty: float = -1.0
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     demonstrations: DemonstrationConfig = field(default_factory=DemonstrationConfig)
+    greedy_labels: GreedyLabelConfig = field(default_factory=GreedyLabelConfig)
 
     def __post_init__(self) -> None:
         _require(self.learning_rate > 0, "learning_rate", "a number > 0", self.learning_rate)
@@ -220,12 +255,32 @@ def load_learning_config(path: str | Path | None = None, overrides: dict[str, An
     """
 
     path = Path(path) if path is not None else default_config_path()
-    data = read_yaml(path, "learning config")
-    if data is None:
-        data = {}
+    data = _read_with_base(path, seen=())
     if overrides:
         data = _merge(data, overrides) if isinstance(data, dict) else data
     return learning_config_from_dict(data, source=str(path))
+
+
+def _read_with_base(path: Path, seen: tuple[Path, ...]) -> Any:
+    """The file's mapping; with a top-level ``base: OTHER.yaml`` (relative to the file), OTHER's keys
+    first and this file's over them (nested keys merge), so a variant names only what it changes."""
+    data = read_yaml(path, "learning config")
+    if data is None:
+        return {}
+    if not isinstance(data, dict) or "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str) or not base:
+        raise UserInputError(f"{path}: key 'base': expected the path of another learning config, got {base!r}")
+    base_path = (path.parent / base).resolve()
+    if base_path in seen or base_path == path.resolve():
+        raise UserInputError(f"{path}: key 'base': {base} includes itself")
+    if not base_path.is_file():
+        raise UserInputError(f"{path}: key 'base': no such file {base_path}")
+    inherited = _read_with_base(base_path, (*seen, path.resolve()))
+    if not isinstance(inherited, dict):
+        raise UserInputError(f"{base_path}: a learning config must be a mapping of keys to values")
+    return _merge(inherited, data)
 
 
 def learning_config_from_dict(data: Any, source: str = "learning config") -> LearningConfig:

@@ -37,6 +37,10 @@ class TrainingBatch:
     demonstration: torch.Tensor | None = None
     # bool [B, 6]: the demonstrated action and those shown as equally good (None: a alone)
     expert_actions: torch.Tensor | None = None
+    # bool [B, 6]: greedy's labels of the agent's own rows (DAgger-style; all False where a row has none),
+    # and the weight of their margin loss (LearningConfig.greedy_labels; not in the paper)
+    guide_actions: torch.Tensor | None = None
+    guide_weight: float = 0.0
 
     @classmethod
     def from_sample(cls, sample: ReplaySample, builder: ObservationEncoder,
@@ -126,15 +130,19 @@ class DDQNAgent:
         else:
             loss = F.mse_loss(q_taken, target)
         margin_loss = None
+        if batch.guide_actions is not None and batch.guide_weight > 0 and bool(batch.guide_actions.any()):
+            # The same large margin towards greedy's set on the agent's own rows (DAgger-style labels).
+            labelled = batch.guide_actions.any(dim=1)
+            guide = large_margin_violation(q_all[labelled], batch.guide_actions[labelled],
+                                           self.config.demonstrations.margin)
+            loss = loss + batch.guide_weight * guide.mean()
         if batch.demonstration is not None:
             # J_E = max_a [Q(s, a) + l(a)] - max_{a in E} Q(s, a), l = margin except 0 on E (DQfD eq. 2,
             # where E = {a_E}; E also holds the moves shown as equally good, when the config keeps them).
             expert = batch.expert_actions
             if expert is None:
                 expert = F.one_hot(batch.action, q_all.shape[1]).bool()
-            margins = self.config.demonstrations.margin * (~expert).to(q_all.dtype)
-            expert_value = q_all.masked_fill(~expert, float("-inf")).max(dim=1).values
-            violation = (q_all + margins).max(dim=1).values - expert_value
+            violation = large_margin_violation(q_all, expert, self.config.demonstrations.margin)
             margin_loss = (violation * batch.demonstration).sum() / batch.demonstration.sum().clamp(min=1.0)
             loss = loss + self.config.demonstrations.margin_weight * margin_loss
         return loss, q_taken, margin_loss
@@ -184,6 +192,13 @@ class DDQNAgent:
         """Adam's step size from the next update on (a resumed run lowering its rate); moments are kept."""
         for group in self.optimizer.param_groups:
             group["lr"] = learning_rate
+
+
+def large_margin_violation(q: torch.Tensor, expert: torch.Tensor, margin: float) -> torch.Tensor:
+    """Per row, max_a [Q(s, a) + l(a)] - max_{a in E} Q(s, a) with l = ``margin`` outside the set E
+    (bool [B, 6]) and 0 on it (DQfD eq. 2 with a set of expert actions)."""
+    margins = margin * (~expert).to(q.dtype)
+    return (q + margins).max(dim=1).values - q.masked_fill(~expert, float("-inf")).max(dim=1).values
 
 
 def softmax_policy(q: torch.Tensor, temperature: float) -> torch.Tensor:

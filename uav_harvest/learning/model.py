@@ -50,7 +50,8 @@ def dense_head(inputs: int, hidden: int = 256, layers: int = 3, outputs: int = N
 
 
 class QNetwork(nn.Module):
-    """Q(o, .) from a global map [B, 6, Gx, Gy], a local map [B, 6, l, l] and the flight time [B, 1]."""
+    """Q(o, .) from a global map [B, 6, Gx, Gy], a local map [B, 6, l, l] and the flight time [B, 1]
+    (or [B, 3] with the battery inputs: flight time, spare steps, steps home)."""
 
     def __init__(
         self,
@@ -61,8 +62,10 @@ class QNetwork(nn.Module):
         conv_layers: int = 2,
         hidden: int = 256,
         hidden_layers: int = 3,
+        scalar_inputs: int = 1,
     ) -> None:
         super().__init__()
+        self.scalar_inputs = int(scalar_inputs)  # 1: the paper's flight time; 3: with the battery inputs
         self.global_shape = tuple(int(s) for s in global_shape)
         self.local_size = int(local_size)
         self.global_branch = conv_branch(NUM_MAP_CHANNELS, kernels, kernel_size, conv_layers)
@@ -70,7 +73,7 @@ class QNetwork(nn.Module):
         features = (
             branch_output_size(self.global_shape, kernels, kernel_size, conv_layers)
             + branch_output_size((local_size, local_size), kernels, kernel_size, conv_layers)
-            + 1
+            + self.scalar_inputs
         )
         self.head = dense_head(features, hidden, hidden_layers)
 
@@ -82,7 +85,7 @@ class QNetwork(nn.Module):
         return (
             torch.zeros(batch, NUM_MAP_CHANNELS, *self.global_shape),
             torch.zeros(batch, NUM_MAP_CHANNELS, self.local_size, self.local_size),
-            torch.zeros(batch, 1),
+            torch.zeros(batch, self.scalar_inputs),
         )
 
 

@@ -50,7 +50,9 @@ class Observation:
 
     global_map: np.ndarray  # float32 [A, 6, Gx, Gy]
     local_map: np.ndarray  # float32 [A, 6, l, l]
-    flight_time: np.ndarray  # float32 [A], scaled own flight time
+    # float32 [A], scaled own flight time; [A, 3] with ``ObservationConfig.battery_inputs``: flight time,
+    # spare steps and steps home, each scaled
+    flight_time: np.ndarray
 
     def __len__(self) -> int:
         return int(self.flight_time.shape[0])
@@ -73,13 +75,17 @@ class Observation:
         return (
             torch.as_tensor(self.global_map, device=device),
             torch.as_tensor(self.local_map, device=device),
-            torch.as_tensor(self.flight_time, device=device).unsqueeze(1),
+            torch.as_tensor(self._scalars(), device=device),
         )
+
+    def _scalars(self) -> np.ndarray:
+        """The scalar inputs [A, k]: the flight time alone (k = 1) or with the battery inputs (k = 3)."""
+        return self.flight_time[:, None] if self.flight_time.ndim == 1 else self.flight_time
 
     def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The same inputs as float32 arrays (no copy): what
         :class:`~uav_harvest.policy.onnx_runtime.CpuPolicy` takes."""
-        return self.global_map, self.local_map, self.flight_time[:, None]
+        return self.global_map, self.local_map, self._scalars()
 
 
 def map_global_pool(grid_map: GridMap, config: ObservationConfig) -> int:
@@ -159,6 +165,17 @@ class ObservationBuilder:
         self._global_shape = np.array(self.global_shape, dtype=np.int64)
         self._channels_by_slots: dict[tuple[int, int], np.ndarray] = {}
 
+        # Steps home from every cell (the low-battery return's table); unreachable cells count as the
+        # longest path of the grid, so "no way home" reads as "far".
+        self.steps_home: np.ndarray | None = None
+        if self.config.battery_inputs:
+            from uav_harvest.sim.safety import ReturnPlanner
+
+            distance = ReturnPlanner(grid_map).landing_distance
+            steps_home = distance.astype(np.int64)
+            steps_home[distance == np.iinfo(distance.dtype).max] = width * height
+            self.steps_home = steps_home
+
         static = np.stack([grid_map.obstacles, grid_map.blocking, grid_map.landing]).astype(np.float64)
         self.static_padded = _pad_for_centering(static, STATIC_PADDING)
         self.static_local, self.static_global = self._precompute_static()
@@ -230,7 +247,18 @@ class ObservationBuilder:
         )
 
         flight_time = (batch.flight_time_left[missions, uavs] / cfg.flight_time_divisor).astype(np.float32)
+        if self.steps_home is not None:
+            cells = np.clip(ego, 0, np.array(self.map_shape) - 1)
+            home = self.steps_home[cells[:, 0], cells[:, 1]]
+            spare = batch.flight_time_left[missions, uavs] - home - 1
+            flight_time = np.stack([flight_time, (spare / cfg.flight_time_divisor).astype(np.float32),
+                                    (home / cfg.flight_time_divisor).astype(np.float32)], axis=1)
         return Observation(global_map, local_map, flight_time)
+
+    @property
+    def scalar_inputs(self) -> int:
+        """Width of the network's scalar input: 1 (flight time) or 3 (with the battery inputs)."""
+        return 1 if self.steps_home is None else 3
 
     def _entry_channels(self, num_uav_slots: int, num_device_slots: int) -> np.ndarray:
         """Channel of every entry: the UAV slots (active UAVs), again (flight time), the device slots."""
@@ -251,7 +279,7 @@ class ObservationBuilder:
         """A new Q-network taking these observations (:class:`~uav_harvest.learning.model.QNetwork`)."""
         from uav_harvest.learning.model import QNetwork  # deferred: torch
 
-        return QNetwork(self.global_shape, self.local_size)
+        return QNetwork(self.global_shape, self.local_size, scalar_inputs=self.scalar_inputs)
 
 
 def _pad_for_centering(layers: np.ndarray, padding: np.ndarray) -> np.ndarray:

@@ -209,6 +209,32 @@ def taken_actions(requested: np.ndarray, executed: np.ndarray, reasons: np.ndarr
     return np.where(flown_home, executed, requested).astype(np.int8)
 
 
+def stored_transitions(config: LearningConfig, requested: np.ndarray, executed: np.ndarray, reasons: np.ndarray,
+                       rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(actions int8, rewards) that the agent's own transitions store, by ``config.return_transitions``:
+    "executed" stores :func:`taken_actions` with the step's rewards; "requested" stores the policy's
+    request everywhere and adds ``return_penalty`` where the low-battery return replaced it (a blocker
+    that teaches, Saunders et al. 2018; the next state is the one the return flew to)."""
+    if config.return_transitions == "executed":
+        return taken_actions(requested, executed, reasons), rewards
+    overridden = (np.asarray(reasons) == SafetyReason.LOW_BATTERY) & (np.asarray(executed) != np.asarray(requested))
+    return np.asarray(requested).astype(np.int8), rewards + config.return_penalty * overridden
+
+
+def _with_battery_inputs(weights: dict, widened: dict) -> dict:
+    """``weights`` of a Q-network with one scalar input made to fit ``widened`` (the state dict of the same
+    network with the battery inputs): the first dense layer gets zero columns for the two new scalars,
+    the last columns of its input (so the network computes the same Q-values)."""
+    import torch  # deferred: torch
+
+    weights = dict(weights)
+    name = "head.0.weight"
+    old, new = weights[name], widened[name]
+    if old.shape[0] == new.shape[0] and new.shape[1] == old.shape[1] + 2:
+        weights[name] = torch.cat([old, torch.zeros(old.shape[0], 2, dtype=old.dtype)], dim=1)
+    return weights
+
+
 def _agent_keys(agents: np.ndarray) -> list[tuple[int, int]]:
     """The n-step stream key of each (mission slot, UAV) row."""
     return [(int(mission), int(uav)) for mission, uav in agents]
@@ -265,6 +291,7 @@ class Trainer:
         self.demonstration_nstep = NStepReturns(self.demonstrations, self.config.n_step, self.config.discount)
         self._action_weights: np.ndarray | None = None  # cache of _demonstration_action_weights
         self._action_weights_at = -1  # demonstrations.added when it was computed
+        self._label_planner = None  # greedy, for greedy_labels (built on first use)
         self.pretrain_updates_done = 0
         self.initialized_from: str | None = None
         self.rng = np.random.default_rng(self.seed)  # exploration, minibatches, pre-fill actions
@@ -317,12 +344,19 @@ class Trainer:
                            global_pool=map_global_pool(self.grid_map, config))
 
         theirs, ours = resolved(policy.builder.config), resolved(self.config.observation)
+        # A policy without the battery inputs can start one with them: its weights, zero on the new inputs.
+        widen = ours.battery_inputs and not theirs.battery_inputs
+        if widen:
+            theirs = replace(theirs, battery_inputs=True)
         if theirs != ours:
             raise UserInputError(f"--init-from {source}: its observation config {asdict(theirs)} differs from this "
                                  f"run's {asdict(ours)}")
+        weights = policy.network.state_dict()
+        if widen:
+            weights = _with_battery_inputs(weights, self.agent.online.state_dict())
         try:
-            self.agent.online.load_state_dict(policy.network.state_dict())
-            self.agent.target.load_state_dict(policy.network.state_dict())
+            self.agent.online.load_state_dict(weights)
+            self.agent.target.load_state_dict(weights)
         except RuntimeError as error:
             raise UserInputError(f"--init-from {source}: its network does not fit this run's ({error})") from None
         self.initialized_from = str(source)
@@ -369,11 +403,30 @@ class Trainer:
                 action_weights=self._demonstration_action_weights(),
                 discount=self.config.discount,
             )
+            self._label_with_greedy(batch, sample, own_rows=len(sample) - demonstrated)
             sampled = clock()
             reports.append(self.agent.update(batch))
             self.timings["sample"] += sampled - started
             self.timings["update"] += clock() - sampled
         return reports
+
+    def _label_with_greedy(self, batch, sample: ReplaySample, own_rows: int) -> None:
+        """Greedy's labels for the agent's own rows of ``batch`` (``greedy_labels``; DAgger-style): the
+        planner's action and the moves it rates as good, computed from each row's stored mission state."""
+        weight = self.config.greedy_labels.weight_at(self.step)
+        if weight <= 0 or own_rows <= 0:
+            return
+        import torch  # deferred: torch
+
+        if self._label_planner is None:
+            self._label_planner = baseline_policy("greedy", self.grid_map, los_table=self.los_table)
+        own = slice(0, own_rows)
+        _, equals = self._label_planner.act_with_equals(sample.state.select(own))
+        bits = equals[np.arange(own_rows), sample.uav_index[own]]
+        labels = np.zeros((len(sample), NUM_ACTIONS), dtype=bool)
+        labels[own] = ((bits[:, None] >> np.arange(NUM_ACTIONS, dtype=np.uint8)) & 1).astype(bool)
+        batch.guide_actions = torch.as_tensor(labels, device=self.device)
+        batch.guide_weight = weight
 
     def _minibatch(self, demonstrations_only: bool = False):
         """A minibatch and how many of its rows (the last ones) are demonstrations.
@@ -573,12 +626,13 @@ class Trainer:
         result = self.world.step(requested)
         stepped = clock()
         rows, uavs = agents[:, 0], agents[:, 1]
-        taken = taken_actions(requested, result.executed_actions, result.reasons)
+        taken, rewards = stored_transitions(self.config, requested, result.executed_actions, result.reasons,
+                                            result.rewards)
         self.nstep.add(
             state,
             agents,
             taken[rows, uavs],
-            result.rewards[rows, uavs],
+            rewards[rows, uavs],
             result.state,
             result.terminal[rows, uavs],
             keys=_agent_keys(agents),
