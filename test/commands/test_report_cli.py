@@ -12,7 +12,7 @@ from PIL import Image
 
 from uav_harvest.cli import main
 from uav_harvest.report.recipe_logs import read_recipe_logs
-from uav_harvest.report.writer import run_facts
+from uav_harvest.report.run_readers import run_facts
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -240,7 +240,7 @@ def test_make_evaluation_reads_the_repository_alone():
 
 
 def test_the_training_cost_names_no_folder_of_the_training_machine():
-    from uav_harvest.report.writer import _session_commands
+    from uav_harvest.report.sections.cost import _session_commands
 
     sessions = ["cli.py train --map m --out /home/a/runs/x --steps 10", "cli.py train --map m --out runs/x --resume",
                 "cli.py train --map m --out runs/x --resume"]

@@ -15,7 +15,7 @@ from test_train_cli import LAYOUT, MAP_YAML, restore_torch_threads  # noqa: F401
 from uav_harvest.cli import main
 from uav_harvest.errors import UserInputError
 from uav_harvest.report.recipe_logs import read_recipe_logs, recipe_section
-from uav_harvest.report.writer import run_facts
+from uav_harvest.report.run_readers import run_facts
 from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe, portable_run_log
 
 CONFIG_YAML = """\
@@ -215,7 +215,7 @@ def test_recipe_refusals(capsys, files):
 
 
 def test_a_plain_training_exports_its_logs_and_the_report_reads_them_like_the_run(capsys, files):
-    from uav_harvest.report.writer import read_learning_curve
+    from uav_harvest.report.run_readers import read_learning_curve
 
     code = main(["train", "--map", str(files / "tiny8.yaml"), "--config", str(files / "learning.yaml"), "--steps",
                  "20", "--out", str(files / "plain"), "--threads", "1", "--quiet", "--no-tensorboard",

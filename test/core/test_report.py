@@ -6,7 +6,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from uav_harvest.report.writer import LearningCurve, _curve_section, _Figures
+from uav_harvest.report.markdown import Figures
+from uav_harvest.report.run_readers import LearningCurve
+from uav_harvest.report.sections.curves import curve_section
 
 
 def curve(label: str, run: str, updates: list[int]) -> LearningCurve:
@@ -18,8 +20,8 @@ def curve(label: str, run: str, updates: list[int]) -> LearningCurve:
 
 def section(tmp_path: Path, curves: list[LearningCurve]) -> str:
     runs = {"with": Path("runs/a"), "without": Path("runs/b")}
-    figures = _Figures(tmp_path / "figures", tmp_path / "EVALUATION.md")
-    text = "\n".join(_curve_section("Learning with and without demonstrations", runs, (curves, []),
+    figures = Figures(tmp_path / "figures", tmp_path / "EVALUATION.md")
+    text = "\n".join(curve_section("Learning with and without demonstrations", runs, (curves, []),
                                     {"with": "with", "without": "without"}, "--demo-curves", "intro", figures,
                                     "curves.png"))
     with Image.open(tmp_path / "figures" / "curves.png") as image:

@@ -10,7 +10,8 @@ from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, po
 from uav_harvest.commands.report_scene import register_scene
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.cache import evaluation_cache_dir
-from uav_harvest.report import writer as report
+from uav_harvest.report import context as report
+from uav_harvest.report.writer import generate_report
 
 DEFAULT_MAPS = "manhattan32,urban50"
 
@@ -141,6 +142,6 @@ def run(args: argparse.Namespace) -> int:
         latency_iterations=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_ITERATIONS,
         latency_warmup=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_WARMUP,
     )
-    outcome = report.generate_report(settings)
+    outcome = generate_report(settings)
     print(f"wrote {outcome.path} and {len(set(outcome.figures))} figures in {args.figures}", file=sys.stderr)
     return 0
