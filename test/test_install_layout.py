@@ -105,32 +105,54 @@ def test_cli_entry_point_is_installed():
     assert "uav-harvest" in result.stdout
 
 
-def test_colcon_sees_both_packages():
+#: A colcon workspace's discovery of both packages (docs/install.md): colcon's recursive crawl, like rosdep's
+#: (catkin_pkg's find_package_paths), stops at the first folder that is a package, and the repository root is
+#: the ament_python package, so the message package below it is named as a second base path.
+WORKSPACE_BASE_PATHS = ("src", "src/uav_harvest/uav_harvest_msgs")
+
+
+def colcon_list(workspace: Path, *arguments: str) -> dict[str, str]:
     colcon = shutil.which("colcon", path=str(Path(sys.prefix) / "bin")) or shutil.which("colcon")
     if colcon is None:
         pytest.skip("colcon not installed")
-    result = subprocess.run([colcon, "list", "--base-paths", ".", "uav_harvest_msgs"], cwd=REPO,
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run([colcon, "list", *arguments], cwd=workspace, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
-    packages = {line.split()[0]: line.split()[-1] for line in result.stdout.splitlines() if line.strip()}
+    return {line.split()[0]: line.split()[-1] for line in result.stdout.splitlines() if line.strip()}
+
+
+def test_colcon_sees_both_packages_from_the_workspace_root(tmp_path):
+    workspace = tmp_path / "ws"
+    (workspace / "src").mkdir(parents=True)
+    (workspace / "src" / "uav_harvest").symlink_to(REPO)  # as cloned into ws/src
+    assert colcon_list(workspace) == {"uav_harvest": "(ros.ament_python)"}, "colcon now crawls into packages"
+    packages = colcon_list(workspace, "--base-paths", *WORKSPACE_BASE_PATHS)
     assert packages == {"uav_harvest": "(ros.ament_python)", "uav_harvest_msgs": "(ros.ament_cmake)"}
+
+
+def test_the_install_guide_gives_the_workspace_base_paths():
+    guide = (REPO / "docs" / "install.md").read_text()
+    assert f"colcon build --base-paths {' '.join(WORKSPACE_BASE_PATHS)}" in guide
+    assert f"rosdep install --from-paths {' '.join(WORKSPACE_BASE_PATHS)}" in guide
 
 
 @pytest.mark.slow
 def test_colcon_build_installs_the_ros2_run_layout(tmp_path):
-    """The Jazzy route: `colcon build --base-paths . uav_harvest_msgs`, then the executables run from install/."""
+    """The Jazzy route: the repository in ws/src, `colcon build` in ws, the executables run from ws/install/."""
     colcon = Path(sys.prefix) / "bin" / "colcon"
     if not colcon.exists():
         pytest.skip("colcon not installed")
     workspace = tmp_path / "ws"
-    shutil.copytree(REPO, workspace, ignore=shutil.ignore_patterns(".venv", "build", "install", "log", ".git",
-                                                                   "__pycache__", "*.mcap", "runs"))
+    shutil.copytree(REPO, workspace / "src" / "uav_harvest",
+                    ignore=shutil.ignore_patterns(".venv", "build", "install", "log", ".git", "__pycache__", "*.mcap",
+                                                  "runs"))
     env = {**os.environ, "CMAKE_PREFIX_PATH": sys.prefix, "AMENT_PREFIX_PATH": sys.prefix,
            "PATH": f"{Path(sys.prefix) / 'bin'}{os.pathsep}{os.environ['PATH']}"}
-    result = subprocess.run([str(colcon), "build", "--base-paths", ".", "uav_harvest_msgs", "--cmake-args",
+    result = subprocess.run([str(colcon), "build", "--base-paths", *WORKSPACE_BASE_PATHS, "--cmake-args",
                              "-DBUILD_TESTING=OFF", f"-DPython3_EXECUTABLE={sys.executable}"],
                             cwd=workspace, env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert (workspace / "build" / "uav_harvest_msgs").is_dir()
+    assert not (workspace / "src" / "uav_harvest" / "build").exists(), "the build stays out of the repository"
     install = workspace / "install"
     for node in (*NODES, "uav-harvest"):
         assert (install / "uav_harvest" / "lib" / "uav_harvest" / node).is_file(), node
@@ -138,6 +160,8 @@ def test_colcon_build_installs_the_ros2_run_layout(tmp_path):
     assert (share / "ament_index" / "resource_index" / "packages" / "uav_harvest").exists()
     for name in ("package.xml", "launch/mission.launch.py", "config/manhattan32.yaml", "maps/manhattan32.txt"):
         assert (share / "uav_harvest" / name).is_file(), name
+    walked = [root for root, _dirs, files in os.walk(share / "uav_harvest") if "mission.launch.py" in files]
+    assert len(walked) == 1  # what `ros2 launch uav_harvest mission.launch.py` finds
     assert (install / "uav_harvest_msgs" / "share" / "uav_harvest_msgs" / "msg" / "WorldState.msg").is_file()
     # `ros2 run uav_harvest world_sim` = <prefix>/lib/uav_harvest/world_sim with the workspace sourced.
     sourced = (f"set +u; source {install / 'setup.bash'}; "
