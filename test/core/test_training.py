@@ -10,12 +10,13 @@ import threading
 import numpy as np
 import pytest
 import torch
+from learning_helpers import SMALL_OBSERVATION, small_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, ObservationConfig
 from uav_harvest.policy import load_policy_spec
-from uav_harvest.sim.maps import GridMap, ScenarioRanges
+from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
 from uav_harvest.training.trainer import (
     CHECKPOINT_BEST,
@@ -29,34 +30,6 @@ from uav_harvest.training.trainer import (
     Trainer,
     balanced_uav_count,
 )
-
-#: The smallest observation the network takes: two valid 5 x 5 convolutions need 9 cells.
-SMALL_OBSERVATION = ObservationConfig(local_size=9, global_pool=1)
-
-
-def small_map(side: int, uavs=(1, 1), devices=(1, 1), flight_time=(8, 12), tall_cells=()) -> GridMap:
-    """An open side x side map, landing zone in the south-west 2 x 2 corner.
-
-    The cell-edge SNR is raised from the benchmark maps' -25 dB to -10 dB: K is fixed at the
-    distance sqrt(2) * M / 2 cells, so on a map this small -25 dB would leave about 0.35 data units per
-    slot right above a device instead of the benchmark maps' 2.25, and the task would be data-starved.
-    """
-    empty = np.zeros((side, side), dtype=bool)
-    landing = empty.copy()
-    landing[:2, :2] = True
-    tall = empty.copy()
-    for cell in tall_cells:
-        tall[cell] = True
-    return GridMap(
-        f"open{side}",
-        10.0,
-        -10.0,
-        empty,
-        tall,
-        empty,
-        landing,
-        scenario_ranges=ScenarioRanges(uavs=uavs, devices=devices, data=(5.0, 15.0), flight_time=flight_time),
-    )
 
 
 @pytest.fixture(autouse=True)
