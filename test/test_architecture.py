@@ -124,13 +124,12 @@ def test_only_ros_and_nodes_import_rclpy(layer):
 
 
 def _module_graph() -> dict[str, set[str]]:
-    """module -> the uav_harvest modules it imports, function-local imports included (not type-only ones)."""
+    """module -> the uav_harvest modules it imports, function-local and type-only (``if TYPE_CHECKING:``)
+    imports included: a circle that only the type checker sees is still two modules that need each other."""
     graph: dict[str, set[str]] = {}
     for name, path in MODULES.items():
         edges = graph.setdefault(name, set())
         for found in imports_in(path):
-            if found.type_only:
-                continue
             for target in found.targets:
                 if target in MODULES and target != name:
                     edges.add(target)

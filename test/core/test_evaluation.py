@@ -9,16 +9,14 @@ import pytest
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import (
     DEFAULT_SWEEP_VALUES,
-    METRICS,
     SCENARIO_PARAMETERS,
     evaluate_policy,
-    mean_interval,
     parse_settings,
     plot_sweep,
     scenario_spec,
     sweep,
-    wilson_interval,
 )
+from uav_harvest.evaluation.results import METRICS, mean_interval, wilson_interval
 from uav_harvest.policy import load_policy_spec
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.shadowing import los_table

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from uav_harvest.errors import UserInputError
-from uav_harvest.evaluation.montecarlo import EvaluationResult
+from uav_harvest.evaluation.results import EvaluationResult
 from uav_harvest.files import atomic_write
 from uav_harvest.planners.greedy import GreedyBaseline
 from uav_harvest.policy import BaselinePolicy, DqnPolicy

@@ -5,15 +5,9 @@ so two policies evaluated with the same seed meet the same scenarios (and the sa
 which the scenario seed keys). Many episodes run at once in the batched
 :class:`~uav_harvest.sim.world.World`, in chunks of ``missions_per_batch``.
 
-Metrics per episode (paper Sec. V): *successful landing* (every UAV landed in time), *collection
-ratio* (collected / initial total data) and *collection ratio and landed* (cral, their product).
-Intervals (95 %):
-
-* successful landing is a proportion: the Wilson score interval, which stays inside [0, 1] and
-  is sensible at 0 % and 100 % (where the normal approximation collapses to a point);
-* collection ratio and cral are means of values in [0, 1]: the normal approximation
-  mean +- 1.96 s / sqrt(n) (s the sample standard deviation), clipped to [0, 1]; with fewer than
-  two episodes it is [0, 1].
+The metrics and their 95 % intervals are those of :class:`~uav_harvest.evaluation.results.EvaluationResult`.
+A :class:`ResultCache` (:class:`~uav_harvest.evaluation.cache.EvaluationCache`) returns a stored identical
+evaluation instead of flying it.
 
 Sweeps (paper Fig. 8) vary one scenario parameter and keep the others sampled from the map's
 ranges (or fixed by the caller); every point uses the same seeds.
@@ -23,25 +17,36 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from tqdm import tqdm
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.evaluation.results import EvaluationResult
 from uav_harvest.files import atomic_write
+from uav_harvest.policy.base import Policy
 from uav_harvest.sim.maps import GridMap, check_capacity
 from uav_harvest.sim.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.sim.types import Action
 from uav_harvest.sim.world import World, WorldConfig, mission_metrics
 
-if TYPE_CHECKING:
-    from uav_harvest.evaluation.cache import EvaluationCache
 
-Z_95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
-METRICS = ("successful_landing", "collection_ratio", "cral")
+class ResultCache(Protocol):
+    """Where :func:`evaluate_policy` looks up and stores evaluations (the module docstring of
+    :mod:`~uav_harvest.evaluation.cache` says what the key covers)."""
+
+    def key(self, grid_map: GridMap, policy: Policy, episodes: int, seed: int, spec: ScenarioSpec,
+            world_config: WorldConfig, missions_per_batch: int) -> str | None:
+        """The entry's name, or None when the policy's evaluations are not cacheable."""
+        ...
+
+    def load(self, key: str | None) -> EvaluationResult | None: ...
+
+    def store(self, key: str | None, result: EvaluationResult) -> None: ...
+
 
 #: Scenario parameters that ``--set`` / ``--sweep`` accept: name -> (ScenarioSpec field, integer?, meaning).
 SCENARIO_PARAMETERS: dict[str, tuple[str, bool, str]] = {
@@ -58,71 +63,6 @@ DEFAULT_SWEEP_VALUES: dict[str, tuple[float, ...]] = {
     "flight_time": (50, 75, 100, 125, 150, 175, 200),
 }
 _RANGE_OF = {"uavs": "uavs", "devices": "devices", "data": "data", "flight_time": "flight_time"}
-
-
-# --- intervals ------------------------------------------------------------------------------------
-
-
-def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a proportion (``(0, 1)`` without trials)."""
-    if trials <= 0:
-        return 0.0, 1.0
-    p = successes / trials
-    denominator = 1.0 + z * z / trials
-    center = (p + z * z / (2 * trials)) / denominator
-    half = z / denominator * math.sqrt(p * (1.0 - p) / trials + z * z / (4.0 * trials * trials))
-    # p lies inside mathematically; min/max guard the last bit of rounding at p = 0 and 1.
-    return max(0.0, min(center - half, p)), min(1.0, max(center + half, p))
-
-
-def mean_interval(values: np.ndarray, z: float = Z_95, low: float = 0.0, high: float = 1.0) -> tuple[float, float]:
-    """Normal-approximation interval of the mean of ``values``, clipped to [low, high]."""
-    values = np.asarray(values, dtype=np.float64)
-    if len(values) < 2:
-        return low, high
-    mean = float(values.mean())
-    half = z * float(values.std(ddof=1)) / math.sqrt(len(values))
-    return max(low, mean - half), min(high, mean + half)
-
-
-# --- results --------------------------------------------------------------------------------------
-
-
-@dataclass
-class EvaluationResult:
-    """Per-episode outcomes of a Monte Carlo evaluation (arrays of length ``episodes``)."""
-
-    seeds: np.ndarray  # int64 scenario seeds
-    num_uavs: np.ndarray  # int
-    successful_landing: np.ndarray  # bool
-    collection_ratio: np.ndarray  # float64
-    cral: np.ndarray  # float64, collection ratio and landed
-    episode_return: np.ndarray  # float64, undiscounted return averaged over the mission's UAVs
-    steps: np.ndarray  # int, mission steps until every UAV had landed or crashed
-    info: dict[str, Any] = field(default_factory=dict)  # policy, map, settings (for reports)
-
-    @property
-    def episodes(self) -> int:
-        return int(len(self.seeds))
-
-    def mean(self, metric: str) -> float:
-        return float(np.mean(getattr(self, metric))) if self.episodes else float("nan")
-
-    def ci95(self, metric: str) -> tuple[float, float]:
-        if metric == "successful_landing":
-            return wilson_interval(int(self.successful_landing.sum()), self.episodes)
-        return mean_interval(getattr(self, metric))
-
-    def summary(self) -> dict[str, Any]:
-        """Plain JSON-ready dict: the three metrics as fractions, their 95 % intervals, and more."""
-        return {
-            **self.info,
-            "episodes": self.episodes,
-            **{metric: self.mean(metric) for metric in METRICS},
-            "ci95": {metric: list(self.ci95(metric)) for metric in METRICS},
-            "mean_return": self.mean("episode_return"),
-            "mean_steps": self.mean("steps"),
-        }
 
 
 # --- scenario settings ----------------------------------------------------------------------------
@@ -193,17 +133,17 @@ def evaluation_seeds(seed: int, episodes: int) -> np.ndarray:
     return np.arange(seed, seed + episodes, dtype=np.int64)
 
 
-def evaluate_policy(grid_map: GridMap, policy, episodes: int, *, seed: int = 0, spec: ScenarioSpec | None = None,
-                    world: World | None = None, los_table: np.ndarray | None = None,
+def evaluate_policy(grid_map: GridMap, policy: Policy, episodes: int, *, seed: int = 0,
+                    spec: ScenarioSpec | None = None, world: World | None = None, los_table: np.ndarray | None = None,
                     world_config: WorldConfig | None = None, missions_per_batch: int = 250,
                     progress: bool = False, description: str = "evaluate",
-                    cache: EvaluationCache | None = None) -> EvaluationResult:
-    """Fly ``episodes`` random scenarios with ``policy`` (any object with ``act(state)``), greedy.
+                    cache: ResultCache | None = None) -> EvaluationResult:
+    """Fly ``episodes`` random scenarios with ``policy``, greedy.
 
     ``world`` is reused when given (its state is replaced); otherwise one is built from ``los_table``
-    (computed or read from the cache when omitted) and ``world_config``. With a ``cache``
-    (:class:`~uav_harvest.evaluation.cache.EvaluationCache`) a stored identical evaluation is
-    returned instead of flown, and a flown one is stored.
+    (computed or read from the cache when omitted) and ``world_config``. With a ``cache`` (a
+    :class:`ResultCache` such as :class:`~uav_harvest.evaluation.cache.EvaluationCache`) a stored identical
+    evaluation is returned instead of flown, and a flown one is stored.
     """
 
     spec = spec if spec is not None else ScenarioSpec()
@@ -286,7 +226,7 @@ class ActionAgreement:
                 "decisions": int(self.confusion.sum()), "confusion": self.confusion.tolist()}
 
 
-def action_agreement(grid_map: GridMap, policy, reference, episodes: int, *, seed: int = 0,
+def action_agreement(grid_map: GridMap, policy: Policy, reference: Policy, episodes: int, *, seed: int = 0,
                      spec: ScenarioSpec | None = None, world: World | None = None) -> ActionAgreement:
     """Fly ``episodes`` scenarios (the evaluation seeds of ``seed``) with ``reference`` and compare,
     for every flying UAV at every step, its action with the one ``policy`` would take there (and, for a
@@ -322,10 +262,10 @@ class SweepPoint:
         return {"value": self.value, "in_training_range": self.in_training_range, **self.result.summary()}
 
 
-def sweep(grid_map: GridMap, policy, parameter: str, values: Sequence[float | int] | None, episodes: int, *,
+def sweep(grid_map: GridMap, policy: Policy, parameter: str, values: Sequence[float | int] | None, episodes: int, *,
           seed: int = 0, settings: dict[str, float | int] | None = None, world: World | None = None,
           los_table: np.ndarray | None = None, missions_per_batch: int = 250,
-          progress: bool = False, cache: EvaluationCache | None = None) -> list[SweepPoint]:
+          progress: bool = False, cache: ResultCache | None = None) -> list[SweepPoint]:
     """Evaluate at each value of one scenario parameter (paper Fig. 8); the same seeds for every point."""
     if parameter not in SCENARIO_PARAMETERS:
         valid = ", ".join(SCENARIO_PARAMETERS)

@@ -2,7 +2,8 @@
 same ``--episodes`` scenarios, with 95 % intervals (:mod:`uav_harvest.evaluation.montecarlo`)."""
 from __future__ import annotations
 
-from uav_harvest.evaluation.montecarlo import METRICS, evaluate_policy
+from uav_harvest.evaluation.montecarlo import evaluate_policy
+from uav_harvest.evaluation.results import METRICS
 from uav_harvest.report.context import ReportInputs, other_return, policy_label, return_label
 from uav_harvest.report.markdown import ci, pct, table
 from uav_harvest.sim.world import World, WorldConfig
