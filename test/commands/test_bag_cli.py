@@ -57,20 +57,82 @@ def test_info_on_a_truncated_bag_says_so_and_repair_recovers_it(truncated, tmp_p
     human = bag("info", truncated)
     assert "TRUNCATED" in human.stdout and "bag repair" in human.stdout
 
+    assert info["state"] == "truncated" and "TRUNCATED" in human.stdout and "DAMAGED" not in human.stdout
+
     out = tmp_path / "recovered"
     repaired = bag("repair", truncated, "-o", out, "--json")
-    assert repaired.returncode == 0, repaired.stderr
     report = json.loads(repaired.stdout)
+    # The cut falls in the summary (after the data section's end): no data is lost, exit code 0.
+    assert not report["lost_data"] and repaired.returncode == 0, repaired.stderr
     assert report["messages"] == info["messages"] and not report["was_complete"] and report["layout"] == "rosbag2"
     after = json.loads(bag("info", out, "--json").stdout)
     assert after["complete"] and after["messages"] == info["messages"]
 
-    in_place = bag("repair", truncated)
-    assert in_place.returncode == 0 and "repaired" in in_place.stdout
+    before = {p.name: p.read_bytes() for p in truncated.iterdir()}
+    beside = bag("repair", truncated)  # by default beside the bag, which stays as it was
+    assert beside.returncode == 0 and f"wrote  {truncated}.repaired (the original is unchanged)" in beside.stdout
+    assert {p.name: p.read_bytes() for p in truncated.iterdir()} == before
+    assert "lost   0 damaged chunks, 0 messages" in beside.stdout and "no data" in beside.stdout
+
+    in_place = bag("repair", truncated, "--in-place")
+    assert in_place.returncode == 0 and f"the original kept as {truncated}.orig" in in_place.stdout
+    assert {p.name: p.read_bytes() for p in (tmp_path / "killed.orig").iterdir()} == before
     from rosbags.highlevel import AnyReader
 
     with AnyReader([truncated]) as reader:
         assert sum(1 for _ in reader.messages()) == info["messages"]
+
+
+def chunk_offsets(file: Path) -> list[tuple[int, int]]:
+    """(start, length) of each chunk of a complete MCAP file, from its summary (the mcap library)."""
+    from mcap.reader import make_reader
+
+    with open(file, "rb") as stream:
+        indexes = make_reader(stream).get_summary().chunk_indexes
+    return sorted((index.chunk_start_offset, index.chunk_length) for index in indexes)
+
+
+def test_a_bag_cut_inside_a_chunk_repairs_with_exit_code_3(tmp_path):
+    copy = tmp_path / "cut"
+    shutil.copytree(sample_bag(), copy)
+    [file] = copy.glob("*.mcap")
+    start, length = chunk_offsets(file)[2]
+    file.write_bytes(file.read_bytes()[: start + length // 2])
+    info = json.loads(bag("info", copy, "--json").stdout)
+    assert info["state"] == "truncated" and info["files"][0]["chunks"] == 2
+    result = bag("repair", copy)
+    assert result.returncode == 3, result.stderr
+    assert "cut off inside a chunk" in result.stdout and "an unknown number of messages" in result.stdout
+    assert json.loads(bag("info", tmp_path / "cut.repaired", "--json").stdout)["messages"] == info["messages"]
+
+
+def test_a_damaged_chunk_is_called_damaged_and_repair_keeps_every_other_chunk(tmp_path):
+    copy = tmp_path / "flipped"
+    shutil.copytree(sample_bag(), copy)
+    [file] = copy.glob("*.mcap")
+    chunks = chunk_offsets(file)
+    assert len(chunks) >= 3
+    data = bytearray(file.read_bytes())
+    start, length = chunks[1]
+    data[start + length // 2] ^= 0xFF
+    file.write_bytes(bytes(data))
+    before = json.loads(bag("info", sample_bag(), "--json").stdout)
+
+    info = json.loads(bag("info", copy, "--json").stdout)
+    assert info["state"] == "damaged" and not info["complete"] and not info["files"][0]["truncated"]
+    assert info["files"][0]["damaged_chunks"] == 1 and info["files"][0]["chunks"] == len(chunks) - 1
+    human = bag("info", copy).stdout
+    assert "DAMAGED (run `uav-harvest bag repair`)" in human and "TRUNCATED" not in human
+    assert f"1 damaged chunk(s) of {len(chunks)}" in human
+
+    result = bag("repair", copy)
+    assert result.returncode == 3, result.stderr
+    lost = before["messages"] - info["messages"]
+    assert f"kept   {info['messages']} messages from {len(chunks) - 1} of {len(chunks)} chunks" in result.stdout
+    assert f"lost   1 damaged chunks, {lost} messages, {length} bytes: data" in result.stdout
+    assert file.read_bytes() == bytes(data)  # the original as it was
+    repaired = json.loads(bag("info", tmp_path / "flipped.repaired", "--json").stdout)
+    assert repaired["complete"] and repaired["messages"] == info["messages"]
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])

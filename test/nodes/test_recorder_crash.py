@@ -83,8 +83,10 @@ def test_a_killed_recorder_leaves_every_flushed_chunk_and_the_bag_repairs(tmp_pa
         with AnyReader([bag]) as reader:  # a seeking reader needs the summary ...
             list(reader.messages())
 
-    result = subprocess.run([*CLI, "bag", "repair", str(bag)], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
+    result = subprocess.run([*CLI, "bag", "repair", "--in-place", str(bag)], capture_output=True, text=True,
+                            timeout=60)
+    # 0: the kill fell between two flushes; 3: a chunk was being written (its messages are lost, as said).
+    assert result.returncode in (0, 3), result.stderr
     with AnyReader([bag]) as reader:  # ... which repair writes
         recovered = [(c.topic, t) for c, t, _ in reader.messages()]
     assert sorted(recovered) == sorted((topic, log_time) for topic, log_time, _ in partial)

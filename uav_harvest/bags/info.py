@@ -1,10 +1,12 @@
 """What a bag holds: layout, topics with types and counts, time span, missions, metadata; also for truncated bags.
 
 Built on the tolerant sequential scan of :mod:`uav_harvest.bags.repair` (no summary needed), so it
-describes a bag whose recorder was killed too: ``complete`` is then false and ``recoverable`` counts
-what ``bag repair`` would keep. The few mission messages are decoded with ``mcap_ros2`` from the
-schemas recorded in the bag itself. A bag that is not plain MCAP (sqlite3, compressed files: what
-``ros2 bag`` or ``rosbags-convert`` may write) is described through rosbags instead (complete then).
+describes a bag whose recorder was killed, or whose file was damaged, too: ``complete`` is then false
+and ``state`` says which (``truncated``: the file ends early; ``damaged``: a chunk fails its CRC or a
+record does not parse; or both); the counts are what ``bag repair`` would keep. The few mission
+messages are decoded with ``mcap_ros2`` from the schemas recorded in the bag itself. A bag that is
+not plain MCAP (sqlite3, compressed files: what ``ros2 bag`` or ``rosbags-convert`` may write) is
+described through rosbags instead (complete then).
 """
 from __future__ import annotations
 
@@ -63,10 +65,15 @@ def _scan_files(layout: BagLayout) -> dict[str, Any]:
     found: dict[str, Any] = {"files": [], "topics": {}, "metadata": {}, "times": [], "missions": [], "complete": True}
     for file in layout.files:
         scan = scan_mcap(file)
-        found["complete"] = found["complete"] and scan.complete
-        found["files"].append({"path": str(file), "bytes": scan.file_bytes, "complete": scan.complete,
-                               "chunks": scan.chunks, "problem": scan.problem,
-                               "unreadable_tail_bytes": scan.dropped_bytes})
+        found["complete"] = found["complete"] and scan.intact
+        tail = scan.cut_off.length if scan.cut_off is not None else 0
+        found["files"].append({"path": str(file), "bytes": scan.file_bytes, "complete": scan.intact,
+                               "state": scan.state, "truncated": not scan.complete,
+                               "chunks": scan.chunks, "damaged_chunks": scan.damaged_chunks,
+                               "chunks_total": scan.total_chunks, "messages_lost": scan.lost_messages,
+                               "damaged": [region.as_dict() for region in scan.damaged],
+                               "problem": scan.problem, "unreadable_bytes": scan.dropped_bytes,
+                               "unreadable_tail_bytes": tail})
         counts = scan.topic_counts()
         for channel in scan.channels.values():
             schema = scan.schemas.get(channel.schema_id)
@@ -74,7 +81,7 @@ def _scan_files(layout: BagLayout) -> dict[str, Any]:
                 "type": schema.name if schema else "", "count": 0,
                 "qos": channel.metadata.get("offered_qos_profiles", "")})
             entry["count"] += counts.get(channel.topic, 0)
-        found["times"] += [m.log_time for m in scan.messages]
+        found["times"] += [m.log_time for m in scan.messages if m.channel_id in scan.channels]
         found["metadata"].update(scan.metadata)
         found["missions"] += _missions(_decode_all(scan, DESCRIPTION), _decode_all(scan, METRICS))
     return found
@@ -96,8 +103,10 @@ def _read_with_rosbags(layout: BagLayout) -> dict[str, Any]:
     qos = _recorded_qos(layout)
     decoded: dict[str, list[Any]] = {DESCRIPTION: [], METRICS: []}
     for file in layout.files:
-        found["files"].append({"path": str(file), "bytes": file.stat().st_size, "complete": True, "chunks": 0,
-                               "problem": "", "unreadable_tail_bytes": 0})
+        found["files"].append({"path": str(file), "bytes": file.stat().st_size, "complete": True,
+                               "state": "complete", "truncated": False, "chunks": 0, "damaged_chunks": 0,
+                               "chunks_total": None, "messages_lost": 0, "damaged": [], "problem": "",
+                               "unreadable_bytes": 0, "unreadable_tail_bytes": 0})
     try:
         with open_reader(layout) as reader:
             for connection in reader.connections:
@@ -117,6 +126,13 @@ def _read_with_rosbags(layout: BagLayout) -> dict[str, Any]:
     return found
 
 
+def _bag_state(files: list[dict[str, Any]]) -> str:
+    """The bag's state from its files': ``complete``, ``truncated``, ``damaged`` or ``damaged, truncated``."""
+    damaged = any("damaged" in f["state"] for f in files)
+    truncated = any(f["truncated"] for f in files)
+    return ", ".join((["damaged"] if damaged else []) + (["truncated"] if truncated else [])) or "complete"
+
+
 def bag_info(path: str | Path) -> dict[str, Any]:
     """A JSON-ready description of the bag at ``path`` (see the module docstring)."""
     layout = locate_bag(path, allow_incomplete=True)
@@ -129,6 +145,7 @@ def bag_info(path: str | Path) -> dict[str, Any]:
         "layout": layout.kind,
         "storage": layout.storage,
         "complete": found["complete"],
+        "state": _bag_state(found["files"]),
         "files": found["files"],
         "messages": len(times),
         "start_ns": start,

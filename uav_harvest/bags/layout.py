@@ -77,10 +77,20 @@ def _read_information(directory: Path) -> dict[str, Any]:
         if not isinstance(information, dict):
             raise TypeError("rosbag2_bagfile_information is not a mapping")
         return information
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
-    except (yaml.YAMLError, KeyError, TypeError) as error:
-        raise UserInputError(f"{path}: not a rosbag2 metadata file ({type(error).__name__}: {error})") from None
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+    except UnicodeDecodeError as error:
+        raise UserInputError(f"{path}: not a rosbag2 metadata file (not UTF-8 text: byte {error.start})") from None
+    except yaml.YAMLError as error:
+        # PyYAML's own text runs over several lines (context, marks, the line quoted): one line, with the place.
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = " ".join(str(getattr(error, "problem", None) or type(error).__name__).split())
+        raise UserInputError(f"{path}: not a rosbag2 metadata file (invalid YAML{where}: {problem}; "
+                             f"`uav-harvest bag repair {directory}` rebuilds it from the MCAP file)") from None
+    except (KeyError, TypeError) as error:
+        raise UserInputError(f"{path}: not a rosbag2 metadata file ({type(error).__name__}: {error}; "
+                             f"`uav-harvest bag repair {directory}` rebuilds it from the MCAP file)") from None
 
 
 def _check_other_storage(layout: BagLayout) -> None:
