@@ -75,10 +75,41 @@ def test_unknown_node_section_and_shape_errors(tmp_path):
         load_params_file(tmp_path / "missing.yaml")
 
 
-def test_wildcard_section_must_suit_every_node(tmp_path):
+def test_a_wildcard_section_is_for_the_nodes_that_know_its_names(tmp_path):
+    # The shared-file idiom: `/**` addresses every node, each ignoring what it does not know (as ROS 2 nodes do).
+    load_params_file(write(tmp_path, "/**:\n  ros__parameters:\n    use_sim_time: true\n    timeout_s: 2.0\n"))
+    with pytest.raises(UserInputError, match="parameter 'timeout_s' of safety_controller: must be > 0"):
+        load_params_file(write(tmp_path, "/**:\n  ros__parameters:\n    timeout_s: -1.0\n"))
     with pytest.raises(UserInputError, match="unknown parameter 'timeout_s' for node world_sim"):
-        load_params_file(write(tmp_path, "/**:\n  ros__parameters:\n    timeout_s: 2.0\n"))
-    load_params_file(write(tmp_path, "/**:\n  ros__parameters:\n    use_sim_time: false\n"))
+        load_params_file(write(tmp_path, "/**/world_sim:\n  ros__parameters:\n    timeout_s: 2.0\n"))
+
+
+def test_wildcard_only_names_are_those_no_section_of_the_node_and_no_p_gives(tmp_path):
+    shared = write(tmp_path, "/**:\n  ros__parameters: {timeout_s: 2.0, seed: 1, rate_hz: 3.0}\n"
+                             "/**/world_sim:\n  ros__parameters: {seed: 4}\n")
+    argv = ["world_sim", "--ros-args", "--params-file", str(shared), "-p", "rate_hz:=5.0"]
+    assert params.wildcard_only_names(argv, "world_sim") == {"timeout_s"}
+    assert params.wildcard_only_names(argv, "policy") == {"timeout_s", "seed"}
+
+
+@pytest.mark.ros
+def test_a_node_ignores_unknown_wildcard_parameters_in_one_line_and_refuses_its_own(tmp_path):
+    pytest.importorskip("rclpy", reason="ROS 2 Jazzy wheels not installed (run `make setup`)")
+    from uav_harvest.ros.processes import ProcessGroup
+
+    shared = write(tmp_path, "/**:\n  ros__parameters:\n    use_sim_time: true\n    timeout_s: 2.0\n")
+    own = tmp_path / "own.yaml"
+    own.write_text("/**/world_sim:\n  ros__parameters:\n    timeout_s: 2.0\n")
+    with ProcessGroup() as group:
+        ignoring = group.start("world_sim", params_file=shared, name="world_sim shared")
+        refusing = group.start("world_sim", params_file=own, name="world_sim own")
+        assert refusing.wait(timeout=120) == 2, refusing.output()[-1500:]
+        ignoring.wait_for("is up", timeout=120)
+        lines = [line for line in ignoring.lines() if "timeout_s" in line]
+        assert len(lines) == 1 and "ignored /** parameter 'timeout_s'" in lines[0], ignoring.output()[-1500:]
+        assert ignoring.running()
+    refused = [line for line in refusing.output().splitlines() if "error" in line.lower()]
+    assert len(refused) == 1 and "unknown parameter 'timeout_s' for node world_sim" in refused[0]
 
 
 def test_later_sections_win(tmp_path):

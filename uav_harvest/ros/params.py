@@ -17,7 +17,7 @@ import math
 import re
 import sys
 import textwrap
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -590,6 +590,12 @@ def declare_node_parameters(node: Node, node_type: str,
     # no public accessor, and undeclared ones would otherwise be ignored silently.
     overrides = getattr(node, "_parameter_overrides", {})
     unknown = [name for name in overrides if not _is_builtin(name) and name not in by_name]
+    shared = wildcard_only_names(sys.argv, node.get_name())
+    if ignored := sorted(name for name in unknown if name in shared):
+        # A shared file's `/**` section addresses every node: what this one does not know is not for it.
+        node.get_logger().info(f"ignored /** parameter{'s' if len(ignored) > 1 else ''} "
+                               f"{', '.join(repr(name) for name in ignored)} (not one of {node_type}'s)")
+        unknown = [name for name in unknown if name not in shared]
     if unknown:
         raise unknown_parameter_error(node_type, unknown)
     for name, override in list(overrides.items()):
@@ -687,11 +693,37 @@ def section_node(key: str) -> str | None:
     return node
 
 
+def wildcard_only_names(argv: Sequence[str], node_name: str) -> set[str]:
+    """The parameter names that the ``--params-file`` files of the ROS arguments in ``argv`` give only in a
+    ``/**`` section, not in a section of ``node_name`` nor as ``-p``: rcl hands a node both merged, so this
+    tells which unknown names were meant for other nodes (ignored) and which for this one (an error)."""
+    wildcard: set[str] = set()
+    own: set[str] = set()
+    ros_args = [arg for arg in argv]
+    for index, arg in enumerate(ros_args[:-1]):
+        following = ros_args[index + 1]
+        if arg in ("-p", "--param"):
+            own.add(following.split(":=")[0].split(":")[-1])
+        elif arg == "--params-file":
+            try:
+                document = yaml.safe_load(Path(following).read_text())
+            except (OSError, UnicodeDecodeError, yaml.YAMLError):
+                continue  # the node's start-up reports an unreadable file
+            for key, body in (document.items() if isinstance(document, dict) else ()):
+                parameters = body.get("ros__parameters") if isinstance(body, dict) else None
+                if isinstance(parameters, dict):
+                    target = section_node(str(key))
+                    (wildcard if target is None else own if target == node_name else set()).update(
+                        str(name) for name in parameters)
+    return wildcard - own
+
+
 def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Read and validate a params file: ``{section key: {parameter: value}}``.
 
-    Every section must address a known node (or ``/**``, then only parameters every node has), and
-    every parameter must be one of that node's, with a valid value.
+    Every section must address a known node (or ``/**``: every node, each ignoring the names it does not
+    know, as ROS 2 nodes do), and every parameter of a node's section must be one of that node's; every value
+    must be valid for the nodes that have the parameter.
     """
 
     path = Path(path)
@@ -724,7 +756,7 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         for target in targets:
             specs = {spec.name: spec for spec in NODE_PARAMETERS[target]}
             unknown = [name for name in parameters if not _is_builtin(str(name)) and name not in specs]
-            if unknown:
+            if unknown and node is not None:  # a `/**` section's: the nodes that do not know them ignore them
                 raise unknown_parameter_error(target, [str(n) for n in unknown], f"{path}: section '{key}'")
             for name, value in parameters.items():
                 if name in specs:
