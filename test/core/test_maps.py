@@ -266,6 +266,31 @@ def test_oversized_map(tmp_path):
     assert "larger than the supported" in message
 
 
+def png_claiming(path, width: int, height: int):
+    """A PNG of a few dozen bytes whose header claims ``width`` x ``height`` pixels (a decompression bomb's shape)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = zlib.compress(b"\x00" + b"\xff" * 3 * 16)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return path
+
+
+@pytest.mark.parametrize("side", [14000, 12000, 129])
+def test_a_png_claiming_a_huge_size_is_refused_from_its_header(tmp_path, side):
+    import warnings
+
+    path = png_claiming(tmp_path / "bomb.png", side, side)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # PIL's DecompressionBombWarning would be an error here
+        message = error_of(load_map, path)
+    assert f"bomb.png: {side} x {side} cells is larger than the supported" in message and "\n" not in message
+
+
 VALID_YAML = """\
 name: town
 cell_size: 10.0

@@ -141,8 +141,8 @@ class GridMap:
     small: np.ndarray
     landing: np.ndarray
     metadata: dict = field(default_factory=dict)
-    #: None: filled by :func:`default_scenario_ranges`.
-    scenario_ranges: ScenarioRanges | None = None
+    #: None when built: filled by :func:`default_scenario_ranges`, so never None on a GridMap.
+    scenario_ranges: ScenarioRanges = None  # type: ignore[assignment]
     #: 0: filled by :func:`default_global_pool`.
     global_pool: int = 0
     #: 0: filled by :func:`default_local_size`.
@@ -351,15 +351,45 @@ def _check_side(label: str, width: int, height: int) -> None:
         )
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk, read before anything is decoded; None if it is not a PNG."""
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(24)
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+    if len(head) < 24 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
 def parse_map_png(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(nfz, tall, small, landing) [x, y] from a PNG in the reference colour code (module docstring)."""
+    """(nfz, tall, small, landing) [x, y] from a PNG in the reference colour code (module docstring).
+
+    The size is checked from the PNG header before the image is decoded, so a small file that claims a
+    huge image (a decompression bomb) is refused in one line without PIL's warning or error."""
+    import warnings
+
     from PIL import Image, UnidentifiedImageError  # deferred: PIL
 
     _require_file(path)
+    declared = _png_header_size(path)
+    if declared is not None:
+        _check_side(str(path), *declared)
     try:
-        with Image.open(path) as image:
-            image.load()
-            rgba = np.asarray(image.convert("RGBA"))
+        with warnings.catch_warnings():
+            # Another image format PIL reads, of a huge size: its warning becomes the refusal below.
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as image:
+                _check_side(str(path), *image.size)
+                image.load()
+                rgba = np.asarray(image.convert("RGBA"))
+    except (Image.DecompressionBombWarning, Image.DecompressionBombError) as error:
+        raise UserInputError(f"{path}: the image is too large to be a map ({error.args[0].split('.')[0]}; at most "
+                             f"{MAX_MAP_SIDE} x {MAX_MAP_SIDE} cells)") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as error:
         reason = (str(error).splitlines() or [type(error).__name__])[0]
         raise UserInputError(f"{path}: not a readable PNG image ({reason})") from None
