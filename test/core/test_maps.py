@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.sim.map_layout import parse_map_text
 from uav_harvest.sim.maps import (
     GridMap,
     ScenarioRanges,
@@ -16,7 +17,6 @@ from uav_harvest.sim.maps import (
     check_capacity,
     default_global_pool,
     load_map,
-    parse_map_text,
     save_map_png,
     save_map_text,
 )

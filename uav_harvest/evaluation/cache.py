@@ -33,12 +33,12 @@ CACHE_VERSION = 2  # 2: modules keyed by import name (the layered packages)
 #: Modules whose code decides an evaluation's outcome, by import name (a renamed or moved module is
 #: refused at once, not silently left out of the key).
 OUTCOME_MODULES = (
-    "uav_harvest.sim.channel", "uav_harvest.sim.fading", "uav_harvest.sim.maps", "uav_harvest.sim.paths",
-    "uav_harvest.sim.rewards", "uav_harvest.sim.safety", "uav_harvest.sim.scenario", "uav_harvest.sim.shadowing",
-    "uav_harvest.sim.state", "uav_harvest.sim.types", "uav_harvest.sim.world", "uav_harvest.planners.greedy",
-    "uav_harvest.planners.rollout", "uav_harvest.learning.model", "uav_harvest.learning.observation",
-    "uav_harvest.policy.base", "uav_harvest.policy.dqn", "uav_harvest.policy.onnx_runtime",
-    "uav_harvest.evaluation.montecarlo",
+    "uav_harvest.sim.channel", "uav_harvest.sim.fading", "uav_harvest.sim.maps", "uav_harvest.sim.map_layout",
+    "uav_harvest.sim.paths", "uav_harvest.sim.rewards", "uav_harvest.sim.safety", "uav_harvest.sim.scenario",
+    "uav_harvest.sim.shadowing", "uav_harvest.sim.state", "uav_harvest.sim.types", "uav_harvest.sim.world",
+    "uav_harvest.planners.greedy", "uav_harvest.planners.rollout", "uav_harvest.learning.model",
+    "uav_harvest.learning.observation", "uav_harvest.policy.base", "uav_harvest.policy.dqn",
+    "uav_harvest.policy.onnx_runtime", "uav_harvest.evaluation.montecarlo",
 )
 _ARRAYS = ("seeds", "num_uavs", "successful_landing", "collection_ratio", "cral", "episode_return", "steps")
 _code_hash: str | None = None
