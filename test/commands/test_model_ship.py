@@ -30,6 +30,12 @@ def test_ship_copies_the_policy_with_its_evaluation(tiny_run, capsys):
     assert (dest / "tiny8.safetensors").is_file() and json.loads((dest / "tiny8.json").read_text()) == metadata
     assert metadata["map"] == "tiny8" and metadata["size_bytes"] == (dest / "tiny8.safetensors").stat().st_size
     assert metadata["training"]["steps"] == 10 and metadata["training"]["config"]["batch_size"] == 16
+    # Its float32 ONNX export beside it, the hashes of both in the record (what a torch-free policy node flies).
+    from uav_harvest.policy.onnx_file import file_sha256
+
+    onnx = metadata["onnx"]
+    assert onnx["sha256"] == file_sha256(dest / "tiny8.onnx") and onnx["precision"] == "fp32"
+    assert onnx["weights_sha256"] == file_sha256(dest / "tiny8.safetensors")
     # The last policy of a run ships with the last checkpoint's facts (here the same step; the name says which).
     assert main(["model", "ship", str(tiny_run / "run" / "policy_last.safetensors"), "--map",
                  str(tiny_run / "tiny8.yaml"), "--episodes", "2", "--dest", str(tiny_run / "last"), "--json"]) == 0

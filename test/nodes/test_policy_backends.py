@@ -15,7 +15,7 @@ from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402
 from uav_harvest.policy import dqn_policy_from_network  # noqa: E402
 from uav_harvest.policy.per_uav import UAV_POLICIES, DqnUavPolicy, mission_rng, random_action  # noqa: E402
 from uav_harvest.ros import convert  # noqa: E402
-from uav_harvest.ros.weights import weights_from_msg, weights_to_msg  # noqa: E402
+from uav_harvest.ros.weights import onnx_weights_from_msg, onnx_weights_to_msg, weights_to_msg  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario  # noqa: E402
 from uav_harvest.sim.types import NUM_ACTIONS  # noqa: E402
@@ -94,8 +94,8 @@ def learner_weights(torch, seed: int, version: int, updates: int):
     builder = ObservationBuilder(MAP, ObservationConfig())
     torch.manual_seed(seed)
     network = QNetwork(builder.global_shape, builder.local_size)
-    return network, weights_from_msg(weights_to_msg(network, MAP, ObservationConfig(), version=version,
-                                                    updates=updates), MAP)
+    message = onnx_weights_to_msg(weights_to_msg(network, MAP, ObservationConfig(), version=version, updates=updates))
+    return network, onnx_weights_from_msg(message, MAP)
 
 
 class Log:
@@ -117,7 +117,7 @@ def test_dqn_waits_for_weights_swaps_versions_and_decides_like_the_batched_polic
     assert not policy.ready and policy.version == 0
     first_network, first = learner_weights(torch_settings, seed=1, version=3, updates=30)
     assert policy.wants(3, 30)
-    assert policy.swap_in(first.network, first.info, first.version, first.updates) is True
+    assert policy.swap_in(first.policy, first.version, first.updates) is True
     assert policy.ready and policy.version == 3 and not policy.wants(3, 30)
     # The same network as the evaluator's batched policy: the same greedy action and Q-values per UAV.
     actions, q_values = dqn_policy_from_network(first_network, MAP, ObservationConfig()).act_with_q_values(state)
@@ -126,7 +126,7 @@ def test_dqn_waits_for_weights_swaps_versions_and_decides_like_the_batched_polic
         assert action == actions[0, uav]
         np.testing.assert_allclose(q, q_values[0, uav], rtol=1e-5, atol=1e-6)
     _, second = learner_weights(torch_settings, seed=2, version=4, updates=40)
-    assert policy.swap_in(second.network, second.info, 4, 40) is False  # not the first: no retry needed
+    assert policy.swap_in(second.policy, 4, 40) is False  # not the first: no retry needed
     assert policy.version == 4
     policy.refuse(5, 50, UserInputError("weights for another map"))
     assert not policy.wants(5, 50)
@@ -145,7 +145,7 @@ def test_dqn_softmax_exploration_is_keyed_like_the_random_kind(torch_settings):
     for _ in range(2):
         policy = DqnUavPolicy(map=MAP.name, wait_for_weights=True, softmax_temperature=2.0, seed=11)
         policy.start_mission(message)
-        policy.swap_in(weights.network, weights.info, 0, 0)
+        policy.swap_in(weights.policy, 0, 0)
         draws.append([policy.decide(state, uav)[0] for uav in range(scenario.num_uavs)])
     assert draws[0] == draws[1]
     for uav in range(scenario.num_uavs):

@@ -1,6 +1,7 @@
 """``uav-harvest model``: facts about the Q-network (parameters, inference FLOPs of the paper's Table 2),
-``model ship``: make a trained policy the package's default for its map, and ``model average``: one
-policy from the mean weights of several."""
+``model ship``: make a trained policy the package's default for its map, ``model onnx``: its float32 ONNX
+export (what a torch-free policy node flies), and ``model average``: one policy from the mean weights of
+several."""
 from __future__ import annotations
 
 import argparse
@@ -12,6 +13,7 @@ from uav_harvest.commands.arguments import positive
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import ship_policy
 from uav_harvest.learning.facts import FLOP_NOTE, VARIANT_LABELS, model_info
+from uav_harvest.policy.onnx_file import export_onnx_policy, file_sha256
 from uav_harvest.sim.maps import load_map
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
@@ -60,6 +62,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ship.add_argument("--dest", help="folder to ship into (default: the package's uav_harvest/policy/shipped)")
     ship.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
     ship.set_defaults(func=run_ship)
+
+    onnx = model_subparsers.add_parser(
+        "onnx",
+        help="export a policy file to ONNX (float32), what a torch-free policy node flies",
+        description=(
+            "Write the float32 ONNX export of a .safetensors policy file, by default beside it as <stem>.onnx, "
+            "with the policy file's metadata (map hash, observation config, low-battery return) and its SHA-256 "
+            "in the model's metadata: the policy node (kind dqn) loads it with ONNX Runtime and never imports "
+            "torch, and refuses an ONNX file exported from other weights than the .safetensors beside it. A "
+            "shipping record <stem>.json beside the file (model ship) gets the ONNX file's SHA-256 (key onnx)."
+        ),
+    )
+    onnx.add_argument("source", help="policy file (.safetensors)")
+    onnx.add_argument("--out", help="ONNX file to write (default: beside the source, <stem>.onnx)")
+    onnx.add_argument("--json", action="store_true", help="print one JSON object (source, out, sha256, bytes)")
+    onnx.set_defaults(func=run_onnx)
 
     average = model_subparsers.add_parser(
         "average",
@@ -125,6 +143,17 @@ def run_ship(args: argparse.Namespace) -> int:
             print(f"  {label:<7} landing {100 * result['successful_landing']:.1f} %  collection ratio "
                   f"{100 * result['collection_ratio']:.1f} %  and landed {100 * result['cral']:.1f} % "
                   f"({result['episodes']} scenarios, seed {result['seed']}{flown})")
+    return 0
+
+
+def run_onnx(args: argparse.Namespace) -> int:
+    out = export_onnx_policy(args.source, args.out)
+    result = {"source": str(args.source), "out": str(out), "sha256": file_sha256(out), "bytes": out.stat().st_size}
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        print(f"wrote {out} ({result['bytes'] / 1e6:.1f} MB, float32, SHA-256 {result['sha256'][:12]}) "
+              f"from {args.source}")
     return 0
 
 

@@ -20,6 +20,7 @@ from uav_harvest.policy import (
     shipped_policy_metadata,
     shipped_policy_path,
 )
+from uav_harvest.policy.onnx_file import export_onnx_policy
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.world import WorldConfig
 
@@ -27,7 +28,8 @@ from uav_harvest.sim.world import WorldConfig
 def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed: int = 0, dest: Path | None = None,
                 progress: bool = False, command: str = "", recipe: dict | None = None) -> dict:
     """Copy a trained policy to ``<dest>/<map>.safetensors`` with a ``<map>.json`` of what it is and how it
-    flies (its and greedy's Monte Carlo results on the same seeded scenarios); returns the metadata.
+    flies (its and greedy's Monte Carlo results on the same seeded scenarios) and its float32 ONNX export
+    ``<map>.onnx`` (SHA-256 in the record's ``onnx``); returns the metadata.
 
     A policy trained with the low-battery return (its file, else its run's checkpoint, says so) is shipped
     with that reserve recorded and evaluated flying with it; greedy flies as in the paper's Table 3."""
@@ -108,7 +110,9 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
         metadata["recipe"] = recipe
     text = json.dumps(metadata, indent=2, sort_keys=True) + "\n"
     atomic_write(dest / f"{grid_map.name}.json", text)
-    return metadata
+    # The float32 ONNX export beside it (what a torch-free policy node flies), its hash in the record.
+    export_onnx_policy(target)
+    return json.loads((dest / f"{grid_map.name}.json").read_text())
 
 
 def shipped_summary(grid_map) -> str | None:

@@ -51,7 +51,7 @@ from uav_harvest.ros.clock import steady_timer
 from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.watch import PublisherWatch
-from uav_harvest.ros.weights import weights_to_msg
+from uav_harvest.ros.weights import onnx_weights_to_msg, weights_to_msg
 from uav_harvest.sim.maps import load_map
 from uav_harvest.training.pool import (
     JOURNAL_FILE,
@@ -155,6 +155,9 @@ class Learner(Node):
         self.worker_error: str | None = None
         self.weights_pub = self.create_publisher(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(),
                                                  topics.POLICY_WEIGHTS.qos())
+        # The same versions as ONNX policy files: what the (torch-free) policy nodes fly.
+        onnx_spec = topics.POLICY_WEIGHTS_ONNX
+        self.onnx_weights_pub = self.create_publisher(onnx_spec.msg_type, onnx_spec.topic(), onnx_spec.qos())
         self.backlog_pubs: dict[str, object] = {}
         self.subscriptions_by_sim: dict[str, object] = {}
         self.world_watches: dict[str, PublisherWatch] = {}
@@ -186,7 +189,8 @@ class Learner(Node):
             + (f" and namespaces matching /{pattern}/" if pattern else "")
             + f", {'resumed at' if p['resume'] else 'starting at'} {self.trainer.agent.updates} updates, "
             f"{pool.updates_per_transition} update(s) per transition, batch {self.trainer.config.batch_size}, "
-            f"weights every {pool.publish_every} updates on {topics.POLICY_WEIGHTS.topic()}"
+            f"weights every {pool.publish_every} updates on {topics.POLICY_WEIGHTS.topic()} (and as ONNX on "
+            f"{topics.POLICY_WEIGHTS_ONNX.topic()})"
             + (f", out {self.out}" if self.out else ""))
 
     # --- inputs (executor thread) ----------------------------------------------------------------
@@ -232,6 +236,7 @@ class Learner(Node):
                                  version=version, updates=updates, stamp=self.get_clock().now().to_msg(),
                                  return_reserve=trainer.config.return_reserve)
         self.weights_pub.publish(message)
+        self.onnx_weights_pub.publish(onnx_weights_to_msg(message))
 
     def _send_backlog(self, sim: str, backlog: int) -> None:
         self.backlog_pubs[sim].publish(topics.LEARNER_BACKLOG.msg_type(data=backlog))

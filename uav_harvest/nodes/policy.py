@@ -9,9 +9,10 @@ The decision itself is the ROS-free :class:`uav_harvest.policy.per_uav.UavPolicy
 (``random``, ``greedy``, ``adversarial``, ``dqn``: see that module), the same policy objects the evaluator
 flies in batches; this node maps the messages to a one-mission MissionBatch, calls it and publishes. A
 ``dqn`` policy's weights come from ``checkpoint`` (policy file, training checkpoint or run folder; '' = the
-policy shipped for ``map``) and, with ``wait_for_weights``, from the learner's latched
-``/learner/policy_weights``, which this node subscribes to, decodes and hands over to be swapped in between
-two decisions.
+policy shipped for ``map``; an ONNX policy file, or a ``.safetensors`` one with its ``.onnx`` beside it) and,
+with ``wait_for_weights``, from the learner's latched ``/learner/policy_weights_onnx`` (ONNX versions), which this
+node subscribes to, decodes and hands over to be swapped in between two decisions. It never imports torch: a
+drone's companion computer runs it from ``requirements/drone.txt``.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ from uav_harvest.ros.diagnostics import Diagnostics
 from uav_harvest.ros.params import declare_node_parameters
 from uav_harvest.ros.start_gate import MATCH_POLL_S, MatchGate
 from uav_harvest.ros.watch import PublisherWatch
-from uav_harvest.ros.weights import weights_from_msg
+from uav_harvest.ros.weights import onnx_weights_from_msg
 from uav_harvest.sim.types import UavStatus
 from uav_harvest_msgs.msg import ActionRequest
 
@@ -72,10 +73,11 @@ class PolicyNode(Node):
         self.world_watch = PublisherWatch(self, topics.WORLD_STATE.topic(sim_namespace=self.sim_ns), "world_sim",
                                           while_lost="waiting for it")
         if getattr(self.policy, "wait_for_weights", False):
-            self.create_subscription(topics.POLICY_WEIGHTS.msg_type, topics.POLICY_WEIGHTS.topic(), self._on_weights,
-                                     topics.POLICY_WEIGHTS.qos())
+            # The ONNX versions: decided with ONNX Runtime, without torch (a drone's companion computer).
+            self.create_subscription(topics.POLICY_WEIGHTS_ONNX.msg_type, topics.POLICY_WEIGHTS_ONNX.topic(),
+                                     self._on_weights, topics.POLICY_WEIGHTS_ONNX.qos())
             if not self.policy.ready:
-                self.get_logger().info(f"waiting for the learner's weights on {topics.POLICY_WEIGHTS.topic()}")
+                self.get_logger().info(f"waiting for the learner's weights on {topics.POLICY_WEIGHTS_ONNX.topic()}")
         self.latency = DecisionLatency()  # /diagnostics: inference latency and weights version
         self.diagnostics = Diagnostics(self)
         self.diagnostics.add(lambda: self.latency.statuses(self.policy))
@@ -173,11 +175,12 @@ class PolicyNode(Node):
         if not self.policy.wants(version, updates):
             return
         try:
-            received = weights_from_msg(message, self.policy.grid_map)
+            received = onnx_weights_from_msg(message, self.policy.grid_map)
+            first = self.policy.swap_in(received.policy, received.version, received.updates)
         except UserInputError as error:
             self.policy.refuse(version, updates, error)
             return
-        if self.policy.swap_in(received.network, received.info, received.version, received.updates):
+        if first:
             state, self.unanswered = self.unanswered, None
             if state is not None and state.mission_id == self.mission_id:
                 self._on_state(state)

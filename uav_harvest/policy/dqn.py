@@ -130,6 +130,17 @@ def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISS
     CPU, as built by ``builder``): the same arrays for the same weights."""
     import torch  # deferred: torch
 
+    def q_of(observation) -> np.ndarray:
+        with torch.inference_mode():
+            return network(*observation.to_torch("cpu")).float().numpy()
+
+    return probe_inputs_of(q_of, builder, grid_map, missions, steps)
+
+
+def probe_inputs_of(q_of, builder, grid_map: GridMap, missions: int = PROBE_MISSIONS,
+                    steps: int = PROBE_STEPS) -> tuple[np.ndarray, ...]:
+    """:func:`probe_inputs` flown by the greedy actions of ``q_of(observation) -> Q-values [A, 6]`` (e.g. a
+    float32 ONNX Runtime session, where there is no torch)."""
     world = World(grid_map)
     state = world.reset([sample_scenario(grid_map, ScenarioSpec(), PROBE_SEED + k) for k in range(missions)])
     parts: list[tuple[np.ndarray, ...]] = []
@@ -138,8 +149,7 @@ def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISS
         if not len(agents):
             break
         observation = builder.build(state, agents)
-        with torch.inference_mode():
-            q = network(*observation.to_torch("cpu")).float().numpy()
+        q = q_of(observation)
         parts.append(tuple(observation.to_numpy()))
         actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
         actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)

@@ -131,7 +131,7 @@ class CpuPolicy:
     ``threads``: ONNX Runtime threads of one call (a policy node uses 1).
     """
 
-    def __init__(self, network: nn.Module, precision: str = "fp32", threads: int = 1, *,
+    def __init__(self, network: nn.Module | bytes, precision: str = "fp32", threads: int = 1, *,
                  reduce_range: bool | None = None, probe: Sequence[np.ndarray] | None = None,
                  min_agreement: float | None = None) -> None:
         if precision not in PRECISIONS:
@@ -144,7 +144,8 @@ class CpuPolicy:
         self.agreement: float | None = None
         self.probe_size = 0
         self.min_agreement = MIN_ACTION_AGREEMENT if min_agreement is None else float(min_agreement)
-        model = export_onnx(network)
+        # An ONNX model as it is (a drone's node: no torch), or a torch network exported here.
+        model = bytes(network) if isinstance(network, bytes | bytearray) else export_onnx(network)
         if precision == "fp32":
             self._open(model)
             return
@@ -152,7 +153,9 @@ class CpuPolicy:
         if probe is None:
             return
         self.probe_size = len(probe[0])
-        self.agreement = self._agreement(network, [_float32_array(x) for x in probe])
+        probe = [_float32_array(x) for x in probe]
+        self.agreement = (self._agreement_with_model(model, probe) if isinstance(network, bytes | bytearray)
+                          else self._agreement(network, probe))
         if self.agreement < self.min_agreement:
             LOGGER.warning(f"precision {precision} takes the float32 network's greedy action in only "
                            f"{100 * self.agreement:.2f} % of {self.probe_size} probe decisions on this CPU "
@@ -185,6 +188,16 @@ class CpuPolicy:
         actions = [int(self(*(x[index:index + 1] for x in probe))[0]) for index in range(len(reference))]
         return float(np.mean(np.asarray(actions) == reference)) if len(reference) else 1.0
 
+    def _agreement_with_model(self, model: bytes, probe: list[np.ndarray]) -> float:
+        """:meth:`_agreement` against the float32 ONNX model's greedy actions (ONNX Runtime, all of the
+        probe in one call), where there is no torch network to compare with."""
+        reduced = self.session
+        self._open(model)
+        reference = self.q_values(*probe).argmax(axis=1)
+        self.session = reduced
+        actions = [int(self(*(x[index:index + 1] for x in probe))[0]) for index in range(len(reference))]
+        return float(np.mean(np.asarray(actions) == reference)) if len(reference) else 1.0
+
     def _weights(self) -> str:
         return "int8 weights in 7 bits (reduce_range)" if self.reduce_range else "int8 weights in 8 bits"
 
@@ -210,9 +223,8 @@ class CpuPolicy:
 
 
 def _float32_array(value) -> np.ndarray:
-    import torch  # deferred: torch
-
-    if isinstance(value, torch.Tensor):
+    # A tensor only comes from a caller that has torch: never import it here (a drone's node has none).
+    if type(value).__module__.startswith("torch"):
         value = value.detach().cpu().numpy()
     return np.ascontiguousarray(value, dtype=np.float32)
 

@@ -11,11 +11,14 @@ maps the messages to a one-mission :class:`~uav_harvest.sim.state.MissionBatch`,
   (every node plans the whole team the same way and sends its own UAV's action);
 * ``adversarial``: :class:`uav_harvest.planners.adversarial.AdversarialPolicy` (strategy ``mixed``), requests
   built to break the safety rules (tests), keyed like the random kind;
-* ``dqn``: a :class:`~uav_harvest.policy.dqn.DqnPolicy` (the shared Q-network on the UAV's centered
-  observation), greedy on its Q-values (paper eq. (greedy)) or softmax exploration keyed like the random
-  kind; its network is a fixed one (a policy file, checkpoint or run folder, or the policy shipped for its
-  map) and/or the learner's weights, swapped in as a whole between two decisions (:meth:`DqnUavPolicy.swap_in`;
-  the node receives them).
+* ``dqn``: an :class:`~uav_harvest.policy.onnx_dqn.OnnxDqnPolicy` (the shared Q-network on the UAV's centered
+  observation, on ONNX Runtime: this kind never imports torch, so it runs on a drone's companion computer
+  from ``requirements/drone.txt``), greedy on its Q-values (paper eq. (greedy)) or softmax exploration keyed
+  like the random kind; its network is a fixed ONNX policy file (``.onnx``; a ``.safetensors`` policy file or a
+  run folder stands for the ``.onnx`` beside it, which must have been exported from it; default: the ONNX
+  policy shipped for its map) and/or the learner's ONNX weight versions, swapped in as a whole between two
+  decisions (:meth:`DqnUavPolicy.swap_in`; the node receives them). A missing or mismatched ONNX file is
+  refused with one line; there is no torch fallback.
 
 A new mission arrives as its MissionDescription (:class:`MissionStart`: map hash and name, scenario seed);
 the kinds that plan on the map rebuild it with ``map_of`` (the node passes
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -32,11 +36,17 @@ import numpy as np
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.observation import observation_encoder
 from uav_harvest.planners.adversarial import AdversarialPolicy
-from uav_harvest.policy.base import NO_Q_VALUES, BaselinePolicy, baseline_policy
-from uav_harvest.policy.dqn import DqnPolicy
+from uav_harvest.policy.base import BASELINE_POLICIES, NO_Q_VALUES, BaselinePolicy, baseline_policy
+from uav_harvest.policy.onnx_dqn import OnnxDqnPolicy
+from uav_harvest.policy.onnx_file import (
+    OnnxPolicy,
+    check_onnx_matches_weights,
+    load_onnx_policy_file,
+    onnx_path_beside,
+)
 from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION
-from uav_harvest.policy.shipped import shipped_policy_path
-from uav_harvest.policy.spec import load_policy_spec
+from uav_harvest.policy.shipped import shipped_onnx_path, shipped_policy_metadata, shipped_policy_path
+from uav_harvest.policy.spec import RUN_FOLDER_POLICIES
 from uav_harvest.sim.health import Level, Status, values
 from uav_harvest.sim.maps import GridMap, load_map
 from uav_harvest.sim.state import MissionBatch
@@ -162,7 +172,7 @@ class _LoadedNetwork:
 
     __slots__ = ("policy", "version", "updates")
 
-    def __init__(self, policy: DqnPolicy, version: int, updates: int) -> None:
+    def __init__(self, policy: OnnxDqnPolicy, version: int, updates: int) -> None:
         self.policy, self.version, self.updates = policy, int(version), int(updates)
 
 
@@ -183,13 +193,6 @@ class DqnUavPolicy:
     def __init__(self, *, checkpoint: str = "", map: str = "manhattan32", wait_for_weights: bool = False,
                  softmax_temperature: float = 0.0, seed: int = 0, precision: str | None = None, logger=None,
                  **_: Any) -> None:
-        import torch  # deferred: torch
-
-        # One UAV, one agent per forward pass: a single thread and PyTorch's plain convolutions are
-        # the fastest for these tiny batches (training.trainer does the same around small batches), and
-        # several policy processes share the cores.
-        torch.set_num_threads(1)
-        torch.backends.mkldnn.enabled = False
         self.grid_map = load_map(str(map))
         self.wait_for_weights = bool(wait_for_weights)
         self.temperature = float(softmax_temperature)
@@ -201,23 +204,75 @@ class DqnUavPolicy:
         self._refused: set[tuple[int, int]] = set()
         self.last_refusal = ""  # why the newest refused weights were refused (diagnostics)
         source = str(checkpoint)
-        if not source and not self.wait_for_weights:
-            shipped = shipped_policy_path(self.grid_map)
-            if shipped is None:
-                raise UserInputError(
-                    f"policy kind dqn: no checkpoint given and no policy is shipped for map '{self.grid_map.name}'; "
-                    "set parameter checkpoint (a .safetensors policy file, a .pt checkpoint or a training run "
-                    "folder) or wait_for_weights:=true to fly the learner's weights")
-            source = str(shipped)
-        if source:
-            self._load_fixed(source, str(precision or DEFAULT_PRECISION))
+        if source or not self.wait_for_weights:
+            self._load_fixed(self._fixed_onnx(source), str(precision or DEFAULT_PRECISION))
 
-    def _load_fixed(self, source: str, precision: str) -> None:
-        """A fixed network: ONNX Runtime for batch-1 decisions, in ``precision`` (bench policy compares them)."""
-        policy = load_policy_spec(source, self.grid_map, precision=precision)  # refuses another map's file
-        if not isinstance(policy, DqnPolicy):
+    def _fixed_onnx(self, source: str) -> OnnxPolicy:
+        """The ONNX policy a ``checkpoint`` parameter names ('': the one shipped for the map), checked against
+        its map and against the safetensors weights beside it; one clear line where there is none."""
+        grid_map = self.grid_map
+        if not source:
+            return self._shipped_onnx()
+        path = Path(source)
+        if source in BASELINE_POLICIES:
             raise UserInputError(f"policy kind dqn: checkpoint '{source}' is a baseline, not a Q-network; "
                                  f"use kind {source.split('-')[0]} instead")
+        if path.is_dir():
+            names = [Path(name).with_suffix(".onnx").name for name in RUN_FOLDER_POLICIES
+                     if name.endswith(".safetensors")]
+            found = [path / name for name in (*names, *RUN_FOLDER_POLICIES) if (path / name).is_file()]
+            if not found:
+                raise UserInputError(f"{path}: folder holds no policy ({', '.join(RUN_FOLDER_POLICIES)})")
+            path = found[0]
+        if not path.is_file():
+            raise UserInputError(f"policy kind dqn: checkpoint '{source}': no such file or folder")
+        if path.suffix == ".onnx":
+            policy = load_onnx_policy_file(path, grid_map)
+            check_onnx_matches_weights(policy, path, path.with_suffix(".safetensors"))
+            return policy
+        if path.suffix == ".safetensors":
+            onnx_path = onnx_path_beside(path)
+            if not onnx_path.is_file():
+                raise UserInputError(
+                    f"{path}: no ONNX policy {onnx_path.name} beside it (policy kind dqn decides with ONNX "
+                    f"Runtime, without torch); write it with `uav-harvest model onnx {path}`")
+            policy = load_onnx_policy_file(onnx_path, grid_map)
+            check_onnx_matches_weights(policy, onnx_path, path)
+            return policy
+        raise UserInputError(
+            f"{path}: policy kind dqn flies an ONNX policy file (.onnx) or a .safetensors policy file with its "
+            f".onnx beside it, not a {path.suffix or 'suffix-less'} file; for a training checkpoint export its "
+            "run's policy_best.safetensors with `uav-harvest model onnx`")
+
+    def _shipped_onnx(self) -> OnnxPolicy:
+        """The ONNX policy shipped for the map, checked against its shipping record and weights."""
+        grid_map = self.grid_map
+        shipped = shipped_policy_path(grid_map)
+        onnx_path = shipped_onnx_path(grid_map)
+        if shipped is None and onnx_path is None:
+            raise UserInputError(
+                f"policy kind dqn: no checkpoint given and no policy is shipped for map '{grid_map.name}'; "
+                "set parameter checkpoint (an .onnx policy file, or a .safetensors policy file or training "
+                "run folder with the .onnx beside it) or wait_for_weights:=true to fly the learner's weights")
+        if onnx_path is None:
+            raise UserInputError(
+                f"policy kind dqn: map '{grid_map.name}' ships {shipped} but no {onnx_path_beside(shipped).name} "
+                "beside it (the policy decides with ONNX Runtime, without torch); write it with "
+                f"`uav-harvest model onnx {shipped}`")
+        policy = load_onnx_policy_file(onnx_path, grid_map)
+        recorded = ((shipped_policy_metadata(grid_map) or {}).get("onnx") or {}).get("sha256")
+        if recorded is not None and recorded != policy.sha256:
+            raise UserInputError(f"{onnx_path}: SHA-256 {policy.sha256[:12]} is not the {recorded[:12]} its "
+                                 f"shipping record {onnx_path.with_suffix('.json').name} names")
+        if shipped is not None:
+            check_onnx_matches_weights(policy, onnx_path, shipped)
+        return policy
+
+    def _load_fixed(self, onnx_policy: OnnxPolicy, precision: str) -> None:
+        """A fixed network: ONNX Runtime for batch-1 decisions, in ``precision`` (bench policy compares them)."""
+        policy = OnnxDqnPolicy(onnx_policy, self.grid_map, precision,
+                               f"ONNX policy (SHA-256 {onnx_policy.sha256[:12]})",
+                               builder=self._encoder(onnx_policy.info))
         # updates -1: not any learner version, so the learner's version 0 still replaces it.
         self.current = _LoadedNetwork(policy, 0, -1)
         self.logger.info(f"policy version 0: {policy.description}")
@@ -251,15 +306,17 @@ class DqnUavPolicy:
         self.last_refusal = f"version {version}: {error}"
         self.logger.error(f"weights refused: {error}")
 
-    def swap_in(self, network, info, version: int, updates: int) -> bool:
-        """Build the policy of a received network completely, then swap it in; True if it is the first one.
+    def swap_in(self, onnx_policy: OnnxPolicy, version: int, updates: int) -> bool:
+        """Build the policy of a received ONNX policy completely, then swap it in; True if it is the first one.
 
-        ``info``: its policy file's ``PolicyInfo`` (observation, max_uavs, max_devices, return_reserve).
-        Float32 as trained (what the learner computes Q-values with), exported to ONNX Runtime for this
-        version: some 0.1 s per version, every few hundred updates.
+        Float32 as trained (what the learner computes Q-values with), one ONNX Runtime session for this
+        version (the previous one is released with the swap). UserInputError for another map's weights.
         """
-        policy = DqnPolicy(network, self._encoder(info), f"learner weights version {version}",
-                           precision=LEARNER_PRECISION, return_reserve=info.return_reserve)
+        if onnx_policy.info.map_hash != self.grid_map.content_hash:
+            raise UserInputError(f"weights version {version} are for map '{onnx_policy.info.map_name}', this "
+                                 f"policy flies map '{self.grid_map.name}'")
+        policy = OnnxDqnPolicy(onnx_policy, self.grid_map, LEARNER_PRECISION, f"learner weights version {version}",
+                               builder=self._encoder(onnx_policy.info))
         first = self.current is None
         self.current = _LoadedNetwork(policy, version, updates)  # the one swap
         self.logger.info(f"policy version {version} ({updates} updates)")
@@ -285,14 +342,20 @@ class DqnUavPolicy:
         action, q_values = current.policy.decide(state, uav_id)
         if self.temperature <= 0.0:
             return action, q_values
-        import torch  # deferred: torch
-
-        from uav_harvest.learning.ddqn import sample_categorical, softmax_policy  # deferred: torch
-
         # Keyed like the random kind: the same mission and weights explore the same way.
         rng = mission_rng(self.seed, self.mission_seed, uav_id, int(state.step[0]))
-        probabilities = softmax_policy(torch.from_numpy(q_values[None]), self.temperature).numpy()
-        return int(sample_categorical(probabilities, rng)[0]), q_values
+        return softmax_action(q_values, self.temperature, rng), q_values
+
+
+def softmax_action(q_values: np.ndarray, temperature: float, rng: np.random.Generator) -> int:
+    """An action drawn from pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (eq:softmax) in
+    float64 by inverse CDF with ``rng``: the learner's ``softmax_policy`` and ``sample_categorical`` in numpy
+    (a policy node has no torch)."""
+    logits = np.asarray(q_values, dtype=np.float64) / float(temperature)
+    weights = np.exp(logits - logits.max())
+    cumulative = np.cumsum(weights / weights.sum())
+    draw = rng.random(1)[0] * cumulative[-1]
+    return int(min(int((cumulative <= draw).sum()), len(cumulative) - 1))
 
 
 #: Decision latency (the p95 of the last :data:`LATENCY_WINDOW` decisions): WARN at or above

@@ -11,8 +11,9 @@ turns what a user types into one:
 * ``greedy-rollout``: :class:`~uav_harvest.planners.rollout.GreedyRollout`, greedy improved by one step
   of rollout (simulates every action; an oracle reference of the room greedy leaves, slow);
 * ``random``: uniformly random actions;
-* a path: a safetensors policy file (``save_policy``), a training checkpoint (``save_checkpoint``,
-  its online network), or a training output folder (its ``policy_best.safetensors``, else its last
+* a path: a safetensors policy file (``save_policy``), its ONNX export (``.onnx``, ``uav-harvest model
+  onnx``: ONNX Runtime only), a training checkpoint (``save_checkpoint``, its online network), or a training
+  output folder (its ``policy_best.safetensors``, else its last
   checkpoint); map-based and scalar-input (``observation.kind``) networks alike.
 
 Learned policies act greedily on their Q-values (paper eq:greedy); :meth:`DqnPolicy.act_with_q_values`
@@ -29,6 +30,8 @@ import numpy as np
 from uav_harvest.errors import UserInputError
 from uav_harvest.policy.base import BASELINE_POLICIES, Policy, baseline_policy
 from uav_harvest.policy.dqn import load_policy_file
+from uav_harvest.policy.onnx_dqn import OnnxDqnPolicy
+from uav_harvest.policy.onnx_file import load_onnx_policy_file
 from uav_harvest.sim.maps import GridMap
 
 #: Files a training run writes into its output folder (``uav_harvest.training.trainer``), in the order
@@ -55,6 +58,11 @@ def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | No
             if (path / name).is_file():
                 return load_policy_file(path / name, grid_map, device, precision, kind)
         raise UserInputError(f"{path}: folder holds no policy ({', '.join(RUN_FOLDER_POLICIES)})")
+    if path.is_file() and path.suffix == ".onnx":
+        onnx_policy = load_onnx_policy_file(path, grid_map)
+        if kind is not None and onnx_policy.info.kind != kind:
+            raise UserInputError(f"{path}: holds a {onnx_policy.info.kind} policy, expected observation.kind {kind}")
+        return OnnxDqnPolicy(onnx_policy, grid_map, precision or "fp32", f"ONNX policy file {path}")
     if path.is_file():
         return load_policy_file(path, grid_map, device, precision, kind)
     raise UserInputError(f"policy '{spec}': not one of {', '.join(BASELINE_POLICIES)} and no such file or folder")

@@ -200,7 +200,12 @@ RECORDED: tuple[TopicSpec, ...] = tuple(spec for spec in TOPICS if spec is not M
 # once. Not recorded (a few MB per version; the run folder keeps the checkpoints).
 POLICY_WEIGHTS = TopicSpec("/learner/policy_weights", "uav_harvest_msgs/msg/PolicyWeights", LATCHED,
                            "the shared Q-network as safetensors bytes, a new version every publish_every "
-                           "updates (learner; read by every dqn policy of every sim)", root_level=True)
+                           "updates (learner; for readers that train)", root_level=True)
+#: The same versions as ONNX policy files (``PolicyWeights.format`` ``onnx``: float32, with the policy file's
+#: metadata), what a dqn policy node flies without torch; the safetensors topic stays for readers that train.
+POLICY_WEIGHTS_ONNX = TopicSpec("/learner/policy_weights_onnx", "uav_harvest_msgs/msg/PolicyWeights", LATCHED,
+                                "the same versions as ONNX policy files (format onnx), what every dqn policy "
+                                "node flies, without torch (learner)", root_level=True)
 #: Topics of the learner, beside the mission graphs.
 #: Updates the learner still owes to the transitions of one simulator (published per simulator
 #: namespace, on every change); a world_sim with ``learner_backlog_limit`` > 0 holds its next step while
@@ -214,7 +219,7 @@ LEARNER_BACKLOG = TopicSpec(
     "learner_backlog_limit waits on it)",
     stamp="",
 )
-LEARNER_TOPICS: tuple[TopicSpec, ...] = (POLICY_WEIGHTS, LEARNER_BACKLOG)
+LEARNER_TOPICS: tuple[TopicSpec, ...] = (POLICY_WEIGHTS, POLICY_WEIGHTS_ONNX, LEARNER_BACKLOG)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,11 @@ alone. The one file format stays defined in the core: both
 directions go through a file in a RAM-backed temporary folder (``/dev/shm`` where it exists), which
 costs some 25 ms to encode and 10 ms to decode the 4.7 MB of the manhattan32 network.
 
+Each version also goes out as an ONNX policy file (:func:`onnx_weights_to_msg`, ``format`` ``onnx``, on
+``/learner/policy_weights_onnx``): the same weights exported in float32 with the policy file's metadata
+(:mod:`uav_harvest.policy.onnx_file`), which a policy node reads with ONNX Runtime alone
+(:func:`onnx_weights_from_msg`, no torch).
+
 ``version`` counts the learner's publications (0 = its initial network), ``updates`` its gradient
 updates so far; ``map_hash`` repeats the payload's map hash so a reader can refuse another map's
 weights before decoding anything.
@@ -22,11 +27,13 @@ from pathlib import Path
 from typing import Any
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.policy.onnx_file import onnx_policy_bytes, read_onnx_policy
 from uav_harvest.ros.topics import FRAME_ID
 from uav_harvest.sim.maps import GridMap
 
-#: ``PolicyWeights.format`` of a safetensors policy file payload (the only one there is).
+#: ``PolicyWeights.format`` of a safetensors policy file payload, and of an ONNX policy file payload.
 PAYLOAD_FORMAT = "safetensors"
+ONNX_PAYLOAD_FORMAT = "onnx"
 _RAM_FOLDER = Path("/dev/shm")
 
 
@@ -94,3 +101,42 @@ def weights_from_msg(message, grid_map: GridMap) -> ReceivedWeights:
             # The temporary path means nothing to the reader: name the message instead.
             raise UserInputError(str(error).replace(str(path), where)) from None
     return ReceivedWeights(version=int(message.version), updates=int(message.updates), network=network, info=info)
+
+
+def onnx_weights_to_msg(safetensors_message):
+    """The ONNX twin of a safetensors PolicyWeights message (same version, updates, map hash and stamp): the
+    network exported in float32 with the policy file's metadata (the learner has torch; readers need not)."""
+    from uav_harvest_msgs.msg import PolicyWeights  # deferred: uav_harvest_msgs
+
+    payload = safetensors_message.payload
+    data = payload.tobytes() if hasattr(payload, "tobytes") else bytes(payload)
+    message = PolicyWeights(version=safetensors_message.version, updates=safetensors_message.updates,
+                            map_hash=safetensors_message.map_hash, format=ONNX_PAYLOAD_FORMAT)
+    message.payload = array.array("B", onnx_policy_bytes(data))
+    message.header = safetensors_message.header
+    return message
+
+
+@dataclass(frozen=True)
+class ReceivedOnnxWeights:
+    """A decoded ONNX PolicyWeights message (no torch): the ONNX policy and its version."""
+
+    version: int
+    updates: int
+    policy: Any  # uav_harvest.policy.onnx_file.OnnxPolicy
+
+
+def onnx_weights_from_msg(message, grid_map: GridMap) -> ReceivedOnnxWeights:
+    """The ONNX policy of a PolicyWeights message of format ``onnx``; UserInputError for another format, another
+    map or a broken payload."""
+    where = f"PolicyWeights version {message.version}"
+    if message.format != ONNX_PAYLOAD_FORMAT:
+        raise UserInputError(f"{where}: payload format {message.format!r} is not {ONNX_PAYLOAD_FORMAT!r} (a policy "
+                             "node decides with ONNX Runtime, without torch)")
+    if message.map_hash != grid_map.content_hash:
+        raise UserInputError(f"{where}: weights for map hash {message.map_hash[:12]}, this node flies map "
+                             f"'{grid_map.name}' (hash {grid_map.content_hash[:12]})")
+    payload = message.payload
+    data = payload.tobytes() if hasattr(payload, "tobytes") else bytes(payload)
+    return ReceivedOnnxWeights(version=int(message.version), updates=int(message.updates),
+                               policy=read_onnx_policy(data, where, grid_map))

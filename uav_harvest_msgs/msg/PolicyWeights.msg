@@ -3,6 +3,7 @@ std_msgs/Header header
 uint32 version
 uint64 updates
 string map_hash
-# "safetensors" (the payload is a safetensors file of the network's state dict).
+# "safetensors" (the payload is a safetensors policy file of the network's state dict, on
+# /learner/policy_weights) or "onnx" (an ONNX policy file, float32, on /learner/policy_weights_onnx).
 string format
 uint8[] payload

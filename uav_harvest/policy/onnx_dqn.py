@@ -1,0 +1,92 @@
+"""The learned policy from an ONNX policy file, on ONNX Runtime alone: what a drone's policy node flies.
+
+:class:`OnnxDqnPolicy` is a :class:`~uav_harvest.policy.dqn.DqnPolicy` without torch: the same greedy
+actions on the Q-values (paper eq. (greedy)) of the same observations (the numpy
+:func:`~uav_harvest.learning.observation.observation_encoder`), from an
+:class:`~uav_harvest.policy.onnx_file.OnnxPolicy`. A reduced precision is checked against the float32 ONNX
+model's greedy actions on the probe decisions of its map (:func:`~uav_harvest.policy.dqn.probe_inputs_of`,
+flown by that float32 model) and falls back to fp32 below ``MIN_ACTION_AGREEMENT``, as the torch path does.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from uav_harvest.learning.observation import observation_encoder
+from uav_harvest.policy.dqn import SMALL_BATCH_AGENTS, probe_inputs_of
+from uav_harvest.policy.onnx_file import OnnxPolicy
+from uav_harvest.policy.onnx_runtime import CpuPolicy
+from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.state import MissionBatch
+from uav_harvest.sim.types import NUM_ACTIONS, Action
+
+
+class OnnxDqnPolicy:
+    """Greedy actions of an ONNX policy on its map (``precision`` for batches of up to
+    ``SMALL_BATCH_AGENTS`` agents, float32 for larger ones); ``builder`` may be given to share an encoder's
+    per-map tables between versions."""
+
+    name = "dqn"
+
+    def __init__(self, policy: OnnxPolicy, grid_map: GridMap, precision: str = "fp32", description: str = "",
+                 builder=None, threads: int = 1) -> None:
+        info = policy.info
+        self.info = info
+        self.onnx_sha256 = policy.sha256
+        self.return_reserve = info.return_reserve
+        self.builder = builder if builder is not None else observation_encoder(grid_map, info.observation,
+                                                                               info.max_uavs, info.max_devices)
+        self.description = (description or "ONNX policy") + (
+            "" if info.return_reserve is None else
+            f", trained with the low-battery return (reserve {info.return_reserve})")
+        self.precision = precision
+        self._threads = int(threads)
+        fp32 = CpuPolicy(policy.model, "fp32", threads)  # the reference of a reduced precision, too
+        if precision == "fp32":
+            self.small_batch = fp32
+        else:
+            probe = probe_inputs_of(lambda observation: fp32.q_values(*observation.to_numpy()), self.builder,
+                                    grid_map)
+            self.small_batch = CpuPolicy(policy.model, precision, threads, probe=probe)
+            if self.small_batch.precision == "fp32":
+                self.small_batch = fp32  # failed its check: one fp32 session, not two
+        self._large_batch = fp32 if self.small_batch is fp32 else None
+        self._model = None if self._large_batch is not None else policy.model
+
+    @property
+    def precision_in_use(self) -> str:
+        return self.small_batch.precision
+
+    @property
+    def agreement(self) -> float | None:
+        return self.small_batch.agreement
+
+    def q_values_of(self, state: MissionBatch, agents: np.ndarray) -> np.ndarray:
+        """Q-values float32 [A, 6] of ``agents`` (int [A, 2] of (mission, uav))."""
+        if not len(agents):
+            return np.zeros((0, NUM_ACTIONS), dtype=np.float32)
+        observation = self.builder.build(state, agents)
+        if len(agents) <= SMALL_BATCH_AGENTS:
+            return self.small_batch.q_values(*observation.to_numpy())
+        if self._large_batch is None:  # built on first use: a node (one agent) never needs it
+            self._large_batch = CpuPolicy(self._model, "fp32", self._threads)
+            self._model = None
+        return self._large_batch.q_values(*observation.to_numpy())
+
+    def act_with_q_values(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(actions int8 [N, I], Q-values float32 [N, I, 6] with NaN where a UAV is not flying)."""
+        agents = np.argwhere(state.uav_active)
+        actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+        q_values = np.full((*state.uav_mask.shape, NUM_ACTIONS), np.nan, dtype=np.float32)
+        if len(agents):
+            q = self.q_values_of(state, agents)
+            q_values[agents[:, 0], agents[:, 1]] = q
+            actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
+        return actions, q_values
+
+    def act(self, state: MissionBatch) -> np.ndarray:
+        return self.act_with_q_values(state)[0]
+
+    def decide(self, state: MissionBatch, uav_id: int, mission: int = 0) -> tuple[int, np.ndarray]:
+        """(greedy action, Q-values float32 [6]) of one UAV, one agent per call (a policy node's decision)."""
+        q_values = self.q_values_of(state, np.array([[mission, uav_id]]))[0].astype(np.float32)
+        return int(q_values.argmax()), q_values
