@@ -35,6 +35,7 @@ from uav_harvest.commands.live import add_live_arguments, check_live_arguments, 
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import shipped_summary
 from uav_harvest.policy import check_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.policy.onnx_file import onnx_policy_for_nodes
 from uav_harvest.report.trajectory_plot import plot_mission
 from uav_harvest.ros.graph import STALL_S, GraphConfig, MissionGraph, MissionStalled, mission_domain
 from uav_harvest.ros.params import bundled_config_path, load_params_file
@@ -121,7 +122,10 @@ def _resolve_policy(requested: str | None, grid_map: Any) -> tuple[str, str, int
             "random or a DQN policy file"
         )
     policy = load_policy_spec(requested, grid_map)  # refuses files of another map, corrupt or foreign files
-    return str(Path(requested).resolve()), f"DQN policy {requested}", policy.return_reserve
+    # The policy nodes fly ONNX with ONNX Runtime alone: these weights' ONNX file, exported here where needed.
+    onnx = onnx_policy_for_nodes(requested, policy, grid_map)
+    exported = "" if onnx.parent == Path(requested).resolve().parent else f" (its ONNX export {onnx})"
+    return str(onnx), f"DQN policy {requested}{exported}", policy.return_reserve
 
 
 def parse_telemetry(value: str) -> tuple[str, Path | None]:

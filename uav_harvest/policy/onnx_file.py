@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -216,4 +217,37 @@ def export_onnx_policy(policy_file: str | Path, out: str | Path | None = None) -
                                 "sha256": sha256_of(data), "size_bytes": len(data),
                                 "weights_sha256": file_sha256(source), "precision": "fp32"}
             atomic_write(record, json.dumps(metadata, indent=2, sort_keys=True) + "\n")
+    return target
+
+
+def onnx_cache_folder() -> Path:
+    """Where :func:`onnx_policy_for_nodes` keeps the exports it makes (``$XDG_CACHE_HOME/uav_harvest/onnx``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "uav_harvest" / "onnx"
+
+
+def onnx_policy_for_nodes(source: str | Path, policy, grid_map: GridMap) -> Path:
+    """The ONNX policy file policy nodes fly for a policy a user named (``uav-harvest mission --policy``):
+    an ``.onnx`` as it is, the ``.onnx`` exported from a ``.safetensors`` beside it where its weights hash
+    matches, else an export of ``policy``'s network (a :class:`~uav_harvest.policy.dqn.DqnPolicy`: a policy
+    file, checkpoint or run folder, loaded with torch by the caller) into :func:`onnx_cache_folder`, named
+    by its content, so the same weights are exported once. The nodes themselves never export."""
+    path = Path(source)
+    if path.suffix == ".onnx":
+        return path.resolve()
+    if path.suffix == ".safetensors":
+        beside = onnx_path_beside(path)
+        if beside.is_file():
+            found = load_onnx_policy_file(beside, grid_map)
+            if found.info.weights_sha256 == file_sha256(path):
+                return beside.resolve()
+    from uav_harvest.learning.checkpoint import save_policy  # deferred: torch
+
+    with tempfile.TemporaryDirectory(prefix="uav_harvest_onnx_") as folder:
+        weights = Path(folder) / "policy.safetensors"
+        save_policy(weights, policy.network, grid_map, policy.builder.config, policy.return_reserve)
+        data = weights.read_bytes()
+    target = onnx_cache_folder() / f"{path.stem or 'policy'}-{sha256_of(data)[:16]}.onnx"
+    if not target.is_file():
+        atomic_write(target, onnx_policy_bytes(data), parents=True)
     return target
