@@ -4,11 +4,12 @@ publishes world state and transitions.
 A thin adapter over :class:`uav_harvest.sim.world.World` (one mission, N = 1). Per step it publishes
 the WorldState, waits for the safety controller's SafetyDecisions of exactly that mission and step,
 executes them with ``World.apply`` (which re-checks them against the safety rules) and publishes the
-Transition; it never executes an action that did not come through the safety controller. Stepping:
-``lockstep`` advances as soon as the decisions arrive, ``realtime`` at most once per 1/rate_hz (a
-missing decision makes the step wait; the safety controller's timeout produces one). With ``repeat``
-(training) a finished or timed-out mission is followed at once by the next one: the request that
-started the first, with the scenario seed derived from its seed and the count of repeats. With
+Transition; it never executes an action that did not come through the safety controller. Stepping
+(the rules: :mod:`uav_harvest.sim.stepping`): ``lockstep`` advances as soon as the decisions arrive,
+``realtime`` at most once per 1/rate_hz (a missing decision makes the step wait; the safety controller's
+timeout produces one). With ``repeat`` (training) a finished or timed-out mission is followed at once by
+the next one: the request that started the first, with the scenario seed derived from its seed and the
+count of repeats. With
 ``start_after_readers`` (the mission graph sets it) autostart holds the first mission until that many
 /world_state readers and a safety controller have matched, at most ``start_wait_s``.
 
@@ -43,7 +44,8 @@ from uav_harvest.ros.watch import PublisherWatch
 from uav_harvest.sim.health import mission_status, uav_statuses
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.safety import rejected_by_rules
-from uav_harvest.sim.scenario import MAX_SEED, sample_scenario
+from uav_harvest.sim.scenario import sample_scenario
+from uav_harvest.sim.stepping import MissionStepper, repeat_seed
 from uav_harvest.sim.world import UnsafeActionError, World
 
 DESCRIPTION = ("Simulates the mission: grid city, LoS/NLoS channel, battery, landing zones; publishes world state "
@@ -69,9 +71,9 @@ class WorldSim(Node):
         self.clock_type = topics.CLOCK.msg_type
         self.clock_pub = self.create_publisher(self.clock_type, topics.CLOCK.topic(sim_namespace=self.sim_ns),
                                                topics.CLOCK.qos())
-        self.backlog_limit = int(self.params["learner_backlog_limit"])
-        self.learner_backlog: int | None = None
-        if self.backlog_limit:
+        # When the mission advances (lockstep / realtime, the learner's backlog) and what follows it.
+        self.stepper = MissionStepper(realtime=self.realtime, backlog_limit=int(self.params["learner_backlog_limit"]))
+        if self.stepper.backlog_limit:
             self.create_subscription(topics.LEARNER_BACKLOG.msg_type,
                                      topics.LEARNER_BACKLOG.topic(sim_namespace=self.sim_ns),
                                      self._on_learner_backlog, topics.LEARNER_BACKLOG.qos())
@@ -84,19 +86,14 @@ class WorldSim(Node):
         self.create_service(topics.START_MISSION.srv_type, topics.START_MISSION.topic(sim_namespace=self.sim_ns),
                             self._on_start_mission)
 
-        self.mission_id = ""
-        self.running = False
         self.repeat = bool(self.params["repeat"])
         self.repeated_request = None  # the request repeat re-issues (autostart's or the service's)
         self.repeats = 0
         self.state_msg = None  # WorldState of the current step
-        self.pending = None  # (requested, executed, reasons) [1, I] for the current step
         self.step_started = 0.0  # monotonic time the current step's state was published
         self.mission_started = 0.0
         self.data_per_uav = np.zeros(0)
         self.replacements = np.zeros(0, dtype=np.int64)
-        # Realtime: re-armed whenever a step's state goes out, so a step lasts at least one period.
-        self.step_due = not self.realtime
         # Timers on the steady clock: the mission's own /clock must not pace them (use_sim_time).
         self.step_timer = steady_timer(self, self.period_s, self._on_step_due) if self.realtime else None
         if self.realtime:  # mission time follows the wall: /clock flows between the steps too
@@ -127,6 +124,14 @@ class WorldSim(Node):
             else:
                 self.start_timer = steady_timer(self, MATCH_POLL_S, lambda: self._start_when_matched(request))
 
+    @property
+    def mission_id(self) -> str:
+        return self.stepper.mission_id
+
+    @property
+    def running(self) -> bool:
+        return self.stepper.running
+
     def _start_when_matched(self, request: convert.MissionRequest) -> None:
         """The first mission, once the graph has matched (start_after_readers) or start_wait_s is over; none if
         the start_mission service started one meanwhile."""
@@ -146,12 +151,13 @@ class WorldSim(Node):
 
     def _diagnostics(self) -> list:
         step = None if self.state_msg is None else int(self.state_msg.step)
-        held = (self.running and self.pending is not None and self.step_due and not self._learner_keeps_up())
+        stepper = self.stepper
+        held = stepper.held_for_learner()
         mission = mission_status(
-            self.mission_id, step, self.running, learner_backlog="-" if self.learner_backlog is None
-            else self.learner_backlog,
+            self.mission_id, step, self.running, learner_backlog="-" if stepper.learner_backlog is None
+            else stepper.learner_backlog,
             problem="the safety controller is gone: the mission holds" if self.safety_watch.lost else "",
-            waiting=f"waiting for the learner (backlog above {self.backlog_limit})" if held else "")
+            waiting=f"waiting for the learner (backlog above {stepper.backlog_limit})" if held else "")
         return [mission, *(uav_statuses(self.world.state) if self.mission_id else [])]
 
     # --- missions ------------------------------------------------------------------------
@@ -165,15 +171,13 @@ class WorldSim(Node):
                                       "a new mission was requested")
             self._publish_state(done=True)
             self._finish(aborted=True)
-        self.mission_id = f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}"
+        self.stepper.start(f"{self.grid_map.name}-{seed}-{uuid.uuid4().hex[:8]}")
         self.world.reset([scenario])
         self.clock.start()
         self._publish_clock()
         self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
                                     policy=str(self.params["policy"]), package_version=uav_harvest.__version__,
                                     stamp=time_msg(self.clock.now()))
-        self.running = True
-        self.pending = None
         self.data_per_uav = np.zeros(scenario.num_uavs)
         self.replacements = np.zeros(scenario.num_uavs, dtype=np.int64)
         self.mission_started = time.monotonic()
@@ -218,17 +222,15 @@ class WorldSim(Node):
         self.state_msg = self.output.publish_state(self.world.state, self.mission_id, self.grid_map.cell_size,
                                                    altitude=self.altitude, done=done, stamp=stamp)
         self.step_started = time.monotonic()
+        self.stepper.state_published(self.state_msg.step)
         if self.step_timer is not None:
-            self.step_due = False
             self.step_timer.reset()
 
     # --- stepping ------------------------------------------------------------------------
     def _on_decisions(self, message) -> None:
         self.safety_watch.heard()
-        if not self.running or message.mission_id != self.mission_id or message.step != self.state_msg.step:
-            return  # another mission's, an old step's, or history replayed to a late joiner
-        if self.pending is not None:
-            return  # already have this step's decisions
+        if not self.stepper.wants(message.mission_id, message.step):
+            return  # another mission's, an old step's, history replayed to a late joiner, or a second copy
         state = self.world.state
         try:
             requested, executed, reasons, decided = convert.safety_decisions_from_msg(message, len(state.uav_mask[0]))
@@ -239,28 +241,22 @@ class WorldSim(Node):
         if missing.size:
             self.get_logger().error(f"step {message.step}: safety decisions lack UAV(s) {missing.tolist()}; ignored")
             return
-        self.pending = (requested, executed, reasons)
+        self.stepper.decided((requested, executed, reasons))
         self._advance_if_due()
 
     def _on_learner_backlog(self, message) -> None:
-        self.learner_backlog = int(message.data)
+        self.stepper.backlog_heard(message.data)
         self._advance_if_due()
 
-    def _learner_keeps_up(self) -> bool:
-        return not self.backlog_limit or (self.learner_backlog is not None
-                                          and self.learner_backlog <= self.backlog_limit)
-
     def _on_step_due(self) -> None:
-        self.step_due = True
+        self.stepper.timer_fired()
         self._advance_if_due()
 
     def _advance_if_due(self) -> None:
-        if self.pending is None or not self.running or not self.step_due:
-            return  # realtime: the step timer brings us back when the step is due
-        if not self._learner_keeps_up():
-            return  # the learner's next backlog message brings us back
-        requested, executed, reasons = self.pending
-        self.pending = None
+        decisions = self.stepper.take_due()
+        if decisions is None:
+            return  # realtime: the step timer brings us back; a step held for the learner: its next backlog
+        requested, executed, reasons = decisions
         before = self.state_msg
         try:
             result = self.world.apply(executed, reasons, requested)
@@ -292,13 +288,10 @@ class WorldSim(Node):
             return
         self.repeats += 1
         base = self.repeated_request
-        seed = 0 if base.seed == 0 else int(
-            np.random.SeedSequence([base.seed, self.repeats]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
-        self.start_mission(dataclasses.replace(base, seed=seed))
+        self.start_mission(dataclasses.replace(base, seed=repeat_seed(base.seed, self.repeats)))
 
     def _finish(self, aborted: bool = False) -> None:
-        self.running = False
-        self.pending = None
+        self.stepper.finish()
         state = self.world.state
         metrics = self.output.publish_metrics(state, self.mission_id, self.data_per_uav, self.replacements,
                                               stamp=time_msg(self.clock.now()))

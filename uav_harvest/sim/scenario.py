@@ -23,6 +23,18 @@ from uav_harvest.sim.types import UavStatus
 MAX_SEED = 2**63 - 1
 
 
+def derived_seed(*entropy: int, low: int = 0) -> int:
+    """A scenario seed in ``low..MAX_SEED`` derived from ``entropy`` (e.g. run seed, stream, episode index)
+    through ``numpy.random.SeedSequence``: the first 64-bit word of its state, reduced to the range.
+
+    The one derivation of the training episodes' seeds (``low`` 0), each ``train --ros`` simulator's
+    seed and each repeat of a repeating world_sim (``low`` 1, since seed 0 means "none" there). The
+    values key the scenarios of runs already trained (a resumed run continues their sequence), so they
+    must never change."""
+    word = int(np.random.SeedSequence([int(value) for value in entropy]).generate_state(1, np.uint64)[0])
+    return low + word % (MAX_SEED + 1 - low)
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """One mission's initial conditions. Cells follow ``uav_harvest.sim.types`` (x east, y north)."""
