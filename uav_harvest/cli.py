@@ -31,8 +31,17 @@ COMMAND_MODULES = (
 )
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """argparse's parser, whose usage errors are one line (argparse prints the whole usage block first):
+    ``uav-harvest mission: error: argument --timeout: expected a finite number > 0, got nan (see --help)``,
+    exit code 2, like every other bad input. Sub-command parsers are of this class too."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="uav-harvest",
         description=(
             "Multi-UAV IoT data harvesting with learned decentralized policies (ROS 2 Jazzy). "
@@ -55,7 +64,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command behind the one error boundary: a user's mistake (a :class:`UserInputError`, or a
     file the system refuses, e.g. an output folder that cannot be created) is one line and exit 2;
-    anything else is a bug and keeps its traceback."""
+    anything else is a bug and keeps its traceback. A reader of our output that went away (``| head``)
+    ends the command quietly, as with any Unix tool."""
+    try:
+        code = _run(argv)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's own flush at exit
+        return code
+    except BrokenPipeError:
+        # Python's exit flushes stdout once more: point it at /dev/null so that flush has nowhere to fail.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -63,11 +84,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0 if args.command is None else 2
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:
+        raise
     except UserInputError as error:
         print(f"uav-harvest: error: {error}", file=sys.stderr)
         return error.exit_code
     except OSError as error:
-        if error.filename is None or isinstance(error, BrokenPipeError):
+        if error.filename is None:
             raise
         # A path the user gave that the system refuses (permissions, read-only or virtual file systems).
         where = error.filename if error.filename2 is None else f"{error.filename} -> {error.filename2}"
@@ -76,10 +99,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("uav-harvest: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:
-        # The reader of our output went away (e.g. `| head`): not an error of ours.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_harvest.commands.arguments import DefaultsHelpFormatter
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import EXECUTOR_ENV, EXECUTORS
 from uav_harvest.ros.graph import GraphConfig, MissionGraph, mission_domain
@@ -52,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "per UAV, recorder), one process per node and composed in one process, and report the step "
                      "latency p50/p99 (wall clock, from a step_probe node) split into hops, for each. Targets "
                      "(composed): p99 <= 3 ms with 3 UAVs, <= 5 ms with 8 UAVs, <= 0.6 x the per-process p99."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=DefaultsHelpFormatter)
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file")
     parser.add_argument("--uavs", type=int, default=3, help="UAVs (one policy node each)")
     parser.add_argument("--devices", type=int, default=10, help="IoT devices")

@@ -6,6 +6,8 @@ import datetime
 import json
 from pathlib import Path
 
+from uav_harvest.commands.arguments import DefaultsHelpFormatter
+
 #: Exit code of ``bag repair`` when it wrote the repaired bag but data was lost (a damaged or cut-off chunk):
 #: the report says what was kept and what was lost. Nothing lost: 0; nothing written (bad input): 2.
 REPAIR_LOST_DATA_EXIT = 3
@@ -24,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "it holds (scenario, policy, final metrics) and the recorder's mission metadata. Works on a "
                      "truncated bag (the file ends early: a recorder that died) and on a damaged one (a chunk fails "
                      "its CRC) too, says which, and changes nothing."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=DefaultsHelpFormatter)
     info.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=run_info)
@@ -40,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "The report says what was kept and what was lost (chunks, messages, bytes). Exit code 0: "
                      f"nothing lost; {REPAIR_LOST_DATA_EXIT}: written, but data was lost; 2: nothing written (not "
                      "a bag, nothing intact to keep, the output exists)."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=DefaultsHelpFormatter)
     repair.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
     repair.add_argument("-o", "--output", type=Path, default=None,
                         help="write the repaired bag here (a new directory for a bag directory, else a new .mcap); "

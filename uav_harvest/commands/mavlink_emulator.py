@@ -9,6 +9,7 @@ import argparse
 import signal
 import sys
 
+from uav_harvest.commands.arguments import DefaultsHelpFormatter
 from uav_harvest.errors import UserInputError
 from uav_harvest.vehicle.mavlink_conventions import parse_mavlink_url
 
@@ -25,7 +26,7 @@ DESCRIPTION = (
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("mavlink-emulator", help="emulate a PX4 or ArduPilot autopilot over MAVLink (UDP)",
-                                   description=DESCRIPTION, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                   description=DESCRIPTION, formatter_class=DefaultsHelpFormatter)
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                         help="whose conventions: PX4 (OFFBOARD, custom main/sub modes) or ArduCopter (GUIDED)")
     parser.add_argument("--port", type=int, default=14540,

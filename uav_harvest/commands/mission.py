@@ -30,7 +30,7 @@ from typing import Any
 from uav_harvest.bags.destination import check_destination
 from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, trace_from_bag
 from uav_harvest.bags.tracks import recorded_mission
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE
+from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, DefaultsHelpFormatter
 from uav_harvest.commands.live import add_live_arguments, check_live_arguments, live_view
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import shipped_summary
@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "processes (installed executables, DDS on loopback), fly one lockstep mission, stop everything and "
             "print a summary (collection ratio, landing, steps, safety replacements and data per UAV, bag and "
             "plot paths). Scenario values left out are sampled from the map's ranges with --seed."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=DefaultsHelpFormatter)
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (.yaml/.txt/.png)")
     parser.add_argument("--uavs", type=int, default=3, help="number of UAVs")
     parser.add_argument("--devices", type=int, default=10, help="number of IoT devices")

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import read_mission_bag, recorded_mission_scene
 from uav_harvest.bags.resim import RESIM_TYPES, resimulate
+from uav_harvest.commands.arguments import DefaultsHelpFormatter
 from uav_harvest.commands.live import add_live_arguments, check_live_arguments, live_view
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.bag_player import BagReplayer, ReplayOptions
@@ -39,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--resim, --plot and --json analyse the bag instead of publishing it. Exit codes: 0 ok, 1 the "
             "re-simulation diverged (beyond the tolerance; with --exact: not bitwise identical) or recomputed "
             "metrics differ, 2 bad input (missing, truncated, corrupt or foreign bag, older message definitions)."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=DefaultsHelpFormatter)
     parser.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
     parser.add_argument("--loop", action="store_true", help="start over after the last message (Ctrl-C stops)")

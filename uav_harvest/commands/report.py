@@ -23,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Run the paper's evaluation and write it as one Markdown file with PNG figures: per map, Monte "
             "Carlo over --episodes scenarios (seed --seed) of the learned policy, greedy and random beside the "
-            "paper's Table 3, with 95 %% intervals; the Fig. 8 sweeps (--sweep-episodes per point, training "
+            "paper's Table 3, with 95 % intervals; the Fig. 8 sweeps (--sweep-episodes per point, training "
             "range solid, outside dashed); the Fig. 5 scenario (K=10, D=15, b0=60, I=1,2,3) as trajectory "
             "figures; learning curves of a map-based vs a scalar-input run (Fig. 4) and of runs with and "
             "without demonstrations at an equal update budget; training cost of run folders; inference "
