@@ -101,7 +101,7 @@ def test_return_reserve_trains_with_the_low_battery_return_and_its_files_record_
     assert load_checkpoint(run / "checkpoint_last.pt", grid_map).config.return_reserve == 2
     assert load_policy(run / "policy_last.safetensors", grid_map)[1].return_reserve == 2
     code, _, err = train(capsys, files, "--steps", "12", "--resume", "--return-reserve", "1")
-    assert code == 2 and "return_reserve 2" in err
+    assert code == 2 and "the run was started with --return-reserve 2; --return-reserve cannot change" in err
     code, _, err = train(capsys, files, "--steps", "12", "--resume", "--return-reserve", "2")
     assert code == 0, err
     code, _, err = train(capsys, files, "--steps", "12", "--resume", "--return-reserve", "-3")

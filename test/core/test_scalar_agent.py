@@ -20,7 +20,8 @@ from uav_harvest.learning.observation import (
     scalar_observation_size,
 )
 from uav_harvest.policy import load_policy_spec
-from uav_harvest.training.trainer import CHECKPOINT_LAST, HELD_EVAL_SEED, POLICY_LAST, Trainer
+from uav_harvest.training.run_folder import CHECKPOINT_LAST, POLICY_LAST
+from uav_harvest.training.trainer import HELD_EVAL_SEED, Trainer
 
 SCALAR = ObservationConfig(kind="scalar")
 SCALAR_CONFIG = LearningConfig(learning_rate=1e-3, batch_size=16, replay_capacity=300, replay_prefill=100,

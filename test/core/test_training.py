@@ -18,18 +18,16 @@ from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, Obs
 from uav_harvest.policy import load_policy_spec
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
-from uav_harvest.training.trainer import (
+from uav_harvest.training.run_folder import (
     CHECKPOINT_BEST,
     CHECKPOINT_LAST,
     EVALUATION_LOG,
-    HELD_EVAL_SEED,
     POLICY_BEST,
     POLICY_LAST,
     RUN_LOG,
     TENSORBOARD_DIR,
-    Trainer,
-    balanced_uav_count,
 )
+from uav_harvest.training.trainer import HELD_EVAL_SEED, Trainer, balanced_uav_count
 
 
 @pytest.fixture(autouse=True)

@@ -20,7 +20,7 @@ from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.safety import SafetyReason  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402
 from uav_harvest.sim.world import World, WorldConfig  # noqa: E402
-from uav_harvest.training.pool import STATS_FILE  # noqa: E402
+from uav_harvest.training.run_folder import LEARNER_STATS  # noqa: E402
 from uav_harvest.training.trainer import taken_actions  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -152,7 +152,7 @@ def test_learner_discovers_sims_drops_duplicates_and_checkpoints_on_sigterm(tmp_
         peer.close()
     assert codes == {"learner": 0}, learner.output()
     assert "Traceback" not in learner.output()
-    stats = json.loads((out / STATS_FILE).read_text())
+    stats = json.loads((out / LEARNER_STATS).read_text())
     assert stats["sims"]["/sim7"]["transitions"] == len(messages)
     assert stats["sims"]["/sim7"]["duplicates"] == 1
     assert stats["updates"] == len(messages) and stats["version"] == len(messages) // 4
@@ -207,7 +207,7 @@ def test_train_ros_pools_two_simulators_and_policies_fly_new_versions(tmp_path, 
     assert report["transitions"] - report["updates"] <= 2 * (8 + 3), report
     assert set(report["exit_codes"].values()) == {0}, report["exit_codes"]  # every node stopped cleanly
     assert len(report["exit_codes"]) == 1 + 2 * 4  # learner; world_sim, safety, policy, recorder per sim
-    stats = json.loads((out / STATS_FILE).read_text())
+    stats = json.loads((out / LEARNER_STATS).read_text())
     assert stats["finished"] and stats["updates"] == updates
 
     # Every policy node swapped in learner versions after updates.
@@ -283,6 +283,6 @@ def test_learner_refuses_bad_parameters_in_one_line(tmp_path):
         codes = [process.wait(timeout=START_TIMEOUT_S) for process in (bad_sims, taken, bad_pattern)]
     assert codes == [2, 2, 2]
     assert "parameter 'sims': 'sim1' is not a namespace like /sim0" in bad_sims.output()
-    assert "already holds a run (checkpoint_last.pt); set resume:=true" in taken.output()
+    assert "already holds a training run (checkpoint_last.pt); set resume:=true" in taken.output()
     assert "parameter 'sim_pattern' '/sim([' is not a regex" in bad_pattern.output()
     assert "Traceback" not in bad_sims.output() + taken.output() + bad_pattern.output()

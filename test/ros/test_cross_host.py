@@ -84,7 +84,7 @@ def _in_namespace(namespace: str, peers: list[str], executable: str, args: list[
 
 def test_the_learner_pools_simulators_on_two_other_hosts_and_their_policies_fly_new_weights(hosts, tmp_path,
                                                                                            domain_per_module):
-    from uav_harvest.commands.train import _simulator_nodes
+    from uav_harvest.commands.train_ros import _simulator_nodes
     from uav_harvest.learning.config import load_learning_config
     from uav_harvest.ros.composition import UP_PATTERN, graph_arguments
     from uav_harvest.ros.params import bundled_config_path

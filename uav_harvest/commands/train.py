@@ -1,37 +1,33 @@
-"""``uav-harvest train``: train the shared DDQN policy of a map (ROS-free,
-:class:`~uav_harvest.training.trainer.Trainer`), or run a whole recipe (:mod:`uav_harvest.training.recipe`)."""
+"""``uav-harvest train``: its options, and training the shared DDQN policy of a map in-process (ROS-free,
+:class:`~uav_harvest.training.trainer.Trainer` opened by :func:`~uav_harvest.training.run_folder.open_run`),
+or running a whole recipe (:mod:`uav_harvest.training.recipe`). ``--ros`` is :mod:`uav_harvest.commands.train_ros`."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import os
-import re
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from uav_harvest.bags.experience import add_bag_experience
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, non_negative, positive, positive_number
-from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_interrupt
+from uav_harvest.commands.arguments import (
+    RETURN_RESERVE_RULE,
+    non_negative,
+    non_negative_number,
+    positive,
+    positive_number,
+)
+from uav_harvest.commands.train_ros import run_ros
+from uav_harvest.commands.train_settings import CLI_WORDING, INTERRUPTED_EXIT_CODE, settings_from_options
+from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import load_learning_config
-from uav_harvest.policy import RETURN_OFF, flown_return_reserve
-from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
-from uav_harvest.ros.graph import mission_domain
-from uav_harvest.ros.params import bundled_config_path
-from uav_harvest.ros.processes import ProcessGroup, start_node
 from uav_harvest.sim.maps import load_map
-from uav_harvest.sim.scenario import MAX_SEED
-from uav_harvest.training.pool import STATS_FILE
-from uav_harvest.training.recipe import RecipeRun, export_run_logs, load_recipe
-from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
+from uav_harvest.training.recipe import RecipeRun, load_recipe
+from uav_harvest.training.run_folder import POLICY_BEST, export_run_logs, open_run
 
 MAP_HELP = "a bundled map name (manhattan32, urban50) or a .yaml, .txt or .png map file"
-INTERRUPTED_EXIT_CODE = 130
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -240,7 +236,7 @@ def _add_ros_options(parser: argparse.ArgumentParser) -> None:
     )
     ros.add_argument(
         "--sim-rate",
-        type=float,
+        type=non_negative_number,
         default=0.0,
         metavar="HZ",
         help="mission steps per second of each simulator (world_sim realtime mode); 0 = lockstep, "
@@ -268,30 +264,6 @@ def _add_ros_options(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="run every node in ROS_DOMAIN_ID N (e.g. to watch with ros2 tools); default: a free domain of its own",
     )
-
-
-def _run_overrides(args: argparse.Namespace) -> dict:
-    overrides = {}
-    for option, key in (
-        ("eval_every", "eval_every"),
-        ("eval_episodes", "eval_episodes"),
-        ("checkpoint_every", "checkpoint_every"),
-    ):
-        if getattr(args, option) is not None:
-            overrides[key] = getattr(args, option)
-    if args.learning_rate is not None:
-        overrides["learning_rate"] = args.learning_rate
-    if args.keep_policies:
-        overrides["keep_policies"] = True
-    if args.balance_uav_counts:
-        overrides["balance_uav_counts"] = True
-    return overrides
-
-
-def _return_reserve(args: argparse.Namespace) -> int | None:
-    """--return-reserve as the learning config's return_reserve (-1: None, off)."""
-
-    return flown_return_reserve(None, args.return_reserve)
 
 
 def learn_from_bags(trainer, args: argparse.Namespace) -> None:
@@ -440,11 +412,6 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "logs_dest", None) is not None and getattr(args, "ros", False):
         raise UserInputError("--logs-dest goes with --recipe or a training without --ros")
     if getattr(args, "ros", False):
-        if args.return_reserve is not None:
-            raise UserInputError(
-                "--return-reserve: with --ros set return_reserve in --config (the learner node "
-                "reads it, and train gives it to every simulator's safety_controller)"
-            )
         return run_ros(args)
     if getattr(args, "domain_id", None) is not None:
         raise UserInputError("--domain-id goes with --ros")
@@ -471,80 +438,16 @@ def run(args: argparse.Namespace) -> int:
     if args.from_bags is not None and args.resume:
         raise UserInputError("--from-bags fills a new run's replay memory; a resumed run has its own (drop --resume)")
     grid_map = load_map(args.map)
-    progress = not args.quiet
-    options = dict(device=args.device, progress=progress, tensorboard=not args.no_tensorboard)
-    overrides = _run_overrides(args)
-    if args.resume:
-        wanted = load_learning_config(args.config).to_dict() if args.config is not None else None
-        if wanted is not None:  # the given config's loop settings apply; the options above still win
-            overrides = {**{key: wanted[key] for key in RUN_ONLY_KEYS}, **overrides}
-        trainer = Trainer.resume(args.out, grid_map, run_overrides=overrides, **options)
-        if wanted is not None:
-            stored = trainer.config.to_dict()
-            differing = [key for key in stored if key not in overrides and stored[key] != wanted[key]]
-            if differing:
-                raise UserInputError(
-                    f"--resume: {args.config} differs from the run's stored config in "
-                    f"{', '.join(differing)}; a resumed run keeps its config"
-                    + (" (--learning-rate LR changes its rate)" if "learning_rate" in differing else "")
-                )
-        if args.seed is not None and args.seed != trainer.seed:
-            raise UserInputError(f"--resume: the run was started with seed {trainer.seed}, not {args.seed}")
-        stored_demonstrations = trainer.config.demonstrations
-        for option, value, stored in (
-            ("--demo-policy", args.demo_policy, stored_demonstrations.policy),
-            ("--pretrain-updates", args.pretrain_updates, stored_demonstrations.pretrain_updates),
-        ):
-            if value is not None and value != stored:
-                raise UserInputError(f"--resume: the run was started with {option} {stored}; it cannot change")
-        if args.return_reserve is not None and _return_reserve(args) != trainer.config.return_reserve:
-            raise UserInputError(
-                f"--resume: the run was started with return_reserve "
-                f"{trainer.config.return_reserve}; --return-reserve cannot change"
-            )
-        if args.observation is not None and args.observation != trainer.config.observation.kind:
-            raise UserInputError(
-                f"--resume: the run's network sees {trainer.config.observation.kind}; --observation cannot change"
-            )
-        if args.parallel_missions is not None and args.parallel_missions != trainer.config.parallel_missions:
-            raise UserInputError(
-                f"--resume: the run steps {trainer.config.parallel_missions} missions in parallel; "
-                "--parallel-missions cannot change when resuming"
-            )
-    else:
-        if (args.out / CHECKPOINT_LAST).exists():
-            raise UserInputError(
-                f"{args.out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to "
-                "continue it or choose another --out"
-            )
-        if args.out.exists() and not args.out.is_dir():
-            raise UserInputError(f"{args.out}: exists and is not a folder")
-        try:  # before minutes of set-up: a folder the system refuses is the user's to fix
-            args.out.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            raise UserInputError(f"--out {args.out}: cannot create the folder ({error.strerror or error})") from None
-        config = load_learning_config(args.config)
-        if args.parallel_missions is not None:
-            overrides["parallel_missions"] = args.parallel_missions
-        if args.from_bags is not None and not args.demonstrations:
-            overrides["replay_prefill"] = 0  # the bags are the pre-fill
-        demonstrations = {}
-        if args.demo_policy is not None:
-            demonstrations["policy"] = args.demo_policy
-        if args.pretrain_updates is not None:
-            demonstrations["pretrain_updates"] = args.pretrain_updates
-        if demonstrations:
-            overrides["demonstrations"] = dataclasses.replace(config.demonstrations, **demonstrations)
-        if args.observation is not None:
-            overrides["observation"] = dataclasses.replace(config.observation, kind=args.observation)
-        if args.return_reserve is not None:
-            overrides["return_reserve"] = _return_reserve(args)
-        config = config.replace(**overrides)
-        trainer = Trainer(grid_map, config, seed=args.seed or 0, out_dir=args.out, **options)
-        if args.init_from is not None:
-            trainer.initialize_from(args.init_from)
-        if args.from_bags is not None:
-            learn_from_bags(trainer, args)
+    trainer = open_run(
+        args.out, grid_map, load_learning_config(args.config), resume=args.resume,
+        settings=settings_from_options(args),
+        new_run={"replay_prefill": 0} if args.from_bags is not None and not args.demonstrations else None,
+        config_file=args.config if args.resume else None,  # its loop settings apply; nothing else may differ
+        seed=args.seed, init_from=args.init_from, wording=CLI_WORDING,
+        device=args.device, progress=not args.quiet, tensorboard=not args.no_tensorboard,
+    )
+    if args.from_bags is not None:  # the bags are the pre-fill (or the demonstrations)
+        learn_from_bags(trainer, args)
     total = args.steps if args.steps is not None else trainer.config.training_steps_for(grid_map.name)
     if not args.json:
         state = "resuming at step " + f"{trainer.step:,}" if args.resume else "starting"
@@ -599,321 +502,6 @@ def format_outcome(report: dict) -> str:
     if report["best_cral"] is not None:
         lines.append(
             f"best held cral {100 * report['best_cral']:.1f} % at step {report['best_step']:,} "
-            f"-> {Path(report['out']) / 'policy_best.safetensors'}"
+            f"-> {Path(report['out']) / POLICY_BEST}"
         )
     return "\n".join(lines)
-
-
-# --- --ros: the same training through the node graph ---------------------------------------------
-
-#: Seconds a node may take to come up (torch imports on a loaded machine).
-NODE_START_TIMEOUT_S = 120.0
-#: Seconds the learner gets to write its final checkpoint after SIGTERM.
-LEARNER_STOP_TIMEOUT_S = 60.0
-_STATUS = re.compile(r"status: (\d+) updates")
-_FINISHED = re.compile(r"reached max_updates")
-
-
-def sim_scenario_seed(run_seed: int, sim: int) -> int:
-    """world_sim's seed of simulator ``sim`` (1..MAX_SEED; its repeats derive their seeds from it)."""
-
-    return int(np.random.SeedSequence([int(run_seed), int(sim)]).generate_state(1, np.uint64)[0] % MAX_SEED) + 1
-
-
-def _wait_up(process, pattern: str, timeout: float) -> None:
-    """Wait for a node's start-up line; a node that refused its input (exit 2) is a UserInputError."""
-    try:
-        process.wait_for(pattern, timeout)
-    except RuntimeError:
-        if process.returncode == UserInputError.exit_code:
-            errors = [line for line in process.lines() if "error:" in line] or process.lines()[-1:]
-            raise UserInputError(
-                errors[-1].split("error: ", 1)[-1] if errors else f"{process.name} refused to start"
-            ) from None
-        raise
-
-
-def _stored_return_reserve(out: Path, grid_map) -> int | None:
-    """The low-battery return of the run in ``out``, as its last policy file records it."""
-    from uav_harvest.learning.checkpoint import load_policy  # deferred: torch
-
-    if not (out / POLICY_LAST).is_file():
-        raise UserInputError(f"{out}: no {POLICY_LAST} (the learner writes it with every checkpoint)")
-    return load_policy(out / POLICY_LAST, grid_map)[1].return_reserve
-
-
-def _check_ros_options(args: argparse.Namespace):
-    """(map, learning config, learner updates, low-battery return, most UAVs) of ``train --ros``, or the
-    first option that does not go with it."""
-    not_here = [
-        option
-        for option, value in (
-            ("--parallel-missions", args.parallel_missions),
-            ("--eval-every", args.eval_every),
-            ("--eval-episodes", args.eval_episodes),
-        )
-        if value is not None
-    ]
-    for option, value, key in (
-        ("--learning-rate", args.learning_rate, "learning_rate"),
-        ("--keep-policies", args.keep_policies or None, "keep_policies"),
-        ("--balance-uav-counts", args.balance_uav_counts or None, "balance_uav_counts"),
-    ):
-        if value is not None:
-            raise UserInputError(f"{option}: not used with --ros (the learner node reads {key} from --config)")
-    if not_here:
-        raise UserInputError(
-            f"{', '.join(not_here)}: not used with --ros (the learner does no held evaluations "
-            "and each simulator flies one mission at a time)"
-        )
-    if not (args.sim_rate >= 0.0 and args.sim_rate < float("inf")):
-        raise UserInputError(f"--sim-rate {args.sim_rate}: expected a number of steps per second >= 0")
-    grid_map = load_map(args.map)
-    config = load_learning_config(args.config)
-    if config.balance_uav_counts:
-        raise UserInputError(
-            f"{args.config}: balance_uav_counts is true, but under --ros each world_sim draws its "
-            "own missions (--uavs fixes their UAV count); set it false, or train without --ros"
-        )
-    out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise UserInputError(f"{out}: exists and is not a folder")
-    if not args.resume and (out / CHECKPOINT_LAST).exists():
-        raise UserInputError(
-            f"{out}: already holds a training run ({CHECKPOINT_LAST}); add --resume to continue it "
-            "or choose another --out"
-        )
-    if args.resume and not (out / CHECKPOINT_LAST).exists():
-        raise UserInputError(f"{out}: no {CHECKPOINT_LAST} to resume from")
-    # The simulators fly with the low-battery return the learner trains with: on --resume the run's own.
-    return_reserve = _stored_return_reserve(out, grid_map) if args.resume else config.return_reserve
-    total = args.steps if args.steps is not None else config.training_steps_for(grid_map.name)
-    if total < 1:
-        raise UserInputError("--steps must be at least 1 with --ros (the learner's updates)")
-    if args.from_bags is not None:
-        raise UserInputError(
-            "--from-bags pools bags in the in-process trainer; with --ros, replay the bags to "
-            "the learner instead (uav-harvest replay BAG --topics /transition)"
-        )
-    max_uavs = int(grid_map.scenario_ranges.uavs[1])
-    if args.uavs > max_uavs:
-        raise UserInputError(
-            f"--uavs {args.uavs}: map '{grid_map.name}' missions have at most {max_uavs} UAVs "
-            "(the replay memory holds that many)"
-        )
-    return grid_map, config, total, return_reserve, max_uavs
-
-
-def _simulator_nodes(args: argparse.Namespace, sim: str, k: int, config, return_reserve: int | None,
-                     uavs: int) -> list[GraphNode]:
-    """Simulator ``sim``'s nodes: safety_controller, one policy per UAV (and recorder), world_sim last."""
-    seed = args.seed or 0
-    nodes = [GraphNode("safety_controller", sim,
-                       {"return_reserve": RETURN_OFF if return_reserve is None else int(return_reserve)})]
-    for uav in range(uavs):
-        nodes.append(GraphNode("policy", f"{sim}/uav{uav}", {
-            "kind": "dqn",
-            "uav_id": uav,
-            "map": str(args.map),
-            "checkpoint": "",
-            "wait_for_weights": True,
-            "softmax_temperature": float(config.softmax_temperature),
-            "seed": seed,
-        }))
-    if args.record:
-        nodes.append(GraphNode("recorder", sim, {"path": str(Path(args.out) / "bags" / sim.strip("/"))}))
-    nodes.append(GraphNode("world_sim", sim, {
-        "map": str(args.map),
-        "seed": sim_scenario_seed(seed, k),
-        "uavs": args.uavs,
-        "devices": 0,
-        "data": 0.0,
-        "flight_time": 0,
-        "mode": "realtime" if args.sim_rate > 0 else "lockstep",
-        "rate_hz": float(args.sim_rate) if args.sim_rate > 0 else 2.0,
-        "autostart": True,
-        "repeat": True,
-        "learner_backlog_limit": int(args.backlog_limit),
-        "publish_viewer": False,
-        "policy": f"dqn (learner, softmax {config.softmax_temperature:g})",
-    }))
-    return nodes
-
-
-def _start_simulators(sim_group, args: argparse.Namespace, sims: list[str], config, return_reserve: int | None,
-                      uavs: int, params_file) -> None:
-    """Every simulator graph's safety_controller, policy nodes (and recorder), then its world_sim; with
-    ``--composed`` each simulator's nodes in one composed_mission process (world_sim built last)."""
-    graphs = [_simulator_nodes(args, sim, k, config, return_reserve, uavs) for k, sim in enumerate(sims)]
-    if getattr(args, "composed", False):
-        started = [sim_group.start(COMPOSED_EXECUTABLE, params_file=params_file, extra_args=graph_arguments(nodes),
-                                   name=f"{sim.strip('/')}/{COMPOSED_EXECUTABLE}")
-                   for sim, nodes in zip(sims, graphs)]
-        for process in started:
-            _wait_up(process, UP_PATTERN, NODE_START_TIMEOUT_S)
-        return
-    started = [sim_group.start(node.executable, params_file=params_file, namespace=node.namespace,
-                               parameters=node.parameters) for nodes in graphs for node in nodes[:-1]]
-    for process in started:
-        _wait_up(process, r"is up", NODE_START_TIMEOUT_S)
-    for nodes in graphs:
-        world = nodes[-1]
-        sim_group.start(world.executable, params_file=params_file, namespace=world.namespace,
-                        parameters=world.parameters)
-
-
-def _follow_learner(learner, sim_group, total: int, logs: Path, quiet: bool) -> str | None:
-    """Show the learner's progress until it reports max_updates; the failure, if a process stopped first."""
-    failure = None
-    bar = tqdm(
-        total=total,
-        desc="train --ros",
-        unit="update",
-        disable=quiet,
-        dynamic_ncols=True,
-        leave=False,
-    )
-    seen = 0
-    while True:
-        lines = learner.lines()
-        for line in lines[seen:]:
-            status = _STATUS.search(line)
-            if status:
-                bar.update(max(0, min(int(status.group(1)), total) - bar.n))
-        finished = any(_FINISHED.search(line) for line in lines[seen:])
-        seen = len(lines)
-        if finished:
-            bar.update(total - bar.n)
-            break
-        stopped = [p for p in [learner, *sim_group.processes] if not p.running()]
-        if stopped:
-            failure = (
-                f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
-                f"{logs / (stopped[0].name.replace('/', '_') + '.log')}"
-            )
-            break
-        time.sleep(0.25)
-    bar.close()
-    return failure
-
-
-def _ros_report(grid_map, sims: list[str], out: Path, interrupted: bool, failure: str | None, codes: dict) -> dict:
-    """What ``train --ros`` reached, from the learner's stats file."""
-    stats_path = out / STATS_FILE
-    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
-    report = {
-        "map": grid_map.name,
-        "sims": {sim: stats.get("sims", {}).get(sim, {}).get("transitions", 0) for sim in sims},
-        "transitions": stats.get("transitions", 0),
-        "updates": stats.get("updates", 0),
-        "versions": stats.get("version", -1) + 1,
-        "transitions_per_s": stats.get("transitions_per_s"),
-        "updates_per_s": stats.get("updates_per_s"),
-        "update_ms": stats.get("update_ms"),
-        "backlog_updates": stats.get("backlog_updates", 0),
-        "interrupted": interrupted,
-        "failure": failure,
-        "exit_codes": codes,
-        "out": str(out),
-    }
-    return report
-
-
-def run_ros(args: argparse.Namespace) -> int:
-    """``train --ros`` in a DDS domain of its own (or ``--domain-id``): two runs on one machine never meet."""
-    grid_map, config, total, return_reserve, max_uavs = _check_ros_options(args)
-    with mission_domain(getattr(args, "domain_id", None)) as domain:
-        return _run_ros(args, domain, grid_map, config, total, return_reserve, max_uavs)
-
-
-def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int, return_reserve: int | None,
-             max_uavs: int) -> int:
-    out: Path = args.out
-    params_file = bundled_config_path(args.map)  # None for a map file of the user's: node defaults
-    seed = args.seed or 0
-    sims = [f"/sim{k}" for k in range(args.sims)]
-    out.mkdir(parents=True, exist_ok=True)
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    learner_parameters = {
-        "map": str(args.map),
-        "sims": ",".join(sims),
-        "config": str(args.config or ""),
-        "out": str(out),
-        "resume": bool(args.resume),
-        "seed": seed,
-        "prefill": -1 if args.prefill is None else args.prefill,
-        "updates_per_transition": args.updates_per_transition,
-        "publish_every": args.publish_every,
-        "checkpoint_every": args.checkpoint_every or 0,
-        "max_updates": total,
-        "device": args.device,
-        "threads": args.threads or 0,
-        "log_every_s": 1.0,
-    }
-    if not args.json:
-        print(
-            f"train --ros {grid_map.name}: learner + {args.sims} simulator graph(s), until {total:,} updates; "
-            f"output in {out}; ROS domain {domain}",
-            file=sys.stderr,
-        )
-    environment = {"ROS_DOMAIN_ID": str(domain)}
-    sim_group = ProcessGroup(env=environment)
-    learner = None
-    interrupted = False
-    failure: str | None = None
-    # SIGTERM (a supervisor, `kill`) takes the same clean path as Ctrl-C: every node stops, the learner
-    # checkpoints. Only the main thread may install it (the CLI runs there).
-    previous_sigterm = sigterm_as_interrupt()
-    try:
-        learner = start_node("learner", parameters=learner_parameters, env={**os.environ, **environment})
-        _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
-        _start_simulators(sim_group, args, sims, config, return_reserve, args.uavs or max_uavs, params_file)
-        failure = _follow_learner(learner, sim_group, total, logs, args.quiet or args.json)
-    except KeyboardInterrupt:
-        interrupted = True
-    except (TimeoutError, RuntimeError) as error:  # a node that never came up (its output is in the logs)
-        failure = str(error).splitlines()[0]
-    finally:
-        restore_sigterm(previous_sigterm)
-        codes = sim_group.terminate_all()
-        if learner is not None:
-            codes["learner"] = learner.terminate(timeout=LEARNER_STOP_TIMEOUT_S)
-        for process in [*sim_group.processes, *([learner] if learner is not None else [])]:
-            (logs / f"{process.name.replace('/', '_')}.log").write_text(process.output() + "\n")
-    report = _ros_report(grid_map, sims, out, interrupted, failure, codes)
-    report["domain_id"] = domain
-    if args.json:
-        print(json.dumps(report))
-    else:
-        print(format_ros_outcome(report))
-    if failure is not None:
-        print(f"uav-harvest train --ros: {failure}; every other node was stopped", file=sys.stderr)
-        return 1
-    if interrupted:
-        print(
-            f"uav-harvest train --ros: interrupted at {report['updates']:,} updates; checkpoint written, continue "
-            "with --resume",
-            file=sys.stderr,
-        )
-        return INTERRUPTED_EXIT_CODE
-    return 0
-
-
-
-def format_ros_outcome(report: dict) -> str:
-    rate = lambda value, unit: f"{value:.1f} {unit}/s" if value is not None else f"- {unit}/s"  # noqa: E731
-    per_sim = ", ".join(f"{sim} {count:,}" for sim, count in report["sims"].items())
-    return (
-        f"{report['map']}: {report['updates']:,} updates, {report['versions']:,} weight versions published; "
-        f"transitions pooled: {per_sim} ({report['transitions']:,} in all, "
-        f"{rate(report['transitions_per_s'], 'transitions')}); learner {rate(report['updates_per_s'], 'updates')}"
-        + (f" ({report['update_ms']:.1f} ms per update)" if report["update_ms"] is not None else "")
-        + (
-            f"; {report['backlog_updates']:,} updates owed to the last pooled steps were left when the run "
-            "stopped (at most about --backlog-limit per simulator)"
-            if report["backlog_updates"] > 0
-            else ""
-        )
-        + f"; output in {report['out']}"
-    )

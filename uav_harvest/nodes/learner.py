@@ -252,6 +252,7 @@ class Learner(Node):
                 self.worker_error = traceback.format_exc()
 
     def _log_status(self) -> None:
+        self.pool.write_stats()  # learner.json: the structured progress train --ros follows
         self.get_logger().info(self.pool.status_text())
 
     def _check_worker(self) -> None:

@@ -18,7 +18,7 @@ from typing import Any
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
 from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE
-from uav_harvest.training.trainer import EVALUATION_LOG
+from uav_harvest.training.run_folder import EVALUATION_LOG, read_json_lines
 
 #: Landing the CI bar asks of a shipped policy (the paper's Table 3 lands 99.4 % / 98.8 %).
 LANDING_BAR = 0.98
@@ -112,23 +112,6 @@ class RecipeLogs:
         return None
 
 
-def _json_lines(path: Path) -> list[dict]:
-    lines = []
-    texts = path.read_text().splitlines()
-    for number, text in enumerate(texts, start=1):
-        if not text.strip():
-            continue
-        try:
-            line = json.loads(text)
-        except ValueError:
-            if number == len(texts):
-                continue  # the last line, cut by a crash
-            raise UserInputError(f"{path}:{number}: not a JSON line") from None
-        if isinstance(line, dict):
-            lines.append(line)
-    return lines
-
-
 def read_recipe_logs(folder: Path) -> RecipeLogs:
     """Read DIR of ``--recipe-logs MAP=DIR``; a folder that is not one is bad input."""
     folder = Path(folder)
@@ -149,7 +132,7 @@ def read_recipe_logs(folder: Path) -> RecipeLogs:
         raise UserInputError(f"{state_path}: not an exported recipe state ({error})") from None
     shipped = None
     sessions: list[PhaseSession] = []
-    for line in _json_lines(log_path):
+    for line in read_json_lines(log_path):
         if line.get("event") == "ship":
             shipped = line
         if line.get("event") != "phase" or line.get("phase") not in phases:
@@ -171,7 +154,7 @@ def read_recipe_logs(folder: Path) -> RecipeLogs:
     for run in dict.fromkeys(run for _, run, _ in declared):
         logs.run_offsets[run] = offset
         path = folder / run / EVALUATION_LOG
-        held = _json_lines(path) if path.is_file() else []
+        held = read_json_lines(path) if path.is_file() else []
         for line in held:
             logs.evaluations.append(HeldEvaluation(run, int(line["step"]), offset + int(line["step"]),
                                                    float(line["cral"]), float(line["successful_landing"]),

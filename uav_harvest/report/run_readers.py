@@ -12,8 +12,7 @@ import numpy as np
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import LearningConfig, learning_config_from_dict
-from uav_harvest.training.recipe import RUN_FACTS
-from uav_harvest.training.trainer import EVALUATION_LOG, RUN_LOG, TENSORBOARD_DIR
+from uav_harvest.training.run_folder import EVALUATION_LOG, RUN_FACTS, RUN_LOG, TENSORBOARD_DIR
 
 
 @dataclass

@@ -24,6 +24,7 @@ dropped as duplicates).
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections import deque
@@ -34,20 +35,28 @@ from typing import Any
 
 import numpy as np
 
-from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.sim.health import Level, Status, values
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
-from uav_harvest.training.trainer import CHECKPOINT_LAST, POLICY_LAST, RUN_ONLY_KEYS, Trainer
+from uav_harvest.training.run_folder import (
+    CHECKPOINT_LAST,
+    LEARNER_JOURNAL,
+    LEARNER_STATS,
+    POLICY_LAST,
+    RunWording,
+    open_run,
+)
+from uav_harvest.training.trainer import Trainer
 
-#: The learner's own record in the run folder (counts per sim, versions, rates).
-STATS_FILE = "learner.json"
+#: The learner's own record in the run folder (counts per sim, versions, rates, ``finished``), rewritten
+#: at every status line and checkpoint; ``train --ros`` follows its progress there.
+STATS_FILE = LEARNER_STATS
 #: (mission id, step) keys remembered to drop duplicates (a few missions of history per sim).
 SEEN_KEYS = 100_000
 #: Transitions stored after the last checkpoint (and the newest keys the checkpoint holds), one per line.
-JOURNAL_FILE = "learner_journal.tsv"
+JOURNAL_FILE = LEARNER_JOURNAL
 #: Keys of the newest stored transitions written with each checkpoint (more than the simulators'
 #: transient-local history of 100 per writer), to drop the history they replay after a restart.
 JOURNAL_KEYS = 2000
@@ -149,32 +158,26 @@ class OpenedRun:
     journal: JournalRecord | None  # the run's journal (None: new run, or none readable)
 
 
+#: How the learner's refusals name its parameters.
+LEARNER_WORDING = RunWording(prefix="learner: resume", where="learner: ",
+                             continue_hint="set resume:=true to continue it or choose another out",
+                             out_label="parameter 'out' (the run folder)")
+
+
 def open_trainer(grid_map: GridMap, out: Path | None, *, config: str, resume: bool, seed: int, prefill: int,
                  device: str) -> OpenedRun:
-    """The learner's Trainer: a new run (``prefill`` >= 0 overrides the config's ``replay_prefill``) or,
-    with ``resume``, the run in ``out`` (a ``config`` then sets only the loop settings, RUN_ONLY_KEYS, and
-    may differ from the stored one in nothing else). UserInputError for what cannot be."""
-    options = dict(device=device, progress=False, tensorboard=False)
+    """The learner's Trainer (:func:`~uav_harvest.training.run_folder.open_run`): a new run (``prefill`` >= 0
+    overrides the config's ``replay_prefill``) or, with ``resume``, the run in ``out`` (a ``config`` then sets
+    only the loop settings and may differ from the stored one in nothing else). UserInputError for what
+    cannot be."""
     learning = load_learning_config(config or None)
+    trainer = open_run(out, grid_map, learning, resume=resume, seed=None if resume else seed,
+                       new_run={"replay_prefill": int(prefill)} if prefill >= 0 else None,
+                       config_file=(config or None) if resume else None, wording=LEARNER_WORDING,
+                       device=device, progress=False, tensorboard=False)
     if not resume:
-        if out is not None and (out / CHECKPOINT_LAST).exists():
-            raise UserInputError(f"learner: {out} already holds a run ({CHECKPOINT_LAST}); set "
-                                 "resume:=true to continue it or choose another out")
-        if prefill >= 0:
-            learning = learning.replace(replay_prefill=int(prefill))
-        return OpenedRun(Trainer(grid_map, learning, seed=seed, out_dir=out, **options), {}, None)
-    if out is None:
-        raise UserInputError("learner: resume needs parameter 'out' (the run folder)")
-    # A config given on resume sets the loop settings (keep_policies, ...); nothing else may differ.
-    loop = {key: getattr(learning, key) for key in RUN_ONLY_KEYS} if config else {}
-    trainer = Trainer.resume(out, grid_map, run_overrides=loop, **options)
-    if config:
-        stored = trainer.config.to_dict()
-        differing = [key for key, value in learning.to_dict().items()
-                     if key not in RUN_ONLY_KEYS and stored.get(key) != value]
-        if differing:
-            raise UserInputError(f"learner: resume: {config} differs from the run's stored config "
-                                 f"in {', '.join(differing)}; a resumed run keeps its config")
+        return OpenedRun(trainer, {}, None)
+    assert out is not None  # open_run refuses a resume without out
     stats_path = out / STATS_FILE
     previous_stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
     return OpenedRun(trainer, previous_stats, ReplayJournal.read(out / JOURNAL_FILE))
@@ -447,6 +450,7 @@ class TransitionPool:
                 self.publish_weights()
             if self.out is not None:
                 self.checkpoint()
+                self.write_stats()  # ``finished`` for train --ros, also when the checkpoint had nothing new
             self.log.info(f"reached max_updates {self.max_updates}: learning stopped at {updates} "
                           f"updates, version {self.version - 1}; {self.counts_text()}")
 
@@ -494,6 +498,7 @@ class TransitionPool:
             "recovered_after_resume": self.recovered,
             "update_ms": 1000.0 * busy / self.session_updates if self.session_updates else None,
             "wall_s": time.monotonic() - self.started, "finished": self.finished,
+            "max_updates": self.max_updates, "pid": os.getpid(),
         }
 
     def write_stats(self) -> None:

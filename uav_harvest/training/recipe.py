@@ -19,7 +19,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -30,68 +30,24 @@ from uav_harvest.files import atomic_write, read_yaml
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.resources import share_path
 from uav_harvest.sim.maps import load_map
-from uav_harvest.training.trainer import CHECKPOINT_LAST, EVALUATION_LOG, RUN_LOG, Trainer
+from uav_harvest.training.run_folder import (
+    POLICY_HISTORY_DIR,
+    POLICY_LAST,
+    RunWording,
+    export_run_logs,
+    holds_run,
+    open_run,
+    run_steps,
+)
 
 #: Files a recipe writes into OUT.
 RECIPE_STATE = "recipe.json"
 RECIPE_LOG = "run_log.jsonl"
 SHIP_DIR = "ship"
-#: What a run folder's exported logs say about the run (map, counters, learning config): the checkpoint's
-#: facts, for a folder that holds logs only (:func:`export_run_logs`).
-RUN_FACTS = "run.json"
-#: The small logs of a run that the report's learning curves and training cost read.
-RUN_LOGS = (RUN_LOG, EVALUATION_LOG)
-
 STATE_VERSION = 1
 
 _PHASE_KEYS = {"name", "run", "steps", "init_from", "return_reserve", "pretrain_updates", "learning_rate",
                "keep_policies", "balance_uav_counts", "by_map"}
-#: Phase settings a resumed run may change (the rest fix a run when it starts).
-_RESUMABLE = ("learning_rate", "keep_policies", "balance_uav_counts")
-
-
-def portable_run_log(data: bytes, root: Path | None = None) -> bytes:
-    """A run_log.jsonl with every absolute path of its sessions' commands under ``root`` (default: the
-    working directory) made relative to it: the exported log names no folder of the machine that trained."""
-    root = (root or Path.cwd()).resolve()
-
-    def portable(argument: str) -> str:
-        path = Path(argument)
-        return str(path.relative_to(root)) if path.is_absolute() and path.is_relative_to(root) else argument
-
-    lines = []
-    for line in data.decode().splitlines():
-        session = json.loads(line) if line.strip() else None
-        if isinstance(session, dict) and isinstance(session.get("command"), list):
-            session["command"] = [portable(a) if isinstance(a, str) else a for a in session["command"]]
-            line = json.dumps(session)
-        lines.append(line)
-    return ("\n".join(lines) + "\n").encode() if lines else b""
-
-
-def export_run_logs(run: Path, dest: Path) -> list[Path]:
-    """Copy a training run's small logs into ``dest``: its run_log.jsonl (machine paths made relative),
-    evaluations.jsonl, and a run.json of its map, counters and learning config read from its checkpoint.
-    Kilobytes and no weights, so they can be committed; the report reads such a folder like the run's
-    (learning curves, training cost)."""
-    from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
-
-    run, dest = Path(run), Path(dest)
-    written: list[Path] = []
-
-    def put(path: Path, data: bytes) -> None:
-        written.append(atomic_write(path, data, parents=True))
-
-    for name in RUN_LOGS:
-        if (run / name).is_file():
-            data = (run / name).read_bytes()
-            put(dest / name, portable_run_log(data) if name == RUN_LOG else data)
-    if (run / CHECKPOINT_LAST).is_file():
-        checkpoint = load_checkpoint(run / CHECKPOINT_LAST)
-        facts = {"map": checkpoint.map_name, "steps": checkpoint.step,
-                 "updates": int(checkpoint.agent["updates"]), "config": checkpoint.config.to_dict()}
-        put(dest / RUN_FACTS, (json.dumps(facts, indent=1) + "\n").encode())
-    return written
 
 
 @dataclass(frozen=True)
@@ -337,9 +293,7 @@ class RecipeRun:
                     f"{path}: the recipe was started with seed {self.state.get('seed')}, not {self.seed}"
                 )
             return
-        if path.is_file() or any(
-            (self.out / phase.run / "checkpoint_last.pt").is_file() for phase in self.recipe.phases
-        ):
+        if path.is_file() or any(holds_run(self.out / phase.run) for phase in self.recipe.phases):
             raise UserInputError(
                 f"{self.out}: already holds a recipe run; add --resume to continue it or choose another --out"
             )
@@ -394,7 +348,7 @@ class RecipeRun:
         left = 0
         for phase in self.recipe.phases:
             if phase.run not in reached:
-                reached[phase.run] = _run_steps(self.out / phase.run)
+                reached[phase.run] = run_steps(self.out / phase.run)
             if phase.name not in self.state["phases_done"]:
                 left += max(0, phase.steps - reached[phase.run])
             reached[phase.run] = max(reached[phase.run], phase.steps)
@@ -449,31 +403,30 @@ class RecipeRun:
         )
 
     def _trainer(self, phase: RecipePhase):
+        """The phase's Trainer: its run started (the first phase naming it, or one that never wrote a
+        checkpoint) or resumed, through :func:`~uav_harvest.training.run_folder.open_run`."""
         run_dir = self.out / phase.run
-        options = dict(device=self.device, progress=self.progress, tensorboard=self.tensorboard)
-        overrides: dict[str, Any] = {
-            "keep_policies": phase.keep_policies,
-            "balance_uav_counts": phase.balance_uav_counts,
-        }
+        resume = holds_run(run_dir)
+        settings: dict[str, Any] = {"keep_policies": phase.keep_policies,
+                                    "balance_uav_counts": phase.balance_uav_counts}
         if phase.learning_rate is not None:
-            overrides["learning_rate"] = phase.learning_rate
-        if (run_dir / CHECKPOINT_LAST).is_file():
-            return Trainer.resume(run_dir, self.grid_map, run_overrides=overrides, **options)
-        config = load_learning_config(self.recipe.config)
+            settings["learning_rate"] = phase.learning_rate
+        new_run: dict[str, Any] = {}  # settings that fix a run when it starts
         if phase.return_reserve is not None:
-            overrides["return_reserve"] = phase.return_reserve
+            new_run["return_reserve"] = phase.return_reserve
         if phase.pretrain_updates is not None:
-            overrides["demonstrations"] = replace(config.demonstrations, pretrain_updates=phase.pretrain_updates)
-        trainer = Trainer(self.grid_map, config.replace(**overrides), seed=self.seed, out_dir=run_dir, **options)
-        if phase.init_from is not None:
-            source = self.out / phase.init_from
-            if not source.exists():
-                raise UserInputError(
-                    f"{self.recipe.source}: phase {phase.name}: init_from {source} does not exist "
-                    "(the earlier phase did not write it)"
-                )
-            trainer.initialize_from(source)
-        return trainer
+            new_run["demonstrations.pretrain_updates"] = phase.pretrain_updates
+        source = self.out / phase.init_from if phase.init_from is not None else None
+        if not resume and source is not None and not source.exists():
+            raise UserInputError(
+                f"{self.recipe.source}: phase {phase.name}: init_from {source} does not exist "
+                "(the earlier phase did not write it)"
+            )
+        return open_run(run_dir, self.grid_map, load_learning_config(self.recipe.config), resume=resume,
+                        settings=settings, new_run=new_run, seed=None if resume else self.seed,
+                        init_from=None if resume else source,
+                        wording=RunWording(prefix=f"{self.recipe.source}: phase {phase.name}: resume"),
+                        device=self.device, progress=self.progress, tensorboard=self.tensorboard)
 
     def _run_phase(self, phase: RecipePhase) -> dict:
         trainer = self._trainer(phase)
@@ -518,7 +471,7 @@ class RecipeRun:
 
         if self.state.get("averaged") and Path(self.state["averaged"]).is_file():
             return self.state["averaged"]
-        folder = self.out / self.recipe.average_run / "policies"
+        folder = self.out / self.recipe.average_run / POLICY_HISTORY_DIR
         final_step = max(phase.steps for phase in self.recipe.phases if phase.run == self.recipe.average_run)
         every = load_learning_config(self.recipe.config).checkpoint_every
         snapshots = scheduled_snapshots(snapshot_files(folder) if folder.is_dir() else [], every, final_step)
@@ -539,7 +492,7 @@ class RecipeRun:
                 f"({chosen[0].name} ... {chosen[-1].name}) -> {target}"
             )
         else:  # fewer than two snapshots (a short recipe): its last policy ships as it is
-            shutil.copyfile(self.out / self.recipe.average_run / "policy_last.safetensors", target)
+            shutil.copyfile(self.out / self.recipe.average_run / POLICY_LAST, target)
             self.say(f"run {self.recipe.average_run} kept {len(chosen)} snapshot(s): its last policy -> {target}")
         self.state["averaged"] = str(target)
         self._save_state()
@@ -618,16 +571,6 @@ class RecipeRun:
 
 def _state_version(state: Any) -> Any:
     return state.get("version") if isinstance(state, dict) else None
-
-
-def _run_steps(run_dir: Path) -> int:
-    """Mission steps a run folder has reached, from the last line of its own run log (0: none)."""
-
-    try:
-        lines = (run_dir / RUN_LOG).read_text().splitlines()
-        return int(json.loads(lines[-1])["steps_end"]) if lines else 0
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0
 
 
 def _torch_threads() -> int:

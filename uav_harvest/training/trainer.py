@@ -68,23 +68,30 @@ from uav_harvest.learning.replay import ReplayMemory, ReplaySample
 from uav_harvest.policy import DqnPolicy, baseline_policy, dqn_policy_from_network, load_policy_spec
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.safety import SafetyReason
-from uav_harvest.sim.scenario import MAX_SEED, Scenario, ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.scenario import (
+    MAX_SEED,
+    Scenario,
+    ScenarioSpec,
+    batch_from_scenarios,
+    derived_seed,
+    sample_scenario,
+)
 from uav_harvest.sim.shadowing import los_table as compute_los_table
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, Action, action_bits
 from uav_harvest.sim.world import World, WorldConfig, mission_metrics
+from uav_harvest.training.run_files import (
+    CHECKPOINT_BEST,
+    CHECKPOINT_LAST,
+    EVALUATION_LOG,
+    POLICY_BEST,
+    POLICY_HISTORY_DIR,
+    POLICY_LAST,
+    RUN_LOG,
+    TENSORBOARD_DIR,
+    refuse_unresumable,
+)
 
-CHECKPOINT_LAST = "checkpoint_last.pt"
-CHECKPOINT_BEST = "checkpoint_best.pt"
-POLICY_BEST = "policy_best.safetensors"
-POLICY_LAST = "policy_last.safetensors"
-#: With ``keep_policies``: the policy of every scheduled checkpoint and of the run's end,
-#: ``policy_<step>.safetensors`` (not of an interruption's: snapshots stay on the schedule however
-#: often a run is stopped and resumed, so averaging the last N means the same on every machine).
-POLICY_HISTORY_DIR = "policies"
-EVALUATION_LOG = "evaluations.jsonl"
-RUN_LOG = "run_log.jsonl"
-TENSORBOARD_DIR = "tensorboard"
 #: First scenario seed of the held evaluation set (far from the small seeds ``evaluate`` uses by default).
 HELD_EVAL_SEED = 1 << 40
 #: Missions stepped together while pre-filling the replay memory with random actions.
@@ -98,12 +105,6 @@ _TRAIN_STREAM, _PREFILL_STREAM, _DEMONSTRATION_STREAM = 1, 2, 3
 #: Second entropy word of the generator of :func:`balanced_uav_count` (apart from the scenario's own draws).
 _BALANCED_COUNT_STREAM = 1
 TRAINER_STATE_VERSION = 1
-#: LearningConfig keys that only steer the loop around learning and may change on resume.
-RUN_ONLY_KEYS = ("training_steps", "checkpoint_every", "eval_every", "eval_episodes", "keep_policies")
-#: Keys :meth:`Trainer.resume` may also change: lowering the learning rate of a run keeps its
-#: replay memory and Adam moments (a fresh fine-tuning run would start both anew); balancing the UAV
-#: counts changes which missions it flies from then on.
-RESUME_OVERRIDABLE_KEYS = (*RUN_ONLY_KEYS, "learning_rate", "balance_uav_counts")
 
 
 def balanced_uav_count(uav_range: tuple[int, int], scenario_seed: int) -> int:
@@ -124,8 +125,7 @@ def balanced_uav_count(uav_range: tuple[int, int], scenario_seed: int) -> int:
 
 def episode_scenario_seed(run_seed: int, stream: int, index: int) -> int:
     """Scenario seed of episode ``index`` of a run (independent of how many missions run in parallel)."""
-    state = np.random.SeedSequence([int(run_seed), int(stream), int(index)]).generate_state(2, np.uint64)
-    return int(state[0]) & MAX_SEED
+    return derived_seed(run_seed, stream, index)
 
 
 @dataclass
@@ -791,7 +791,9 @@ class Trainer:
     ) -> Trainer:
         """Continue the run in ``out_dir`` exactly where its ``checkpoint_last.pt`` left it.
 
-        The stored config is used; ``run_overrides`` may change only :data:`RESUME_OVERRIDABLE_KEYS`.
+        The stored config is used; ``run_overrides`` may change only
+        :data:`~uav_harvest.training.run_folder.RESUMABLE_KEYS`. Callers open runs with
+        :func:`~uav_harvest.training.run_folder.open_run`, which also checks what a user asked for.
         A changed ``learning_rate`` applies from the next update on and is stored in the checkpoints
         (``run_log.jsonl`` records the rate of every session).
         """
@@ -810,12 +812,7 @@ class Trainer:
                 f"{path}: trainer state version {saved.get('version')!r} is not {TRAINER_STATE_VERSION}"
             )
         overrides = dict(run_overrides or {})
-        refused = sorted(set(overrides) - set(RESUME_OVERRIDABLE_KEYS))
-        if refused:
-            raise UserInputError(
-                f"resume: {', '.join(refused)} cannot change when resuming (only "
-                f"{', '.join(RESUME_OVERRIDABLE_KEYS)} can)"
-            )
+        refuse_unresumable(overrides, checkpoint.config.to_dict())
         config = checkpoint.config.replace(**overrides)
         trainer = cls(grid_map, config, seed=int(saved["seed"]), out_dir=out_dir, **kwargs)
         try:
