@@ -17,12 +17,14 @@ from uav_harvest.vehicle.telemetry import (
     HealthReason,
     PoseMonitor,
     PoseSample,
+    TakeoffBook,
     TelemetryConfig,
     TelemetryMission,
     arrived,
     battery_fraction,
     snap_cell,
     step_complete,
+    unplanned_landing_reason,
 )
 
 MAP = load_map("manhattan32")
@@ -143,13 +145,43 @@ def test_battery_conversion():
 
 def test_step_completion_rule():
     config = TelemetryConfig(min_step_s=0.5, step_timeout_s=3.0, arrival_tolerance_m=2.0)
-    assert arrived((41.0, 50.5), (4, 5), CELL, 2.0) and not arrived((43.0, 50.0), (4, 5), CELL, 2.0)
-    assert not arrived(None, (4, 5), CELL, 2.0)
+    assert arrived((41.0, 50.5, 10.0), (4, 5), CELL, 2.0, 10.0, 1.0)
+    assert not arrived((43.0, 50.0, 10.0), (4, 5), CELL, 2.0, 10.0, 1.0)
+    assert not arrived(None, (4, 5), CELL, 2.0, 10.0, 1.0)
+    # Above the target cell but still on the ground (or climbing): not arrived (issue 37).
+    assert not arrived((40.0, 50.0, 0.0), (4, 5), CELL, 2.0, 10.0, 1.0)
+    assert not arrived((40.0, 50.0, 8.5), (4, 5), CELL, 2.0, 10.0, 1.0)
+    assert arrived((40.0, 50.0, 9.2), (4, 5), CELL, 2.0, 10.0, 1.0)
     assert step_complete(0.1, [True, True], config) is None  # arrived, but the step is not long enough yet
     assert step_complete(0.6, [True, True], config) == "arrived"
     assert step_complete(0.6, [], config) == "arrived"
     assert step_complete(2.0, [True, False], config) is None
     assert step_complete(3.0, [True, False], config) == "timeout"
+
+
+def test_landed_means_landed_after_flying():
+    book = TakeoffBook(3, altitude_m=10.0, tolerance_m=1.0)
+    on_ground, no_land = np.array([True, True, True]), np.zeros(3, dtype=bool)
+    # Nobody flew yet: an on-ground report is no landing, and none is unplanned.
+    assert book.not_ready() == [0, 1, 2] and not book.booked_landed(on_ground, no_land).any()
+    assert not book.unplanned(0, True, False)
+    assert not book.on_pose(0, 0.4) and not book.on_pose(0, 8.0)  # a hop, a climb: not yet at the altitude
+    assert book.on_pose(0, 9.5) and not book.on_pose(0, 10.0)  # airborne once (reported the first time)
+    assert book.not_ready() == [1, 2]
+    # UAV 0 flew, then reports the ground: landed. UAV 2 got the mission's LAND before it flew: landed too.
+    assert book.booked_landed(on_ground, np.array([False, False, True])).tolist() == [True, False, True]
+    assert book.unplanned(0, True, False) and not book.unplanned(0, True, False)  # reported once
+    assert not book.unplanned(2, True, True)
+    book.on_pose(1, 10.0)
+    assert not book.unplanned(1, True, True)  # after its LAND: planned
+
+
+def test_the_reason_of_an_unplanned_landing_comes_from_the_telemetry():
+    monitor = PoseMonitor(0, MAP, TelemetryConfig(stale_after_s=1.0))
+    monitor.on_pose(PoseSample(10.0, 10.0, 10.0, 0.0, 0.0))
+    assert unplanned_landing_reason(monitor).startswith("failsafe or pilot")
+    monitor.check_stale(5.0)
+    assert unplanned_landing_reason(monitor).startswith("link")
 
 
 # --- mission bookkeeping --------------------------------------------------------------------------

@@ -147,6 +147,101 @@ def test_faulty_telemetry_is_reported_once_held_then_brought_home_and_device_rep
     assert sum("device 1: report" in line for line in log) == 1
 
 
+def test_any_vehicle_on_the_ground_is_held_flagged_not_ready_and_booked_landed_only_after_flying():
+    """Issue 37 for any vehicle stack behind the bridge (MAVROS, a vendor's bridge): UAV 0's telemetry comes
+    from this test's own node, on the ground (z = 0) and reporting landed; UAV 1 is a fake_vehicle airborne.
+    The bridge holds step 0 for at most start_wait_s, names UAV 0, starts it not ready (unhealthy, held) and
+    never books it landed; once it has flown, the safety controller brings it home (it was not ready) and
+    it is booked landed after the mission's own LAND, no unplanned landing."""
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import BatteryState
+    from std_msgs.msg import Bool, Empty
+
+    from uav_harvest.ros.graph import GraphConfig
+
+    params_file = config_path("manhattan32")
+    config = GraphConfig(seed=5, uavs=2, devices=3, flight_time=60, policy="greedy", bag_dir=None,
+                         telemetry="fake", publish_viewer=False)
+    grid_map, scenario = config.flown_scenario()
+    start_x, start_y = (float(v) * grid_map.cell_size for v in scenario.start_cells[0])
+    peer = Peer("ground_vehicle_peer")
+    states, decisions = {}, {}
+    peer.node.create_subscription(topics.WORLD_STATE.msg_type, topics.WORLD_STATE.name,
+                                  lambda m: states.__setitem__(m.step, m), topics.WORLD_STATE.qos(depth=1000))
+    peer.node.create_subscription(topics.SAFETY_DECISIONS.msg_type, topics.SAFETY_DECISIONS.name,
+                                  lambda m: decisions.__setitem__(m.step, m), topics.SAFETY_DECISIONS.qos(depth=1000))
+    pose_pub = peer.node.create_publisher(PoseStamped, topics.POSE.topic(uav_id=0), topics.POSE.qos())
+    battery_pub = peer.node.create_publisher(BatteryState, topics.BATTERY.topic(uav_id=0), topics.BATTERY.qos())
+    landed_pub = peer.node.create_publisher(Bool, topics.LANDED.topic(uav_id=0), topics.LANDED.qos())
+    vehicle = {"z": 0.0, "target_z": 0.0, "land_requests": 0}
+
+    def on_land(_message) -> None:  # the vehicle obeys the mission's LAND
+        vehicle["land_requests"] += 1
+        vehicle["target_z"] = 0.0
+
+    peer.node.create_subscription(Empty, topics.LAND_REQUEST.topic(uav_id=0), on_land, topics.LAND_REQUEST.qos())
+
+    def publish_uav0() -> None:  # 20 Hz, climbing or descending at 5 m/s (no jump)
+        vehicle["z"] += max(min(vehicle["target_z"] - vehicle["z"], 0.25), -0.25)
+        pose = PoseStamped()
+        pose.header.frame_id = topics.FRAME_ID
+        pose.header.stamp = peer.node.get_clock().now().to_msg()
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = start_x, start_y, vehicle["z"]
+        pose.pose.orientation.w = 1.0
+        pose_pub.publish(pose)
+        battery_pub.publish(BatteryState(percentage=0.9, present=True))
+        landed_pub.publish(Bool(data=vehicle["z"] <= 0.05))
+
+    peer.node.create_timer(0.05, publish_uav0)
+    bridge_parameters = {**config.telemetry_bridge_parameters(), "start_wait_s": 4.0, "step_timeout_s": 3.0,
+                         "stale_after_s": 5.0}
+    try:
+        with ProcessGroup() as group:
+            nodes = [group.start("safety_controller", params_file=params_file, parameters={"timeout_s": 20.0})]
+            for uav in range(2):
+                nodes.append(group.start("policy", params_file=params_file, namespace=f"/uav{uav}",
+                                         parameters={"kind": "greedy"}))
+            nodes.append(group.start("fake_vehicle", params_file=params_file, namespace="/uav1",
+                                     parameters=config.fake_vehicle_parameters(1, grid_map, scenario)))
+            for node in nodes:
+                node.wait_for(r"is up", START_TIMEOUT_S)
+            bridge = group.start("telemetry_bridge", params_file=params_file, parameters=bridge_parameters)
+            assert peer.spin_until(lambda: 3 in states, MISSION_TIMEOUT_S), bridge.output()[-3000:]
+            vehicle["target_z"] = 10.0  # it takes off at last
+            assert peer.spin_until(lambda: any(s.uavs[0].healthy for s in states.values()), MISSION_TIMEOUT_S), \
+                bridge.output()[-3000:]
+            flown_at = max(states)
+            assert peer.spin_until(lambda: any(s.uavs[0].status == UavStatus.LANDED for s in states.values()),
+                                   MISSION_TIMEOUT_S), bridge.output()[-3000:]
+            peer.spin_for(1.0)
+            assert bridge.running()
+            codes = group.terminate_all()
+        assert set(codes.values()) == {0}, (codes, {p.name: p.output()[-800:] for p in group.processes
+                                                    if codes[p.name]})
+    finally:
+        peer.close()
+
+    log = bridge.output()
+    ordered = [states[step] for step in sorted(states)]
+    held = [line for line in log.splitlines() if "not airborne at the mission altitude" in line]
+    assert len(held) == 1 and "UAV(s) [0]" in held[0] and "start_wait_s 4 s" in held[0] and "UAV 0 at 0.0 m" in held[0]
+    assert "UAV 1 at" not in held[0]  # UAV 1 was airborne: not named
+    # On the ground and reporting landed, yet never booked landed: flying, not ready (unhealthy), held.
+    ground = [s for s in ordered if s.step < flown_at]
+    assert ground and all(s.uavs[0].status == UavStatus.FLYING and not s.uavs[0].healthy for s in ground)
+    assert all(s.uavs[0].position.z < 1.0 for s in ground)  # the world state shows the altitude it reports
+    assert all(s.uavs[1].healthy and s.uavs[1].position.z > 9.0 for s in ordered
+               if s.uavs[1].status == UavStatus.FLYING)
+    for step in range(min(flown_at, max(decisions) + 1)):
+        decision = {d.uav_id: d for d in decisions[step].decisions}[0]
+        assert decision.executed_action == Action.HOVER and decision.reason == "unhealthy", (step, decision)
+    # Flown, then brought home by the safety controller (it was not ready): landed after the mission's LAND.
+    landed_at = next(s.step for s in ordered if s.uavs[0].status == UavStatus.LANDED)
+    assert landed_at > flown_at and vehicle["land_requests"] >= 1
+    assert {d.uav_id: d for d in decisions[landed_at - 1].decisions}[0].executed_action == Action.LAND
+    assert "unplanned landing" not in log
+
+
 def test_bad_parameters_are_one_line_and_exit_code_2():
     from uav_harvest.ros.processes import node_executable
 

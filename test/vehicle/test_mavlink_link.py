@@ -164,6 +164,10 @@ def test_a_pilot_taking_over_ends_mission_control_and_the_vehicle_is_booked_once
     link.adapter.setpoint(300.0, 30.0, 10.0)  # the mission's setpoints no longer reach the vehicle
     link.run_until(lambda: link.adapter.landed)  # the pilot lands at the end of the window
     assert len(link.poses) == poses  # no pose once failed: the bridge's stale rule makes the UAV unhealthy
+    link.run_for(0.2)
+    unplanned = [text for level, text in link.adapter_log if "unplanned landing" in text]
+    assert unplanned == ["unplanned landing: on the ground without a land request from the mission; reason: pilot "
+                         "(pilot_takeover)"], link.adapter_log
     assert link.emulator.vehicle.position[1] == pytest.approx(0.0, abs=0.5)  # never flew east to 300 m
 
 
@@ -201,3 +205,52 @@ def test_an_adapter_that_stops_mid_flight_tells_the_px4_vehicle_to_land(link_fac
         link.emulator.tick()
         time.sleep(0.004)
     assert link.emulator.mode_name() == "AUTO.LAND"
+
+
+# --- issue 37: landed means landed after flying -----------------------------------------------------
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_vehicle_still_on_the_ground_is_never_landed_and_a_take_off_refused_for_now_is_tried_again(
+        link_factory, autopilot):
+    """slow_takeoff: the take-off is refused for now (PX4's OFFBOARD, ArduCopter's NAV_TAKEOFF answered
+    TEMPORARILY_REJECTED) for 3 s, and an armed vehicle's land detector flickers IN_AIR on the ground.
+    The old adapter booked such a vehicle landed at once: any refusal was a failure, and a failed vehicle
+    on the ground (``_on_ground() and phase == FAILED``) counted as landed; an IN_AIR landed state alone
+    counted as airborne. This one says landed at no point, tries again and flies."""
+    link = link_factory(autopilot, faults="slow_takeoff@0+3")
+    link.run_until(lambda: link.adapter.phase == Phase.READY and link.adapter.vehicle.extended_state_seen)
+    link.run_for(0.3)
+    assert not link.adapter.landed and link.adapter._on_ground()  # before any setpoint: on the ground, not landed
+    link.adapter.setpoint(240.0, 30.0, 10.0)
+    seen = {"landed": False, "refused_on_ground": False, "in_air_state_on_ground": False}
+
+    def watch() -> bool:
+        adapter, vehicle = link.adapter, link.emulator.vehicle
+        seen["landed"] |= adapter.landed
+        seen["refused_on_ground"] |= adapter.takeoff_retries > 0 and vehicle.on_ground and vehicle.position[2] == 0
+        seen["in_air_state_on_ground"] |= (adapter.vehicle.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+                                           and vehicle.on_ground)
+        return adapter.phase == Phase.FLYING
+
+    link.run_until(watch, timeout_s=30.0)
+    assert seen["refused_on_ground"] and not seen["landed"], (seen, link.adapter_log)
+    assert link.adapter.failure is None and link.adapter.takeoff_retries >= 1
+    assert seen["in_air_state_on_ground"] == (autopilot == "ardupilot")  # PX4 arms only once in OFFBOARD
+    refused = "MAV_CMD_DO_SET_MODE" if autopilot == "px4" else "MAV_CMD_NAV_TAKEOFF"
+    assert any(level == "warning" and text.startswith(f"{refused} refused for now") for level, text in
+               link.adapter_log), link.adapter_log
+    assert link.poses[-1].z > 9.0 and not link.adapter.landed
+    link.adapter.land()
+    link.run_until(lambda: link.adapter.phase == Phase.LANDED)
+    assert link.adapter.landed and not [text for _, text in link.adapter_log if "unplanned" in text]
+
+
+def test_a_take_off_refused_for_good_on_the_ground_fails_the_vehicle_but_never_books_it_landed(link_factory):
+    link = link_factory("ardupilot", faults="nack@0+30")  # armed; MAV_CMD_NAV_TAKEOFF denied
+    link.run_until(lambda: link.adapter.phase == Phase.READY)
+    link.adapter.setpoint(240.0, 30.0, 10.0)
+    link.run_until(lambda: link.adapter.phase == Phase.FAILED)
+    link.run_for(1.0)
+    assert link.adapter.failure == Failure.COMMAND_REFUSED and link.emulator.vehicle.on_ground
+    # The old rule (on the ground and failed) would say landed here; the mission never flew it.
+    assert link.adapter._on_ground() and link.adapter.phase == Phase.FAILED and not link.adapter.landed

@@ -11,8 +11,16 @@ per device it reads an optional DeviceReport. The logic is the core's
 * start: once every UAV has a valid pose (or after ``start_timeout_s``) and, with
   ``start_after_readers``, the graph has matched (:mod:`uav_harvest.ros.start_gate`), the mission starts
   with the UAVs' observed cells as start cells;
+* take-off: the mission's first world state (step 0) waits until every UAV is airborne at the mission
+  altitude (within ``altitude_tolerance_m``), its setpoint the start cell's centre at that altitude, for
+  at most ``start_wait_s``; a UAV still not airborne then is named and starts *not ready* (unhealthy in
+  the world state, so the safety controller holds it) until it is. Landed means landed after flying
+  (:class:`~uav_harvest.vehicle.telemetry.TakeoffBook`): an on-ground report counts only once the mission
+  has seen the UAV airborne, or after its own LAND; one while airborne without a LAND is an unplanned
+  landing, logged once with its reason;
 * a step: the safety controller's executed actions become setpoints (land: a land request); the step
-  ends when every active, healthy UAV is within ``arrival_tolerance_m`` of its target (after at least
+  ends when every active, healthy UAV is within ``arrival_tolerance_m`` of its target and at the mission
+  altitude (after at least
   ``min_step_s``) or at ``step_timeout_s``; then the poses are snapped to cells (with hysteresis) and
   the mission advances with the observed moves; an unhealthy UAV has not arrived, so it holds the step
   (in real time) until it recovers or the timeout;
@@ -50,6 +58,7 @@ from uav_harvest.vehicle.telemetry import (
     BatteryConversion,
     PoseMonitor,
     PoseSample,
+    TakeoffBook,
     TelemetryConfig,
     TelemetryMission,
     arrived,
@@ -59,6 +68,7 @@ from uav_harvest.vehicle.telemetry import (
     snap_cell,
     step_complete,
     telemetry_statuses,
+    unplanned_landing_reason,
 )
 
 DESCRIPTION = ("Flies the mission with real (or fake) vehicles in place of world_sim: poses and batteries in, "
@@ -76,7 +86,8 @@ class TelemetryBridge(Node):
             max_speed_mps=float(params["max_speed_mps"]), jump_slack_m=float(params["jump_slack_m"]),
             stale_after_s=float(params["stale_after_s"]), recover_after_s=float(params["recover_after_s"]),
             snap_hysteresis=float(params["snap_hysteresis"]),
-            arrival_tolerance_m=float(params["arrival_tolerance_m"]), min_step_s=float(params["min_step_s"]),
+            arrival_tolerance_m=float(params["arrival_tolerance_m"]),
+            altitude_tolerance_m=float(params["altitude_tolerance_m"]), min_step_s=float(params["min_step_s"]),
             step_timeout_s=float(params["step_timeout_s"]))
         try:
             self.config.check(self.grid_map.cell_size)
@@ -99,6 +110,7 @@ class TelemetryBridge(Node):
         self.monitors = [PoseMonitor(uav, self.grid_map, self.config) for uav in range(num_uavs)]
         self.battery_steps: list[int | None] = [None] * num_uavs
         self.landed_reported = np.zeros(num_uavs, dtype=bool)
+        self.takeoff = TakeoffBook(num_uavs, self.altitude, self.config.altitude_tolerance_m)
         # Went unhealthy since the last state: reported so even if it recovered within the step.
         self.failed_in_step = np.zeros(num_uavs, dtype=bool)
         self.device_reports: dict[int, float] = {}
@@ -117,7 +129,7 @@ class TelemetryBridge(Node):
         self.start_gate = world_start_gate(self.output.state_pub, decisions, int(params["start_after_readers"]),
                                            float(params["start_wait_s"]))
 
-        self.phase = "waiting"  # waiting (for telemetry) -> running -> finished
+        self.phase = "waiting"  # waiting (for telemetry) -> takeoff -> running -> finished
         self.mission_id = ""
         self.state_msg = None
         self.pending = None  # (requested, executed, reasons) [I] of the step being flown
@@ -125,6 +137,7 @@ class TelemetryBridge(Node):
         self.step_started = 0.0
         self.up_since = time.monotonic()
         self.mission_started = 0.0
+        self.takeoff_started = 0.0
         self.first_step_s = 0.0
         self.data_per_uav = np.zeros(num_uavs)
         self.replacements = np.zeros(num_uavs, dtype=np.int64)
@@ -141,7 +154,10 @@ class TelemetryBridge(Node):
     def _diagnostics(self) -> list:
         step = None if self.state_msg is None else int(self.state_msg.step)
         state = None if self.phase == "waiting" else self.mission.state
-        return [mission_status(self.mission_id, step, self.phase == "running", phase=self.phase),
+        waiting = (f"taking off: UAV(s) {self.takeoff.not_ready()} not yet airborne at {self.altitude:g} m"
+                   if self.phase == "takeoff" else "")
+        return [mission_status(self.mission_id, step, self.phase in ("takeoff", "running"), waiting=waiting,
+                               phase=self.phase),
                 *telemetry_statuses(self.monitors, state, time.monotonic())]
 
     def _wire_vehicles(self, num_uavs: int) -> None:
@@ -187,7 +203,11 @@ class TelemetryBridge(Node):
         position = message.pose.position
         sample = PoseSample(x=float(position.x), y=float(position.y), z=float(position.z),
                             stamp_s=stamp.sec + stamp.nanosec * 1e-9, received_s=time.monotonic())
-        self._health_event(self.monitors[uav].on_pose(sample))
+        monitor = self.monitors[uav]
+        self._health_event(monitor.on_pose(sample))
+        if (self.phase in ("takeoff", "running") and monitor.last_valid is sample
+                and self.takeoff.on_pose(uav, sample.z)):
+            self.get_logger().info(f"UAV {uav} airborne at {sample.z:.1f} m (mission altitude {self.altitude:g} m)")
         if self.phase == "running" and self.pending is not None:
             self._check_step()
 
@@ -202,7 +222,12 @@ class TelemetryBridge(Node):
         self.battery_steps[uav] = steps
 
     def _on_landed(self, uav: int, message) -> None:
-        self.landed_reported[uav] = bool(message.data)
+        on_ground = bool(message.data)
+        self.landed_reported[uav] = on_ground
+        if (self.phase == "running" and self.mission.state.uav_active[0, uav]
+                and self.takeoff.unplanned(uav, on_ground, bool(self.land_sent[uav]))):
+            self.get_logger().warning(f"UAV {uav}: unplanned landing: on the ground after flying, without a LAND "
+                                      f"from the mission; reason: {unplanned_landing_reason(self.monitors[uav])}")
 
     def _on_report(self, device: int, message) -> None:
         value = float(message.data_remaining)
@@ -231,9 +256,9 @@ class TelemetryBridge(Node):
     def _healthy(self) -> list[bool]:
         return [monitor.healthy for monitor in self.monitors]
 
-    def _position(self, uav: int) -> tuple[float, float] | None:
+    def _position(self, uav: int) -> tuple[float, float, float] | None:
         last = self.monitors[uav].last_valid
-        return None if last is None else (last.x, last.y)
+        return None if last is None else (last.x, last.y, last.z)
 
     # --- mission -------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -244,6 +269,8 @@ class TelemetryBridge(Node):
             posed = all(self._healthy()) or now - self.up_since >= float(self.params["start_timeout_s"])
             if posed and self.start_gate.open(self.get_logger().warning):
                 self._start_mission()
+        elif self.phase == "takeoff":
+            self._check_takeoff(now)
         elif self.phase == "running":
             if self.pending is not None:
                 self._check_step()
@@ -277,21 +304,47 @@ class TelemetryBridge(Node):
         self.mission.reset(scenario)
         self.output.publish_mission(self.grid_map, self.mission_id, scenario, altitude=self.altitude,
                                     policy=str(self.params["policy"]), package_version=uav_harvest.__version__)
-        self.phase = "running"
-        self.mission_started = time.monotonic()
+        self.phase = "takeoff"
+        self.mission_started = self.takeoff_started = time.monotonic()
         self.targets = self.mission.state.uav_cell[0].astype(np.int64).copy()
         self.get_logger().info(
             f"mission {self.mission_id} started: {scenario.num_uavs} UAVs at cells {start_cells.tolist()}, "
             f"{scenario.num_devices} devices, flight time {scenario.flight_time.tolist()}, "
-            f"data {float(scenario.device_data.sum()):.2f}")
+            f"data {float(scenario.device_data.sum()):.2f}; step 0 once every UAV is airborne at "
+            f"{self.altitude:g} m (at most {float(self.params['start_wait_s']):g} s)")
+        self._send_setpoints()
+        self._check_takeoff(self.takeoff_started)
+
+    def _check_takeoff(self, now: float) -> None:
+        """Step 0 once every UAV is airborne at the mission altitude with healthy telemetry, or at start_wait_s:
+        then those still not airborne are named and start not ready (never booked landed before they fly)."""
+        waiting = [uav for uav in range(len(self.monitors))
+                   if not (self.takeoff.airborne[uav] and self.monitors[uav].healthy)]
+        limit = float(self.params["start_wait_s"])
+        if waiting and now - self.takeoff_started < limit:
+            return
+        if waiting:
+            heights = ", ".join(f"UAV {uav} at " + ("no valid pose" if self.monitors[uav].last_valid is None
+                                                    else f"{self.monitors[uav].last_valid.z:.1f} m")
+                                for uav in waiting)
+            self.get_logger().warning(
+                f"mission {self.mission_id}: UAV(s) {waiting} not airborne at the mission altitude "
+                f"{self.altitude:g} m (+-{self.config.altitude_tolerance_m:g} m) with healthy telemetry within "
+                f"start_wait_s {limit:g} s ({heights}); step 0 starts with them not ready (unhealthy, held), "
+                f"never booked landed before they have flown")
+        self.phase = "running"
         self._publish_state()
 
     def _publish_state(self, done: bool | None = None) -> None:
         self.mission.limit_flight_time(self.battery_steps)
-        healthy = np.array(self._healthy()) & ~self.failed_in_step
+        # Not ready (never airborne at the mission altitude) is unhealthy too: the safety controller holds it.
+        healthy = np.array(self._healthy()) & ~self.failed_in_step & self.takeoff.airborne
         self.failed_in_step[:] = False
+        # The altitude each UAV's telemetry shows (a flying UAV without a valid pose: the mission altitude).
+        altitudes = [self.altitude if monitor.last_valid is None else float(monitor.last_valid.z)
+                     for monitor in self.monitors]
         self.state_msg = self.output.publish_state(self.mission.state, self.mission_id, self.grid_map.cell_size,
-                                                   altitude=self.altitude, done=done, healthy=healthy.tolist())
+                                                   altitude=altitudes, done=done, healthy=healthy.tolist())
 
     def _on_decisions(self, message) -> None:
         if (self.phase != "running" or message.mission_id != self.mission_id
@@ -323,7 +376,7 @@ class TelemetryBridge(Node):
             self.land_sent[uav] = True
 
     def _send_setpoints(self) -> None:
-        if self.phase != "running":
+        if self.phase not in ("takeoff", "running"):
             return
         active = self.mission.state.uav_active[0]
         stamp = self.get_clock().now().to_msg()
@@ -344,7 +397,8 @@ class TelemetryBridge(Node):
         waited = state.uav_active[0] & (executed != Action.LAND)
         healthy = self._healthy()
         arrivals = [healthy[uav] and arrived(self._position(uav), self.targets[uav], self.grid_map.cell_size,
-                                             self.config.arrival_tolerance_m) for uav in np.flatnonzero(waited)]
+                                             self.config.arrival_tolerance_m, self.altitude,
+                                             self.config.altitude_tolerance_m) for uav in np.flatnonzero(waited)]
         how = step_complete(time.monotonic() - self.step_started, arrivals, self.config)
         if how is not None:
             self._complete_step(how, np.flatnonzero(waited)[~np.array(arrivals, dtype=bool)].tolist()
@@ -366,8 +420,9 @@ class TelemetryBridge(Node):
                 observed[uav] = snap_cell(position[0], position[1], tuple(observed[uav]),
                                           self.grid_map.cell_size, self.config.snap_hysteresis)
         reports, self.device_reports = self.device_reports, {}
-        result = self.mission.advance(requested, executed, reasons, observed,
-                                      landed=self.landed_reported & state.uav_active[0], device_reports=reports)
+        # Landed means landed after flying: an on-ground report before the UAV was airborne is no landing.
+        landed = self.takeoff.booked_landed(self.landed_reported, self.land_sent) & state.uav_active[0]
+        result = self.mission.advance(requested, executed, reasons, observed, landed=landed, device_reports=reports)
         if before.step == 0:
             self.first_step_s = time.monotonic() - self.mission_started
         self.data_per_uav += result.collected[0]

@@ -60,12 +60,13 @@ def world_state_to_msg(
     mission_id: str,
     cell_size: float,
     *,
-    altitude: float = DEFAULT_ALTITUDE,
+    altitude: float | Sequence[float] = DEFAULT_ALTITUDE,
     done: bool | None = None,
     healthy: Sequence[bool] | None = None,
     stamp=None,
 ) -> WorldState:
-    """Row ``mission`` of ``state`` (only the UAVs/devices that exist) as a WorldState."""
+    """Row ``mission`` of ``state`` (only the UAVs/devices that exist) as a WorldState; ``altitude``: of every
+    flying UAV, or one per UAV (the telemetry bridge: what each UAV's telemetry shows)."""
     message = WorldState(mission_id=mission_id, step=int(state.step[mission]))
     _stamp_into(message.header, stamp)
     message.done = bool(state.done[mission]) if done is None else bool(done)
@@ -79,7 +80,8 @@ def world_state_to_msg(
                            healthy=True if healthy is None else bool(healthy[position]))
         uav_msg.position.x = float(x) * cell_size
         uav_msg.position.y = float(y) * cell_size
-        uav_msg.position.z = float(altitude) if status == UavStatus.FLYING else 0.0
+        flying_at = altitude if isinstance(altitude, (int, float)) else altitude[position]
+        uav_msg.position.z = float(flying_at) if status == UavStatus.FLYING else 0.0
         uavs.append(uav_msg)
     message.uavs = uavs
     cells, data_initial = state.device_cell[mission].tolist(), state.device_data_initial[mission].tolist()

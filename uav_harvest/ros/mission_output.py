@@ -98,7 +98,7 @@ class MissionOutput:
         mission_id: str,
         cell_size: float,
         *,
-        altitude: float,
+        altitude: float | Sequence[float],
         done: bool | None = None,
         healthy: Sequence[bool] | None = None,
         stamp=None,

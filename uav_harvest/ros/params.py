@@ -400,6 +400,14 @@ TELEMETRY_BRIDGE = (
         exclusive_minimum=True,
     ),
     ParamSpec(
+        "altitude_tolerance_m",
+        1.0,
+        "vertical distance to the mission altitude that counts as airborne at it: a UAV below has not arrived, "
+        "and one never seen there is not ready (held, never booked landed)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParamSpec(
         "min_step_s",
         2.0,
         "a step lasts at least this long (on real drones the time the channel model "
@@ -456,7 +464,7 @@ FAKE_VEHICLE = (
     ParamSpec("uav_id", -1, "the UAV this vehicle is; -1 = from the namespace /uav<i>", minimum=-1),
     ParamSpec("start_x", 0.0, "start position east (m, map frame); the vehicle starts hovering there"),
     ParamSpec("start_y", 0.0, "start position north (m, map frame)"),
-    ParamSpec("altitude", 10.0, "start altitude (m)", minimum=0.0),
+    ParamSpec("altitude", 10.0, "start altitude (m); 0 = on the ground, it takes off for the mission", minimum=0.0),
     ParamSpec("speed_mps", 5.0, "horizontal and climb speed towards the setpoint", minimum=0.0, exclusive_minimum=True),
     ParamSpec("lag_s", 0.0, "time constant of the first-order lag of the velocity (0 = none)", minimum=0.0),
     ParamSpec("descent_mps", 2.0, "landing descent speed", minimum=0.0, exclusive_minimum=True),

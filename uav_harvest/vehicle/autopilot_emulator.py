@@ -25,7 +25,15 @@ published MAVLink, PX4 and ArduPilot documentation, and keeps the rules an adapt
   the local NED origin is where the vehicle boots;
 * faults on request (``kind@start+duration`` seconds after the first arming): ``link_loss``
   (nothing in, nothing out), ``nack`` (every command answered ``MAV_RESULT_DENIED``), ``pilot``
-  (a pilot switches to POSCTL / LOITER and holds, then lands at the end of the window).
+  (a pilot switches to POSCTL / LOITER and holds, then lands at the end of the window);
+  ``slow_takeoff`` counts from the first take-off request instead (the first switch to OFFBOARD /
+  GUIDED or arming): a vehicle not yet ready to fly, as after a cold start while the estimator
+  settles and the motors spool up (PX4 ``COM_SPOOLUP_TIME``, ArduCopter ``MOT_SPOOL_TIME``). In
+  the window the step that would lift it off is answered ``MAV_RESULT_TEMPORARILY_REJECTED`` (the
+  MAVLink spec's "retrying later should work"): PX4's switch to OFFBOARD, ArduCopter's
+  ``MAV_CMD_NAV_TAKEOFF``; armed on the ground, its land detector flickers between ON_GROUND and
+  IN_AIR every ``LANDED_JITTER_S`` (ground contact at spool-up); after the window it climbs at half
+  ``climb_mps`` until it is ``SLOW_CLIMB_UP_TO_M`` up, then normally.
 """
 from __future__ import annotations
 
@@ -57,14 +65,19 @@ from uav_harvest.vehicle.mavlink_conventions import (
 )
 from uav_harvest.vehicle.mavlink_wire import mavlink
 
-EMULATOR_FAULT_KINDS = ("link_loss", "nack", "pilot")
+EMULATOR_FAULT_KINDS = ("link_loss", "nack", "pilot", "slow_takeoff")
+#: slow_takeoff: the land detector's flicker period on the ground, and the height of the slow first climb.
+LANDED_JITTER_S = 0.75  # not a multiple of the 2 Hz EXTENDED_SYS_STATE, so both states are seen
+SLOW_CLIMB_UP_TO_M = 3.0
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
 ON_GROUND_BELOW_M = 0.05
 
 
 def parse_emulator_faults(text: str, where: str = "--faults") -> tuple[Fault, ...]:
-    """``kind@start+duration[,...]`` of link_loss, nack and pilot, in seconds after the first arming."""
-    return parse_faults(text, where, kinds=EMULATOR_FAULT_KINDS, start=" (seconds after the first arming)")
+    """``kind@start+duration[,...]`` of link_loss, nack, pilot (seconds after the first arming) and slow_takeoff
+    (seconds after the first take-off request)."""
+    return parse_faults(text, where, kinds=EMULATOR_FAULT_KINDS,
+                        start=" (seconds after the first arming; slow_takeoff: after the first take-off request)")
 
 
 @dataclass(frozen=True)
@@ -133,6 +146,8 @@ class AutopilotEmulator:
         self.setpoints: deque[float] = deque(maxlen=8)  # arrival times of position setpoints
         self.last_setpoint: np.ndarray | None = None
         self.armed_at: float | None = None  # first arming: faults count from here
+        self.engaged_at: float | None = None  # first take-off request (mission-mode switch or arming): slow_takeoff
+        self.slow_climb = False  # after a slow_takeoff window: the first climb is slow
         self.hold_until: float | None = None  # PX4 offboard-loss failsafe: hold, then land
         self.disarm_at: float | None = None
         self.last_gcs_s: float | None = None
@@ -143,12 +158,26 @@ class AutopilotEmulator:
 
     # --- time and faults ---------------------------------------------------------------------
     def fault(self, kind: str, now: float) -> Fault | None:
-        if self.armed_at is None:
+        since = self.engaged_at if kind == "slow_takeoff" else self.armed_at
+        if since is None:
             return None
         for fault in self.config.faults:
-            if fault.kind == kind and fault.active(now - self.armed_at):
+            if fault.kind == kind and fault.active(now - since):
                 return fault
         return None
+
+    def _engaged(self, now: float) -> None:
+        """A take-off request came in: the slow_takeoff window counts from the first."""
+        if self.engaged_at is None:
+            self.engaged_at = now
+            self.slow_climb = any(fault.kind == "slow_takeoff" for fault in self.config.faults)
+
+    def _not_ready(self, what: str, now: float) -> bool:
+        """In a slow_takeoff window: ``what`` is refused for now (logged)."""
+        if self.fault("slow_takeoff", now) is None:
+            return False
+        self.log(f"{what} refused for now: not ready to take off (slow_takeoff)")
+        return True
 
     def _boot_ms(self, now: float) -> int:
         return int((now - self.boot_s) * 1000) & 0xFFFFFFFF
@@ -249,6 +278,10 @@ class AutopilotEmulator:
             main, sub = int(message.param2), int(message.param3)
             if main not in PX4_MAIN_MODES:
                 return mavlink.MAV_RESULT_DENIED
+            if main == PX4_MAIN_OFFBOARD:
+                self._engaged(now)
+                if self._not_ready("OFFBOARD", now):
+                    return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             if main == PX4_MAIN_OFFBOARD and not self._streaming(now):
                 self.log("OFFBOARD refused: no setpoint stream yet")
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -261,12 +294,15 @@ class AutopilotEmulator:
         mode = int(message.param2)
         if mode not in COPTER_MODES:
             return mavlink.MAV_RESULT_DENIED
+        if mode == COPTER_GUIDED:
+            self._engaged(now)
         self._set_mode(mode, "MAV_CMD_DO_SET_MODE")
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_arm(self, message, now: float) -> int:
         vehicle = self.vehicle
         if message.param1 >= 0.5:
+            self._engaged(now)
             if vehicle.armed:
                 return mavlink.MAV_RESULT_ACCEPTED
             if not vehicle.on_ground or self._landing_mode():
@@ -294,6 +330,8 @@ class AutopilotEmulator:
             return mavlink.MAV_RESULT_FAILED  # ArduCopter: not armed, already flying, or downwards
         if not self.px4 and self.custom_mode != COPTER_GUIDED:
             return mavlink.MAV_RESULT_FAILED
+        if self._not_ready("MAV_CMD_NAV_TAKEOFF", now):
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         if self.px4:
             self._set_mode(px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF), "MAV_CMD_NAV_TAKEOFF")
         vehicle.takeoff_alt = altitude
@@ -347,7 +385,13 @@ class AutopilotEmulator:
         horizontal = float(np.hypot(command[0], command[1]))
         if horizontal > config.speed_mps:
             command[:2] *= config.speed_mps / horizontal
-        command[2] = min(max(command[2], -config.climb_mps), config.descent_mps)
+        climb = config.climb_mps
+        if self.slow_climb:
+            if -vehicle.position[2] >= SLOW_CLIMB_UP_TO_M:
+                self.slow_climb = False
+            else:
+                climb *= 0.5  # a hesitant first climb after a slow_takeoff window
+        command[2] = min(max(command[2], -climb), config.descent_mps)
         if self._landing_mode():
             command[2] = config.descent_mps  # land modes descend at a constant speed down to the ground
         blend = 1.0 if config.lag_s == 0 else 1.0 - math.exp(-dt / config.lag_s)
@@ -369,9 +413,14 @@ class AutopilotEmulator:
             self.disarm_at = now + config.disarm_after_s
             self.log("landed")
 
-    def landed_state(self) -> int:
+    def landed_state(self, now: float | None = None) -> int:
         vehicle = self.vehicle
         if vehicle.on_ground:
+            now = self.clock() if now is None else now
+            if vehicle.armed and self.fault("slow_takeoff", now) is not None:
+                # Spool-up on the ground: the land detector flickers (ground contact), the vehicle does not fly.
+                flicker = int((now - self.engaged_at) / LANDED_JITTER_S) % 2 == 1
+                return mavlink.MAV_LANDED_STATE_IN_AIR if flicker else mavlink.MAV_LANDED_STATE_ON_GROUND
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self._landing_mode():
             return mavlink.MAV_LANDED_STATE_LANDING
@@ -403,7 +452,7 @@ class AutopilotEmulator:
                       else mavlink.MAV_BATTERY_CHARGE_STATE_OK)
             mav.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
                                     [millivolts] + [65535] * 9, -1, -1, -1, percent, 0, charge)
-            mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+            mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state(now))
 
 
 def run_emulator(emulator: AutopilotEmulator, should_stop: Callable[[], bool], period_s: float = 0.005) -> None:

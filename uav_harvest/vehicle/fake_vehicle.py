@@ -4,7 +4,10 @@ It follows position setpoints the way a multicopter in position mode does, simpl
 velocity points at the setpoint with at most ``speed_mps`` (never overshooting), the actual velocity
 follows it as a first-order lag with time constant ``lag_s``, a land request descends at
 ``descent_mps`` to the ground, where it is landed. The battery drains by ``drain_per_s`` (fraction of
-a full charge per second) while airborne. What it *reports* may differ from what it does: Gaussian
+a full charge per second) while airborne. A vehicle may also start on the ground (altitude 0): it
+reports itself on the ground, like a flight controller's landed state, and takes off towards its
+first setpoint; the telemetry bridge books it landed only after it has flown (never at its start).
+What it *reports* may differ from what it does: Gaussian
 position noise (``noise_m``, seeded) and scheduled telemetry faults (:class:`Fault`):
 
 * ``dropout``: nothing is published;
@@ -159,6 +162,11 @@ class FakeVehicle:
             self.velocity = np.zeros(3)
             self.landed = True
 
+    @property
+    def on_ground(self) -> bool:
+        """What its landed state reports: landed, or still on the ground before its take-off."""
+        return self.landed or float(self.position[2]) <= LANDED_BELOW_M
+
     def active_fault(self, now_s: float) -> str | None:
         if self.started_s is None:
             return None
@@ -186,7 +194,7 @@ class FakeVehicle:
             reported = (*OFF_MAP_POSITION, float(position[2]))
         else:
             reported = (float(position[0]), float(position[1]), float(position[2]))
-        telemetry = Telemetry(position=reported, stamp_s=now_s, battery=self.battery, landed=self.landed)
+        telemetry = Telemetry(position=reported, stamp_s=now_s, battery=self.battery, landed=self.on_ground)
         if reported is not None:
             self._last_report = telemetry
         return telemetry

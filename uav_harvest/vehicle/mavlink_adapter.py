@@ -12,6 +12,16 @@ One :class:`MavlinkAdapter` drives one vehicle (PX4 or ArduPilot, real or SITL o
   on ArduPilot sends ``MAV_CMD_NAV_TAKEOFF``; once at altitude it flies the bridge's setpoints. The
   stream (``setpoint_rate_hz`` >= 2 Hz) never pauses while the vehicle flies under mission control;
 * **land**: ``MAV_CMD_NAV_LAND``; the vehicle reports landed once ``EXTENDED_SYS_STATE`` says on ground;
+* **landed means landed after flying**: :attr:`MavlinkAdapter.landed` is true only once the vehicle
+  was airborne (more than ``AIRBORNE_ABOVE_M`` above its EKF origin, or at the take-off altitude)
+  and is on the ground again, or after the mission's own land request. A vehicle on the ground before
+  its take-off, or after a take-off refused on the ground, is not landed. An on-ground report after
+  airborne without a land request is an unplanned landing, logged once with its reason (``failsafe``,
+  ``pilot`` or ``link``);
+* **a take-off refused for now** (``MAV_RESULT_TEMPORARILY_REJECTED`` of the mode switch, the arming
+  or the take-off while the vehicle is on the ground: per the MAVLink spec "retrying later should
+  work", e.g. PX4 refusing OFFBOARD while the setpoint stream is not yet seen) is tried again: the
+  adapter streams setpoints for ``stream_before_s`` once more and repeats the sequence;
 * every command's ``COMMAND_ACK`` is checked (resent after ``command_timeout_s``, at most
   ``command_retries`` times); a GCS ``HEARTBEAT`` goes out at ``heartbeat_rate_hz``;
 * **failures** end mission control of the vehicle for good, each reported once as a
@@ -20,7 +30,7 @@ One :class:`MavlinkAdapter` drives one vehicle (PX4 or ArduPilot, real or SITL o
   over: the adapter never fights it), the low-battery failsafe. The adapter then stops sending
   setpoints and stops reporting poses, so the bridge's own rules (stale telemetry) make the UAV
   unhealthy in the mission; it keeps the GCS heartbeat, the battery and the landed state, so a
-  vehicle that comes down is booked as landed.
+  vehicle that comes down after flying is booked as landed.
 """
 from __future__ import annotations
 
@@ -30,13 +40,27 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
-from uav_harvest.vehicle.mavlink_conventions import ModeConvention, Origin, convention_for
+from uav_harvest.vehicle.mavlink_conventions import ModeConvention, Origin, convention_for, px4_modes
 from uav_harvest.vehicle.mavlink_wire import POSITION_ONLY_TYPEMASK, command_name, mavlink, result_name
 
 ODOMETRY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
 #: Telemetry asked for with MAV_CMD_SET_MESSAGE_INTERVAL once connected: (message id, rate Hz).
 STREAMS = ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20.0), (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0))
+#: Height above the EKF origin (m) from which a vehicle counts as airborne: a hop at lift-off is not a flight.
+AIRBORNE_ABOVE_M = 1.0
+
+#: Modes a pilot flies (stick input); the others (PX4 AUTO.*, ArduCopter RTL, LAND, BRAKE, ...) are the
+#: autopilot's own, the modes its failsafes switch to.
+PX4_PILOT_MAIN_MODES = frozenset({1, 2, 3, 5, 7, 8})  # MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED, RATTITUDE
+COPTER_PILOT_MODES = frozenset({0, 1, 2, 5, 16})  # STABILIZE, ACRO, ALT_HOLD, LOITER, POSHOLD
+
+
+def pilot_mode(convention: ModeConvention, custom_mode: int) -> bool:
+    """``custom_mode`` is a mode a pilot flies (so leaving the mission mode for it was a pilot's doing)."""
+    if convention.name == "px4":
+        return px4_modes(custom_mode)[0] in PX4_PILOT_MAIN_MODES
+    return int(custom_mode) in COPTER_PILOT_MODES
 
 
 class Failure(str, Enum):  # noqa: UP042  (str() and logs keep the Enum form)
@@ -122,7 +146,8 @@ class _VehicleState:
     landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
     pending_pose: Pose | None = None
     mode_confirmed: bool = False  # a heartbeat showed the mission mode after the switch
-    airborne_seen: bool = False
+    airborne_seen: bool = False  # above AIRBORNE_ABOVE_M or at the take-off altitude: it has flown
+    taken_mode: int | None = None  # the custom mode the vehicle left the mission mode for (a pilot's or a failsafe's)
     extended_state_seen: bool = False  # else the landed state is inferred from arming (disarmed: on the ground)
 
 
@@ -148,6 +173,8 @@ class MavlinkAdapter:
         self._next_heartbeat = 0.0
         self._next_setpoint = 0.0
         self._link_lost_logged = False
+        self.unplanned_landing: str | None = None  # its reason, once logged
+        self.takeoff_retries = 0
 
     # --- inputs from the bridge ----------------------------------------------------------------
     def setpoint(self, x: float, y: float, z: float) -> None:
@@ -172,9 +199,10 @@ class MavlinkAdapter:
 
     @property
     def landed(self) -> bool:
-        """On the ground after a flight (or after a failure): the mission books the UAV as landed.
-        Before its take-off a vehicle on the ground is not "landed": the mission has not flown it yet."""
-        return self._on_ground() and (self.vehicle.airborne_seen or self.phase == Phase.FAILED)
+        """On the ground after a flight, or after the mission's land request: the mission books the UAV as
+        landed. A vehicle on the ground before its take-off, or after a take-off refused (failed) on the
+        ground, is not "landed": the mission has not flown it."""
+        return self._on_ground() and (self.vehicle.airborne_seen or self.land_requested)
 
     def _on_ground(self) -> bool:
         vehicle = self.vehicle
@@ -194,6 +222,7 @@ class MavlinkAdapter:
         self._check_link(now)
         self._check_commands(now)
         self._advance(now)
+        self._check_unplanned_landing()
         self._send_due(now)
 
     def _set_phase(self, phase: Phase, now: float) -> None:
@@ -243,8 +272,6 @@ class MavlinkAdapter:
                 vehicle.battery = message.battery_remaining / 100.0
         elif kind == "EXTENDED_SYS_STATE":
             vehicle.landed_state, vehicle.extended_state_seen = int(message.landed_state), True
-            if vehicle.landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_LANDING):
-                vehicle.airborne_seen = True
         elif kind == "COMMAND_ACK":
             self._on_ack(message)
 
@@ -287,12 +314,17 @@ class MavlinkAdapter:
             else:
                 self.fail(Failure.MODE_TAKEN, f"the vehicle left {vehicle.convention.mission_mode_name} for {mode} "
                                               "(a pilot or a failsafe took over)")
+            vehicle.taken_mode = vehicle.custom_mode
 
     def _on_position(self, ned: tuple[float, float, float], stamp_s: float) -> None:
         if not all(math.isfinite(float(v)) for v in ned):
             return
         self.vehicle.position_ned = (float(ned[0]), float(ned[1]), float(ned[2]))
         x, y, z = self.config.origin.enu_from_ned(*self.vehicle.position_ned)
+        at_takeoff_altitude = (self.takeoff_point is not None
+                               and z >= self.takeoff_point[2] - self.config.takeoff_tolerance_m)
+        if (-self.vehicle.position_ned[2] > AIRBORNE_ABOVE_M or at_takeoff_altitude) and not self._on_ground():
+            self.vehicle.airborne_seen = True  # up there, and its landed state no longer says on the ground
         self.vehicle.pending_pose = Pose(x, y, z, max(float(stamp_s), 0.0))
 
     def _on_ack(self, message) -> None:
@@ -305,6 +337,9 @@ class MavlinkAdapter:
         del self.pending[pending.command]
         if message.result == mavlink.MAV_RESULT_ACCEPTED:
             pending.then()
+        elif (message.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and pending.required
+              and self.phase in (Phase.SWITCHING, Phase.ARMING, Phase.TAKEOFF) and not self.vehicle.airborne_seen):
+            self._retry_takeoff(pending)
         elif pending.required:
             self.fail(Failure.COMMAND_REFUSED,
                       f"{command_name(pending.command)} refused: {result_name(message.result)}")
@@ -312,6 +347,33 @@ class MavlinkAdapter:
             self.log("warning", f"{command_name(pending.command)} {pending.params[:1]} refused: "
                                 f"{result_name(message.result)} (optional)")
             pending.then()
+
+    def _retry_takeoff(self, pending: _Pending) -> None:
+        """A take-off step refused for now on the ground (MAVLink: retrying later should work): stream the
+        take-off setpoint again for stream_before_s, then repeat mode switch, arming and take-off."""
+        self.takeoff_retries += 1
+        self.pending.pop(mavlink.MAV_CMD_NAV_TAKEOFF, None)
+        self.log("warning", f"{command_name(pending.command)} refused for now "
+                            f"({result_name(mavlink.MAV_RESULT_TEMPORARILY_REJECTED)}) on the ground: the vehicle is "
+                            f"not ready to take off; trying again after {self.config.stream_before_s:g} s of setpoints "
+                            f"(try {self.takeoff_retries + 1})")
+        self._set_phase(Phase.STREAMING, self.clock())
+
+    def _check_unplanned_landing(self) -> None:
+        """On the ground after flying without the mission's land request: logged once, with its reason."""
+        if self.unplanned_landing is not None or self.land_requested or not self.landed:
+            return
+        vehicle = self.vehicle
+        if self.failure == Failure.LINK_LOST:
+            reason = "link"
+        elif self.failure == Failure.MODE_TAKEN and vehicle.taken_mode is not None and vehicle.convention is not None:
+            reason = "pilot" if pilot_mode(vehicle.convention, vehicle.taken_mode) else "failsafe"
+        else:
+            reason = "failsafe"  # the low-battery failsafe, or the autopilot landed in the mission mode
+        self.unplanned_landing = reason
+        cause = f" ({self.failure.value})" if self.failure is not None else ""
+        self.log("warning", f"unplanned landing: on the ground without a land request from the mission; "
+                            f"reason: {reason}{cause}")
 
     def _request_streams(self, streams: list[tuple[int, float]]) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL for each stream, one after the other's ACK (optional: a refusal warns)."""
@@ -403,7 +465,8 @@ class MavlinkAdapter:
     def _armed(self) -> None:
         vehicle = self.vehicle
         self._set_phase(Phase.TAKEOFF, self.clock())
-        airborne = vehicle.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR  # e.g. handed over by a pilot
+        # Already flying, e.g. handed over by a pilot (a land detector's IN_AIR at lift-off alone is no flight).
+        airborne = vehicle.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR and vehicle.airborne_seen
         if vehicle.convention.needs_takeoff_command and not airborne:
             ground = self.config.origin.enu_from_ned(*vehicle.position_ned)[2]
             self._command(mavlink.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan,

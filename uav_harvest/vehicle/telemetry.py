@@ -13,8 +13,13 @@ same :class:`~uav_harvest.sim.world.World` as world_sim, but the UAVs' cells com
 * **battery** (:class:`BatteryConversion`): a battery fraction becomes flight time in mission steps;
   the state's flight time is the smaller of the mission's own count-down and the battery's;
 * **steps** (:func:`step_complete`): a step ends once every active, healthy UAV is within
-  ``arrival_tolerance_m`` of its target cell centre (and ``min_step_s`` has passed), or at
-  ``step_timeout_s``;
+  ``arrival_tolerance_m`` of its target cell centre and within ``altitude_tolerance_m`` of the
+  mission altitude (a UAV still on the ground has not arrived anywhere), and ``min_step_s`` has
+  passed, or at ``step_timeout_s``;
+* **take-off** (:class:`TakeoffBook`): a vehicle counts as landed only after the mission has seen it
+  airborne at the mission altitude and then on the ground, or after the mission's own LAND; a vehicle
+  that reports itself on the ground before that is not ready, never landed. An on-ground report while
+  airborne without a LAND is an unplanned landing, reported once;
 * **data** (:class:`TelemetryMission`): a device's own report of its remaining data is used where
   there is one; otherwise the data collected is an *estimate*: the simulator's channel model (same
   LoS table, path loss and counter-based fading keyed by the mission seed and step) evaluated along
@@ -66,6 +71,7 @@ class TelemetryConfig:
     recover_after_s: float = 0.5  # valid poses needed for this long before an unhealthy UAV is healthy again
     snap_hysteresis: float = 0.2  # fraction of a cell (0 = plain nearest cell)
     arrival_tolerance_m: float = 2.0  # horizontal distance to the target centre that counts as arrived
+    altitude_tolerance_m: float = 1.0  # vertical distance to the mission altitude that counts as airborne at it
     min_step_s: float = 0.0  # a step lasts at least this long (real drones: the step duration)
     step_timeout_s: float = 5.0  # a step ends at the latest after this long
 
@@ -78,6 +84,8 @@ class TelemetryConfig:
             # An arrived UAV must also snap to its target, or a completed step would not move it.
             raise ValueError(f"arrival_tolerance_m must be > 0 and < (0.5 - snap_hysteresis) * cell_size = "
                              f"{snap_radius:g} m, got {self.arrival_tolerance_m:g}")
+        if not self.altitude_tolerance_m > 0.0:
+            raise ValueError(f"altitude_tolerance_m must be > 0, got {self.altitude_tolerance_m:g}")
         if self.step_timeout_s < self.min_step_s:
             raise ValueError(f"step_timeout_s ({self.step_timeout_s:g}) must be >= min_step_s ({self.min_step_s:g})")
 
@@ -263,14 +271,22 @@ def battery_fraction(percentage: float, charge: float = math.nan, capacity: floa
 # --- steps ---------------------------------------------------------------------------------------
 
 
+def at_altitude(z: float, altitude_m: float, tolerance_m: float) -> bool:
+    """Within ``tolerance_m`` of the mission altitude ``altitude_m`` (airborne where the mission flies)."""
+    return math.isfinite(z) and abs(z - altitude_m) <= tolerance_m
+
+
 def arrived(
-    position_xy: Sequence[float] | None, target_cell: Sequence[int], cell_size: float, tolerance_m: float
+    position: Sequence[float] | None, target_cell: Sequence[int], cell_size: float, tolerance_m: float,
+    altitude_m: float, altitude_tolerance_m: float,
 ) -> bool:
-    """Horizontally within ``tolerance_m`` of the target cell's centre (None: no valid pose)."""
-    if position_xy is None:
+    """``position`` (x, y, z) is within ``tolerance_m`` of the target cell's centre horizontally and within
+    ``altitude_tolerance_m`` of the mission altitude (a UAV on the ground has not arrived; None: no valid pose)."""
+    if position is None:
         return False
     cx, cy = cell_centre(target_cell, cell_size)
-    return math.hypot(position_xy[0] - cx, position_xy[1] - cy) <= tolerance_m
+    return (math.hypot(position[0] - cx, position[1] - cy) <= tolerance_m
+            and at_altitude(position[2], altitude_m, altitude_tolerance_m))
 
 
 def step_complete(elapsed_s: float, arrivals: Sequence[bool], config: TelemetryConfig) -> str | None:
@@ -280,6 +296,56 @@ def step_complete(elapsed_s: float, arrivals: Sequence[bool], config: TelemetryC
     if elapsed_s >= config.min_step_s and all(arrivals):
         return "arrived"
     return None
+
+
+# --- take-off and landing -----------------------------------------------------------------------
+
+class TakeoffBook:
+    """Which UAVs the mission has seen airborne at its altitude, so which on-ground reports it books.
+
+    A vehicle counts as landed only after the mission has seen it airborne (a valid pose within
+    ``tolerance_m`` of ``altitude_m``) and then on the ground, or after the mission's own LAND. Until
+    it has been airborne a UAV is not *ready*: the bridge holds the start for it and flags it, and
+    its on-ground reports are not landings. An on-ground report after airborne without a LAND is an
+    *unplanned* landing, each reported once (:meth:`unplanned`).
+    """
+
+    def __init__(self, num_uavs: int, altitude_m: float, tolerance_m: float) -> None:
+        self.altitude_m = float(altitude_m)
+        self.tolerance_m = float(tolerance_m)
+        self.airborne = np.zeros(num_uavs, dtype=bool)
+        self.unplanned_reported = np.zeros(num_uavs, dtype=bool)
+
+    def on_pose(self, uav: int, z: float) -> bool:
+        """A valid pose of ``uav`` at altitude ``z`` m; True the first time it shows the UAV airborne."""
+        if self.airborne[uav] or not at_altitude(z, self.altitude_m, self.tolerance_m):
+            return False
+        self.airborne[uav] = True
+        return True
+
+    def not_ready(self) -> list[int]:
+        """UAVs never seen airborne at the mission altitude."""
+        return np.flatnonzero(~self.airborne).tolist()
+
+    def booked_landed(self, on_ground: np.ndarray, land_sent: np.ndarray) -> np.ndarray:
+        """bool [I]: the on-ground reports the mission books as landed (after airborne, or after its LAND)."""
+        return np.asarray(on_ground, dtype=bool) & (self.airborne | np.asarray(land_sent, dtype=bool))
+
+    def unplanned(self, uav: int, on_ground: bool, land_sent: bool) -> bool:
+        """True once for a UAV that reports the ground after it was airborne, with no LAND from the mission."""
+        if not on_ground or land_sent or not self.airborne[uav] or self.unplanned_reported[uav]:
+            return False
+        self.unplanned_reported[uav] = True
+        return True
+
+
+def unplanned_landing_reason(monitor: PoseMonitor) -> str:
+    """Why a UAV came down unplanned, as far as its telemetry tells (the vehicle's own log says more)."""
+    if not monitor.healthy and monitor.reason == HealthReason.STALE:
+        return "link (its telemetry is stale)"
+    if not monitor.healthy and monitor.reason is not None:
+        return f"telemetry {monitor.reason.value}"
+    return "failsafe or pilot (the vehicle reports it is on the ground)"
 
 
 # --- mission bookkeeping --------------------------------------------------------------------------
