@@ -21,7 +21,7 @@ from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, Action
-from uav_harvest.sim.world import World, WorldConfig, mission_metrics
+from uav_harvest.sim.world import StepResult, World, WorldConfig, mission_metrics
 
 AGENT_PREFIX = "uav_"
 
@@ -138,7 +138,7 @@ class UavHarvestParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._action_space = spaces.Discrete(NUM_ACTIONS)
         self._episode_rng = np.random.default_rng()
-        self.last_step = None
+        self.last_step: StepResult | None = None
 
     @functools.cache  # noqa: B019  (PettingZoo's documented idiom: one space object per agent)
     def observation_space(self, agent: str) -> spaces.Space:

@@ -13,6 +13,7 @@ from uav_harvest.files import atomic_write
 from uav_harvest.policy import (
     MAX_SHIPPED_BYTES,
     DqnPolicy,
+    Policy,
     baseline_policy,
     load_policy_file,
     load_policy_spec,
@@ -79,7 +80,9 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
             "a shipped policy may take"
         )
     results = {}
-    flown = ((load_policy_file(target, grid_map), return_reserve), (baseline_policy("greedy", grid_map), None))
+    flown: tuple[tuple[Policy, int | None], ...] = (
+        (load_policy_file(target, grid_map), return_reserve), (baseline_policy("greedy", grid_map), None)
+    )
     for label, (candidate, reserve) in zip(("evaluation", "greedy_evaluation"), flown):
         summary = evaluate_policy(
             grid_map,

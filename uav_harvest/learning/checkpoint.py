@@ -24,7 +24,7 @@ import re
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -32,6 +32,7 @@ import torch
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
 from uav_harvest.learning.config import LearningConfig, ObservationConfig, learning_config_from_dict
+from uav_harvest.learning.fit import state_dict_mismatch
 from uav_harvest.learning.observation import map_global_pool, scalar_observation_size
 from uav_harvest.sim.maps import GridMap
 
@@ -157,7 +158,7 @@ def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, o
 
     from safetensors.torch import save_file  # deferred: safetensors
 
-    from uav_harvest.learning.model import ScalarQNetwork  # deferred: torch
+    from uav_harvest.learning.model import QNetwork, ScalarQNetwork  # deferred: torch
 
     observation_dict = asdict(observation)
     metadata = {
@@ -186,10 +187,11 @@ def save_policy(path: str | Path, network: torch.nn.Module, grid_map: GridMap, o
                          "scalar_inputs": str(network.inputs)})
     else:
         # Resolved against the map, so the file stands on its own.
+        maps_network = cast(QNetwork, network)
         observation_dict["global_pool"] = map_global_pool(grid_map, observation)
-        observation_dict["local_size"] = int(network.local_size)
-        metadata.update({"global_shape": json.dumps(list(network.global_shape)),
-                         "local_size": str(network.local_size)})
+        observation_dict["local_size"] = int(maps_network.local_size)
+        metadata.update({"global_shape": json.dumps(list(maps_network.global_shape)),
+                         "local_size": str(maps_network.local_size)})
     metadata["observation"] = json.dumps(observation_dict)
     tensors = {name: tensor.detach().cpu().contiguous() for name, tensor in network.state_dict().items()}
     atomic_write(path, lambda temporary: save_file(tensors, str(temporary), metadata=metadata), parents=True)
@@ -235,17 +237,18 @@ def load_policy(path: str | Path, grid_map: GridMap | None = None, kind: str | N
                               local_size=None, observation=observation, max_uavs=int(metadata["max_uavs"]),
                               max_devices=int(metadata["max_devices"]), return_reserve=return_reserve,
                               averaged_from=averaged_from)
-            network = ScalarQNetwork(int(metadata["scalar_inputs"]), observation.scalar_hidden,
-                                     observation.scalar_hidden_layers)
+            network: torch.nn.Module = ScalarQNetwork(int(metadata["scalar_inputs"]), observation.scalar_hidden,
+                                                      observation.scalar_hidden_layers)
         else:
+            global_shape, local_size = tuple(json.loads(metadata["global_shape"])), int(metadata["local_size"])
             info = PolicyInfo(map_name=metadata["map_name"], map_hash=metadata["map_hash"],
-                              global_shape=tuple(json.loads(metadata["global_shape"])),
-                              local_size=int(metadata["local_size"]), observation=observation,
+                              global_shape=global_shape, local_size=local_size, observation=observation,
                               return_reserve=return_reserve, averaged_from=averaged_from)
-            network = QNetwork(info.global_shape, info.local_size, scalar_inputs=3 if observation.battery_inputs else 1)
+            network = QNetwork(global_shape, local_size, scalar_inputs=3 if observation.battery_inputs else 1)
         network.load_state_dict(tensors)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
-        raise UserInputError(f"{path}: policy file is incomplete or does not fit the network ({error})") from None
+        raise UserInputError(f"{path}: policy file is incomplete or does not fit the network "
+                             f"({state_dict_mismatch(error)})") from None
     if grid_map is not None:
         check_map(path, info.map_name, info.map_hash, grid_map)
     network.eval()

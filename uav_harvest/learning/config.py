@@ -323,7 +323,7 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
     """Check ``value`` against the annotation ``hint`` (bool, int, float, str Literal, Optional, dataclass)."""
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return _build(hint, value, prefix=f"{key}.")
     if origin in (typing.Union, types.UnionType) and type(None) in args:
         if value is None:

@@ -163,8 +163,8 @@ class DDQNAgent:
     def soft_update_target(self) -> None:
         """theta_bar <- (1 - tau) theta_bar + tau theta (eq:soft_update)."""
         with torch.no_grad():
-            target = [p for p in self.target.parameters()]
-            online = [p for p in self.online.parameters()]
+            target: list[torch.Tensor] = [p for p in self.target.parameters()]
+            online: list[torch.Tensor] = [p for p in self.online.parameters()]
             torch._foreach_lerp_(target, online, self.config.target_update_tau)
 
     # --- checkpoints --------------------------------------------------------------------------

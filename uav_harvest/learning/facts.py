@@ -2,6 +2,8 @@
 variants (``uav-harvest model info`` and the evaluation report)."""
 from __future__ import annotations
 
+from typing import cast
+
 from uav_harvest.sim.maps import load_map
 
 VARIANT_LABELS = {
@@ -23,6 +25,7 @@ def model_info(map_name_or_path: str) -> dict:
 
     from uav_harvest.learning.model import (  # deferred: torch
         PAPER_MFLOPS,
+        QNetwork,
         count_parameters,
         inference_flops,
         table2_variants,
@@ -35,7 +38,7 @@ def model_info(map_name_or_path: str) -> dict:
         "map": grid_map.name,
         "global_pool": grid_map.global_pool,
         "local_size": grid_map.local_size,
-        "global_shape": list(variants["global_local"].global_shape),
+        "global_shape": list(cast(QNetwork, variants["global_local"]).global_shape),
         "parameters": count_parameters(variants["global_local"]),
         "parameters_by_variant": {name: count_parameters(module) for name, module in variants.items()},
         "mflops": {name: inference_flops(module, module.example_inputs()) / 1e6 for name, module in variants.items()},

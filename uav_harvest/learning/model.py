@@ -158,7 +158,9 @@ def inference_flops(module: nn.Module, inputs: Sequence[torch.Tensor]) -> int:
     return int(counter.get_total_flops())
 
 
-def table2_variants(map_shape: Sequence[int], global_pool: int, local_size: int = 17) -> dict[str, nn.Module]:
+def table2_variants(
+    map_shape: Sequence[int], global_pool: int, local_size: int = 17
+) -> dict[str, QNetwork | SingleMapQNetwork]:
     """The three map-processing variants of the paper's Table 2, keyed none / centered / global_local."""
     centered = tuple(2 * int(side) - 1 for side in map_shape)
     return {

@@ -61,9 +61,9 @@ class NStepReturns:
             stream.append((int(serials[row]), 1))
             self.pending[key] = stream
         if extended:
-            rows = np.asarray(rows, dtype=np.int64)
+            completed = np.asarray(rows, dtype=np.int64)
             self.memory.extend(np.asarray(extended, dtype=np.int64), np.asarray(extra), next_state,
-                               agents[rows, 0], terminal[rows])
+                               agents[completed, 0], terminal[completed])
         while len(self.pending) > MAX_STREAMS:
             self.pending.popitem(last=False)
 

@@ -88,6 +88,7 @@ def flown_return_reserve(policy, requested: int | None) -> int | None:
 def baseline_policy(name: str, grid_map: GridMap, los_table: np.ndarray | None = None, seed: int = 0) -> BaselinePolicy:
     """``greedy``, ``greedy-los``, ``greedy-rollout`` or ``random`` (seeded) as a :class:`Policy`."""
 
+    baseline: GreedyBaseline | LosGreedyBaseline | GreedyRollout | RandomBaseline
     if name == "greedy":
         baseline = GreedyBaseline(grid_map)
     elif name == "greedy-los":

@@ -9,6 +9,8 @@ flown by that float32 model) and falls back to fp32 below ``MIN_ACTION_AGREEMENT
 """
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from uav_harvest.learning.observation import observation_encoder
@@ -68,7 +70,7 @@ class OnnxDqnPolicy:
         if len(agents) <= SMALL_BATCH_AGENTS:
             return self.small_batch.q_values(*observation.to_numpy())
         if self._large_batch is None:  # built on first use: a node (one agent) never needs it
-            self._large_batch = CpuPolicy(self._model, "fp32", self._threads)
+            self._large_batch = CpuPolicy(cast(bytes, self._model), "fp32", self._threads)  # kept until now
             self._model = None
         return self._large_batch.q_values(*observation.to_numpy())
 

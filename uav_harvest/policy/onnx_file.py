@@ -20,6 +20,7 @@ import os
 import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
@@ -106,13 +107,13 @@ def _parse_info(metadata: dict[str, str], where: str) -> OnnxPolicyInfo:
         if return_reserve is not None and return_reserve < 0:
             raise ValueError(f"return_reserve {return_reserve} is negative")
         averaged_from = tuple(str(name) for name in json.loads(metadata.get("averaged_from", "[]")))
-        common = dict(map_name=metadata["map_name"], map_hash=metadata["map_hash"], observation=observation,
-                      return_reserve=return_reserve, averaged_from=averaged_from,
-                      weights_sha256=metadata.get("weights_sha256", ""))
+        common: dict[str, Any] = dict(map_name=metadata["map_name"], map_hash=metadata["map_hash"],
+                                      observation=observation, return_reserve=return_reserve,
+                                      averaged_from=averaged_from, weights_sha256=metadata.get("weights_sha256", ""))
         if observation.kind == "scalar":
             return OnnxPolicyInfo(global_shape=None, local_size=None, max_uavs=int(metadata["max_uavs"]),
                                   max_devices=int(metadata["max_devices"]), **common)
-        shape = tuple(int(value) for value in json.loads(metadata["global_shape"]))
+        shape: tuple[Any, ...] = tuple(int(value) for value in json.loads(metadata["global_shape"]))
         return OnnxPolicyInfo(global_shape=shape, local_size=int(metadata["local_size"]), **common)
     except (KeyError, TypeError, ValueError) as error:
         raise UserInputError(f"{where}: ONNX policy metadata is incomplete ({error})") from None

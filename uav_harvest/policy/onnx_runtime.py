@@ -8,11 +8,11 @@ import io
 import logging
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -235,14 +235,15 @@ def export_onnx(network: nn.Module) -> bytes:
 
     # A copy: eval() and cpu() act in place, and the network may be a learner's live one.
     network = copy.deepcopy(network).cpu().eval()
-    inputs = network.example_inputs(1)
+    example_inputs = cast("Callable[[int], tuple[torch.Tensor, ...]]", network.example_inputs)
+    inputs = example_inputs(1)
     names = [f"input{index}" for index in range(len(inputs))]
     buffer = io.BytesIO()
     # The TorchScript-based exporter: the default (dynamo) one needs onnxscript and is slower to run.
     # Both warn about deprecations of torch that do not concern an export of plain convolutions.
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
-        torch.onnx.export(network, inputs, buffer, dynamo=False, opset_version=ONNX_OPSET,
+        torch.onnx.export(network, inputs, buffer, dynamo=False,  # type: ignore[arg-type]  # it writes to file objects too opset_version=ONNX_OPSET,
                           input_names=names, output_names=["q_values"],
                           dynamic_axes={name: {0: "agents"} for name in (*names, "q_values")})
     return buffer.getvalue()

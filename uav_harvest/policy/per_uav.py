@@ -72,8 +72,11 @@ class UavPolicy(Protocol):
     """What a kind implements; ``decide`` gets the mission as a one-mission MissionBatch."""
 
     kind: str
-    #: Version of the weights (0 for baselines); sent with every request.
-    version: int
+
+    @property
+    def version(self) -> int:
+        """Version of the weights (0 for baselines); sent with every request."""
+        ...
 
     @property
     def ready(self) -> bool:
@@ -132,6 +135,7 @@ class GreedyUavPolicy(_Baseline):
         self.policy = self._policies[description.map_hash]
 
     def decide(self, state: MissionBatch, uav_id: int) -> tuple[int, np.ndarray]:
+        assert self.policy is not None, "decide before start_mission"
         return self.policy.decide(state, uav_id)
 
 
@@ -155,6 +159,7 @@ class AdversarialUavPolicy(_Baseline):
 
     def decide(self, state: MissionBatch, uav_id: int) -> tuple[int, np.ndarray]:
         rng = mission_rng(self.seed, self.mission_seed, uav_id, int(state.step[0]))
+        assert self.policy is not None, "decide before start_mission"
         return int(self.policy.act(state, rng)[0, uav_id]), NO_Q_VALUES
 
 
@@ -255,6 +260,7 @@ class DqnUavPolicy:
                 "set parameter checkpoint (an .onnx policy file, or a .safetensors policy file or training "
                 "run folder with the .onnx beside it) or wait_for_weights:=true to fly the learner's weights")
         if onnx_path is None:
+            assert shipped is not None  # one of the two is, checked above
             raise UserInputError(
                 f"policy kind dqn: map '{grid_map.name}' ships {shipped} but no {onnx_path_beside(shipped).name} "
                 "beside it (the policy decides with ONNX Runtime, without torch); write it with "
@@ -339,6 +345,7 @@ class DqnUavPolicy:
 
     def decide(self, state: MissionBatch, uav_id: int) -> tuple[int, np.ndarray]:
         current = self.current  # read once: a swap can only happen between two decisions
+        assert current is not None, "decide before the policy is ready"
         action, q_values = current.policy.decide(state, uav_id)
         if self.temperature <= 0.0:
             return action, q_values

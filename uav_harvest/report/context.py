@@ -13,7 +13,14 @@ import numpy as np
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.cache import EvaluationCache
-from uav_harvest.policy import DqnPolicy, baseline_policy, flown_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.policy import (
+    DqnPolicy,
+    baseline_policy,
+    flown_return_reserve,
+    load_policy_file,
+    load_policy_spec,
+    shipped_policy_path,
+)
 from uav_harvest.policy.base import Policy
 from uav_harvest.report.markdown import Figures
 from uav_harvest.report.run_readers import LearningCurve
@@ -62,6 +69,7 @@ class MapContext:
     learned_source: str | None
     learned_note: str
     learned_world: World | None = None  # ours: with the low-battery return it was trained with, if any
+    learned: DqnPolicy | None = None  # ours (also policies["ours"]), None without a learned policy
 
     def world_for(self, label: str) -> World:
         return self.learned_world if label == "ours" and self.learned_world is not None else self.world
@@ -82,7 +90,7 @@ def learned_policy(
         return policy, spec, f"`{spec}` (given with --policy): {policy.description}"
     shipped = shipped_policy_path(grid_map)
     if shipped is not None:
-        policy = load_policy_spec(str(shipped), grid_map)
+        policy = load_policy_file(shipped, grid_map)
         note = f"the policy shipped with the package, `{_package_relative(shipped)}`"
         info = shipped.with_suffix(".json")
         if info.is_file():
@@ -115,7 +123,8 @@ def map_context(entry: str, settings: ReportSettings) -> MapContext:
     trained_reserve = getattr(learned, "return_reserve", None)
     learned_world = (World(grid_map, WorldConfig(return_reserve=trained_reserve), table)
                      if trained_reserve is not None else None)
-    return MapContext(entry, grid_map, table, World(grid_map, None, table), policies, source, note, learned_world)
+    return MapContext(entry, grid_map, table, World(grid_map, None, table), policies, source, note, learned_world,
+                      learned)
 
 
 def policy_label(name: str) -> str:

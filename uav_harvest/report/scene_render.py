@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from uav_harvest.files import atomic_write
 from uav_harvest.report.trajectory_plot import MissionTrace
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.types import UavStatus
+
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 #: Bar heights and colours of the layers: those of the viewer's /map_markers (uav_harvest.ros.viewer).
 TALL_HEIGHT_M = 20.0
@@ -108,7 +112,8 @@ def render_scene(grid_map: GridMap, trace: MissionTrace, out: str | Path, *, alt
     out = Path(out)
     size = grid_map.cell_size
     figure = plt.figure(figsize=view.size, dpi=view.dpi, facecolor=BACKGROUND)
-    ax = figure.add_axes((0.0, 0.16, 1.0, 0.84), projection="3d", facecolor=BACKGROUND, computed_zorder=False)
+    ax = cast("Axes3D", figure.add_axes((0.0, 0.16, 1.0, 0.84), projection="3d", facecolor=BACKGROUND,
+                                        computed_zorder=False))
     _ground(ax, grid_map)
     _bars(ax, grid_map.landing, size, 0.3, LAYER_RGBA["landing"], shade=False)
     _bars(ax, grid_map.small, size, SMALL_HEIGHT_M, LAYER_RGBA["small"])

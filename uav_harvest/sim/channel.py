@@ -47,7 +47,7 @@ def snr_constant_db(grid_map: GridMap, config: ChannelConfig) -> float:
     return grid_map.cell_edge_snr_db + 10.0 * config.path_loss_exponent_los * math.log10(d0)
 
 
-def mean_snr_db(distance_m: np.ndarray, los: np.ndarray, k_db: float, config: ChannelConfig) -> np.ndarray:
+def mean_snr_db(distance_m: np.ndarray, los: np.ndarray | bool, k_db: float, config: ChannelConfig) -> np.ndarray:
     """SNR in dB without shadow fading at 3D distance ``distance_m``; ``los`` selects the exponent."""
     alpha = np.where(los, config.path_loss_exponent_los, config.path_loss_exponent_nlos)
     return k_db - 10.0 * alpha * np.log10(distance_m)

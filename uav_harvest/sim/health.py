@@ -94,7 +94,7 @@ def uav_statuses(state: MissionBatch, healthy: Sequence[bool] | None = None,
                  extra: Sequence[Mapping[str, str]] | None = None,
                  unhealthy_why: Sequence[str] | None = None) -> list[Status]:
     """One status per UAV of the first mission of ``state``; ``healthy`` None: all healthy (simulation)."""
-    uavs = np.flatnonzero(state.uav_mask[0])
+    uavs: list[int] = np.flatnonzero(state.uav_mask[0]).tolist()
     return [uav_status(int(uav), int(state.uav_status[0, uav]), True if healthy is None else bool(healthy[uav]),
                        int(state.flight_time_left[0, uav]), state.uav_cell[0, uav],
                        None if extra is None else extra[uav], "" if unhealthy_why is None else unhealthy_why[uav])

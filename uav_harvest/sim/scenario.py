@@ -93,7 +93,7 @@ class Scenario:
             return NotImplemented
         return self.to_dict() == other.to_dict()
 
-    __hash__ = None  # mutable arrays inside
+    __hash__ = None  # type: ignore[assignment]  # unhashable: mutable arrays inside
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,7 @@ def _per_item(value: Any, count: int, what: str) -> np.ndarray:
     return array
 
 
-def _check_count(value: int, low: int, what: str) -> int:
+def _check_count(value: int | np.integer, low: int, what: str) -> int:
     if int(value) != value or value < low:
         raise UserInputError(f"scenario: {what} must be an integer >= {low}, got {value}")
     return int(value)
@@ -191,7 +191,7 @@ def sample_scenario(grid_map: GridMap, spec: ScenarioSpec, seed: int) -> Scenari
     needs_ranges = spec.num_uavs is None and spec.start_cells is None
     needs_ranges |= spec.num_devices is None and spec.device_cells is None
     needs_ranges |= spec.device_data is None or spec.flight_time is None
-    ranges = _map_ranges(grid_map, spec) if needs_ranges else None
+    ranges: Any = _map_ranges(grid_map, spec) if needs_ranges else None  # read only where needed
 
     landing_cells = np.argwhere(grid_map.landing)
     if spec.start_cells is not None:

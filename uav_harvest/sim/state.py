@@ -42,7 +42,7 @@ class MissionBatch:
     @property
     def done(self) -> np.ndarray:
         """A mission is over when no UAV is active, bool [N]."""
-        return ~self.uav_active.any(axis=1)
+        return np.asarray(~self.uav_active.any(axis=1))
 
     def copy(self) -> MissionBatch:
         return MissionBatch(**{f.name: getattr(self, f.name).copy() for f in fields(self)})

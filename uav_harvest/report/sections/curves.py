@@ -54,7 +54,7 @@ def read_compared_curves(runs: dict[str, Path], roles: dict[str, str], option: s
             continue
         curve, why = read_learning_curve(runs[role], label)
         if curve is None:
-            missing.append(why)
+            missing.append(str(why))  # why a run has no curve
             continue
         problem = check(role, curve)
         if problem:

@@ -79,7 +79,7 @@ def section(report: ReportInputs) -> list[str]:
     torch.set_num_threads(1)
     try:
         for context in contexts:
-            learned = context.policies.get("ours")
+            learned = context.learned
             if learned is not None:
                 network, builder, weights = learned.network.eval(), learned.builder, "ours"
             else:
