@@ -74,6 +74,67 @@ def test_link_loss_and_a_pilot_taking_over_leave_the_other_uav_flying_and_the_mi
     assert final.step > landed
 
 
+def recorded_decisions(bag: str) -> dict:
+    from uav_harvest.bags.reader import read_mission_bag
+
+    decisions = read_mission_bag(bag, types={"uav_harvest_msgs/msg/SafetyDecisions"})
+    return {int(m.step): {d.uav_id: d for d in m.decisions}
+            for _, m in decisions.of_type("uav_harvest_msgs/msg/SafetyDecisions")}
+
+
+def collection_ratio(state) -> float:
+    initial = sum(d.data_initial for d in state.devices)
+    return 1.0 - sum(d.data_remaining for d in state.devices) / initial
+
+
+def test_a_slow_take_off_is_held_before_step_0_and_the_mission_flies_to_the_simulators_result(tmp_path):
+    """Issue 37, reproduced with the emulator's slow_takeoff fault on both conventions (UAV 0 PX4, UAV 1
+    ArduPilot): for 5 s from the first take-off request the take-off is refused for now (PX4's OFFBOARD,
+    ArduCopter's NAV_TAKEOFF answered MAV_RESULT_TEMPORARILY_REJECTED), ArduCopter's land detector
+    flickering IN_AIR on the ground. The old adapter failed a vehicle at any refusal and booked a failed
+    vehicle on the ground as landed (an IN_AIR landed state counted as airborne): the issue's bag, UAV 0
+    at step 1 in its start cell with z = 0, LANDED, unhealthy, every later decision inactive. Now the
+    adapter tries again, the bridge holds step 0 until both fly, and the mission is the simulator's."""
+    from uav_harvest.ros.graph import GraphConfig, MissionGraph, mission_domain
+    from uav_harvest.sim.types import Action, UavStatus
+
+    simulated = fly(tmp_path, "sim")
+    faults = {0: ("--faults", "slow_takeoff@0+5"), 1: ("--faults", "slow_takeoff@0+5")}
+    with mission_domain() as domain:
+        graph_config = GraphConfig(map="manhattan32", params_file=patient_config(tmp_path), uavs=2, devices=4,
+                                   seed=5, flight_time=60, policy="greedy", bag_dir=tmp_path / "bags",
+                                   telemetry="mavlink", domain_id=domain, emulator_arguments=faults)
+        with MissionGraph(graph_config) as graph:
+            graph.start()
+            outcome = graph.wait_done(300.0)
+            logs = {process.name: process.output() for process in graph.group.processes}
+            codes = graph.stop()
+    assert all(code == 0 for code in codes.values()), codes
+    # The refusals on the ground that the old code turned into "landed": seen, and tried again.
+    assert "OFFBOARD refused for now: not ready to take off" in logs["uav0/mavlink_emulator"]
+    assert "MAV_CMD_NAV_TAKEOFF refused for now: not ready to take off" in logs["uav1/mavlink_emulator"]
+    assert "MAV_CMD_DO_SET_MODE refused for now" in logs["uav0/mavlink_vehicle"]
+    assert "MAV_CMD_NAV_TAKEOFF refused for now" in logs["uav1/mavlink_vehicle"]
+    for name in ("uav0/mavlink_vehicle", "uav1/mavlink_vehicle", "telemetry_bridge"):
+        assert "unplanned landing" not in logs[name] and "the mission no longer commands" not in logs[name], \
+            logs[name][-3000:]
+    assert "not airborne at the mission altitude" not in logs["telemetry_bridge"]  # both flew within start_wait_s
+
+    states, reference = recorded_states(str(outcome.bag)), recorded_states(simulated["bag"])
+    decisions = recorded_decisions(str(outcome.bag))
+    assert all(u.status == UavStatus.FLYING and u.healthy and u.position.z > 9.0 for u in states[0].uavs)
+    for uav in (0, 1):  # step 1: every UAV whose step-0 action is not LAND flies, above 1 m
+        if decisions[0][uav].executed_action != Action.LAND:
+            u = states[1].uavs[uav]
+            assert u.status == UavStatus.FLYING and u.healthy and u.position.z > 1.0, (uav, u)
+    # The same mission as the simulator's: cells and statuses step by step (integers), data within rounding.
+    assert [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in states] == \
+           [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in reference], \
+        (unusual_decisions(str(outcome.bag)), unusual_decisions(simulated["bag"]))
+    assert collection_ratio(states[-1]) == pytest.approx(simulated["collection_ratio"], abs=1e-6)
+    assert [u.status for u in states[-1].uavs] == [UavStatus.LANDED] * 2 and simulated["all_landed"]
+
+
 @pytest.mark.parametrize("value, expected", [
     ("mavlink:", "needs 'emulated' or one MAVLink URL per UAV"),
     ("mavlink:udpin:127.0.0.1", "needs HOST:PORT"),

@@ -88,6 +88,32 @@ def test_fake_telemetry_without_noise_collects_what_the_simulator_collects(sim_m
     ]
 
 
+def test_fake_vehicles_on_the_ground_take_off_first_and_collect_what_the_simulator_collects(sim_mission, tmp_path):
+    """Issue 37 with --telemetry fake: vehicles that start on the ground (altitude 0) report it, as a flight
+    controller's landed state does. The bridge books none of them landed: it holds step 0 until they are
+    airborne at the mission altitude, and the mission is the simulator's."""
+    from uav_harvest.sim.types import Action, UavStatus
+
+    config = patient_config(tmp_path, **{"/**/fake_vehicle": {"altitude": 0.0}})
+    fake = fly(tmp_path, "bags", "--telemetry", "fake", config=config)
+    assert fake["exit_codes_nonzero"] == {} and fake["final_healthy"] == [True, True]
+    assert fake["steps"] == sim_mission["steps"] and fake["all_landed"] and sim_mission["all_landed"]
+    assert fake["final_status"] == sim_mission["final_status"]
+    assert fake["collection_ratio"] == pytest.approx(sim_mission["collection_ratio"], abs=1e-6)
+    flown, simulated = recorded_states(fake["bag"]), recorded_states(sim_mission["bag"])
+    assert [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in flown] == \
+           [[(u.cell_x, u.cell_y, u.status) for u in s.uavs] for s in simulated]
+    from uav_harvest.bags.reader import read_mission_bag
+
+    bag = read_mission_bag(fake["bag"], types={"uav_harvest_msgs/msg/SafetyDecisions"})
+    step0 = next(m for _, m in bag.of_type("uav_harvest_msgs/msg/SafetyDecisions") if m.step == 0)
+    assert all(u.position.z > 9.0 and u.healthy for u in flown[0].uavs)  # step 0 only once airborne
+    for decision in step0.decisions:
+        if decision.executed_action != Action.LAND:
+            u = flown[1].uavs[decision.uav_id]
+            assert u.status == UavStatus.FLYING and u.position.z > 1.0, u
+
+
 def test_a_recorded_bag_fed_as_telemetry_reproduces_its_mission(sim_mission, tmp_path):
     # The scenario comes from the bag: the other scenario flags are replaced by it.
     result = subprocess.run(
