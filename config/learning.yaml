@@ -1,5 +1,5 @@
 # Hyper-parameters of the DDQN learner (uav-harvest train). Defaults are the paper's and its
-# reference implementation's values (paper §V, Table "DDQN Hyperparameters"). Unknown keys are refused.
+# reference implementation's values (paper §V-D, Table "DDQN Hyperparameters"). Unknown keys are refused.
 double_dqn: true              # Double DQN target (false: plain DQN with max over the target net)
 loss: mse                     # mse (paper) or huber
 learning_rate: 3.0e-5         # Adam

@@ -1,6 +1,6 @@
 # The scalar-input agent of the paper's map-vs-scalar comparison (Fig. 4): the paper's DDQN settings
 # (config/learning.yaml) with observation.kind scalar, i.e. no maps, the concatenated values of
-# eq:scalar_obs_space into a dense-only network of the map agent's hidden layers (paper "small").
+# paper §VI-B, Eq. (46) into a dense-only network of the map agent's hidden layers (paper "small").
 # uav-harvest train --map manhattan32 --config config/scalar.yaml --out runs/m32-scalar
 # Every difference from learning.yaml is marked "# scalar".
 double_dqn: true              # Double DQN target (false: plain DQN with max over the target net)

@@ -1,4 +1,4 @@
-"""DDQN learner: target (eq:target), loss (eq:loss), soft update (eq:soft_update), policies."""
+"""DDQN learner: target, loss and soft update (paper §V-B, Eqs. (43), (42), (41)), policies."""
 from __future__ import annotations
 
 import numpy as np

@@ -22,7 +22,7 @@ from uav_harvest.sim.types import UavStatus
 
 
 def slow_observation(grid_map, batch, mission, uav, local_size, pool, config):
-    """The paper's equations, one element at a time (Sec. IV, Eq. for o_i(t))."""
+    """The paper's equations, one element at a time (paper §IV-B, Eq. (34) for o_i(t))."""
     width, height = grid_map.width, grid_map.height
     # f_mapping of the six layers on the M x M grid.
     layers = np.zeros((width, height, 6))

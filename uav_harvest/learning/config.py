@@ -1,6 +1,6 @@
 """Hyper-parameters of the DDQN learner and of the observation, loaded from YAML.
 
-Defaults are the paper's / reference implementation's values (paper §V and Table "DDQN Hyperparameters"); the
+Defaults are the paper's / reference implementation's values (paper §V; §V-D, Table "DDQN Hyperparameters"); the
 bundled ``config/learning.yaml`` repeats them so users can see and edit them. Unknown keys and bad
 values raise :class:`~uav_harvest.errors.UserInputError` naming the file and the key.
 """
@@ -18,13 +18,13 @@ from uav_harvest.errors import UserInputError
 from uav_harvest.files import read_yaml
 from uav_harvest.resources import share_path
 
-#: Training length of the paper (Table "DDQN Hyperparameters"), used when ``training_steps`` is null.
+#: Training length of the paper (paper §V-D, Table "DDQN Hyperparameters"), used when ``training_steps`` is null.
 PAPER_TRAINING_STEPS = {"manhattan32": 3_000_000, "urban50": 4_000_000}
 
 
 @dataclass(frozen=True)
 class ObservationConfig:
-    """How a state becomes an agent's observation (paper Sec. IV).
+    """How a state becomes an agent's observation (paper §IV).
 
     The paper and the reference implementation feed raw values (flight time in steps, up to 200;
     data in units, up to 20). Raw inputs of that size dominate the first dense layer, so by default
@@ -40,7 +40,7 @@ class ObservationConfig:
     # (as does the reference code); "active" keeps only flying ones (landed UAVs then vanish).
     flight_time_map: Literal["all", "active"] = "all"
     # What the network sees: "maps" (the paper's centred global-local maps, above) or "scalar", the
-    # concatenated values of the paper's map-vs-scalar comparison (Fig. 4, eq:scalar_obs_space):
+    # concatenated values of the paper's map-vs-scalar comparison (paper §VI-B, Fig. 4, Eq. (46)):
     # ego cell and flight time, every UAV slot's cell, flight time and status, every device slot's
     # cell and data, fixed to the map's largest scenario, into a dense-only network. Only
     # ``flight_time_divisor`` and ``data_divisor`` apply to it besides the two keys below.
@@ -130,7 +130,7 @@ class GreedyLabelConfig:
 
 @dataclass(frozen=True)
 class LearningConfig:
-    """DDQN training hyper-parameters (paper Sec. V, Table "DDQN Hyperparameters"; the reference
+    """DDQN training hyper-parameters (paper §V-D, Table "DDQN Hyperparameters"; the reference
     implementation's values)."""
 
     double_dqn: bool = True  # False: the DQN target with max over the target network

@@ -1,7 +1,7 @@
-"""Double DQN learner (paper Sec. V): one Q-network shared by all UAVs, a soft-updated target network.
+"""Double DQN learner (paper §V): one Q-network shared by all UAVs, a soft-updated target network.
 
-Equation labels refer to ``paper.tex``: (eq:target) the DDQN target, (eq:loss) the loss,
-(eq:soft_update) the target update, (eq:softmax) the exploration policy, (eq:greedy) evaluation.
+Equations of the paper: the DDQN target (paper §V-B, Eq. (43)), the loss (paper §V-B, Eq. (42)), the target
+update (paper §V-B, Eq. (41)), the exploration policy (paper §V-D, Eq. (45)) and evaluation (paper §V-D, Eq. (44)).
 The large-margin loss on demonstrated transitions is DQfD's (Hester et al. 2018, eq. 2), not the paper's.
 """
 from __future__ import annotations
@@ -97,7 +97,7 @@ class DDQNAgent:
             return self.online(*inputs)
 
     def act(self, observation, greedy: bool, rng: np.random.Generator) -> np.ndarray:
-        """One action per agent: argmax Q (eq:greedy) or a draw from softmax(Q / beta) (eq:softmax)."""
+        """One action per agent: argmax Q (paper §V-D, Eq. (44)) or a draw from softmax(Q / beta) (Eq. (45))."""
         q = self.q_values(observation)
         if greedy:
             return q.argmax(dim=1).cpu().numpy()
@@ -107,8 +107,8 @@ class DDQNAgent:
     # --- learning -----------------------------------------------------------------------------
 
     def td_target(self, batch: TrainingBatch) -> torch.Tensor:
-        """Y = r + gamma * Q_theta_bar(s', argmax_a' Q_theta(s', a')), no bootstrap at terminal s' (eq:target);
-        gamma^k for a k-step row (r then sums k discounted rewards; not in the paper)."""
+        """Y = r + gamma * Q_theta_bar(s', argmax_a' Q_theta(s', a')), no bootstrap at terminal s'
+        (paper §V-B, Eq. (43)); gamma^k for a k-step row (r then sums k discounted rewards; not in the paper)."""
         with torch.no_grad():
             next_q_target = self.target(*batch.next_observation)
             if self.config.double_dqn:
@@ -120,7 +120,7 @@ class DDQNAgent:
             return batch.reward + discount * (1.0 - batch.terminal) * next_value
 
     def loss(self, batch: TrainingBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """L(theta) = mean (Q_theta(s, a) - Y)^2 over the minibatch (eq:loss), plus lambda * J_E on the
+        """L(theta) = mean (Q_theta(s, a) - Y)^2 over the minibatch (paper §V-B, Eq. (42)), plus lambda * J_E on the
         demonstrated rows; returns the total loss, Q_theta(s, a) and J_E (None without demonstrations)."""
         target = self.td_target(batch)
         q_all = self.online(*batch.observation)
@@ -161,7 +161,7 @@ class DDQNAgent:
         return report
 
     def soft_update_target(self) -> None:
-        """theta_bar <- (1 - tau) theta_bar + tau theta (eq:soft_update)."""
+        """theta_bar <- (1 - tau) theta_bar + tau theta (paper §V-B, Eq. (41))."""
         with torch.no_grad():
             target: list[torch.Tensor] = [p for p in self.target.parameters()]
             online: list[torch.Tensor] = [p for p in self.online.parameters()]
@@ -202,7 +202,7 @@ def large_margin_violation(q: torch.Tensor, expert: torch.Tensor, margin: float)
 
 
 def softmax_policy(q: torch.Tensor, temperature: float) -> torch.Tensor:
-    """pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (eq:softmax), in float64."""
+    """pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (paper §V-D, Eq. (45)), in float64."""
     return torch.softmax(q.double() / temperature, dim=1)
 
 

@@ -1,4 +1,4 @@
-"""Agent observations: the state centered on each agent, split into a global and a local map (paper Sec. IV).
+"""Agent observations: the state centered on each agent, split into a global and a local map (paper §IV).
 
 For agent i of a mission the paper's observation o_i(t) is
 
@@ -326,7 +326,7 @@ def _scatter_add(
 
 
 # ----------------------------------------------------------------------------------------------
-# Scalar-input observation (paper Sec. VI-B, Fig. "map vs scalar"): no maps, concatenated values.
+# Scalar-input observation (paper §VI-B, Fig. 4, Eq. (46)): no maps, concatenated values.
 
 
 def scalar_observation_size(max_uavs: int, max_devices: int) -> int:

@@ -1,4 +1,4 @@
-"""Replay memory D with combined experience replay (paper Sec. V-B; Zhang & Sutton 2017).
+"""Replay memory D with combined experience replay (paper §V-B; Zhang & Sutton 2017).
 
 A transition (s, a, r, s') of one agent is kept as the compact *state* of its mission before and
 after (UAV cells, flight times, status, device cells and data: a few hundred bytes) plus the

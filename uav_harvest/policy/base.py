@@ -1,4 +1,4 @@
-"""The policy protocol (paper eq. (greedy) for learned ones) and the baselines behind it.
+"""The policy protocol (paper §V-D, Eq. (44) for learned ones) and the baselines behind it.
 
 A :class:`Policy` maps a :class:`~uav_harvest.sim.state.MissionBatch` to requested actions int8 [N, I]
 (HOVER for UAVs that are not flying), ready for ``World.step``; the adapters here and in

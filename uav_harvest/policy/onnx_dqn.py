@@ -1,7 +1,7 @@
 """The learned policy from an ONNX policy file, on ONNX Runtime alone: what a drone's policy node flies.
 
 :class:`OnnxDqnPolicy` is a :class:`~uav_harvest.policy.dqn.DqnPolicy` without torch: the same greedy
-actions on the Q-values (paper eq. (greedy)) of the same observations (the numpy
+actions on the Q-values (paper §V-D, Eq. (44)) of the same observations (the numpy
 :func:`~uav_harvest.learning.observation.observation_encoder`), from an
 :class:`~uav_harvest.policy.onnx_file.OnnxPolicy`. A reduced precision is checked against the float32 ONNX
 model's greedy actions on the probe decisions of its map (:func:`~uav_harvest.policy.dqn.probe_inputs_of`,

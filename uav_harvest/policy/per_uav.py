@@ -13,7 +13,7 @@ maps the messages to a one-mission :class:`~uav_harvest.sim.state.MissionBatch`,
   built to break the safety rules (tests), keyed like the random kind;
 * ``dqn``: an :class:`~uav_harvest.policy.onnx_dqn.OnnxDqnPolicy` (the shared Q-network on the UAV's centered
   observation, on ONNX Runtime: this kind never imports torch, so it runs on a drone's companion computer
-  from ``requirements/drone.txt``), greedy on its Q-values (paper eq. (greedy)) or softmax exploration keyed
+  from ``requirements/drone.txt``), greedy on its Q-values (paper §V-D, Eq. (44)) or softmax exploration keyed
   like the random kind; its network is a fixed ONNX policy file (``.onnx``; a ``.safetensors`` policy file or a
   run folder stands for the ``.onnx`` beside it, which must have been exported from it; default: the ONNX
   policy shipped for its map) and/or the learner's ONNX weight versions, swapped in as a whole between two
@@ -355,7 +355,7 @@ class DqnUavPolicy:
 
 
 def softmax_action(q_values: np.ndarray, temperature: float, rng: np.random.Generator) -> int:
-    """An action drawn from pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (eq:softmax) in
+    """An action drawn from pi(a | s) = exp(Q(s, a) / beta) / sum_a' exp(Q(s, a') / beta) (paper §V-D, Eq. (45)) in
     float64 by inverse CDF with ``rng``: the learner's ``softmax_policy`` and ``sample_categorical`` in numpy
     (a policy node has no torch)."""
     logits = np.asarray(q_values, dtype=np.float64) / float(temperature)

@@ -16,7 +16,7 @@ turns what a user types into one:
   output folder (its ``policy_best.safetensors``, else its last
   checkpoint); map-based and scalar-input (``observation.kind``) networks alike.
 
-Learned policies act greedily on their Q-values (paper eq:greedy); :meth:`DqnPolicy.act_with_q_values`
+Learned policies act greedily on their Q-values (paper §V-D, Eq. (44)); :meth:`DqnPolicy.act_with_q_values`
 also returns the Q-values of every flying UAV. A learned policy trained with the low-battery return
 (``return_reserve`` in its file or checkpoint) leaves the way home to the safety controller, so it
 should fly with that return on: :func:`flown_return_reserve` decides which return a mission uses.

@@ -1,7 +1,7 @@
 """Mission time: what /clock says, what every stamp of a simulated mission graph is, and timers it cannot stall.
 
 Mission time counts from the start of each mission (0 s at step 0). In lockstep stepping, step ``t`` is
-``t * step_duration_s`` of mission time: the paper's mission time slot of length delta_t (Sec. II-A),
+``t * step_duration_s`` of mission time: the paper's mission time slot of length delta_t (paper §II-A),
 however fast the graph computes it. In realtime stepping (``mode: realtime``, ``uav-harvest mission
 --rate HZ``) mission time follows the wall clock: the seconds since the mission started, so a step is
 stamped when it really happened. world_sim publishes it on ``/clock`` (``rosgraph_msgs/Clock``) with every

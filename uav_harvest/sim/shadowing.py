@@ -1,6 +1,6 @@
 """Shadowing: which (device cell, UAV cell) pairs have line of sight.
 
-The reference implementation's rays (paper §II-B, Fig. "example"): from every source cell a ray goes to each
+The reference implementation's rays (paper §II-B, Fig. 1): from every source cell a ray goes to each
 border cell of the grid along a 4-connected variant of Bresenham's line (every step moves one cell
 horizontally or vertically). Along a ray, cells are LoS until the first link-blocking cell (tall or
 small building); that cell and all after it are not marked by this ray. A cell that no ray from the
