@@ -15,9 +15,8 @@ from test_train_cli import LAYOUT, MAP_YAML, restore_torch_threads  # noqa: F401
 from uav_harvest.cli import main
 from uav_harvest.errors import UserInputError
 from uav_harvest.report.recipe_logs import read_recipe_logs, recipe_section
-from uav_harvest.report.run_readers import run_facts
 from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE, load_recipe
-from uav_harvest.training.run_folder import portable_run_log
+from uav_harvest.training.run_folder import portable_run_log, run_facts
 
 CONFIG_YAML = """\
 learning_rate: 1.0e-3

@@ -1,6 +1,7 @@
-"""What the report reads from training run folders: a run's facts (config and counters, from its checkpoint
-or the ``run.json`` of exported logs), its held-evaluation learning curve (``evaluations.jsonl``) and its
-training cost (``run_log.jsonl`` sessions, else the span of its TensorBoard event files)."""
+"""What the report reads from training run folders: its held-evaluation learning curve (``evaluations.jsonl``)
+and its training cost (``run_log.jsonl`` sessions, else the span of its TensorBoard event files). A run's facts
+(config and counters, from its checkpoint or the ``run.json`` of exported logs) come from
+:func:`uav_harvest.training.run_folder.run_facts`."""
 from __future__ import annotations
 
 import json
@@ -11,37 +12,7 @@ from typing import Any
 import numpy as np
 
 from uav_harvest.errors import UserInputError
-from uav_harvest.learning.config import LearningConfig, learning_config_from_dict
-from uav_harvest.training.run_folder import EVALUATION_LOG, RUN_FACTS, RUN_LOG, TENSORBOARD_DIR
-
-
-@dataclass
-class RunFacts:
-    """What a training run folder says about itself (from its checkpoint)."""
-
-    config: LearningConfig
-    steps: int
-    updates: int
-    map_name: str
-
-
-def run_facts(run: Path) -> RunFacts | None:
-    """The stored config and counters of a run (checkpoint_last.pt, else checkpoint_best.pt, else the run.json of
-    exported logs); None without any."""
-    from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
-
-    for name in ("checkpoint_last.pt", "checkpoint_best.pt"):
-        if (run / name).is_file():
-            checkpoint = load_checkpoint(run / name)
-            return RunFacts(checkpoint.config, checkpoint.step, int(checkpoint.agent["updates"]), checkpoint.map_name)
-    if (run / RUN_FACTS).is_file():  # a folder of exported logs (train --recipe --logs-dest): no weights
-        try:
-            facts = json.loads((run / RUN_FACTS).read_text())
-            config = learning_config_from_dict(facts["config"], source=str(run / RUN_FACTS))
-            return RunFacts(config, int(facts["steps"]), int(facts["updates"]), str(facts["map"]))
-        except (OSError, ValueError, KeyError, TypeError) as error:
-            raise UserInputError(f"{run / RUN_FACTS}: not the facts of a training run ({error})") from None
-    return None
+from uav_harvest.training.run_folder import EVALUATION_LOG, RUN_LOG, TENSORBOARD_DIR, RunFacts, run_facts
 
 
 @dataclass

@@ -43,16 +43,10 @@ and ``tensorboard/``.
 from __future__ import annotations
 
 import json
-import os
-import signal
-import sys
-import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields, replace
-from datetime import UTC, datetime
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -87,9 +81,21 @@ from uav_harvest.training.run_files import (
     POLICY_BEST,
     POLICY_HISTORY_DIR,
     POLICY_LAST,
-    RUN_LOG,
     TENSORBOARD_DIR,
     refuse_unresumable,
+)
+from uav_harvest.training.session import (
+    InterruptFlag,
+    Session,
+    UpdateWindow,
+    progress_postfix,
+    small_batch_convolutions,
+)
+from uav_harvest.training.trainer_state import (
+    EpisodeReport,
+    read_resumable,
+    restore_trainer_state,
+    trainer_state,
 )
 
 #: First scenario seed of the held evaluation set (far from the small seeds ``evaluate`` uses by default).
@@ -104,7 +110,6 @@ LOG_EVERY = 100
 _TRAIN_STREAM, _PREFILL_STREAM, _DEMONSTRATION_STREAM = 1, 2, 3
 #: Second entropy word of the generator of :func:`balanced_uav_count` (apart from the scenario's own draws).
 _BALANCED_COUNT_STREAM = 1
-TRAINER_STATE_VERSION = 1
 
 
 def balanced_uav_count(uav_range: tuple[int, int], scenario_seed: int) -> int:
@@ -129,21 +134,6 @@ def episode_scenario_seed(run_seed: int, stream: int, index: int) -> int:
 
 
 @dataclass
-class EpisodeReport:
-    """One finished training episode."""
-
-    step: int  # training step (mission steps) at which it ended
-    episode: int  # index among the run's finished training episodes
-    seed: int  # scenario seed
-    num_uavs: int
-    length: int  # mission steps
-    episode_return: float  # undiscounted, averaged over the mission's UAVs
-    successful_landing: bool
-    collection_ratio: float
-    cral: float
-
-
-@dataclass
 class TrainingOutcome:
     steps: int
     episodes: int
@@ -153,51 +143,6 @@ class TrainingOutcome:
     best_step: int | None
     last_evaluation: dict | None
     out_dir: str | None
-
-
-class _InterruptFlag:
-    """Turns the first Ctrl-C (or SIGTERM, e.g. from a supervisor) into a request to stop at the next
-    step boundary (then checkpoint); a second one raises KeyboardInterrupt at once. Only installable
-    from the main thread."""
-
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled and threading.current_thread() is threading.main_thread()
-        self.requested = False
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> _InterruptFlag:
-        if self.enabled:
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                self._previous[signum] = signal.signal(signum, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __exit__(self, *exc) -> None:
-        for signum, previous in self._previous.items():
-            signal.signal(signum, previous)
-        self._previous = {}
-
-
-@contextmanager
-def _small_batch_convolutions(enabled: bool):
-    """Switch oneDNN off around a forward pass of a few agents: PyTorch's plain convolution is about
-    twice as fast for these tiny 5 x 5 convolutions at batch 1..3 (see ``CpuPolicy``), oneDNN is
-    faster for the training batches. The flag is process-wide; the loop is single-threaded."""
-    if not enabled:
-        yield
-        return
-    import torch  # deferred: torch
-
-    previous = torch.backends.mkldnn.enabled
-    torch.backends.mkldnn.enabled = False
-    try:
-        yield
-    finally:
-        torch.backends.mkldnn.enabled = previous
 
 
 def taken_actions(requested: np.ndarray, executed: np.ndarray, reasons: np.ndarray) -> np.ndarray:
@@ -381,7 +326,7 @@ class Trainer:
         requested = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
         if len(agents):
             observation = self.builder.build(state, agents)
-            with _small_batch_convolutions(len(agents) <= SMALL_BATCH and self.agent.device.type == "cpu"):
+            with small_batch_convolutions(len(agents) <= SMALL_BATCH and self.agent.device.type == "cpu"):
                 requested[agents[:, 0], agents[:, 1]] = self.agent.act(observation, greedy=greedy, rng=self.rng)
         return requested, agents
 
@@ -730,34 +675,6 @@ class Trainer:
 
         save_policy(path, self.agent.online, self.grid_map, self.config.observation, self.config.return_reserve)
 
-    def _trainer_state(self) -> dict:
-        import torch  # deferred: torch
-
-        state = self.world.state
-        return {
-            "version": TRAINER_STATE_VERSION,
-            "seed": self.seed,
-            "episodes": self.episodes,
-            "episodes_started": self.episodes_started,
-            "prefilled": self.prefilled,
-            "pretrain_updates_done": self.pretrain_updates_done,
-            "initialized_from": self.initialized_from or "",
-            "best_score": self.best_score,
-            "best_step": self.best_step,
-            "last_eval_step": self.last_eval_step,
-            "last_evaluation": json.dumps(self.last_evaluation),
-            "world_state": {
-                f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name))) for f in fields(state)
-            },
-            "world_seeds": torch.from_numpy(self.world.seeds.astype(np.int64)),
-            "mission_seeds": torch.from_numpy(self._mission_seed.copy()),
-            "episode_return": torch.from_numpy(self.episode_return.copy()),
-            "episode_length": torch.from_numpy(self.episode_length.copy()),
-            "recent_episodes": [asdict(report) for report in self.recent_episodes],
-            "nstep": self.nstep.state_dict(),
-            "demonstration_nstep": self.demonstration_nstep.state_dict(),
-        }
-
     def save_checkpoint(self, path: str | Path | None = None, with_replay: bool = True, snapshot: bool = True) -> Path:
         """Write a checkpoint atomically (default ``<out_dir>/checkpoint_last.pt``); with ``keep_policies``
         and ``snapshot`` also its policy as ``policies/policy_<step>.safetensors``."""
@@ -768,7 +685,7 @@ class Trainer:
                 raise ValueError("no out_dir: give the checkpoint path")
             path = self.out_dir / CHECKPOINT_LAST
         path = Path(path)
-        extra = {"trainer": self._trainer_state()}
+        extra = {"trainer": trainer_state(self)}
         if with_replay:
             extra["demonstrations"] = self.demonstrations.state_dict()
         save_checkpoint(
@@ -797,53 +714,16 @@ class Trainer:
         A changed ``learning_rate`` applies from the next update on and is stored in the checkpoints
         (``run_log.jsonl`` records the rate of every session).
         """
-        from uav_harvest.learning.checkpoint import load_checkpoint, restore_rng_states  # deferred: torch
-
         out_dir = Path(out_dir)
         path = out_dir / CHECKPOINT_LAST
         if not path.is_file():
             raise UserInputError(f"{out_dir}: no {CHECKPOINT_LAST} to resume from")
-        checkpoint = load_checkpoint(path, grid_map)
-        if checkpoint.replay is None or "trainer" not in checkpoint.extra:
-            raise UserInputError(f"{path}: not a resumable training checkpoint (no replay memory or trainer state)")
-        saved = checkpoint.extra["trainer"]
-        if saved.get("version") != TRAINER_STATE_VERSION:
-            raise UserInputError(
-                f"{path}: trainer state version {saved.get('version')!r} is not {TRAINER_STATE_VERSION}"
-            )
+        checkpoint, saved = read_resumable(path, grid_map)
         overrides = dict(run_overrides or {})
         refuse_unresumable(overrides, checkpoint.config.to_dict())
-        config = checkpoint.config.replace(**overrides)
-        trainer = cls(grid_map, config, seed=int(saved["seed"]), out_dir=out_dir, **kwargs)
-        try:
-            trainer.agent.load_state_dict(checkpoint.agent)
-            trainer.agent.set_learning_rate(config.learning_rate)  # the file's optimizer state has the old one
-            trainer.replay.load_state_dict(checkpoint.replay)
-            if "demonstrations" in checkpoint.extra:
-                trainer.demonstrations.load_state_dict(checkpoint.extra["demonstrations"])
-            trainer.pretrain_updates_done = int(saved.get("pretrain_updates_done", 0))
-            trainer.initialized_from = saved.get("initialized_from") or None
-            restore_rng_states(checkpoint.rng_states, trainer.rng)
-            state = MissionBatch(**{name: tensor.numpy().copy() for name, tensor in saved["world_state"].items()})
-            trainer.world.set_state(state, saved["world_seeds"].numpy().astype(np.uint64))
-            trainer._mission_seed = saved["mission_seeds"].numpy().copy()
-            trainer.episode_return = saved["episode_return"].numpy().copy()
-            trainer.episode_length = saved["episode_length"].numpy().copy()
-            trainer.episodes, trainer.episodes_started = int(saved["episodes"]), int(saved["episodes_started"])
-            trainer.prefilled = bool(saved["prefilled"])
-            trainer.best_score, trainer.best_step = saved["best_score"], saved["best_step"]
-            trainer.last_eval_step = saved["last_eval_step"]
-            trainer.last_evaluation = json.loads(saved["last_evaluation"])
-            trainer.recent_episodes.extend(EpisodeReport(**report) for report in saved["recent_episodes"])
-            trainer.nstep.load_state_dict(saved.get("nstep", {}))  # absent before n-step returns: none pending
-            trainer.demonstration_nstep.load_state_dict(saved.get("demonstration_nstep", {}))
-        except (KeyError, TypeError, ValueError, RuntimeError) as error:
-            raise UserInputError(f"{path}: checkpoint does not fit this run ({error})") from None
-        if state.num_missions != config.parallel_missions:
-            raise UserInputError(
-                f"{path}: holds {state.num_missions} missions, config says parallel_missions {config.parallel_missions}"
-            )
-        trainer.step = checkpoint.step
+        trainer = cls(grid_map, checkpoint.config.replace(**overrides), seed=int(saved["seed"]), out_dir=out_dir,
+                      **kwargs)
+        restore_trainer_state(trainer, checkpoint, path)
         return trainer
 
     # --- the loop ---------------------------------------------------------------------------------
@@ -863,60 +743,6 @@ class Trainer:
             self._writer.close()
             self._writer = None
 
-    def _postfix(self, loss: float, q_mean: float, updates_per_s: float) -> dict[str, str]:
-        recent = list(self.recent_episodes)[-20:]
-        postfix = {"loss": f"{loss:.3g}", "Q": f"{q_mean:.3g}", "upd/s": f"{updates_per_s:.1f}"}
-        if recent:
-            postfix.update(
-                {
-                    "return": f"{np.mean([r.episode_return for r in recent]):.1f}",
-                    "cr": f"{np.mean([r.collection_ratio for r in recent]):.2f}",
-                    "landed": f"{np.mean([r.successful_landing for r in recent]):.2f}",
-                }
-            )
-        if self.best_score is not None:
-            postfix["best_cral"] = f"{self.best_score:.3f}"
-        return postfix
-
-    def _session_start(self) -> dict[str, Any]:
-        return {
-            "started": datetime.now(UTC).isoformat(timespec="seconds"),
-            "wall": time.monotonic(),
-            "cpu": time.process_time(),
-            "steps": self.step,
-            "updates": self.agent.updates,
-        }
-
-    def _log_session(self, session: dict[str, Any], outcome: str) -> None:
-        """Append one line to ``run_log.jsonl``: what this :meth:`train` call cost (training cost of the report)."""
-        if self.out_dir is None:
-            return
-        import torch  # deferred: torch
-
-        line = {
-            "started": session["started"],
-            "ended": datetime.now(UTC).isoformat(timespec="seconds"),
-            "wall_s": round(time.monotonic() - session["wall"], 3),
-            # All threads of this process (torch's included), pre-fill, demonstrations and evaluations too.
-            "cpu_s": round(time.process_time() - session["cpu"], 3),
-            "steps_start": session["steps"],
-            "steps_end": self.step,
-            "updates_start": session["updates"],
-            "updates_end": self.agent.updates,
-            "pretrain_updates": self.pretrain_updates_done,
-            "episodes": self.episodes,
-            "outcome": outcome,
-            "observation_kind": self.config.observation.kind,
-            "learning_rate": self.config.learning_rate,
-            "balance_uav_counts": self.config.balance_uav_counts,
-            "device": str(self.device),
-            "torch_threads": torch.get_num_threads(),
-            "cpu_count": os.cpu_count(),
-            "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else [],
-        }
-        with open(self.out_dir / RUN_LOG, "a") as log:
-            log.write(json.dumps(line) + "\n")
-
     def train(
         self,
         total_steps: int,
@@ -934,40 +760,32 @@ class Trainer:
             self.out_dir.mkdir(parents=True, exist_ok=True)
         self._open_writer()
         interrupted = False
-        session = self._session_start()
+        session = Session(steps=self.step, updates=self.agent.updates)
         outcome = "error"
         try:
-            with _InterruptFlag(handle_interrupt) as interrupt:
+            with InterruptFlag(handle_interrupt) as interrupt:
                 self.collect_demonstrations()
                 if self.pretrain(lambda: interrupt.requested):
                     self.prefill()
                 bar = self._bar(total=total_steps, initial=min(self.step, total_steps), desc="train", unit="step")
-                window_loss, window_q, window_updates = 0.0, 0.0, 0
-                window_started = time.perf_counter()
-                updates_per_s = 0.0
+                window = UpdateWindow()
                 while self.step < total_steps and not interrupt.requested:
                     before = self.step
                     reports = self.train_step()
                     if on_step is not None:
                         on_step(self, reports)
-                    for report in reports:
-                        window_loss += report["loss"]
-                        window_q += report["q_mean"]
-                    window_updates += len(reports)
+                    window.add(reports)
                     bar.update(self.step - before)
                     if _crossed(before, self.step, LOG_EVERY) or self.step >= total_steps:
-                        elapsed = time.perf_counter() - window_started
-                        updates_per_s = window_updates / elapsed if elapsed > 0 else 0.0
-                        loss = window_loss / max(1, window_updates)
-                        q_mean = window_q / max(1, window_updates)
-                        if self._writer is not None and window_updates:
+                        logged = window.updates
+                        loss, q_mean, updates_per_s = window.close()
+                        if self._writer is not None and logged:
                             self._writer.add_scalar("train/loss", loss, self.step)
                             self._writer.add_scalar("train/q_mean", q_mean, self.step)
                             self._writer.add_scalar("train/updates_per_s", updates_per_s, self.step)
                             self._writer.add_scalar("train/learning_rate", self.config.learning_rate, self.step)
-                        bar.set_postfix(self._postfix(loss, q_mean, updates_per_s), refresh=False)
-                        window_loss, window_q, window_updates = 0.0, 0.0, 0
-                        window_started = time.perf_counter()
+                        bar.set_postfix(progress_postfix(loss, q_mean, updates_per_s, self.recent_episodes,
+                                                         self.best_score), refresh=False)
                     if _crossed(before, self.step, self.config.eval_every):
                         self._evaluate_and_keep_best()
                     if self.out_dir is not None and _crossed(before, self.step, self.config.checkpoint_every):
@@ -983,7 +801,12 @@ class Trainer:
         finally:
             if self._writer is not None:
                 self._writer.flush()
-            self._log_session(session, outcome)
+            if self.out_dir is not None:  # what this session cost: the training cost of the report
+                session.log_line(self.out_dir, steps=self.step, updates=self.agent.updates,
+                                 pretrain_updates=self.pretrain_updates_done, episodes=self.episodes,
+                                 outcome=outcome, observation_kind=self.config.observation.kind,
+                                 learning_rate=self.config.learning_rate,
+                                 balance_uav_counts=self.config.balance_uav_counts, device=str(self.device))
         return TrainingOutcome(
             steps=self.step,
             episodes=self.episodes,
