@@ -22,6 +22,9 @@ _PINNED_DOMAIN = os.environ.get("UAV_HARVEST_TEST_DOMAIN_ID")
 os.environ["ROS_DOMAIN_ID"] = _PINNED_DOMAIN or str(random.SystemRandom().randint(1, 101))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("UAV_HARVEST_NETWORK", None)
+# The exported ROS_DOMAIN_ID is the test module's, for the nodes a test starts; a `uav-harvest mission` a test runs
+# takes a free domain of its own all the same (a test of the exported domain's honouring unsets this).
+os.environ["UAV_HARVEST_OWN_DOMAIN"] = "1"
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
@@ -74,17 +77,24 @@ def unshipped_map(tmp_path) -> Path:
     return path
 
 
-#: A test of the real node graph (marker ``ros``) runs once more if it fails: DDS discovery and
-#: process scheduling on a loaded 2-core machine make a rare timing failure possible, and one retry
-#: tells that apart from a real bug (which fails twice). Retries are listed in the summary (``-ra``).
-#: ``UAV_HARVEST_GRAPH_RERUNS=0`` turns the retry off, to count how often a graph test fails.
-GRAPH_TEST_RERUNS = int(os.environ.get("UAV_HARVEST_GRAPH_RERUNS", "1"))
+#: No test is rerun by default: a graph test that fails is a failure. A test that works around a known race
+#: carries ``@pytest.mark.race("what races")`` and runs once more when it fails (the reason shows in the rerun's
+#: report). ``UAV_HARVEST_GRAPH_RERUNS=0`` turns that rerun off too (``.ci/run`` runs the start-gate, MAVLink and
+#: graph tests so once more); the summary counts the reruns.
+RACE_RERUNS = int(os.environ.get("UAV_HARVEST_GRAPH_RERUNS", "1"))
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "race(reason): works around the named race with one rerun when it fails")
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.get_closest_marker("ros") is not None and item.get_closest_marker("flaky") is None:
-            item.add_marker(pytest.mark.flaky(reruns=GRAPH_TEST_RERUNS, reruns_delay=2))
+        race = item.get_closest_marker("race")
+        if race is not None:
+            if not race.args or not str(race.args[0]).strip():
+                raise pytest.UsageError(f"{item.nodeid}: @pytest.mark.race needs the race it works around")
+            item.add_marker(pytest.mark.flaky(reruns=RACE_RERUNS, reruns_delay=2))
 
 
 # What made a graph test fail before its rerun passed: pytest-rerunfailures lists the rerun but not its failure,
@@ -100,6 +110,7 @@ def pytest_runtest_logreport(report):
 
 
 def pytest_terminal_summary(terminalreporter):
+    terminalreporter.write_line(f"graph test reruns: {len(_RERUN_FAILURES)}")
     for nodeid, text in _RERUN_FAILURES:
         terminalreporter.write_sep("-", f"failure before the rerun: {nodeid}")
         terminalreporter.write_line(text)

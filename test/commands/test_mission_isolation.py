@@ -14,6 +14,8 @@ import pytest
 import yaml
 from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
 
+from uav_harvest.ros.graph import last_recorded_step
+
 pytestmark = pytest.mark.ros
 
 CLI = [sys.executable, "-m", "uav_harvest.cli"]
@@ -105,16 +107,19 @@ def start_stepping(args: list[str]) -> tuple[subprocess.Popen, list[int], list[s
 
 
 def test_sigterm_says_where_the_mission_was_exits_143_and_leaves_no_node(tmp_path):
-    args = [*CLI, "mission", "--uavs", "2", "--devices", "4", "--flight-time", "200", "--policy", "greedy",
-            "--rate", "5", "--bag", str(tmp_path / "bags"), "--verbose"]
+    args = [*CLI, "mission", "--uavs", "2", "--devices", "4", "--flight-time", "400", "--policy", "greedy",
+            "--rate", "20", "--bag", str(tmp_path / "bags"), "--verbose"]
     process, pids, seen = start_stepping(args)
     assert len(pids) == 5
+    time.sleep(1.5)  # between two progress lines: the last one said lags the mission by up to 20 steps
     process.send_signal(signal.SIGTERM)
     rest, _ = process.communicate(timeout=60)
     output = "".join(seen) + rest
     assert process.returncode == 143, output[-3000:]
-    where = re.search(r"interrupted \(SIGTERM\) at step (\d+): every node process stopped, bag \S+ closed", output)
-    assert where and int(where.group(1)) > 0, output[-3000:]  # the step it had reached, not the last one it read
+    where = re.search(r"interrupted \(SIGTERM\) at step (\d+): every node process stopped, bag (\S+) closed", output)
+    assert where and int(where.group(1)) > 0, output[-3000:]
+    # The step it had reached, the bag's last, not the last progress line (at most one a second) it read.
+    assert int(where.group(1)) == last_recorded_step(Path(where.group(2))), output[-3000:]
     time.sleep(0.5)
     assert not [pid for pid in pids if alive(pid)], "node processes outlived the CLI"
 
@@ -123,8 +128,14 @@ def test_a_stalled_mission_is_ended_by_the_watchdog_with_its_bag_closed(tmp_path
     args = [*CLI, "mission", "--uavs", "1", "--devices", "3", "--flight-time", "200", "--policy", "greedy",
             "--rate", "5", "--bag", str(tmp_path / "bags"), "--verbose", "--stall-timeout", "4"]
     process, pids, seen = start_stepping(args)
-    os.kill(pids[1], signal.SIGKILL)  # the safety controller: world_sim holds the mission, no step comes
-    rest, _ = process.communicate(timeout=90)
+    # The safety controller hangs (a node that dies ends the mission at once, test_mission_node_death.py): world_sim
+    # holds the mission, no step comes. The CLI ends the hung node with SIGKILL after its SIGTERM goes unheard.
+    os.kill(pids[1], signal.SIGSTOP)
+    try:
+        rest, _ = process.communicate(timeout=90)
+    finally:
+        if alive(pids[1]):
+            os.kill(pids[1], signal.SIGKILL)
     output = "".join(seen) + rest
     assert process.returncode == 3, output[-3000:]
     assert re.search(r"no step progress for 4 s \(stalled at step \d+\); the watchdog \(--stall-timeout 4\) "

@@ -10,6 +10,7 @@ import contextlib
 from collections.abc import Callable, Iterator
 
 from uav_harvest.bags.schema import full_definition
+from uav_harvest.network import listening_notice
 from uav_harvest.ros.foxglove_live import DEFAULT_PORT, FoxgloveLive, LiveOptions, check_live_address
 
 LOOPBACK = "127.0.0.1"
@@ -24,7 +25,8 @@ def add_live_arguments(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument(
         "--live-host", default=LOOPBACK, metavar="HOST",
         help="address the --live server binds. Network opt-in: the default serves this machine only; "
-        "0.0.0.0 serves every interface, so anyone who reaches it sees the mission")
+        "another address (0.0.0.0: every interface, so anyone who reaches it sees the mission) needs "
+        "UAV_HARVEST_NETWORK=1")
 
 
 def check_live_arguments(args: argparse.Namespace) -> None:
@@ -46,6 +48,9 @@ def live_view(args: argparse.Namespace, say: Callable[[str], None], domain_id: i
     try:
         say(f"live view: open {url} in the Foxglove app (Open connection > Foxglove WebSocket; "
             "layout: config/foxglove-layout.json)")
+        notice = listening_notice("the live view", args.live_host, bridge.port, "ws://")
+        if notice is not None:
+            say(notice)
         yield bridge
     finally:
         bridge.stop()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import socket
 import sys
 
 from uav_harvest.commands.arguments import DefaultsHelpFormatter
@@ -61,12 +62,29 @@ def _config(args: argparse.Namespace):
         raise UserInputError(f"mavlink-emulator: {error}") from None
 
 
+def check_port_free(port: int) -> None:
+    """UserInputError (one line) when UDP ``port`` of 127.0.0.1 is taken. pymavlink binds with SO_REUSEADDR, so
+    a second emulator on the port would bind it too and the two would share (and garble) the link: a probe
+    socket without it is refused by the kernel while any other socket holds the port."""
+    if port == 0:
+        return
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind(("127.0.0.1", port))
+    except OSError as error:
+        raise UserInputError(f"--port {port}: UDP port {port} of 127.0.0.1 is already in use "
+                             f"({error.strerror or error}); choose another, or 0 for a free one") from None
+    finally:
+        probe.close()
+
+
 def run(args: argparse.Namespace) -> int:
     config = _config(args)
     from uav_harvest.vehicle.autopilot_emulator import AutopilotEmulator, run_emulator  # deferred: pymavlink
     from uav_harvest.vehicle.mavlink_wire import connect  # deferred: pymavlink
 
     url = parse_mavlink_url(f"udpin:127.0.0.1:{args.port}", "--port", allow_port_zero=True)
+    check_port_free(args.port)
     try:
         connection = connect(url, config.system_id, config.component_id)
     except OSError as error:

@@ -11,14 +11,17 @@ instead of world_sim; ``--telemetry bag:PATH`` feeds the bridge the UAV poses of
 it through the bridge, one mavlink_vehicle per UAV and one emulated PX4 / ArduPilot autopilot each;
 ``mavlink:URL[,URL...]`` flies real vehicles or SITL, one MAVLink URL per UAV (docs/real-drones.md).
 
-Each mission's graph runs in a DDS domain of its own (a free ROS_DOMAIN_ID, or ``--domain-id``), so
-missions started together never cross-talk. A watchdog ends a mission without step progress for
+Each mission's graph runs in a DDS domain of its own (a free ROS_DOMAIN_ID), so missions started together
+never cross-talk; ``--domain-id N`` or an exported ROS_DOMAIN_ID chooses one instead, refused while a live
+mission of this machine holds it. A node that dies ends the mission in one line (exit code 4). A
+watchdog ends a mission without step progress for
 ``--stall-timeout`` seconds (exit code 3, bag closed); SIGINT / SIGTERM stop every node and exit 130 / 143.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import sys
 import tempfile
@@ -34,14 +37,25 @@ from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, DefaultsHelpForm
 from uav_harvest.commands.live import add_live_arguments, check_live_arguments, live_view
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import shipped_summary
+from uav_harvest.network import dds_notice, listening_notice
 from uav_harvest.policy import check_return_reserve, load_policy_spec, shipped_policy_path
 from uav_harvest.policy.onnx_file import onnx_policy_for_nodes
 from uav_harvest.report.trajectory_plot import plot_mission
-from uav_harvest.ros.graph import STALL_S, GraphConfig, MissionGraph, MissionStalled, mission_domain
+from uav_harvest.ros.graph import (
+    NODE_DIED_EXIT_CODE,
+    STALL_S,
+    GraphConfig,
+    MissionGraph,
+    MissionOutcome,
+    MissionStalled,
+    NodeDied,
+    exported_domain,
+    mission_domain,
+)
 from uav_harvest.ros.params import bundled_config_path, load_params_file
 from uav_harvest.sim.maps import check_capacity, load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, validate_scenario
-from uav_harvest.vehicle.mavlink_conventions import parse_mavlink_urls
+from uav_harvest.vehicle.mavlink_conventions import check_serial_device, parse_mavlink_url, parse_mavlink_urls
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -94,8 +108,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"(default: {STALL_S['sim']:g} s simulated, {STALL_S['fake']:g} s with --telemetry fake or bag)")
     parser.add_argument(
         "--domain-id", type=int, default=None, metavar="N",
-        help="run the graph in ROS_DOMAIN_ID N (e.g. to watch it with ros2 tools; N must not be in use by "
-        "another mission); default: a free domain of its own")
+        help="run the graph in ROS_DOMAIN_ID N (e.g. to watch it with ros2 tools; refused while another mission "
+        "of this machine holds N); default: an exported ROS_DOMAIN_ID (the same check), else a free domain of its "
+        "own (also with UAV_HARVEST_OWN_DOMAIN=1)")
     parser.add_argument(
         "--composed", action="store_true",
         help="run every node in one process on one executor (ROS 2 composition; same nodes, topics, bag and "
@@ -152,10 +167,24 @@ def mavlink_urls(value: str, uavs: int | None = None) -> tuple[str, ...]:
     text = value[len("mavlink:"):]
     if text == "emulated":
         return ()
-    urls = tuple(str(url) for url in parse_mavlink_urls(text))
+    parsed = parse_mavlink_urls(text)
+    for number, url in enumerate(parsed):
+        check_serial_device(url, f"--telemetry mavlink: URL {number + 1}")  # before any node starts
+    urls = tuple(str(url) for url in parsed)
     if uavs is not None and len(urls) != uavs:
         raise UserInputError(f"--telemetry mavlink: {len(urls)} URL(s) for --uavs {uavs}; give one MAVLink URL per UAV")
     return urls
+
+
+def network_notices(config: GraphConfig) -> list[str]:
+    """With UAV_HARVEST_NETWORK=1, one line for each listener the mission opens off loopback (DDS, MAVLink)."""
+    notices = [dds_notice()]
+    for number, text in enumerate(config.mavlink_urls):
+        url = parse_mavlink_url(text, f"--telemetry mavlink: URL {number + 1}")
+        if url.scheme in ("udpin", "tcpin"):
+            notices.append(listening_notice(f"UAV {number}'s MAVLink ({url.scheme})", url.host, url.port,
+                                            f"{url.scheme}:"))
+    return [notice for notice in notices if notice is not None]
 
 
 def apply_recorded_scenario(args: argparse.Namespace, bag: Path) -> Any:
@@ -211,8 +240,12 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
 def run(args: argparse.Namespace) -> int:
     telemetry, replay_bag = parse_telemetry(args.telemetry)
     args.recorded = apply_recorded_scenario(args, replay_bag) if replay_bag is not None else None
+    requested, what = args.domain_id, "--domain-id"
+    if requested is None:
+        requested, what = exported_domain(), "ROS_DOMAIN_ID (exported)"
+    args.domain_choice = None if args.domain_id is not None or requested is None else requested
     with tempfile.TemporaryDirectory(prefix="uav_harvest_mission_") as scratch, \
-            mission_domain(args.domain_id) as domain:
+            mission_domain(requested, what) as domain:
         args.domain = domain
         scenario_file = None
         if args.recorded is not None:
@@ -265,12 +298,18 @@ def _fly(graph: MissionGraph, args: argparse.Namespace, say) -> tuple[Any, int |
     except (_Interrupted, KeyboardInterrupt) as error:
         signum = error.signum if isinstance(error, _Interrupted) else signal.SIGINT
         _catch_signals(signal.SIG_IGN)
-        graph.stop()  # its output is complete then: where the mission was is read from all of it
-        step = graph.reported_step()
+        graph.stop()  # the bag is closed then: where the mission was is its last recorded step
+        step = graph.last_step()
         where = "before the first step" if step is None else f"at step {step}"
         return None, SIGNAL_EXIT_CODES[signum], (
             f"interrupted ({signal.Signals(signum).name}) {where}: every node process stopped"
             + _bag_note(graph))
+    except NodeDied as error:
+        _catch_signals(signal.SIG_IGN)
+        graph.stop()  # every other node: the recorder closes the bag
+        step = error.step if error.outcome is not None else graph.last_step()
+        return error.outcome, NODE_DIED_EXIT_CODE, (
+            f"uav-harvest mission: {error.describe(step)}: every other node process stopped" + _bag_note(graph))
     except MissionStalled as error:
         _catch_signals(signal.SIG_IGN)
         graph.stop()
@@ -336,15 +375,27 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
         f"mission on {grid_map.name}: {args.uavs} UAVs, {args.devices} devices, seed {args.seed}; policy: {note}; "
         f"telemetry: {source}; ROS domain {args.domain}"
     )
+    for notice in network_notices(config):
+        say(notice)
+    if getattr(args, "domain_choice", None) is not None:
+        say(f"ROS domain {args.domain} is the exported ROS_DOMAIN_ID, your choice: every ROS 2 graph of this "
+            "machine in that domain meets this mission's topics (unset it, or set UAV_HARVEST_OWN_DOMAIN=1, for "
+            "a domain of the mission's own)")
     started = time.monotonic()
     graph = MissionGraph(config, echo=args.verbose)
     with live_view(args, say, args.domain):
         outcome, code, message = _fly(graph, args, say)
+    if code == NODE_DIED_EXIT_CODE and outcome is not None:  # the mission ended, then the recorder died
+        report = finished_summary(grid_map, outcome, policy, graph, args)
+        print(json.dumps(report) if args.json else format_finished_summary(report))
+        print(message, file=sys.stderr)
+        return code
     if outcome is None:
         print(message, file=sys.stderr)
         if args.json:
-            print(json.dumps({"status": "interrupted" if code != STALLED_EXIT_CODE else "stalled",
-                              "step": graph.reported_step(), "domain_id": args.domain, "exit_code": code,
+            status = {STALLED_EXIT_CODE: "stalled", NODE_DIED_EXIT_CODE: "node_died"}.get(code, "interrupted")
+            print(json.dumps({"status": status, "message": message,
+                              "step": graph.last_step(), "domain_id": args.domain, "exit_code": code,
                               "bag": str(graph.bag_path()) if graph.bag_path() else None, "nodes": graph.nodes}))
         return code
     nodes = graph.nodes
@@ -393,6 +444,48 @@ def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes
         "mission_wall_s": outcome.wall_s,
         "total_wall_s": wall_s,
     }
+
+
+_SUMMARY_FIGURES = re.compile(r"collection ratio (?P<ratio>[0-9.]+), all landed (?P<landed>True|False), "
+                              r"cral (?P<cral>[0-9.]+)")
+
+
+def finished_summary(grid_map: Any, outcome: MissionOutcome, policy: str, graph: MissionGraph,
+                     args: argparse.Namespace) -> dict:
+    """What a finished mission whose bag was never closed can say: the world node's summary line."""
+    figures = _SUMMARY_FIGURES.search(outcome.summary_line)
+    bag = graph.bag_path()
+    return {
+        "status": "node_died",
+        "mission_id": outcome.mission_id,
+        "map": grid_map.name,
+        "policy": policy,
+        "steps": graph.step,
+        "collection_ratio": float(figures.group("ratio")) if figures else None,
+        "all_landed": figures.group("landed") == "True" if figures else None,
+        "cral": float(figures.group("cral")) if figures else None,
+        "mission_wall_s": outcome.wall_s,
+        "step_ms": outcome.step_ms,
+        "domain_id": args.domain,
+        "bag": str(bag) if bag else None,
+        "bag_closed": graph.bag_closed(),
+        "exit_code": NODE_DIED_EXIT_CODE,
+        "nodes": graph.nodes,
+    }
+
+
+def format_finished_summary(report: dict) -> str:
+    ratio = "?" if report["collection_ratio"] is None else f"{report['collection_ratio']:.1%}"
+    landed = "?" if report["all_landed"] is None else "yes" if report["all_landed"] else "no"
+    return "\n".join([
+        f"mission {report['mission_id']} on {report['map']}: {report['steps']} steps (from world_sim's summary: "
+        "its bag was not closed)",
+        f"  collection ratio   {ratio}",
+        f"  all landed         {landed}",
+        f"  graph              {report['step_ms']:.2f} ms per step, mission {report['mission_wall_s']:.2f} s",
+        f"  ROS domain         {report['domain_id']} (ROS_DOMAIN_ID of every node)",
+        f"  bag                {report['bag']}" + ("" if report["bag_closed"] else " (unclosed)"),
+    ])
 
 
 def print_summary(report: dict) -> None:

@@ -22,7 +22,7 @@ from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_inter
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.policy import RETURN_OFF
 from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
-from uav_harvest.ros.graph import mission_domain
+from uav_harvest.ros.graph import NODE_DIED_EXIT_CODE, NodeDied, exit_code_text, mission_domain
 from uav_harvest.ros.params import bundled_config_path
 from uav_harvest.ros.processes import ProcessGroup, start_node
 from uav_harvest.sim.maps import load_map
@@ -58,7 +58,7 @@ def _wait_up(process, pattern: str, timeout: float) -> None:
             raise UserInputError(
                 errors[-1].split("error: ", 1)[-1] if errors else f"{process.name} refused to start"
             ) from None
-        raise
+        raise NodeDied(process.name, process.wait(timeout=5.0), None, starting=True) from None
 
 
 def _check_ros_options(args: argparse.Namespace):
@@ -186,18 +186,20 @@ def _follow_learner(learner, sim_group, total: int, out: Path, logs: Path, quiet
         dynamic_ncols=True,
         leave=False,
     )
+    updates = 0
     while True:
         progress = learner_progress(out)
         if progress is not None and progress.pid == learner.pid:
-            bar.update(max(0, min(progress.updates, total) - bar.n))
+            updates = progress.updates
+            bar.update(max(0, min(updates, total) - bar.n))
             if progress.finished:
                 bar.update(total - bar.n)
                 break
         stopped = [p for p in [learner, *sim_group.processes] if not p.running()]
         if stopped:
             failure = (
-                f"{stopped[0].name} exited (code {stopped[0].returncode}) during training; its log: "
-                f"{logs / (stopped[0].name.replace('/', '_') + '.log')}"
+                f"node {stopped[0].name} exited ({exit_code_text(stopped[0].returncode)}) at {updates:,} updates; "
+                f"its log: {logs / (stopped[0].name.replace('/', '_') + '.log')}"
             )
             break
         time.sleep(0.25)
@@ -275,6 +277,7 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
     learner = None
     interrupted = False
     failure: str | None = None
+    failure_code = 1  # a node that never came up in time; one that died: NODE_DIED_EXIT_CODE
     # SIGTERM (a supervisor, `kill`) takes the same clean path as Ctrl-C: every node stops, the learner
     # checkpoints. Only the main thread may install it (the CLI runs there).
     previous_sigterm = sigterm_as_interrupt()
@@ -283,8 +286,12 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
         _wait_up(learner, r"learner is up", NODE_START_TIMEOUT_S)
         _start_simulators(sim_group, args, sims, config, return_reserve, args.uavs or max_uavs, params_file)
         failure = _follow_learner(learner, sim_group, total, out, logs, args.quiet or args.json)
+        failure_code = NODE_DIED_EXIT_CODE
     except KeyboardInterrupt:
         interrupted = True
+    except NodeDied as error:  # a node that died while the graph started
+        failure, failure_code = f"{error}; its log: {logs / (error.name.replace('/', '_') + '.log')}", \
+            NODE_DIED_EXIT_CODE
     except (TimeoutError, RuntimeError) as error:  # a node that never came up (its output is in the logs)
         failure = str(error).splitlines()[0]
     finally:
@@ -302,7 +309,7 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
         print(format_ros_outcome(report))
     if failure is not None:
         print(f"uav-harvest train --ros: {failure}; every other node was stopped", file=sys.stderr)
-        return 1
+        return failure_code
     if interrupted:
         print(
             f"uav-harvest train --ros: interrupted at {report['updates']:,} updates; checkpoint written, continue "

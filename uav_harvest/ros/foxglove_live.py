@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.network import check_listener
 
 #: Foxglove's own default port.
 DEFAULT_PORT = 8765
@@ -44,17 +45,17 @@ KEPT_FOR_LATE_CLIENTS = {"/tf_static": 16}
 
 
 def check_live_address(host: str, port: int) -> None:
-    """UserInputError unless ``port`` is 0..65535 and ``host`` is an IP address or a host name."""
+    """UserInputError unless ``port`` is 0..65535 and ``host`` is an IP address or a host name, on loopback
+    unless the user opted in to the network (``UAV_HARVEST_NETWORK=1``, :func:`uav_harvest.network.check_listener`)."""
     if not 0 <= port <= 65535:
         raise UserInputError(f"--live: the port must be 0..65535 (0: any free port), got {port}")
     try:
         ipaddress.ip_address(host)
-        return
     except ValueError:
-        pass
-    labels = host.rstrip(".").split(".")
-    if not host or not all(label and len(label) <= 63 and label.replace("-", "").isalnum() for label in labels):
-        raise UserInputError(f"--live-host must be an IP address or a host name, got {host!r}")
+        labels = host.rstrip(".").split(".")
+        if not host or not all(label and len(label) <= 63 and label.replace("-", "").isalnum() for label in labels):
+            raise UserInputError(f"--live-host must be an IP address or a host name, got {host!r}") from None
+    check_listener(f"--live-host {host}: the live view", host)
 
 
 def websocket_url(host: str, port: int) -> str:

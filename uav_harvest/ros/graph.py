@@ -31,6 +31,8 @@ import contextlib
 import os
 import random
 import re
+import signal
+import socket
 import sys
 import time
 from collections.abc import Iterator
@@ -39,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from domain_coordinator import domain_id as _free_domain_id
+from domain_coordinator.impl import PORT_BASE as _DOMAIN_PORT_BASE
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
@@ -79,12 +82,54 @@ class _RandomStart:
         return self.value % 100 + 1
 
 
+#: ``UAV_HARVEST_OWN_DOMAIN=1``: every mission takes a free domain of its own even where ROS_DOMAIN_ID is
+#: exported (a shell that exports it for other ROS 2 work; the test suite, whose nodes use the exported one).
+OWN_DOMAIN_VARIABLE = "UAV_HARVEST_OWN_DOMAIN"
+
+
+def exported_domain(environ: dict[str, str] | None = None) -> int | None:
+    """The ROS_DOMAIN_ID the user exported (None: none, or ``UAV_HARVEST_OWN_DOMAIN=1``); one line if invalid."""
+    environ = os.environ if environ is None else environ
+    if environ.get(OWN_DOMAIN_VARIABLE, "").strip().lower() in {"1", "true", "yes", "on"}:
+        return None
+    text = environ.get("ROS_DOMAIN_ID", "").strip()
+    if not text:
+        return None
+    if not text.isdigit() or not 0 <= int(text) <= MAX_DOMAIN_ID:
+        raise UserInputError(f"ROS_DOMAIN_ID={text} (exported): must be 0..{MAX_DOMAIN_ID}; unset it for a free "
+                             "domain of the mission's own")
+    return int(text)
+
+
+def _hold_domain(domain: int) -> socket.socket | None:
+    """Take ``domain``'s port lock, the one domain_coordinator takes for the domains it hands out (a TCP port
+    bound, never listening); None where another process of this machine holds it."""
+    lock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        lock.bind(("", _DOMAIN_PORT_BASE + domain))
+    except OSError:
+        lock.close()
+        return None
+    return lock
+
+
 @contextlib.contextmanager
-def mission_domain(requested: int | None = None) -> Iterator[int]:
-    """The DDS domain of one graph: ``requested`` as is (attach to a known domain), else a free one
-    (1..100), reserved by a port lock for the duration of the ``with`` (``domain_coordinator``)."""
+def mission_domain(requested: int | None = None, what: str = "--domain-id") -> Iterator[int]:
+    """The DDS domain of one graph: ``requested`` (reserved by the same port lock, so a domain that a live
+    mission of this machine holds is refused in one line), else a free one (1..100), reserved by a port
+    lock for the duration of the ``with`` (``domain_coordinator``). ``what`` names where ``requested`` came from."""
     if requested is not None:
-        yield check_domain_id(requested)
+        check_domain_id(requested)
+        lock = _hold_domain(requested)
+        if lock is None:
+            raise UserInputError(
+                f"{what} {requested}: ROS domain {requested} is held by a live mission (or test run) of this "
+                "machine, whose topics would mix with this one's; choose another domain or leave the choice "
+                "to the mission")
+        try:
+            yield requested
+        finally:
+            lock.close()
         return
     raised: BaseException | None = None
     with _free_domain_id(_RandomStart()) as domain:
@@ -214,6 +259,43 @@ class MissionOutcome:
     step_ms: float  # mean per step after the first
 
 
+#: Exit code of ``mission`` and ``train --ros`` when a node of the graph died (ended on its own, by a signal or an
+#: error) before the end: one line names the node, its exit code and the last step (docs/reliability.md).
+NODE_DIED_EXIT_CODE = 4
+#: How often (s) :meth:`MissionGraph.wait_done` looks whether every node of the graph still runs.
+NODE_POLL_S = 0.25
+
+
+def exit_code_text(code: int | None) -> str:
+    """``code 1``, or ``code -9 (SIGKILL)`` for a process a signal ended."""
+    if code is not None and code < 0:
+        try:
+            return f"code {code} ({signal.Signals(-code).name})"
+        except ValueError:
+            pass
+    return f"code {code}"
+
+
+class NodeDied(RuntimeError):
+    """A node process of the graph ended on its own: before the end of the mission, or (the recorder) before
+    it closed the bag (``outcome``: the finished mission then), or during start-up (``step`` None)."""
+
+    def __init__(self, name: str, code: int | None, step: int | None, outcome: MissionOutcome | None = None,
+                 starting: bool = False) -> None:
+        self.name, self.code, self.step, self.outcome, self.starting = name, code, step, outcome, starting
+        super().__init__(self.describe(step))
+
+    def describe(self, step: int | None) -> str:
+        """One line: the node, its exit code and where the mission was (``step``: the last one known)."""
+        if self.starting:
+            where = "while the graph started"
+        elif self.outcome is not None:
+            where = f"after the mission's end at step {step}, before it closed the bag"
+        else:
+            where = "before the first step" if step is None else f"at step {step}"
+        return f"node {self.name} exited ({exit_code_text(self.code)}) {where}"
+
+
 class MissionStalled(RuntimeError):
     """No step progress for the watchdog's limit (``step``: the last step seen; None before the first)."""
 
@@ -339,13 +421,17 @@ class MissionGraph:
             last = output[-1] if output else "(no output)"
             if process.returncode == 2:  # the node refused its input: that line says why
                 raise UserInputError(f"{process.name}: {last}") from None
+            if process.returncode is not None:
+                raise NodeDied(process.name, process.returncode, None, starting=True) from None
             raise RuntimeError(f"{process.name} did not start ({type(error).__name__}); last output: {last}") from None
 
     def wait_done(self, timeout_s: float = 600.0, stall_s: float = 0.0) -> MissionOutcome:
         """Wait for world_sim to finish the mission (and the recorder to close its bag).
 
         TimeoutError after ``timeout_s`` in all; :class:`MissionStalled` when the world node reports no new
-        step for ``stall_s`` (0: no watchdog). ``self.step`` follows the mission meanwhile.
+        step for ``stall_s`` (0: no watchdog); :class:`NodeDied` as soon as any node process of the graph
+        ends before the mission's end (or the recorder before it closed the bag). ``self.step`` follows the
+        mission meanwhile.
         """
         assert self.world is not None, "start() first"
         started = last_progress = time.monotonic()
@@ -356,14 +442,19 @@ class MissionGraph:
                 raise TimeoutError(f"the mission did not finish within {timeout_s:g} s")
             if stall_s > 0 and now - last_progress >= stall_s:
                 raise MissionStalled(stall_s, self.step)
-            left = timeout_s - (now - started)
+            left = min(timeout_s - (now - started), NODE_POLL_S)
             if stall_s > 0:
                 left = min(left, stall_s - (now - last_progress))
             try:
                 self.world.wait_for(r"mission \S+ (done|aborted): |mission \S+ at step \d+$", max(left, 0.01),
                                     start=seen)
             except TimeoutError:
-                continue
+                pass
+            except RuntimeError:  # the world node's output ended: it exited (its last lines are read below)
+                pass
+            # A node found dead is checked again after the world's lines are read: a done line that came with
+            # it (a recorder killed just after the mission's end) is the mission's end.
+            dead = self.dead_node()
             lines = self.world.lines()
             for line in lines[seen:]:
                 if _DONE.search(line):
@@ -372,16 +463,32 @@ class MissionGraph:
                 if progress and (self.step is None or int(progress.group("step")) > self.step):
                     self.step, last_progress = int(progress.group("step")), time.monotonic()
             seen = len(lines)
+            if dead is not None:
+                raise NodeDied(dead.name, dead.returncode, self.step)
+
+    def dead_node(self) -> NodeProcess | None:
+        """The first node process of the graph (in start order) that has ended, if any."""
+        for process in self.group.processes:
+            if process.returncode is None and not process._reader.is_alive():
+                with contextlib.suppress(Exception):  # output closed: the exit is a moment away
+                    process.process.wait(timeout=2.0)
+            if process.returncode is not None:
+                return process
+        return None
 
     def _outcome(self, line: str) -> MissionOutcome:
         match = _DONE.search(line)
-        bag = None
+        outcome = MissionOutcome(mission_id=match.group("id"), bag=None, summary_line=line.strip(),
+                                 wall_s=float(match.group("wall")), first_step_ms=float(match.group("first")),
+                                 step_ms=float(match.group("per")))
         if self.recorder is not None:
-            closed = self.recorder.wait_for(_BAG_CLOSED, 30.0)
-            bag = Path(_BAG_CLOSED.search(closed).group("path"))
-        return MissionOutcome(mission_id=match.group("id"), bag=bag, summary_line=line.strip(),
-                              wall_s=float(match.group("wall")), first_step_ms=float(match.group("first")),
-                              step_ms=float(match.group("per")))
+            try:
+                closed = self.recorder.wait_for(_BAG_CLOSED, 30.0)
+            except RuntimeError:  # the recorder ended before it closed the bag: the mission itself is done
+                self.step = int(match.group("steps"))
+                raise NodeDied(self.recorder.name, self.recorder.wait(timeout=5.0), self.step, outcome) from None
+            outcome.bag = Path(_BAG_CLOSED.search(closed).group("path"))
+        return outcome
 
     def reported_step(self) -> int | None:
         """The last step the world node has logged so far (all its output, also what ``wait_done`` has not
@@ -390,6 +497,14 @@ class MissionGraph:
             return self.step
         steps = [int(m.group("step")) for m in map(_PROGRESS.search, self.world.lines()) if m]
         return max([*steps, *([self.step] if self.step is not None else [])], default=None)
+
+    def last_step(self) -> int | None:
+        """The mission's last step: the last WorldState of its bag (what the recorder got, read after the graph
+        stopped), else the last step the world node logged (:meth:`reported_step`)."""
+        bag = self.bag_path()
+        recorded = last_recorded_step(bag) if bag is not None else None
+        reported = self.reported_step()
+        return recorded if recorded is not None else reported
 
     def bag_path(self) -> Path | None:
         """The bag the recorder opened for the mission (None: no recorder, or none opened yet)."""
@@ -412,3 +527,46 @@ class MissionGraph:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+#: WorldState messages decoded from the end of a bag to find its last step (they arrive in step order).
+_LAST_STATES = 8
+
+
+def last_recorded_step(bag: Path) -> int | None:
+    """The highest step among the last WorldState messages of the MCAP files of bag ``bag`` (a closed bag or
+    one whose recorder was killed: the file is read as a stream up to its first damage); None if none."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader  # deferred: mcap
+    from mcap_ros2.decoder import DecoderFactory
+
+    files = sorted(Path(bag).glob("*.mcap")) if Path(bag).is_dir() else [Path(bag)]
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    last: list[Message] = []
+    for path in files:
+        try:
+            with open(path, "rb") as stream:
+                for record in StreamReader(stream, emit_chunks=False).records:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Message):
+                        channel = channels.get(record.channel_id)
+                        if channel is not None and channel.topic.endswith("/world_state"):
+                            last = [*last[-(_LAST_STATES - 1):], record]
+        except Exception:  # noqa: BLE001  (a truncated or damaged file: what was read before it counts)
+            continue
+    steps = []
+    factory = DecoderFactory()
+    for message in last:
+        channel = channels[message.channel_id]
+        schema = schemas.get(channel.schema_id)
+        if schema is None:
+            continue
+        try:
+            steps.append(int(factory.decoder_for(channel.message_encoding, schema)(message.data).step))
+        except Exception:  # noqa: BLE001  (another definition of WorldState: no step to read)
+            continue
+    return max(steps, default=None)

@@ -167,6 +167,26 @@ def parse_mavlink_url(text: str, where: str = "MAVLink URL", environ: Mapping[st
     return url
 
 
+def check_serial_device(url: MavlinkUrl, where: str = "MAVLink URL") -> None:
+    """For a ``serial:`` URL: UserInputError (one line) unless pyserial is installed and the device exists and is
+    a character device (a radio, a USB autopilot); other URLs pass. Called before any node starts."""
+    if url.scheme != "serial":
+        return
+    import importlib.util
+    import os
+    import stat
+
+    if importlib.util.find_spec("serial") is None:
+        raise UserInputError(f"{where}: {url} needs pyserial, which is not installed (pip install -r "
+                             "requirements/python.txt)")
+    try:
+        mode = os.stat(url.device_path).st_mode
+    except OSError as error:
+        raise UserInputError(f"{where}: serial device {url.device_path}: {error.strerror or error}") from None
+    if not stat.S_ISCHR(mode):
+        raise UserInputError(f"{where}: {url.device_path} is not a serial device (not a character device)")
+
+
 def parse_mavlink_urls(text: str, where: str = "--telemetry mavlink:", environ: Mapping[str, str] | None = None,
                        ) -> tuple[MavlinkUrl, ...]:
     """Comma-separated URLs, one per UAV."""

@@ -14,7 +14,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink is imported (module docstring)
 
 from pymavlink import mavutil  # noqa: E402  (needs MAVLINK20 first)
 
-from uav_harvest.vehicle.mavlink_conventions import MavlinkUrl  # noqa: E402
+from uav_harvest.vehicle.mavlink_conventions import MavlinkUrl, check_serial_device  # noqa: E402
 
 mavutil.set_dialect("ardupilotmega")
 mavlink = mavutil.mavlink
@@ -36,6 +36,7 @@ def command_name(command: int) -> str:
 def connect(url: MavlinkUrl, source_system: int, source_component: int):
     """An open pymavlink connection (non-blocking reads with ``recv_match(blocking=False)``)."""
     if url.scheme == "serial":
+        check_serial_device(url)  # pyserial and the device: one line instead of pymavlink's traceback
         return mavutil.mavlink_connection(url.device, baud=url.baud, source_system=source_system,
                                           source_component=source_component)
     return mavutil.mavlink_connection(url.device, source_system=source_system, source_component=source_component)
