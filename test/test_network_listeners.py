@@ -81,3 +81,17 @@ def test_mavlink_off_loopback_is_refused_without_the_opt_in(tmp_path):
                             timeout=120)
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert f"MAVLink stays on loopback unless {OPT_IN_VARIABLE}=1 is set" in result.stderr
+
+
+def test_a_mission_says_once_which_mavlink_listeners_are_off_loopback(monkeypatch):
+    from uav_harvest.commands.mission import network_notices
+    from uav_harvest.ros.graph import GraphConfig
+
+    monkeypatch.setenv(OPT_IN_VARIABLE, "1")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # DDS itself stays on loopback here
+    config = GraphConfig(uavs=3, telemetry="mavlink",
+                         mavlink_urls=("udpin:0.0.0.0:14550", "udpout:127.0.0.1:14551", "tcpin:127.0.0.1:5760"))
+    notices = network_notices(config)
+    assert len(notices) == 1 and notices[0].startswith(
+        "UAV 0's MAVLink (udpin) listens on every network interface, so anyone who reaches this machine can connect")
+    assert all(f"udpin:{address}:14550" in notices[0] for address in interface_addresses())

@@ -14,7 +14,8 @@ import sys
 from collections.abc import Sequence
 
 from uav_harvest import __version__
-from uav_harvest.errors import UserInputError
+from uav_harvest.errors import UserInputError, one_line
+from uav_harvest.progress import PROGRESS_ENV
 
 #: Sub-command modules in the order ``--help`` lists them. A module that is not there yet is skipped.
 COMMAND_MODULES = (
@@ -29,6 +30,10 @@ COMMAND_MODULES = (
     "bench",
     "mavlink_emulator",
 )
+
+#: The commands that draw progress bars (tqdm): only on a terminal, or with their --progress.
+PROGRESS_COMMANDS = {("train",), ("evaluate",), ("report",), ("model", "ship"), ("bench", "sim"), ("bench", "train"),
+                     ("bench", "policy")}
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -58,7 +63,21 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(subparsers)
+    for words, command in _command_parsers(parser):
+        if words in PROGRESS_COMMANDS:
+            command.add_argument("--progress", action="store_true",
+                                 help="progress bars also where stderr is not a terminal (a log file); "
+                                      "default: only on a terminal")
     return parser
+
+
+def _command_parsers(parser: argparse.ArgumentParser, words: tuple[str, ...] = ()):
+    """Every command's parser below ``parser``, with the words that name it (``("bench", "sim")``)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, subparser in action.choices.items():
+                yield (*words, name), subparser
+                yield from _command_parsers(subparser, (*words, name))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -82,12 +101,14 @@ def _run(argv: Sequence[str] | None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None else 2
+    if getattr(args, "progress", False):
+        os.environ[PROGRESS_ENV] = "1"  # also for the processes the command starts
     try:
         return int(args.func(args) or 0)
     except BrokenPipeError:
         raise
     except UserInputError as error:
-        print(f"uav-harvest: error: {error}", file=sys.stderr)
+        print(f"uav-harvest: error: {one_line(str(error))}", file=sys.stderr)
         return error.exit_code
     except OSError as error:
         if error.filename is None:

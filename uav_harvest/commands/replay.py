@@ -22,6 +22,7 @@ from uav_harvest.bags.resim import RESIM_TYPES, resimulate
 from uav_harvest.commands.arguments import DefaultsHelpFormatter
 from uav_harvest.commands.live import add_live_arguments, check_live_arguments, live_view
 from uav_harvest.errors import UserInputError
+from uav_harvest.network import dds_notice
 from uav_harvest.nodes.bag_player import BagReplayer, ReplayOptions
 from uav_harvest.report.trajectory_plot import plot_mission
 
@@ -161,6 +162,9 @@ def publish(args: argparse.Namespace) -> int:
         + (" (loop)" if args.loop else ""),
         flush=True,
     )
+    notice = dds_notice()  # with UAV_HARVEST_NETWORK=1: the republished topics reach the network
+    if notice is not None:
+        print(notice, flush=True)
     try:
         with live_view(args, lambda text: print(text, flush=True), domain_id=None):
             report = replayer.run()

@@ -20,6 +20,7 @@ from tqdm import tqdm
 from uav_harvest.commands.train_settings import CLI_WORDING, INTERRUPTED_EXIT_CODE
 from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_interrupt
 from uav_harvest.learning.config import load_learning_config
+from uav_harvest.network import dds_notice
 from uav_harvest.policy import RETURN_OFF
 from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
 from uav_harvest.ros.graph import NODE_DIED_EXIT_CODE, NodeDied, exit_code_text, mission_domain
@@ -272,6 +273,9 @@ def _run_ros(args: argparse.Namespace, domain: int, grid_map, config, total: int
             f"output in {out}; ROS domain {domain}",
             file=sys.stderr,
         )
+    notice = dds_notice()  # with UAV_HARVEST_NETWORK=1: the learner and the simulators reach the network
+    if notice is not None:
+        print(notice, file=sys.stderr)
     environment = {"ROS_DOMAIN_ID": str(domain)}
     sim_group = ProcessGroup(env=environment)
     learner = None
