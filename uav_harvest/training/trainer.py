@@ -1,5 +1,12 @@
 """The DDQN training loop (paper Sec. V), ROS-free: used by ``uav-harvest train`` and the learner node.
 
+Longer than the package's ~600 lines per file, for a reason: it is one class, whose acting, learning,
+memory filling, held evaluation and checkpoints all read and write the same run state (networks,
+memories, missions in progress, counters). What does not need that state lives beside it: the run
+folder's files and how a run is opened (``run_files.py``, ``run_folder.py``), a session's bookkeeping
+(``session.py``), what a checkpoint keeps of the trainer (``trainer_state.py``) and the minibatch mix
+(``minibatch.py``).
+
 What one run does (paper §V-B and Table "DDQN Hyperparameters"; the reference implementation's values):
 
 0. **Demonstrations** (optional, DQfD; ``demonstrations.policy`` not ``none``): the greedy planner
@@ -74,6 +81,7 @@ from uav_harvest.sim.shadowing import los_table as compute_los_table
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, Action, action_bits
 from uav_harvest.sim.world import World, WorldConfig, mission_metrics
+from uav_harvest.training.minibatch import MarginWeights, mixed_minibatch
 from uav_harvest.training.run_files import (
     CHECKPOINT_BEST,
     CHECKPOINT_LAST,
@@ -234,8 +242,7 @@ class Trainer:
         # n-step returns (n_step: 1 = the paper's 1-step transitions), one writer per memory.
         self.nstep = NStepReturns(self.replay, self.config.n_step, self.config.discount)
         self.demonstration_nstep = NStepReturns(self.demonstrations, self.config.n_step, self.config.discount)
-        self._action_weights: np.ndarray | None = None  # cache of _demonstration_action_weights
-        self._action_weights_at = -1  # demonstrations.added when it was computed
+        self._margin_weights = MarginWeights()  # recounted when the demonstrations change
         self._label_planner = None  # greedy, for greedy_labels (built on first use)
         self.pretrain_updates_done = 0
         self.initialized_from: str | None = None
@@ -373,43 +380,13 @@ class Trainer:
         batch.guide_actions = torch.as_tensor(labels, device=self.device)
         batch.guide_weight = weight
 
-    def _minibatch(self, demonstrations_only: bool = False):
-        """A minibatch and how many of its rows (the last ones) are demonstrations.
-
-        Without demonstrations: ``batch_size`` from the replay memory (combined experience replay).
-        With them: ``batch_fraction`` of the rows from the demonstration memory, the rest from the
-        replay memory; all rows from the demonstrations with ``demonstrations_only`` or while the
-        replay memory is empty.
-        """
-
-        size = self.config.batch_size
-        fraction = self.config.demonstrations.batch_fraction
-        demonstrated = 0
-        if len(self.demonstrations) and fraction > 0:
-            demonstrated = (
-                size if demonstrations_only or not len(self.replay) else min(size - 1, int(round(size * fraction)))
-            )
-        if demonstrated == size:
-            return self.demonstrations.sample(size, self.rng, combined=False), size
-        own = self.replay.sample(size - demonstrated, self.rng, combined=self.config.combined_experience_replay)
-        if not demonstrated:
-            return own, 0
-        shown = self.demonstrations.sample(demonstrated, self.rng, combined=False)
-        return ReplaySample.concatenate([own, shown]), demonstrated
+    def _minibatch(self, demonstrations_only: bool = False) -> tuple[ReplaySample, int]:
+        """A minibatch and how many of its rows (the last ones) are demonstrations (:func:`mixed_minibatch`)."""
+        return mixed_minibatch(self.replay, self.demonstrations, self.config, self.rng, demonstrations_only)
 
     def _demonstration_action_weights(self) -> np.ndarray | None:
-        """Margin-loss weight per action, (share of the action among the demonstrations)^-balance,
-        normalized to mean 1 over the demonstrations; None when not balanced."""
-        balance = self.config.demonstrations.balance
-        if balance == 0 or not len(self.demonstrations):
-            return None
-        if self._action_weights_at != self.demonstrations.added:  # the memory changed: recount
-            actions = self.demonstrations.actions()
-            share = np.bincount(actions, minlength=NUM_ACTIONS) / len(actions)
-            weights = np.where(share > 0, np.maximum(share, 1e-12) ** -balance, 0.0)
-            self._action_weights = (weights / (share * weights).sum()).astype(np.float32)
-            self._action_weights_at = self.demonstrations.added
-        return self._action_weights
+        """The margin loss's weight per action (:class:`MarginWeights`); None when not balanced."""
+        return self._margin_weights.of(self.demonstrations, self.config.demonstrations.balance)
 
     def add_demonstrations(
         self,
