@@ -70,3 +70,45 @@ def test_help_text_is_clean(words):
     for option, help_text in help_entries(parser):
         assert len(re.findall(r"\(default:", help_text)) <= 1, f"{option}: {help_text}"
         assert "(default: None)" not in help_text, f"{option}: {help_text}"
+
+
+def evaluate_stderr(cache: Path, seed: int, *extra: str, terminal: bool = False) -> str:
+    """What `uav-harvest evaluate` (a Monte Carlo run with a progress bar) writes on stderr: a pipe, or a
+    pseudo-terminal with ``terminal``. Each call flies other seeds: a cached evaluation draws no bar."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    command = [sys.executable, "-m", "uav_harvest.cli", "evaluate", "--map", "manhattan32", "--policy", "greedy",
+               "--episodes", "3", "--seed", str(seed), "--set", "flight_time=20", *extra]
+    env = {**os.environ, "UAV_HARVEST_CACHE": str(cache)}
+    env.pop("UAV_HARVEST_PROGRESS", None)
+    if not terminal:
+        return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=300).stderr
+    leader, follower = pty.openpty()
+    # A terminal of 24 rows x 100 columns (a new pseudo-terminal has 0 columns, where tqdm draws nothing).
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    process = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=follower)
+    os.close(follower)
+    written = b""
+    while True:
+        try:
+            chunk = os.read(leader, 4096)
+        except OSError:  # the terminal closed with the process
+            break
+        if not chunk:
+            break
+        written += chunk
+    process.wait(timeout=300)
+    os.close(leader)
+    return written.decode(errors="replace")
+
+
+def test_progress_bars_only_on_a_terminal_or_with_progress(tmp_path):
+    bar = re.compile(r"\d/3 \[")  # tqdm's "n/total [elapsed<left, rate]"
+    assert not bar.search(evaluate_stderr(tmp_path, 1)), "a bar was drawn into a pipe"
+    assert bar.search(evaluate_stderr(tmp_path, 2, "--progress"))
+    assert bar.search(evaluate_stderr(tmp_path, 3, terminal=True))
+    assert not bar.search(evaluate_stderr(tmp_path, 4, "--quiet", terminal=True))

@@ -159,3 +159,24 @@ def test_diagnose_counts_per_uav_behaviour_on_the_same_scenarios(capsys):
     code, _, err = run_cli(capsys, "evaluate", "--map", "manhattan32", "--policy", "greedy", "--sweep", "uavs",
                            "--diagnose")
     assert code == 2 and "--diagnose goes with a plain evaluation" in err
+
+
+def test_without_map_the_policy_files_map_is_flown(capsys):
+    from uav_harvest.policy import shipped_policy_path
+    from uav_harvest.sim.maps import load_map
+
+    shipped = shipped_policy_path(load_map("urban50"))
+    for policy in (shipped, shipped.with_suffix(".onnx")):
+        code, out, err = run_cli(capsys, "evaluate", "--policy", str(policy), "--episodes", "2",
+                                 "--set", "flight_time=20", "--json")
+        assert code == 0, err
+        report = json.loads(out)
+        assert report["map"] == "urban50" and report["episodes"] == 2
+        assert "no --map: the policy's map urban50" in err
+
+
+def test_without_map_a_baseline_or_nothing_asks_for_one(capsys):
+    for argv in (("--policy", "greedy"), ()):
+        code, _, err = run_cli(capsys, "evaluate", *argv, "--episodes", "2")
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and "--map" in lines[0], err

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.observation import ObservationBuilder
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.channel import ChannelConfig
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, sample_scenarios
@@ -54,7 +55,7 @@ def _measure(world: Any, grid_map: Any, spec: Any, args: argparse.Namespace, obs
     next_seed += args.missions
     uav_steps = 0
     started = time.perf_counter()
-    for _ in tqdm(range(args.steps), desc=label, disable=args.json, leave=False):
+    for _ in tqdm(range(args.steps), desc=label, disable=not bars_shown(not args.json), leave=False):
         state = world.state
         if observe is not None:
             observe(state)

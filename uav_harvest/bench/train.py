@@ -39,6 +39,7 @@ from tqdm import tqdm
 from uav_harvest.bench import train_ros
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import LearningConfig
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import load_map
 from uav_harvest.training.trainer import Trainer
 
@@ -153,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
         trainer.timings[name] = 0.0
     update_cpu_seconds.clear()
     update_seconds, loop_seconds = [], []
-    for index in tqdm(range(args.iterations), desc="bench train", unit="pair", disable=args.json, leave=False):
+    for index in tqdm(range(args.iterations), desc="bench train", unit="pair", disable=not bars_shown(not args.json),
+                      leave=False):
         update_seconds.append(pure_update(index))
         loop_seconds.append(loop_step())
 

@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_interrupt
 from uav_harvest.learning.config import load_learning_config
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import load_map
 from uav_harvest.training.pool import STATS_FILE
 from uav_harvest.training.trainer import Trainer
@@ -175,7 +176,8 @@ class InProcessLoop:
         steps = max(1, math.ceil(mission_steps / missions))
         updates_before = trainer.agent.updates
         started, cpu = time.perf_counter(), time.process_time()
-        with tqdm(total=steps * missions, desc=label, unit="step", disable=self.quiet, leave=False) as bar:
+        with tqdm(total=steps * missions, desc=label, unit="step", disable=not bars_shown(not self.quiet),
+                  leave=False) as bar:
             for _ in range(steps):
                 trainer.train_step()  # M mission steps, M x updates_per_step updates
                 bar.update(missions)

@@ -21,7 +21,13 @@ from uav_harvest.evaluation.montecarlo import (
     sweep,
 )
 from uav_harvest.evaluation.shipping import shipped_summary
-from uav_harvest.policy import check_return_reserve, flown_return_reserve, load_policy_spec, shipped_policy_path
+from uav_harvest.policy import (
+    RUN_FOLDER_POLICIES,
+    check_return_reserve,
+    flown_return_reserve,
+    load_policy_spec,
+    shipped_policy_path,
+)
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import sample_scenario
 from uav_harvest.sim.shadowing import los_table
@@ -57,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             f"training range, dashed outside); default points: {sweeps}."
         ),
     )
-    parser.add_argument("--map", required=True, help=MAP_HELP)
+    parser.add_argument("--map", help=MAP_HELP + "; default: the map a learned --policy file was trained on")
     parser.add_argument(
         "--policy",
         help="greedy (shortest-path planner, no channel knowledge), greedy-los (oracle greedy, knows the "
@@ -117,6 +123,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def recorded_map_name(spec: str) -> str:
+    """The name of the map the learned policy ``spec`` (a policy file, checkpoint, ONNX file or training folder)
+    records it was trained on; UserInputError for a baseline or what is no policy file."""
+    path = Path(spec)
+    if path.is_dir():
+        path = next((path / name for name in RUN_FOLDER_POLICIES if (path / name).is_file()), path)
+    if not path.is_file():
+        raise UserInputError(f"--map is needed with --policy {spec}: only a learned policy's file records its map")
+    if path.suffix == ".onnx":
+        from uav_harvest.policy.onnx_file import load_onnx_policy_file  # deferred: onnx
+
+        return load_onnx_policy_file(path).info.map_name
+    if path.suffix == ".safetensors":
+        from uav_harvest.learning.checkpoint import load_policy  # deferred: torch
+
+        return load_policy(path)[1].map_name
+    from uav_harvest.learning.checkpoint import load_checkpoint  # deferred: torch
+
+    return load_checkpoint(path).map_name
+
+
+def policy_map(spec: str | None):
+    """``--map`` omitted: the map the learned ``--policy`` was trained on (a bundled map, loaded)."""
+    if spec is None:
+        raise UserInputError("give --map (or a learned --policy file, whose map is taken)")
+    name = recorded_map_name(spec)
+    try:
+        grid_map = load_map(name)
+    except UserInputError:
+        raise UserInputError(f"--policy {spec} was trained on map '{name}', which is not a bundled map: "
+                             "give its file with --map") from None
+    print(f"uav-harvest evaluate: no --map: the policy's map {name}", file=sys.stderr)
+    return grid_map
+
+
 def resolve_policy(spec: str | None, grid_map, los_table, seed: int):
     """The policy to evaluate and, when the default was used, a note saying which one."""
 
@@ -158,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
         if args.threads < 1:
             raise UserInputError(f"--threads must be at least 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    grid_map = load_map(args.map)
+    grid_map = load_map(args.map) if args.map is not None else policy_map(args.policy)
     spec = scenario_spec(grid_map, settings)
     table = los_table(grid_map)
     policy, note = resolve_policy(args.policy, grid_map, table, args.seed)

@@ -65,7 +65,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Start world_sim, safety_controller, one policy node per UAV and the recorder as separate OS "
             "processes (installed executables, DDS on loopback), fly one lockstep mission, stop everything and "
             "print a summary (collection ratio, landing, steps, safety replacements and data per UAV, bag and "
-            "plot paths). Scenario values left out are sampled from the map's ranges with --seed."),
+            "plot paths). Scenario values left out are sampled from the map's ranges with --seed. Exit codes: 0 done, "
+            "1 a node ended with an error when stopped, 2 bad input, 3 the watchdog ended a stalled mission, 4 a node "
+            "died (one line names it, its exit code and the last step; docs/reliability.md), 130 / 143 SIGINT / "
+            "SIGTERM."),
         formatter_class=DefaultsHelpFormatter)
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (.yaml/.txt/.png)")
     parser.add_argument("--uavs", type=int, default=3, help="number of UAVs")

@@ -23,6 +23,7 @@ from uav_harvest.commands.train_ros import run_ros
 from uav_harvest.commands.train_settings import CLI_WORDING, INTERRUPTED_EXIT_CODE, settings_from_options
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import load_learning_config
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import load_map
 from uav_harvest.training.recipe import RecipeRun, load_recipe
 from uav_harvest.training.run_folder import POLICY_BEST, export_run_logs, open_run
@@ -284,7 +285,8 @@ def learn_from_bags(trainer, args: argparse.Namespace) -> None:
         print(f"  skipped {path}: {why}", file=sys.stderr)
     done = 0
     with tqdm(
-        total=args.offline_updates, desc="offline", unit="update", disable=args.quiet or args.json, leave=False
+        total=args.offline_updates, desc="offline", unit="update",
+        disable=not bars_shown(not (args.quiet or args.json)), leave=False
     ) as bar:
         while done < args.offline_updates:
             chunk = min(100, args.offline_updates - done)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.safety import ReturnPlanner, SafetyReason
 from uav_harvest.sim.scenario import Scenario
 from uav_harvest.sim.types import Action
@@ -66,7 +67,8 @@ def diagnose(world: World, policy, scenarios: Sequence[Scenario], *, discounts: 
     per_uav.update({f"return {discount}": [] for discount in discounts})
     ratios = []
     batch = max(1, int(missions_per_batch))
-    with tqdm(total=len(scenarios), desc="diagnose", unit="episode", disable=not progress, leave=False) as bar:
+    with tqdm(total=len(scenarios), desc="diagnose", unit="episode", disable=not bars_shown(progress),
+              leave=False) as bar:
         for start in range(0, len(scenarios), batch):
             chunk = list(scenarios[start:start + batch])
             found, ratio = _fly(world, policy, chunk, discounts, way_home, early_margin, idle_steps, idle_collection)

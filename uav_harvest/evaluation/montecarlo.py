@@ -28,6 +28,7 @@ from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.results import EvaluationResult
 from uav_harvest.files import atomic_write
 from uav_harvest.policy.base import Policy
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import GridMap, check_capacity
 from uav_harvest.sim.scenario import MAX_SEED, ScenarioSpec, batch_from_scenarios, sample_scenario
 from uav_harvest.sim.types import Action
@@ -156,7 +157,7 @@ def evaluate_policy(grid_map: GridMap, policy: Policy, episodes: int, *, seed: i
     if stored is not None:
         return stored
     outcome = {name: [] for name in ("num_uavs", "landed", "ratio", "cral", "return", "steps")}
-    with tqdm(total=len(seeds), desc=description, unit="episode", disable=not progress, leave=False) as bar:
+    with tqdm(total=len(seeds), desc=description, unit="episode", disable=not bars_shown(progress), leave=False) as bar:
         for start in range(0, len(seeds), max(1, missions_per_batch)):
             chunk = seeds[start:start + max(1, missions_per_batch)]
             scenarios = [sample_scenario(grid_map, spec, int(s)) for s in chunk]

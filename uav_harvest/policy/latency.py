@@ -10,6 +10,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uav_harvest.policy.onnx_runtime import PRECISIONS, CpuPolicy
+from uav_harvest.progress import bars_shown
 
 #: Timed decisions of one decider before the next one takes its turn.
 ROUND_DECISIONS = 100
@@ -49,7 +50,7 @@ def time_decisions(network, builder, state, agent, *, iterations: int, warmup: i
         for _ in range(warmup):
             decide(builder.build(state, agent))
         timings[name] = []
-    bar = tqdm(total=iterations * len(deciders), desc="decisions", disable=not progress, leave=False)
+    bar = tqdm(total=iterations * len(deciders), desc="decisions", disable=not bars_shown(progress), leave=False)
     while len(timings["eager"]) < iterations:
         for name, decide in deciders.items():
             turn = min(ROUND_DECISIONS, iterations - len(timings[name]))

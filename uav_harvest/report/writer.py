@@ -20,6 +20,7 @@ import uav_harvest
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import SCENARIO_PARAMETERS
 from uav_harvest.files import atomic_write
+from uav_harvest.progress import bars_shown
 from uav_harvest.report.context import ReportInputs, ReportSettings, map_context, other_return
 from uav_harvest.report.markdown import Figures, duration
 from uav_harvest.report.recipe_logs import read_recipe_logs
@@ -89,7 +90,7 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
     cache_note_at = len(lines)
     lines += ["Policies per map:", ""]
     lines += [f"- **{c.grid_map.name}**: {c.learned_note}" for c in contexts] + [""]
-    with tqdm(total=total, desc="report", unit="part", disable=not settings.progress, leave=False) as bar:
+    with tqdm(total=total, desc="report", unit="part", disable=not bars_shown(settings.progress), leave=False) as bar:
         inputs = ReportInputs(settings, contexts, figures, bar, fig4, demonstrations)
         for section in SECTIONS:
             lines += section(inputs)

@@ -67,6 +67,7 @@ from uav_harvest.learning.nstep import NStepReturns
 from uav_harvest.learning.observation import map_global_pool, map_local_size, observation_encoder
 from uav_harvest.learning.replay import ReplayMemory, ReplaySample
 from uav_harvest.policy import DqnPolicy, baseline_policy, dqn_policy_from_network, load_policy_spec
+from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.safety import SafetyReason
 from uav_harvest.sim.scenario import (
@@ -706,7 +707,7 @@ class Trainer:
     # --- the loop ---------------------------------------------------------------------------------
 
     def _bar(self, **kwargs):
-        return tqdm(disable=not self.progress, dynamic_ncols=True, leave=False, **kwargs)
+        return tqdm(disable=not bars_shown(self.progress), dynamic_ncols=True, leave=False, **kwargs)
 
     def _open_writer(self) -> None:
         if self.tensorboard and self._writer is None:
