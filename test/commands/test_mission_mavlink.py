@@ -27,6 +27,15 @@ def test_an_emulated_mavlink_mission_collects_what_the_simulator_collects(tmp_pa
     assert {key: flown[key] for key in COMPARED} == {key: simulated[key] for key in COMPARED}, \
         (unusual_decisions(flown["bag"]), unusual_decisions(simulated["bag"]))
     assert flown["all_landed"] and flown["final_healthy"] == [True, True] and flown["steps"] > 20
+    # Issue 37: at step 1 every UAV whose step-0 action is not LAND flies, above 1 m, healthy.
+    from uav_harvest.sim.types import Action, UavStatus
+
+    step0 = recorded_decisions(flown["bag"])[0]
+    step1 = recorded_states(flown["bag"])[1]
+    for uav, decision in step0.items():
+        if decision.executed_action != Action.LAND:
+            u = step1.uavs[uav]
+            assert u.status == UavStatus.FLYING and u.healthy and u.position.z > 1.0, (uav, u)
     names = sorted(node["name"] for node in flown["nodes"])
     assert names == ["recorder", "safety_controller", "telemetry_bridge", "uav0/mavlink_emulator",
                      "uav0/mavlink_vehicle", "uav0/policy", "uav1/mavlink_emulator", "uav1/mavlink_vehicle",
@@ -123,6 +132,16 @@ def test_a_slow_take_off_is_held_before_step_0_and_the_mission_flies_to_the_simu
     states, reference = recorded_states(str(outcome.bag)), recorded_states(simulated["bag"])
     decisions = recorded_decisions(str(outcome.bag))
     assert all(u.status == UavStatus.FLYING and u.healthy and u.position.z > 9.0 for u in states[0].uavs)
+    # The bag shows the hold: step 0 came at least the 5 s of refusals after the mission's description. The
+    # old code published step 0 at once and flew it with the vehicles on the ground, where the refusal
+    # failed them and booked them landed at step 1.
+    from uav_harvest.bags.reader import read_mission_bag
+
+    bag = read_mission_bag(str(outcome.bag), types={"uav_harvest_msgs/msg/MissionDescription",
+                                                    "uav_harvest_msgs/msg/WorldState"})
+    described_ns = bag.of_type("uav_harvest_msgs/msg/MissionDescription")[0][0]
+    step0_ns = next(t for t, m in bag.of_type("uav_harvest_msgs/msg/WorldState") if m.step == 0)
+    assert (step0_ns - described_ns) * 1e-9 >= 5.0, (step0_ns - described_ns) * 1e-9
     for uav in (0, 1):  # step 1: every UAV whose step-0 action is not LAND flies, above 1 m
         if decisions[0][uav].executed_action != Action.LAND:
             u = states[1].uavs[uav]
