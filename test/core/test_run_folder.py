@@ -59,6 +59,8 @@ def test_a_new_run_gets_the_settings_and_refuses_a_folder_with_a_run(tmp_path):
         check_run_folder(tmp_path / "file", resume=False)
     with pytest.raises(UserInputError, match=f"empty: no {CHECKPOINT_LAST} to resume from"):
         check_run_folder(tmp_path / "empty", resume=True)
+    with pytest.raises(UserInputError, match=r"^--out .*file/run: cannot create the folder \("):
+        check_run_folder(tmp_path / "file" / "run", resume=False, wording=CLI_WORDING, create=True)
 
 
 def test_a_resume_changes_only_the_resumable_settings_and_refuses_others_with_one_message(tmp_path):

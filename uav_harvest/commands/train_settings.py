@@ -29,7 +29,7 @@ OPTION_OF_SETTING = {
     "seed": "--seed",
 }
 CLI_WORDING = RunWording(prefix="--resume", continue_hint="add --resume to continue it or choose another --out",
-                         out_label="--out", labels=OPTION_OF_SETTING)
+                         out_label="--out", folder_label="--out ", labels=OPTION_OF_SETTING)
 
 
 def settings_from_options(args: argparse.Namespace) -> dict[str, Any]:

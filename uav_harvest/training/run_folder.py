@@ -57,7 +57,8 @@ class RunWording:
     prefix: str = "resume"  # starts a refusal of a resume
     where: str = ""  # starts a refusal of a new run (before the folder)
     continue_hint: str = "resume it or choose another folder"
-    out_label: str = "a run folder"
+    out_label: str = "a run folder"  # what names the folder, in a refusal of a resume without one
+    folder_label: str = ""  # starts a refusal of a folder that cannot be created (e.g. "--out ")
     #: setting (a LearningConfig key, dotted for nested ones, or ``seed``) -> how the user gives it
     labels: Mapping[str, str] = field(default_factory=dict)
 
@@ -92,7 +93,7 @@ def check_run_folder(out: Path, resume: bool, wording: RunWording = RunWording()
             out.mkdir(parents=True, exist_ok=True)
         except OSError as error:
             raise UserInputError(
-                f"{wording.where}{out}: cannot create the folder ({error.strerror or error})"
+                f"{wording.where}{wording.folder_label}{out}: cannot create the folder ({error.strerror or error})"
             ) from None
 
 
