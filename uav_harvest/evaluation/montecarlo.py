@@ -1,4 +1,4 @@
-"""Monte Carlo evaluation of a policy over random scenarios (paper Sec. VI), with 95 % intervals.
+"""Monte Carlo evaluation of a policy over random scenarios (paper §VI), with 95 % intervals.
 
 Episode ``e`` of an evaluation with seed ``S`` flies the scenario ``sample_scenario(map, spec, S + e)``,
 so two policies evaluated with the same seed meet the same scenarios (and the same fading noise,
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -104,11 +104,11 @@ def parse_settings(assignments: Sequence[str] | None) -> dict[str, float | int]:
     return settings
 
 
-def scenario_spec(grid_map: GridMap, settings: dict[str, float | int] | None = None) -> ScenarioSpec:
+def scenario_spec(grid_map: GridMap, settings: Mapping[str, float | int] | None = None) -> ScenarioSpec:
     """A ScenarioSpec fixing ``settings`` (uavs, devices, data, flight_time); the rest from the map's ranges."""
 
     settings = dict(settings or {})
-    fields = {}
+    fields: dict[str, Any] = {}  # ScenarioSpec field -> value
     for name, value in settings.items():
         if name not in SCENARIO_PARAMETERS:
             raise UserInputError(f"unknown scenario parameter '{name}' (valid: {', '.join(SCENARIO_PARAMETERS)})")
@@ -120,7 +120,8 @@ def scenario_spec(grid_map: GridMap, settings: dict[str, float | int] | None = N
 
 def training_range(grid_map: GridMap, parameter: str) -> tuple[float, float]:
     """The map's scenario range (inclusive) of a scenario parameter: the training distribution."""
-    return tuple(getattr(grid_map.scenario_ranges, _RANGE_OF[parameter]))  # type: ignore[return-value]
+    low, high = getattr(grid_map.scenario_ranges, _RANGE_OF[parameter])
+    return low, high
 
 
 # --- running --------------------------------------------------------------------------------------
@@ -153,10 +154,12 @@ def evaluate_policy(grid_map: GridMap, policy: Policy, episodes: int, *, seed: i
         world = World(grid_map, world_config, los_table)
     key = None if cache is None else cache.key(grid_map, policy, episodes, seed, spec, world.config,
                                                max(1, missions_per_batch))
-    stored = None if key is None else cache.load(key)
+    stored = None if cache is None or key is None else cache.load(key)
     if stored is not None:
         return stored
-    outcome = {name: [] for name in ("num_uavs", "landed", "ratio", "cral", "return", "steps")}
+    outcome: dict[str, list[np.ndarray]] = {
+        name: [] for name in ("num_uavs", "landed", "ratio", "cral", "return", "steps")
+    }
     with tqdm(total=len(seeds), desc=description, unit="episode", disable=not bars_shown(progress), leave=False) as bar:
         for start in range(0, len(seeds), max(1, missions_per_batch)):
             chunk = seeds[start:start + max(1, missions_per_batch)]
@@ -181,15 +184,15 @@ def evaluate_policy(grid_map: GridMap, policy: Policy, episodes: int, *, seed: i
             outcome["return"].append(returns.sum(axis=1) / np.maximum(num_uavs, 1))
             outcome["steps"].append(state.step.astype(np.int64))
     joined = {name: np.concatenate(parts) for name, parts in outcome.items()}
-    result = EvaluationResult(
+    evaluation = EvaluationResult(
         seeds=seeds, num_uavs=joined["num_uavs"], successful_landing=joined["landed"].astype(bool),
         collection_ratio=joined["ratio"], cral=joined["cral"], episode_return=joined["return"],
         steps=joined["steps"],
         info={"map": grid_map.name, "policy": getattr(policy, "name", type(policy).__name__), "seed": int(seed)},
     )
-    if key is not None:
-        cache.store(key, result)
-    return result
+    if cache is not None and key is not None:
+        cache.store(key, evaluation)
+    return evaluation
 
 
 @dataclass
@@ -238,11 +241,12 @@ def action_agreement(grid_map: GridMap, policy: Policy, reference: Policy, episo
     world.set_state(batch_from_scenarios([sample_scenario(grid_map, spec, int(s)) for s in seeds]),
                     seeds.astype(np.uint64))
     confusion = np.zeros((len(Action), len(Action)), dtype=np.int64)
-    with_equals = hasattr(reference, "act_with_equals")
+    act_with_equals = getattr(reference, "act_with_equals", None)  # greedy's: its action and the ones as good
+    with_equals = act_with_equals is not None
     agreed_with_equals = tied = 0
     while not world.state.done.all():
         state = world.state
-        shown, equals = reference.act_with_equals(state) if with_equals else (reference.act(state), None)
+        shown, equals = act_with_equals(state) if act_with_equals is not None else (reference.act(state), None)
         taken = policy.act(state)
         flying = state.uav_active
         np.add.at(confusion, (shown[flying].astype(np.int64), taken[flying].astype(np.int64)), 1)
@@ -309,7 +313,7 @@ def plot_sweep(
 def plot_sweeps(
     grid_map: GridMap,
     parameter: str,
-    series: dict[str, Sequence[SweepPoint]],
+    series: Mapping[str, Sequence[SweepPoint]],
     path: str | Path,
     title: str | None = None,
 ) -> None:
@@ -320,12 +324,13 @@ def plot_sweeps(
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt  # deferred: matplotlib
+    from matplotlib.artist import Artist  # deferred: matplotlib
     from matplotlib.lines import Line2D  # deferred: matplotlib
     from matplotlib.patches import Patch  # deferred: matplotlib
 
     figure, axes = plt.subplots(figsize=(5.0, 3.6), dpi=150)
     episodes = 0
-    handles = []
+    handles: list[Artist] = []
     for number, (label, points) in enumerate(series.items()):
         color = f"C{number}"
         x = np.array([p.value for p in points], dtype=np.float64)
