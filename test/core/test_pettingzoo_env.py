@@ -69,3 +69,30 @@ def test_the_map_observation_can_be_plugged_in(manhattan):
     first = observations["uav_0"]
     assert first["local_map"].shape == (6, 17, 17) and first["global_map"].shape == (6, 21, 21)
     assert env.observation_space("uav_0").contains(first)
+
+
+def test_parallel_env_factory_passes_pettingzoos_api_test():
+    from pettingzoo.test import parallel_api_test
+
+    from uav_harvest.envs import parallel_env
+
+    env = parallel_env("manhattan32", uavs=2, devices=4, flight_time=40)
+    parallel_api_test(env, num_cycles=50)
+    observations, _ = env.reset(seed=3)
+    assert sorted(observations) == ["uav_0", "uav_1"] == env.agents
+
+
+def test_the_documented_example_runs():
+    import contextlib
+    import io
+    import re
+    from pathlib import Path
+
+    guide = (Path(__file__).resolve().parents[2] / "docs" / "pettingzoo.md").read_text()
+    example = re.search(r"```python\n(.*?)```", guide, re.S).group(1)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(example, "docs/pettingzoo.md", "exec"), {})
+    lines = printed.getvalue().splitlines()
+    assert lines[0] == "['uav_0', 'uav_1'] (6, 17, 17)"
+    assert set(eval(lines[1])) == {"uav_0", "uav_1"}  # the returns of both UAVs

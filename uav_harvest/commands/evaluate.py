@@ -28,6 +28,7 @@ from uav_harvest.policy import (
     load_policy_spec,
     shipped_policy_path,
 )
+from uav_harvest.policy.onnx_file import load_onnx_policy_file
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import sample_scenario
 from uav_harvest.sim.shadowing import los_table
@@ -132,8 +133,6 @@ def recorded_map_name(spec: str) -> str:
     if not path.is_file():
         raise UserInputError(f"--map is needed with --policy {spec}: only a learned policy's file records its map")
     if path.suffix == ".onnx":
-        from uav_harvest.policy.onnx_file import load_onnx_policy_file  # deferred: onnx
-
         return load_onnx_policy_file(path).info.map_name
     if path.suffix == ".safetensors":
         from uav_harvest.learning.checkpoint import load_policy  # deferred: torch
