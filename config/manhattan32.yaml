@@ -37,7 +37,7 @@
     map: manhattan32        # kind dqn: the map it flies (another map's weights are refused)
     wait_for_weights: false # kind dqn: fly the learner's weights (/learner/policy_weights)
     softmax_temperature: 0.0  # kind dqn: 0 = greedy; > 0 = softmax exploration (training)
-    precision: int8_first     # kind dqn with a fixed policy: int8_first (int8 first dense layer), fp32 or int8
+    precision: int8_block     # kind dqn with a fixed policy: int8_block (int8 blocks, first dense layer), int8_first, fp32 or int8
     request_readers: 0      # > 0: read /world_state once this many readers matched the requests (the graph sets it)
     request_wait_s: 30.0    # the longest that wait, then it reads /world_state with a warning
 

@@ -14,6 +14,7 @@ from uav_harvest.learning.config import ObservationConfig
 from uav_harvest.learning.model import QNetwork
 from uav_harvest.learning.observation import ObservationBuilder, observation_encoder
 from uav_harvest.policy import load_policy_spec, probe_inputs, shipped_policy_metadata, shipped_policy_path
+from uav_harvest.policy.dqn import probe_inputs_of
 from uav_harvest.policy.onnx_file import (
     export_onnx_policy,
     file_sha256,
@@ -21,7 +22,12 @@ from uav_harvest.policy.onnx_file import (
     onnx_path_beside,
     read_onnx_policy,
 )
-from uav_harvest.policy.onnx_runtime import CpuPolicy
+from uav_harvest.policy.onnx_runtime import (
+    INT8_BLOCK_SIZE,
+    MIN_ACTION_AGREEMENT,
+    CpuPolicy,
+    quantize_first_dense_blockwise,
+)
 from uav_harvest.policy.per_uav import DqnUavPolicy, softmax_action
 from uav_harvest.policy.shipped import shipped_onnx_path
 from uav_harvest.sim.maps import load_map
@@ -127,3 +133,37 @@ def test_the_numpy_softmax_draw_is_the_learners():
         probabilities = softmax_policy(torch.from_numpy(q[None]), 2.0).numpy()
         expected = sample_categorical(probabilities, np.random.default_rng([trial]))[0]
         assert softmax_action(q, 2.0, np.random.default_rng([trial])) == expected
+
+
+@pytest.mark.parametrize("map_name", ["manhattan32", "urban50"])
+def test_int8_blocks_keep_the_shipped_policies_greedy_actions_on_the_probe(map_name):
+    """The node's default precision: int8 weights and activations of the first dense layer in blocks
+    (MatMulNBits); its Q-values stay near float32's and it passes (or honestly fails) its probe check."""
+    grid_map = load_map(map_name)
+    onnx_policy = load_onnx_policy_file(shipped_onnx_path(grid_map), grid_map)
+    fp32 = CpuPolicy(onnx_policy.model, "fp32")
+    builder = observation_encoder(grid_map, onnx_policy.info.observation)
+    probe = probe_inputs_of(lambda observation: fp32.q_values(*observation.to_numpy()), builder, grid_map)
+    blocks = CpuPolicy(onnx_policy.model, "int8_block", probe=probe)
+    reference = fp32.q_values(*probe)
+    assert blocks.requested_precision == "int8_block" and blocks.probe_size == len(reference)
+    # The same greedy action as float32 for nearly every probe decision (>= 99.5 % keeps int8_block in use).
+    assert blocks.agreement >= 0.98
+    assert blocks.precision == ("int8_block" if blocks.agreement >= MIN_ACTION_AGREEMENT else "fp32")
+    if blocks.precision == "int8_block":
+        q_values = blocks.q_values(*probe)
+        assert np.abs(q_values - reference).max() <= 0.02 * np.abs(reference).max()
+        assert "int8 weights and activations in blocks of 128 inputs" in blocks.summary()
+
+
+def test_int8_blocks_replace_only_the_first_dense_layer(tmp_path):
+    import onnx
+
+    path = random_policy_file(tmp_path, seed=6)
+    model = load_onnx_policy_file(export_onnx_policy(path), MAP).model
+    quantized = onnx.load_model_from_string(quantize_first_dense_blockwise(model))
+    operators = [node.op_type for node in quantized.graph.node]
+    assert operators.count("MatMulNBits") == 1 and operators.index("MatMulNBits") < operators.index("MatMul")
+    [node] = [node for node in quantized.graph.node if node.op_type == "MatMulNBits"]
+    attributes = {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
+    assert attributes["bits"] == 8 and attributes["block_size"] == INT8_BLOCK_SIZE and attributes["accuracy_level"] == 4

@@ -75,10 +75,10 @@ class Graph:
                                  self.requests.append, topics.ACTION_REQUEST.qos())
 
 
-@pytest.mark.parametrize("precision", ["fp32", "int8", "int8_first"])
+@pytest.mark.parametrize("precision", ["fp32", "int8", "int8_first", "int8_block"])
 def test_dqn_node_answers_like_the_core_policy_from_a_policy_file(tmp_path, peer, precision):
     """The node decides like the core policy of the same precision for its one UAV (the quantized
-    precisions, int8_first the node's default, quantize dense weights: the same network in both)."""
+    precisions, int8_block the node's default, quantize dense weights: the same network in both)."""
     path = tmp_path / "policy.safetensors"
     save_policy(path, network_for(MAP, seed=4), MAP, ObservationConfig())
     export_onnx_policy(path)  # what the node flies: the policy.onnx beside it

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import platform
 
 import numpy as np
 
@@ -82,6 +83,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=1,
         help="threads of the decision, ONNX Runtime's and torch's (a policy node uses 1; default: %(default)s)",
     )
+    parser.add_argument(
+        "--footprint-decisions", type=int, default=2000,
+        help="decisions timed in each footprint process, the torch-free policy and today's torch path "
+        "(node_* and torch_node_*: resident memory, start-up to the first decision, decision p50/p99; 0: skip; "
+        "default: %(default)s)",
+    )
+    parser.add_argument(
+        "--swap-versions", type=int, default=1000,
+        help="learner versions swapped into one torch-free policy for its resident growth after warm-up "
+        "(swap_*; 0: skip; default: %(default)s)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(func=run)
 
@@ -128,6 +140,9 @@ def _agreement(grid_map, builder, network, policies: dict) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     if args.threads < 1:
         raise UserInputError(f"--threads must be >= 1, got {args.threads}")
+    if args.footprint_decisions < 0 or args.swap_versions < 0:
+        raise UserInputError(f"--footprint-decisions and --swap-versions must be >= 0, got "
+                             f"{args.footprint_decisions} and {args.swap_versions}")
     if args.iterations < 1 or args.warmup < 0:
         raise UserInputError(f"--iterations must be >= 1 and --warmup >= 0, got {args.iterations} and {args.warmup}")
     import torch  # deferred: torch
@@ -193,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
     for precision, share in _agreement(grid_map, builder, network, policies).items():
         report[f"{precision}_action_agreement"] = share
     report["meets_target"] = report["p99_ms"] <= TARGET_P99_MS
+    report.update(_footprint_report(args, grid_map.name))
     if args.json:
         print(json.dumps(report))
     else:
@@ -206,6 +222,7 @@ def run(args: argparse.Namespace) -> int:
             ("decision, fp32 (ONNX Runtime)", "fp32_"),
             ("decision, int8 dense (ONNX Runtime)", "int8_"),
             ("decision, int8 first dense (ONNX Runtime)", "int8_first_"),
+            ("decision, int8 blocks first dense (ONNX Runtime)", "int8_block_"),
             ("decision, eager torch module", "eager_"),
             ("observation build", "observation_"),
             (f"observation + {loaded.precision} decision", "total_"),
@@ -219,4 +236,71 @@ def run(args: argparse.Namespace) -> int:
             )
         verdict = "meets" if report["meets_target"] else "misses"
         print(f"  decision p99 ({loaded.precision}) {verdict} the target of {TARGET_P99_MS} ms")
+        _print_footprint(report)
     return 0
+
+
+#: Targets of a drone's policy (issue #33), on this machine.
+TARGET_NODE_RSS_MB = 150.0
+TARGET_FIRST_DECISION_S = 3.0
+TARGET_INSTALL_MB = 250.0
+TARGET_SWAP_GROWTH_MB = 5.0
+#: Versions swapped in before the swap test's resident memory is taken as the baseline.
+SWAP_WARMUP_VERSIONS = 50
+
+
+def _footprint_report(args: argparse.Namespace, map_name: str) -> dict:
+    """The footprint keys (:mod:`uav_harvest.bench.footprint`): the torch-free path (``node_*``) against
+    today's torch path (``torch_node_*``), installed sizes, and the resident growth of swapped versions."""
+    from uav_harvest.bench import footprint
+
+    report: dict = {}
+    if args.footprint_decisions > 0:
+        if shipped_policy_path(load_map(map_name)) is None:
+            raise UserInputError(f"--footprint-decisions: no policy ships for {map_name}; give 0 to skip")
+        for prefix, path in (("node", "onnx"), ("torch_node", "torch")):
+            measured = footprint.node_footprint(path, map_name, args.precision, args.footprint_decisions, args.seed)
+            report.update({f"{prefix}_{key}": measured[key] for key in (
+                "rss_mb", "peak_rss_mb", "first_decision_s", "decision_p50_ms", "decision_p99_ms",
+                "precision_in_use", "torch_loaded")})
+        report["node_decisions"] = args.footprint_decisions
+        report.update({"target_node_rss_mb": TARGET_NODE_RSS_MB, "target_first_decision_s": TARGET_FIRST_DECISION_S,
+                       "meets_node_rss_target": report["node_rss_mb"] <= TARGET_NODE_RSS_MB,
+                       "meets_first_decision_target": report["node_first_decision_s"] <= TARGET_FIRST_DECISION_S})
+    sizes = footprint.installed_sizes()
+    report.update({"drone_install_mb": sizes["drone_install_mb"], "torch_install_mb": sizes["torch_install_mb"],
+                   "drone_install_with_apt_mb": sizes["drone_install_with_apt_mb"],
+                   "drone_distributions": sizes["drone_distributions"],
+                   "install_measured_on": f"installed files here ({platform.machine()}, CPython "
+                                          f"{platform.python_version()}), without apt's numpy and PyYAML",
+                   "target_install_mb": TARGET_INSTALL_MB,
+                   "meets_install_target": sizes["drone_install_mb"] <= TARGET_INSTALL_MB})
+    if args.swap_versions > 0:
+        warmup = min(SWAP_WARMUP_VERSIONS, max(1, args.swap_versions // 2))
+        swapped = footprint.swap_footprint(map_name, args.swap_versions, warmup, args.seed)
+        report.update({"swap_versions": swapped["versions"], "swap_warmup_versions": swapped["warmup_versions"],
+                       "swap_rss_after_warmup_mb": swapped["rss_after_warmup_mb"],
+                       "swap_rss_final_mb": swapped["rss_final_mb"], "swap_rss_growth_mb": swapped["rss_growth_mb"],
+                       "swap_seconds_per_version": swapped["seconds_per_version"],
+                       "target_swap_growth_mb": TARGET_SWAP_GROWTH_MB,
+                       "meets_swap_growth_target": swapped["rss_growth_mb"] <= TARGET_SWAP_GROWTH_MB})
+    return report
+
+
+def _print_footprint(report: dict) -> None:
+    if "node_rss_mb" in report:
+        print("  policy process (imports the node's module, decides as it does; no DDS), torch-free vs today's "
+              "torch path:")
+        for label, key, unit in (("resident", "rss_mb", "MB"), ("peak resident", "peak_rss_mb", "MB"),
+                                 ("start to first decision", "first_decision_s", "s"),
+                                 ("decision p50", "decision_p50_ms", "ms"), ("decision p99", "decision_p99_ms", "ms")):
+            ours, torch_path = report[f"node_{key}"], report[f"torch_node_{key}"]
+            print(f"    {label:<26} {ours:9.3f} {unit:<3} vs {torch_path:9.3f} {unit}")
+    print(f"  installed ({report['install_measured_on']}): drone requirements {report['drone_install_mb']:.0f} MB "
+          f"(target {TARGET_INSTALL_MB:.0f} MB; {report['drone_install_with_apt_mb']:.0f} MB with numpy and PyYAML), "
+          f"today's torch path {report['torch_install_mb']:.0f} MB")
+    if "swap_rss_growth_mb" in report:
+        print(f"  {report['swap_versions']} versions swapped into one policy: resident "
+              f"{report['swap_rss_after_warmup_mb']:.1f} MB after {report['swap_warmup_versions']}, "
+              f"{report['swap_rss_final_mb']:.1f} MB after the last ({report['swap_rss_growth_mb']:+.1f} MB; "
+              f"target <= {TARGET_SWAP_GROWTH_MB:.0f} MB)")

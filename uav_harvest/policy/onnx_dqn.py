@@ -24,13 +24,13 @@ from uav_harvest.sim.types import NUM_ACTIONS, Action
 
 class OnnxDqnPolicy:
     """Greedy actions of an ONNX policy on its map (``precision`` for batches of up to
-    ``SMALL_BATCH_AGENTS`` agents, float32 for larger ones); ``builder`` may be given to share an encoder's
-    per-map tables between versions."""
+    ``SMALL_BATCH_AGENTS`` agents, float32 for larger ones, or ``precision`` for all without
+    ``large_batches``); ``builder`` may be given to share an encoder's per-map tables between versions."""
 
     name = "dqn"
 
     def __init__(self, policy: OnnxPolicy, grid_map: GridMap, precision: str = "fp32", description: str = "",
-                 builder=None, threads: int = 1) -> None:
+                 builder=None, threads: int = 1, large_batches: bool = True) -> None:
         info = policy.info
         self.info = info
         self.onnx_sha256 = policy.sha256
@@ -52,6 +52,10 @@ class OnnxDqnPolicy:
             if self.small_batch.precision == "fp32":
                 self.small_batch = fp32  # failed its check: one fp32 session, not two
         self._large_batch = fp32 if self.small_batch is fp32 else None
+        # Without large_batches (a node: one agent per call) every batch goes through the small-batch session and
+        # the model's bytes are not kept for a float32 one.
+        if not large_batches and self._large_batch is None:
+            self._large_batch = self.small_batch
         self._model = None if self._large_batch is not None else policy.model
 
     @property

@@ -23,16 +23,25 @@ if TYPE_CHECKING:
 LOGGER = logging.getLogger(__name__)
 
 
-#: Precisions of :class:`CpuPolicy`: float32 as trained, int8 weights in every dense layer, or int8
-#: weights (per output channel) in the first dense layer only.
-PRECISIONS = ("fp32", "int8", "int8_first")
+#: Precisions of :class:`CpuPolicy`: float32 as trained, int8 weights in every dense layer, int8
+#: weights (per output channel) in the first dense layer only, or int8 weights of the first dense layer in
+#: blocks of :data:`INT8_BLOCK_SIZE` inputs with its activations quantized per block too.
+PRECISIONS = ("fp32", "int8", "int8_first", "int8_block")
 
 
 #: What a policy node decides with unless told otherwise (``uav-harvest bench policy`` measures all):
-#: ``int8_first``, about as fast as ``int8`` and about twice as fast as fp32, and it takes the float32
-#: network's greedy action for 99.4-99.8 % of agents with trained weights (three manhattan32 DQfD
-#: policies), where ``int8`` (all dense layers) does so for only 64-97 %.
-DEFAULT_PRECISION = "int8_first"
+#: ``int8_block``, as fast as ``int8_first`` (about twice as fast as fp32), and on the probe of each shipped
+#: policy it takes the float32 network's greedy action for 99.7 % of decisions (manhattan32 and urban50, this
+#: AVX-512 VNNI CPU), where ``int8_first`` (per-tensor activations) does so for 99.0 % and 99.6 % and ``int8``
+#: (all dense layers) for far fewer.
+DEFAULT_PRECISION = "int8_block"
+
+
+#: Inputs per block of ``int8_block`` (ONNX Runtime's MatMulNBits, 8 bits, ``accuracy_level`` 4: int8
+#: products of the block's int8 weights and its int8 activations, summed in int32, scaled per block). On the
+#: shipped policies' probes blocks of 16, 32, 64 and 128 kept 99.4-99.7 % of the float32 actions; 128 kept the
+#: most on both maps.
+INT8_BLOCK_SIZE = 128
 
 
 #: ONNX operator set of the exported network (any the pinned onnxruntime runs will do).
@@ -149,7 +158,11 @@ class CpuPolicy:
         if precision == "fp32":
             self._open(model)
             return
-        self._open(quantize_dense_layers(model, first_only=precision == "int8_first", reduce_range=self.reduce_range))
+        if precision == "int8_block":
+            self._open(quantize_first_dense_blockwise(model))
+        else:
+            self._open(quantize_dense_layers(model, first_only=precision == "int8_first",
+                                             reduce_range=self.reduce_range))
         if probe is None:
             return
         self.probe_size = len(probe[0])
@@ -174,6 +187,9 @@ class CpuPolicy:
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3  # errors only: it would print to the node's terminal
+        # No arena: a batch-1 decision allocates little, and an arena keeps what the largest call took (a
+        # drone's node: some 10 MB less resident, no slower here; uav-harvest bench policy, node_rss_mb).
+        options.enable_cpu_mem_arena = False
         self.session = onnxruntime.InferenceSession(model, options, providers=["CPUExecutionProvider"])
         self.input_names = [node.name for node in self.session.get_inputs()]
         self.output_names = [node.name for node in self.session.get_outputs()]
@@ -199,6 +215,8 @@ class CpuPolicy:
         return float(np.mean(np.asarray(actions) == reference)) if len(reference) else 1.0
 
     def _weights(self) -> str:
+        if self.requested_precision == "int8_block":
+            return f"int8 weights and activations in blocks of {INT8_BLOCK_SIZE} inputs"
         return "int8 weights in 7 bits (reduce_range)" if self.reduce_range else "int8 weights in 8 bits"
 
     def summary(self) -> str:
@@ -218,7 +236,7 @@ class CpuPolicy:
         return self.session.run(self.output_names, feeds)[0]
 
     def __call__(self, *inputs) -> np.ndarray:
-        """Greedy actions, int64 [A] (paper eq:greedy)."""
+        """Greedy actions, int64 [A] (paper §V-D, Eq. (44))."""
         return self.q_values(*inputs).argmax(axis=1)
 
 
@@ -273,3 +291,60 @@ def quantize_dense_layers(model: bytes, first_only: bool = False, reduce_range: 
                          per_channel=first_only, reduce_range=reduce_range,
                          nodes_to_quantize=dense[:1] if first_only else dense)
         return target.read_bytes()
+
+
+def quantize_first_dense_blockwise(model: bytes, block_size: int = INT8_BLOCK_SIZE) -> bytes:
+    """An ONNX model whose first dense layer is ONNX Runtime's ``MatMulNBits`` (contrib domain): its weights
+    in int8, symmetric, one float32 scale per output and block of ``block_size`` inputs, and
+    ``accuracy_level`` 4, so the activations are quantized to int8 per block as well and the products summed in
+    int32. The other layers stay float32. Weights only: no calibration data (the probe checks the result)."""
+    import onnx  # deferred: onnx
+    from onnx import helper, numpy_helper  # deferred: onnx
+    from onnxruntime.quantization.onnx_model import ONNXModel  # deferred: onnxruntime
+
+    graph = ONNXModel(onnx.load_from_string(model))
+    graph.replace_gemm_with_matmul()
+    proto = graph.model
+    initializers = {tensor.name: tensor for tensor in proto.graph.initializer}
+    dense = next(node for node in proto.graph.node if node.op_type == "MatMul" and node.input[1] in initializers)
+    weights = numpy_helper.to_array(initializers[dense.input[1]]).astype(np.float32)  # [K, N]
+    inputs, outputs = weights.shape
+    blocks = -(-inputs // block_size)
+    padded = np.zeros((blocks * block_size, outputs), dtype=np.float32)
+    padded[:inputs] = weights
+    per_block = padded.T.reshape(outputs, blocks, block_size)
+    scales = np.abs(per_block).max(axis=2) / 127.0
+    scales[scales == 0.0] = 1.0
+    # Symmetric int8 stored as uint8 around the op's default zero point of 128.
+    quantized = (np.clip(np.rint(per_block / scales[..., None]), -127, 127) + 128).astype(np.uint8)
+    name = dense.input[1]
+    packed = numpy_helper.from_array(quantized, f"{name}_int8_blocks")
+    scale = numpy_helper.from_array(scales.reshape(-1).astype(np.float32), f"{name}_block_scales")
+    replacement = helper.make_node("MatMulNBits", [dense.input[0], packed.name, scale.name], list(dense.output),
+                                   name=f"{dense.name}_int8_blocks", domain="com.microsoft", K=inputs, N=outputs,
+                                   bits=8, block_size=block_size, accuracy_level=4)
+    position = list(proto.graph.node).index(dense)
+    proto.graph.node.remove(dense)
+    proto.graph.node.insert(position, replacement)
+    proto.graph.initializer.remove(initializers[name])
+    proto.graph.initializer.extend([packed, scale])
+    if not any(opset.domain == "com.microsoft" for opset in proto.opset_import):
+        proto.opset_import.append(helper.make_opsetid("com.microsoft", 1))
+    return proto.SerializeToString()
+
+
+def release_freed_memory() -> None:
+    """Give the C heap's freed pages back to the system (glibc ``malloc_trim``; nothing elsewhere): loading a
+    policy checks it on the probe and quantizes it, tens of MB that are freed at once but would stay resident
+    in the heap of a long-running node."""
+    import ctypes  # deferred: only where a policy was just built
+    import ctypes.util  # deferred: only where a policy was just built
+
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+        trim = getattr(libc, "malloc_trim", None)
+    except OSError:
+        trim = None
+    if trim is not None:
+        trim(0)

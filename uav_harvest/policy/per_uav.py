@@ -44,7 +44,7 @@ from uav_harvest.policy.onnx_file import (
     load_onnx_policy_file,
     onnx_path_beside,
 )
-from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION
+from uav_harvest.policy.onnx_runtime import DEFAULT_PRECISION, release_freed_memory
 from uav_harvest.policy.shipped import shipped_onnx_path, shipped_policy_metadata, shipped_policy_path
 from uav_harvest.policy.spec import RUN_FOLDER_POLICIES
 from uav_harvest.sim.health import Level, Status, values
@@ -278,7 +278,8 @@ class DqnUavPolicy:
         """A fixed network: ONNX Runtime for batch-1 decisions, in ``precision`` (bench policy compares them)."""
         policy = OnnxDqnPolicy(onnx_policy, self.grid_map, precision,
                                f"ONNX policy (SHA-256 {onnx_policy.sha256[:12]})",
-                               builder=self._encoder(onnx_policy.info))
+                               builder=self._encoder(onnx_policy.info), large_batches=False)
+        release_freed_memory()  # the probe check's and the quantization's memory
         # updates -1: not any learner version, so the learner's version 0 still replaces it.
         self.current = _LoadedNetwork(policy, 0, -1)
         self.logger.info(f"policy version 0: {policy.description}")
@@ -322,9 +323,11 @@ class DqnUavPolicy:
             raise UserInputError(f"weights version {version} are for map '{onnx_policy.info.map_name}', this "
                                  f"policy flies map '{self.grid_map.name}'")
         policy = OnnxDqnPolicy(onnx_policy, self.grid_map, LEARNER_PRECISION, f"learner weights version {version}",
-                               builder=self._encoder(onnx_policy.info))
+                               builder=self._encoder(onnx_policy.info), large_batches=False)
         first = self.current is None
         self.current = _LoadedNetwork(policy, version, updates)  # the one swap
+        del policy, onnx_policy
+        release_freed_memory()  # the previous version's session and the received payload
         self.logger.info(f"policy version {version} ({updates} updates)")
         return first
 

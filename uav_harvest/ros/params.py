@@ -226,13 +226,15 @@ POLICY = (
     ),
     ParamSpec(
         "precision",
-        "int8_first",
-        "kind dqn with a checkpoint or the shipped policy: int8_first (int8 "
-        "weights in the first dense layer: twice as fast as fp32, the same greedy "
-        "action for >= 99 % of agents), fp32 (as trained) or int8 (every dense "
-        "layer: flips more greedy actions of trained weights); uav-harvest bench "
+        "int8_block",
+        "kind dqn with a checkpoint or the shipped policy: int8_block (int8 "
+        "weights and activations of the first dense layer in blocks of 128 inputs: "
+        "twice as fast as fp32), int8_first (int8 weights of the first dense layer "
+        "per output, activations per call), fp32 (as trained) or int8 (every dense "
+        "layer: flips more greedy actions of trained weights); checked at loading "
+        "on probe decisions, fp32 below 99.5 % agreement; uav-harvest bench "
         "policy; learner weights always run in float32",
-        choices=("fp32", "int8", "int8_first"),
+        choices=("fp32", "int8", "int8_first", "int8_block"),
     ),
     ParamSpec(
         "request_readers",
