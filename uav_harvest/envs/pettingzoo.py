@@ -79,7 +79,7 @@ class MapObservation:
     def __init__(self, grid_map: GridMap, config: Any = None) -> None:
         self.builder = MapObservationBuilder(grid_map, config)
         local = self.builder.local_size
-        self.space = spaces.Dict(
+        self.space: spaces.Space = spaces.Dict(
             {
                 "global_map": spaces.Box(0.0, np.inf, (NUM_CHANNELS, *self.builder.global_shape), np.float32),
                 "local_map": spaces.Box(0.0, np.inf, (NUM_CHANNELS, local, local), np.float32),
