@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from uav_harvest import __version__
-from uav_harvest.errors import UserInputError
+from uav_harvest.errors import UserInputError, one_line
 from uav_harvest.progress import PROGRESS_ENV
 
 #: Sub-command modules in the order ``--help`` lists them. A module that is not there yet is skipped.
@@ -108,7 +108,7 @@ def _run(argv: Sequence[str] | None) -> int:
     except BrokenPipeError:
         raise
     except UserInputError as error:
-        print(f"uav-harvest: error: {error}", file=sys.stderr)
+        print(f"uav-harvest: error: {one_line(str(error))}", file=sys.stderr)
         return error.exit_code
     except OSError as error:
         if error.filename is None:

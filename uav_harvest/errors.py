@@ -34,3 +34,10 @@ class UserInputError(Exception):
     """Bad input from a user: the message names what is wrong and where (file, row, column, key)."""
 
     exit_code = 2
+
+
+def one_line(text: str) -> str:
+    """``text`` as one line: a library's multi-line message (PyYAML's context and marks, torch's list of
+    mismatched tensors) folded at the error boundary, so a bad input is always one line on stderr."""
+    lines = [" ".join(line.split()) for line in str(text).splitlines()]
+    return "; ".join(line for line in lines if line)

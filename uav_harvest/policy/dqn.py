@@ -200,7 +200,10 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
     try:
         network.load_state_dict(checkpoint.agent["online"])
     except (KeyError, TypeError, RuntimeError) as error:
-        raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' ({error})") from None
+        from uav_harvest.learning.fit import state_dict_mismatch
+
+        raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' "
+                             f"({state_dict_mismatch(error)})") from None
     network.eval()
     what = "DDQN checkpoint" if observation.kind == "maps" else "scalar-input DDQN checkpoint"
     return DqnPolicy(network.to(device), builder, f"{what} {path} (step {checkpoint.step})", device, precision,

@@ -311,7 +311,10 @@ class Trainer:
             self.agent.online.load_state_dict(weights)
             self.agent.target.load_state_dict(weights)
         except RuntimeError as error:
-            raise UserInputError(f"--init-from {source}: its network does not fit this run's ({error})") from None
+            from uav_harvest.learning.fit import state_dict_mismatch
+
+            raise UserInputError(f"--init-from {source}: its network does not fit this run's "
+                                 f"({state_dict_mismatch(error)})") from None
         self.initialized_from = str(source)
 
     def _start_missions(self, indices: np.ndarray, first: bool = False) -> None:
