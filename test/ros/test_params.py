@@ -64,6 +64,15 @@ def test_wrong_type_and_choice_and_bound_are_refused(tmp_path):
             load_params_file(path)
 
 
+@pytest.mark.parametrize("text, value", [("1.0e12", 1.0e12), ("1e12", 1.0e12), ("2.5E-3", 2.5e-3), ("1.0e+12", 1.0e12),
+                                         ("64", 64), ("64.5", 64.5)])
+def test_numbers_are_read_as_yaml_1_2_like_ros_reads_them(tmp_path, text, value):
+    """rcl reads parameter files as YAML 1.2: ``1.0e12`` is a double there, not the string YAML 1.1 makes of it."""
+    path = tmp_path / "p.yaml"
+    path.write_text(f"/**/recorder:\n  ros__parameters:\n    min_free_mb: {text}\n")
+    assert node_parameters_from_file(path, "recorder")["min_free_mb"] == value
+
+
 def test_unknown_node_section_and_shape_errors(tmp_path):
     with pytest.raises(UserInputError, match="names no node"):
         load_params_file(write(tmp_path, "/**/navigator:\n  ros__parameters: {a: 1}\n"))

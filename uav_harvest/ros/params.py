@@ -728,6 +728,17 @@ def wildcard_only_names(argv: Sequence[str], node_name: str) -> set[str]:
     return wildcard - own
 
 
+class RosParamsLoader(yaml.SafeLoader):
+    """PyYAML's safe loader reading numbers as ROS 2 does: rcl reads parameter files as YAML 1.2, where
+    ``1.0e12`` and ``1e12`` are doubles; YAML 1.1 (PyYAML) wants a dot and a signed exponent (``1.0e+12``)
+    and takes the others for strings."""
+
+
+RosParamsLoader.add_implicit_resolver(  # copies SafeLoader's resolvers for this class, then adds one
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
 def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Read and validate a params file: ``{section key: {parameter: value}}``.
 
@@ -740,7 +751,7 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     if not path.is_file():
         raise UserInputError(f"params file not found: {path}")
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml.load(path.read_text(), Loader=RosParamsLoader)  # noqa: S506 (a safe loader)
     except (OSError, UnicodeDecodeError) as error:
         raise UserInputError(f"{path}: cannot read: {error}") from None
     except yaml.YAMLError as error:
