@@ -18,7 +18,7 @@ from uav_harvest.errors import UserInputError
 from uav_harvest.vehicle.mavlink_conventions import check_serial_device, parse_mavlink_url
 
 CLI = [sys.executable, "-m", "uav_harvest.cli"]
-REPO_REQUIREMENTS = os.path.join(os.path.dirname(__file__), "..", "..", "requirements", "python.txt")
+REQUIREMENTS = os.path.join(os.path.dirname(__file__), "..", "..", "requirements")
 
 
 def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -28,8 +28,9 @@ def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 def test_pyserial_is_a_pinned_dependency_and_installed():
     import serial  # noqa: F401  (pymavlink opens serial: URLs with it)
 
-    pins = [line.strip() for line in open(REPO_REQUIREMENTS) if line.strip().startswith("pyserial")]
-    assert pins and re.fullmatch(r"pyserial==[0-9.]+", pins[0]), pins
+    for name in ("python.txt", "ros-system.txt"):  # the make setup venv and the Jazzy system's venv
+        pins = [line.strip() for line in open(os.path.join(REQUIREMENTS, name)) if line.startswith("pyserial")]
+        assert len(pins) == 1 and re.fullmatch(r"pyserial==[0-9.]+", pins[0]), (name, pins)
 
 
 def test_a_missing_or_non_serial_device_is_one_line_before_any_node_starts(tmp_path):
