@@ -364,3 +364,22 @@ def test_check_capacity():
 def test_save_to_unwritable_path(tmp_path):
     grid_map = load_map("manhattan32")
     assert "cannot write" in error_of(save_map_text, grid_map, tmp_path / "missing" / "m.txt")
+
+
+@pytest.mark.parametrize("file_name, text", [
+    ("..txt", None),
+    ("evil.yaml", 'name: "../../evil"\nlayout: evil.txt\n'),
+    ("hidden.yaml", "name: .hidden\nlayout: evil.txt\n"),
+    ("slash.yaml", "name: a\\\\b\nlayout: evil.txt\n"),
+])
+def test_a_map_name_that_would_leave_its_folder_is_refused(tmp_path, file_name, text):
+    (tmp_path / "evil.txt").write_text("L.\n..\n")
+    path = tmp_path / file_name
+    path.write_text(text if text is not None else "L.\n..\n")
+    message = error_of(load_map, path)
+    assert file_name in message and "a map name is used in file names" in message and "\n" not in message
+
+
+def test_a_map_name_with_dots_inside_is_kept_whole(tmp_path):
+    (tmp_path / "city.v2.txt").write_text("L.\n..\n")
+    assert load_map(tmp_path / "city.v2.txt").name == "city.v2"

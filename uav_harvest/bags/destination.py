@@ -31,8 +31,9 @@ def check_destination(directory: str | Path, min_free_mb: float, what: str = "ba
 
 
 def safe_bag_name(mission_id: str) -> str:
-    """A portable directory / file name for a mission id (map names are free text)."""
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", mission_id) or "mission"
+    """A portable directory / file name for a mission id (map names are free text): never ``.``, ``..`` or a
+    hidden name (leading dots are dropped)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", mission_id).lstrip(".") or "mission"
 
 
 def fresh_bag_path(directory: Path, name: str) -> Path:

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
+from pathlib import Path
 
 
 def whole_number(minimum: int) -> Callable[[str], int]:
@@ -22,15 +24,35 @@ positive = whole_number(1)
 non_negative = whole_number(0)
 
 
-def positive_number(text: str) -> float:
-    """An argparse type: a finite float > 0 (a learning rate, a rate)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not 0.0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
-    return value
+def finite_number(minimum: float | None = None, *, above: bool = False,
+                  maximum: float | None = None) -> Callable[[str], float]:
+    """An argparse type: a finite float (``nan`` and ``inf`` are refused: a time limit of ``nan`` would switch
+    the limit off), at least ``minimum`` (greater than it with ``above``) and at most ``maximum``."""
+    if minimum is None:
+        rule = "a finite number"
+    else:
+        rule = f"a finite number {'>' if above else '>='} {minimum:g}"
+    if maximum is not None:
+        rule += f" and <= {maximum:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {rule}, got {text!r}") from None
+        if (not math.isfinite(value) or (minimum is not None and (value <= minimum if above else value < minimum))
+                or (maximum is not None and value > maximum)):
+            raise argparse.ArgumentTypeError(f"expected {rule}, got {text}")
+        return value
+    return parse
+
+
+#: A finite float > 0 (a learning rate, a rate, a time limit in seconds).
+positive_number = finite_number(0.0, above=True)
+#: A finite float >= 0 (a duration that may be 0, an amount).
+non_negative_number = finite_number(0.0)
+#: A finite float in [0, 1] (a battery charge).
+unit_fraction = finite_number(0.0, maximum=1.0)
 
 
 #: What --return-reserve STEPS does (evaluate, mission, report).
@@ -50,3 +72,19 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if action.default is None or action.default is argparse.SUPPRESS or "default" in text:
             return action.help
         return super()._get_help_string(action)
+
+
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def check_figure_path(flag: str, path: Path) -> None:
+    """A figure the command will write (``--plot``): a .png, .pdf or .svg in a folder that exists (the command
+    creates no folder a user mistyped, as ``map render`` does not). UserInputError before anything starts."""
+    from uav_harvest.errors import UserInputError
+
+    if path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise UserInputError(f"{flag} {path}: give a .png, .pdf or .svg file")
+    if path.is_dir():
+        raise UserInputError(f"{flag} {path}: is a directory; give a .png, .pdf or .svg file")
+    if not path.parent.is_dir():
+        raise UserInputError(f"{flag} {path}: cannot write: folder {path.parent} does not exist")

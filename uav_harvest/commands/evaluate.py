@@ -7,7 +7,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from uav_harvest.commands.arguments import RETURN_RESERVE_DEFAULT, RETURN_RESERVE_RULE
+from uav_harvest.commands.arguments import RETURN_RESERVE_DEFAULT, RETURN_RESERVE_RULE, check_figure_path
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.diagnostics import diagnose
 from uav_harvest.evaluation.montecarlo import (
@@ -182,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.sweep is None and (args.values or args.plot):
         raise UserInputError("--values and --plot need --sweep PARAM")
+    if args.plot is not None:  # before the sweep's minutes of evaluation, not after
+        check_figure_path("--plot", args.plot)
     if args.diagnose and (args.sweep is not None or args.agreement_with is not None):
         raise UserInputError("--diagnose goes with a plain evaluation, not with --sweep or --agreement-with")
     if args.episodes is not None and args.episodes < 1:

@@ -10,7 +10,7 @@ import signal
 import socket
 import sys
 
-from uav_harvest.commands.arguments import DefaultsHelpFormatter
+from uav_harvest.commands.arguments import DefaultsHelpFormatter, non_negative_number, positive_number, unit_fraction
 from uav_harvest.errors import UserInputError
 from uav_harvest.vehicle.mavlink_conventions import parse_mavlink_url
 
@@ -33,14 +33,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--port", type=int, default=14540,
                         help="UDP port on 127.0.0.1 to listen on (0: a free one, printed in the 'is up' line)")
     parser.add_argument("--system-id", type=int, default=1, help="MAVLink system id of the autopilot")
-    parser.add_argument("--speed", type=float, default=8.0, help="horizontal speed limit (m/s)")
-    parser.add_argument("--climb", type=float, default=3.0, help="climb speed limit (m/s)")
-    parser.add_argument("--descent", type=float, default=1.5, help="descent speed limit (m/s)")
-    parser.add_argument("--lag", type=float, default=0.3, help="time constant of the velocity lag (s)")
-    parser.add_argument("--gain", type=float, default=2.0, help="position controller gain (m/s per m of error)")
-    parser.add_argument("--battery", type=float, default=1.0, help="charge at boot (fraction 0..1)")
-    parser.add_argument("--drain", type=float, default=1.0 / 1200.0, help="battery fraction used per second armed")
-    parser.add_argument("--low-battery", type=float, default=0.15, help="the low-battery failsafe lands at this charge")
+    parser.add_argument("--speed", type=positive_number, default=8.0, help="horizontal speed limit (m/s)")
+    parser.add_argument("--climb", type=positive_number, default=3.0, help="climb speed limit (m/s)")
+    parser.add_argument("--descent", type=positive_number, default=1.5, help="descent speed limit (m/s)")
+    parser.add_argument("--lag", type=non_negative_number, default=0.3, help="time constant of the velocity lag (s)")
+    parser.add_argument("--gain", type=positive_number, default=2.0,
+                        help="position controller gain (m/s per m of error)")
+    parser.add_argument("--battery", type=unit_fraction, default=1.0, help="charge at boot (fraction 0..1)")
+    parser.add_argument("--drain", type=non_negative_number, default=1.0 / 1200.0,
+                        help="battery fraction used per second armed")
+    parser.add_argument("--low-battery", type=unit_fraction, default=0.15,
+                        help="the low-battery failsafe lands at this charge")
     parser.add_argument("--faults", default="",
                         help="kind@start+duration[,...] in seconds after the first arming; kinds link_loss "
                              "(nothing in or out), nack (every command denied), pilot (POSCTL/LOITER hold, then land)")

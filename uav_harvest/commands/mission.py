@@ -33,7 +33,14 @@ from typing import Any
 from uav_harvest.bags.destination import check_destination
 from uav_harvest.bags.reader import mission_metrics_message, read_mission_bag, trace_from_bag
 from uav_harvest.bags.tracks import recorded_mission
-from uav_harvest.commands.arguments import RETURN_RESERVE_RULE, DefaultsHelpFormatter
+from uav_harvest.commands.arguments import (
+    RETURN_RESERVE_RULE,
+    DefaultsHelpFormatter,
+    check_figure_path,
+    non_negative,
+    non_negative_number,
+    positive_number,
+)
 from uav_harvest.commands.live import add_live_arguments, check_live_arguments, live_view
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import shipped_summary
@@ -73,8 +80,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--map", default="manhattan32", help="bundled map name or map file (.yaml/.txt/.png)")
     parser.add_argument("--uavs", type=int, default=3, help="number of UAVs")
     parser.add_argument("--devices", type=int, default=10, help="number of IoT devices")
-    parser.add_argument("--flight-time", type=int, default=0, help="flight time per UAV in steps (0 = sampled)")
-    parser.add_argument("--data", type=float, default=0.0, help="initial data per device (0 = sampled per device)")
+    parser.add_argument("--flight-time", type=non_negative, default=0,
+                        help="flight time per UAV in steps (0 = sampled)")
+    parser.add_argument("--data", type=non_negative_number, default=0.0,
+                        help="initial data per device (0 = sampled per device)")
     parser.add_argument("--seed", type=int, default=1, help="scenario seed (also keys the shadow fading)")
     parser.add_argument("--policy", default=None,
                         help="greedy, random, or a DQN policy file / checkpoint / training folder "
@@ -101,12 +110,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"{RETURN_RESERVE_RULE}; -1: off (default: the return a learned policy was trained "
         "with, recorded in its file, else the params file's return_reserve)",
     )
-    parser.add_argument("--rate", type=float, metavar="HZ",
+    parser.add_argument("--rate", type=positive_number, metavar="HZ",
                         help="world_sim steps in real time at HZ steps per second (its realtime mode), e.g. to "
                              "watch a mission; default: lockstep, as fast as the graph answers")
-    parser.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    parser.add_argument("--timeout", type=positive_number, default=300.0, help="give up after this many seconds")
     parser.add_argument(
-        "--stall-timeout", type=float, default=None, metavar="S",
+        "--stall-timeout", type=non_negative_number, default=None, metavar="S",
         help="end the mission (exit code 3, bag closed) when no step comes for S seconds; 0: never "
         f"(default: {STALL_S['sim']:g} s simulated, {STALL_S['fake']:g} s with --telemetry fake or bag)")
     parser.add_argument(
@@ -208,11 +217,15 @@ def validate(args: argparse.Namespace) -> tuple[Any, Path | None, str, str]:
     check_live_arguments(args)
     if getattr(args, "rate", None) is not None and not 0.0 < args.rate < float("inf"):
         raise UserInputError(f"--rate must be a number of steps per second > 0, got {args.rate:g}")
-    if getattr(args, "stall_timeout", None) is not None and args.stall_timeout < 0:
+    if getattr(args, "stall_timeout", None) is not None and not args.stall_timeout >= 0:  # also NaN
         raise UserInputError(f"--stall-timeout must not be negative, got {args.stall_timeout:g}")
     for name in ("flight_time", "data", "seed"):
-        if getattr(args, name) < 0:
+        if not getattr(args, name) >= 0:  # also NaN
             raise UserInputError(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
+    if getattr(args, "timeout", None) is not None and not 0.0 < args.timeout < float("inf"):
+        raise UserInputError(f"--timeout must be a finite number of seconds > 0, got {args.timeout:g}")
+    if getattr(args, "plot", None) is not None:
+        check_figure_path("--plot", args.plot)
     grid_map = load_map(args.map)
     check_capacity(grid_map, args.uavs, args.devices)
     if getattr(args, "recorded", None) is not None:
@@ -342,6 +355,8 @@ def _bag_note(graph: MissionGraph) -> str:
 def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scenario_file: Path | None) -> int:
     grid_map, params_file, policy, note = validate(args)
 
+    # Every argument is checked before the bag folder is made (check_destination creates it).
+    urls = mavlink_urls(args.telemetry, args.uavs) if telemetry == "mavlink" else ()
     check_destination(args.bag, min_free_mb=64.0, what="--bag")  # the recorder's own check, before start
     config = GraphConfig(
         map=args.map,
@@ -355,7 +370,7 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
         bag_dir=args.bag,
         telemetry=telemetry,
         replay_bag=replay_bag,
-        mavlink_urls=mavlink_urls(args.telemetry, args.uavs) if telemetry == "mavlink" else (),
+        mavlink_urls=urls,
         scenario_file=scenario_file,
         return_reserve=args.return_reserve,
         domain_id=args.domain,
@@ -416,6 +431,12 @@ def _run(args: argparse.Namespace, telemetry: str, replay_bag: Path | None, scen
     return 0 if not failed else 1
 
 
+def default_plot_path(bag: Path) -> Path:
+    """``<mission_id>.png`` beside the bag directory ``<mission_id>``: the whole name, so a mission id with a dot
+    (map ``city.v2``) keeps its seed and hash (``with_suffix`` would make every city.v2 mission ``city.png``)."""
+    return bag.with_name(bag.name + ".png")
+
+
 def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes: list, wall_s: float) -> dict:
     bag = read_mission_bag(outcome.bag)
     trace = trace_from_bag(bag, outcome.mission_id)
@@ -425,7 +446,7 @@ def summarise(grid_map: Any, outcome: Any, plot: Path | None, policy: str, nodes
         for _, message in bag.of_type("uav_harvest_msgs/msg/WorldState")
         if message.mission_id == outcome.mission_id
     ]
-    plot_path = plot or outcome.bag.with_suffix(".png")
+    plot_path = plot or default_plot_path(outcome.bag)
     plot_mission(grid_map, trace, plot_path, title=f"{grid_map.name} — {outcome.mission_id} — {Path(policy).name}")
     return {
         "mission_id": outcome.mission_id,

@@ -19,7 +19,12 @@ from typing import TYPE_CHECKING
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import read_mission_bag, recorded_mission_scene
 from uav_harvest.bags.resim import RESIM_TYPES, resimulate
-from uav_harvest.commands.arguments import DefaultsHelpFormatter
+from uav_harvest.commands.arguments import (
+    DefaultsHelpFormatter,
+    check_figure_path,
+    non_negative_number,
+    positive_number,
+)
 from uav_harvest.commands.live import add_live_arguments, check_live_arguments, live_view
 from uav_harvest.errors import UserInputError
 from uav_harvest.network import dds_notice
@@ -43,12 +48,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "metrics differ, 2 bad input (missing, truncated, corrupt or foreign bag, older message definitions)."),
         formatter_class=DefaultsHelpFormatter)
     parser.add_argument("bag", type=Path, help="bag directory (with metadata.yaml) or .mcap file")
-    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
+    parser.add_argument("--rate", type=positive_number, default=1.0, help="playback speed factor (2 = twice as fast)")
     parser.add_argument("--loop", action="store_true", help="start over after the last message (Ctrl-C stops)")
     parser.add_argument("--topics", nargs="+", metavar="T", default=None, help="replay only these topics")
     parser.add_argument("--start-paused", action="store_true",
                         help="wait for Enter or the /replay/resume service before the first message")
-    parser.add_argument("--linger", type=float, default=1.0,
+    parser.add_argument("--linger", type=non_negative_number, default=1.0,
                         help="seconds to keep publishing endpoints up after the last message (late joiners)")
     add_live_arguments(parser, "the replayed bag (with --start-paused: connect, then press Enter)")
     parser.add_argument("--mission", default=None, help="mission id (for bags of several missions; default the last)")
@@ -91,8 +96,8 @@ def _load(args: argparse.Namespace, types: set[str] | None = None):
 
 
 def analyse(args: argparse.Namespace) -> int:
-    if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise UserInputError(f"--plot {args.plot}: give a .png, .pdf or .svg file")
+    if args.plot is not None:
+        check_figure_path("--plot", args.plot)
     bag = _load(args, RESIM_TYPES)  # the viewer topics are not needed (and the bulk of a bag)
     output: dict = {}
     code = 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -440,16 +441,25 @@ def run(args: argparse.Namespace) -> int:
     if args.from_bags is not None and args.resume:
         raise UserInputError("--from-bags fills a new run's replay memory; a resumed run has its own (drop --resume)")
     grid_map = load_map(args.map)
-    trainer = open_run(
-        args.out, grid_map, load_learning_config(args.config), resume=args.resume,
-        settings=settings_from_options(args),
-        new_run={"replay_prefill": 0} if args.from_bags is not None and not args.demonstrations else None,
-        config_file=args.config if args.resume else None,  # its loop settings apply; nothing else may differ
-        seed=args.seed, init_from=args.init_from, wording=CLI_WORDING,
-        device=args.device, progress=not args.quiet, tensorboard=not args.no_tensorboard,
-    )
-    if args.from_bags is not None:  # the bags are the pre-fill (or the demonstrations)
-        learn_from_bags(trainer, args)
+    created_out = not Path(args.out).exists()
+    trainer = None
+    try:
+        trainer = open_run(
+            args.out, grid_map, load_learning_config(args.config), resume=args.resume,
+            settings=settings_from_options(args),
+            new_run={"replay_prefill": 0} if args.from_bags is not None and not args.demonstrations else None,
+            config_file=args.config if args.resume else None,  # its loop settings apply; nothing else may differ
+            seed=args.seed, init_from=args.init_from, wording=CLI_WORDING,
+            device=args.device, progress=not args.quiet, tensorboard=not args.no_tensorboard,
+        )
+        if args.from_bags is not None:  # the bags are the pre-fill (or the demonstrations)
+            learn_from_bags(trainer, args)
+    except BaseException:  # bad --init-from, bags, ...: no run came of it, no empty --out is left behind
+        if trainer is not None:
+            trainer.close()
+        if created_out:
+            shutil.rmtree(args.out, ignore_errors=True)
+        raise
     total = args.steps if args.steps is not None else trainer.config.training_steps_for(grid_map.name)
     if not args.json:
         state = "resuming at step " + f"{trainer.step:,}" if args.resume else "starting"

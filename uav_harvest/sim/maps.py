@@ -237,6 +237,19 @@ def bundled_map_names() -> list[str]:
     return sorted(path.stem for path in directory.glob("*.yaml"))
 
 
+def map_name_problem(name: str) -> str:
+    """Why ``name`` cannot be a map's name ("" if it can): a map's name becomes part of file names (its policy
+    ``<name>.safetensors``, bags ``<name>-<seed>-<hash>``), so it holds no path separator and starts with no dot
+    (``..``, a hidden file). Dots inside (``city.v2``) are fine."""
+    if "/" in name or "\\" in name:
+        return "a map name is used in file names and cannot hold '/' or '\\'"
+    if name.startswith("."):
+        return "a map name is used in file names and cannot start with '.'"
+    if any(ord(char) < 32 for char in name):
+        return "a map name cannot hold control characters"
+    return ""
+
+
 def load_map(name_or_path: str | Path) -> GridMap:
     """A bundled map by name, or a ``.yaml``, ``.txt`` or ``.png`` map file (see the module docstring)."""
     path = Path(name_or_path)
@@ -257,6 +270,9 @@ def load_map(name_or_path: str | Path) -> GridMap:
     if suffix in (".yaml", ".yml"):
         return _load_yaml_map(path)
     nfz, tall, small, landing = read_layout(path)
+    problem = map_name_problem(path.stem)
+    if problem:
+        raise UserInputError(f"{path}: the map's name is its file name without the extension, {path.stem!r}: {problem}")
     return _build_map(path.stem, DEFAULT_CELL_SIZE, DEFAULT_CELL_EDGE_SNR_DB, (nfz, tall, small, landing),
                       source=path)
 
@@ -337,6 +353,8 @@ def _load_yaml_map(path: Path) -> GridMap:
     name = document.get("name", path.stem)
     if not (isinstance(name, str) and name.strip()):
         raise context.error("name", f"expected a non-empty string, got {name!r}")
+    if map_name_problem(name):
+        raise context.error("name", f"{map_name_problem(name)}, got {name!r}")
     cell_size = document.get("cell_size", DEFAULT_CELL_SIZE)
     if not (_is_number(cell_size) and cell_size > 0):
         raise context.error("cell_size", f"expected a positive number of metres, got {cell_size!r}")
