@@ -4,14 +4,17 @@ The same graph `uav-harvest mission` starts as separate processes: world_sim, sa
 policy node per UAV in namespace /uav<i>, and (record:=true) the MCAP recorder. Parameters come from
 config/<map>.yaml of the installed share directory; map:= takes a bundled name or a path.
 telemetry:=fake replaces world_sim by the telemetry_bridge and one fake_vehicle per UAV (each at its
-scenario start cell, computed as `uav-harvest mission --telemetry fake` does); for real drones start
-the telemetry_bridge with your own params file and remap its topics to the flight controller's.
+scenario start cell, computed as `uav-harvest mission --telemetry fake` does); telemetry:=mavlink by the
+telemetry_bridge and one mavlink_vehicle per UAV on mavlink_urls:=URL0,URL1,... (PX4 or ArduPilot, origins
+from the params file), all on this computer; for a policy on each UAV's own companion computer use
+launch/drone.launch.py there and launch/ground.launch.py on the ground station (docs/real-drones.md).
 composed:=true runs the same nodes, with the same parameters, as nodes of one composed_mission process
 on one executor (ROS 2 composition, as `uav-harvest mission --composed`; docs/nodes.md).
 use_sim_time (auto: with world_sim) makes every node read mission time from world_sim's /clock;
 namespace:=sim0 runs the whole graph under /sim0; rviz:=true also opens RViz with config/mission.rviz.
 """
 import os
+from pathlib import Path
 
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix, get_package_share_directory
 from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, SetEnvironmentVariable
@@ -30,7 +33,10 @@ ARGUMENTS = {
                        "'greedy', 'random' or a dqn checkpoint path"),
     "record": ("true", "record the mission to an MCAP bag under bags/"),
     "config": ("", "params file (default: config/<map>.yaml when the map is bundled)"),
-    "telemetry": ("sim", "sim: world_sim simulates; fake: telemetry_bridge + one fake_vehicle per UAV"),
+    "telemetry": ("sim", "sim: world_sim simulates; fake: telemetry_bridge + one fake_vehicle per UAV; mavlink: "
+                         "telemetry_bridge + one mavlink_vehicle per UAV on mavlink_urls"),
+    "mavlink_urls": ("", "telemetry:=mavlink: one MAVLink URL per UAV, comma-separated (udpin:HOST:PORT, "
+                         "udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD)"),
     "composed": ("false", "true: every node in one composed_mission process on one executor (ROS 2 composition)"),
     "use_sim_time": ("auto", "true: every node reads mission time from world_sim's /clock, so stamps and bags are "
                              "mission time; auto: true with telemetry:=sim; false: wall clock (the telemetry "
@@ -98,8 +104,24 @@ def _nodes(context):
         for uav_id in range(int(value["uavs"])):
             nodes.append(_node("fake_vehicle", namespace=f"uav{uav_id}", parameters=[
                 *params, real_time, graph.fake_vehicle_parameters(uav_id, grid_map, flown)]))
+    elif value["telemetry"] == "mavlink":
+        urls = [url.strip() for url in value["mavlink_urls"].split(",") if url.strip()]
+        if len(urls) != int(value["uavs"]):
+            raise ValueError(f"telemetry:=mavlink: mavlink_urls:= gives {len(urls)} URL(s) for uavs:={value['uavs']} "
+                             "(one per UAV, comma-separated)")
+        if value["composed"].lower() in TRUE:
+            raise ValueError("composed:=true does not compose mavlink_vehicle: use telemetry:=mavlink without it")
+        from uav_harvest.ros.graph import GraphConfig
+
+        graph = GraphConfig(map=value["map"], uavs=int(value["uavs"]), devices=int(value["devices"]),
+                            seed=int(value["seed"]) or 1, telemetry="mavlink", mavlink_urls=tuple(urls),
+                            bag_dir=Path("bags") if value["record"].lower() in TRUE else None)
+        nodes.append(_node("telemetry_bridge", parameters=[*params, real_time, graph.telemetry_bridge_parameters()]))
+        for uav_id, url in enumerate(urls):
+            nodes.append(_node("mavlink_vehicle", namespace=f"uav{uav_id}",
+                               parameters=[*params, real_time, {"uav_id": uav_id, "url": url}]))
     else:
-        raise ValueError(f"telemetry:={value['telemetry']}: expected sim or fake")
+        raise ValueError(f"telemetry:={value['telemetry']}: expected sim, fake or mavlink")
     for uav_id in range(int(value["uavs"])):
         nodes.append(_node("policy", namespace=f"uav{uav_id}", parameters=[
             *params, sim_time, {"uav_id": uav_id, "kind": kind, "checkpoint": checkpoint,
