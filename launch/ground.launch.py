@@ -26,6 +26,7 @@ ARGUMENTS = {
     "uavs": ("3", "number of UAVs (one drone.launch.py each, uav_id 0 .. uavs-1)"),
     "devices": ("10", "number of IoT devices (0 = sample from the map's range)"),
     "seed": ("1", "scenario seed (the start cells the vehicles must be at)"),
+    "flight_time": ("0", "flight time per UAV in steps (0 = sampled from the map's range)"),
     "scenario_file": ("", "a scenario file to fly instead of a sampled one"),
     "config": ("", "params file (default: config/<map>.yaml when the map is bundled)"),
     "record": ("true", "record the mission to an MCAP bag (recorder; path from the params file, bags/)"),
@@ -61,7 +62,7 @@ def _nodes(context):
     record = value["record"].lower() in TRUE
     # /world_state's readers before step 0: one policy per UAV (on the drones), the safety controller, the recorder.
     bridge = {"map": value["map"], "seed": int(value["seed"]), "uavs": uavs, "devices": int(value["devices"]),
-              "start_after_readers": uavs + 1 + record}
+              "flight_time": int(value["flight_time"]), "start_after_readers": uavs + 1 + record}
     if value["scenario_file"]:
         bridge["scenario_file"] = os.path.abspath(value["scenario_file"])
     reserve = _return_reserve(value["return_reserve"], value["map"])

@@ -58,7 +58,7 @@ def test_the_ground_runs_the_bridge_safety_recorder_and_optionally_the_learner(g
     assert all("namespace" not in n.kwargs for n in nodes)
     # Step 0 waits for the two drones' policies, the safety controller and the recorder.
     assert by_name["telemetry_bridge"] == {"use_sim_time": False, "map": "manhattan32", "seed": 5, "uavs": 2,
-                                                "devices": 4, "start_after_readers": 4}
+                                                "devices": 4, "flight_time": 0, "start_after_readers": 4}
     reserve = shipped_policy_metadata(load_map("manhattan32"))["return_reserve"]
     assert by_name["safety_controller"]["return_reserve"] == reserve and by_name["recorder"]["path"] == str(tmp_path)
     _, nodes = launch_nodes(ground, record="false", learner="true", return_reserve="-1", learner_out="run")
