@@ -102,7 +102,10 @@ def test_a_bag_cut_inside_a_chunk_repairs_with_exit_code_3(tmp_path):
     assert info["state"] == "truncated" and info["files"][0]["chunks"] == 2
     result = bag("repair", copy)
     assert result.returncode == 3, result.stderr
-    assert "cut off inside a chunk" in result.stdout and "an unknown number of messages" in result.stdout
+    # The lost count comes from metadata.yaml (rewritten at every flush): the file itself ends early.
+    lost = json.loads(bag("info", sample_bag(), "--json").stdout)["messages"] - info["messages"]
+    assert "cut off inside a chunk" in result.stdout and f"lost   0 damaged chunks, {lost} messages" in result.stdout
+    assert info["files"][0]["messages_lost"] == lost > 0
     assert json.loads(bag("info", tmp_path / "cut.repaired", "--json").stdout)["messages"] == info["messages"]
 
 

@@ -17,7 +17,7 @@ import yaml
 
 from uav_harvest.bags.layout import BagLayout, locate_bag
 from uav_harvest.bags.reader import open_reader
-from uav_harvest.bags.repair import McapScan, scan_mcap
+from uav_harvest.bags.repair import McapScan, lost_messages, scan_mcap
 from uav_harvest.errors import UserInputError
 
 DESCRIPTION = "uav_harvest_msgs/msg/MissionDescription"
@@ -70,7 +70,9 @@ def _scan_files(layout: BagLayout) -> dict[str, Any]:
         found["files"].append({"path": str(file), "bytes": scan.file_bytes, "complete": scan.intact,
                                "state": scan.state, "truncated": not scan.complete,
                                "chunks": scan.chunks, "damaged_chunks": scan.damaged_chunks,
-                               "chunks_total": scan.total_chunks, "messages_lost": scan.lost_messages,
+                               "chunks_total": scan.total_chunks,
+                               "messages_lost": lost_messages(scan, layout.information if len(layout.files) == 1
+                                                              else None),
                                "damaged": [region.as_dict() for region in scan.damaged],
                                "problem": scan.problem, "unreadable_bytes": scan.dropped_bytes,
                                "unreadable_tail_bytes": tail})

@@ -144,10 +144,13 @@ class McapScan:
 
     @property
     def lost_messages(self) -> int | None:
-        """Messages lost: the summary's count less those kept; else what the lost regions' indexes list; None:
-        not known (a region without message index, e.g. a chunk cut off by the end of the file)."""
+        """Messages lost: the summary's count less those kept; else, in a file that ends properly, what the lost
+        regions' indexes list; None: not known (the file ends early, so what followed the cut is not in it, or
+        a region without message index was skipped). :func:`lost_messages` also asks a bag's metadata.yaml."""
         if self.summary is not None and self.summary.message_count is not None:
             return max(0, self.summary.message_count - self.kept_messages)
+        if not self.complete:
+            return None
         regions = [r for r in [*self.damaged, self.cut_off] if r is not None and r.loses_data]
         if any(region.messages is None for region in regions):
             return None
@@ -472,6 +475,17 @@ class RepairReport:
         return dict(self.__dict__)
 
 
+def lost_messages(scan: McapScan, information: dict | None) -> int | None:
+    """The messages of the file that ``scan`` did not keep: :attr:`McapScan.lost_messages`, else (a truncated
+    file has no summary) the count its rosbag2 metadata.yaml gives (the recorder rewrites it at every flush)
+    less those kept; None where neither tells."""
+    lost = scan.lost_messages
+    count = (information or {}).get("message_count")
+    if lost is None and isinstance(count, int) and not isinstance(count, bool):
+        lost = max(0, count - scan.kept_messages)
+    return lost
+
+
 def write_scan(scan: McapScan, path: Path, chunk_size: int = 1024 * 1024, skip_metadata: tuple[str, ...] = ()) -> None:
     """Write the scanned content to ``path`` as a complete MCAP (same schemas, channels, records)."""
     from mcap.writer import CompressionType, Writer  # deferred: mcap
@@ -640,6 +654,7 @@ def repair_bag(source: str | Path, output: str | Path | None = None, in_place: b
         kind = "mcap"
     times = [m.log_time for m in scan.messages if m.channel_id in scan.channels]
     regions = [*scan.damaged, *([scan.cut_off] if scan.cut_off is not None and scan.cut_off.length else [])]
+    lost = lost_messages(scan, layout.information)
     return RepairReport(
         source=str(source),
         output=str(target_path),
@@ -652,9 +667,9 @@ def repair_bag(source: str | Path, output: str | Path | None = None, in_place: b
         chunks_read=scan.chunks,
         chunks_damaged=scan.damaged_chunks,
         chunks_total=scan.total_chunks,
-        messages_lost=scan.lost_messages,
+        messages_lost=lost,
         dropped_bytes=scan.dropped_bytes,
-        lost_data=scan.lost_data,
+        lost_data=scan.lost_data or bool(lost),
         damaged=[region.as_dict() for region in regions],
         topics=scan.topic_counts(),
         first_ns=min(times) if times else None,
