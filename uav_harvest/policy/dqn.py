@@ -1,14 +1,15 @@
-"""A Q-network as a policy: greedy actions on its Q-values (paper eq. (greedy)), for many missions at once or
+"""A Q-network as a policy: greedy actions on its Q-values (paper §V-D, Eq. (44)), for many missions at once or
 for one UAV through ONNX Runtime, and loading one from a policy file or a training checkpoint.
 """
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from uav_harvest.errors import UserInputError
-from uav_harvest.learning.observation import observation_encoder
+from uav_harvest.learning.observation import ObservationBuilder, observation_encoder
 from uav_harvest.policy.onnx_runtime import CpuPolicy
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
@@ -178,10 +179,13 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
 
         network, info = load_policy(path, grid_map, kind=kind)
         builder = observation_encoder(grid_map, info.observation, info.max_uavs, info.max_devices)
-        if info.kind == "maps" and (tuple(builder.global_shape) != tuple(info.global_shape)
-                                    or builder.local_size != info.local_size):
-            raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not fit "
-                                 f"map '{grid_map.name}' ({builder.global_shape}/{builder.local_size})")
+        if info.kind == "maps":
+            maps_builder = cast(ObservationBuilder, builder)  # observation_encoder's for kind maps
+            if (tuple(maps_builder.global_shape) != tuple(info.global_shape or ())
+                    or maps_builder.local_size != info.local_size):
+                raise UserInputError(f"{path}: the network's inputs {info.global_shape}/{info.local_size} do not "
+                                     f"fit map '{grid_map.name}' ({maps_builder.global_shape}/"
+                                     f"{maps_builder.local_size})")
         from uav_harvest.learning.averaging import averaged_description  # deferred: torch
 
         what = "DDQN policy file" if info.kind == "maps" else "scalar-input DDQN policy file"

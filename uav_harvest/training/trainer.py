@@ -1,4 +1,4 @@
-"""The DDQN training loop (paper Sec. V), ROS-free: used by ``uav-harvest train`` and the learner node.
+"""The DDQN training loop (paper §V), ROS-free: used by ``uav-harvest train`` and the learner node.
 
 Longer than the package's ~600 lines per file, for a reason: it is one class, whose acting, learning,
 memory filling, held evaluation and checkpoints all read and write the same run state (networks,
@@ -7,7 +7,7 @@ folder's files and how a run is opened (``run_files.py``, ``run_folder.py``), a 
 (``session.py``), what a checkpoint keeps of the trainer (``trainer_state.py``) and the minibatch mix
 (``minibatch.py``).
 
-What one run does (paper §V-B and Table "DDQN Hyperparameters"; the reference implementation's values):
+What one run does (paper §V-B and §V-D, Table "DDQN Hyperparameters"; the reference implementation's values):
 
 0. **Demonstrations** (optional, DQfD; ``demonstrations.policy`` not ``none``): the greedy planner
    flies missions until the demonstration memory holds ``demonstrations.transitions``
@@ -22,7 +22,7 @@ What one run does (paper §V-B and Table "DDQN Hyperparameters"; the reference i
    a bug of the reference code, not the method). Pre-fill steps do not count as training steps.
 2. **Train**: ``parallel_missions`` (M) missions are stepped together in the batched
    :class:`~uav_harvest.sim.world.World`. Each flying UAV acts on its own observation with the one
-   shared Q-network, by softmax exploration at temperature ``softmax_temperature`` (eq:softmax);
+   shared Q-network, by softmax exploration at temperature ``softmax_temperature`` (paper §V-D, Eq. (45));
    every UAV's transition goes into the one shared replay memory; a finished mission restarts at
    once with a scenario sampled anew from the map's ranges. A batched step is M *mission steps*
    and is followed by M x ``updates_per_step`` gradient updates on minibatches with combined
