@@ -47,7 +47,7 @@ help:
 	@echo "make test      run the test suite"
 	@echo "make test-simd run the numeric tests again on numpy's next-lower SIMD path (AVX-512 off, else AVX2 off)"
 	@echo "make test-numpy1 run the numeric and bag tests again on numpy 1.26 (Ubuntu 24.04's)"
-	@echo "make lint      ruff over the package, tests and scripts"
+	@echo "make lint      ruff over the package, tests and scripts; mypy over the typed packages (pyproject.toml)"
 	@echo "make evaluation regenerate EVALUATION.md from the repository alone (hours on 2 cores)"
 	@echo "make setup     create $(VENV) with ROS 2 Jazzy (PyPI wheels), torch==2.13.0 (CPU), the messages and uav_harvest"
 	@echo "make clean     remove $(VENV) and build/"
@@ -92,6 +92,7 @@ test-simd: setup
 
 lint: setup
 	$(VENV)/bin/ruff check uav_harvest test scripts launch
+	$(VENV)/bin/mypy
 
 # The numeric and bag tests once more on numpy 1.26, the apt numpy of Ubuntu 24.04 that the Jazzy route keeps
 # (docs/install.md): numpy==1.26.4 goes into a folder put in front of .venv's packages, everything else unchanged.
