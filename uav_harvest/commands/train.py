@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train the DDQN policy of a map (checkpoints, TensorBoard, best-policy export)",
         description=(
             "Train one Q-network shared by all UAVs with Double DQN and combined experience replay "
-            "(paper Sec. V, hyper-parameters from the learning config; defaults are the paper's). The "
+            "(paper §V, hyper-parameters from the learning config; defaults are the paper's). The "
             "replay memory is first pre-filled with random actions; then every mission step gets one "
             "gradient update (with --parallel-missions M, M missions step together and each batched "
             "step gets M updates). Scenarios are sampled anew per episode from the map's ranges. "
