@@ -38,8 +38,8 @@ def test_policy_bench_json_keys(capsys):
     assert report["runtime"] == "onnxruntime"
     assert report["fp32_action_agreement"] >= 0.99  # float32 rounding flips at most an exact tie
     assert 0.9 <= report["int8_action_agreement"] <= 1.0
-    # Float32 later layers: few flips. The shipped manhattan32 policy keeps 98.9 % of the float32 actions on an
-    # AVX2 CPU without VNNI (7-bit weights); the probe then keeps the node in float32 (precision_in_use).
+    # Float32 later layers: few flips. On an AVX2 CPU without VNNI (7-bit weights) the shipped manhattan32 policy
+    # can stay under the node's bar; the probe then keeps the node in float32 (precision_in_use, as printed here).
     assert 0.95 <= report["int8_first_action_agreement"] <= 1.0
     assert 0.95 <= report["int8_block_action_agreement"] <= 1.0
     assert "node_rss_mb" not in report and "swap_rss_growth_mb" not in report  # both skipped (0)
