@@ -231,8 +231,12 @@ class TransitionPool:
         self.inbox: deque[tuple[str, ReplayRows]] = deque()
         self.seen: set[tuple[str, int]] = set()
         self.seen_order: deque[tuple[str, int]] = deque()
-        previous = self.previous_stats.get("sims", {})
+        # The counts of the checkpoint resumed (learner.json is rewritten after it too: its live counts
+        # include transitions a crash lost; a file from before that record has only the checkpoint's).
+        previous = self.previous_stats.get("checkpointed_sims", self.previous_stats.get("sims", {}))
         self.sim_counts = {sim: new_counts(previous.get(sim_label(sim), {})) for sim in sims}
+        self.checkpointed_sims = {sim_label(sim): {"transitions": counts["transitions"]}
+                                  for sim, counts in self.sim_counts.items()}
         self.version = int(self.previous_stats.get("version", -1)) + 1 if self.previous_stats else 0
         self.published_updates = -1
         # (updates, mission steps) of the last checkpoint: a new one only when either changed.
@@ -475,6 +479,9 @@ class TransitionPool:
         self.journal.start(trainer.agent.updates, trainer.step, list(self.stored_keys), self.version - 1)
         trainer.export_policy(self.out / POLICY_LAST)
         self.checkpointed = (trainer.agent.updates, trainer.step)
+        with self.lock:
+            self.checkpointed_sims = {sim_label(sim): {"transitions": counts["transitions"]}
+                                      for sim, counts in self.sim_counts.items()}
         self.write_stats()
         self.log.info(f"checkpoint {path} written at {trainer.agent.updates} updates "
                       f"({time.monotonic() - started:.2f} s)")
@@ -498,7 +505,7 @@ class TransitionPool:
             "recovered_after_resume": self.recovered,
             "update_ms": 1000.0 * busy / self.session_updates if self.session_updates else None,
             "wall_s": time.monotonic() - self.started, "finished": self.finished,
-            "max_updates": self.max_updates, "pid": os.getpid(),
+            "max_updates": self.max_updates, "pid": os.getpid(), "checkpointed_sims": self.checkpointed_sims,
         }
 
     def write_stats(self) -> None:
