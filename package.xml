@@ -36,12 +36,12 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-protobuf</exec_depend>
   <exec_depend>python3-gymnasium-pip</exec_depend>
   <exec_depend>python3-onnxruntime-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-tensorboard-pip</exec_depend>
   <exec_depend>python3-pymavlink-pip</exec_depend>
+  <exec_depend>python3-websockets</exec_depend>
   <!-- No rosdep key exists for onnx, safetensors, mcap, mcap-ros2-support, pettingzoo and foxglove-sdk (the
        foxglove Python module): requirements/ros-system.txt pip-installs them into the workspace's venv
        (docs/install.md), and so pins torch==2.13.0 over the system's python3-torch. -->
@@ -50,7 +50,6 @@
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

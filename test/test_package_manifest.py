@@ -38,14 +38,15 @@ ROSDEP_KEYS: dict[str, str] = {
     "torch": "python3-torch",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
+    "mpl_toolkits": "python3-matplotlib",  # mpl_toolkits.mplot3d ships with matplotlib
     "PIL": "python3-pil",
     "tqdm": "python3-tqdm",
-    "google": "python3-protobuf",  # google.protobuf, read beside onnx
     "gymnasium": "python3-gymnasium-pip",
     "onnxruntime": "python3-onnxruntime-pip",
     "rosbags": "python3-rosbags-pip",
     "tensorboard": "python3-tensorboard-pip",
     "pymavlink": "python3-pymavlink-pip",
+    "websockets": "python3-websockets",
 }
 
 #: Top-level module -> its pip requirement, for the modules rosdistro has no key for.

@@ -32,6 +32,7 @@ from typing import Any
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.network import check_listener
+from uav_harvest.ros.foxglove_front import SubprotocolFront
 
 #: Foxglove's own default port.
 DEFAULT_PORT = 8765
@@ -102,6 +103,7 @@ class FoxgloveLive:
         self.skipped: dict[str, str] = {}  # topic -> why it is not forwarded
         self._lock = threading.Lock()
         self._server: Any = None
+        self._front: SubprotocolFront | None = None
         self._context: Any = None
         self._ros_context: Any = None
         self._node: Any = None
@@ -111,7 +113,8 @@ class FoxgloveLive:
     # --- life cycle ---------------------------------------------------------------------------------------
     @property
     def port(self) -> int:
-        return int(self._server.port) if self._server is not None else self.options.port
+        """The port clients connect to (the subprotocol front's; the SDK's own server is internal)."""
+        return self._front.port if self._front is not None else self.options.port
 
     @property
     def url(self) -> str:
@@ -125,13 +128,22 @@ class FoxgloveLive:
         import foxglove  # deferred: foxglove
 
         self._context = foxglove.Context()
+        where = f"{self.options.host}:{self.options.port}"
+        # The SDK's server listens on loopback only; clients reach it through the front, which speaks both
+        # names of the protocol (uav_harvest.ros.foxglove_front).
         try:
-            self._server = foxglove.start_server(
-                name=self.options.name, host=self.options.host, port=self.options.port,
-                server_listener=_Listener(self), context=self._context)
+            self._server = foxglove.start_server(name=self.options.name, host="127.0.0.1", port=0,
+                                                 server_listener=_Listener(self), context=self._context)
         except RuntimeError as error:
             detail = str(error).removeprefix("FoxgloveError: ")
-            raise UserInputError(f"--live: cannot serve on {self.options.host}:{self.options.port}: {detail}") from None
+            raise UserInputError(f"--live: cannot start the Foxglove server: {detail}") from None
+        self._front = SubprotocolFront(self.options.host, self.options.port, int(self._server.port))
+        try:
+            self._front.start()
+        except OSError as error:
+            self._front = None
+            self.stop()
+            raise UserInputError(f"--live: cannot serve on {where}: {error.strerror or error}".rstrip()) from None
         try:
             self._start_ros()
         except BaseException:
@@ -175,9 +187,11 @@ class FoxgloveLive:
             self._node.destroy_node()
         if self._ros_context is not None:
             rclpy.try_shutdown(context=self._ros_context)
+        if self._front is not None:
+            self._front.stop()
         if self._server is not None:
             self._server.stop()
-        self._executor = self._thread = self._node = self._ros_context = self._server = None
+        self._executor = self._thread = self._node = self._ros_context = self._server = self._front = None
 
     def __enter__(self) -> FoxgloveLive:
         self.start()
