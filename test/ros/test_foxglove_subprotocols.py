@@ -1,5 +1,5 @@
 """The live view speaks the Foxglove WebSocket protocol under both of its names: ``foxglove.sdk.v1`` (the
-current Foxglove app, foxglove-sdk) and ``foxglove.websocket.v1`` (Lichtblick before 1.22, Foxglove Studio 1.x).
+current Foxglove app, foxglove-sdk) and ``foxglove.websocket.v1`` (earlier Lichtblick releases, Foxglove Studio 1.x).
 A real WebSocket client of each name connects to a real bridge in this test's DDS domain, receives the server
 info and the advertisement of a topic a peer node publishes, subscribes, and receives its messages."""
 from __future__ import annotations

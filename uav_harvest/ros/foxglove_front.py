@@ -1,8 +1,8 @@
 """The live view's WebSocket front: the Foxglove WebSocket protocol under both of its names.
 
-foxglove-sdk's server accepts only the subprotocol ``foxglove.sdk.v1``; Lichtblick before its 1.22 and Foxglove
-Studio 1.x offer only the older name ``foxglove.websocket.v1`` of the same protocol (Foxglove's own statement:
-the two are identical but for the name). The front listens where the user asked, accepts either name, and
+foxglove-sdk's server accepts only the subprotocol ``foxglove.sdk.v1``; Lichtblick releases before December 2025
+and Foxglove Studio 1.x offer only the older name ``foxglove.websocket.v1`` of the same protocol (Foxglove's own
+statement: the two are identical but for the name). The front listens where the user asked, accepts either name, and
 relays each client's frames unchanged to the SDK's server on a loopback port of its own, speaking
 ``foxglove.sdk.v1`` there. A client that offers neither name is refused in the handshake (HTTP 400), as the
 SDK does.
