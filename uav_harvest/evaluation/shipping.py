@@ -10,6 +10,7 @@ import uav_harvest
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.files import atomic_write
+from uav_harvest.learning.run_files import CHECKPOINT_BEST, CHECKPOINT_LAST
 from uav_harvest.policy import (
     MAX_SHIPPED_BYTES,
     DqnPolicy,
@@ -48,15 +49,15 @@ def ship_policy(source: str | Path, map_name: str, *, episodes: int = 1000, seed
     # The checkpoint saved with the shipped weights: the source itself, or its best / last sibling. Mean
     # weights (model average) have none: they record the files they are the mean of instead.
     names = (() if averaged_from else (source.name,) if source.suffix == ".pt" else
-             ("checkpoint_last.pt", "checkpoint_best.pt") if "last" in source.name else
-             ("checkpoint_best.pt", "checkpoint_last.pt"))
+             (CHECKPOINT_LAST, CHECKPOINT_BEST) if "last" in source.name else
+             (CHECKPOINT_BEST, CHECKPOINT_LAST))
     if averaged_from:
         training = {"averaged_from": list(averaged_from)}
         # The run the snapshots came from, as it stood when the last of them was taken or later.
         last_run = Path(averaged_from[-1]).parent.parent
-        if (last_run / "checkpoint_last.pt").is_file():
-            checkpoint = load_checkpoint(last_run / "checkpoint_last.pt", grid_map)
-            training |= {"run": str(last_run), "checkpoint": "checkpoint_last.pt", "steps": checkpoint.step,
+        if (last_run / CHECKPOINT_LAST).is_file():
+            checkpoint = load_checkpoint(last_run / CHECKPOINT_LAST, grid_map)
+            training |= {"run": str(last_run), "checkpoint": CHECKPOINT_LAST, "steps": checkpoint.step,
                          "updates": int(checkpoint.agent["updates"]), "config": checkpoint.config.to_dict()}
     for name in names:
         if (run / name).is_file():

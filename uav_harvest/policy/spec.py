@@ -28,16 +28,16 @@ from pathlib import Path
 import numpy as np
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.learning.run_files import CHECKPOINT_BEST, CHECKPOINT_LAST, POLICY_BEST, POLICY_LAST
 from uav_harvest.policy.base import BASELINE_POLICIES, Policy, baseline_policy
 from uav_harvest.policy.dqn import load_policy_file
 from uav_harvest.policy.onnx_dqn import OnnxDqnPolicy
 from uav_harvest.policy.onnx_file import load_onnx_policy_file
 from uav_harvest.sim.maps import GridMap
 
-#: Files a training run writes into its output folder (``uav_harvest.training.trainer``), in the order
+#: Files a training run writes into its output folder (``uav_harvest.training.run_folder``), in the order
 #: a folder given as a policy is searched.
-RUN_FOLDER_POLICIES = ("policy_best.safetensors", "checkpoint_best.pt", "policy_last.safetensors",
-                       "checkpoint_last.pt")
+RUN_FOLDER_POLICIES = (POLICY_BEST, CHECKPOINT_BEST, POLICY_LAST, CHECKPOINT_LAST)
 
 
 def load_policy_spec(spec: str, grid_map: GridMap, *, los_table: np.ndarray | None = None, seed: int = 0,

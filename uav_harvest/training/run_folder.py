@@ -3,7 +3,7 @@
 What lives here, for every consumer (``uav-harvest train``, ``train --recipe``, the learner's pool,
 ``train --ros``, the report):
 
-* the file names (defined in :mod:`~uav_harvest.training.run_files`, below the Trainer that writes them,
+* the file names (defined in :mod:`~uav_harvest.learning.run_files`, below the Trainer that writes them,
   and re-exported here);
 * :func:`open_run`: the one way to create a run or resume it, which refuses a bad resume with one message
   (:data:`RESUMABLE_KEYS` are the settings a resume may change);
@@ -11,7 +11,7 @@ What lives here, for every consumer (``uav-harvest train``, ``train --recipe``, 
   :func:`read_json_lines`, :func:`run_steps`, :func:`stored_return_reserve`, :func:`learner_progress`;
 * the exported logs (``--logs-dest``): :func:`export_run_logs`, :func:`portable_run_log`.
 
-A run folder holds (see run_files.py for each): ``checkpoint_last.pt``, ``checkpoint_best.pt``,
+A run folder holds (see learning/run_files.py for each): ``checkpoint_last.pt``, ``checkpoint_best.pt``,
 ``policy_best.safetensors``, ``policy_last.safetensors``, ``policies/``, ``evaluations.jsonl``,
 ``run_log.jsonl``, ``tensorboard/``; a learner's also ``learner.json`` and ``learner_journal.tsv``;
 ``train --ros`` adds ``logs/`` and ``bags/``; exported logs hold the two logs and ``run.json``.
@@ -27,24 +27,24 @@ from typing import Any
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
 from uav_harvest.learning.config import LearningConfig, learning_config_from_dict
+from uav_harvest.learning.run_files import BAGS_DIR as BAGS_DIR
+from uav_harvest.learning.run_files import CHECKPOINT_BEST as CHECKPOINT_BEST
+from uav_harvest.learning.run_files import CHECKPOINT_LAST as CHECKPOINT_LAST
+from uav_harvest.learning.run_files import EVALUATION_LOG as EVALUATION_LOG
+from uav_harvest.learning.run_files import LEARNER_JOURNAL as LEARNER_JOURNAL
+from uav_harvest.learning.run_files import LEARNER_STATS as LEARNER_STATS
+from uav_harvest.learning.run_files import NODE_LOGS_DIR as NODE_LOGS_DIR
+from uav_harvest.learning.run_files import POLICY_BEST as POLICY_BEST
+from uav_harvest.learning.run_files import POLICY_HISTORY_DIR as POLICY_HISTORY_DIR
+from uav_harvest.learning.run_files import POLICY_LAST as POLICY_LAST
+from uav_harvest.learning.run_files import RESUMABLE_KEYS as RESUMABLE_KEYS
+from uav_harvest.learning.run_files import RUN_FACTS as RUN_FACTS
+from uav_harvest.learning.run_files import RUN_LOG as RUN_LOG
+from uav_harvest.learning.run_files import RUN_LOGS as RUN_LOGS
+from uav_harvest.learning.run_files import RUN_ONLY_KEYS as RUN_ONLY_KEYS
+from uav_harvest.learning.run_files import TENSORBOARD_DIR as TENSORBOARD_DIR
+from uav_harvest.learning.run_files import resume_refusal
 from uav_harvest.sim.maps import GridMap
-from uav_harvest.training.run_files import BAGS_DIR as BAGS_DIR
-from uav_harvest.training.run_files import CHECKPOINT_BEST as CHECKPOINT_BEST
-from uav_harvest.training.run_files import CHECKPOINT_LAST as CHECKPOINT_LAST
-from uav_harvest.training.run_files import EVALUATION_LOG as EVALUATION_LOG
-from uav_harvest.training.run_files import LEARNER_JOURNAL as LEARNER_JOURNAL
-from uav_harvest.training.run_files import LEARNER_STATS as LEARNER_STATS
-from uav_harvest.training.run_files import NODE_LOGS_DIR as NODE_LOGS_DIR
-from uav_harvest.training.run_files import POLICY_BEST as POLICY_BEST
-from uav_harvest.training.run_files import POLICY_HISTORY_DIR as POLICY_HISTORY_DIR
-from uav_harvest.training.run_files import POLICY_LAST as POLICY_LAST
-from uav_harvest.training.run_files import RESUMABLE_KEYS as RESUMABLE_KEYS
-from uav_harvest.training.run_files import RUN_FACTS as RUN_FACTS
-from uav_harvest.training.run_files import RUN_LOG as RUN_LOG
-from uav_harvest.training.run_files import RUN_LOGS as RUN_LOGS
-from uav_harvest.training.run_files import RUN_ONLY_KEYS as RUN_ONLY_KEYS
-from uav_harvest.training.run_files import TENSORBOARD_DIR as TENSORBOARD_DIR
-from uav_harvest.training.run_files import resume_refusal
 from uav_harvest.training.trainer import Trainer
 
 # --- opening a run ---------------------------------------------------------------------------------

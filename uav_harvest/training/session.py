@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from uav_harvest.training.run_files import RUN_LOG
+from uav_harvest.learning.run_files import RUN_LOG
 
 
 class InterruptFlag:

@@ -66,6 +66,16 @@ from uav_harvest.learning.config import LearningConfig
 from uav_harvest.learning.nstep import NStepReturns
 from uav_harvest.learning.observation import map_global_pool, map_local_size, observation_encoder
 from uav_harvest.learning.replay import ReplayMemory, ReplaySample
+from uav_harvest.learning.run_files import (
+    CHECKPOINT_BEST,
+    CHECKPOINT_LAST,
+    EVALUATION_LOG,
+    POLICY_BEST,
+    POLICY_HISTORY_DIR,
+    POLICY_LAST,
+    TENSORBOARD_DIR,
+    refuse_unresumable,
+)
 from uav_harvest.policy import DqnPolicy, baseline_policy, dqn_policy_from_network, load_policy_spec
 from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import GridMap
@@ -83,16 +93,6 @@ from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import NUM_ACTIONS, Action, action_bits
 from uav_harvest.sim.world import World, WorldConfig, mission_metrics
 from uav_harvest.training.minibatch import MarginWeights, mixed_minibatch
-from uav_harvest.training.run_files import (
-    CHECKPOINT_BEST,
-    CHECKPOINT_LAST,
-    EVALUATION_LOG,
-    POLICY_BEST,
-    POLICY_HISTORY_DIR,
-    POLICY_LAST,
-    TENSORBOARD_DIR,
-    refuse_unresumable,
-)
 from uav_harvest.training.session import (
     InterruptFlag,
     Session,

@@ -1,8 +1,9 @@
 """The names of a training run folder's files and the settings a resumed run may change.
 
-This module sits below the :class:`~uav_harvest.training.trainer.Trainer` and the learner's pool, which
-write these files; :mod:`uav_harvest.training.run_folder` (which opens, reads and exports a run folder)
-re-exports every name, so a consumer imports them from there.
+Defined here, below the :class:`~uav_harvest.training.trainer.Trainer` and the learner's pool that write
+these files and below ``policy/`` and ``evaluation/`` that read run folders too (a folder given as a
+policy, ``model ship``). :mod:`uav_harvest.training.run_folder`, which opens, reads and exports a run
+folder, re-exports every name: a consumer above ``training/`` imports them from there.
 """
 from __future__ import annotations
 
