@@ -41,7 +41,7 @@ class OneLineErrorParser(argparse.ArgumentParser):
     ``uav-harvest mission: error: argument --timeout: expected a finite number > 0, got nan (see --help)``,
     exit code 2, like every other bad input. Sub-command parsers are of this class too."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 

@@ -33,7 +33,7 @@ def _decode_all(scan: McapScan, type_name: str) -> list[Any]:
     for message in scan.messages:
         channel = scan.channels.get(message.channel_id)
         schema = scan.schemas.get(channel.schema_id) if channel else None
-        if schema is None or schema.name != type_name:
+        if channel is None or schema is None or schema.name != type_name:
             continue
         if channel.id not in decoders:
             decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
@@ -152,7 +152,7 @@ def bag_info(path: str | Path) -> dict[str, Any]:
         "messages": len(times),
         "start_ns": start,
         "end_ns": end,
-        "duration_s": (end - start) / 1e9 if times else 0.0,
+        "duration_s": (end - start) / 1e9 if start is not None and end is not None else 0.0,
         "topics": dict(sorted(found["topics"].items())),
         "missions": found["missions"],
         "metadata": metadata.get("uav_harvest") or {str(k): str(v) for k, v in custom.items()},

@@ -422,8 +422,8 @@ def metrics_to_msg(
     state: MissionBatch,
     mission: int,
     mission_id: str,
-    data_per_uav: Sequence[float],
-    safety_replacements: Sequence[int],
+    data_per_uav: Sequence[float] | np.ndarray,
+    safety_replacements: Sequence[int] | np.ndarray,
     stamp=None,
 ) -> MissionMetrics:
     """Final metrics of one mission; the per-UAV sums are kept by the caller over the steps."""
