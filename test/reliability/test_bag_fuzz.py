@@ -165,6 +165,8 @@ def test_a_damaged_bag_crashes_nothing_and_repair_keeps_every_intact_chunk(tmp_p
             assert "truncated" in info["state"]
     code, out, err = run_cli(["replay", str(bag), "--resim", "--json"], capsys)
     assert_clean(code, err, (0, 2), "replay --resim")  # never 1: a damaged bag is refused, not re-simulated wrong
+    if code == 2:
+        assert "bag repair" in err[-1], err  # the refusal says how to recover the bag
     assert tree_hash(bag) == before  # info and replay change nothing
 
     repaired = tmp_path / "repaired"

@@ -80,7 +80,8 @@ def _read_information(directory: Path) -> dict[str, Any]:
     except OSError as error:
         raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
     except UnicodeDecodeError as error:
-        raise UserInputError(f"{path}: not a rosbag2 metadata file (not UTF-8 text: byte {error.start})") from None
+        raise UserInputError(f"{path}: not a rosbag2 metadata file (not UTF-8 text: byte {error.start}; "
+                             f"`uav-harvest bag repair {directory}` rebuilds it from the MCAP file)") from None
     except yaml.YAMLError as error:
         # PyYAML's own text runs over several lines (context, marks, the line quoted): one line, with the place.
         mark = getattr(error, "problem_mark", None)

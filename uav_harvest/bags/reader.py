@@ -164,7 +164,9 @@ def read_mission_bag(path: str | Path, topics: set[str] | None = None, types: se
     except UserInputError:
         raise
     except Exception as error:  # rosbags raises many types for damaged or foreign files
-        raise UserInputError(f"{path}: cannot read this bag ({type(error).__name__}: {error})") from None
+        hint = (f"; `uav-harvest bag info {path}` says what is damaged, `uav-harvest bag repair {path}` keeps every "
+                "intact chunk") if layout.plain_mcap else ""
+        raise UserInputError(f"{path}: cannot read this bag ({type(error).__name__}: {error}){hint}") from None
     bag.messages = dict(by_topic)
     bag.metadata = read_metadata(layout.files) if layout.plain_mcap else {}
     return bag
