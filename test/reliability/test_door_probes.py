@@ -175,6 +175,8 @@ DOORS: dict[str, list[tuple[list[str], str]]] = {
         (["mission", "--telemetry", "mavlink:udpin:127.0.0.1:99999"], "with a port 1..65535"),
         (["mission", "--telemetry", "mavlink:tcp:nohost"], "bad MAVLink URL 'tcp:nohost'"),
         (["mission", "--telemetry", "mavlink:udpin:127.0.0.1:14550"], "1 URL(s) for --uavs 3"),
+        (["mission", "--telemetry", "mavlink:udpin:127.0.0.1:14550,udpin:127.0.0.1:14551,udpin:127.0.0.1:14550"],
+         "URL 3 (udpin:127.0.0.1:14550) is URL 1 again"),
     ],
     "params files": [
         (["mission", "--config", "{d}/p_syntax.yaml"], "p_syntax.yaml: row 4, column 1: invalid YAML"),

@@ -183,6 +183,10 @@ def mavlink_urls(value: str, uavs: int | None = None) -> tuple[str, ...]:
     for number, url in enumerate(parsed):
         check_serial_device(url, f"--telemetry mavlink: URL {number + 1}")  # before any node starts
     urls = tuple(str(url) for url in parsed)
+    for number, url in enumerate(urls):  # one connection per UAV: two vehicles on one port or device clash
+        if url in urls[:number]:
+            raise UserInputError(f"--telemetry mavlink: URL {number + 1} ({url}) is URL {urls.index(url) + 1} "
+                                 "again; give each UAV a MAVLink connection of its own")
     if uavs is not None and len(urls) != uavs:
         raise UserInputError(f"--telemetry mavlink: {len(urls)} URL(s) for --uavs {uavs}; give one MAVLink URL per UAV")
     return urls
