@@ -289,6 +289,8 @@ def test_safety_controller_holds_unhealthy_uavs_and_applies_the_core_rules(peer)
         safety.wait_for("is up", START_TIMEOUT_S)
         mission_pub.publish(description)
         assert peer.spin_until(lambda: safety.lines() and any("safety-test" in line for line in safety.lines()), 20)
+        # It reads a mission's requests from its description on (in a graph the policies wait for that reader).
+        assert peer.spin_until(lambda: request_pub.get_subscription_count() > 0, 20)
         # The request may come before its state (the controller keeps it for the step).
         request = msgs.ActionRequest(mission_id="safety-test", step=0, uav_id=0, action=Action.EAST, policy_kind="test")
         request_pub.publish(request)
@@ -307,6 +309,36 @@ def test_safety_controller_holds_unhealthy_uavs_and_applies_the_core_rules(peer)
     _, reasons = arbitrate(MAP, batch.uav_cell, batch.uav_active, np.array([[Action.EAST, 0, 0]]),
                            batch.flight_time_left)
     assert SafetyReason(int(reasons[0, 0])).label == "building"
+
+
+def test_safety_controller_reads_the_requests_of_the_missions_uavs_only(peer):
+    def request_topics() -> set[str]:
+        names = peer.node.get_subscriber_names_and_types_by_node("safety_controller", "/")
+        return {name for name, _types in names if name.endswith("/action_request")}
+
+    def mission(uavs: int, mission_id: str):
+        scenario = Scenario(start_cells=np.argwhere(MAP.landing)[:uavs], flight_time=[30] * uavs,
+                            device_cells=np.argwhere(MAP.device_cells)[:2], device_data=[5.0, 5.0], seed=3)
+        return convert.mission_description_to_msg(MAP, mission_id, scenario)
+
+    mission_pub = peer.node.create_publisher(topics.MISSION.msg_type, topics.MISSION.name, topics.MISSION.qos())
+    with ProcessGroup() as group:
+        safety = group.start("safety_controller", parameters={"timeout_s": 1.5})
+        safety.wait_for("is up", START_TIMEOUT_S)
+        assert peer.spin_until(lambda: peer.node.get_node_names().count("safety_controller") == 1, 20)
+        peer.spin_for(1.0)
+        assert request_topics() == set(), "no mission and no policy yet: no UAV's requests to read"
+        # A policy that is up before the mission is known (the graph's start order) is found in the graph.
+        peer.node.create_publisher(topics.ACTION_REQUEST.msg_type, topics.action_request_topic(0),
+                                   topics.ACTION_REQUEST.qos())
+        assert peer.spin_until(lambda: request_topics() == {"/uav0/action_request"}, 20), request_topics()
+        mission_pub.publish(mission(2, "two-uavs"))
+        expected = {"/uav0/action_request", "/uav1/action_request"}
+        assert peer.spin_until(lambda: request_topics() == expected, 20), (request_topics(), safety.output()[-800:])
+        mission_pub.publish(mission(1, "one-uav"))
+        assert peer.spin_until(lambda: request_topics() == {"/uav0/action_request"}, 20), request_topics()
+        codes = group.terminate_all()
+    assert set(codes.values()) == {0}
 
 
 def sample_world_state(scenario: Scenario, cells):

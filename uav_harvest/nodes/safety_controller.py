@@ -41,6 +41,12 @@ DESCRIPTION = ("Arbitrates the UAVs' requested actions (no-fly zones, buildings,
                "outside L).")
 
 
+#: How often the graph is looked at for policies' request topics before the first mission description.
+REQUEST_DISCOVERY_S = 0.2
+#: The UAV ids looked for there (a mission description may name more: it is read in full).
+MAX_DISCOVERED_UAVS = 64
+
+
 class SafetyController(Node):
     def __init__(self) -> None:
         super().__init__("safety_controller")
@@ -76,7 +82,10 @@ class SafetyController(Node):
         self.timeout_timer = steady_timer(self, self.timeout_s, self._on_timeout)  # by the wall, also on sim time
         self.round_stamp = None  # the stamp of the state the round decides (its decisions carry it at least)
         self.timeout_timer.cancel()
-        self._subscribe_requests(topics.PRESUBSCRIBED_UAVS)
+        # Only the mission's UAVs' action requests are read: before the first mission description, those of
+        # the policies that publish one (found in the graph, so a policy waiting for this reader before its
+        # first request is matched whatever the start order); from a description on, its UAVs' (_on_mission).
+        self.request_discovery = steady_timer(self, REQUEST_DISCOVERY_S, self._discover_requests)
         self.safety_log = SafetyLog()  # /diagnostics: timeouts and replacements
         self.diagnostics = Diagnostics(self)
         self.diagnostics.add(lambda: self.safety_log.statuses(self.timeout_s))
@@ -94,12 +103,29 @@ class SafetyController(Node):
             self.return_reserve = None if changed["return_reserve"] < 0 else int(changed["return_reserve"])
 
     # --- inputs --------------------------------------------------------------------------
+    def _discover_requests(self) -> None:
+        """Subscribe to the action requests of the UAVs whose policies publish them (until a mission is known)."""
+        if self.mission_id:
+            self.request_discovery.cancel()
+            return
+        names = {name for name, _types in self.get_topic_names_and_types()}
+        for uav in range(MAX_DISCOVERED_UAVS):
+            topic = topics.action_request_topic(uav, self.sim_ns)
+            if uav not in self.request_subscriptions and topic in names and self.count_publishers(topic) > 0:
+                self._subscribe_request(uav)
+
+    def _subscribe_request(self, uav: int) -> None:
+        self.request_subscriptions[uav] = self.create_subscription(
+            topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav, self.sim_ns),
+            lambda request, uav=uav: self._on_request(uav, request), topics.ACTION_REQUEST.qos(depth=10))
+
     def _subscribe_requests(self, num_uavs: int) -> None:
+        """Read the action requests of UAVs 0 .. num_uavs - 1, and of no other (a smaller mission drops them)."""
+        for uav in [uav for uav in self.request_subscriptions if uav >= num_uavs]:
+            self.destroy_subscription(self.request_subscriptions.pop(uav))
         for uav in range(num_uavs):
             if uav not in self.request_subscriptions:
-                self.request_subscriptions[uav] = self.create_subscription(
-                    topics.ACTION_REQUEST.msg_type, topics.action_request_topic(uav, self.sim_ns),
-                    lambda request, uav=uav: self._on_request(uav, request), topics.ACTION_REQUEST.qos(depth=10))
+                self._subscribe_request(uav)
 
     def _on_mission(self, message) -> None:
         if message.mission_id == self.mission_id:
