@@ -7,6 +7,7 @@ from the layers (and from a ``.yaml`` file's metadata around them). Every proble
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -129,8 +130,6 @@ def parse_map_png(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 
     The size is checked from the PNG header before the image is decoded, so a small file that claims a
     huge image (a decompression bomb) is refused in one line without PIL's warning or error."""
-    import warnings
-
     from PIL import Image, UnidentifiedImageError  # deferred: PIL
 
     require_file(path)
