@@ -86,3 +86,27 @@ def test_group_stops_everything():
         first.wait_for("up", 20)
         second.wait_for("up", 20)
     assert not first.running() and not second.running()
+
+
+def test_an_interpreter_without_the_executables_finds_them_through_the_ament_index(tmp_path):
+    # The Jazzy route: a venv holds the Python dependencies, the colcon workspace's install/ the executables.
+    import subprocess
+
+    install = tmp_path / "install" / "uav_harvest"
+    (install / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
+    (install / "share" / "ament_index" / "resource_index" / "packages" / "uav_harvest").touch()
+    (install / "lib" / "uav_harvest").mkdir(parents=True)
+    (install / "lib" / "uav_harvest" / "world_sim").write_text("#!/bin/sh\n")
+    venv = tmp_path / "venv"  # an interpreter prefix without lib/uav_harvest/
+    code = ("import sys; sys.prefix = sys.argv[1]\n"
+            "from uav_harvest.ros.processes import node_executable\n"
+            "print(node_executable('world_sim'))\n")
+    env = {**os.environ, "AMENT_PREFIX_PATH": str(install)}
+    result = subprocess.run([sys.executable, "-c", code, str(venv)], env=env, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == str(install / "lib" / "uav_harvest" / "world_sim")
+    env["AMENT_PREFIX_PATH"] = str(tmp_path / "elsewhere")
+    result = subprocess.run([sys.executable, "-c", code, str(venv)], env=env, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode != 0 and "source the colcon workspace's install/setup.bash" in result.stderr

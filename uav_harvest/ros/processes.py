@@ -32,11 +32,24 @@ _LIVE: weakref.WeakSet[NodeProcess] = weakref.WeakSet()
 
 
 def node_executable(name: str, prefix: str | Path | None = None) -> Path:
-    """``<prefix>/lib/uav_harvest/<name>`` (prefix: this interpreter's, i.e. the venv)."""
+    """``<prefix>/lib/uav_harvest/<name>``. Without ``prefix``: this interpreter's (the venv of `make setup`),
+    else the package's prefix in the ament index, as ``ros2 run`` finds it (a colcon workspace's install/ on
+    a ROS 2 system, where the interpreter's venv holds only the Python dependencies)."""
     path = Path(prefix or sys.prefix) / "lib" / PACKAGE / name
-    if not path.exists():
-        raise UserInputError(f"node executable not found: {path} (run `make setup`)")
-    return path
+    if path.exists() or prefix is not None:
+        if not path.exists():
+            raise UserInputError(f"node executable not found: {path} (run `make setup`)")
+        return path
+    try:
+        from ament_index_python.packages import get_package_prefix  # deferred: ament_index_python
+
+        indexed = Path(get_package_prefix(PACKAGE)) / "lib" / PACKAGE / name
+    except Exception:  # ament_index_python absent, or the package not in AMENT_PREFIX_PATH
+        indexed = None
+    if indexed is not None and indexed.exists():
+        return indexed
+    raise UserInputError(f"node executable not found: {path} (run `make setup`, or source the colcon "
+                         "workspace's install/setup.bash)")
 
 
 def ros_arguments(
