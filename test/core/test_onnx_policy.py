@@ -161,9 +161,12 @@ def test_int8_blocks_replace_only_the_first_dense_layer(tmp_path):
 
     path = random_policy_file(tmp_path, seed=6)
     model = load_onnx_policy_file(export_onnx_policy(path), MAP).model
+    exported = [node.op_type for node in onnx.load_model_from_string(model).graph.node]
     quantized = onnx.load_model_from_string(quantize_first_dense_blockwise(model))
     operators = [node.op_type for node in quantized.graph.node]
-    assert operators.count("MatMulNBits") == 1 and operators.index("MatMulNBits") < operators.index("MatMul")
+    # The first Gemm becomes MatMulNBits and its bias an Add; the later dense layers stay float32 Gemms.
+    assert operators.count("MatMulNBits") == 1 and operators.count("Gemm") == exported.count("Gemm") - 1
+    assert operators.index("MatMulNBits") < operators.index("Gemm") and "Add" in operators
     [node] = [node for node in quantized.graph.node if node.op_type == "MatMulNBits"]
     attributes = {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
     assert attributes["bits"] == 8 and attributes["block_size"] == INT8_BLOCK_SIZE and attributes["accuracy_level"] == 4

@@ -139,9 +139,10 @@ def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISS
 
 
 def probe_inputs_of(q_of, builder, grid_map: GridMap, missions: int = PROBE_MISSIONS,
-                    steps: int = PROBE_STEPS) -> tuple[np.ndarray, ...]:
+                    steps: int = PROBE_STEPS, greedy: list | None = None) -> tuple[np.ndarray, ...]:
     """:func:`probe_inputs` flown by the greedy actions of ``q_of(observation) -> Q-values [A, 6]`` (e.g. a
-    float32 ONNX Runtime session, where there is no torch)."""
+    float32 ONNX Runtime session, where there is no torch); ``greedy``, a list, gets those greedy actions of
+    every probe row appended (int64 arrays in order), the reference a reduced precision is checked against."""
     world = World(grid_map)
     state = world.reset([sample_scenario(grid_map, ScenarioSpec(), PROBE_SEED + k) for k in range(missions)])
     parts: list[tuple[np.ndarray, ...]] = []
@@ -151,6 +152,8 @@ def probe_inputs_of(q_of, builder, grid_map: GridMap, missions: int = PROBE_MISS
             break
         observation = builder.build(state, agents)
         q = q_of(observation)
+        if greedy is not None:
+            greedy.append(np.asarray(q).argmax(axis=1))
         parts.append(tuple(observation.to_numpy()))
         actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
         actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)

@@ -46,9 +46,11 @@ class OnnxDqnPolicy:
         if precision == "fp32":
             self.small_batch = fp32
         else:
+            greedy: list = []
             probe = probe_inputs_of(lambda observation: fp32.q_values(*observation.to_numpy()), self.builder,
-                                    grid_map)
-            self.small_batch = CpuPolicy(policy.model, precision, threads, probe=probe)
+                                    grid_map, greedy=greedy)
+            self.small_batch = CpuPolicy(policy.model, precision, threads, probe=probe,
+                                         probe_actions=np.concatenate(greedy))
             if self.small_batch.precision == "fp32":
                 self.small_batch = fp32  # failed its check: one fp32 session, not two
         self._large_batch = fp32 if self.small_batch is fp32 else None

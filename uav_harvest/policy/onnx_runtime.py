@@ -137,12 +137,13 @@ class CpuPolicy:
     use, ``requested_precision`` the one asked for; ``agreement`` is None where nothing was checked.
 
     Inputs are the network's, as float32 numpy arrays (``Observation.to_numpy()``) or tensors.
-    ``threads``: ONNX Runtime threads of one call (a policy node uses 1).
+    ``threads``: ONNX Runtime threads of one call (a policy node uses 1). ``probe_actions``: the float32
+    network's greedy actions on ``probe`` where the caller has them (it flew the probe with them).
     """
 
     def __init__(self, network: nn.Module | bytes, precision: str = "fp32", threads: int = 1, *,
                  reduce_range: bool | None = None, probe: Sequence[np.ndarray] | None = None,
-                 min_agreement: float | None = None) -> None:
+                 min_agreement: float | None = None, probe_actions: np.ndarray | None = None) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if threads < 1:
@@ -167,8 +168,12 @@ class CpuPolicy:
             return
         self.probe_size = len(probe[0])
         probe = [_float32_array(x) for x in probe]
-        self.agreement = (self._agreement_with_model(model, probe) if isinstance(network, bytes | bytearray)
-                          else self._agreement(network, probe))
+        if probe_actions is not None:  # the float32 model's greedy actions, known to the caller
+            self.agreement = self._agreement_with_actions(np.asarray(probe_actions), probe)
+        elif isinstance(network, bytes | bytearray):
+            self.agreement = self._agreement_with_model(model, probe)
+        else:
+            self.agreement = self._agreement(network, probe)
         if self.agreement < self.min_agreement:
             LOGGER.warning(f"precision {precision} takes the float32 network's greedy action in only "
                            f"{100 * self.agreement:.2f} % of {self.probe_size} probe decisions on this CPU "
@@ -211,6 +216,10 @@ class CpuPolicy:
         self._open(model)
         reference = self.q_values(*probe).argmax(axis=1)
         self.session = reduced
+        return self._agreement_with_actions(reference, probe)
+
+    def _agreement_with_actions(self, reference: np.ndarray, probe: list[np.ndarray]) -> float:
+        """Share of the probe's agents, decided one per call, whose greedy action is ``reference``'s."""
         actions = [int(self(*(x[index:index + 1] for x in probe))[0]) for index in range(len(reference))]
         return float(np.mean(np.asarray(actions) == reference)) if len(reference) else 1.0
 
@@ -300,14 +309,19 @@ def quantize_first_dense_blockwise(model: bytes, block_size: int = INT8_BLOCK_SI
     int32. The other layers stay float32. Weights only: no calibration data (the probe checks the result)."""
     import onnx  # deferred: onnx
     from onnx import helper, numpy_helper  # deferred: onnx
-    from onnxruntime.quantization.onnx_model import ONNXModel  # deferred: onnxruntime
 
-    graph = ONNXModel(onnx.load_from_string(model))
-    graph.replace_gemm_with_matmul()
-    proto = graph.model
+    proto = onnx.load_from_string(model)
     initializers = {tensor.name: tensor for tensor in proto.graph.initializer}
-    dense = next(node for node in proto.graph.node if node.op_type == "MatMul" and node.input[1] in initializers)
-    weights = numpy_helper.to_array(initializers[dense.input[1]]).astype(np.float32)  # [K, N]
+    # torch.onnx writes a linear layer as Gemm(A, W [N, K], bias, transB=1); a MatMul [K, N] also does.
+    dense = next(node for node in proto.graph.node
+                 if node.op_type in ("Gemm", "MatMul") and node.input[1] in initializers)
+    attributes = {a.name: helper.get_attribute_value(a) for a in dense.attribute}
+    if dense.op_type == "Gemm" and (attributes.get("transA", 0) or attributes.get("alpha", 1.0) != 1.0
+                                    or attributes.get("beta", 1.0) != 1.0):
+        raise ValueError(f"int8_block: the first dense layer {dense.name} is a Gemm with transA/alpha/beta")
+    weights = numpy_helper.to_array(initializers[dense.input[1]]).astype(np.float32)
+    if dense.op_type == "Gemm" and attributes.get("transB", 0):
+        weights = weights.T  # [K, N]
     inputs, outputs = weights.shape
     blocks = -(-inputs // block_size)
     padded = np.zeros((blocks * block_size, outputs), dtype=np.float32)
@@ -320,12 +334,17 @@ def quantize_first_dense_blockwise(model: bytes, block_size: int = INT8_BLOCK_SI
     name = dense.input[1]
     packed = numpy_helper.from_array(quantized, f"{name}_int8_blocks")
     scale = numpy_helper.from_array(scales.reshape(-1).astype(np.float32), f"{name}_block_scales")
-    replacement = helper.make_node("MatMulNBits", [dense.input[0], packed.name, scale.name], list(dense.output),
-                                   name=f"{dense.name}_int8_blocks", domain="com.microsoft", K=inputs, N=outputs,
-                                   bits=8, block_size=block_size, accuracy_level=4)
+    bias = dense.input[2] if dense.op_type == "Gemm" and len(dense.input) > 2 and dense.input[2] else ""
+    product = f"{dense.output[0]}_int8_blocks" if bias else dense.output[0]
+    replacement = [helper.make_node("MatMulNBits", [dense.input[0], packed.name, scale.name], [product],
+                                    name=f"{dense.name}_int8_blocks", domain="com.microsoft", K=inputs, N=outputs,
+                                    bits=8, block_size=block_size, accuracy_level=4)]
+    if bias:
+        replacement.append(helper.make_node("Add", [product, bias], [dense.output[0]], name=f"{dense.name}_bias"))
     position = list(proto.graph.node).index(dense)
     proto.graph.node.remove(dense)
-    proto.graph.node.insert(position, replacement)
+    for offset, node in enumerate(replacement):
+        proto.graph.node.insert(position + offset, node)
     proto.graph.initializer.remove(initializers[name])
     proto.graph.initializer.extend([packed, scale])
     if not any(opset.domain == "com.microsoft" for opset in proto.opset_import):
