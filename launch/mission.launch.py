@@ -30,7 +30,8 @@ ARGUMENTS = {
     "devices": ("10", "number of IoT devices (0 = sample from the map's range)"),
     "seed": ("0", "scenario seed"),
     "policy": ("auto", "auto: the map's shipped policy if one ships, else greedy; 'dqn' (the shipped policy), "
-                       "'greedy', 'random' or a dqn checkpoint path"),
+                       "'greedy', 'random' or the path of an .onnx policy file (or of a .safetensors one with its "
+                       ".onnx beside it: uav-harvest model onnx)"),
     "record": ("true", "record the mission to an MCAP bag under bags/"),
     "config": ("", "params file (default: config/<map>.yaml when the map is bundled)"),
     "telemetry": ("sim", "sim: world_sim simulates; fake: telemetry_bridge + one fake_vehicle per UAV; mavlink: "
