@@ -17,6 +17,7 @@ from typing import Any
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
+from uav_harvest.report.markdown import table
 from uav_harvest.training.recipe import RECIPE_LOG, RECIPE_STATE
 from uav_harvest.training.run_folder import EVALUATION_LOG, read_json_lines
 
@@ -250,11 +251,10 @@ def recipe_section(folders: dict[str, Path], figure_path: Callable[[str], Path],
             ])
         header = ["phase", "run", "steps / target", "updates", "learning rate", "low-battery return", "sessions",
                   "wall", "CPU", "state"]
-        lines += ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
-        lines += ["| " + " | ".join(row) + " |" for row in rows]
-        lines += ["", f"CPU time of the recipe on {logs.map_name}: **{logs.cpu_h:.1f} CPU hours** "
-                      f"({logs.wall_h:.1f} h wall)" + ("" if all(p.finished for p in logs.phases)
-                                                       else ", so far: the recipe has not finished") + ".", ""]
+        lines += table(header, rows)
+        lines += [f"CPU time of the recipe on {logs.map_name}: **{logs.cpu_h:.1f} CPU hours** "
+                  f"({logs.wall_h:.1f} h wall)" + ("" if all(p.finished for p in logs.phases)
+                                                   else ", so far: the recipe has not finished") + ".", ""]
         if logs.shipped:
             ours, greedy = logs.shipped["evaluation"], logs.shipped["greedy_evaluation"]
             lines += [f"Shipping evaluation ({ours['episodes']} scenarios from seed {ours['seed']}): collection "
