@@ -31,7 +31,7 @@ from uav_harvest.sim.world import World, WorldConfig
 #: Episode counts and timing repetitions of ``--quick`` (smoke tests and CI, not results).
 QUICK_EPISODES, QUICK_SWEEP_EPISODES, QUICK_LATENCY_ITERATIONS = 20, 2, 50
 LATENCY_ITERATIONS, LATENCY_WARMUP = 2000, 200
-LATENCY_PRECISION = "int8_first"  # the policy node's default (uav_harvest.policy.onnx_runtime.DEFAULT_PRECISION)
+LATENCY_PRECISION = "int8_block"  # the policy node's default (uav_harvest.policy.onnx_runtime.DEFAULT_PRECISION)
 
 
 @dataclass

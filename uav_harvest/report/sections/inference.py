@@ -68,8 +68,9 @@ def section(report: ReportInputs) -> list[str]:
         f"Latency of one decision (one agent: observation already built -> Q-values -> action) on this "
         f"machine's CPU with 1 torch thread, {settings.latency_iterations:,} timed decisions after "
         f"{settings.latency_warmup} warm-up ones, measured as `uav-harvest bench policy` does "
-        "(the network exported to ONNX Runtime; int8_first, the policy node's default = int8 weights in the "
-        f"first dense layer; int8 = in every dense layer; eager = the plain torch module). {os.cpu_count()} CPU "
+        "(the network exported to ONNX Runtime; int8_block, the policy node's default = int8 weights and "
+        "activations of the first dense layer in blocks of 128 inputs; int8_first = int8 weights in the first "
+        f"dense layer; int8 = in every dense layer; eager = the plain torch module). {os.cpu_count()} CPU "
         "cores; other work on the machine "
         "shows in the tails.",
         "",
