@@ -53,6 +53,12 @@ def files(tmp_path):
     urban = load_map("urban50")
     save_policy(tmp_path / "urban.safetensors", q_network_for_map((50, 50), urban.global_pool, 17), urban,
                 LearningConfig().observation)
+    from uav_harvest.policy.onnx_file import export_onnx_policy
+
+    export_onnx_policy(tmp_path / "urban.safetensors")  # urban.onnx beside it: refused for its map
+    save_policy(tmp_path / "lonely.safetensors", q_network_for_map((32, 32), load_map("manhattan32").global_pool, 17),
+                load_map("manhattan32"), LearningConfig().observation)  # no .onnx beside it
+    (tmp_path / "garbage.onnx").write_bytes(np.random.default_rng(1).bytes(2048))
     return tmp_path
 
 
@@ -91,9 +97,12 @@ NODE_CASES = [
     ("world_sim", ["--params-file", "{d}/range.yaml"], {}, "parameter 'rate_hz' of world_sim: must be > 0"),
     ("world_sim", [], {"map": "{d}/bad_map.txt"}, "bad_map.txt: row 2, column 2"),
     ("world_sim", [], {"uavs": 50}, "50 UAVs need distinct start cells"),
-    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/evil.pt"}, "is never loaded (it could run code)"),
-    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/garbage.pt"}, "not a readable checkpoint"),
-    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/urban.safetensors"}, "urban50"),
+    # The policy node flies ONNX files only: a checkpoint is never opened there (evil.pt's code cannot run).
+    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/evil.pt"}, "not a .pt file"),
+    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/garbage.pt"}, "not a .pt file"),
+    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/urban.safetensors"}, "trained on map 'urban50'"),
+    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/lonely.safetensors"}, "no ONNX policy lonely.onnx beside it"),
+    ("policy", [], {"kind": "dqn", "checkpoint": "{d}/garbage.onnx"}, "garbage.onnx: not a readable ONNX model"),
     ("learner", [], {"config": "{d}/learning_syntax.yaml"}, "not valid YAML"),
     ("learner", [], {"out": "{d}", "resume": True}, "no checkpoint_last.pt to resume from"),
     ("safety_controller", [], {"timeout_s": 0.0}, "parameter 'timeout_s' of safety_controller: must be > 0"),
