@@ -47,6 +47,26 @@ def original_chunks(file: Path) -> list[tuple[int, int, Counter]]:
     return chunks
 
 
+def schemas_of(file: Path) -> dict[str, bytes]:
+    """name -> definition text of every schema of a complete MCAP file (the mcap library's reader)."""
+    from mcap.reader import make_reader
+
+    with open(file, "rb") as stream:
+        return {schema.name: schema.data for schema in make_reader(stream).get_summary().schemas.values()}
+
+
+def record_offsets(file: Path, start: int, end: int) -> list[tuple[int, int, int]]:
+    """(offset, opcode, length) of the records from ``start`` to ``end`` (outside chunks)."""
+    import struct
+
+    data, records, position = file.read_bytes(), [], start
+    while position < end:
+        opcode, length = data[position], struct.unpack_from("<Q", data, position + 1)[0]
+        records.append((position, opcode, length))
+        position += 9 + length
+    return records
+
+
 def messages_of(file: Path) -> Counter:
     """Every message of a complete MCAP file, through its summary and indexes (the mcap library's reader)."""
     from mcap.reader import make_reader
@@ -80,6 +100,15 @@ def mutants() -> list[tuple[str, str, object]]:
     for _ in range(3):
         offset = rng.randrange(summary_start, size - 8 - 29)
         cases.append((f"flip summary byte {offset}", "flip", (offset, 2)))
+    # No CRC covers one record of the summary or the header: a flipped byte in the summary's copy of a schema
+    # must not replace the chunk's (CRC-checked) one; a damaged header must not hide the intact chunks.
+    import struct
+
+    data = file.read_bytes()
+    summary_at = struct.unpack_from("<Q", data, size - 8 - 20)[0]
+    schemas = [(o, n) for o, op, n in record_offsets(file, summary_at, size - 8 - 29) if op == 0x03]
+    cases.append(("flip the summary's first schema text", "flip", (schemas[0][0] + 9 + schemas[0][1] - 20, 1)))
+    cases.append(("flip the header's profile", "flip", (8 + 9 + 4, 2)))
     for name, text in (("garbage", bytes(rng.randrange(256) for _ in range(300))),
                        ("cut yaml", b"rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: [mc"),
                        ("not a mapping", b"- 1\n- 2\n"), ("latin-1", "name: \xe9\n".encode("latin-1"))):
@@ -188,3 +217,5 @@ def test_a_damaged_bag_crashes_nothing_and_repair_keeps_every_intact_chunk(tmp_p
     assert recovered <= everything  # nothing made up from damaged bytes
     if report["messages_lost"] is not None:
         assert report["messages_lost"] == (everything - recovered).total()
+    original_schemas = schemas_of(original)
+    assert {name: original_schemas.get(name) for name in schemas_of(file)} == schemas_of(file)  # none garbled

@@ -36,7 +36,12 @@ def _decode_all(scan: McapScan, type_name: str) -> list[Any]:
         if channel is None or schema is None or schema.name != type_name:
             continue
         if channel.id not in decoders:
-            decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            try:
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            except Exception:  # a definition that is damaged (not UTF-8, does not parse): its missions not listed
+                decoders[channel.id] = None
+        if decoders[channel.id] is None:
+            continue
         try:
             decoded.append(decoders[channel.id](message.data))
         except Exception:  # a message of another definition: listed without its details

@@ -114,6 +114,7 @@ class McapScan:
     cut_off: DamagedRegion | None = None  # the tail the file ends in (a cut-off record), None if none
     summary: SummaryFacts | None = None  # the file's own summary, where its CRC holds
     summary_damaged: bool = False  # the footer points at a summary that does not check out (repair rebuilds it)
+    checked_definitions: set[tuple[str, int]] = field(default_factory=set)  # ("schema"|"channel", id) from chunks
 
     @property
     def truncated(self) -> bool:
@@ -200,6 +201,9 @@ class McapScan:
                 parts.append("the file ends without a footer (recorder stopped without closing it)")
         if self.summary_damaged:
             parts.append("the summary fails its CRC or does not parse (the data section is read without it)")
+        if self.orphan_messages:
+            parts.append(f"{self.orphan_messages} intact messages lost their channel (its definition was in a "
+                         "damaged record and no summary repeats it)")
         return "; ".join(parts)
 
     def topic_counts(self) -> dict[str, int]:
@@ -400,9 +404,9 @@ def scan_mcap(path: str | Path) -> McapScan:
         if isinstance(record, Header):
             scan.profile, scan.library = record.profile, record.library
         elif isinstance(record, (Schema, Channel, Message)):
-            _keep(scan, [record])
+            _keep(scan, [record], checked=False)
         elif isinstance(record, Chunk):
-            _keep(scan, inner)
+            _keep(scan, inner, checked=True)
             scan.chunks += 1
         elif isinstance(record, MessageIndex):
             if after_lost is not None:
@@ -427,20 +431,30 @@ def scan_mcap(path: str | Path) -> McapScan:
         # Summary-section records (indexes, statistics, offsets) are rebuilt, not needed here.
         position = body_start + length
         scan.good_bytes = position
-    if scan.summary is not None:  # definitions a damaged chunk held, as the summary repeats them
+    if scan.summary is not None:
+        # Definitions a damaged chunk held, as the summary repeats them; the summary's (its CRC holds) also win
+        # over those outside chunks, which no CRC covers.
         for schema_id, schema in scan.summary.schemas.items():
-            scan.schemas.setdefault(schema_id, schema)
+            if ("schema", schema_id) not in scan.checked_definitions:
+                scan.schemas[schema_id] = schema
         for channel_id, channel in scan.summary.channels.items():
-            scan.channels.setdefault(channel_id, channel)
+            if ("channel", channel_id) not in scan.checked_definitions:
+                scan.channels[channel_id] = channel
     return scan
 
 
-def _keep(scan: McapScan, records: list) -> None:
+def _keep(scan: McapScan, records: list, checked: bool) -> None:
+    """Keep ``records``; a definition of a CRC-checked chunk (``checked``) wins over one outside chunks (no CRC:
+    e.g. the summary's copy, which a flipped byte may have changed), and is not replaced by one."""
     for record in records:
-        if isinstance(record, Schema):
-            scan.schemas[record.id] = record
-        elif isinstance(record, Channel):
-            scan.channels[record.id] = record
+        if isinstance(record, (Schema, Channel)):
+            kind = "schema" if isinstance(record, Schema) else "channel"
+            table: dict = scan.schemas if kind == "schema" else scan.channels
+            if checked:
+                table[record.id] = record
+                scan.checked_definitions.add((kind, record.id))
+            elif (kind, record.id) not in scan.checked_definitions:
+                table[record.id] = record
         elif isinstance(record, Message):
             scan.messages.append(record)
 
@@ -614,7 +628,11 @@ def repair_bag(source: str | Path, output: str | Path | None = None, in_place: b
     [file] = layout.files
     scan = scan_mcap(file)
     if not scan.profile and not scan.library:
-        raise UserInputError(f"{file}: cut off inside its MCAP header ({scan.file_bytes} bytes): nothing to recover")
+        header_damaged = bool(scan.damaged) and scan.damaged[0].offset == len(MAGIC)
+        if not (header_damaged and scan.channels and all(c.message_encoding == "cdr" for c in scan.channels.values())):
+            raise UserInputError(f"{file}: cut off or damaged inside its MCAP header ({scan.file_bytes} bytes): "
+                                 "nothing to recover")
+        scan.profile = "ros2"  # the header is damaged, the rest is ROS 2's CDR: a ros2 bag, as rosbag2 writes it
     if scan.profile != "ros2":
         raise UserInputError(f"{file}: MCAP profile '{scan.profile}' is not ros2; not a ROS 2 bag")
     if scan.lost_data and scan.kept_messages == 0:
