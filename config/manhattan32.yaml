@@ -49,6 +49,7 @@
     min_free_mb: 64.0       # refuse to start (or to open a bag) with less free space
     fsync: false            # true: also fsync after each flush (power loss)
     viewer_frames: true     # draw /markers from every world state into the bag: one viewer frame per step
+    record_logs: true       # also /diagnostics and /rosout; false: the mission's topics only
 
 # --telemetry fake / bag:PATH: telemetry_bridge replaces world_sim. These values suit the fast fake
 # vehicles below (the node defaults suit real drones: max_speed_mps 15, min_step_s 2.0, ...;

@@ -118,8 +118,14 @@ class Recorder(Node):
         self.last_received_ns = 0  # monotonic
         self.viewer_frames = bool(self.params["viewer_frames"])
         self.specs = topics.RECORDED if self.viewer_frames else topics.TOPICS
+        if self.params["record_logs"]:
+            self.specs = (*self.specs, *topics.LOG_TOPICS)
+        # The vehicles' telemetry (a telemetry graph's; none in a simulated one), for the mission's UAVs and
+        # devices once its description names them.
+        self.telemetry_specs = topics.TELEMETRY_TOPICS
         #: spec -> its message type if that carries a mission_id (only the open bag's mission goes into it)
-        self.mission_typed = {spec: spec.msg_type if has_mission_id(spec.msg_type) else None for spec in self.specs}
+        self.mission_typed = {spec: spec.msg_type if has_mission_id(spec.msg_type) else None
+                              for spec in (*self.specs, *self.telemetry_specs)}
         self.finished: dict[str, None] = {}  # missions whose metrics arrived (ordered, bounded)
         self.recorded: dict[str, object] = {}
         for spec in self.specs:
@@ -156,12 +162,16 @@ class Recorder(Node):
         if spec is topics.WORLD_STATE:
             self.world_watch.heard()
         self.last_received_ns = time.monotonic_ns()
-        received = spec.stamp_ns(data)  # the message's own (mission) time
+        # The message's own (mission) time; the vehicles' telemetry at its arrival: a vehicle stamps it in its
+        # own time base (an autopilot's time since boot through mavlink_vehicle), not the graph's.
+        received = None if spec in self.telemetry_specs else spec.stamp_ns(data)
         if received is None:
             received = self.get_clock().now().nanoseconds
         msg_type = self.mission_typed[spec]
         mission = None if msg_type is None else mission_id_of(data, lambda raw: deserialize_message(raw, msg_type))
         message = QueuedMessage(topic, spec, data, received, mission)
+        if not self.recording and spec in topics.LOG_TOPICS:
+            return  # between missions: what the nodes log then belongs to no bag
         if not self.recording:
             if len(self.buffer) < MAX_BUFFERED:
                 self.buffer.append(message)
@@ -220,10 +230,13 @@ class Recorder(Node):
         self.writer.open(OpenBag(description.mission_id, self.bag_path, metadata, METADATA_NAME, self.chunk_size,
                                  self.fsync, frames, first))
         self.recording = True
-        for spec in self.specs:
+        for spec in (*self.specs, *self.telemetry_specs):
             if spec.per_uav:
                 for uav in range(description.scenario.num_uavs):
                     self._record(spec, spec.topic(uav, self.sim_ns))
+            elif spec.per_device:
+                for device in range(description.scenario.num_devices):
+                    self._record(spec, spec.topic(sim_namespace=self.sim_ns, device_id=device))
         buffered, self.buffer = self.buffer, []
         for message in buffered:
             if message.mission_id is None or message.mission_id == self.mission_id:

@@ -98,7 +98,9 @@ class TelemetryBridge(Node):
             raise UserInputError(f"telemetry_bridge parameters: {error}") from None
         self.mission = TelemetryMission(self.grid_map)
         self.altitude = self.mission.world.config.channel.uav_altitude_m
-        self.output = MissionOutput(self, self.sim_ns, bool(params["publish_viewer"]))
+        # /tf and /tf_static as world_sim's (map -> uav<i>/base_link, map -> device<k>), so a telemetry bag plays
+        # in the same viewers; no /clock: this graph runs on the wall clock.
+        self.output = MissionOutput(self, self.sim_ns, bool(params["publish_viewer"]), publish_tf=True)
         if params["scenario_file"]:
             self.scenario = load_scenario_file(str(params["scenario_file"]), self.grid_map)
         else:

@@ -275,6 +275,12 @@ RECORDER = (
         "draw /markers into the bag from every world state (one viewer frame per step, whatever the live "
         "markers_max_hz); false: record the live /markers as they come",
     ),
+    ParamSpec(
+        "record_logs",
+        True,
+        "also record /diagnostics and /rosout (every node's health and log lines); false: the mission's topics "
+        "only",
+    ),
 )
 
 LEARNER = (

@@ -184,8 +184,19 @@ LAND_REQUEST = TopicSpec("/uav{uav}/land", "std_msgs/msg/Empty", LATCHED,
 DEVICE_REPORT = TopicSpec("/device{device}/report", "uav_harvest_msgs/msg/DeviceReport", SENSOR,
                           "optional: an IoT device's own report of its remaining data (read by telemetry_bridge; "
                           "without reports it estimates)", per_device=True)
-#: Topics between telemetry_bridge and the vehicles (not part of a simulated mission's bag).
+#: Topics between telemetry_bridge and the vehicles (in a telemetry graph's bag; a simulated mission has none).
 TELEMETRY_TOPICS: tuple[TopicSpec, ...] = (POSE, BATTERY, LANDED, SETPOINT, LAND_REQUEST, DEVICE_REPORT)
+
+# What the nodes report on the way, for every node of the domain (not per simulator namespace). Recorded at
+# their arrival on the recorder's clock (stamp ""): rcl stamps /rosout with the wall clock, and a node that is
+# not on the simulated clock stamps its diagnostics so too, which would stretch a simulated bag's timeline.
+DIAGNOSTICS = TopicSpec("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QosSpec("diagnostics", depth=10,
+                                                                                      transient_local=False),
+                        "every node's health (diagnostic_msgs), at least once a second", root_level=True, stamp="")
+ROSOUT = TopicSpec("/rosout", "rcl_interfaces/msg/Log", QosSpec("rosout", depth=1000, transient_local=True),
+                   "every node's log lines (rcl)", root_level=True, stamp="")
+#: The recorder's log topics (recorder parameter ``record_logs``).
+LOG_TOPICS: tuple[TopicSpec, ...] = (DIAGNOSTICS, ROSOUT)
 
 #: Every topic, in the order of the mission pipeline, then mission time and TF, then the viewer topics.
 TOPICS: tuple[TopicSpec, ...] = (MISSION, WORLD_STATE, ACTION_REQUEST, SAFETY_DECISIONS, TRANSITION,
