@@ -31,7 +31,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -85,7 +85,7 @@ class ReplayJournal:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.stream = None
+        self.stream: IO[str] | None = None
 
     def start(self, updates: int, step: int, checkpointed: Sequence[tuple[str, int]], last_version: int) -> None:
         self.close()
@@ -249,8 +249,10 @@ class TransitionPool:
         self.finished = False
         self.stopping = threading.Event()
         self.started = time.monotonic()
-        self.first_transition = self.last_transition = None
-        self.first_update = self.last_update = None
+        self.first_transition: float | None = None
+        self.last_transition: float | None = None
+        self.first_update: float | None = None
+        self.last_update: float | None = None
         self.session_updates = 0
         self.session_transitions = 0
         self.start_updates = trainer.agent.updates
@@ -269,6 +271,7 @@ class TransitionPool:
     def _resume_journal(self, record: JournalRecord | None) -> None:
         """Log what the resumed checkpoint lacks; drop what it holds if a simulator replays it."""
         trainer = self.trainer
+        assert self.out is not None and self.journal is not None  # a resumed run has its folder
         where = self.out / CHECKPOINT_LAST
         head = (f"resumed from {where}: {trainer.agent.updates} updates, {trainer.step} transitions pooled, "
                 f"{len(trainer.replay)} replay rows")
@@ -475,6 +478,7 @@ class TransitionPool:
         if self.checkpointed == (trainer.agent.updates, trainer.step):
             return
         started = time.monotonic()
+        assert self.out is not None and self.journal is not None  # checkpoints go to the run folder
         path = trainer.save_checkpoint()
         self.journal.start(trainer.agent.updates, trainer.step, list(self.stored_keys), self.version - 1)
         trainer.export_policy(self.out / POLICY_LAST)
@@ -492,7 +496,7 @@ class TransitionPool:
             sims = {sim_label(sim): dict(c) for sim, c in self.sim_counts.items()}
         spans = {"transitions": (self.first_transition, self.last_transition, self.session_transitions),
                  "updates": (self.first_update, self.last_update, self.session_updates)}
-        rates = {}
+        rates: dict[str, float | None] = {}
         for name, (first, last, count) in spans.items():
             rates[f"{name}_per_s"] = (count - 1) / (last - first) if first and last and last > first else None
         busy = trainer.timings["sample"] + trainer.timings["update"]

@@ -107,7 +107,7 @@ def load_recipe(spec: str | Path, map_name: str) -> Recipe:
     """Read and check a recipe, with every ``by_map`` entry of ``map_name`` applied."""
 
     path = recipe_path(spec)
-    data = read_yaml(path, "recipe")
+    data: Any = read_yaml(path, "recipe")
     where = str(path)
     _expect(isinstance(data, dict), where, "a mapping with config, phases, average and ship")
     unknown = sorted(set(data) - {"config", "phases", "average", "ship"})
@@ -117,7 +117,7 @@ def load_recipe(spec: str | Path, map_name: str) -> Recipe:
     config_path = (path.parent / config).resolve()
     _expect(config_path.is_file(), f"{where}: config", f"an existing file, {config_path} is none")
     raw_phases = data.get("phases")
-    _expect(isinstance(raw_phases, list) and raw_phases, f"{where}: phases", "a non-empty list")
+    _expect(isinstance(raw_phases, list) and bool(raw_phases), f"{where}: phases", "a non-empty list")
     phases = tuple(_phase(raw, f"{where}: phases[{index}]", map_name) for index, raw in enumerate(raw_phases))
     names = [phase.name for phase in phases]
     _expect(len(set(names)) == len(names), f"{where}: phases", f"distinct names, got {names}")

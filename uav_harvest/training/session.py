@@ -59,7 +59,7 @@ def small_batch_convolutions(enabled: bool):
     import torch  # deferred: torch
 
     previous = torch.backends.mkldnn.enabled
-    torch.backends.mkldnn.enabled = False
+    torch.backends.mkldnn.enabled = False  # type: ignore[assignment]  # torch types the flag as its descriptor
     try:
         yield
     finally:

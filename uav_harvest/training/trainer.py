@@ -76,7 +76,7 @@ from uav_harvest.learning.run_files import (
     TENSORBOARD_DIR,
     refuse_unresumable,
 )
-from uav_harvest.policy import DqnPolicy, baseline_policy, dqn_policy_from_network, load_policy_spec
+from uav_harvest.policy import BaselinePolicy, DqnPolicy, baseline_policy, dqn_policy_from_network, load_policy_spec
 from uav_harvest.progress import bars_shown
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.safety import SafetyReason
@@ -244,7 +244,7 @@ class Trainer:
         self.nstep = NStepReturns(self.replay, self.config.n_step, self.config.discount)
         self.demonstration_nstep = NStepReturns(self.demonstrations, self.config.n_step, self.config.discount)
         self._margin_weights = MarginWeights()  # recounted when the demonstrations change
-        self._label_planner = None  # greedy, for greedy_labels (built on first use)
+        self._label_planner: BaselinePolicy | None = None  # greedy, for greedy_labels (built on first use)
         self.pretrain_updates_done = 0
         self.initialized_from: str | None = None
         self.rng = np.random.default_rng(self.seed)  # exploration, minibatches, pre-fill actions
@@ -259,7 +259,7 @@ class Trainer:
         self.last_evaluation: dict | None = None
         self.recent_episodes: deque[EpisodeReport] = deque(maxlen=100)
         self.timings = {name: 0.0 for name in ("act", "env", "replay", "sample", "update")}
-        self._writer = None
+        self._writer: Any = None  # torch's SummaryWriter once opened (torch deferred)
         self._eval_world: World | None = None
 
         self.world = World(grid_map, self.world_config, los_table)
@@ -717,6 +717,7 @@ class Trainer:
             from torch.utils.tensorboard import SummaryWriter  # deferred: torch
 
             # purge_step drops events an interrupted run logged after its last checkpoint.
+            assert self.out_dir is not None  # tensorboard is on only with an out_dir
             self._writer = SummaryWriter(log_dir=str(self.out_dir / TENSORBOARD_DIR), purge_step=self.step or None)
 
     def close(self) -> None:
