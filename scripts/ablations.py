@@ -25,6 +25,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 ARMS_DIR = ROOT / "config" / "ablations"
 DEFAULT_ARMS = ("control", "no-return", "teaching-blocker", "battery-inputs", "greedy-labels", "discount-099")
+#: Rows without training: the starting policy itself, and the greedy baseline.
+REFERENCES = ("start", "greedy")
 HELD_SEED = 100_000  # the held scenarios: evaluation seeds 100,000 + e (training draws SeedSequence seeds)
 
 
@@ -47,8 +49,7 @@ def train_arm(arm: str, args: argparse.Namespace) -> Path:
     return out
 
 
-def held_results(arm: str, run: Path, args: argparse.Namespace) -> dict:
-    policy = str(run / "policy_last.safetensors")
+def held_results(policy: str, args: argparse.Namespace) -> dict:
     evaluate = ["evaluate", "--map", args.map, "--policy", policy, "--episodes", str(args.episodes),
                 "--seed", str(HELD_SEED), "--json", "--quiet", "--threads", str(args.threads)]
     results = {}
@@ -73,7 +74,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", default="runs/ablations", help="folder of the arms' run folders")
     parser.add_argument("--logs", default="docs/experiments/logs/ablations", help="folder of the small logs")
-    parser.add_argument("--arms", default=",".join(DEFAULT_ARMS), help="comma-separated arms (config/ablations/)")
+    parser.add_argument("--arms", default=",".join(DEFAULT_ARMS),
+                        help="comma-separated arms (config/ablations/), or start / greedy for the reference rows")
     parser.add_argument("--map", default="manhattan32")
     parser.add_argument("--init-from", default="uav_harvest/policy/shipped/manhattan32.safetensors",
                         help="the starting weights of every arm")
@@ -86,8 +88,11 @@ def main() -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rows = []
     for arm in [a for a in args.arms.split(",") if a]:
-        run = train_arm(arm, args)
-        held = held_results(arm, run, args)
+        if arm in REFERENCES:  # no training: the starting weights themselves, or greedy
+            policy = args.init_from if arm == "start" else arm
+        else:
+            policy = str(train_arm(arm, args) / "policy_last.safetensors")
+        held = held_results(policy, args)
         held.update({"arm": arm, "steps": args.steps, "seed": args.seed, "init_from": args.init_from,
                      "held_seed": HELD_SEED, "episodes": args.episodes})
         logs = Path(args.logs) / arm

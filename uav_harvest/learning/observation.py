@@ -35,6 +35,7 @@ import numpy as np
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.config import ObservationConfig
 from uav_harvest.sim.maps import GridMap
+from uav_harvest.sim.safety import ReturnPlanner
 from uav_harvest.sim.state import MissionBatch
 
 CHANNELS = ("obstacles", "blocking", "landing", "active_uavs", "device_data", "flight_time")
@@ -169,8 +170,6 @@ class ObservationBuilder:
         # longest path of the grid, so "no way home" reads as "far".
         self.steps_home: np.ndarray | None = None
         if self.config.battery_inputs:
-            from uav_harvest.sim.safety import ReturnPlanner
-
             distance = ReturnPlanner(grid_map).landing_distance
             steps_home = distance.astype(np.int64)
             steps_home[distance == np.iinfo(distance.dtype).max] = width * height
