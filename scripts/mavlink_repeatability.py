@@ -39,23 +39,25 @@ class Run:
     final_status: list[str] | None
     matches: bool
     why: str  # what differs from the simulator's result ('' when it matches)
+    stderr_tail: str  # the mission's last lines on stderr when it differs ('' when it matches)
 
 
-def fly(telemetry: str, bag_dir: Path, timeout_s: float) -> tuple[int, dict | None, float]:
-    """(exit code, the mission's --json report or None, wall seconds) of one bar mission."""
+def fly(telemetry: str, bag_dir: Path, timeout_s: float) -> tuple[int, dict | None, float, str]:
+    """(exit code, the mission's --json report or None, wall seconds, its stderr) of one bar mission."""
     command = [sys.executable, "-m", "uav_harvest.cli", "mission", *BAR_MISSION, "--telemetry", telemetry,
                "--bag", str(bag_dir), "--json"]
     started = time.monotonic()
     try:
         result = subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        return 124, None, time.monotonic() - started
+    except subprocess.TimeoutExpired as error:
+        stderr = error.stderr.decode(errors="replace") if isinstance(error.stderr, bytes) else (error.stderr or "")
+        return 124, None, time.monotonic() - started, stderr
     wall_s = time.monotonic() - started
     try:
         report = json.loads(result.stdout) if result.returncode == 0 else None
     except json.JSONDecodeError:
         report = None
-    return result.returncode, report, wall_s
+    return result.returncode, report, wall_s, result.stderr
 
 
 def difference(report: dict | None, reference: dict, tolerance: float) -> str:
@@ -88,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--runs must be >= 1 and --load >= 0")
 
     with tempfile.TemporaryDirectory(prefix="mavlink-repeatability-") as scratch:
-        code, reference, _ = fly("sim", Path(scratch) / "sim", args.timeout)
+        code, reference, _, _ = fly("sim", Path(scratch) / "sim", args.timeout)
         if reference is None:
             print(f"the simulated bar mission failed (exit code {code})", file=sys.stderr)
             return 2
@@ -101,15 +103,18 @@ def main(argv: list[str] | None = None) -> int:
         runs: list[Run] = []
         try:
             for index in range(args.runs):
-                code, report, wall_s = fly("mavlink:emulated", Path(scratch) / f"run{index}", args.timeout)
+                code, report, wall_s, stderr = fly("mavlink:emulated", Path(scratch) / f"run{index}", args.timeout)
                 why = difference(report, reference, args.tolerance) if code == 0 else f"exit code {code}"
                 run = Run(index, round(wall_s, 1), code, None if report is None else report["steps"],
                           None if report is None else report["collection_ratio"],
                           None if report is None else report["all_landed"],
-                          None if report is None else report["final_status"], why == "", why)
+                          None if report is None else report["final_status"], why == "", why,
+                          "" if why == "" else "\n".join(stderr.strip().splitlines()[-40:]))
                 runs.append(run)
                 print(f"run {index + 1:2d}/{args.runs}: {'matches' if run.matches else 'DIFFERS: ' + why} "
                       f"(steps {run.steps}, collection ratio {run.collection_ratio}, {run.wall_s:.0f} s)", flush=True)
+                if not run.matches:
+                    print("    " + run.stderr_tail.replace("\n", "\n    "), flush=True)
         finally:
             for process in load:
                 process.terminate()
