@@ -21,7 +21,8 @@ DESCRIPTION = (
     "leaves it (hold, then land) when setpoints stop for 0.5 s; ArduCopter takes off only with MAV_CMD_NAV_TAKEOFF "
     "in GUIDED; both need arming before a take-off, fly with a first-order velocity lag, drain the battery (the "
     "low-battery failsafe lands), report the landed state in EXTENDED_SYS_STATE and answer every COMMAND_LONG with "
-    "a COMMAND_ACK. Faults on request: link loss, NACK of every command, a pilot taking over. The local NED origin "
+    "a COMMAND_ACK. Faults on request: link loss, NACK of every command, a pilot taking over, a slow take-off. "
+    "The local NED origin "
     "is where it boots, on the ground, disarmed. Stops cleanly on SIGINT / SIGTERM.")
 
 
@@ -46,7 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the low-battery failsafe lands at this charge")
     parser.add_argument("--faults", default="",
                         help="kind@start+duration[,...] in seconds after the first arming; kinds link_loss "
-                             "(nothing in or out), nack (every command denied), pilot (POSCTL/LOITER hold, then land)")
+                             "(nothing in or out), nack (every command denied), pilot (POSCTL/LOITER hold, then land); "
+                             "slow_takeoff counts from the first take-off request: the take-off is refused for now "
+                             "(MAV_RESULT_TEMPORARILY_REJECTED) with a flickering land detector, then climbs slowly")
     parser.add_argument("--quiet", action="store_true", help="print only the 'is up' line and errors")
     parser.set_defaults(func=run)
 
