@@ -42,7 +42,7 @@ from mcap.records import (
 )
 from mcap.stream_reader import breakup_chunk
 
-from uav_harvest.bags.layout import locate_bag
+from uav_harvest.bags.layout import BagLayout, locate_bag
 from uav_harvest.errors import UserInputError
 from uav_harvest.files import atomic_write
 
@@ -595,8 +595,6 @@ def _unreadable_metadata(directory: Path) -> bool:
 def _locate(source: Path):
     """The bag's layout; a directory with one MCAP file and an unparseable metadata.yaml is taken as that file's
     bag (its metadata.yaml is rebuilt)."""
-    from uav_harvest.bags.layout import BagLayout
-
     path = _bag_path(source)
     if path.is_dir() and (path / "metadata.yaml").is_file() and _unreadable_metadata(path):
         files = sorted(path.glob("*.mcap"))

@@ -6,6 +6,8 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from uav_harvest.errors import UserInputError
+
 
 def whole_number(minimum: int) -> Callable[[str], int]:
     """An argparse type: an int of at least ``minimum``."""
@@ -80,8 +82,6 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 def check_figure_path(flag: str, path: Path) -> None:
     """A figure the command will write (``--plot``): a .png, .pdf or .svg in a folder that exists (the command
     creates no folder a user mistyped, as ``map render`` does not). UserInputError before anything starts."""
-    from uav_harvest.errors import UserInputError
-
     if path.suffix.lower() not in FIGURE_SUFFIXES:
         raise UserInputError(f"{flag} {path}: give a .png, .pdf or .svg file")
     if path.is_dir():

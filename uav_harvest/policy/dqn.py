@@ -9,6 +9,7 @@ from typing import cast
 import numpy as np
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.learning.fit import state_dict_mismatch
 from uav_harvest.learning.observation import ObservationBuilder, observation_encoder
 from uav_harvest.policy.onnx_runtime import CpuPolicy
 from uav_harvest.sim.maps import GridMap
@@ -207,8 +208,6 @@ def load_policy_file(path: str | Path, grid_map: GridMap, device: str = "cpu", p
     try:
         network.load_state_dict(checkpoint.agent["online"])
     except (KeyError, TypeError, RuntimeError) as error:
-        from uav_harvest.learning.fit import state_dict_mismatch
-
         raise UserInputError(f"{path}: checkpoint's network does not fit map '{grid_map.name}' "
                              f"({state_dict_mismatch(error)})") from None
     network.eval()

@@ -63,6 +63,7 @@ from tqdm import tqdm
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.learning.config import LearningConfig
+from uav_harvest.learning.fit import state_dict_mismatch
 from uav_harvest.learning.nstep import NStepReturns
 from uav_harvest.learning.observation import map_global_pool, map_local_size, observation_encoder
 from uav_harvest.learning.replay import ReplayMemory, ReplaySample
@@ -311,8 +312,6 @@ class Trainer:
             self.agent.online.load_state_dict(weights)
             self.agent.target.load_state_dict(weights)
         except RuntimeError as error:
-            from uav_harvest.learning.fit import state_dict_mismatch
-
             raise UserInputError(f"--init-from {source}: its network does not fit this run's "
                                  f"({state_dict_mismatch(error)})") from None
         self.initialized_from = str(source)
