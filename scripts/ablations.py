@@ -79,7 +79,7 @@ def main() -> int:
     parser.add_argument("--map", default="manhattan32")
     parser.add_argument("--init-from", default="uav_harvest/policy/shipped/manhattan32.safetensors",
                         help="the starting weights of every arm")
-    parser.add_argument("--steps", type=int, default=8_000, help="mission steps per arm (the same budget)")
+    parser.add_argument("--steps", type=int, default=20_000, help="mission steps per arm (the same budget)")
     parser.add_argument("--seed", type=int, default=1, help="run seed of every arm")
     parser.add_argument("--episodes", type=int, default=300, help="held scenarios per setting")
     parser.add_argument("--agreement-episodes", type=int, default=60)
