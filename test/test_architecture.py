@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "uav_harvest"
-LEAVES = {"errors", "resources", "files", "network", "progress", "__init__"}
+LEAVES = {"errors", "resources", "files", "network", "progress", "help_text", "__init__"}
 ROS_FREE = ("sim", "planners", "learning", "policy", "evaluation", "training", "report", "vehicle", "envs")
 #: package -> the uav_harvest packages it may import (besides itself and the leaves).
 ALLOWED: dict[str, set[str]] = {

@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_harvest.commands.arguments import DefaultsHelpFormatter
 from uav_harvest.errors import UserInputError
+from uav_harvest.help_text import DefaultsHelpFormatter
 from uav_harvest.nodes.runtime import EXECUTOR_ENV, EXECUTORS
 from uav_harvest.ros.graph import GraphConfig, MissionGraph, mission_domain
 from uav_harvest.ros.params import bundled_config_path

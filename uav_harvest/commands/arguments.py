@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from uav_harvest.errors import UserInputError
+from uav_harvest.help_text import DefaultsHelpFormatter  # noqa: F401  (the commands import it from here)
 
 
 def whole_number(minimum: int) -> Callable[[str], int]:
@@ -63,17 +64,6 @@ RETURN_RESERVE_RULE = ("the safety controller's low-battery return (not in the p
 
 #: What the commands fly when --return-reserve is not given.
 RETURN_RESERVE_DEFAULT = "the return a learned policy was trained with (recorded in its file), else off as in the paper"
-
-
-class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """argparse's defaults formatter, without its noise: no "(default: None)" for an option that has no
-    default value, and nothing added to a help text that already says what the default is."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        text = action.help or ""
-        if action.default is None or action.default is argparse.SUPPRESS or "default" in text:
-            return action.help
-        return super()._get_help_string(action)
 
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
