@@ -156,10 +156,10 @@ class TelemetryBridge(Node):
     def _diagnostics(self) -> list:
         step = None if self.state_msg is None else int(self.state_msg.step)
         state = None if self.phase == "waiting" else self.mission.state
-        waiting = (f"taking off: UAV(s) {self.takeoff.not_ready()} not yet airborne at {self.altitude:g} m"
-                   if self.phase == "takeoff" else "")
-        return [mission_status(self.mission_id, step, self.phase in ("takeoff", "running"), waiting=waiting,
-                               phase=self.phase),
+        # Taking off is part of a running mission (OK); the UAVs not yet airborne are in its values.
+        not_airborne = " ".join(str(uav) for uav in self.takeoff.not_ready()) if self.phase == "takeoff" else ""
+        return [mission_status(self.mission_id, step, self.phase in ("takeoff", "running"), phase=self.phase,
+                               not_airborne=not_airborne or "-"),
                 *telemetry_statuses(self.monitors, state, time.monotonic())]
 
     def _wire_vehicles(self, num_uavs: int) -> None:
