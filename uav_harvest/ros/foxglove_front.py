@@ -13,6 +13,10 @@ import asyncio
 import threading
 from typing import Any
 
+from websockets.asyncio.client import connect
+from websockets.asyncio.server import serve
+from websockets.exceptions import ConnectionClosed, NegotiationError
+
 #: The names of the Foxglove WebSocket protocol the front accepts, the first preferred.
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 #: The name the front speaks to foxglove-sdk's server.
@@ -22,8 +26,6 @@ START_TIMEOUT_S = 10.0
 
 def select_subprotocol(connection: Any, offered: Any) -> str:
     """The first of :data:`SUBPROTOCOLS` the client offers; a client offering none is refused."""
-    from websockets.exceptions import NegotiationError  # deferred: websockets
-
     for name in SUBPROTOCOLS:
         if name in offered:
             return name
@@ -43,8 +45,6 @@ class SubprotocolFront:
         self._thread: threading.Thread | None = None
 
     def start(self) -> int:
-        from websockets.asyncio.server import serve  # deferred: websockets
-
         loop = asyncio.new_event_loop()
         started = threading.Event()
         failure: list[BaseException] = []
@@ -78,9 +78,6 @@ class SubprotocolFront:
         return self.port
 
     async def _relay(self, client: Any) -> None:
-        from websockets.asyncio.client import connect  # deferred: websockets
-        from websockets.exceptions import ConnectionClosed  # deferred: websockets
-
         async def pump(source: Any, target: Any) -> None:
             async for frame in source:  # text frames stay text, binary stay binary
                 await target.send(frame)
