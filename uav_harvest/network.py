@@ -8,9 +8,15 @@ interface. Every process of the project calls :func:`apply_network_defaults` (im
 """
 from __future__ import annotations
 
+import fcntl
+import ipaddress
 import os
+import socket
+import struct
 import sys
 from collections.abc import MutableMapping
+
+from uav_harvest.errors import UserInputError
 
 OPT_IN_VARIABLE = "UAV_HARVEST_NETWORK"
 DISCOVERY_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
@@ -41,8 +47,6 @@ WILDCARD_HOSTS = ("0.0.0.0", "::", "")
 
 def is_loopback_host(host: str) -> bool:
     """Whether ``host`` (an address or ``localhost``) is this machine only."""
-    import ipaddress
-
     if host == "localhost":
         return True
     try:
@@ -53,8 +57,6 @@ def is_loopback_host(host: str) -> bool:
 
 def check_listener(what: str, host: str, environ: MutableMapping[str, str] | None = None) -> None:
     """UserInputError (one line) when ``what`` would listen on ``host`` off loopback without the opt-in."""
-    from uav_harvest.errors import UserInputError
-
     if is_loopback_host(host) or network_opted_in(environ):
         return
     where = "every network interface" if host in WILDCARD_HOSTS else f"{host}, off loopback"
@@ -64,10 +66,6 @@ def check_listener(what: str, host: str, environ: MutableMapping[str, str] | Non
 
 def interface_addresses() -> list[str]:
     """The IPv4 addresses of this machine's network interfaces other than loopback (Linux; [] elsewhere)."""
-    import fcntl
-    import socket
-    import struct
-
     addresses = []
     try:
         names = [name for _, name in socket.if_nameindex()]

@@ -41,6 +41,17 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
+from uav_harvest.policy.onnx_file import read_onnx_policy
+from uav_harvest.policy.per_uav import DqnUavPolicy
+from uav_harvest.policy.shipped import shipped_onnx_path, shipped_policy_path
+from uav_harvest.policy.spec import load_policy_spec
+from uav_harvest.sim.maps import load_map
+from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+from uav_harvest.sim.types import Action
+from uav_harvest.sim.world import World
+
 #: The Python dependencies of a drone (requirements/drone.txt), beside ROS 2 and apt's numpy and PyYAML.
 DRONE_REQUIREMENTS = Path(__file__).resolve().parents[2] / "requirements" / "drone.txt"
 
@@ -84,15 +95,9 @@ def process_age_s() -> float:
 def _build(path: str, map_name: str, precision: str):
     """The decider of a path: ``decide(state, uav) -> (action, q)``."""
     if path == "onnx":
-        from uav_harvest.policy.per_uav import DqnUavPolicy
-
         policy = DqnUavPolicy(map=map_name, precision=precision)
         return policy.decide, policy.current.policy.precision_in_use
     import torch  # deferred: torch (the torch path is what is measured)
-
-    from uav_harvest.policy.shipped import shipped_policy_path
-    from uav_harvest.policy.spec import load_policy_spec
-    from uav_harvest.sim.maps import load_map
 
     torch.set_num_threads(1)
     torch.backends.mkldnn.enabled = False
@@ -102,13 +107,8 @@ def _build(path: str, map_name: str, precision: str):
 
 
 def _footprint(path: str, map_name: str, precision: str, decisions: int, seed: int) -> dict:
-    import numpy as np
-
-    import uav_harvest.nodes.policy  # noqa: F401  (what a policy node process holds: rclpy, messages, node)
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario
-    from uav_harvest.sim.types import Action
-    from uav_harvest.sim.world import World
+    # What a policy node process holds, so the measurement counts it; the parent (bench policy) never loads it.
+    import uav_harvest.nodes.policy  # noqa: F401  # deferred: rclpy, the messages, the node
 
     decide, precision_in_use = _build(path, map_name, precision)
     grid_map = load_map(map_name)
@@ -137,15 +137,8 @@ def _footprint(path: str, map_name: str, precision: str, decisions: int, seed: i
 
 
 def _swap(map_name: str, versions: int, warmup: int, seed: int) -> dict:
-    import numpy as np
-    import onnx
-    from onnx import numpy_helper
-
-    from uav_harvest.policy.onnx_file import read_onnx_policy
-    from uav_harvest.policy.per_uav import DqnUavPolicy
-    from uav_harvest.policy.shipped import shipped_onnx_path
-    from uav_harvest.sim.maps import load_map
-    from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario
+    import onnx  # deferred: onnx (only the swap worker builds versions with it)
+    from onnx import numpy_helper  # deferred: onnx
 
     grid_map = load_map(map_name)
     base = onnx.load_model_from_string(shipped_onnx_path(grid_map).read_bytes())

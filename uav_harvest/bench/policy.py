@@ -30,6 +30,7 @@ import platform
 
 import numpy as np
 
+from uav_harvest.bench import footprint
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.shipping import shipped_summary
 from uav_harvest.learning.observation import ObservationBuilder, active_agents
@@ -252,8 +253,6 @@ SWAP_WARMUP_VERSIONS = 50
 def _footprint_report(args: argparse.Namespace, map_name: str) -> dict:
     """The footprint keys (:mod:`uav_harvest.bench.footprint`): the torch-free path (``node_*``) against
     today's torch path (``torch_node_*``), installed sizes, and the resident growth of swapped versions."""
-    from uav_harvest.bench import footprint
-
     report: dict = {}
     if args.footprint_decisions > 0:
         if shipped_policy_path(load_map(map_name)) is None:

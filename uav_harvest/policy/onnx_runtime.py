@@ -4,6 +4,8 @@ layers by dynamic quantization, each checked against the float32 network's greed
 from __future__ import annotations
 
 import copy
+import ctypes
+import ctypes.util
 import io
 import logging
 import tempfile
@@ -356,9 +358,6 @@ def release_freed_memory() -> None:
     """Give the C heap's freed pages back to the system (glibc ``malloc_trim``; nothing elsewhere): loading a
     policy checks it on the probe and quantizes it, tens of MB that are freed at once but would stay resident
     in the heap of a long-running node."""
-    import ctypes  # deferred: only where a policy was just built
-    import ctypes.util  # deferred: only where a policy was just built
-
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None

@@ -536,9 +536,9 @@ _LAST_STATES = 8
 def last_recorded_step(bag: Path) -> int | None:
     """The highest step among the last WorldState messages of the MCAP files of bag ``bag`` (a closed bag or
     one whose recorder was killed: the file is read as a stream up to its first damage); None if none."""
-    from mcap.records import Channel, Message, Schema
+    from mcap.records import Channel, Message, Schema  # deferred: mcap
     from mcap.stream_reader import StreamReader  # deferred: mcap
-    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.decoder import DecoderFactory  # deferred: mcap_ros2
 
     files = sorted(Path(bag).glob("*.mcap")) if Path(bag).is_dir() else [Path(bag)]
     schemas: dict[int, Schema] = {}

@@ -16,7 +16,10 @@ ROS-free and pymavlink-free (the CLI checks URLs with it before anything starts)
 """
 from __future__ import annotations
 
+import importlib.util
 import ipaddress
+import os
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -172,10 +175,6 @@ def check_serial_device(url: MavlinkUrl, where: str = "MAVLink URL") -> None:
     a character device (a radio, a USB autopilot); other URLs pass. Called before any node starts."""
     if url.scheme != "serial":
         return
-    import importlib.util
-    import os
-    import stat
-
     if importlib.util.find_spec("serial") is None:
         raise UserInputError(f"{where}: {url} needs pyserial, which is not installed (pip install -r "
                              "requirements/python.txt)")
