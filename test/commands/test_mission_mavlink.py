@@ -69,6 +69,15 @@ def test_link_loss_and_a_pilot_taking_over_leave_the_other_uav_flying_and_the_mi
     assert logs["uav0/mavlink_vehicle"].count("link_lost: no heartbeat") == 1, logs["uav0/mavlink_vehicle"]
     assert logs["uav1/mavlink_vehicle"].count("pilot_takeover: the vehicle left GUIDED for LOITER") == 1
     assert "failsafe: offboard setpoints lost, hold" in logs["uav0/mavlink_emulator"]
+    # Issue 37: each came down after flying without a LAND from the mission: an unplanned landing, logged once
+    # with its reason by the vehicle's node, and once by the bridge.
+    for uav, reason in ((0, "link (link_lost)"), (1, "pilot (pilot_takeover)")):
+        vehicle_lines = [line for line in logs[f"uav{uav}/mavlink_vehicle"].splitlines() if "unplanned landing" in line]
+        assert len(vehicle_lines) == 1 and vehicle_lines[0].endswith(f"reason: {reason}"), vehicle_lines
+        bridge_lines = [line for line in logs["telemetry_bridge"].splitlines()
+                        if f"UAV {uav}: unplanned landing" in line]
+        assert len(bridge_lines) == 1, bridge_lines
+    assert "UAV 2: unplanned landing" not in logs["telemetry_bridge"]
     states = recorded_states(str(outcome.bag))
     final = states[-1]
     assert final.done
