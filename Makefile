@@ -35,6 +35,7 @@ COMPARISONS = docs/experiments/logs/comparisons
 EVALUATION_ARGS ?= --out EVALUATION.md --figures docs/figures --maps manhattan32,urban50 --episodes 1000 \
 	--sweep-episodes 500 --seed 0 --return-reserve -1 \
 	--recipe-logs manhattan32=docs/experiments/logs/manhattan32 --recipe-logs urban50=docs/experiments/logs/urban50 \
+	--ablation-logs docs/experiments/logs/ablations \
 	--fig4 map=$(COMPARISONS)/m32-nodemo,scalar=$(COMPARISONS)/m32-scalar-nodemo \
 	--demo-curves with=docs/experiments/logs/manhattan32/dqfd,without=$(COMPARISONS)/m32-nodemo \
 	--training-cost $(COMPARISONS)/m32-nodemo $(COMPARISONS)/m32-scalar-nodemo

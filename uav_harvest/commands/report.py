@@ -55,6 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the exported logs of the recipe that trained a map's shipped policy (repeatable; "
                              "`train --recipe ... --logs-dest DIR` writes them, the repository keeps them in "
                              "docs/experiments/logs/MAP): its phases, CPU hours and learning curve")
+    parser.add_argument("--ablation-logs", type=Path, metavar="DIR",
+                        help="the landing ablations' logs, one folder per arm with its held.json "
+                             "(scripts/ablations.py; the repository keeps them in docs/experiments/logs/ablations)")
     parser.add_argument("--training-cost", nargs="+", type=Path, default=[], metavar="RUN_DIR",
                         help="training run folders whose steps, updates, wall and CPU time to report")
     parser.add_argument("--return-reserve", type=whole_number(-1), metavar="STEPS",
@@ -114,6 +117,8 @@ def command_line(args: argparse.Namespace, maps: list[str], episodes: int, sweep
         words += ["--demo-curves", args.demo_curves]
     for item in args.recipe_logs:
         words += ["--recipe-logs", item]
+    if args.ablation_logs:
+        words += ["--ablation-logs", str(args.ablation_logs)]
     if args.training_cost:
         words += ["--training-cost", *map(str, args.training_cost)]
     if args.return_reserve is not None:
@@ -136,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
         sweep_episodes=sweep_episodes, seed=args.seed, fig4=parse_pairs(args.fig4, "--fig4", ("map", "scalar")),
         demo_curves=parse_pairs(args.demo_curves, "--demo-curves", ("with", "without")),
         recipe_logs={key: Path(value) for key, value in parse_policies(args.recipe_logs, "--recipe-logs").items()},
-        training_cost=list(args.training_cost), return_reserve=args.return_reserve, quick=args.quick,
+        ablation_logs=args.ablation_logs, training_cost=list(args.training_cost), return_reserve=args.return_reserve,
+        quick=args.quick,
         cache=None if args.no_cache else (args.cache or evaluation_cache_dir()),
         command=command_line(args, maps, episodes, sweep_episodes), progress=not args.quiet,
         latency_iterations=report.QUICK_LATENCY_ITERATIONS if args.quick else report.LATENCY_ITERATIONS,

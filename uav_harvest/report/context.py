@@ -47,6 +47,7 @@ class ReportSettings:
     demo_curves: dict[str, Path] = field(default_factory=dict)  # "with" / "without" -> run folder
     training_cost: list[Path] = field(default_factory=list)
     recipe_logs: dict[str, Path] = field(default_factory=dict)  # map -> exported recipe logs (recipe_logs.py)
+    ablation_logs: Path | None = None  # the landing ablations' logs, one folder per arm (sections/ablations.py)
     return_reserve: int | None = None  # also evaluate the learned policy with this low-battery return (-1: none)
     cache: Path | None = None  # evaluation cache folder (evaluation.cache); None: fly every evaluation
     quick: bool = False

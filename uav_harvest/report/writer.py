@@ -25,6 +25,7 @@ from uav_harvest.report.context import ReportInputs, ReportSettings, map_context
 from uav_harvest.report.markdown import Figures, duration
 from uav_harvest.report.recipe_logs import read_recipe_logs
 from uav_harvest.report.sections import SECTIONS, curves
+from uav_harvest.report.sections.ablations import read_ablations
 from uav_harvest.report.sections.fig5 import FIG5_UAVS
 
 
@@ -56,6 +57,8 @@ def generate_report(settings: ReportSettings) -> ReportOutcome:
             raise UserInputError(f"--training-cost {run}: no such run folder")
     for folder in settings.recipe_logs.values():
         read_recipe_logs(folder)  # bad input is refused before the long evaluations
+    if settings.ablation_logs is not None:
+        read_ablations(settings.ablation_logs)
     # Read (and check) the compared runs before the long evaluations.
     fig4, demonstrations = curves.read_fig4(settings), curves.read_demonstrations(settings)
     figures = Figures(settings.figures, settings.out)

@@ -7,6 +7,7 @@
 * **Diagnostics** (:mod:`.diagnostics`): where the learned policy loses to greedy.
 * **Fig. 4 and demonstrations** (:mod:`.curves`): learning curves of compared runs at an equal update budget.
 * **Recipe** (:mod:`.recipe`): how the shipped policies were trained, from their committed logs.
+* **Landing ablations** (:mod:`.ablations`): the arms of config/ablations/ on held scenarios, from their logs.
 * **Training cost** (:mod:`.cost`) and **inference cost** (:mod:`.inference`).
 """
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from uav_harvest.report.context import ReportInputs
-from uav_harvest.report.sections import cost, curves, diagnostics, fig5, inference, recipe, sweeps, table3
+from uav_harvest.report.sections import ablations, cost, curves, diagnostics, fig5, inference, recipe, sweeps, table3
 
 Section = Callable[[ReportInputs], list[str]]
 
@@ -26,6 +27,7 @@ SECTIONS: tuple[Section, ...] = (
     curves.fig4_section,
     curves.demonstrations_section,
     recipe.section,
+    ablations.section,
     cost.section,
     inference.section,
 )
