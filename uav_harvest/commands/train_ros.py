@@ -22,6 +22,7 @@ from uav_harvest.errors import UserInputError, restore_sigterm, sigterm_as_inter
 from uav_harvest.learning.config import load_learning_config
 from uav_harvest.network import dds_notice
 from uav_harvest.policy import RETURN_OFF
+from uav_harvest.progress import bars_shown
 from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
 from uav_harvest.ros.graph import NODE_DIED_EXIT_CODE, NodeDied, exit_code_text, mission_domain
 from uav_harvest.ros.params import bundled_config_path
@@ -183,7 +184,7 @@ def _follow_learner(learner, sim_group, total: int, out: Path, logs: Path, quiet
         total=total,
         desc="train --ros",
         unit="update",
-        disable=quiet,
+        disable=not bars_shown(not quiet),
         dynamic_ncols=True,
         leave=False,
     )
