@@ -46,7 +46,8 @@ def patient_config(tmp_path: Path) -> Path:
 
 def mission_command(seed: int, bags: Path, config: Path) -> list[str]:
     return [*CLI, "mission", "--uavs", "2", "--devices", "4", "--policy", "greedy", "--seed", str(seed),
-            "--config", str(config), "--bag", str(bags), "--plot", str(bags / f"{seed}.png"), "--json"]
+            "--config", str(config), "--bag", str(bags), "--plot", str(bags.parent / f"{bags.name}-{seed}.png"),
+            "--json"]
 
 
 def outcome(report: dict) -> dict:
