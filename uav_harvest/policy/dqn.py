@@ -40,7 +40,36 @@ PROBE_STEPS = 40
 PROBE_SEED = 19_000
 
 
-class DqnPolicy:
+class GreedyOnQValues:
+    """The greedy acting (paper §V-D, Eq. (44)) of a learned policy from its ``q_values_of(state, agents)``
+    (float32 [A, 6]): shared by the torch path (:class:`DqnPolicy`) and the torch-free one
+    (:class:`~uav_harvest.policy.onnx_dqn.OnnxDqnPolicy`)."""
+
+    def q_values_of(self, state: MissionBatch, agents: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def act_with_q_values(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(actions int8 [N, I], Q-values float32 [N, I, 6] with NaN where a UAV is not flying)."""
+        agents = np.argwhere(state.uav_active)
+        actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
+        q_values = np.full((*state.uav_mask.shape, NUM_ACTIONS), np.nan, dtype=np.float32)
+        if len(agents):
+            q = self.q_values_of(state, agents)
+            q_values[agents[:, 0], agents[:, 1]] = q
+            actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
+        return actions, q_values
+
+    def act(self, state: MissionBatch) -> np.ndarray:
+        return self.act_with_q_values(state)[0]
+
+    def decide(self, state: MissionBatch, uav_id: int, mission: int = 0) -> tuple[int, np.ndarray]:
+        """(greedy action, Q-values float32 [6]) of one UAV, one agent per forward pass: what a policy node
+        decides with."""
+        q_values = self.q_values_of(state, np.array([[mission, uav_id]]))[0].astype(np.float32)
+        return int(q_values.argmax()), q_values
+
+
+class DqnPolicy(GreedyOnQValues):
     """Greedy actions of a Q-network on the observations of ``builder`` (one network for all UAVs):
     an :class:`~uav_harvest.learning.observation.ObservationBuilder` (maps) or a
     :class:`~uav_harvest.learning.observation.ScalarObservationBuilder` with its network.
@@ -103,26 +132,6 @@ class DqnPolicy:
                 observation = self.builder.build(state, agents[start:start + MAX_AGENTS_PER_FORWARD])
                 parts.append(self.network(*observation.to_torch(self.device)).float().cpu().numpy())
         return np.concatenate(parts) if parts else np.zeros((0, NUM_ACTIONS), dtype=np.float32)
-
-    def act_with_q_values(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
-        """(actions int8 [N, I], Q-values float32 [N, I, 6] with NaN where a UAV is not flying)."""
-        agents = np.argwhere(state.uav_active)
-        actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
-        q_values = np.full((*state.uav_mask.shape, NUM_ACTIONS), np.nan, dtype=np.float32)
-        if len(agents):
-            q = self.q_values_of(state, agents)
-            q_values[agents[:, 0], agents[:, 1]] = q
-            actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
-        return actions, q_values
-
-    def act(self, state: MissionBatch) -> np.ndarray:
-        return self.act_with_q_values(state)[0]
-
-    def decide(self, state: MissionBatch, uav_id: int, mission: int = 0) -> tuple[int, np.ndarray]:
-        """(greedy action, Q-values float32 [6]) of one UAV: one agent per forward pass (with a ``precision``,
-        through ONNX Runtime), what a policy node decides with."""
-        q_values = self.q_values_of(state, np.array([[mission, uav_id]]))[0].astype(np.float32)
-        return int(q_values.argmax()), q_values
 
 
 def probe_inputs(network, builder, grid_map: GridMap, missions: int = PROBE_MISSIONS,

@@ -14,15 +14,15 @@ from typing import cast
 import numpy as np
 
 from uav_harvest.learning.observation import observation_encoder
-from uav_harvest.policy.dqn import SMALL_BATCH_AGENTS, probe_inputs_of
+from uav_harvest.policy.dqn import SMALL_BATCH_AGENTS, GreedyOnQValues, probe_inputs_of
 from uav_harvest.policy.onnx_file import OnnxPolicy
 from uav_harvest.policy.onnx_runtime import CpuPolicy
 from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
-from uav_harvest.sim.types import NUM_ACTIONS, Action
+from uav_harvest.sim.types import NUM_ACTIONS
 
 
-class OnnxDqnPolicy:
+class OnnxDqnPolicy(GreedyOnQValues):
     """Greedy actions of an ONNX policy on its map (``precision`` for batches of up to
     ``SMALL_BATCH_AGENTS`` agents, float32 for larger ones, or ``precision`` for all without
     ``large_batches``); ``builder`` may be given to share an encoder's per-map tables between versions."""
@@ -79,22 +79,3 @@ class OnnxDqnPolicy:
             self._large_batch = CpuPolicy(cast(bytes, self._model), "fp32", self._threads)  # kept until now
             self._model = None
         return self._large_batch.q_values(*observation.to_numpy())
-
-    def act_with_q_values(self, state: MissionBatch) -> tuple[np.ndarray, np.ndarray]:
-        """(actions int8 [N, I], Q-values float32 [N, I, 6] with NaN where a UAV is not flying)."""
-        agents = np.argwhere(state.uav_active)
-        actions = np.full(state.uav_mask.shape, Action.HOVER, dtype=np.int8)
-        q_values = np.full((*state.uav_mask.shape, NUM_ACTIONS), np.nan, dtype=np.float32)
-        if len(agents):
-            q = self.q_values_of(state, agents)
-            q_values[agents[:, 0], agents[:, 1]] = q
-            actions[agents[:, 0], agents[:, 1]] = q.argmax(axis=1)
-        return actions, q_values
-
-    def act(self, state: MissionBatch) -> np.ndarray:
-        return self.act_with_q_values(state)[0]
-
-    def decide(self, state: MissionBatch, uav_id: int, mission: int = 0) -> tuple[int, np.ndarray]:
-        """(greedy action, Q-values float32 [6]) of one UAV, one agent per call (a policy node's decision)."""
-        q_values = self.q_values_of(state, np.array([[mission, uav_id]]))[0].astype(np.float32)
-        return int(q_values.argmax()), q_values
