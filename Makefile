@@ -23,10 +23,13 @@ MSG_SOURCES := $(wildcard uav_harvest_msgs/msg/*.msg uav_harvest_msgs/srv/*.srv 
 	uav_harvest_msgs/CMakeLists.txt uav_harvest_msgs/package.xml \
 	interfaces/tf2_msgs/CMakeLists.txt interfaces/tf2_msgs/package.xml scripts/build_msgs.sh
 
+#: The ROS-free tests of the package's layers: test/<package>/ for each, and the vehicle package's ROS-free two.
+LAYER_TESTS := test/sim test/learning test/planners test/policy test/evaluation test/training test/report \
+	test/envs test/vehicle/test_fake_vehicle.py test/vehicle/test_telemetry.py
 #: The numeric tests, run once more on numpy's other SIMD path (`make test-simd`).
-SIMD_TESTS ?= test/core test/bags
+SIMD_TESTS ?= $(LAYER_TESTS) test/bags
 #: The tests run once more on numpy 1.26 (`make test-numpy1`), and where that numpy goes.
-NUMPY1_TESTS ?= test/core test/bags
+NUMPY1_TESTS ?= $(LAYER_TESTS) test/bags
 NUMPY1_SITE := $(CURDIR)/build/numpy-1.26
 
 #: EVALUATION.md from the repository alone: the shipped policies (the report's default), the recipe logs and

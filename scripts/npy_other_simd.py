@@ -6,7 +6,9 @@ once more with the top path switched off checks the other path on any machine: A
 an AVX-512 CPU (numpy then runs what an AVX2-only CPU runs), X86_V3 off on an AVX2-only one (the
 baseline path). Prints nothing when numpy already runs its baseline only.
 
-    NPY_DISABLE_CPU_FEATURES="$(python scripts/npy_other_simd.py)" python -m pytest test/core
+    NPY_DISABLE_CPU_FEATURES="$(python scripts/npy_other_simd.py)" python -m pytest test/sim test/learning
+
+(`make test-simd` runs the Makefile's SIMD_TESTS so.)
 """
 from __future__ import annotations
 

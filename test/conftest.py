@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-# Shared test helpers (e.g. ros_support) import by plain module name from test/.
+# Shared test helpers import as the package ``support`` from test/ (``from support.ros import msgs``).
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import uav_harvest  # noqa: F401  (pins ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST for this process and its children)

@@ -1,12 +1,12 @@
 """launch/drone.launch.py (one UAV's companion computer), launch/ground.launch.py (the ground station) and
 mission.launch.py's telemetry:=mavlink: the nodes, namespaces and parameters each asks for (the stand-ins of
-test/launch_support.py). test/ros/test_multi_host_drones.py flies what they describe on three hosts."""
+test/support/launch.py). test/ros/test_multi_host_drones.py flies what they describe on three hosts."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
-from launch_support import launch_nodes, load_launch_file, node_parameters, params_files
+from support.launch import launch_nodes, load_launch_file, node_parameters, params_files
 
 
 @pytest.fixture()

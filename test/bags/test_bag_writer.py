@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
-from ros_support import msgs
+from support.ros import msgs
 
 from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter
 from uav_harvest.bags.repair import scan_mcap

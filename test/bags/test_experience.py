@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bag_support import greedy_decider, simulated_bag, write_small_map
-from flight_support import fly_in_process
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.bags import greedy_decider, simulated_bag, write_small_map
+from support.flight import fly_in_process
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.experience import add_bag_experience, bag_experience, directory_experience, find_bags
 from uav_harvest.errors import UserInputError

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from bag_support import greedy_decider, sample_bag, simulated_bag, write_small_map
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.bags import greedy_decider, sample_bag, simulated_bag, write_small_map
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.info import bag_info
 from uav_harvest.bags.metrics import metrics_report

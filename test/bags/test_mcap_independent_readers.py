@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ros_support import msgs
+from support.ros import msgs
 
 from uav_harvest.bags.mcap_writer import McapBagWriter
 

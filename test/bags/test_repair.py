@@ -8,7 +8,7 @@ import struct
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from ros_support import msgs
+from support.ros import msgs
 
 from uav_harvest.bags.layout import file_state, locate_bag
 from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter
@@ -268,7 +268,7 @@ def test_files_that_are_not_bags_are_refused(tmp_path):
 
 
 def test_an_unparseable_metadata_yaml_is_one_line_and_repair_rebuilds_it(tmp_path):
-    from bag_support import sample_bag
+    from support.bags import sample_bag
 
     bag = tmp_path / "bag"
     shutil.copytree(sample_bag(), bag)

@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-from bag_support import REPO, greedy_decider, other_rounding_world, random_decider, simulated_bag
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.bags import REPO, greedy_decider, other_rounding_world, random_decider, simulated_bag
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import read_mission_bag

@@ -6,8 +6,8 @@ If a message definition changes, these tests fail: regenerate the sample as bags
 from __future__ import annotations
 
 import yaml
-from bag_support import sample_bag
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.bags import sample_bag
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.metrics import metrics_report
 from uav_harvest.bags.reader import check_current_schemas, read_mission_bag

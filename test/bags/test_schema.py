@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.reader import MissionBag, check_current_schemas
 from uav_harvest.bags.schema import definition_hash, full_definition, installed_hash, schema_difference, type_hash

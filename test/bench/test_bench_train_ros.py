@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytestmark = pytest.mark.ros
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from bag_support import sample_bag
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.bags import sample_bag
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 CLI = [sys.executable, "-m", "uav_harvest.cli"]
 

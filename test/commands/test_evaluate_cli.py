@@ -4,15 +4,9 @@ from __future__ import annotations
 import json
 
 import torch
+from support.cli import run_cli
 
-from uav_harvest.cli import main
 from uav_harvest.commands.evaluate import PARAMETER_HELP, SWEEP_HELP
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_json_has_the_three_metrics_and_their_intervals(capsys):

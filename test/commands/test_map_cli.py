@@ -10,26 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.cli import assert_one_line_error, run_cli
 
-from uav_harvest.cli import main
 from uav_harvest.sim.maps import load_map
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("uav-harvest: error: ")
-    assert "Traceback" not in err
-    for fragment in fragments:
-        assert fragment in lines[0]
 
 
 def test_info_table(capsys):

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytestmark = pytest.mark.ros
 

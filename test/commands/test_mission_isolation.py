@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.graph import last_recorded_step
 

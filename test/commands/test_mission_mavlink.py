@@ -11,8 +11,8 @@ import subprocess
 import sys
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
-from test_mission_telemetry import COMPARED, fly, patient_config, recorded_states, unusual_decisions
+from support.missions import COMPARED, fly, patient_config, recorded_states, unusual_decisions
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed (run `make setup`)")
 pytestmark = pytest.mark.ros

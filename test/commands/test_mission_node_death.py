@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.graph import NODE_DIED_EXIT_CODE, last_recorded_step
 

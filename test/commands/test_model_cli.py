@@ -3,13 +3,7 @@ from __future__ import annotations
 
 import json
 
-from uav_harvest.cli import main
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+from support.cli import run_cli
 
 
 def test_info_json_has_the_papers_parameter_count(capsys):

@@ -4,16 +4,17 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_train_cli import CONFIG_YAML, LAYOUT, MAP_YAML
+from support.learning import TINY8_LEARNING_YAML
+from support.maps import TINY8_LAYOUT, TINY8_MAP_YAML
 
 from uav_harvest.cli import main
 
 
 @pytest.fixture()
 def tiny_run(tmp_path, capsys):
-    (tmp_path / "tiny8.txt").write_text(LAYOUT)
-    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
-    (tmp_path / "learning.yaml").write_text(CONFIG_YAML)
+    (tmp_path / "tiny8.txt").write_text(TINY8_LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(TINY8_MAP_YAML)
+    (tmp_path / "learning.yaml").write_text(TINY8_LEARNING_YAML)
     code = main(["train", "--map", str(tmp_path / "tiny8.yaml"), "--out", str(tmp_path / "run"), "--quiet",
                  "--threads", "1", "--steps", "10", "--config", str(tmp_path / "learning.yaml"), "--eval-every", "0"])
     assert code == 0
@@ -82,9 +83,9 @@ def test_ship_refuses_baselines_and_other_maps(tiny_run, capsys):
 
 def train_with_the_return(folder, capsys, reserve: int) -> str:
     """A 10-step run on the tiny map in ``folder/run`` with ``return_reserve``; the map file's path."""
-    (folder / "tiny8.txt").write_text(LAYOUT)
-    (folder / "tiny8.yaml").write_text(MAP_YAML)
-    (folder / "learning.yaml").write_text(CONFIG_YAML + f"return_reserve: {reserve}\n")
+    (folder / "tiny8.txt").write_text(TINY8_LAYOUT)
+    (folder / "tiny8.yaml").write_text(TINY8_MAP_YAML)
+    (folder / "learning.yaml").write_text(TINY8_LEARNING_YAML + f"return_reserve: {reserve}\n")
     tiny_map = str(folder / "tiny8.yaml")
     assert main(["train", "--map", tiny_map, "--out", str(folder / "run"), "--quiet", "--threads", "1",
                  "--steps", "10", "--config", str(folder / "learning.yaml"), "--eval-every", "0"]) == 0

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_support import sample_bag
-from ros_support import Peer, msgs
+from support.bags import sample_bag
+from support.ros import Peer, msgs
 
 from uav_harvest.bags.mcap_writer import McapBagWriter
 from uav_harvest.bags.repair import scan_mcap, write_scan
@@ -53,7 +53,7 @@ def test_resim_json_reports_identical():
 @pytest.fixture(scope="module")
 def other_cpu_bag(tmp_path_factory) -> Path:
     """A greedy mission flown by a World whose slot rates round one ulp differently (another SIMD path)."""
-    from bag_support import greedy_decider, other_rounding_world, simulated_bag
+    from support.bags import greedy_decider, other_rounding_world, simulated_bag
 
     from uav_harvest.sim.maps import load_map
     from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario

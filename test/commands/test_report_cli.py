@@ -31,7 +31,7 @@ LL........
 MAP_YAML = """\
 name: tiny10
 cell_size: 10.0
-cell_edge_snr_db: -10.0   # a small map needs a stronger link budget (see test_training.small_map)
+cell_edge_snr_db: -10.0   # a small map needs a stronger link budget (see support.maps.small_map)
 layout: tiny10.txt
 scenario:
   uavs: [1, 2]

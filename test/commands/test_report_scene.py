@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 import pytest
-from bag_support import sample_bag
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels: the bag's descriptions need them)
+from support.bags import sample_bag
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels: the bag's descriptions need them)
 
 from uav_harvest.report.scene_render import BACKGROUND, LAYER_RGBA, UAV_COLOURS
 

@@ -5,58 +5,18 @@ import json
 
 import pytest
 import torch
+from support.learning import TINY8_LEARNING_YAML, restore_torch_threads  # noqa: F401  (autouse fixture)
+from support.maps import TINY8_LAYOUT, TINY8_MAP_YAML
 
 from uav_harvest.cli import main
-
-LAYOUT = """\
-........
-........
-...T....
-...T....
-........
-........
-LL......
-LL......
-"""
-MAP_YAML = """\
-name: tiny8
-cell_size: 10.0
-cell_edge_snr_db: -10.0   # a small map needs a stronger link budget (see test_training.small_map)
-layout: tiny8.txt
-scenario:
-  uavs: [1, 2]
-  devices: [1, 3]
-  data: [5.0, 15.0]
-  flight_time: [8, 12]
-observation:
-  global_pool: 1
-  local_size: 9
-"""
-CONFIG_YAML = """\
-learning_rate: 1.0e-3
-batch_size: 16
-replay_capacity: 300
-replay_prefill: 100
-eval_episodes: 4
-observation:
-  local_size: 9
-  global_pool: 1
-"""
 
 
 @pytest.fixture()
 def files(tmp_path):
-    (tmp_path / "tiny8.txt").write_text(LAYOUT)
-    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
-    (tmp_path / "learning.yaml").write_text(CONFIG_YAML)
+    (tmp_path / "tiny8.txt").write_text(TINY8_LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(TINY8_MAP_YAML)
+    (tmp_path / "learning.yaml").write_text(TINY8_LEARNING_YAML)
     return tmp_path
-
-
-@pytest.fixture(autouse=True)
-def restore_torch_threads():
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
 
 
 def train(capsys, files, *extra: str) -> tuple[int, str, str]:
@@ -85,7 +45,7 @@ def test_tiny_run_then_resume(capsys, files):
     assert code == 0 and "resuming at step 12" in err and "20 steps" in out
     code, _, err = train(capsys, files, "--steps", "30", "--resume", "--seed", "6")
     assert code == 2 and "seed 5" in err
-    (files / "other.yaml").write_text(CONFIG_YAML.replace("batch_size: 16", "batch_size: 8"))
+    (files / "other.yaml").write_text(TINY8_LEARNING_YAML.replace("batch_size: 16", "batch_size: 8"))
     code, _, err = train(capsys, files, "--steps", "30", "--resume", "--config", str(files / "other.yaml"))
     assert code == 2 and "batch_size" in err
 

@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_train_cli import LAYOUT, MAP_YAML, restore_torch_threads  # noqa: F401  (autouse fixture)
+from support.learning import restore_torch_threads  # noqa: F401  (autouse fixture)
+from support.maps import TINY8_LAYOUT, TINY8_MAP_YAML
 
 from uav_harvest.cli import main
 from uav_harvest.errors import UserInputError
@@ -60,8 +61,8 @@ ship: {episodes: 6, seed: 3}
 
 @pytest.fixture()
 def files(tmp_path):
-    (tmp_path / "tiny8.txt").write_text(LAYOUT)
-    (tmp_path / "tiny8.yaml").write_text(MAP_YAML)
+    (tmp_path / "tiny8.txt").write_text(TINY8_LAYOUT)
+    (tmp_path / "tiny8.yaml").write_text(TINY8_MAP_YAML)
     (tmp_path / "learning.yaml").write_text(CONFIG_YAML)
     (tmp_path / "tiny.recipe.yaml").write_text(RECIPE_YAML)
     return tmp_path

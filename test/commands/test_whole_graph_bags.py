@@ -7,8 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
-from test_mission_telemetry import fly, patient_config
+from support.missions import fly, patient_config
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed (run `make setup`)")
 pytestmark = pytest.mark.ros

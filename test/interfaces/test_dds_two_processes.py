@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("ros_support")  # skips without the ROS wheels / messages
+pytest.importorskip("support.ros")  # skips without the ROS wheels / messages
 
 from dds_peer import payload  # noqa: E402
 

@@ -7,7 +7,7 @@ import zlib
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from ros_support import as_plain, msgs, random_message
+from support.ros import as_plain, msgs, random_message
 
 import uav_harvest_msgs.srv as srvs  # noqa: E402
 

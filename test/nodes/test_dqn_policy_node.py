@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 import torch
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
-from torch_free import torch_free_environment  # noqa: E402
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.torch_free import torch_free_environment  # noqa: E402
 
 from uav_harvest.learning.checkpoint import save_policy  # noqa: E402
 from uav_harvest.learning.config import ObservationConfig  # noqa: E402

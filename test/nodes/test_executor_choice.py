@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.nodes.runtime import EXECUTOR_ENV, executor_kind, make_executor

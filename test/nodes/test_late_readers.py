@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.graph import GraphConfig
 from uav_harvest.ros.params import config_path

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.learning.checkpoint import load_checkpoint  # noqa: E402
 from uav_harvest.learning.replay import ReplayMemory  # noqa: E402

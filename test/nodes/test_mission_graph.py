@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flight_support import fly_in_process  # noqa: E402
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.flight import fly_in_process  # noqa: E402
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.metadata import METADATA_NAME  # noqa: E402
 from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import pytest
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.errors import UserInputError  # noqa: E402
 from uav_harvest.learning.config import ObservationConfig  # noqa: E402

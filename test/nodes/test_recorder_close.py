@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.nodes.recorder import CLOSE_QUIET_S, CLOSE_WAIT_MAX_S  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.layout import file_state  # noqa: E402
 from uav_harvest.bags.repair import scan_mcap  # noqa: E402

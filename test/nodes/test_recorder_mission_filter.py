@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_support import Peer, msgs, random_message  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs, random_message  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.params import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.layout import file_state  # noqa: E402
 from uav_harvest.bags.writer_thread import BagWriterThread, OpenBag, QueuedMessage  # noqa: E402

@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros import topics  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402

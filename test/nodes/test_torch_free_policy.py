@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flight_support import fly_in_process  # noqa: E402
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
-from torch_free import assert_torch_is_unimportable, torch_free_environment  # noqa: E402
+from support.flight import fly_in_process  # noqa: E402
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.torch_free import assert_torch_is_unimportable, torch_free_environment  # noqa: E402
 
 from uav_harvest.policy import load_policy_spec, shipped_policy_path  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402

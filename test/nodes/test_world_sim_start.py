@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros.params import config_path
 from uav_harvest.ros.processes import ProcessGroup

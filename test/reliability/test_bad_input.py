@@ -3,7 +3,7 @@ rejection for a running node, never a traceback or a crash.
 
 Doors already covered elsewhere (see the README's "Failure behaviour" table) are not repeated here:
 unknown params keys (test/ros/test_params.py, test/commands/test_mission_cli.py), map files
-(test/core/test_maps.py, test/commands/test_map_cli.py), damaged checkpoints (test/core/test_checkpoint.py),
+(test/sim/test_maps.py, test/commands/test_map_cli.py), damaged checkpoints (test/learning/test_checkpoint.py),
 bags (test/commands/test_bag_cli.py, test/commands/test_replay_cli.py), unknown node parameters and maps
 (test/nodes/test_mission_graph.py). Telemetry input comes with the telemetry bridge.
 """
@@ -136,7 +136,7 @@ def test_node_executables_refuse_bad_input_in_one_line_with_exit_code_2(files):
 
 @pytest.fixture()
 def peer():
-    from ros_support import Peer
+    from support.ros import Peer
 
     node = Peer("bad_input_peer")
     yield node

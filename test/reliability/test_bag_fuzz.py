@@ -18,9 +18,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from bag_support import sample_bag
-
-from uav_harvest.cli import main
+from support.bags import sample_bag
+from support.cli import error_lines, run_cli
 
 SEED = 36
 CUTS = 10
@@ -158,15 +157,6 @@ def tree_hash(path: Path) -> str:
     return digest.hexdigest()
 
 
-def run_cli(argv: list[str], capsys) -> tuple[int, str, list[str]]:
-    try:
-        code = main(argv)
-    except SystemExit as exit_:
-        code = exit_.code if isinstance(exit_.code, int) else 2
-    captured = capsys.readouterr()
-    return code, captured.out, [line for line in captured.err.splitlines() if line.strip()]
-
-
 def assert_clean(code: int, err: list[str], allowed: tuple[int, ...], what: str) -> None:
     assert code in allowed, (what, code, err)
     assert not any("Traceback" in line for line in err), (what, err)
@@ -185,21 +175,24 @@ def test_a_damaged_bag_crashes_nothing_and_repair_keeps_every_intact_chunk(tmp_p
     apply(bag, kind, argument)
     before = tree_hash(bag)
 
-    code, out, err = run_cli(["bag", "info", str(bag), "--json"], capsys)
+    code, out, stderr = run_cli(capsys, "bag", "info", str(bag), "--json")
+    err = error_lines(stderr)
     assert_clean(code, err, (0, 2), "bag info")
     if code == 0:
         info = json.loads(out)
         assert info["state"] in ("complete", "truncated", "damaged", "damaged, truncated")
         if kind == "cut":
             assert "truncated" in info["state"]
-    code, out, err = run_cli(["replay", str(bag), "--resim", "--json"], capsys)
+    code, out, stderr = run_cli(capsys, "replay", str(bag), "--resim", "--json")
+    err = error_lines(stderr)
     assert_clean(code, err, (0, 2), "replay --resim")  # never 1: a damaged bag is refused, not re-simulated wrong
     if code == 2:
         assert "bag repair" in err[-1], err  # the refusal says how to recover the bag
     assert tree_hash(bag) == before  # info and replay change nothing
 
     repaired = tmp_path / "repaired"
-    code, out, err = run_cli(["bag", "repair", str(bag), "-o", str(repaired), "--json"], capsys)
+    code, out, stderr = run_cli(capsys, "bag", "repair", str(bag), "-o", str(repaired), "--json")
+    err = error_lines(stderr)
     assert_clean(code, err, (0, 2, 3), "bag repair")
     assert tree_hash(bag) == before  # the original is left as it was
     must_survive = untouched(chunks, kind, argument)

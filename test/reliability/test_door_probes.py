@@ -18,9 +18,8 @@ import zlib
 from pathlib import Path
 
 import pytest
-from bag_support import sample_bag
-
-from uav_harvest.cli import main
+from support.bags import sample_bag
+from support.cli import error_lines, run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -261,16 +260,6 @@ def no_node_starts(monkeypatch):
     monkeypatch.setattr(ProcessGroup, "start", tripwire)
 
 
-def run_cli(argv: list[str], capsys) -> tuple[int, list[str]]:
-    """Exit code and stderr lines of ``uav-harvest ARGV`` run in this process."""
-    try:
-        code = main(argv)
-    except SystemExit as exit_:  # argparse's usage errors
-        code = exit_.code if isinstance(exit_.code, int) else 2
-    captured = capsys.readouterr()
-    return code, [line for line in captured.err.splitlines() if line.strip()]
-
-
 @pytest.mark.parametrize("door, argv, expected", PROBES,
                          ids=[f"{door}: {' '.join(argv[:4])}"[:90] for door, argv, _ in PROBES])
 def test_a_bad_input_is_one_line_exit_code_2_and_changes_nothing(inputs, no_node_starts, capsys, monkeypatch,
@@ -280,7 +269,8 @@ def test_a_bad_input_is_one_line_exit_code_2_and_changes_nothing(inputs, no_node
     watched = (inputs, bag, REPO / "maps", REPO / "uav_harvest" / "policy" / "shipped")
     before = tree_hashes(*watched)
     argv = [a.replace("{d}", str(inputs)).replace("{bag}", str(bag)) for a in argv]
-    code, lines = run_cli(argv, capsys)
+    code, _, err = run_cli(capsys, *argv)
+    lines = error_lines(err)
     expected = expected.replace("{d}", str(inputs))
     errors = [line for line in lines if "error:" in line]
     assert code == 2, lines
@@ -311,8 +301,9 @@ def test_the_console_script_prints_an_argparse_error_in_one_line():
 
 def test_a_failed_train_from_bags_leaves_no_out_folder(inputs, capsys, tmp_path):
     out = tmp_path / "never"
-    code, lines = run_cli(["train", "--map", "manhattan32", "--out", str(out), "--steps", "0",
-                           "--from-bags", str(inputs / "badmeta")], capsys)
+    code, _, err = run_cli(capsys, "train", "--map", "manhattan32", "--out", str(out), "--steps", "0",
+                           "--from-bags", str(inputs / "badmeta"))
+    lines = error_lines(err)
     assert code == 2 and len(lines) == 1 and not out.exists(), lines
 
 

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flight_support import fly_in_process
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.flight import fly_in_process
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.info import bag_info  # noqa: E402
 from uav_harvest.bags.reader import read_mission_bag  # noqa: E402

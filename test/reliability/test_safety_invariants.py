@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from safety_audit import VIOLATIONS, audit_step, count_rejections
+from support.safety_audit import VIOLATIONS, audit_step, count_rejections
 
 from uav_harvest.planners.adversarial import STRATEGIES, AdversarialPolicy
 from uav_harvest.sim.maps import GridMap, load_map
@@ -203,7 +203,7 @@ def test_adversarial_policies_through_the_real_graph_never_break_a_safety_rule()
     """3 adversarial policy processes, the safety controller and world_sim (repeat: one mission after the
     other in one graph start) fly >= 100 missions; every executed step is audited from /transition."""
     pytest.importorskip("rclpy", reason="ROS 2 Jazzy wheels not installed (run `make setup`)")
-    from ros_support import Peer
+    from support.ros import Peer
 
     from uav_harvest.ros import convert, topics
     from uav_harvest.ros.params import config_path

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros import cdr, convert  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402

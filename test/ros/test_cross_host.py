@@ -22,7 +22,7 @@ import uuid
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

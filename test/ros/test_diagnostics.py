@@ -10,7 +10,7 @@ UAVs waiting (WARN), then unhealthy (ERROR).
 from __future__ import annotations
 
 import pytest
-from ros_support import Peer, msgs, rclpy  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs, rclpy  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros import topics  # noqa: E402
 from uav_harvest.ros.params import config_path  # noqa: E402

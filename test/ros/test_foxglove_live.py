@@ -21,7 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 websockets = pytest.importorskip("websockets")
 pytestmark = pytest.mark.ros
@@ -245,7 +245,7 @@ def test_the_foxglove_layout_names_real_topics_frames_and_fields():
 
 
 def test_replay_live_serves_every_recorded_topic_of_the_sample_bag():
-    from bag_support import sample_bag
+    from support.bags import sample_bag
 
     process = subprocess.Popen([*CLI, "replay", str(sample_bag()), "--rate", "50", "--linger", "3", "--live", "0"],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -274,7 +274,7 @@ def test_replay_live_serves_every_recorded_topic_of_the_sample_bag():
 
 
 def test_live_does_not_go_with_the_bag_analyses():
-    from bag_support import sample_bag
+    from support.bags import sample_bag
 
     result = subprocess.run([*CLI, "replay", str(sample_bag()), "--resim", "--live"], capture_output=True, text=True,
                             timeout=60)

@@ -10,7 +10,7 @@ import struct
 import time
 
 import pytest
-from ros_support import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.schema import full_definition
 from uav_harvest.ros.foxglove_front import SUBPROTOCOLS

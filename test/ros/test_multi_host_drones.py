@@ -4,7 +4,7 @@ Each drone namespace runs what launch/drone.launch.py starts on a companion comp
 UAV's policy, namespaced /uav<i>; the policy in a process where torch cannot be imported) and an emulated
 autopilot (``uav-harvest mavlink-emulator``, PX4 on one, ArduPilot on the other) on its own loopback; the ground
 namespace runs what launch/ground.launch.py starts (telemetry_bridge, safety_controller, recorder). The nodes
-are the launch files' own (evaluated with the stand-ins of test/launch_support.py) started as processes; the
+are the launch files' own (evaluated with the stand-ins of test/support/launch.py) started as processes; the
 namespaces are joined by veth pairs with private addresses that exist only inside them, DDS goes over UDP
 (``UAV_HARVEST_NETWORK=1``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``, ``ROS_STATIC_PEERS``,
 ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``). The mission must land every UAV and the ground's bag must hold every
@@ -22,9 +22,9 @@ import uuid
 from pathlib import Path
 
 import pytest
-from launch_support import launch_nodes, load_launch_file, node_parameters, params_files
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
-from torch_free import torch_free_environment
+from support.launch import launch_nodes, load_launch_file, node_parameters, params_files
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.torch_free import torch_free_environment
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed (run `make setup`)")
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

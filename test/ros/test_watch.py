@@ -3,7 +3,7 @@ once, and one that came and went between two polls counts as seen when its messa
 from __future__ import annotations
 
 import pytest
-from ros_support import Peer
+from support.ros import Peer
 
 from uav_harvest.ros.watch import PublisherWatch
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.errors import UserInputError  # noqa: E402
 from uav_harvest.learning.checkpoint import save_policy  # noqa: E402

@@ -21,7 +21,7 @@ CLI = [sys.executable, "-m", "uav_harvest.cli"]
 REQUIREMENTS = os.path.join(os.path.dirname(__file__), "..", "..", "requirements")
 
 
-def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+def run_cli_process(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout)
 
 
@@ -41,7 +41,7 @@ def test_a_missing_or_non_serial_device_is_one_line_before_any_node_starts(tmp_p
         f"serial:{plain}": f"{plain} is not a serial device",
     }
     for url, message in cases.items():
-        result = run_cli("mission", "--uavs", "1", "--devices", "2", "--policy", "greedy", "--telemetry",
+        result = run_cli_process("mission", "--uavs", "1", "--devices", "2", "--policy", "greedy", "--telemetry",
                          f"mavlink:{url}", "--bag", str(tmp_path / "bags"))
         assert result.returncode == 2, (url, result.stderr[-2000:])
         lines = result.stderr.strip().splitlines()
@@ -72,7 +72,7 @@ def test_a_pseudo_terminal_is_a_serial_device_pymavlink_opens():
 
 @pytest.mark.ros
 def test_the_mavlink_vehicle_node_refuses_a_missing_serial_device_in_one_line():
-    from ros_support import msgs  # noqa: F401  (skips without the ROS wheels)
+    from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
     from uav_harvest.ros.processes import ProcessGroup
 
@@ -91,7 +91,7 @@ def test_the_emulator_refuses_a_udp_port_in_use_in_one_line():
     try:
         up = first.stdout.readline()
         port = int(re.search(r"udpin:127\.0\.0\.1:(\d+)", up).group(1))
-        second = run_cli("mavlink-emulator", "--port", str(port), "--quiet", timeout=60)
+        second = run_cli_process("mavlink-emulator", "--port", str(port), "--quiet", timeout=60)
         assert second.returncode == 2, second.stdout + second.stderr
         assert "is up" not in second.stdout and "Traceback" not in second.stderr
         assert second.stderr.strip().splitlines() == [

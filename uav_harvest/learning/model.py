@@ -1,4 +1,4 @@
-"""The Q-network (paper §V-D, Fig. 3; parameter counts verified in test/core/test_model.py).
+"""The Q-network (paper §V-D, Fig. 3; parameter counts verified in test/learning/test_model.py).
 
 Each map branch: Conv2d(6 -> 16, 5 x 5, valid) ReLU, Conv2d(16 -> 16, 5 x 5, valid) ReLU, flatten.
 Head: concat(global, local, scalar flight time) -> 3 x (Dense 256, ReLU) -> Dense 6 (Q-values).

@@ -1,19 +1,15 @@
-"""Random maps and mission states for the learner tests (observation, replay, DDQN, checkpoint)."""
+"""Random mission states for the learner tests (observation, replay, DDQN, checkpoint) and the smallest
+observation the network takes; the maps they run on are in support.maps."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
+import torch
 
 from uav_harvest.learning.config import ObservationConfig
-from uav_harvest.sim.maps import GridMap, ScenarioRanges
+from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.state import MissionBatch
 from uav_harvest.sim.types import UavStatus
-
-
-def random_grid_map(rng: np.random.Generator, width: int = 16, height: int = 16, name: str = "random",
-                    global_pool: int = 3, local_size: int = 17) -> GridMap:
-    kind = rng.choice(5, size=(width, height), p=[0.6, 0.1, 0.1, 0.1, 0.1])
-    return GridMap(name=name, cell_size=10.0, cell_edge_snr_db=-25.0, nfz=kind == 1, tall=kind == 2,
-                   small=kind == 3, landing=kind == 4, global_pool=global_pool, local_size=local_size)
 
 
 def random_batch(rng: np.random.Generator, grid_map: GridMap, num_missions: int = 4, max_uavs: int = 3,
@@ -53,26 +49,22 @@ def all_agents(batch: MissionBatch) -> np.ndarray:
 SMALL_OBSERVATION = ObservationConfig(local_size=9, global_pool=1)
 
 
-def small_map(side: int, uavs=(1, 1), devices=(1, 1), flight_time=(8, 12), tall_cells=()) -> GridMap:
-    """An open side x side map, landing zone in the south-west 2 x 2 corner.
+#: The learning config the CLI training tests run on tiny8 (support.maps).
+TINY8_LEARNING_YAML = """\
+learning_rate: 1.0e-3
+batch_size: 16
+replay_capacity: 300
+replay_prefill: 100
+eval_episodes: 4
+observation:
+  local_size: 9
+  global_pool: 1
+"""
 
-    The cell-edge SNR is raised from the benchmark maps' -25 dB to -10 dB: K is fixed at the
-    distance sqrt(2) * M / 2 cells, so on a map this small -25 dB would leave about 0.35 data units per
-    slot right above a device instead of the benchmark maps' 2.25, and the task would be data-starved.
-    """
-    empty = np.zeros((side, side), dtype=bool)
-    landing = empty.copy()
-    landing[:2, :2] = True
-    tall = empty.copy()
-    for cell in tall_cells:
-        tall[cell] = True
-    return GridMap(
-        f"open{side}",
-        10.0,
-        -10.0,
-        empty,
-        tall,
-        empty,
-        landing,
-        scenario_ranges=ScenarioRanges(uavs=uavs, devices=devices, data=(5.0, 15.0), flight_time=flight_time),
-    )
+
+@pytest.fixture(autouse=True)
+def restore_torch_threads():
+    """Imported by a test module, it puts back the torch thread count that a `--threads` command changed."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)

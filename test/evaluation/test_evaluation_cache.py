@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from learning_helpers import random_grid_map
+from support.maps import tiny_map
 
 from uav_harvest.evaluation.cache import EvaluationCache, policy_fingerprint
 from uav_harvest.evaluation.montecarlo import evaluate_policy, sweep
@@ -18,7 +18,7 @@ EPISODES = 6
 
 @pytest.fixture(scope="module")
 def grid_map():
-    return random_grid_map(np.random.default_rng(1), 14, 14, name="tiny", global_pool=3, local_size=9)
+    return tiny_map()
 
 
 def dqn(grid_map, seed: int):

@@ -10,13 +10,13 @@ import threading
 import numpy as np
 import pytest
 import torch
-from learning_helpers import SMALL_OBSERVATION, small_map
+from support.learning import SMALL_OBSERVATION
+from support.maps import resume_map, small_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy
 from uav_harvest.learning.config import DemonstrationConfig, LearningConfig, ObservationConfig
 from uav_harvest.policy import load_policy_spec
-from uav_harvest.sim.maps import GridMap
 from uav_harvest.sim.types import ACTION_DELTAS, Action, UavStatus
 from uav_harvest.training.run_folder import (
     CHECKPOINT_BEST,
@@ -79,10 +79,6 @@ RESUME_CONFIG = LearningConfig(
     parallel_missions=2,
     observation=SMALL_OBSERVATION,
 )
-
-
-def resume_map() -> GridMap:
-    return small_map(8, uavs=(1, 2), devices=(1, 3), tall_cells=[(4, 4), (5, 4)])
 
 
 def recorder(losses: list):

@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from learning_helpers import random_batch, random_grid_map
+from support.learning import random_batch
+from support.maps import random_grid_map
 
 from uav_harvest.learning.nstep import NStepReturns
 from uav_harvest.learning.replay import ReplayMemory

@@ -6,7 +6,8 @@ import logging
 import numpy as np
 import pytest
 import torch
-from learning_helpers import random_batch, random_grid_map
+from support.learning import random_batch
+from support.maps import random_grid_map, tiny_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.checkpoint import save_checkpoint, save_policy
@@ -31,7 +32,7 @@ OBSERVATION = ObservationConfig(local_size=9, global_pool=3)
 
 @pytest.fixture()
 def grid_map():
-    return random_grid_map(np.random.default_rng(1), 14, 14, name="tiny", global_pool=3, local_size=9)
+    return tiny_map()
 
 
 def make_network(seed: int = 0) -> QNetwork:

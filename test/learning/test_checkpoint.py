@@ -7,7 +7,8 @@ import random
 import numpy as np
 import pytest
 import torch
-from learning_helpers import all_agents, random_batch, random_grid_map
+from support.learning import all_agents, random_batch
+from support.maps import random_grid_map, tiny_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.checkpoint import (
@@ -51,7 +52,7 @@ def train_steps(agent, builder, memory, rng, grid_map, steps):
 
 @pytest.fixture()
 def grid_map():
-    return random_grid_map(np.random.default_rng(1), 14, 14, name="tiny", global_pool=3, local_size=9)
+    return tiny_map()
 
 
 def test_round_trip_gives_identical_subsequent_losses(grid_map, tmp_path):

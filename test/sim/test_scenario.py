@@ -19,7 +19,7 @@ from uav_harvest.sim.types import UavStatus
 RANGES = ScenarioRanges(uavs=(1, 3), devices=(2, 6), data=(5.0, 20.0), flight_time=(10, 30))
 
 
-def small_map() -> GridMap:
+def scenario_map() -> GridMap:
     """8 x 6 map: 4 landing cells in the south-west corner, one tall block, one small building, an NFZ."""
     width, height = 8, 6
     nfz, tall, small, landing = (np.zeros((width, height), dtype=bool) for _ in range(4))
@@ -30,7 +30,7 @@ def small_map() -> GridMap:
     return GridMap("small", 10.0, -25.0, nfz, tall, small, landing, scenario_ranges=RANGES)
 
 
-GRID = small_map()
+GRID = scenario_map()
 
 
 def test_sampled_scenarios_respect_the_map_and_the_ranges():

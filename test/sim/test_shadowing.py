@@ -92,7 +92,7 @@ def test_table_is_read_only_and_shared():
     assert los_table(grid_map) is table
 
 
-def small_map(seed: int) -> GridMap:
+def random_map(seed: int) -> GridMap:
     rng = np.random.default_rng(seed)
     shape = (9, 8)
     tall, small = rng.random(shape) < 0.15, rng.random(shape) < 0.1
@@ -105,7 +105,7 @@ def small_map(seed: int) -> GridMap:
 
 @pytest.mark.parametrize("damage", ["flip_payload", "truncate", "garbage", "stale_version", "other_map", "empty"])
 def test_damaged_cache_is_rebuilt(isolated_cache, damage):
-    grid_map = small_map(3)
+    grid_map = random_map(3)
     clear_memory_cache()
     expected = los_table(grid_map)
     path = cache_path(grid_map)
@@ -124,7 +124,7 @@ def test_damaged_cache_is_rebuilt(isolated_cache, damage):
             good.replace(f'"algorithm_version": {shadowing.ALGORITHM_VERSION}'.encode(), b'"algorithm_version": 0')
         )
     elif damage == "other_map":  # a valid file of another map under this map's name
-        other = small_map(4)
+        other = random_map(4)
         los_table(other)
         path.write_bytes(cache_path(other).read_bytes())
     else:
@@ -136,7 +136,7 @@ def test_damaged_cache_is_rebuilt(isolated_cache, damage):
 
 
 def test_cache_is_read_back(isolated_cache, monkeypatch):
-    grid_map = small_map(5)
+    grid_map = random_map(5)
     clear_memory_cache()
     expected = los_table(grid_map)
     clear_memory_cache()
@@ -151,13 +151,13 @@ def test_unwritable_cache_still_computes(tmp_path, monkeypatch):
     blocker.write_text("not a directory")
     monkeypatch.setenv("UAV_HARVEST_CACHE", str(blocker))
     clear_memory_cache()
-    grid_map = small_map(6)
+    grid_map = random_map(6)
     np.testing.assert_array_equal(los_table(grid_map), compute_los_table(grid_map.blocking))
     clear_memory_cache()
 
 
 def test_shadow_count():
-    grid_map = small_map(8)
+    grid_map = random_map(8)
     table = los_table(grid_map)
     devices = np.argwhere(grid_map.device_cells)[:3]
     counts = shadow_count(grid_map, devices)

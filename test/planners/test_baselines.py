@@ -5,7 +5,8 @@ from collections import deque
 
 import numpy as np
 import pytest
-from learning_helpers import random_batch, random_grid_map
+from support.learning import random_batch
+from support.maps import random_grid_map
 
 from uav_harvest.planners.greedy import (
     UNREACHABLE,

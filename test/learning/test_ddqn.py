@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from learning_helpers import all_agents, random_batch, random_grid_map
+from support.learning import all_agents, random_batch
+from support.maps import random_grid_map
 
 from uav_harvest.learning.config import LearningConfig
 from uav_harvest.learning.ddqn import DDQNAgent, TrainingBatch, adam_optimizer, sample_categorical, softmax_policy

@@ -6,7 +6,8 @@ import json
 import os
 
 import pytest
-from learning_helpers import SMALL_OBSERVATION, small_map
+from support.learning import SMALL_OBSERVATION
+from support.maps import small_map
 
 from uav_harvest.commands.train_ros import sim_scenario_seed
 from uav_harvest.commands.train_settings import CLI_WORDING

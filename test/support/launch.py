@@ -8,7 +8,7 @@ import sys
 import types
 from pathlib import Path
 
-LAUNCH_FOLDER = Path(__file__).resolve().parents[1] / "launch"
+LAUNCH_FOLDER = Path(__file__).resolve().parents[2] / "launch"
 
 
 class Recorded:

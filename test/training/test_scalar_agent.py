@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_training import SMALL_OBSERVATION, resume_map, small_map
+from support.learning import SMALL_OBSERVATION
+from support.maps import resume_map, small_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.evaluation.montecarlo import evaluate_policy

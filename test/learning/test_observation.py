@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from learning_helpers import all_agents, random_batch, random_grid_map
+from support.learning import all_agents, random_batch
+from support.maps import random_grid_map
 
 from uav_harvest.learning.config import ObservationConfig
 from uav_harvest.learning.observation import (

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 import pytest
 import torch
-from learning_helpers import all_agents, random_batch
+from support.learning import all_agents, random_batch
 
 from uav_harvest.learning.model import (
     QNetwork,

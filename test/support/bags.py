@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_DIR = REPO / "bags" / "sample"
 
 #: A 10 x 10 test city: landing zone in the north-west corner, two tall buildings, an NFZ, small buildings.

@@ -6,7 +6,8 @@ import io
 import numpy as np
 import pytest
 import torch
-from learning_helpers import all_agents, random_batch, random_grid_map
+from support.learning import all_agents, random_batch
+from support.maps import random_grid_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.observation import ObservationBuilder

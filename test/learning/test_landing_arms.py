@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from learning_helpers import SMALL_OBSERVATION, random_batch, small_map
+from support.learning import SMALL_OBSERVATION, random_batch
+from support.maps import small_map
 
 from uav_harvest.errors import UserInputError
 from uav_harvest.learning.checkpoint import load_policy, save_policy
