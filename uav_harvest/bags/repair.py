@@ -24,6 +24,7 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 from mcap.data_stream import ReadDataStream
@@ -51,6 +52,12 @@ _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 
 _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_ATTACHMENT, _OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
 _OP_STATISTICS, _OP_METADATA, _OP_METADATA_INDEX, _OP_SUMMARY_OFFSET, _OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
 _KNOWN_OPCODES = frozenset(range(0x01, 0x11))
+#: The record types repair parses (besides messages), by opcode.
+_RECORD_KINDS: dict[int, Any] = {
+    _OP_HEADER: Header, _OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_CHUNK: Chunk, _OP_MESSAGE_INDEX: MessageIndex,
+    _OP_CHUNK_INDEX: ChunkIndex, _OP_STATISTICS: Statistics, _OP_METADATA: Metadata, _OP_DATA_END: DataEnd,
+    _OP_FOOTER: Footer,
+}
 #: Records that only index or summarise others: losing one loses no recorded data (repair rebuilds them).
 _INDEX_OPCODES = frozenset({_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_ATTACHMENT_INDEX, _OP_STATISTICS,
                             _OP_METADATA_INDEX, _OP_SUMMARY_OFFSET, _OP_DATA_END, _OP_FOOTER})
@@ -223,30 +230,12 @@ def _inner_records(chunk: Chunk) -> list:
 def _read_exact(opcode: int, body: bytes, length: int):
     """Parse one record's body; raises unless the record reads cleanly and uses exactly its ``length`` bytes."""
     stream = ReadDataStream(io.BytesIO(body))
-    if opcode == _OP_HEADER:
-        record = Header.read(stream)
-    elif opcode == _OP_SCHEMA:
-        record = Schema.read(stream)
-    elif opcode == _OP_CHANNEL:
-        record = Channel.read(stream)
-    elif opcode == _OP_MESSAGE:
+    if opcode == _OP_MESSAGE:
         return Message.read(stream, length)
-    elif opcode == _OP_CHUNK:
-        record = Chunk.read(stream)
-    elif opcode == _OP_MESSAGE_INDEX:
-        record = MessageIndex.read(stream)
-    elif opcode == _OP_CHUNK_INDEX:
-        record = ChunkIndex.read(stream)
-    elif opcode == _OP_STATISTICS:
-        record = Statistics.read(stream)
-    elif opcode == _OP_METADATA:
-        record = Metadata.read(stream)
-    elif opcode == _OP_DATA_END:
-        record = DataEnd.read(stream)
-    elif opcode == _OP_FOOTER:
-        record = Footer.read(stream)
-    else:  # attachments and the other indexes: nothing repair keeps; their length is all there is to check
+    kind = _RECORD_KINDS.get(opcode)
+    if kind is None:  # attachments and the other indexes: nothing repair keeps; their length is all there is to check
         return None
+    record = kind.read(stream)
     if stream.count != length:
         raise ValueError(f"the record uses {stream.count} of its {length} bytes")
     return record
