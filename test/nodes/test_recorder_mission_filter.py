@@ -119,7 +119,8 @@ def test_a_bag_keeps_only_its_mission_and_counts_the_other_missions_messages(tmp
 
     with ProcessGroup() as group:
         recorder = group.start("recorder", params_file=config_path("manhattan32"),
-                               parameters={"path": str(tmp_path / "bags")})
+                               # the mission's topics only: the peers' /rosout and /diagnostics are not counted
+                               parameters={"path": str(tmp_path / "bags"), "record_logs": False})
         recorder.wait_for(r"is up", START_TIMEOUT_S)
         own, other = Peer("filter_own_graph"), Peer("filter_other_graph")
         try:

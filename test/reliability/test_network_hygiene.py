@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
+from uav_harvest.ros.graph import mission_domain  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -120,12 +121,15 @@ def test_a_mission_with_default_settings_sends_no_dds_packet_off_loopback(tmp_pa
     others = [name for name in interfaces() if name != "lo"]
     if "lo" not in interfaces():
         pytest.skip("no loopback interface visible in /sys/class/net")
-    # Only this session's domain (conftest.py): other DDS users of the machine are not under test.
-    capture = open_capture(domain_ports(int(os.environ["ROS_DOMAIN_ID"])))
+    # Only the mission's domain: other DDS users of the machine are not under test. It is one no mission of
+    # this machine holds (the module's own is held by this test run, and --domain-id refuses a held one).
+    with mission_domain() as domain:
+        pass
+    capture = open_capture(domain_ports(domain))
     try:
         # The mission in the captured domain (without --domain-id it would pick a free one of its own).
         result = subprocess.run([*CLI, "mission", "--uavs", "2", "--devices", "3", "--flight-time", "30",
-                                 "--domain-id", os.environ["ROS_DOMAIN_ID"], "--bag", str(tmp_path), "--json"],
+                                 "--domain-id", str(domain), "--bag", str(tmp_path), "--json"],
                                 capture_output=True, text=True,
                                 env=default_user_environment(), timeout=300)
         time.sleep(0.5)  # frames still in the kernel's queues
