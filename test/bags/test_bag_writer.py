@@ -6,8 +6,8 @@ import pytest
 import yaml
 from support.ros import msgs
 
+from uav_harvest.bags.mcap_scan import scan_mcap
 from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter
-from uav_harvest.bags.repair import scan_mcap
 from uav_harvest.bags.schema import type_hash
 from uav_harvest.ros import topics
 

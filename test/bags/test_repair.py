@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from support.ros import msgs
 
 from uav_harvest.bags.layout import file_state, locate_bag
+from uav_harvest.bags.mcap_scan import scan_mcap
 from uav_harvest.bags.mcap_writer import McapBagWriter, Rosbag2BagWriter
-from uav_harvest.bags.repair import repair_bag, scan_mcap
+from uav_harvest.bags.repair import repair_bag
 from uav_harvest.errors import UserInputError
 from uav_harvest.ros import topics
 

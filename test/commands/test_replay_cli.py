@@ -13,8 +13,9 @@ import pytest
 from support.bags import sample_bag
 from support.ros import Peer, msgs
 
+from uav_harvest.bags.mcap_scan import scan_mcap
 from uav_harvest.bags.mcap_writer import McapBagWriter
-from uav_harvest.bags.repair import scan_mcap, write_scan
+from uav_harvest.bags.repair import write_scan
 from uav_harvest.ros import topics
 
 pytestmark = pytest.mark.ros

@@ -1,6 +1,6 @@
 """What a bag holds: layout, topics with types and counts, time span, missions, metadata; also for truncated bags.
 
-Built on the tolerant sequential scan of :mod:`uav_harvest.bags.repair` (no summary needed), so it
+Built on the tolerant sequential scan of :mod:`uav_harvest.bags.mcap_scan` (no summary needed), so it
 describes a bag whose recorder was killed, or whose file was damaged, too: ``complete`` is then false
 and ``state`` says which (``truncated``: the file ends early; ``damaged``: a chunk fails its CRC or a
 record does not parse; or both); the counts are what ``bag repair`` would keep. The few mission
@@ -16,8 +16,8 @@ from typing import Any
 import yaml
 
 from uav_harvest.bags.layout import BagLayout, locate_bag
+from uav_harvest.bags.mcap_scan import McapScan, lost_messages, scan_mcap
 from uav_harvest.bags.reader import open_reader
-from uav_harvest.bags.repair import McapScan, lost_messages, scan_mcap
 from uav_harvest.errors import UserInputError
 
 DESCRIPTION = "uav_harvest_msgs/msg/MissionDescription"
