@@ -18,7 +18,7 @@ from uav_harvest.bags.metadata import METADATA_NAME  # noqa: E402
 from uav_harvest.planners.greedy import GreedyBaseline  # noqa: E402
 from uav_harvest.policy.per_uav import random_action  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.safety import SafetyReason, arbitrate  # noqa: E402

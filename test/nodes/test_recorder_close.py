@@ -8,7 +8,7 @@ import pytest
 from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.nodes.recorder import CLOSE_QUIET_S, CLOSE_WAIT_MAX_S  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 
 pytestmark = pytest.mark.ros

@@ -13,8 +13,8 @@ import pytest
 from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.bags.layout import file_state  # noqa: E402
-from uav_harvest.bags.repair import scan_mcap  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.bags.mcap_scan import scan_mcap  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup, start_node  # noqa: E402
 
 pytestmark = pytest.mark.ros

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from support.ros import Peer, msgs, random_message  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 
 START_TIMEOUT_S = 30.0

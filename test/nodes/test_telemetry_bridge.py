@@ -15,7 +15,7 @@ import pytest
 from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 
 from uav_harvest.ros import topics  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.types import Action, UavStatus  # noqa: E402

@@ -14,7 +14,7 @@ from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 from support.torch_free import assert_torch_is_unimportable, torch_free_environment  # noqa: E402
 
 from uav_harvest.policy import load_policy_spec, shipped_policy_path  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402

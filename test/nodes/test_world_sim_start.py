@@ -14,7 +14,7 @@ import time
 import pytest
 from support.ros import msgs  # noqa: F401  (skips without the ROS wheels)
 
-from uav_harvest.ros.params import config_path
+from uav_harvest.ros.params_file import config_path
 from uav_harvest.ros.processes import ProcessGroup
 from uav_harvest.ros.start_gate import MatchGate, world_start_gate
 

@@ -162,7 +162,7 @@ IMPOSSIBLE = [
 def test_start_mission_rejects_impossible_scenarios_with_a_logged_reason_and_keeps_running(peer):
     pytest.importorskip("rclpy")
     from uav_harvest.ros import topics
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params_file import config_path
     from uav_harvest.ros.processes import ProcessGroup
     from uav_harvest_msgs.srv import StartMission
 
@@ -202,7 +202,7 @@ def test_malformed_and_unsafe_messages_are_rejected_in_the_log_and_the_nodes_kee
     the safety controller refuses impossible actions, the learner refuses a transition whose arrays do not fit."""
     pytest.importorskip("rclpy")
     from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params_file import config_path
     from uav_harvest.ros.processes import ProcessGroup
     from uav_harvest.sim.safety import SafetyReason, arbitrate
     from uav_harvest.sim.scenario import ScenarioSpec, batch_from_scenarios, sample_scenario

@@ -29,7 +29,7 @@ from support.ros import Peer, msgs  # noqa: F401  (skips without the ROS wheels)
 from uav_harvest.bags.info import bag_info  # noqa: E402
 from uav_harvest.bags.reader import read_mission_bag  # noqa: E402
 from uav_harvest.ros import convert, topics  # noqa: E402
-from uav_harvest.ros.params import config_path  # noqa: E402
+from uav_harvest.ros.params_file import config_path  # noqa: E402
 from uav_harvest.ros.processes import ProcessGroup  # noqa: E402
 from uav_harvest.sim.maps import load_map  # noqa: E402
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario  # noqa: E402

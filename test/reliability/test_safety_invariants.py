@@ -206,7 +206,7 @@ def test_adversarial_policies_through_the_real_graph_never_break_a_safety_rule()
     from support.ros import Peer
 
     from uav_harvest.ros import convert, topics
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params_file import config_path
     from uav_harvest.ros.processes import ProcessGroup
     from uav_harvest.sim.safety import RULE_REJECTIONS
 
@@ -292,7 +292,7 @@ def test_the_policy_node_backend_is_the_core_adversary_keyed_like_the_random_pol
     pytest.importorskip("uav_harvest_msgs.msg", reason="uav_harvest_msgs not built (run `make setup`)")
     from uav_harvest.nodes.policy import BACKENDS
     from uav_harvest.ros import convert
-    from uav_harvest.ros.params import NODE_PARAMETERS
+    from uav_harvest.ros.node_parameters import NODE_PARAMETERS
 
     kinds = next(spec for spec in NODE_PARAMETERS["policy"] if spec.name == "kind").choices
     assert set(kinds) == set(BACKENDS)  # every kind the parameter allows has a backend

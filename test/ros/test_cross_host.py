@@ -87,7 +87,7 @@ def test_the_learner_pools_simulators_on_two_other_hosts_and_their_policies_fly_
     from uav_harvest.commands.train_ros import _simulator_nodes
     from uav_harvest.learning.config import load_learning_config
     from uav_harvest.ros.composition import UP_PATTERN, graph_arguments
-    from uav_harvest.ros.params import bundled_config_path
+    from uav_harvest.ros.params_file import bundled_config_path
     from uav_harvest.ros.processes import ros_arguments
 
     config_file = tmp_path / "tiny.yaml"

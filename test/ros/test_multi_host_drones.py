@@ -103,7 +103,7 @@ def _params_file(folder: Path) -> Path:
     """The bundled params file with waits no loaded machine runs into (late answers would hover)."""
     import yaml
 
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params_file import config_path
 
     document = yaml.safe_load(config_path("manhattan32").read_text())
     document["/**/safety_controller"]["ros__parameters"]["timeout_s"] = 30.0

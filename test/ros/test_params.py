@@ -6,19 +6,20 @@ from pathlib import Path
 import pytest
 
 from uav_harvest.errors import UserInputError
-from uav_harvest.ros import params
-from uav_harvest.ros.params import NODE_PARAMETERS, ParamSpec, load_params_file, node_parameters_from_file
+from uav_harvest.ros import params, params_file
+from uav_harvest.ros.node_parameters import NODE_PARAMETERS, ParamSpec
+from uav_harvest.ros.params_file import load_params_file, node_parameters_from_file
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("name", ["manhattan32", "urban50"])
 def test_bundled_params_files_are_valid_and_name_their_map(name):
-    path = params.config_path(name)
+    path = params_file.config_path(name)
     assert path == REPO / "config" / f"{name}.yaml" or path.name == f"{name}.yaml"
     sections = load_params_file(path)
-    assert {params.section_node(key) for key in sections} == {"world_sim", "safety_controller", "policy", "recorder",
-                                                              "telemetry_bridge", "fake_vehicle"}
+    assert {params_file.section_node(key) for key in sections} == {
+        "world_sim", "safety_controller", "policy", "recorder", "telemetry_bridge", "fake_vehicle"}
     world = node_parameters_from_file(path, "world_sim")
     assert world["map"] == name
     # Every parameter of the tables appears in the file with a value of the right type.
@@ -29,14 +30,14 @@ def test_bundled_params_files_are_valid_and_name_their_map(name):
 
 def test_unknown_config_is_refused_with_the_bundled_list():
     with pytest.raises(UserInputError, match="manhattan32"):
-        params.config_path("atlantis")
+        params_file.config_path("atlantis")
 
 
 @pytest.mark.parametrize("key, node", [("/**/world_sim", "world_sim"), ("world_sim", "world_sim"),
                                        ("/uav3/policy", "policy"), ("/**", None), ("/a/**/b", "b"),
                                        ("/bad name", ""), ("/uav-1/policy", "")])
 def test_section_keys(key, node):
-    assert params.section_node(key) == node
+    assert params_file.section_node(key) == node
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -97,8 +98,8 @@ def test_wildcard_only_names_are_those_no_section_of_the_node_and_no_p_gives(tmp
     shared = write(tmp_path, "/**:\n  ros__parameters: {timeout_s: 2.0, seed: 1, rate_hz: 3.0}\n"
                              "/**/world_sim:\n  ros__parameters: {seed: 4}\n")
     argv = ["world_sim", "--ros-args", "--params-file", str(shared), "-p", "rate_hz:=5.0"]
-    assert params.wildcard_only_names(argv, "world_sim") == {"timeout_s"}
-    assert params.wildcard_only_names(argv, "policy") == {"timeout_s", "seed"}
+    assert params_file.wildcard_only_names(argv, "world_sim") == {"timeout_s"}
+    assert params_file.wildcard_only_names(argv, "policy") == {"timeout_s", "seed"}
 
 
 @pytest.mark.ros

@@ -18,7 +18,7 @@ def patient_config(directory: Path, **sections: dict) -> Path:
     hover with reason timeout, a stalled vehicle would go stale), plus ``sections`` overrides."""
     import yaml
 
-    from uav_harvest.ros.params import config_path
+    from uav_harvest.ros.params_file import config_path
 
     document = yaml.safe_load(config_path("manhattan32").read_text())
     document["/**/safety_controller"]["ros__parameters"]["timeout_s"] = 30.0

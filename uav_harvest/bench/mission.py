@@ -37,7 +37,7 @@ from uav_harvest.errors import UserInputError
 from uav_harvest.help_text import DefaultsHelpFormatter
 from uav_harvest.nodes.runtime import EXECUTOR_ENV, EXECUTORS
 from uav_harvest.ros.graph import GraphConfig, MissionGraph, mission_domain
-from uav_harvest.ros.params import bundled_config_path
+from uav_harvest.ros.params_file import bundled_config_path
 from uav_harvest.sim.maps import check_capacity, load_map
 
 #: Composed graph: p99 step latency targets (ms) by UAV count, and at most this share of the per-process p99.

@@ -59,7 +59,7 @@ from uav_harvest.ros.graph import (
     exported_domain,
     mission_domain,
 )
-from uav_harvest.ros.params import bundled_config_path, load_params_file
+from uav_harvest.ros.params_file import bundled_config_path, load_params_file
 from uav_harvest.sim.maps import check_capacity, load_map
 from uav_harvest.sim.scenario import ScenarioSpec, sample_scenario, validate_scenario
 from uav_harvest.vehicle.mavlink_conventions import check_serial_device, parse_mavlink_url, parse_mavlink_urls

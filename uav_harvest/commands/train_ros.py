@@ -25,7 +25,7 @@ from uav_harvest.policy import RETURN_OFF
 from uav_harvest.progress import bars_shown
 from uav_harvest.ros.composition import COMPOSED_EXECUTABLE, UP_PATTERN, GraphNode, graph_arguments
 from uav_harvest.ros.graph import NODE_DIED_EXIT_CODE, NodeDied, exit_code_text, mission_domain
-from uav_harvest.ros.params import bundled_config_path
+from uav_harvest.ros.params_file import bundled_config_path
 from uav_harvest.ros.processes import ProcessGroup, start_node
 from uav_harvest.sim.maps import load_map
 from uav_harvest.sim.scenario import derived_seed

@@ -420,7 +420,7 @@ class DecisionLatency:
 
 
 #: kind -> factory(seed=..., checkpoint=..., map_of=..., logger=..., ...) -> UavPolicy. Add a kind here (and
-#: to the choices of the policy node's parameter ``kind`` in uav_harvest/ros/params.py).
+#: to the choices of the policy node's parameter ``kind`` in uav_harvest/ros/node_parameters.py).
 UAV_POLICIES: dict[str, Callable[..., UavPolicy]] = {
     "random": RandomUavPolicy,
     "greedy": GreedyUavPolicy,
