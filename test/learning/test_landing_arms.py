@@ -145,3 +145,14 @@ def test_greedy_labels_decay_and_label_the_agents_own_rows_with_greedys_moves():
     batch.guide_weight = 0.0
     unlabelled, _, _ = trainer.agent.loss(batch)
     assert labelled.item() >= unlabelled.item()
+
+
+@pytest.mark.parametrize("map_name", ["manhattan32", "urban50"])
+def test_the_landing_recipe_loads_with_the_battery_inputs_and_the_teaching_blocker(map_name):
+    from uav_harvest.training.recipe import load_recipe
+
+    recipe = load_recipe("landing", map_name)
+    config = load_learning_config(recipe.config)
+    assert config.observation.battery_inputs and config.return_transitions == "requested"
+    assert [phase.return_reserve for phase in recipe.phases] == [None, 1, None]
+    assert recipe.phases[1].init_from == "dqfd/policy_best.safetensors" and recipe.average_run == "blocker"
