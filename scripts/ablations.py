@@ -9,7 +9,7 @@ same seed, then its last weights fly held scenarios that training never saw, thr
 
 Each arm's run folder is RUNS/<arm> (resumed with --resume when it exists); its small logs go to
 LOGS/<arm>/ (run_log.jsonl, evaluations.jsonl, run.json from ``train --logs-dest``, held.json from
-here), and LOGS/summary.md is the table. Usage:
+here); `uav-harvest report --ablation-logs LOGS` makes the table. Usage:
 
     scripts/ablations.py --runs runs/ablations --logs docs/experiments/logs/ablations [--arms a,b] [--steps N]
 """
@@ -61,15 +61,6 @@ def held_results(policy: str, args: argparse.Namespace) -> dict:
     return results
 
 
-def summary_row(arm: str, held: dict) -> str:
-    def pct(value: float) -> str:
-        return f"{100 * value:.1f}"
-
-    paper, homed, agree = held["paper"], held["return"], held["agreement"]
-    return (f"| {arm} | {pct(paper['successful_landing'])} | {pct(paper['cral'])} | {pct(homed['cral'])} | "
-            f"{pct(agree['agreement_with_equal_moves'] or agree['agreement'])} |")
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", default="runs/ablations", help="folder of the arms' run folders")
@@ -86,7 +77,6 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rows = []
     for arm in [a for a in args.arms.split(",") if a]:
         if arm in REFERENCES:  # no training: the starting weights themselves, or greedy
             policy = args.init_from if arm == "start" else arm
@@ -98,11 +88,9 @@ def main() -> int:
         logs = Path(args.logs) / arm
         logs.mkdir(parents=True, exist_ok=True)
         (logs / "held.json").write_text(json.dumps(held, indent=1) + "\n")
-        rows.append(summary_row(arm, held))
-        print(rows[-1], flush=True)
-    header = ["| arm | landing, no return (%) | cral, no return (%) | cral, return (%) | agreement with greedy (%) |",
-              "| --- | --- | --- | --- | --- |"]
-    (Path(args.logs) / f"summary-{'-'.join(args.arms.split(','))}.md").write_text("\n".join(header + rows) + "\n")
+        paper, homed = held["paper"], held["return"]
+        print(f"{arm}: landing {paper['successful_landing']:.1%} and cral {paper['cral']:.1%} without the return, "
+              f"cral {homed['cral']:.1%} with it", flush=True)
     return 0
 
 
