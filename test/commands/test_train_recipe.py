@@ -206,7 +206,7 @@ def test_recipe_refusals(capsys, files):
     code, _, err = recipe(capsys, files, "--resume")
     assert code == 2 and "no recipe.json to resume" in err
     code = main(["train", "--map", str(files / "tiny8.yaml"), "--recipe", "no-such-recipe", "--out", str(files / "x")])
-    assert code == 2 and "bundled: shipped" in capsys.readouterr().err
+    assert code == 2 and "bundled: landing, shipped" in capsys.readouterr().err
     with pytest.raises(UserInputError, match="no such recipe"):
         load_recipe("no-such-recipe", "tiny8")
     code = main(["train", "--map", str(files / "tiny8.yaml"), "--ship-dest", str(files / "ship"), "--steps", "1",
