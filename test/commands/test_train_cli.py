@@ -369,3 +369,11 @@ def test_observation_scalar_trains_the_scalar_input_agent_with_any_config(capsys
     assert checkpoint.config.learning_rate == 1.0e-3  # the rest is the given config's
     code, _, err = train(capsys, files, "--steps", "8", "--resume", "--observation", "maps")
     assert code == 2 and "--observation cannot change" in err
+
+
+@pytest.mark.parametrize("setting", ["balance_uav_counts: true", "return_transitions: requested"])
+def test_train_ros_refuses_what_its_simulators_cannot_give_the_learner(capsys, files, setting):
+    (files / "ros.yaml").write_text(TINY8_LEARNING_YAML + f"\n{setting}\n")
+    code, _, err = train(capsys, files, "--config", str(files / "ros.yaml"), "--ros", "--steps", "10")
+    assert code == 2 and setting.split(":")[0] in err and "train without --ros" in err
+    assert len(err.strip().splitlines()) == 1 and not (files / "run").exists()

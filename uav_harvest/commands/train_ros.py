@@ -96,6 +96,11 @@ def _check_ros_options(args: argparse.Namespace):
             f"{args.config}: balance_uav_counts is true, but under --ros each world_sim draws its "
             "own missions (--uavs fixes their UAV count); set it false, or train without --ros"
         )
+    if config.return_transitions != "executed":
+        raise UserInputError(
+            f"{args.config}: return_transitions is {config.return_transitions}, but under --ros world_sim's "
+            "/transition stores the moves the low-battery return flew; set it to executed, or train without --ros"
+        )
     out: Path = args.out
     check_run_folder(out, resume=args.resume, wording=CLI_WORDING)
     # The simulators fly with the low-battery return the learner trains with: on --resume the run's own.
